@@ -1,0 +1,309 @@
+"""Every message that crosses a process boundary.
+
+Conventions (the contract; change it only with a SCHEMA_VERSION bump):
+
+- Frames are in the names: ``_ned`` is the local North-East-Down frame, ``_frd`` or ``body`` is
+  the body Forward-Right-Down frame. Quaternions are ``(w, x, y, z)`` and rotate body FRD into
+  NED, as PX4's ``q``.
+- Units are in the names: ``_m``, ``_m_s``, ``_m_s2``, ``_rad``, ``_rad_s``, ``_s``, ``_us``.
+- Every message starts with the same three header fields:
+
+  ``seq``     publisher's sequence number on that key (gaps mean loss),
+  ``t_us``    origin sample time in microseconds, in the clock of whoever sampled it (PX4's
+              boot clock for vehicle data, the sim's clock for ground truth),
+  ``pub_us``  host wall clock (``time.time_ns() // 1000``) when the sample was published, so any
+              process on a time-synchronised host can measure latency.
+
+Thrust is normalised collective thrust 0..1 (PX4's ``thrust``) unless named ``thrust_body``,
+the body-frame normalised thrust vector where upward thrust is negative z.
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+SCHEMA_VERSION = 1
+
+
+class Message(msgspec.Struct, kw_only=True, omit_defaults=False, forbid_unknown_fields=False):
+    """Base of every message: the common header."""
+
+    seq: int = 0
+    t_us: int = 0
+    pub_us: int = 0
+
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+# --- vehicle to stack -----------------------------------------------------------------------
+
+
+class ImuSample(Message):
+    """One IMU sample in body FRD (the seed report's ``ImuData``).
+
+    ``accel_m_s2`` is specific force (at rest level: about (0, 0, -9.81)), not acceleration.
+    Clipping flags are bit masks, bit 0 = x, bit 1 = y, bit 2 = z.
+    """
+
+    accel_m_s2: Vec3
+    gyro_rad_s: Vec3
+    accel_dt_s: float
+    gyro_dt_s: float
+    accel_clipping: int = 0
+    gyro_clipping: int = 0
+    # Raw barometric altitude (AMSL, m) when the same sample carried one; NaN otherwise.
+    pressure_alt_m: float = float("nan")
+    temperature_c: float = float("nan")
+
+
+class LocalPosition(Message):
+    """PX4's local position estimate (LOCAL_POSITION_NED), the default altimeter source."""
+
+    x_ned_m: float
+    y_ned_m: float
+    z_ned_m: float
+    vx_ned_m_s: float
+    vy_ned_m_s: float
+    vz_ned_m_s: float
+    xy_valid: bool = True
+    z_valid: bool = True
+    v_xy_valid: bool = True
+    v_z_valid: bool = True
+    # Increments when PX4 resets its z estimate (the estimator must absorb the step).
+    z_reset_counter: int = 0
+
+
+class BaroAltitude(Message):
+    """Barometric altitude, converted to the local NED z (down) relative to the first sample."""
+
+    pressure_alt_amsl_m: float
+    z_ned_m: float
+    reset_counter: int = 0
+
+
+class Px4Attitude(Message):
+    """PX4's own attitude estimate (ATTITUDE + ATTITUDE_QUATERNION)."""
+
+    q_wxyz: Quat
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rollspeed_rad_s: float
+    pitchspeed_rad_s: float
+    yawspeed_rad_s: float
+
+
+class LinkStats(msgspec.Struct, kw_only=True):
+    """Health of the MAVLink link as the bridge sees it."""
+
+    rates_hz: dict[str, float] = {}
+    received: int = 0
+    seq_gaps: int = 0
+    parse_errors: int = 0
+    reconnects: int = 0
+    last_heartbeat_age_s: float = float("inf")
+    # Estimated PX4 boot time expressed on the host wall clock (host_us - px4_us), from TIMESYNC.
+    timesync_offset_us: int = 0
+    timesync_rtt_us: int = 0
+
+
+class VehicleStatus(Message):
+    """What the vehicle is doing, as reported by PX4 (HEARTBEAT, EXTENDED_SYS_STATE, SYS_STATUS)."""
+
+    link_up: bool
+    armed: bool = False
+    nav_state: int = -1
+    nav_state_name: str = "UNKNOWN"
+    main_mode: int = 0
+    sub_mode: int = 0
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    landed_state: int = 0  # MAV_LANDED_STATE: 0 undefined, 1 on ground, 2 in air, 3 takeoff, 4 landing
+    landed_state_name: str = "UNDEFINED"
+    failsafe: bool = False
+    battery_remaining_pct: int = -1
+    sysid: int = 0
+    link: LinkStats = msgspec.field(default_factory=LinkStats)
+    setpoints_forwarded: int = 0
+    # Setpoints the bridge refused to send, by reason ("non_finite", "stale", ...).
+    setpoint_rejections: dict[str, int] = {}
+
+
+class StatusText(Message):
+    """A PX4 STATUSTEXT, chunks already joined."""
+
+    severity: int
+    severity_name: str
+    text: str
+
+
+class CommandAck(Message):
+    """A raw COMMAND_ACK from PX4."""
+
+    command: int
+    result: int
+    result_name: str
+    progress: int = 0
+    result_param2: int = 0
+
+
+# --- stack internal -------------------------------------------------------------------------
+
+
+class EstimatorHealth(msgspec.Struct, kw_only=True):
+    initialised: bool = False
+    healthy: bool = False
+    reason: str = ""
+    imu_steps: int = 0
+    rejected_imu: dict[str, int] = {}
+    accel_updates: int = 0
+    accel_skipped: int = 0
+    gated: dict[str, int] = {}
+    alt_updates: int = 0
+    alt_resets: int = 0
+    time_since_alt_s: float = float("inf")
+
+
+class EstimatorState(Message):
+    """The EKF's estimate. ``t_us`` is the origin time of the IMU sample it used."""
+
+    model: str
+    roll_rad: float
+    pitch_rad: float
+    yaw_rate_rad_s: float
+    z_ned_m: float
+    vz_ned_m_s: float
+    accel_bias_z_m_s2: float = 0.0
+    state_names: list[str] = []
+    state: list[float] = []
+    # Row-major n x n.
+    covariance: list[float] = []
+    # Latest innovation per measurement ("accel_x", "accel_y", "gyro_z", "alt") in its unit.
+    innovations: dict[str, float] = {}
+    health: EstimatorHealth = msgspec.field(default_factory=EstimatorHealth)
+
+
+class AttitudeSetpoint(Message):
+    """To SET_ATTITUDE_TARGET. Exactly one of ``thrust`` and ``thrust_body`` is set.
+
+    ``t_us`` is the host wall clock (µs) at which the setpoint was computed; the bridge drops
+    setpoints older than its deadline or from the future.
+    """
+
+    q_wxyz: Quat
+    thrust: float | None = None
+    thrust_body: Vec3 | None = None
+    # Optional body rates feed-forward (rad/s); None means "ignore".
+    body_rates_frd_rad_s: Vec3 | None = None
+
+
+class PositionSetpoint(Message):
+    """To SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED frame). ``t_us`` as for AttitudeSetpoint."""
+
+    x_ned_m: float
+    y_ned_m: float
+    z_ned_m: float
+    yaw_rad: float = 0.0
+    vx_ned_m_s: float | None = None
+    vy_ned_m_s: float | None = None
+    vz_ned_m_s: float | None = None
+
+
+class VehicleCommandRequest(Message):
+    """A request to the bridge's command queryable.
+
+    ``command``: "arm", "disarm", "set_mode", "land", "get_param", "set_param".
+    ``mode``: for set_mode, a PX4 mode name ("OFFBOARD", "HOLD", "LAND", "RETURN", "POSCTL", ...).
+    """
+
+    command: str
+    mode: str | None = None
+    force: bool = False
+    param_name: str | None = None
+    param_value: float | None = None
+    timeout_s: float = 3.0
+
+
+class VehicleCommandResult(Message):
+    """The bridge's final answer to a VehicleCommandRequest."""
+
+    command: str
+    ok: bool
+    # MAV_RESULT of the final ack, -1 when none came (timeout) or the request never left.
+    result: int = -1
+    result_name: str = "NONE"
+    message: str = ""
+    acks: list[int] = []
+    status_texts: list[str] = []
+    attempts: int = 0
+    elapsed_s: float = 0.0
+    param_value: float | None = None
+
+
+class ControllerStatus(Message):
+    """The offboard sequencer's phase and why it is there."""
+
+    phase: str
+    reason: str = ""
+    retry: int = 0
+    max_retries: int = 0
+    mission_step: int = -1
+    mission_step_name: str = ""
+    z_setpoint_ned_m: float = float("nan")
+    vz_setpoint_ned_m_s: float = float("nan")
+    thrust: float = float("nan")
+    hover_thrust: float = float("nan")
+    nav_state_name: str = "UNKNOWN"
+    armed: bool = False
+    done: bool = False
+    success: bool = False
+
+
+class GroundTruth(Message):
+    """The sim's true state (for evaluation and plots only; never used in the loop)."""
+
+    position_ned_m: Vec3
+    velocity_ned_m_s: Vec3
+    q_wxyz: Quat
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    angular_velocity_frd_rad_s: Vec3
+    specific_force_frd_m_s2: Vec3
+    motor_thrust_n: tuple[float, float, float, float]
+    on_ground: bool
+    nav_state_name: str = ""
+    armed: bool = False
+
+
+class ServiceStatus(Message):
+    """Each service's own health, published about once a second."""
+
+    service: str
+    state: str  # "starting", "running", "degraded", "stopping"
+    detail: str = ""
+    # Decoding rejections by key and reason; service-specific counters.
+    rejected: dict[str, int] = {}
+    counters: dict[str, float] = {}
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    ImuSample,
+    LocalPosition,
+    BaroAltitude,
+    Px4Attitude,
+    VehicleStatus,
+    StatusText,
+    CommandAck,
+    EstimatorState,
+    AttitudeSetpoint,
+    PositionSetpoint,
+    VehicleCommandRequest,
+    VehicleCommandResult,
+    ControllerStatus,
+    GroundTruth,
+    ServiceStatus,
+)

@@ -1,0 +1,189 @@
+"""Layered configuration for every service: built-in default, then a json5 file, then
+environment variables, then CLI flags (each layer overrides the one before).
+
+The built-in default needs no router: each service is a Zenoh peer that listens on its own
+loopback port (``port_base + offset``) and connects to the other services' ports, with multicast
+scouting off and gossip on, so a whole stack on one machine finds itself. Another host, a router
+or client mode are a matter of config (``--connect``, ``--listen``, ``--zenoh-mode`` or a file).
+
+Environment variables (all optional):
+
+=============================  ==========================================================
+``FLIGHTSTACK_VEHICLE``        vehicle id, the ``<vehicle>`` in ``uav/<vehicle>/...``
+``FLIGHTSTACK_ZENOH_CONFIG``   path of a json5 Zenoh config file (merged over the default)
+``FLIGHTSTACK_ZENOH_MODE``     ``peer``, ``client`` or ``router``
+``FLIGHTSTACK_ZENOH_CONNECT``  comma-separated endpoints to connect to
+``FLIGHTSTACK_ZENOH_LISTEN``   comma-separated endpoints to listen on (empty: none)
+``FLIGHTSTACK_ZENOH_PORT_BASE``  first port of the default loopback mesh (default 7450)
+``FLIGHTSTACK_LOG_LEVEL``      DEBUG, INFO, WARNING, ERROR
+``FLIGHTSTACK_LOG_FORMAT``     ``text`` (default) or ``json``
+=============================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import json5
+
+ENV_PREFIX = "FLIGHTSTACK_"
+DEFAULT_PORT_BASE = 7450
+# Offsets of each service's listen port in the default loopback mesh (port_base + offset).
+MESH_OFFSETS: dict[str, int] = {
+    "sim": 1,
+    "px4_bridge": 2,
+    "estimator": 3,
+    "controller": 4,
+    "recorder": 5,
+    # a spare slot for one more reachable node (a test service, a ground tool); any other
+    # name connects to the mesh but listens nowhere unless given --listen
+    "aux": 9,
+}
+MODES = ("peer", "client", "router")
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot work, with the setting named."""
+
+
+@dataclass
+class RuntimeConfig:
+    """What the shared runtime needs to run one service."""
+
+    service: str
+    vehicle: str = "1"
+    zenoh: dict[str, Any] = field(default_factory=dict)
+    log_level: str = "INFO"
+    log_format: str = "text"
+    health_period_s: float = 1.0
+
+    def zenoh_json(self) -> str:
+        return json.dumps(self.zenoh)
+
+
+def _split_endpoints(value: str | list[str] | None) -> list[str] | None:
+    if value is None:
+        return None
+    items = value if isinstance(value, list) else [value]
+    out: list[str] = []
+    for item in items:
+        out.extend(e.strip() for e in item.split(",") if e.strip())
+    for endpoint in out:
+        if "/" not in endpoint:
+            raise ConfigError(f"zenoh endpoint {endpoint!r} needs a protocol, e.g. tcp/{endpoint}")
+    return out
+
+
+def default_zenoh(service: str, port_base: int = DEFAULT_PORT_BASE) -> dict[str, Any]:
+    """Peer on loopback: listen on our mesh port, connect to every other mesh port."""
+    own = MESH_OFFSETS.get(service)
+    listen = [f"tcp/127.0.0.1:{port_base + own}"] if own is not None else []
+    connect = [
+        f"tcp/127.0.0.1:{port_base + off}" for name, off in MESH_OFFSETS.items() if name != service
+    ]
+    return {
+        "mode": "peer",
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": connect},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+    }
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def add_runtime_args(parser: argparse.ArgumentParser) -> None:
+    """The flags every service shares (they override file and environment)."""
+    g = parser.add_argument_group("runtime (shared by every service)")
+    g.add_argument("--vehicle", help="vehicle id in the key prefix uav/<vehicle>/ (default 1)")
+    g.add_argument("--zenoh-config", metavar="FILE", help="json5 Zenoh config merged over the default")
+    g.add_argument("--zenoh-mode", choices=MODES, help="Zenoh session mode (default peer)")
+    g.add_argument(
+        "--connect", action="append", metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable, comma-separated)",
+    )
+    g.add_argument(
+        "--listen", action="append", metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (repeatable, comma-separated; 'none' for none)",
+    )
+    g.add_argument("--port-base", type=int, help="first port of the default loopback mesh (7450)")
+    g.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    g.add_argument("--log-format", choices=("text", "json"))
+
+
+def build_config(
+    service: str,
+    args: argparse.Namespace | None = None,
+    env: dict[str, str] | None = None,
+) -> RuntimeConfig:
+    """Resolve the layers into one RuntimeConfig. Raises ConfigError naming the bad setting."""
+    env = dict(os.environ if env is None else env)
+    a = vars(args) if args is not None else {}
+
+    def pick(flag: str, var: str) -> Any:
+        if a.get(flag) is not None:
+            return a[flag]
+        return env.get(ENV_PREFIX + var)
+
+    port_base_raw = pick("port_base", "ZENOH_PORT_BASE")
+    try:
+        port_base = int(port_base_raw) if port_base_raw not in (None, "") else DEFAULT_PORT_BASE
+    except ValueError:
+        raise ConfigError(f"port base {port_base_raw!r} is not an integer") from None
+    if not 1024 <= port_base <= 65000:
+        raise ConfigError(f"port base {port_base} must be within 1024..65000")
+    zconf = default_zenoh(service, port_base)
+
+    path = pick("zenoh_config", "ZENOH_CONFIG")
+    if path:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"zenoh config file {p} does not exist")
+        try:
+            from_file = json5.loads(p.read_text())
+        except ValueError as exc:
+            raise ConfigError(f"zenoh config file {p} is not valid json5: {exc}") from None
+        if not isinstance(from_file, dict):
+            raise ConfigError(f"zenoh config file {p} must hold an object")
+        zconf = _deep_merge(zconf, from_file)
+
+    mode = pick("zenoh_mode", "ZENOH_MODE")
+    if mode:
+        if mode not in MODES:
+            raise ConfigError(f"zenoh mode {mode!r} is not one of {', '.join(MODES)}")
+        zconf["mode"] = mode
+    connect = _split_endpoints(pick("connect", "ZENOH_CONNECT"))
+    if connect is not None:
+        zconf.setdefault("connect", {})["endpoints"] = connect
+    listen_raw = pick("listen", "ZENOH_LISTEN")
+    if listen_raw is not None:
+        listen = _split_endpoints(listen_raw)
+        zconf.setdefault("listen", {})["endpoints"] = [e for e in listen if e != "none"]
+
+    vehicle = str(pick("vehicle", "VEHICLE") or "1")
+    from schemas.keys import vehicle_prefix
+
+    try:
+        vehicle_prefix(vehicle)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    level = (pick("log_level", "LOG_LEVEL") or "INFO").upper()
+    if level not in ("DEBUG", "INFO", "WARNING", "ERROR"):
+        raise ConfigError(f"log level {level!r} is not DEBUG, INFO, WARNING or ERROR")
+    fmt = pick("log_format", "LOG_FORMAT") or "text"
+    if fmt not in ("text", "json"):
+        raise ConfigError(f"log format {fmt!r} is not text or json")
+    return RuntimeConfig(service=service, vehicle=vehicle, zenoh=zconf, log_level=level, log_format=fmt)

@@ -1,0 +1,61 @@
+"""Structured logs: one line per record with UTC time, level, service and message.
+
+Extra fields go in ``extra={"fields": {...}}`` and come out as ``key=value`` (text) or as JSON
+keys (``FLIGHTSTACK_LOG_FORMAT=json``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+
+
+class _Formatter(logging.Formatter):
+    def __init__(self, service: str, as_json: bool) -> None:
+        super().__init__()
+        self.service = service
+        self.as_json = as_json
+
+    def format(self, record: logging.LogRecord) -> str:
+        ts = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created))
+        ts += f".{int(record.msecs):03d}Z"
+        fields = getattr(record, "fields", None) or {}
+        msg = record.getMessage()
+        if record.exc_info:
+            msg += "\n" + self.formatException(record.exc_info)
+        if self.as_json:
+            doc = {"ts": ts, "level": record.levelname, "service": self.service, "msg": msg}
+            doc.update({k: v for k, v in fields.items() if k not in doc})
+            return json.dumps(doc, default=str)
+        kv = " ".join(f"{k}={v}" for k, v in fields.items())
+        return f"{ts} {record.levelname:<7} {self.service}: {msg}" + (f" {kv}" if kv else "")
+
+
+def setup_logging(service: str, level: str = "INFO", fmt: str = "text") -> logging.Logger:
+    """Configure the root logger once for this process; return the service's logger."""
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Formatter(service, fmt == "json"))
+    root.addHandler(handler)
+    root.setLevel(level)
+    return logging.getLogger(service)
+
+
+class RateLimitedLog:
+    """Log the first ``burst`` occurrences of a kind of event, then every ``every``-th."""
+
+    def __init__(self, logger: logging.Logger, burst: int = 5, every: int = 100) -> None:
+        self.logger = logger
+        self.burst = burst
+        self.every = every
+        self.counts: dict[str, int] = {}
+
+    def warning(self, kind: str, msg: str, *args: object) -> None:
+        n = self.counts.get(kind, 0) + 1
+        self.counts[kind] = n
+        if n <= self.burst or n % self.every == 0:
+            self.logger.warning(msg + " (occurrence %d)", *args, n)

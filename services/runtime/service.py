@@ -1,0 +1,360 @@
+"""The one runtime every service runs in: a Zenoh session, typed pub/sub and queries over the
+schemas, a liveliness token, a health key, structured logs and clean shutdown.
+
+Typical shell of a service::
+
+    def main(conf: SimConfig) -> int:
+        with Service("sim", conf.runtime) as svc:
+            truth = svc.publisher(keys.GROUND_TRUTH)
+            svc.subscribe(keys.ATTITUDE_SETPOINT, on_setpoint)
+            while not svc.stopping:
+                ...
+                svc.wait(0.01)
+        return 0
+
+SIGTERM and SIGINT set ``svc.stop_event`` (zenoh-python would otherwise die on SIGTERM without
+running ``finally``); leaving the ``with`` block undeclares everything, closes the session and
+flushes the logs.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import zenoh
+
+from schemas import keys
+from schemas.codec import DecodeError, decode, encode
+from schemas.keys import Topic
+from schemas.messages import Message, ServiceStatus
+from services.runtime.config import RuntimeConfig
+from services.runtime.log import RateLimitedLog, setup_logging
+
+T = TypeVar("T", bound=Message)
+
+
+def now_us() -> int:
+    """Host wall clock in microseconds (the ``pub_us`` clock)."""
+    return time.time_ns() // 1000
+
+
+def mono_s() -> float:
+    return time.monotonic()
+
+
+class QueryError(RuntimeError):
+    """A query that got no usable reply (timeout, no queryable, undecodable reply)."""
+
+
+class TypedPublisher:
+    """Publishes one schema on one key; fills ``seq`` and ``pub_us``."""
+
+    def __init__(self, service: Service, key: str, schema: type[Message], **opts: Any) -> None:
+        self.key = key
+        self.schema = schema
+        self._pub = service.session.declare_publisher(key, **opts)
+        self._seq = 0
+        self._lock = threading.Lock()
+        self.sent = 0
+
+    def put(self, msg: Message) -> None:
+        if not isinstance(msg, self.schema):
+            raise TypeError(f"{self.key} carries {self.schema.__name__}, not {type(msg).__name__}")
+        with self._lock:
+            self._seq += 1
+            msg.seq = self._seq
+            msg.pub_us = now_us()
+            self._pub.put(encode(msg))
+            self.sent += 1
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class Service:
+    """A running service: use as a context manager."""
+
+    def __init__(self, name: str, config: RuntimeConfig, install_signal_handlers: bool = True) -> None:
+        self.name = name
+        self.config = config
+        self.vehicle = config.vehicle
+        self.log = setup_logging(name, config.log_level, config.log_format)
+        self.stop_event = threading.Event()
+        self.rejected: dict[str, int] = {}
+        self.counters: dict[str, float] = {}
+        self.state = "starting"
+        self.detail = ""
+        self._reject_log = RateLimitedLog(self.log)
+        self._declared: list[Any] = []
+        self._publishers: list[TypedPublisher] = []
+        self._threads: list[threading.Thread] = []
+        self._on_stop: list[Callable[[], None]] = []
+        self._install_signals = install_signal_handlers
+        self._lock = threading.Lock()
+        self.session: zenoh.Session | None = None
+        self.exit_reason = ""
+
+    # --- lifecycle ----------------------------------------------------------------------
+
+    def __enter__(self) -> Service:
+        if self._install_signals and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, self._on_signal)
+            signal.signal(signal.SIGINT, self._on_signal)
+        conf = zenoh.Config.from_json5(self.config.zenoh_json())
+        self.session = zenoh.open(conf)
+        self._token = self.session.liveliness().declare_token(keys.liveliness_key(self.vehicle, self.name))
+        self._health_pub = self.publisher(keys.SERVICE_STATUS, key=keys.health_key(self.vehicle, self.name))
+        self.spawn(self._health_loop, name="health")
+        self.log.info(
+            "started",
+            extra={"fields": {"vehicle": self.vehicle, "pid": os.getpid(),
+                              "mode": self.config.zenoh.get("mode"),
+                              "listen": ",".join(self.config.zenoh.get("listen", {}).get("endpoints", [])),
+                              "connect": ",".join(self.config.zenoh.get("connect", {}).get("endpoints", []))}},
+        )
+        self.state = "running"
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is not None and exc_type not in (KeyboardInterrupt, SystemExit):
+            self.log.error("stopping on error: %s: %s", exc_type.__name__, exc, exc_info=(exc_type, exc, tb))
+        self.close()
+
+    def close(self) -> None:
+        if self.session is None:
+            return
+        self.state = "stopping"
+        self.stop_event.set()
+        for fn in reversed(self._on_stop):
+            try:
+                fn()
+            except Exception:
+                self.log.exception("shutdown hook failed")
+        for t in self._threads:
+            t.join(timeout=2.0)
+        for entity in reversed(self._declared):
+            try:
+                entity.undeclare()
+            except Exception:
+                pass
+        try:
+            self._token.undeclare()
+        except Exception:
+            pass
+        self.session.close()
+        self.session = None
+        self.log.info("stopped%s", f" ({self.exit_reason})" if self.exit_reason else "")
+        for h in logging.getLogger().handlers:
+            h.flush()
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.exit_reason = signal.Signals(signum).name
+        self.stop_event.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self.stop_event.is_set()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep up to ``timeout_s``; True when the service is stopping."""
+        return self.stop_event.wait(timeout_s)
+
+    def run_forever(self) -> None:
+        while not self.stop_event.wait(0.5):
+            pass
+
+    def stop(self, reason: str = "") -> None:
+        self.exit_reason = reason or self.exit_reason
+        self.stop_event.set()
+
+    def on_stop(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` at shutdown, before the session closes (flush files, send last messages)."""
+        self._on_stop.append(fn)
+
+    def spawn(self, target: Callable[[], None], name: str) -> threading.Thread:
+        """A daemon thread that is joined at shutdown; it should return once ``stopping``."""
+
+        def guarded() -> None:
+            try:
+                target()
+            except Exception:
+                self.log.exception("thread %s failed; stopping the service", name)
+                self.exit_reason = f"thread {name} failed"
+                self.stop_event.set()
+
+        t = threading.Thread(target=guarded, name=f"{self.name}-{name}", daemon=True)
+        t.start()
+        self._threads.append(t)
+        return t
+
+    # --- health -------------------------------------------------------------------------
+
+    def set_state(self, state: str, detail: str = "") -> None:
+        self.state = state
+        self.detail = detail
+
+    def _health_loop(self) -> None:
+        while not self.stop_event.wait(self.config.health_period_s):
+            self.publish_health()
+
+    def publish_health(self) -> None:
+        with self._lock:
+            rejected = dict(self.rejected)
+        self._health_pub.put(
+            ServiceStatus(t_us=now_us(), service=self.name, state=self.state, detail=self.detail,
+                          rejected=rejected, counters=dict(self.counters))
+        )
+
+    def count_rejection(self, key: str, reason: str) -> None:
+        with self._lock:
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+        self._reject_log.warning(key, "rejected payload on %s: %s", key, reason)
+
+    # --- pub/sub ------------------------------------------------------------------------
+
+    def key(self, topic: Topic) -> str:
+        return topic.key(self.vehicle)
+
+    def publisher(self, topic: Topic, key: str | None = None, **opts: Any) -> TypedPublisher:
+        pub = TypedPublisher(self, key or self.key(topic), topic.schema, **opts)
+        self._declared.append(pub)
+        return pub
+
+    def subscribe(
+        self,
+        topic: Topic,
+        callback: Callable[[Any], None],
+        key: str | None = None,
+        with_key: bool = False,
+    ) -> Any:
+        """Subscribe with decoding; a bad payload is counted and logged, never raised."""
+        keyexpr = key or self.key(topic)
+        schema = topic.schema
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            k = str(sample.key_expr)
+            try:
+                msg = decode(schema, sample.payload.to_bytes())
+            except DecodeError as exc:
+                self.count_rejection(k, str(exc))
+                return
+            try:
+                if with_key:
+                    callback(msg, k)
+                else:
+                    callback(msg)
+            except Exception:
+                self.counters["callback_errors"] = self.counters.get("callback_errors", 0) + 1
+                self.log.exception("callback for %s failed", k)
+
+        sub = self.session.declare_subscriber(keyexpr, on_sample)
+        self._declared.append(sub)
+        return sub
+
+    def subscribe_raw(self, keyexpr: str, callback: Callable[[str, bytes, int], None]) -> Any:
+        """Undecoded samples: callback(key, payload, receive_time_us)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes(), now_us())
+            except Exception:
+                self.log.exception("raw callback for %s failed", sample.key_expr)
+
+        sub = self.session.declare_subscriber(keyexpr, on_sample)
+        self._declared.append(sub)
+        return sub
+
+    # --- queries ------------------------------------------------------------------------
+
+    def queryable(self, topic: Topic, handler: Callable[[Any], Message], workers: int = 1) -> Any:
+        """Serve ``topic`` (request schema -> reply schema). ``handler`` may block (it runs on
+        a worker thread, not on Zenoh's); a bad request is answered with an error reply."""
+        keyexpr = self.key(topic)
+        pending: queue.Queue[zenoh.Query | None] = queue.Queue(maxsize=64)
+
+        def on_query(q: zenoh.Query) -> None:
+            try:
+                pending.put_nowait(q)
+            except queue.Full:
+                q.reply_err(b"busy: too many queries pending")
+
+        def worker() -> None:
+            while not self.stop_event.is_set():
+                try:
+                    q = pending.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                if q is None:
+                    return
+                try:
+                    payload = q.payload.to_bytes() if q.payload is not None else b""
+                    try:
+                        req = decode(topic.schema, payload)
+                    except DecodeError as exc:
+                        self.count_rejection(keyexpr, str(exc))
+                        q.reply_err(f"bad request: {exc}".encode())
+                        continue
+                    reply = handler(req)
+                    q.reply(keyexpr, encode(reply))
+                except Exception as exc:
+                    self.log.exception("query handler for %s failed", keyexpr)
+                    try:
+                        q.reply_err(f"handler failed: {exc}".encode())
+                    except Exception:
+                        pass
+                finally:
+                    q.drop()
+
+        qbl = self.session.declare_queryable(keyexpr, on_query)
+        self._declared.append(qbl)
+        for i in range(workers):
+            self.spawn(worker, name=f"query-{topic.name}-{i}")
+        return qbl
+
+    def query(self, topic: Topic, request: Message, timeout_s: float = 5.0) -> Any:
+        """Send a request and return the decoded reply; QueryError when none usable came."""
+        if topic.reply is None:
+            raise TypeError(f"{topic.name} is not a query topic")
+        request.pub_us = now_us()
+        replies = self.session.get(self.key(topic), payload=encode(request), timeout=timeout_s)
+        errors = []
+        for r in replies:
+            if r.ok is not None:
+                try:
+                    return decode(topic.reply, r.ok.payload.to_bytes())
+                except DecodeError as exc:
+                    errors.append(str(exc))
+            else:
+                errors.append(r.err.payload.to_bytes().decode(errors="replace"))
+        if errors:
+            raise QueryError(f"{self.key(topic)}: {'; '.join(errors)}")
+        raise QueryError(f"{self.key(topic)}: no reply within {timeout_s:.1f} s (is the queryable running?)")
+
+    # --- liveliness ---------------------------------------------------------------------
+
+    def alive_services(self, vehicle: str | None = None, timeout_s: float = 1.0) -> set[str]:
+        """Names of the services whose liveliness token is up for ``vehicle`` (default ours)."""
+        v = self.vehicle if vehicle is None else vehicle
+        names = set()
+        for r in self.session.liveliness().get(keys.liveliness_pattern(v), timeout=timeout_s):
+            if r.ok is not None:
+                names.add(str(r.ok.key_expr).rsplit("/", 1)[-1])
+        return names
+
+    def watch_liveliness(self, callback: Callable[[str, bool], None], vehicle: str | None = None) -> Any:
+        """callback(service_name, alive) on every change, starting with those alive now."""
+        v = self.vehicle if vehicle is None else vehicle
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr).rsplit("/", 1)[-1], sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self.session.liveliness().declare_subscriber(keys.liveliness_pattern(v), on_sample, history=True)
+        self._declared.append(sub)
+        return sub
