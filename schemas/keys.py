@@ -119,7 +119,6 @@ def markdown_table(vehicle: str = "<vehicle>") -> str:
         schema = t.schema.__name__ + (f" -> {t.reply.__name__}" if t.reply else "")
         key = f"{ROOT}/{vehicle}/{t.suffix}"
         rows.append(f"| `{key}` | {schema} ({t.kind}) | {t.publisher} | {t.subscribers} | {t.rate} |")
-    rows.append(
-        f"| `{ROOT}/{vehicle}/alive/<service>` | liveliness token | every service | launcher, tests, CLI | while alive |"
-    )
+    alive = f"`{ROOT}/{vehicle}/alive/<service>`"
+    rows.append(f"| {alive} | liveliness token | every service | launcher, tests, CLI | while alive |")
     return "\n".join(rows)
