@@ -75,7 +75,7 @@ def _split_endpoints(value: str | list[str] | None) -> list[str] | None:
     for item in items:
         out.extend(e.strip() for e in item.split(",") if e.strip())
     for endpoint in out:
-        if "/" not in endpoint:
+        if "/" not in endpoint and endpoint != "none":
             raise ConfigError(f"zenoh endpoint {endpoint!r} needs a protocol, e.g. tcp/{endpoint}")
     return out
 

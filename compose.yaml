@@ -1,0 +1,125 @@
+# The one description of the stack. Docker Compose runs it in containers; `flightstack up`
+# (and `make sitl`, and the integration tests) run the same services, commands and environment
+# as local processes. `x-local` says what differs locally (see services/launcher.py):
+#   - no Zenoh router: local services form a peer-to-peer mesh on loopback;
+#   - the Zenoh variables below are removed, so the built-in default (peer, loopback mesh) applies.
+#
+# Profiles: `sim` (default) flies the project's SITL plant; `px4` flies real PX4 SITL (SIH
+# quadrotor) in place of the sim:  docker compose --profile px4 up
+#
+# MAVLink: the autopilot (sim or PX4) shares the bridge's network namespace
+# (network_mode: service:px4_bridge), so the PX4 SITL API link is on 127.0.0.1 exactly as on
+# one machine: the autopilot binds 14580 and sends to 14540, the bridge listens on 14540.
+name: flightstack
+
+x-zenoh-client: &zenoh-client
+  FLIGHTSTACK_ZENOH_MODE: client
+  FLIGHTSTACK_ZENOH_CONNECT: tcp/zenoh:7447
+  FLIGHTSTACK_ZENOH_LISTEN: none
+  FLIGHTSTACK_VEHICLE: "1"
+
+x-local-mesh: &local-mesh
+  environment:
+    FLIGHTSTACK_ZENOH_MODE: null
+    FLIGHTSTACK_ZENOH_CONNECT: null
+    FLIGHTSTACK_ZENOH_LISTEN: null
+
+x-service: &service
+  image: flightstack:latest
+  build:
+    context: .
+    dockerfile: Dockerfile
+  restart: "no"
+  stop_signal: SIGTERM
+  stop_grace_period: 15s
+
+services:
+  zenoh:
+    image: eclipse/zenoh:1.4.0
+    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    networks: [flightstack]
+    ports: ["7447:7447"]
+    x-local:
+      skip: true
+
+  px4_bridge:
+    <<: *service
+    networks: [flightstack]
+    command: ["flightstack", "px4_bridge", "--mavlink", "udpin:127.0.0.1:14540"]
+    environment:
+      <<: *zenoh-client
+    depends_on: [zenoh]
+    healthcheck: &alive-check
+      test: ["CMD", "flightstack", "status", "--wait-alive", "px4_bridge", "--timeout", "5"]
+      interval: 10s
+      timeout: 8s
+      retries: 3
+      start_period: 5s
+    x-local: *local-mesh
+
+  sim:
+    <<: *service
+    profiles: [sim]
+    command: ["flightstack", "sim", "--instance", "0", "--seed", "1"]
+    environment:
+      <<: *zenoh-client
+    network_mode: "service:px4_bridge"
+    depends_on: [px4_bridge]
+    healthcheck:
+      <<: *alive-check
+      test: ["CMD", "flightstack", "status", "--wait-alive", "sim", "--timeout", "5"]
+    x-local: *local-mesh
+
+  px4-sitl:
+    # Real PX4 SITL with its built-in SIH quadrotor, in place of the sim (see docker/px4-sitl/).
+    profiles: [px4]
+    build:
+      context: docker/px4-sitl
+    image: flightstack-px4-sitl:v1.15.4
+    environment:
+      PX4_SIM_MODEL: sihsim_quadx
+      HEADLESS: "1"
+    network_mode: "service:px4_bridge"
+    depends_on: [px4_bridge]
+    x-local:
+      skip: true
+
+  estimator:
+    <<: *service
+    networks: [flightstack]
+    command: ["flightstack", "estimator", "--model", "default"]
+    environment:
+      <<: *zenoh-client
+    depends_on: [px4_bridge]
+    healthcheck:
+      <<: *alive-check
+      test: ["CMD", "flightstack", "status", "--wait-alive", "estimator", "--timeout", "5"]
+    x-local: *local-mesh
+
+  controller:
+    <<: *service
+    networks: [flightstack]
+    command: ["flightstack", "controller", "--mission", "services/controller/missions/sitl.yaml"]
+    environment:
+      <<: *zenoh-client
+    depends_on: [px4_bridge, estimator]
+    healthcheck:
+      <<: *alive-check
+      test: ["CMD", "flightstack", "status", "--wait-alive", "controller", "--timeout", "5"]
+    x-local: *local-mesh
+
+  recorder:
+    <<: *service
+    networks: [flightstack]
+    command: ["flightstack", "recorder", "--output", "${FLIGHTSTACK_FLIGHT_DIR:-flights/latest}/recording.mcap"]
+    environment:
+      <<: *zenoh-client
+    volumes: ["./flights:/app/flights"]
+    depends_on: [zenoh]
+    healthcheck:
+      <<: *alive-check
+      test: ["CMD", "flightstack", "status", "--wait-alive", "recorder", "--timeout", "5"]
+    x-local: *local-mesh
+
+networks:
+  flightstack: {}

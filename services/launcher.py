@@ -1,0 +1,330 @@
+"""``flightstack up``: run the stack described by ``compose.yaml`` as local processes.
+
+``compose.yaml`` is the single description of the stack: Docker Compose reads it in a
+container deployment, and this launcher reads the same services, commands and environment to
+run them as plain processes on one machine (no Docker, no router). Per service, an optional
+``x-local`` block says what differs locally:
+
+    x-local:
+      skip: true                 # not run locally (e.g. the Zenoh router container)
+      environment: {KEY: value}  # overrides; a null value removes the variable
+      command: [...]             # replaces the command (avoid: it leaves Docker's untested)
+
+Commands starting with ``flightstack`` run as ``<this python> -m services.cli ...`` and
+``python`` as this interpreter, so a local run never depends on PATH.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import selectors
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_COMPOSE = ROOT / "compose.yaml"
+COLORS = ["36", "33", "35", "32", "34", "31", "96", "93"]
+
+
+class ComposeError(ValueError):
+    """compose.yaml cannot be run locally; the message names the service and the field."""
+
+
+@dataclass
+class LocalService:
+    name: str
+    command: list[str]
+    environment: dict[str, str | None]
+    depends_on: list[str] = field(default_factory=list)
+    profiles: list[str] = field(default_factory=list)
+
+
+def _as_env(name: str, raw: Any) -> dict[str, str | None]:
+    if raw is None:
+        return {}
+    if isinstance(raw, list):
+        out: dict[str, str | None] = {}
+        for item in raw:
+            k, sep, v = str(item).partition("=")
+            out[k] = v if sep else None
+        return out
+    if isinstance(raw, dict):
+        return {str(k): (None if v is None else str(v)) for k, v in raw.items()}
+    raise ComposeError(f"service {name}: environment must be a mapping or a list")
+
+
+def _as_command(name: str, raw: Any) -> list[str]:
+    if isinstance(raw, str):
+        return raw.split()
+    if isinstance(raw, list) and raw and all(isinstance(a, str | int | float) for a in raw):
+        return [str(a) for a in raw]
+    raise ComposeError(f"service {name}: command must be a non-empty list of strings")
+
+
+def load_compose(path: Path = DEFAULT_COMPOSE) -> dict[str, Any]:
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except FileNotFoundError:
+        raise ComposeError(f"{path} does not exist") from None
+    except yaml.YAMLError as exc:
+        raise ComposeError(f"{path} is not valid YAML: {exc}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("services"), dict):
+        raise ComposeError(f"{path} has no 'services' mapping")
+    return doc
+
+
+_VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?::?-([^}]*))?\}")
+
+
+def _interpolate(value: str, env: dict[str, str]) -> str:
+    """Compose-style ${VAR} and ${VAR:-default}."""
+    return _VAR.sub(lambda m: env.get(m.group(1)) or (m.group(2) or ""), value)
+
+
+def local_services(doc: dict[str, Any], profiles: set[str]) -> list[LocalService]:
+    """The services to run locally for ``profiles``, in dependency order."""
+    chosen: dict[str, LocalService] = {}
+    for name, spec in doc["services"].items():
+        spec = spec or {}
+        local = spec.get("x-local") or {}
+        if local.get("skip"):
+            continue
+        svc_profiles = list(spec.get("profiles") or [])
+        if svc_profiles and not profiles.intersection(svc_profiles):
+            continue
+        raw_cmd = local.get("command", spec.get("command"))
+        if raw_cmd is None:
+            raise ComposeError(f"service {name}: no command (an image's default cannot run locally)")
+        env = _as_env(name, spec.get("environment"))
+        env.update(_as_env(name, local.get("environment")))
+        deps = spec.get("depends_on") or []
+        deps = list(deps.keys()) if isinstance(deps, dict) else list(deps)
+        chosen[name] = LocalService(name, _as_command(name, raw_cmd), env, deps, svc_profiles)
+    ordered: list[LocalService] = []
+    seen: set[str] = set()
+
+    def visit(n: str, stack: tuple[str, ...]) -> None:
+        if n in seen or n not in chosen:
+            return
+        if n in stack:
+            raise ComposeError(f"depends_on cycle: {' -> '.join((*stack, n))}")
+        for d in chosen[n].depends_on:
+            visit(d, (*stack, n))
+        seen.add(n)
+        ordered.append(chosen[n])
+
+    for n in chosen:
+        visit(n, ())
+    return ordered
+
+
+def resolve_argv(command: list[str]) -> list[str]:
+    head, rest = command[0], command[1:]
+    if head == "flightstack":
+        return [sys.executable, "-m", "services.cli", *rest]
+    if head in ("python", "python3"):
+        return [sys.executable, *rest]
+    return command
+
+
+class Launcher:
+    """Starts services as child processes, prefixes their output, stops them all together."""
+
+    def __init__(
+        self,
+        services: list[LocalService],
+        env_overrides: dict[str, str] | None = None,
+        out: IO[str] | None = None,
+        exit_code_from: str | None = None,
+        color: bool | None = None,
+    ) -> None:
+        self.services = services
+        self.env_overrides = env_overrides or {}
+        self.out = out or sys.stdout
+        self.exit_code_from = exit_code_from
+        self.color = self.out.isatty() if color is None else color
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.tails: dict[str, deque[str]] = {}
+        self._width = max((len(s.name) for s in services), default=8)
+        self._out_lock = threading.Lock()
+        self._pump: threading.Thread | None = None
+        self._sel = selectors.DefaultSelector()
+        self.failed: tuple[str, int] | None = None
+        self.stop_reason = ""
+
+    def _emit(self, name: str, line: str) -> None:
+        idx = [s.name for s in self.services].index(name) if name in self.procs else 0
+        prefix = f"{name:<{self._width}} | "
+        if self.color:
+            prefix = f"\x1b[{COLORS[idx % len(COLORS)]}m{prefix}\x1b[0m"
+        with self._out_lock:
+            self.out.write(prefix + line.rstrip("\n") + "\n")
+            self.out.flush()
+
+    def start(self) -> None:
+        for svc in self.services:
+            env = dict(os.environ)
+            env.update(self.env_overrides)
+            for k, v in svc.environment.items():
+                if v is None:
+                    env.pop(k, None)
+                else:
+                    env[k] = _interpolate(v, env)
+            env.update({k: v for k, v in self.env_overrides.items() if k.startswith("FLIGHTSTACK_")})
+            env["PYTHONUNBUFFERED"] = "1"
+            env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+            argv = [_interpolate(a, env) for a in resolve_argv(svc.command)]
+            proc = subprocess.Popen(
+                argv, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL, text=True, bufsize=1, start_new_session=True,
+            )
+            self.procs[svc.name] = proc
+            self.tails[svc.name] = deque(maxlen=30)
+            self._sel.register(proc.stdout, selectors.EVENT_READ, svc.name)
+            self._emit(svc.name, f"started (pid {proc.pid}): {' '.join(svc.command)}")
+        self._pump = threading.Thread(target=self._pump_output, name="launcher-output", daemon=True)
+        self._pump.start()
+
+    def _pump_output(self) -> None:
+        while self._sel.get_map():
+            for key, _ in self._sel.select(timeout=0.2):
+                line = key.fileobj.readline()
+                if line == "":
+                    self._sel.unregister(key.fileobj)
+                    continue
+                self.tails[key.data].append(line.rstrip("\n"))
+                self._emit(key.data, line)
+
+    def poll(self) -> tuple[str, int] | None:
+        """The first service that has exited, with its code."""
+        for name, proc in self.procs.items():
+            rc = proc.poll()
+            if rc is not None:
+                return name, rc
+        return None
+
+    def wait(self, stop_event: threading.Event) -> int:
+        """Run until Ctrl-C/SIGTERM (stop_event) or a service exits; then stop all."""
+        code = 0
+        while not stop_event.wait(0.1):
+            exited = self.poll()
+            if exited is None:
+                continue
+            name, rc = exited
+            if name == self.exit_code_from:
+                self.stop_reason = f"{name} finished with exit code {rc}"
+                code = rc
+            else:
+                self.failed = (name, rc)
+                self.stop_reason = f"{name} exited unexpectedly with code {rc}"
+                code = rc or 1
+            break
+        else:
+            self.stop_reason = self.stop_reason or "stop requested"
+        self.stop()
+        return code
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
+        """SIGTERM everything (reverse start order), SIGKILL what does not stop in time."""
+        for proc in reversed(list(self.procs.values())):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        codes = {}
+        for name, proc in self.procs.items():
+            try:
+                proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self._emit(name, f"did not stop within {timeout_s:.0f} s of SIGTERM: killing")
+                proc.kill()
+                proc.wait(5)
+            codes[name] = proc.returncode
+        if self._pump is not None:
+            self._pump.join(timeout=3)
+        return codes
+
+    def report(self) -> str:
+        lines = [f"stack stopped: {self.stop_reason}"]
+        for name, proc in self.procs.items():
+            lines.append(f"  {name:<{self._width}} exit code {proc.returncode}")
+        if self.failed:
+            name, rc = self.failed
+            lines.append(f"{name} failed (exit code {rc}); its last lines:")
+            lines.extend(f"  {ln}" for ln in list(self.tails[name])[-15:])
+        return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="flightstack up",
+        description="Start the services listed in compose.yaml as local processes (no Docker). "
+        "Their output is prefixed with the service name; Ctrl-C or one service failing stops all.",
+    )
+    p.add_argument("--compose", type=Path, default=DEFAULT_COMPOSE, help="compose file (default: compose.yaml)")
+    p.add_argument("--profile", action="append", default=None,
+                   help="compose profile(s) to enable (default: sim)")
+    p.add_argument("--only", action="append", default=None, help="run only these services (repeatable)")
+    p.add_argument("--exit-code-from", help="stop the stack when this service exits and return its code")
+    p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra environment for every service (repeatable)")
+    p.add_argument("--list", action="store_true", help="print the services and commands, run nothing")
+    return p
+
+
+def parse_env_pairs(pairs: list[str]) -> dict[str, str]:
+    env = {}
+    for pair in pairs:
+        k, sep, v = pair.partition("=")
+        if not sep or not k:
+            raise ComposeError(f"--env {pair!r} is not KEY=VALUE")
+        env[k] = v
+    return env
+
+
+def select(doc: dict[str, Any], profiles: list[str] | None, only: list[str] | None) -> list[LocalService]:
+    services = local_services(doc, set(profiles or ["sim"]))
+    if only:
+        unknown = set(only) - {s.name for s in services}
+        if unknown:
+            raise ComposeError(f"--only names services not in the selected profiles: {', '.join(sorted(unknown))}")
+        services = [s for s in services if s.name in only]
+    if not services:
+        raise ComposeError("no service to run (check --profile and --only)")
+    return services
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        services = select(load_compose(args.compose), args.profile, args.only)
+        env = parse_env_pairs(args.env)
+    except ComposeError as exc:
+        print(f"flightstack up: {exc}", file=sys.stderr)
+        return 2
+    if args.list:
+        for s in services:
+            print(f"{s.name:<12} {' '.join(s.command)}")
+        return 0
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    launcher = Launcher(services, env, exit_code_from=args.exit_code_from)
+    launcher.start()
+    code = launcher.wait(stop)
+    print(launcher.report(), file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Records every key of a vehicle to an MCAP file that Foxglove opens with named fields."""

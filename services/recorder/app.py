@@ -1,0 +1,78 @@
+"""``flightstack recorder``: every key of a vehicle to an MCAP file.
+
+Samples are queued by the Zenoh callback and written by one writer thread, so a slow disk never
+stalls Zenoh; on SIGTERM the queue is drained and the file finished (summary and index
+written), so nothing received is lost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from schemas import keys
+from services import __version__
+from services.recorder.mcap_sink import McapSink
+from services.runtime import RuntimeConfig, Service, add_runtime_args, build_config
+
+
+@dataclass
+class RecorderConfig:
+    runtime: RuntimeConfig
+    output: Path
+    all_vehicles: bool = False
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="flightstack recorder",
+        description="Record every Zenoh key of a vehicle (uav/<vehicle>/**) to an MCAP file with the "
+        "JSON Schema of each message, so Foxglove shows named fields.",
+    )
+    p.add_argument("--output", type=Path,
+                   help="MCAP file to write (default flights/<UTC time>/recording.mcap)")
+    p.add_argument("--all-vehicles", action="store_true", help="record uav/** instead of one vehicle")
+    add_runtime_args(p)
+    return p
+
+
+def run(conf: RecorderConfig) -> int:
+    with Service("recorder", conf.runtime) as svc:
+        sink = McapSink(conf.output, metadata={"vehicle": svc.vehicle, "version": __version__})
+        pending: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
+
+        def writer() -> None:
+            while True:
+                item = pending.get()
+                if item is None:
+                    return
+                if not sink.write(*item):
+                    svc.count_rejection(item[0], "not a known key or not decodable")
+                svc.counters["written"] = sink.written
+
+        def finish() -> None:
+            # Stop receiving first, then drain what is queued, then close the file.
+            sub.undeclare()
+            pending.put(None)
+            writer_thread.join()
+            sink.close()
+            svc.log.info("recording closed", extra={"fields": {"path": str(conf.output),
+                                                                "messages": sink.written}})
+
+        writer_thread = svc.spawn(writer, "writer")
+        pattern = f"{keys.ROOT}/**" if conf.all_vehicles else keys.all_keys(svc.vehicle)
+        sub = svc.subscribe_raw(pattern, lambda k, b, t: pending.put((k, b, t)))
+        svc.on_stop(finish)
+        svc.log.info("recording", extra={"fields": {"path": str(conf.output), "keys": pattern}})
+        svc.run_forever()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    output = args.output or Path("flights") / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) / "recording.mcap"
+    return run(RecorderConfig(runtime=build_config("recorder", args), output=output,
+                              all_vehicles=args.all_vehicles))

@@ -1,0 +1,91 @@
+"""The recorder's core: Zenoh key + msgpack payload in, MCAP (JSON messages with the JSON
+Schema of their msgspec Struct) out. No Zenoh here: testable alone."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import BinaryIO
+
+import msgspec
+from mcap.writer import CompressionType, Writer
+
+from schemas import keys
+from schemas.codec import DecodeError, decode
+from schemas.jsonschema import json_schema
+from schemas.keys import Topic
+from schemas.messages import SCHEMA_VERSION
+
+
+def topic_for_key(key: str) -> Topic | None:
+    """The Topic a concrete key belongs to (``uav/<v>/<suffix>``), or None."""
+    parts = key.split("/", 2)
+    if len(parts) < 3 or parts[0] != keys.ROOT:
+        return None
+    suffix = parts[2]
+    for t in keys.TOPICS:
+        if t.suffix == suffix or (t.suffix.endswith("/*") and suffix.startswith(t.suffix[:-1])
+                                  and "/" not in suffix[len(t.suffix) - 1:]):
+            return t
+    return None
+
+
+class McapSink:
+    """Writes decoded messages as JSON; one channel per key, one schema per message type."""
+
+    def __init__(self, path: Path, metadata: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: BinaryIO = self.path.open("wb")
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=f"flightstack-recorder schema v{SCHEMA_VERSION}")
+        if metadata:
+            self._writer.add_metadata("flightstack", metadata)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+        self._json = msgspec.json.Encoder()
+        self.written = 0
+        self.rejected: dict[str, int] = {}
+        self.closed = False
+
+    def _channel(self, key: str, topic: Topic) -> int:
+        ch = self._channels.get(key)
+        if ch is None:
+            name = topic.schema.__name__
+            sid = self._schemas.get(name)
+            if sid is None:
+                sid = self._writer.register_schema(
+                    name=f"flightstack.{name}", encoding="jsonschema",
+                    data=json.dumps(json_schema(topic.schema)).encode(),
+                )
+                self._schemas[name] = sid
+            ch = self._writer.register_channel(topic=key, message_encoding="json", schema_id=sid,
+                                               metadata={"schema": name})
+            self._channels[key] = ch
+        return ch
+
+    def write(self, key: str, payload: bytes, recv_us: int) -> bool:
+        """Record one sample; False (and counted) when it is not a valid message of its key."""
+        topic = topic_for_key(key)
+        if topic is None:
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+            return False
+        try:
+            msg = decode(topic.schema, payload)
+        except DecodeError:
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+            return False
+        seq = self._seq.get(key, 0) + 1
+        self._seq[key] = seq
+        pub_us = getattr(msg, "pub_us", 0) or recv_us
+        self._writer.add_message(self._channel(key, topic), log_time=recv_us * 1000,
+                                 data=self._json.encode(msg), publish_time=pub_us * 1000, sequence=seq)
+        self.written += 1
+        return True
+
+    def close(self) -> None:
+        if not self.closed:
+            self._writer.finish()
+            self._file.close()
+            self.closed = True

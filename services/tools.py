@@ -1,0 +1,128 @@
+"""Small tools of the ``flightstack`` CLI: keys, schemas, status, cmd."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from schemas import keys
+from schemas.jsonschema import write_all
+from schemas.messages import VehicleCommandRequest
+from services.runtime import ConfigError, QueryError, Service, add_runtime_args, build_config
+
+
+def _keys(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="flightstack keys", description="Print the Zenoh key table.")
+    p.add_argument("--vehicle", default="<vehicle>", help="vehicle id to fill in (default: a placeholder)")
+    args = p.parse_args(argv)
+    print(keys.markdown_table(args.vehicle))
+    return 0
+
+
+def _schemas(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="flightstack schemas",
+                                description="Write the JSON Schema of every message to a folder.")
+    p.add_argument("folder", type=Path, nargs="?", default=Path("out/schemas"))
+    args = p.parse_args(argv)
+    for path in write_all(args.folder):
+        print(path)
+    return 0
+
+
+def _session(prog: str, argv: list[str], description: str, extra) -> tuple[argparse.Namespace, Service]:
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    extra(p)
+    add_runtime_args(p)
+    args = p.parse_args(argv)
+    if args.log_level is None:
+        args.log_level = "WARNING"
+    return args, Service(prog.replace(" ", "-"), build_config(prog.replace(" ", "-"), args),
+                         install_signal_handlers=False)
+
+
+def _status(argv: list[str]) -> int:
+    def extra(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--wait-alive", action="append", metavar="SERVICE",
+                       help="exit 0 once these services are alive, 1 on timeout (a healthcheck)")
+        p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait (default 5)")
+
+    try:
+        args, svc = _session("flightstack status", argv,
+                             "Show which services are alive and what the vehicle is doing.", extra)
+    except ConfigError as exc:
+        print(f"flightstack status: {exc}", file=sys.stderr)
+        return 2
+    with svc:
+        deadline = time.monotonic() + args.timeout
+        if args.wait_alive:
+            want = set(args.wait_alive)
+            while time.monotonic() < deadline:
+                if want <= svc.alive_services():
+                    return 0
+                time.sleep(0.2)
+            print(f"not alive after {args.timeout:.0f} s: {', '.join(sorted(want - svc.alive_services()))}",
+                  file=sys.stderr)
+            return 1
+        latest: dict[str, object] = {}
+        svc.subscribe(keys.VEHICLE_STATUS, lambda m: latest.__setitem__("vehicle", m))
+        svc.subscribe(keys.CONTROLLER_STATUS, lambda m: latest.__setitem__("controller", m))
+        time.sleep(min(args.timeout, 1.5))
+        alive = sorted(svc.alive_services())
+        print(f"vehicle {svc.vehicle}: alive services: {', '.join(alive) if alive else 'none'}")
+        v = latest.get("vehicle")
+        if v is not None:
+            print(f"  vehicle: link_up={v.link_up} armed={v.armed} mode={v.nav_state_name} "
+                  f"landed={v.landed_state_name} failsafe={v.failsafe}")
+        c = latest.get("controller")
+        if c is not None:
+            print(f"  controller: phase={c.phase} reason={c.reason!r}")
+    return 0
+
+
+def _cmd(argv: list[str]) -> int:
+    def extra(p: argparse.ArgumentParser) -> None:
+        p.add_argument("command", choices=["arm", "disarm", "set_mode", "land", "get_param", "set_param"])
+        p.add_argument("value", nargs="*", help="mode name for set_mode; NAME [VALUE] for params")
+        p.add_argument("--force", action="store_true", help="force arm/disarm (PX4's 21196)")
+        p.add_argument("--timeout", type=float, default=5.0)
+
+    try:
+        args, svc = _session("flightstack cmd", argv, "Send one vehicle command through the bridge.", extra)
+    except ConfigError as exc:
+        print(f"flightstack cmd: {exc}", file=sys.stderr)
+        return 2
+    req = VehicleCommandRequest(command=args.command, force=args.force, timeout_s=args.timeout)
+    if args.command == "set_mode":
+        if len(args.value) != 1:
+            print("flightstack cmd: set_mode needs one mode name, e.g. OFFBOARD", file=sys.stderr)
+            return 2
+        req.mode = args.value[0].upper()
+    elif args.command in ("get_param", "set_param"):
+        if not args.value:
+            print(f"flightstack cmd: {args.command} needs a parameter name", file=sys.stderr)
+            return 2
+        req.param_name = args.value[0]
+        if args.command == "set_param":
+            try:
+                req.param_value = float(args.value[1])
+            except (IndexError, ValueError):
+                print("flightstack cmd: set_param needs NAME VALUE (a number)", file=sys.stderr)
+                return 2
+    with svc:
+        try:
+            res = svc.query(keys.VEHICLE_COMMAND, req, timeout_s=args.timeout + 2.0)
+        except QueryError as exc:
+            print(f"no answer from the bridge: {exc}", file=sys.stderr)
+            return 1
+    print(f"{'OK' if res.ok else 'FAILED'}: {res.message or res.result_name}")
+    for t in res.status_texts:
+        print(f"  PX4: {t}")
+    if res.param_value is not None:
+        print(f"  value: {res.param_value}")
+    return 0 if res.ok else 1
+
+
+def main(tool: str, argv: list[str]) -> int:
+    return {"keys": _keys, "schemas": _schemas, "status": _status, "cmd": _cmd}[tool](argv)

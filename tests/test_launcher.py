@@ -1,0 +1,91 @@
+"""`flightstack up` runs what a compose file lists as local processes and stops it all."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from support import ROOT, ServiceProcess, client, free_port_base, stack_env, wait_until
+
+from services import launcher
+from services.cli import SERVICES
+
+pytestmark = pytest.mark.integration
+DATA = Path(__file__).parent / "data"
+
+
+def test_selection_follows_profiles_skip_and_depends_on():
+    doc = launcher.load_compose(DATA / "compose-echo.yaml")
+    names = [s.name for s in launcher.local_services(doc, {"sim"})]
+    assert names == ["first", "second"]  # router skipped locally, optional not in profile
+    names = [s.name for s in launcher.local_services(doc, {"extra"})]
+    assert names == ["first", "second", "optional"]
+    first = launcher.local_services(doc, {"sim"})[0]
+    assert first.environment == {"FLIGHTSTACK_ZENOH_MODE": None, "ECHO_MARK": "from-compose"}
+
+
+def test_compose_errors_are_specific(tmp_path):
+    bad = tmp_path / "c.yaml"
+    bad.write_text("services:\n  a:\n    image: x\n")
+    with pytest.raises(launcher.ComposeError, match="service a: no command"):
+        launcher.local_services(launcher.load_compose(bad), {"sim"})
+    bad.write_text("services:\n  a: {command: [x], depends_on: [b]}\n  b: {command: [y], depends_on: [a]}\n")
+    with pytest.raises(launcher.ComposeError, match="cycle"):
+        launcher.local_services(launcher.load_compose(bad), {"sim"})
+    with pytest.raises(launcher.ComposeError, match="does not exist"):
+        launcher.load_compose(tmp_path / "missing.yaml")
+
+
+def test_project_compose_runs_only_real_entry_points():
+    doc = launcher.load_compose(ROOT / "compose.yaml")
+    for profile in ("sim", "px4"):
+        for svc in launcher.local_services(doc, {profile}):
+            assert svc.command[0] == "flightstack"
+            assert svc.command[1] in SERVICES, f"{svc.name}: {svc.command[1]} is not a flightstack service"
+
+
+def _up(compose: Path, base: int) -> ServiceProcess:
+    return ServiceProcess([sys.executable, "-m", "services.cli", "up", "--compose", str(compose)],
+                          stack_env(base), "launcher")
+
+
+def test_launcher_starts_the_stack_and_stops_it_all_on_ctrl_c():
+    base = free_port_base()
+    up = _up(DATA / "compose-echo.yaml", base)
+    with client(base) as c:
+        wait_until(lambda: {"aux", "sim"} <= c.alive_services(), 20, "both echo services alive")
+        up.signal(signal.SIGINT)
+        up.proc.wait(20)
+        assert up.proc.returncode == 0
+        wait_until(lambda: not ({"aux", "sim"} & c.alive_services()), 5, "both tokens gone")
+    out = up.output()
+    assert "first  | " in out and "second | " in out  # prefixed lines
+    assert "stack stopped: stop requested" in out
+    assert "first  exit code 0" in out and "second exit code 0" in out
+
+
+def test_one_failing_service_stops_the_rest_and_is_named():
+    base = free_port_base()
+    up = _up(DATA / "compose-failing.yaml", base)
+    t0 = time.monotonic()
+    up.proc.wait(30)
+    out = up.output()
+    assert up.proc.returncode == 3, out
+    assert time.monotonic() - t0 < 25
+    assert "broken exited unexpectedly with code 3" in out
+    assert "broken failed (exit code 3); its last lines:" in out
+    assert "broken: giving up" in out
+    assert "steady exit code 0" in out  # stopped cleanly by the launcher
+
+
+def test_exit_code_from_ends_the_stack_with_that_code():
+    base = free_port_base()
+    proc = ServiceProcess([sys.executable, "-m", "services.cli", "up", "--compose",
+                           str(DATA / "compose-failing.yaml"), "--exit-code-from", "broken"],
+                          stack_env(base), "launcher")
+    proc.proc.wait(30)
+    assert proc.proc.returncode == 3
+    assert "broken finished with exit code 3" in proc.output()
