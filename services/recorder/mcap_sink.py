@@ -89,3 +89,33 @@ class McapSink:
             self._writer.finish()
             self._file.close()
             self.closed = True
+
+
+def _from_json(schema: type, doc: dict) -> dict:
+    """JSON has no NaN or inf (msgspec writes them as null): put NaN back for float fields."""
+    out = dict(doc)
+    for f in msgspec.structs.fields(schema):
+        v = out.get(f.name)
+        if v is None and f.type is float:
+            out[f.name] = float("nan")
+        elif isinstance(v, dict) and isinstance(f.type, type) and issubclass(f.type, msgspec.Struct):
+            out[f.name] = _from_json(f.type, v)
+    return out
+
+
+SCHEMAS_BY_NAME = {f"flightstack.{t.schema.__name__}": t.schema for t in keys.TOPICS}
+
+
+def read_mcap(path: Path) -> dict[str, list]:
+    """Every message of a flightstack recording, decoded into its Struct, per key, in log order."""
+    from mcap.reader import make_reader
+
+    out: dict[str, list] = {}
+    with Path(path).open("rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            struct = SCHEMAS_BY_NAME.get(schema.name) if schema else None
+            if struct is None:
+                continue
+            doc = _from_json(struct, json.loads(message.data))
+            out.setdefault(channel.topic, []).append(msgspec.convert(doc, struct))
+    return out

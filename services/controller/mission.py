@@ -1,0 +1,211 @@
+"""A small declarative mission: take off, hold, altitude steps, land (pure; parsing only).
+
+Altitudes are metres above the take-off point (up positive); the controller converts them to
+NED z. A file (TOML or YAML) looks like::
+
+    name = "hover-and-step"
+    position_hold = true          # optional: hold x, y from PX4's local position
+    [[steps]]
+    takeoff = 2.0                 # climb to 2 m and settle
+    [[steps]]
+    hold = 5.0                    # hold for 5 s
+    [[steps]]
+    altitude = 5.0                # step to 5 m and settle
+    [[steps]]
+    hold = 10.0
+    [[steps]]
+    land = true
+
+Each step is either the short form above (one key) or the long form with its options::
+
+    { type = "altitude", altitude_m = 5.0, timeout_s = 20, tolerance_m = 0.1 }
+
+A mission always ends with a landing: one is appended when the last step is not ``land``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+KINDS = ("takeoff", "altitude", "hold", "land")
+MAX_ALTITUDE_M = 100.0
+
+
+class MissionError(ValueError):
+    """A mission that cannot be flown, with the step and field named."""
+
+
+@dataclass(frozen=True)
+class Step:
+    kind: str  # "takeoff", "altitude", "hold", "land"
+    altitude_m: float | None = None  # takeoff / altitude: target above the take-off point
+    duration_s: float | None = None  # hold
+    timeout_s: float | None = None  # takeoff / altitude: fail if not settled by then (None: auto)
+    tolerance_m: float = 0.10  # takeoff / altitude: settled when this close ...
+    settle_speed_m_s: float = 0.25  # ... and slower than this
+
+    @property
+    def name(self) -> str:
+        if self.kind in ("takeoff", "altitude"):
+            return f"{self.kind} {self.altitude_m:g} m"
+        if self.kind == "hold":
+            return f"hold {self.duration_s:g} s"
+        return "land"
+
+    def auto_timeout_s(self, from_altitude_m: float) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        assert self.altitude_m is not None
+        return 15.0 + abs(self.altitude_m - from_altitude_m) / 0.5
+
+
+@dataclass(frozen=True)
+class Mission:
+    steps: tuple[Step, ...]
+    name: str = "mission"
+    position_hold: bool = False
+
+    def describe(self) -> str:
+        return " -> ".join(s.name for s in self.steps)
+
+
+def _num(value: Any, where: str, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise MissionError(f"{where}: expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or not lo <= v <= hi:
+        raise MissionError(f"{where}: {v:g} is outside [{lo:g}, {hi:g}]")
+    return v
+
+
+def parse_step(raw: Any, index: int, max_altitude_m: float = MAX_ALTITUDE_M) -> Step:
+    where = f"step {index + 1}"
+    if not isinstance(raw, dict) or not raw:
+        raise MissionError(f"{where}: expected a table like {{takeoff = 2.0}}, got {raw!r}")
+    raw = dict(raw)
+    if "type" in raw:
+        kind = raw.pop("type")
+        if kind not in KINDS:
+            raise MissionError(f"{where}: type {kind!r} is not one of {', '.join(KINDS)}")
+        value = raw.pop("altitude_m", None) if kind in ("takeoff", "altitude") else raw.pop("duration_s", None)
+    else:
+        present = [k for k in KINDS if k in raw]
+        if len(present) != 1:
+            raise MissionError(f"{where}: needs exactly one of {', '.join(KINDS)} (or 'type'), got {sorted(raw)}")
+        kind = present[0]
+        value = raw.pop(kind)
+    opts: dict[str, Any] = {}
+    if kind in ("takeoff", "altitude"):
+        if value is None:
+            raise MissionError(f"{where} ({kind}): needs an altitude in m (altitude_m)")
+        opts["altitude_m"] = _num(value, f"{where} ({kind}) altitude", 0.3, max_altitude_m)
+        for key, lo, hi in (("timeout_s", 1.0, 3600.0), ("tolerance_m", 0.02, 5.0), ("settle_speed_m_s", 0.02, 5.0)):
+            if key in raw:
+                opts[key] = _num(raw.pop(key), f"{where} ({kind}) {key}", lo, hi)
+    elif kind == "hold":
+        if value is None:
+            raise MissionError(f"{where} (hold): needs a duration in s (duration_s)")
+        opts["duration_s"] = _num(value, f"{where} (hold) duration", 0.0, 24 * 3600.0)
+    else:  # land
+        if value not in (None, True):
+            raise MissionError(f"{where} (land): write land = true, got {value!r}")
+    if raw:
+        raise MissionError(f"{where} ({kind}): unknown field(s) {', '.join(sorted(raw))}")
+    return Step(kind=kind, **opts)
+
+
+def validate_steps(steps: list[Step]) -> tuple[Step, ...]:
+    if not steps:
+        raise MissionError("the mission has no steps")
+    if steps[0].kind != "takeoff":
+        raise MissionError(f"step 1 must be a takeoff, got {steps[0].kind}")
+    for i, s in enumerate(steps[1:], start=2):
+        if s.kind == "takeoff":
+            raise MissionError(f"step {i}: only the first step can be a takeoff")
+    for i, s in enumerate(steps[:-1], start=1):
+        if s.kind == "land":
+            raise MissionError(f"step {i}: land must be the last step")
+    if steps[-1].kind != "land":
+        steps = [*steps, Step(kind="land")]
+    return tuple(steps)
+
+
+def mission_from_dict(doc: Any, max_altitude_m: float = MAX_ALTITUDE_M) -> Mission:
+    if not isinstance(doc, dict):
+        raise MissionError(f"a mission is a table with 'steps', got {type(doc).__name__}")
+    doc = dict(doc)
+    raw_steps = doc.pop("steps", None)
+    if not isinstance(raw_steps, list):
+        raise MissionError("a mission needs 'steps', a list of steps")
+    name = doc.pop("name", "mission")
+    if not isinstance(name, str):
+        raise MissionError(f"name must be a string, got {name!r}")
+    position_hold = doc.pop("position_hold", False)
+    if not isinstance(position_hold, bool):
+        raise MissionError(f"position_hold must be true or false, got {position_hold!r}")
+    if doc:
+        raise MissionError(f"unknown mission field(s): {', '.join(sorted(doc))}")
+    steps = [parse_step(s, i, max_altitude_m) for i, s in enumerate(raw_steps)]
+    return Mission(steps=validate_steps(steps), name=name, position_hold=position_hold)
+
+
+def load_mission(path: str | Path, max_altitude_m: float = MAX_ALTITUDE_M) -> Mission:
+    """A mission from a .toml, .yaml or .yml file. Raises MissionError naming the problem."""
+    p = Path(path)
+    if not p.is_file():
+        raise MissionError(f"mission file {p} does not exist")
+    text = p.read_text()
+    try:
+        if p.suffix.lower() == ".toml":
+            doc = tomllib.loads(text)
+        elif p.suffix.lower() in (".yaml", ".yml"):
+            doc = yaml.safe_load(text)
+        else:
+            raise MissionError(f"mission file {p}: use a .toml, .yaml or .yml file")
+    except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
+        raise MissionError(f"mission file {p} does not parse: {exc}") from None
+    try:
+        return mission_from_dict(doc, max_altitude_m)
+    except MissionError as exc:
+        raise MissionError(f"mission file {p}: {exc}") from None
+
+
+def simple_mission(
+    takeoff_m: float = 2.0,
+    hold_s: float = 5.0,
+    steps_m: list[float] | tuple[float, ...] = (),
+    step_hold_s: float = 5.0,
+    position_hold: bool = False,
+    max_altitude_m: float = MAX_ALTITUDE_M,
+) -> Mission:
+    """The CLI flags' mission: take off, hold, then each altitude step with a hold, land."""
+    raw: list[dict[str, Any]] = [{"takeoff": takeoff_m}]
+    if hold_s > 0:
+        raw.append({"hold": hold_s})
+    for alt in steps_m:
+        raw.append({"altitude": alt})
+        if step_hold_s > 0:
+            raw.append({"hold": step_hold_s})
+    raw.append({"land": True})
+    return mission_from_dict({"name": "cli", "steps": raw, "position_hold": position_hold}, max_altitude_m)
+
+
+@dataclass
+class MissionResult:
+    """What running a mission produced (the Python API's return value)."""
+
+    success: bool
+    phase: str
+    reason: str
+    steps_completed: int = 0
+    steps_total: int = 0
+    timeline: list[tuple[float, str, str]] = field(default_factory=list)  # (t since start, phase, reason)
+    first_setpoint_to_armed_s: float | None = None
+    flight_time_s: float | None = None
+    touchdown_vz_m_s: float | None = None

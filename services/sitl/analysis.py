@@ -1,0 +1,194 @@
+"""Flight analysis from a recording: the numbers of ``summary.json``. Pure: no I/O here.
+
+Time bases: ground truth and estimates carry the sim's sample clock in ``t_us`` (the same
+clock as HIGHRES_IMU), so estimates are compared with truth on ``t_us``. Everything else is put
+on the host wall clock (``pub_us``), the clock every process shares.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from schemas.messages import (
+    AttitudeSetpoint,
+    ControllerStatus,
+    EstimatorState,
+    GroundTruth,
+    VehicleStatus,
+)
+
+
+@dataclass
+class Goals:
+    """The flight's pass/fail limits (issue 6's flight quality goals)."""
+
+    hover_rms_m: float = 0.05
+    step_overshoot_pct: float = 5.0
+    settling_s: float = 5.0
+    settling_band: float = 0.02
+    touchdown_speed_m_s: float = 0.5
+    time_to_offboard_s: float = 2.5
+    hover_window_s: float = 20.0
+
+
+@dataclass
+class Flight:
+    """What the analysis needs, each list in arrival order."""
+
+    truth: list[GroundTruth] = field(default_factory=list)
+    estimates: list[EstimatorState] = field(default_factory=list)
+    vehicle: list[VehicleStatus] = field(default_factory=list)
+    controller: list[ControllerStatus] = field(default_factory=list)
+    setpoints: list[AttitudeSetpoint] = field(default_factory=list)
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else float("nan")
+
+
+def setpoint_segments(ctrl: list[ControllerStatus]) -> list[tuple[int, int, float, str]]:
+    """Runs of constant altitude setpoint while flying the mission: (start_us, end_us, alt_m, step name)."""
+    segs: list[tuple[int, int, float, str]] = []
+    for c in ctrl:
+        if c.phase != "MISSION" or not math.isfinite(c.z_setpoint_ned_m):
+            continue
+        alt = -c.z_setpoint_ned_m
+        if segs and abs(segs[-1][2] - alt) < 1e-3 and segs[-1][3] == c.mission_step_name:
+            segs[-1] = (segs[-1][0], c.pub_us, alt, c.mission_step_name)
+        else:
+            segs.append((c.pub_us, c.pub_us, alt, c.mission_step_name))
+    return segs
+
+
+def truth_on_host_clock(truth: list[GroundTruth]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = np.array([g.pub_us for g in truth], dtype=float)
+    alt = np.array([-g.position_ned_m[2] for g in truth])
+    vz = np.array([g.velocity_ned_m_s[2] for g in truth])
+    return t, alt, vz
+
+
+def step_response(t_us: np.ndarray, alt: np.ndarray, t0_us: float, start_m: float, target_m: float,
+                  end_us: float, band: float) -> tuple[float, float]:
+    """Overshoot (% of the step) and 2% settling time (s) of the truth altitude after a step."""
+    sel = (t_us >= t0_us) & (t_us <= end_us)
+    if sel.sum() < 3 or abs(target_m - start_m) < 1e-6:
+        return float("nan"), float("nan")
+    tt, aa = t_us[sel], alt[sel]
+    size = target_m - start_m
+    overshoot = max(0.0, float(np.max((aa - target_m) * np.sign(size)))) / abs(size) * 100.0
+    outside = np.abs(aa - target_m) > band * abs(size)
+    if not outside.any():
+        settling = 0.0
+    elif outside[-1]:
+        settling = float("inf")
+    else:
+        last_out = np.nonzero(outside)[0][-1]
+        settling = (tt[last_out + 1] - t0_us) / 1e6
+    return overshoot, settling
+
+
+def estimator_rmse(truth: list[GroundTruth], est: list[EstimatorState], airborne_only: bool = True) -> dict:
+    """RMSE of roll, pitch (deg), z (m), vz (m/s) against truth interpolated at each estimate's t_us."""
+    if len(truth) < 2 or not est:
+        return {}
+    tt = np.array([g.t_us for g in truth], dtype=float)
+    order = np.argsort(tt)
+    tt = tt[order]
+    cols = {
+        "roll_deg": np.degrees([truth[i].roll_rad for i in order]),
+        "pitch_deg": np.degrees([truth[i].pitch_rad for i in order]),
+        "z_m": np.array([truth[i].position_ned_m[2] for i in order]),
+        "vz_m_s": np.array([truth[i].velocity_ned_m_s[2] for i in order]),
+    }
+    ground = np.array([truth[i].on_ground for i in order], dtype=float)
+    te = np.array([e.t_us for e in est], dtype=float)
+    inside = (te >= tt[0]) & (te <= tt[-1])
+    if airborne_only:
+        inside &= np.interp(te, tt, ground) < 0.5
+    te = te[inside]
+    if not te.size:
+        return {}
+    chosen = [e for e, keep in zip(est, inside, strict=True) if keep]
+    values = {
+        "roll_deg": np.degrees([e.roll_rad for e in chosen]),
+        "pitch_deg": np.degrees([e.pitch_rad for e in chosen]),
+        "z_m": np.array([e.z_ned_m for e in chosen]),
+        "vz_m_s": np.array([e.vz_ned_m_s for e in chosen]),
+    }
+    return {k: _rms(values[k] - np.interp(te, tt, cols[k])) for k in cols} | {"samples": int(te.size)}
+
+
+def analyse(f: Flight, goals: Goals | None = None) -> dict:
+    """The summary numbers and the checks (each True/False) of one flight."""
+    g = goals or Goals()
+    out: dict = {}
+    armed_offboard = [v for v in f.vehicle if v.armed and v.nav_state_name == "OFFBOARD"]
+    out["reached_offboard"] = bool(armed_offboard)
+    if armed_offboard and f.setpoints:
+        out["time_to_offboard_s"] = (armed_offboard[0].pub_us - f.setpoints[0].pub_us) / 1e6
+    else:
+        out["time_to_offboard_s"] = None
+
+    t, alt, vz = truth_on_host_clock(f.truth) if f.truth else (np.array([]),) * 3
+    segs = setpoint_segments(f.controller)
+    out["mission_segments"] = [
+        {"step": name, "altitude_m": round(a, 3), "duration_s": round((e - s) / 1e6, 2)} for s, e, a, name in segs
+    ]
+
+    # The step: the first change of setpoint between two mission segments, both airborne.
+    out["step_overshoot_pct"] = out["settling_s"] = None
+    for prev, cur in zip(segs, segs[1:], strict=False):
+        if prev[2] > 0.5 and cur[2] > 0.5 and abs(cur[2] - prev[2]) > 0.5:
+            os_pct, settle = step_response(t, alt, cur[0], prev[2], cur[2], cur[1], g.settling_band)
+            out["step_overshoot_pct"], out["settling_s"] = os_pct, settle
+            out["step_from_m"], out["step_to_m"] = prev[2], cur[2]
+            break
+
+    # Hover: the last hover_window_s of the longest airborne segment, against its setpoint.
+    out["hover_rms_m"] = None
+    airborne = [s for s in segs if s[2] > 0.5]
+    if airborne and t.size:
+        s0, s1, target, name = max(airborne, key=lambda s: s[1] - s[0])
+        w0 = max(s0, s1 - g.hover_window_s * 1e6)
+        sel = (t >= w0) & (t <= s1)
+        if sel.any():
+            out["hover_rms_m"] = _rms(alt[sel] - target)
+            out["hover_window_s"] = round((s1 - w0) / 1e6, 2)
+            out["hover_altitude_m"] = target
+            out["hover_step"] = name
+
+    # Touchdown: the truth vertical speed when the vehicle last came onto the ground.
+    out["touchdown_speed_m_s"] = None
+    ground = [x.on_ground for x in f.truth]
+    for i in range(len(ground) - 1, 0, -1):
+        if ground[i] and not ground[i - 1]:
+            out["touchdown_speed_m_s"] = float(max(abs(vz[i - 1]), abs(vz[i])))
+            break
+
+    last = f.vehicle[-1] if f.vehicle else None
+    out["landed_disarmed"] = bool(last and not last.armed and last.landed_state == 1
+                                  and any(v.armed for v in f.vehicle))
+    final = f.controller[-1] if f.controller else None
+    out["controller_final_phase"] = final.phase if final else None
+    out["controller_final_reason"] = final.reason if final else None
+    out["mission_success"] = bool(final and final.done and final.success)
+    out["estimator_rmse"] = estimator_rmse(f.truth, f.estimates)
+
+    def ok(value, limit) -> bool:
+        return value is not None and math.isfinite(value) and value <= limit
+
+    out["checks"] = {
+        "reached_offboard": out["reached_offboard"],
+        "time_to_offboard": ok(out["time_to_offboard_s"], g.time_to_offboard_s),
+        "hover_rms": ok(out["hover_rms_m"], g.hover_rms_m),
+        "step_overshoot": ok(out["step_overshoot_pct"], g.step_overshoot_pct),
+        "settling": ok(out["settling_s"], g.settling_s),
+        "touchdown_speed": ok(out["touchdown_speed_m_s"], g.touchdown_speed_m_s),
+        "landed_disarmed": out["landed_disarmed"],
+    }
+    out["goals"] = g.__dict__.copy()
+    out["passed"] = all(out["checks"].values())
+    return out

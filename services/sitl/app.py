@@ -1,0 +1,239 @@
+"""``flightstack sitl`` (``make sitl``): fly one full SITL flight and report on it.
+
+Starts sim, bridge, estimator, controller and recorder from ``compose.yaml`` as local
+processes, shows live progress, and when the controller has flown its mission (take-off, hover,
+step, land) stops the stack and writes, under one folder per flight:
+
+- ``summary.json``  the flight's numbers and checks (analysis.py), versions used;
+- ``flight.png``    altitude, vertical speed, thrust and the mode / phase timeline;
+- ``recording.mcap`` every key of the vehicle (open it in Foxglove);
+- ``stack.log``     every service's log, prefixed with its name.
+
+Exit code 0 only if the flight met its checks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import signal
+import sys
+import threading
+import time
+from importlib import metadata
+from pathlib import Path
+
+from schemas import keys
+from schemas.messages import ControllerStatus, EstimatorState, GroundTruth, StatusText, VehicleStatus
+from services import __version__, launcher
+from services.recorder.mcap_sink import read_mcap
+from services.runtime import ConfigError, Service, build_config
+from services.sitl.analysis import Flight, Goals, analyse
+from services.sitl.plot import plot_flight
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="flightstack sitl",
+        description="Fly a full SITL flight with the whole stack as local processes (from compose.yaml), "
+        "then write summary.json, flight.png, recording.mcap and stack.log to one folder per flight. "
+        "Exit code 0 only if the flight met its checks.",
+    )
+    p.add_argument("--output", type=Path, help="flight folder (default flights/<UTC time>)")
+    p.add_argument("--compose", type=Path, default=launcher.DEFAULT_COMPOSE)
+    p.add_argument("--profile", action="append", default=None, help="compose profile (default sim)")
+    p.add_argument("--timeout", type=float, default=240.0, help="give up after this many seconds (240)")
+    p.add_argument("--port-base", type=int, help="Zenoh loopback mesh base port (default 7450)")
+    p.add_argument("--vehicle", default="1", help="vehicle id (default 1)")
+    p.add_argument("--verbose", action="store_true", help="print every service's log lines too")
+    p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra environment for every service (repeatable)")
+    return p
+
+
+class Progress:
+    """Keeps the latest status of each kind and prints one line a second, plus events."""
+
+    def __init__(self, out) -> None:
+        self.out = out
+        self.latest: dict[str, object] = {}
+        self.t0 = time.monotonic()
+        self._phase = ""
+        self._lock = threading.Lock()
+
+    def on(self, kind: str):
+        def cb(msg) -> None:
+            with self._lock:
+                self.latest[kind] = msg
+            if kind == "controller" and msg.phase != self._phase:
+                self._phase = msg.phase
+                self.event(f"phase {msg.phase}" + (f": {msg.reason}" if msg.reason else ""))
+            elif kind == "text":
+                self.event(f"PX4: {msg.text}")
+
+        return cb
+
+    def event(self, text: str) -> None:
+        self.out.write(f"[{time.monotonic() - self.t0:6.1f} s] {text}\n")
+        self.out.flush()
+
+    def line(self) -> str:
+        with self._lock:
+            v: VehicleStatus | None = self.latest.get("vehicle")  # type: ignore[assignment]
+            c: ControllerStatus | None = self.latest.get("controller")  # type: ignore[assignment]
+            e: EstimatorState | None = self.latest.get("estimate")  # type: ignore[assignment]
+            g: GroundTruth | None = self.latest.get("truth")  # type: ignore[assignment]
+        parts = [f"[{time.monotonic() - self.t0:6.1f} s]"]
+        parts.append(f"mode {v.nav_state_name}{' ARMED' if v.armed else ''}" if v else "mode ?")
+        if c:
+            step = f" / {c.mission_step_name}" if c.mission_step_name else ""
+            parts.append(f"phase {c.phase}{step}")
+            if math.isfinite(c.z_setpoint_ned_m):
+                parts.append(f"setpoint {-c.z_setpoint_ned_m:5.2f} m")
+            if math.isfinite(c.thrust):
+                parts.append(f"thrust {c.thrust:4.2f}")
+        if e:
+            parts.append(f"alt(est) {-e.z_ned_m:5.2f} m")
+        if g:
+            parts.append(f"alt(true) {-g.position_ned_m[2]:5.2f} m")
+        return "  ".join(parts)
+
+
+def _versions() -> dict[str, str]:
+    out = {"flightstack": __version__, "python": platform.python_version()}
+    for dist in ("eclipse-zenoh", "pymavlink", "numpy", "msgspec", "mcap"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int]]:
+    rec = read_mcap(path)
+    flight = Flight(
+        truth=rec.get(keys.GROUND_TRUTH.key(vehicle), []),
+        estimates=rec.get(keys.ESTIMATOR_STATE.key(vehicle), []),
+        vehicle=rec.get(keys.VEHICLE_STATUS.key(vehicle), []),
+        controller=rec.get(keys.CONTROLLER_STATUS.key(vehicle), []),
+        setpoints=rec.get(keys.ATTITUDE_SETPOINT.key(vehicle), []),
+    )
+    return flight, {k: len(v) for k, v in sorted(rec.items())}
+
+
+def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, goals: Goals) -> dict:
+    mcap_path = flight_dir / "recording.mcap"
+    flight, counts = load_flight(mcap_path, vehicle)
+    summary = analyse(flight, goals)
+    summary["controller_exit_code"] = controller_code
+    summary["recording"] = {"path": str(mcap_path), "messages_per_key": counts}
+    summary["versions"] = _versions()
+    summary["passed"] = bool(summary["passed"] and controller_code == 0)
+    try:
+        plot_flight(flight, flight_dir / "flight.png", title=f"SITL flight {flight_dir.name}")
+        summary["plot"] = str(flight_dir / "flight.png")
+    except ValueError as exc:
+        summary["plot"] = f"not drawn: {exc}"
+    (flight_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    return summary
+
+
+def _print_summary(s: dict, out) -> None:
+    def fmt(v, unit="", digits=3):
+        return "n/a" if v is None else (f"{v:.{digits}f}{unit}" if isinstance(v, float) else f"{v}{unit}")
+
+    rm = s.get("estimator_rmse") or {}
+    out.write(
+        "\nflight summary\n"
+        f"  reached OFFBOARD      {s['reached_offboard']}  (first setpoint to armed in OFFBOARD: "
+        f"{fmt(s['time_to_offboard_s'], ' s', 2)})\n"
+        f"  hover RMS error       {fmt(s['hover_rms_m'], ' m')}\n"
+        f"  step overshoot        {fmt(s['step_overshoot_pct'], ' %', 1)}, 2% settling {fmt(s['settling_s'], ' s', 2)}\n"
+        f"  touchdown speed       {fmt(s['touchdown_speed_m_s'], ' m/s', 2)}\n"
+        f"  landed and disarmed   {s['landed_disarmed']}\n"
+        f"  estimator RMSE        roll {fmt(rm.get('roll_deg'), ' deg', 2)}, pitch {fmt(rm.get('pitch_deg'), ' deg', 2)}, "
+        f"z {fmt(rm.get('z_m'), ' m')}, vz {fmt(rm.get('vz_m_s'), ' m/s')}\n"
+        f"  checks                {', '.join(f'{k}={v}' for k, v in s['checks'].items())}\n"
+        f"  result                {'PASSED' if s['passed'] else 'FAILED'}\n"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    flight_dir = args.output or Path("flights") / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    flight_dir = flight_dir.resolve()
+    flight_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        env = launcher.parse_env_pairs(args.env)
+        env.update(FLIGHTSTACK_FLIGHT_DIR=str(flight_dir), FLIGHTSTACK_VEHICLE=args.vehicle)
+        if args.port_base:
+            env["FLIGHTSTACK_ZENOH_PORT_BASE"] = str(args.port_base)
+        services = launcher.select(launcher.load_compose(args.compose), args.profile, None)
+        conf = build_config("flightstack-sitl", env={**os.environ, **env, "FLIGHTSTACK_LOG_LEVEL": "WARNING"})
+    except (launcher.ComposeError, ConfigError) as exc:
+        print(f"flightstack sitl: {exc}", file=sys.stderr)
+        return 2
+    names = [s.name for s in services]
+    if "controller" not in names:
+        print("flightstack sitl: the selected profile has no controller to fly the mission", file=sys.stderr)
+        return 2
+
+    out = sys.stdout
+    out.write(f"flight folder {flight_dir}\nstarting {', '.join(names)} from {args.compose.name}\n")
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with open(flight_dir / "stack.log", "w") as log:
+        tee = _Tee(log, out) if args.verbose else log
+        stack = launcher.Launcher(services, env, out=tee, exit_code_from="controller", color=False)
+        progress = Progress(out)
+        with Service("flightstack-sitl", conf, install_signal_handlers=False) as svc:
+            svc.subscribe(keys.VEHICLE_STATUS, progress.on("vehicle"))
+            svc.subscribe(keys.CONTROLLER_STATUS, progress.on("controller"))
+            svc.subscribe(keys.ESTIMATOR_STATE, progress.on("estimate"))
+            svc.subscribe(keys.GROUND_TRUTH, progress.on("truth"))
+            svc.subscribe(keys.STATUSTEXT, lambda m: progress.on("text")(m) if isinstance(m, StatusText) else None)
+            stack.start()
+            result: dict[str, int] = {}
+            waiter = threading.Thread(target=lambda: result.setdefault("code", stack.wait(stop)), daemon=True)
+            waiter.start()
+            deadline = time.monotonic() + args.timeout
+            next_line = time.monotonic() + 1.0
+            while waiter.is_alive():
+                waiter.join(0.1)
+                if time.monotonic() >= next_line and waiter.is_alive():
+                    out.write(progress.line() + "\n")
+                    out.flush()
+                    next_line += 1.0
+                if time.monotonic() > deadline and not stop.is_set():
+                    progress.event(f"timeout: the mission did not finish within {args.timeout:.0f} s")
+                    stack.stop_reason = f"timeout after {args.timeout:.0f} s"
+                    stop.set()
+    out.write(stack.report() + "\n")
+    controller_rc = stack.procs["controller"].returncode
+    if not (flight_dir / "recording.mcap").exists():
+        out.write("no recording was written (did the recorder start?)\n")
+        return 1
+    summary = write_report(flight_dir, args.vehicle, controller_rc, Goals())
+    _print_summary(summary, out)
+    out.write(f"report: {flight_dir / 'summary.json'}  plot: {summary['plot']}\n")
+    return 0 if summary["passed"] else 1
+
+
+class _Tee:
+    def __init__(self, *streams) -> None:
+        self.streams = streams
+
+    def write(self, s: str) -> None:
+        for st in self.streams:
+            st.write(s)
+
+    def flush(self) -> None:
+        for st in self.streams:
+            st.flush()
+
+    def isatty(self) -> bool:
+        return False
