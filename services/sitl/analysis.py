@@ -7,6 +7,7 @@ on the host wall clock (``pub_us``), the clock every process shares.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -140,7 +141,7 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
 
     # The step: the first change of setpoint between two mission segments, both airborne.
     out["step_overshoot_pct"] = out["settling_s"] = None
-    for prev, cur in zip(segs, segs[1:], strict=False):
+    for prev, cur in itertools.pairwise(segs):
         if prev[2] > 0.5 and cur[2] > 0.5 and abs(cur[2] - prev[2]) > 0.5:
             os_pct, settle = step_response(t, alt, cur[0], prev[2], cur[2], cur[1], g.settling_band)
             out["step_overshoot_pct"], out["settling_s"] = os_pct, settle

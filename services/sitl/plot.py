@@ -73,7 +73,7 @@ def plot_flight(f: Flight, path: Path, title: str = "") -> Path:
                      [f"{v.nav_state_name}{' armed' if v.armed else ''}" for v in f.vehicle]))
     if f.controller:
         rows.append(("phase", ts(f.controller).tolist(), [c.phase for c in f.controller]))
-    for y, (name, times, labels) in enumerate(reversed(rows)):
+    for y, (_name, times, labels) in enumerate(reversed(rows)):
         for a, b, lab in _spans(times, labels):
             c = palette.setdefault(lab, colors(len(palette) % 20))
             ax_tl.barh(y, max(b - a, 0.05), left=a, color=c, edgecolor="white")
