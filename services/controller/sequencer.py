@@ -1,0 +1,839 @@
+"""The offboard sequencer: an explicit state machine, pure (no I/O, no clock of its own).
+
+It consumes events (vehicle status, status texts, estimates, local position, command results,
+time ticks; ``now`` is always an argument, monotonic seconds) and returns actions (send this
+setpoint, send this command request, publish this status). The shell (``app.py``) or a batch
+simulation (``bench/report_controller.py``) carries the actions out, so the same code flies in
+both and is testable against a scripted status stream.
+
+Phases::
+
+    WAIT_LINK -> WAIT_ESTIMATE -> STREAM -> REQUEST_OFFBOARD -> ARM -> MISSION -> LAND -> DISARM -> DONE
+                                                                          \\        \\
+                                                                       FAILSAFE   ABORTED   (terminal)
+
+- WAIT_LINK: a fresh VehicleStatus with ``link_up`` (and the vehicle disarmed).
+- WAIT_ESTIMATE: a fresh (by local receive time) and healthy estimate.
+- STREAM: idle setpoints (level, idle thrust) for at least ``stream_s``: PX4 only accepts
+  OFFBOARD / arming while the offboard signal is present.
+- REQUEST_OFFBOARD: ``set_mode OFFBOARD`` through the bridge's query, then confirmed in the status.
+- ARM: ``arm``, then confirmed in the status.
+- MISSION: the mission steps (take off, hold, altitude steps) with the altitude cascade.
+- LAND: controlled descent; touchdown from PX4's landed state and the vertical speed.
+- DISARM: ``disarm`` (or PX4 disarming by itself after landing), confirmed in the status.
+- FAILSAFE: estimate stale or unhealthy, or the link lost, while armed: stop offboard control
+  and command PX4 to LAND (PX4 lands by itself). Terminal once LAND is accepted (or given up).
+- ABORTED: the vehicle left OFFBOARD or disarmed by itself (pilot or PX4 failsafe): stop
+  commanding, never re-arm or re-enter OFFBOARD. Also: retries exhausted, start timeout.
+
+Every failed command or confirmation is retried with exponential backoff up to
+``max_retries``; the reason says what PX4 said ("PX4 refused arming: Preflight Fail: heading
+estimate not stable; retry 2/5 in 1 s").
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from schemas.messages import (
+    ControllerStatus,
+    EstimatorState,
+    LocalPosition,
+    VehicleCommandRequest,
+    VehicleCommandResult,
+    VehicleStatus,
+)
+from services.controller.altitude import (
+    AltitudeController,
+    AltitudeGains,
+    HorizontalGains,
+    HorizontalHold,
+    quat_from_euler,
+)
+from services.controller.mission import Mission, MissionResult, Step
+
+OFFBOARD_NAV_STATE = 14
+LANDED_ON_GROUND = 1
+LAND_NAV_STATES = {"AUTO_LAND", "DESCEND", "LAND"}
+
+
+class Phase(StrEnum):
+    WAIT_LINK = "WAIT_LINK"
+    WAIT_ESTIMATE = "WAIT_ESTIMATE"
+    STREAM = "STREAM"
+    REQUEST_OFFBOARD = "REQUEST_OFFBOARD"
+    ARM = "ARM"
+    MISSION = "MISSION"
+    LAND = "LAND"
+    DISARM = "DISARM"
+    DONE = "DONE"
+    FAILSAFE = "FAILSAFE"
+    ABORTED = "ABORTED"
+
+
+PRE_ARM = (Phase.WAIT_LINK, Phase.WAIT_ESTIMATE, Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM)
+FLIGHT = (Phase.MISSION, Phase.LAND)
+IDLE_STREAM = (Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM, Phase.DISARM)
+
+
+# --- actions ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SendSetpoint:
+    q_wxyz: tuple[float, float, float, float]
+    thrust: float
+
+
+@dataclass(frozen=True)
+class SendCommand:
+    token: int
+    request: VehicleCommandRequest
+
+
+@dataclass(frozen=True)
+class PublishStatus:
+    status: ControllerStatus
+
+
+Action = SendSetpoint | SendCommand | PublishStatus
+
+
+# --- events (for scripted streams; the methods can be called directly too) -------------------
+
+
+@dataclass(frozen=True)
+class StatusEvent:
+    t: float
+    status: VehicleStatus
+
+
+@dataclass(frozen=True)
+class TextEvent:
+    t: float
+    text: str
+
+
+@dataclass(frozen=True)
+class EstimateEvent:
+    t: float
+    estimate: EstimatorState
+
+
+@dataclass(frozen=True)
+class PositionEvent:
+    t: float
+    position: LocalPosition
+
+
+@dataclass(frozen=True)
+class YawEvent:
+    t: float
+    yaw_rad: float
+
+
+@dataclass(frozen=True)
+class CommandEvent:
+    t: float
+    token: int
+    result: VehicleCommandResult | None
+    error: str = ""
+
+
+@dataclass(frozen=True)
+class TickEvent:
+    t: float
+
+
+@dataclass(frozen=True)
+class StopEvent:
+    t: float
+    reason: str = "stop requested"
+
+
+Event = StatusEvent | TextEvent | EstimateEvent | PositionEvent | YawEvent | CommandEvent | TickEvent | StopEvent
+
+
+@dataclass
+class SequencerConfig:
+    """Timing and limits of the sequence (units in the names)."""
+
+    estimate_timeout_s: float = 0.10  # estimate older than this (local receive time) is stale
+    status_timeout_s: float = 3.0  # VehicleStatus older than this: link to the bridge lost
+    start_timeout_s: float = 60.0  # WAIT_LINK + WAIT_ESTIMATE longer than this: abort (0 = wait forever)
+    stream_s: float = 1.0  # idle setpoints before asking for OFFBOARD
+    min_stream_setpoints: int = 20
+    idle_thrust: float = 0.1  # thrust while streaming on the ground
+    idle_period_s: float = 0.02  # idle setpoints at most this often (50 Hz)
+    confirm_timeout_s: float = 2.5  # an accepted command must show in the status by then
+    command_timeout_s: float = 3.0  # the bridge's own timeout for one command (request.timeout_s)
+    answer_grace_s: float = 4.0  # no result at all this long after command_timeout_s: failed
+    max_retries: int = 8
+    backoff_s: float = 0.5  # first retry delay; doubles each retry ...
+    backoff_max_s: float = 2.0  # ... up to this
+    yaw_rad: float | None = None  # heading to hold; None: PX4's heading when streaming starts (else 0)
+    settle_s: float = 0.5  # takeoff / altitude step settled for this long before the next step
+    land_speed_m_s: float = 0.7  # descent speed above slow_height_m
+    touchdown_speed_m_s: float = 0.3  # descent speed below it
+    slow_height_m: float = 1.5
+    touchdown_vz_m_s: float = 0.3  # PX4 says landed and |vz| below this: touchdown
+    still_vz_m_s: float = 0.15  # or: below slow_height, descending commanded, |vz| below this ...
+    still_s: float = 1.0  # ... for this long
+    land_timeout_s: float = 120.0  # LAND longer than this: failsafe (PX4 lands)
+    position_timeout_s: float = 0.5  # local position older than this: no horizontal hold
+    status_period_s: float = 0.1  # status published this often (and on change)
+
+    def validate(self) -> None:
+        pos = ("estimate_timeout_s", "status_timeout_s", "stream_s", "idle_period_s", "confirm_timeout_s",
+               "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
+               "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
+               "land_timeout_s", "position_timeout_s", "status_period_s")
+        for name in pos:
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"sequencer {name} must be > 0, got {v!r}")
+        if not (math.isfinite(self.start_timeout_s) and self.start_timeout_s >= 0):
+            raise ValueError(f"sequencer start_timeout_s must be >= 0, got {self.start_timeout_s!r}")
+        if not 0.0 <= self.idle_thrust <= 0.3:
+            raise ValueError(f"idle_thrust {self.idle_thrust} must be within [0, 0.3] (it must not lift off)")
+        if self.max_retries < 0 or self.min_stream_setpoints < 1:
+            raise ValueError("max_retries must be >= 0 and min_stream_setpoints >= 1")
+        if self.yaw_rad is not None and not math.isfinite(self.yaw_rad):
+            raise ValueError(f"yaw_rad must be finite, got {self.yaw_rad!r}")
+
+
+def is_offboard(s: VehicleStatus | None) -> bool:
+    return s is not None and (s.nav_state_name == "OFFBOARD" or s.nav_state == OFFBOARD_NAV_STATE)
+
+
+def mode_name(s: VehicleStatus | None) -> str:
+    if s is None:
+        return "UNKNOWN"
+    if s.nav_state_name and s.nav_state_name != "UNKNOWN":
+        return s.nav_state_name
+    return f"nav_state {s.nav_state}"
+
+
+_WHAT = {"set_mode": "switching to OFFBOARD", "arm": "arming", "disarm": "disarming", "land": "landing"}
+_TEXT_HINTS = ("denied", "fail", "reject", "not ", "unavailable", "unable", "cannot", "can't", "refus", "error")
+
+
+def describe_refusal(command: str, result: VehicleCommandResult | None, error: str, texts: list[str]) -> str:
+    """A sentence a person understands, from the ack result and PX4's status texts."""
+    what = _WHAT.get(command, command)
+    if result is None:
+        return f"no answer from the bridge for {what}: {error or 'query failed'}"
+    seen: list[str] = []
+    for t in [*result.status_texts, *texts]:
+        t = t.strip()
+        if t and t not in seen:
+            seen.append(t)
+    relevant = [t for t in seen if any(h in t.lower() for h in _TEXT_HINTS)] or seen
+    if relevant:
+        return f"PX4 refused {what}: {'; '.join(relevant[-3:])}"
+    if result.result < 0:
+        msg = result.message or "timeout"
+        return f"no acknowledgement from PX4 for {what}: {msg}"
+    detail = f" ({result.message})" if result.message else ""
+    return (f"PX4 refused {what}: {result.result_name}{detail}, no reason text "
+            "(PX4 sends reasons only to links whose heartbeat is typed GCS)")
+
+
+class Sequencer:
+    """The state machine plus the control law. Call the ``on_*`` methods (or :meth:`handle`)."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        config: SequencerConfig | None = None,
+        gains: AltitudeGains | None = None,
+        horizontal: HorizontalGains | None = None,
+    ) -> None:
+        self.cfg = config or SequencerConfig()
+        self.cfg.validate()
+        self.mission = mission
+        self.alt = AltitudeController(gains)
+        self.hold = HorizontalHold(horizontal or HorizontalGains())
+        self.phase = Phase.WAIT_LINK
+        self.reason = "waiting for the bridge's vehicle status"
+        self.retry = 0
+        self.done = False
+        self.success = False
+        self.t_start: float | None = None
+        self.phase_t = 0.0
+        self.timeline: list[tuple[float, str, str]] = []
+        # inputs
+        self.status: VehicleStatus | None = None
+        self.status_t = -math.inf
+        self.est: EstimatorState | None = None
+        self.est_t = -math.inf
+        self.est_problem = "no estimate yet from the estimator"
+        self._est_prev_t_us: int | None = None
+        self._est_prev_recv = -math.inf
+        self.lp: LocalPosition | None = None
+        self.lp_t = -math.inf
+        self._lp_prev_t_us: int | None = None
+        self.px4_yaw: float | None = None
+        self.texts: deque[tuple[float, str]] = deque(maxlen=32)
+        # commands
+        self._token = 0
+        self._pending: tuple[int, str, float] | None = None  # token, command, sent at
+        self._accepted_t: float | None = None  # the current step's command accepted at
+        self._next_attempt = -math.inf
+        self._offboard_losses = 0
+        # sequence
+        self.yaw_sp = 0.0 if self.cfg.yaw_rad is None else self.cfg.yaw_rad
+        self._stream_t: float | None = None
+        self._stream_count = 0
+        self._last_sp_t = -math.inf
+        self.first_setpoint_t: float | None = None
+        self.armed_t: float | None = None  # arm accepted
+        self.armed_by_us = False
+        self._seen_armed = False
+        self.takeoff_t: float | None = None
+        self.touchdown_t: float | None = None
+        self.z_ground: float | None = None
+        self.step_index = -1
+        self._step_t = 0.0
+        self._step_from_alt = 0.0
+        self._settle_since: float | None = None
+        self.mission_failure = ""
+        self._still_since: float | None = None
+        self._stream_stopped = False
+        self._failsafe_reason = ""
+        # outputs
+        self.z_sp: float = math.nan
+        self.vz_sp: float = math.nan
+        self.thrust: float = math.nan
+        self.roll_sp = 0.0
+        self.pitch_sp = 0.0
+        self.setpoints_sent = 0
+        self._last_pub_t = -math.inf
+        self._last_pub_key: tuple | None = None
+
+    # --- public API -------------------------------------------------------------------------
+
+    def handle(self, ev: Event) -> list[Action]:
+        if isinstance(ev, StatusEvent):
+            return self.on_status(ev.status, ev.t)
+        if isinstance(ev, TextEvent):
+            return self.on_text(ev.text, ev.t)
+        if isinstance(ev, EstimateEvent):
+            return self.on_estimate(ev.estimate, ev.t)
+        if isinstance(ev, PositionEvent):
+            return self.on_local_position(ev.position, ev.t)
+        if isinstance(ev, YawEvent):
+            return self.on_px4_yaw(ev.yaw_rad, ev.t)
+        if isinstance(ev, CommandEvent):
+            return self.on_command_result(ev.token, ev.result, ev.error, ev.t)
+        if isinstance(ev, TickEvent):
+            return self.tick(ev.t)
+        if isinstance(ev, StopEvent):
+            return self.stop(ev.t, ev.reason)
+        raise TypeError(f"not a sequencer event: {ev!r}")
+
+    def on_status(self, status: VehicleStatus, now: float) -> list[Action]:
+        self._begin(now)
+        self.status = status
+        self.status_t = now
+        if status.armed and self.armed_by_us:
+            self._seen_armed = True
+        return self._advance(now, [])
+
+    def on_text(self, text: str, now: float) -> list[Action]:
+        self._begin(now)
+        self.texts.append((now, text))
+        return self._advance(now, [])
+
+    def on_px4_yaw(self, yaw_rad: float, now: float) -> list[Action]:
+        if math.isfinite(yaw_rad):
+            self.px4_yaw = yaw_rad
+        return []
+
+    def on_local_position(self, lp: LocalPosition, now: float) -> list[Action]:
+        self._begin(now)
+        vals = (lp.x_ned_m, lp.y_ned_m, lp.vx_ned_m_s, lp.vy_ned_m_s)
+        if not (lp.xy_valid and lp.v_xy_valid and all(math.isfinite(v) for v in vals)):
+            self.lp = None
+            return []
+        dt = self._dt(lp.t_us, self._lp_prev_t_us, now - self.lp_t)
+        self._lp_prev_t_us = lp.t_us
+        self.lp, self.lp_t = lp, now
+        if self.mission.position_hold and self.phase in FLIGHT and not self._landed():
+            self.roll_sp, self.pitch_sp = self.hold.update(
+                lp.x_ned_m, lp.y_ned_m, lp.vx_ned_m_s, lp.vy_ned_m_s, self.yaw_sp, dt)
+        else:
+            self.roll_sp = self.pitch_sp = 0.0
+        return []
+
+    def on_estimate(self, est: EstimatorState, now: float) -> list[Action]:
+        self._begin(now)
+        vals = (est.roll_rad, est.pitch_rad, est.z_ned_m, est.vz_ned_m_s)
+        if not all(math.isfinite(v) for v in vals):
+            self.est_problem = "estimate has non-finite values"
+            return self._advance(now, [])
+        if not est.health.initialised:
+            self.est_problem = "estimator not initialised" + (f": {est.health.reason}" if est.health.reason else "")
+        elif not est.health.healthy:
+            self.est_problem = "estimator unhealthy" + (f": {est.health.reason}" if est.health.reason else "")
+        else:
+            self.est_problem = ""
+        dt = self._dt(est.t_us, self._est_prev_t_us, now - self._est_prev_recv)
+        self._est_prev_t_us, self._est_prev_recv = est.t_us, now
+        self.est, self.est_t = est, now
+        actions: list[Action] = []
+        self._advance(now, actions)
+        if not self.est_problem and self.phase in FLIGHT:
+            self._fly(est, dt, now, actions)
+            self._advance(now, actions)
+        return actions
+
+    def on_command_result(self, token: int, result: VehicleCommandResult | None, error: str,
+                          now: float) -> list[Action]:
+        self._begin(now)
+        if self._pending is None or token != self._pending[0]:
+            return []  # an answer to a command we no longer wait for
+        _, command, sent_t = self._pending
+        self._pending = None
+        actions: list[Action] = []
+        if result is not None and result.ok:
+            self._accepted_t = now
+            if command == "arm":
+                self.armed_t = now
+                self.armed_by_us = True
+            elif command == "land" and self.phase is Phase.FAILSAFE:
+                self._finish(now, False, f"{self._failsafe_reason}; PX4 accepted LAND and lands by itself")
+        else:
+            texts = [t for (tt, t) in self.texts if tt >= sent_t - 0.2]
+            self._attempt_failed(now, describe_refusal(command, result, error, texts))
+        return self._advance(now, actions)
+
+    def tick(self, now: float) -> list[Action]:
+        self._begin(now)
+        return self._advance(now, [])
+
+    def stop(self, now: float, reason: str = "stop requested") -> list[Action]:
+        """The shell is shutting down: land if armed, else abort. Returns the last actions."""
+        self._begin(now)
+        actions: list[Action] = []
+        if self.done:
+            return actions
+        if self.armed_by_us or (self.status is not None and self.status.armed and self.phase not in PRE_ARM):
+            if self.phase is not Phase.FAILSAFE:
+                self._enter_failsafe(now, f"controller stopping ({reason}) while armed")
+                self._next_attempt = -math.inf
+                self._pending = None
+                self._run_failsafe(now, actions)
+        else:
+            self._abort(now, f"controller stopped ({reason}) during {self.phase.value}; the vehicle was not armed")
+        self._publish(now, actions, force=True)
+        return actions
+
+    def result(self) -> MissionResult:
+        t0 = self.t_start or 0.0
+        arm = None
+        if self.first_setpoint_t is not None and self.armed_t is not None:
+            arm = self.armed_t - self.first_setpoint_t
+        flight = None
+        if self.takeoff_t is not None and self.touchdown_t is not None:
+            flight = self.touchdown_t - self.takeoff_t
+        done_steps = max(0, self.step_index) if self.phase not in (Phase.DONE,) else len(self.mission.steps)
+        return MissionResult(
+            success=self.success, phase=self.phase.value, reason=self.reason, steps_completed=done_steps,
+            steps_total=len(self.mission.steps), timeline=[(t - t0, p, r) for (t, p, r) in self.timeline],
+            first_setpoint_to_armed_s=arm, flight_time_s=flight,
+        )
+
+    def status_message(self, now_t_us: int = 0) -> ControllerStatus:
+        step = self.mission.steps[self.step_index] if 0 <= self.step_index < len(self.mission.steps) else None
+        s = self.status
+        return ControllerStatus(
+            t_us=now_t_us, phase=self.phase.value, reason=self.reason, retry=self.retry,
+            max_retries=self.cfg.max_retries, mission_step=self.step_index,
+            mission_step_name=step.name if step else "", z_setpoint_ned_m=self.z_sp,
+            vz_setpoint_ned_m_s=self.vz_sp, thrust=self.thrust, hover_thrust=self.alt.hover,
+            nav_state_name=mode_name(s), armed=bool(s and s.armed), done=self.done, success=self.success,
+        )
+
+    # --- helpers ----------------------------------------------------------------------------
+
+    def _begin(self, now: float) -> None:
+        if self.t_start is None:
+            self.t_start = now
+            self.phase_t = now
+            self.timeline.append((now, self.phase.value, self.reason))
+
+    @staticmethod
+    def _dt(t_us: int, prev_t_us: int | None, recv_dt: float) -> float:
+        if prev_t_us is not None and t_us > prev_t_us:
+            dt = (t_us - prev_t_us) * 1e-6
+            if dt < 0.1:
+                return dt
+        if math.isfinite(recv_dt) and 0 < recv_dt < 0.1:
+            return recv_dt
+        return 0.0
+
+    def _set_phase(self, now: float, phase: Phase, reason: str) -> None:
+        if phase is not self.phase:
+            self.phase = phase
+            self.phase_t = now
+            self.retry = 0
+            self._accepted_t = None
+            self._next_attempt = -math.inf
+        self._set_reason(now, reason)
+
+    def _set_reason(self, now: float, reason: str) -> None:
+        if reason != self.reason or not self.timeline or self.timeline[-1][1] != self.phase.value:
+            self.reason = reason
+            self.timeline.append((now, self.phase.value, reason))
+
+    def _finish(self, now: float, success: bool, reason: str) -> None:
+        self.done = True
+        self.success = success
+        self._set_reason(now, reason)
+
+    def _abort(self, now: float, reason: str) -> None:
+        self._pending = None
+        self._set_phase(now, Phase.ABORTED, reason)
+        self._finish(now, False, reason)
+
+    def _enter_failsafe(self, now: float, reason: str) -> None:
+        self._failsafe_reason = reason
+        self._set_phase(now, Phase.FAILSAFE, f"{reason}: stopped offboard control, commanding PX4 to LAND")
+
+    def _backoff(self, n: int) -> float:
+        return min(self.cfg.backoff_max_s, self.cfg.backoff_s * 2 ** (n - 1))
+
+    def _attempt_failed(self, now: float, why: str) -> None:
+        self._accepted_t = None
+        self.retry += 1
+        if self.retry > self.cfg.max_retries:
+            if self.phase is Phase.FAILSAFE:
+                self._finish(now, False, f"{self._failsafe_reason}; gave up commanding LAND after "
+                                         f"{self.cfg.max_retries} retries: {why}")
+            else:
+                what = {Phase.REQUEST_OFFBOARD: "switching to OFFBOARD", Phase.ARM: "arming",
+                        Phase.DISARM: "disarming"}.get(self.phase, self.phase.value)
+                self._abort(now, f"gave up {what} after {self.cfg.max_retries} retries: {why}")
+            return
+        delay = self._backoff(self.retry)
+        self._next_attempt = now + delay
+        self._set_reason(now, f"{why}; retry {self.retry}/{self.cfg.max_retries} in {delay:g} s")
+
+    def _send(self, now: float, actions: list[Action], command: str, mode: str | None = None) -> None:
+        self._token += 1
+        self._pending = (self._token, command, now)
+        self._accepted_t = None
+        req = VehicleCommandRequest(command=command, mode=mode, timeout_s=self.cfg.command_timeout_s)
+        actions.append(SendCommand(self._token, req))
+
+    def _pending_overdue(self, now: float) -> bool:
+        return self._pending is not None and now - self._pending[2] > self.cfg.command_timeout_s + self.cfg.answer_grace_s
+
+    def _link_problem(self, now: float) -> str:
+        if self.status is None:
+            return "waiting for the bridge's vehicle status"
+        age = now - self.status_t
+        if age > self.cfg.status_timeout_s:
+            return f"no vehicle status from the bridge for {age:.1f} s"
+        if not self.status.link_up:
+            return "the bridge reports the MAVLink link to PX4 down"
+        return ""
+
+    def _estimate_problem(self, now: float) -> str:
+        if self.est is None:
+            return self.est_problem or "no estimate yet from the estimator"
+        age = now - self.est_t
+        if age > self.cfg.estimate_timeout_s:
+            return (f"estimate stale: last one {age * 1000:.0f} ms ago "
+                    f"(limit {self.cfg.estimate_timeout_s * 1000:.0f} ms)")
+        return self.est_problem
+
+    def _height(self) -> float:
+        if self.est is None or self.z_ground is None:
+            return 0.0
+        return self.z_ground - self.est.z_ned_m
+
+    def _landed(self) -> bool:
+        if self.status is not None and self.status.landed_state != 0:
+            return self.status.landed_state == LANDED_ON_GROUND
+        return self._height() < 0.1
+
+    def _idle_setpoint(self, now: float, actions: list[Action]) -> None:
+        if now - self._last_sp_t < self.cfg.idle_period_s - 1e-9:
+            return
+        self.thrust = self.cfg.idle_thrust
+        self._emit_setpoint(now, actions, 0.0, 0.0, self.cfg.idle_thrust)
+
+    def _emit_setpoint(self, now: float, actions: list[Action], roll: float, pitch: float, thrust: float) -> None:
+        self._last_sp_t = now
+        self.setpoints_sent += 1
+        if self.first_setpoint_t is None and self.phase is Phase.STREAM:
+            self.first_setpoint_t = now
+        actions.append(SendSetpoint(quat_from_euler(roll, pitch, self.yaw_sp), thrust))
+
+    def _publish(self, now: float, actions: list[Action], force: bool = False) -> None:
+        key = (self.phase, self.reason, self.retry, self.step_index, self.done)
+        if force or key != self._last_pub_key or now - self._last_pub_t >= self.cfg.status_period_s:
+            self._last_pub_key = key
+            self._last_pub_t = now
+            actions.append(PublishStatus(self.status_message()))
+
+    # --- the state machine ------------------------------------------------------------------
+
+    def _advance(self, now: float, actions: list[Action]) -> list[Action]:
+        if not self.done:
+            self._step(now, actions)
+        self._publish(now, actions)
+        return actions
+
+    def _step(self, now: float, actions: list[Action]) -> None:
+        cfg = self.cfg
+        link = self._link_problem(now)
+        est = self._estimate_problem(now)
+        s = self.status
+
+        # --- what the vehicle did by itself while we command it ---
+        flying = self.phase in FLIGHT or (self.phase is Phase.ARM and self.armed_by_us)
+        if (flying or self.phase is Phase.DISARM) and s is not None and not link:
+            if self._seen_armed and not s.armed:
+                if self.phase in (Phase.LAND, Phase.DISARM) and (self.phase is Phase.DISARM or self._height() < 1.0
+                                                                  or s.landed_state == LANDED_ON_GROUND):
+                    self.touchdown_t = self.touchdown_t or now
+                    self._set_phase(now, Phase.DONE, "landed and disarmed")
+                    self._finish(now, not self.mission_failure, self._done_reason())
+                else:
+                    self._abort(now, f"PX4 disarmed the vehicle in flight (mode {mode_name(s)}); "
+                                     "stopped commanding")
+                return
+            if not is_offboard(s):
+                fs = " (PX4 failsafe)" if s.failsafe else ""
+                if self.phase is Phase.DISARM:
+                    if not self._stream_stopped:
+                        self._stream_stopped = True
+                        self._set_reason(now, f"on the ground; vehicle left OFFBOARD by itself (now {mode_name(s)}"
+                                              f"{fs}): waiting for it to disarm")
+                else:
+                    self._abort(now, f"vehicle left OFFBOARD by itself: now {mode_name(s)}{fs}; stopped commanding, "
+                                     "will not re-enter OFFBOARD or re-arm")
+                    return
+        if flying:
+            if link:
+                self._enter_failsafe(now, f"link lost while armed ({link})")
+            elif est:
+                self._enter_failsafe(now, f"{est} while armed")
+            elif self.phase is Phase.LAND and now - self.phase_t > cfg.land_timeout_s:
+                self._enter_failsafe(now, f"landing took longer than {cfg.land_timeout_s:g} s")
+
+        p = self.phase
+        if p is Phase.WAIT_LINK:
+            if link:
+                self._set_reason(now, link)
+                self._check_start_timeout(now)
+            elif s is not None and s.armed:
+                self._abort(now, f"the vehicle is already armed (mode {mode_name(s)}); the controller only "
+                                 "starts from disarmed on the ground")
+            else:
+                self._set_phase(now, Phase.WAIT_ESTIMATE, "link up; waiting for a fresh, healthy estimate")
+                self._step(now, actions)
+        elif p is Phase.WAIT_ESTIMATE:
+            if link:
+                self._set_phase(now, Phase.WAIT_LINK, link)
+            elif est:
+                self._set_reason(now, f"waiting for the estimate: {est}")
+                self._check_start_timeout(now)
+            else:
+                self._stream_t = now
+                self._stream_count = 0
+                if cfg.yaw_rad is None and self.px4_yaw is not None:
+                    self.yaw_sp = self.px4_yaw
+                self._set_phase(now, Phase.STREAM, f"streaming idle setpoints for {cfg.stream_s:g} s before "
+                                                   "asking for OFFBOARD")
+                self._step(now, actions)
+        elif p in (Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM) and not self.armed_by_us and (link or est):
+            back = Phase.WAIT_LINK if link else Phase.WAIT_ESTIMATE
+            self._set_phase(now, back, f"{link or est}; stopped streaming before arming")
+        elif p is Phase.STREAM:
+            self._idle_setpoint(now, actions)
+            self._stream_count += sum(isinstance(a, SendSetpoint) for a in actions[-1:])
+            assert self._stream_t is not None
+            if now - self._stream_t >= cfg.stream_s and self._stream_count >= cfg.min_stream_setpoints:
+                self._set_phase(now, Phase.REQUEST_OFFBOARD, "asking PX4 for OFFBOARD")
+                self._step(now, actions)
+        elif p is Phase.REQUEST_OFFBOARD:
+            self._idle_setpoint(now, actions)
+            if is_offboard(s) and self._pending is None:
+                self._set_phase(now, Phase.ARM, "in OFFBOARD; arming")
+                self._step(now, actions)
+            else:
+                self._command_step(now, actions, "set_mode", "OFFBOARD",
+                                   lambda: f"PX4 accepted OFFBOARD but the status still shows {mode_name(s)} after "
+                                           f"{cfg.confirm_timeout_s:g} s")
+        elif p is Phase.ARM:
+            self._idle_setpoint(now, actions)
+            if not is_offboard(s) and not self.armed_by_us:
+                self._offboard_losses += 1
+                if self._offboard_losses > cfg.max_retries:
+                    self._abort(now, f"PX4 keeps leaving OFFBOARD before arming (now {mode_name(s)})")
+                else:
+                    self._set_phase(now, Phase.REQUEST_OFFBOARD, f"PX4 left OFFBOARD before arming (now {mode_name(s)}); "
+                                                                 "asking again")
+            elif s is not None and s.armed and is_offboard(s) and self.armed_by_us and self._pending is None:
+                self._start_mission(now)
+            else:
+                self._command_step(now, actions, "arm", None,
+                                   lambda: f"PX4 accepted arming but the status still shows disarmed after "
+                                           f"{cfg.confirm_timeout_s:g} s")
+        elif p is Phase.MISSION:
+            self._mission_progress(now)
+        elif p is Phase.LAND:
+            self._touchdown_check(now)
+        elif p is Phase.DISARM:
+            if not self._stream_stopped:
+                self._idle_setpoint(now, actions)
+            if s is not None and not s.armed and not link:
+                self._set_phase(now, Phase.DONE, "landed and disarmed")
+                self._finish(now, not self.mission_failure, self._done_reason())
+            else:
+                self._command_step(now, actions, "disarm", None,
+                                   lambda: f"PX4 accepted disarming but the status still shows armed after "
+                                           f"{cfg.confirm_timeout_s:g} s")
+        elif p is Phase.FAILSAFE:
+            self._run_failsafe(now, actions)
+
+    def _check_start_timeout(self, now: float) -> None:
+        if self.cfg.start_timeout_s > 0 and self.t_start is not None and now - self.t_start > self.cfg.start_timeout_s:
+            self._abort(now, f"not ready after {self.cfg.start_timeout_s:g} s: {self.reason}")
+
+    def _command_step(self, now: float, actions: list[Action], command: str, mode: str | None, unconfirmed) -> None:
+        """Send the phase's command when due; an accepted one must be confirmed in the status."""
+        if self._pending is not None:
+            if self._pending_overdue(now):
+                cmd = self._pending[1]
+                self._pending = None
+                self._attempt_failed(now, describe_refusal(cmd, None, "no reply from the bridge's command query", []))
+            return
+        if self._accepted_t is not None:
+            if now - self._accepted_t > self.cfg.confirm_timeout_s:
+                self._attempt_failed(now, unconfirmed())
+            return
+        if now >= self._next_attempt:
+            self._send(now, actions, command, mode)
+
+    def _run_failsafe(self, now: float, actions: list[Action]) -> None:
+        s = self.status
+        if s is not None and now - self.status_t <= self.cfg.status_timeout_s and (
+            mode_name(s) in LAND_NAV_STATES or (self._seen_armed and not s.armed)
+        ) and self._pending is None:
+            self._finish(now, False, f"{self._failsafe_reason}; PX4 is {'landing' if s.armed else 'disarmed'} "
+                                     f"(mode {mode_name(s)})")
+            return
+        if self._pending is not None:
+            if self._pending_overdue(now):
+                self._pending = None
+                self._attempt_failed(now, "no reply from the bridge's command query for LAND")
+            return
+        if now >= self._next_attempt:
+            self._send(now, actions, "land")
+
+    def _done_reason(self) -> str:
+        if self.mission_failure:
+            return f"landed and disarmed, but the mission failed: {self.mission_failure}"
+        return f"mission '{self.mission.name}' complete: landed and disarmed"
+
+    # --- the mission ------------------------------------------------------------------------
+
+    def _start_mission(self, now: float) -> None:
+        assert self.est is not None
+        self.z_ground = self.est.z_ned_m
+        self.takeoff_t = now
+        self.alt.reset(self.est.vz_ned_m_s)
+        self.hold.reset(self.lp.x_ned_m if self.lp else None, self.lp.y_ned_m if self.lp else None)
+        self._set_phase(now, Phase.MISSION, "armed in OFFBOARD; flying the mission")
+        self._enter_step(now, 0)
+
+    def _enter_step(self, now: float, index: int) -> None:
+        prev_alt = self._step_target() if self.step_index >= 0 else 0.0
+        self.step_index = index
+        self._step_t = now
+        self._settle_since = None
+        self._step_from_alt = prev_alt if prev_alt is not None else self._height()
+        step = self.mission.steps[index]
+        if step.kind == "land":
+            self._set_phase(now, Phase.LAND, f"landing: descending at {self.cfg.land_speed_m_s:g} m/s")
+            self._still_since = None
+            return
+        self._set_reason(now, f"step {index + 1}/{len(self.mission.steps)}: {step.name}")
+
+    def _step_target(self) -> float | None:
+        """Target altitude above the take-off point for the current step (holds keep the last one)."""
+        for i in range(self.step_index, -1, -1):
+            st = self.mission.steps[i]
+            if st.altitude_m is not None:
+                return st.altitude_m
+        return None
+
+    def _mission_progress(self, now: float) -> None:
+        if self.est is None or self.step_index < 0:
+            return
+        step: Step = self.mission.steps[self.step_index]
+        if step.kind in ("takeoff", "altitude"):
+            assert step.altitude_m is not None
+            h = self._height()
+            if abs(h - step.altitude_m) <= step.tolerance_m and abs(self.est.vz_ned_m_s) <= step.settle_speed_m_s:
+                self._settle_since = self._settle_since if self._settle_since is not None else now
+                if now - self._settle_since >= self.cfg.settle_s:
+                    self._enter_step(now, self.step_index + 1)
+                    return
+            else:
+                self._settle_since = None
+            timeout = step.auto_timeout_s(self._step_from_alt)
+            if now - self._step_t > timeout:
+                self.mission_failure = (f"step {self.step_index + 1} ({step.name}) not settled within "
+                                        f"{timeout:g} s (at {h:.2f} m)")
+                self._enter_step(now, len(self.mission.steps) - 1)
+        elif step.kind == "hold":
+            assert step.duration_s is not None
+            if now - self._step_t >= step.duration_s:
+                self._enter_step(now, self.step_index + 1)
+
+    def _touchdown_check(self, now: float) -> None:
+        if self.est is None:
+            return
+        vz = self.est.vz_ned_m_s
+        h = self._height()
+        s = self.status
+        px4_landed = s is not None and s.landed_state == LANDED_ON_GROUND and abs(vz) < self.cfg.touchdown_vz_m_s
+        if h < self.cfg.slow_height_m and abs(vz) < self.cfg.still_vz_m_s:
+            self._still_since = self._still_since if self._still_since is not None else now
+        else:
+            self._still_since = None
+        still = self._still_since is not None and now - self._still_since >= self.cfg.still_s
+        if px4_landed or still:
+            self.touchdown_t = now
+            how = "PX4 reports landed" if px4_landed else f"no vertical motion for {self.cfg.still_s:g} s"
+            self._set_phase(now, Phase.DISARM, f"touchdown ({how}); disarming")
+
+    def _fly(self, est: EstimatorState, dt: float, now: float, actions: list[Action]) -> None:
+        assert self.z_ground is not None
+        landed = self._landed()
+        if self.phase is Phase.LAND:
+            speed = self.cfg.land_speed_m_s if self._height() > self.cfg.slow_height_m else self.cfg.touchdown_speed_m_s
+            self.z_sp = math.nan
+            out = self.alt.update(None, est.z_ned_m, est.vz_ned_m_s, est.roll_rad, est.pitch_rad, dt,
+                                  landed=landed, vz_sp_override_ned_m_s=speed)
+        else:
+            target = self._step_target()
+            assert target is not None
+            self.z_sp = self.z_ground - target
+            out = self.alt.update(self.z_sp, est.z_ned_m, est.vz_ned_m_s, est.roll_rad, est.pitch_rad, dt,
+                                  landed=landed)
+        self.vz_sp = out.vz_sp_ned_m_s
+        self.thrust = out.thrust
+        lp_fresh = self.lp is not None and now - self.lp_t <= self.cfg.position_timeout_s
+        if not (self.mission.position_hold and lp_fresh and not landed):
+            self.roll_sp = self.pitch_sp = 0.0
+        self._emit_setpoint(now, actions, self.roll_sp, self.pitch_sp, out.thrust)

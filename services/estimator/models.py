@@ -1,0 +1,157 @@
+"""Parameters, state layouts and status flags of the estimator's two models (pure, no I/O).
+
+Models
+------
+``seed``
+    The seed report's filter exactly (sections 4-6, eqs. (1)-(12)): state
+    ``[roll, pitch, yaw_rate, z, vz]``; roll/pitch integrate the gyro (1)-(2), yaw rate and vz
+    are propagated as in the report's code (``vz += (a_z + g) * accel_dt``, FRD: at rest
+    ``a_z ~ -g``), ``z += vz * accel_dt``; accelerometer update ``a_x = g sin(theta)``,
+    ``a_y = -g sin(phi)`` (6)-(7) with ``H_acc``; yaw-rate update from gyro z; altimeter update
+    ``z_meas = z``; standard Kalman equations with ``P = (I - K H) P`` (12). No gating.
+``default``
+    The seed with its weaknesses fixed: state
+    ``[roll, pitch, yaw_rate, z, vz, accel_bias_z, gyro_bias_x, gyro_bias_y]``; Euler-angle
+    kinematics with bias-corrected body rates; vertical acceleration from the specific force
+    rotated by the estimated roll and pitch (minus the z-bias state); exact gravity-direction
+    accelerometer model on the measured |f| (de-weighted as |f| leaves g, skipped when far or
+    clipping); Joseph-form updates; chi-square innovation gates with counters (and a forced,
+    counted re-acceptance after a long gated streak so a gate can never lock the filter out);
+    altimeter resets re-referenced without a jump; altimeter latency compensated with vz.
+
+Noise is given as continuous-time densities; the discrete process noise of a step is
+``Q = density**2 * dt`` with the gyro dt for the attitude/yaw-rate rows and the accelerometer dt
+for the vertical rows (the seed report only says Q is "tuned empirically"; this form keeps a
+missing or late sample honest).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+MODELS = ("seed", "default")
+
+SEED_STATES = ("roll_rad", "pitch_rad", "yaw_rate_rad_s", "z_ned_m", "vz_ned_m_s")
+DEFAULT_STATES = (*SEED_STATES, "accel_bias_z_m_s2", "gyro_bias_x_rad_s", "gyro_bias_y_rad_s")
+
+# --- status flags returned by Ekf.imu() / Ekf.altimeter() (bit mask) -------------------------
+OK = 0
+NOT_INITIALISED = 1 << 0  # sample buffered for initialisation, no estimate yet
+REJECT_NON_FINITE = 1 << 1  # NaN / inf in the sample: dropped
+REJECT_RANGE = 1 << 2  # physically impossible magnitude: dropped
+REJECT_ORDER = 1 << 3  # t_us not after the previous accepted sample (stale or duplicate): dropped
+DT_INVALID = 1 << 4  # accel or gyro dt <= 0 or > max_dt_s: not propagated
+GAP = 1 << 5  # time since the previous IMU sample > max_dt_s (missing samples)
+ACCEL_SKIPPED = 1 << 6  # accel attitude update skipped (|f| far from g, or clipping)
+ACCEL_GATED = 1 << 7  # accel innovation failed the chi-square gate
+YAW_GATED = 1 << 8
+ALT_FUSED = 1 << 9
+ALT_GATED = 1 << 10
+ALT_RESET = 1 << 11  # altimeter reset counter changed; re-referenced, not fused
+FORCED = 1 << 12  # a measurement was accepted after a long gated streak (covariance inflated)
+INITIALISED_NOW = 1 << 13
+DIVERGED = 1 << 14  # non-finite state/covariance after a step: filter re-initialises
+GYRO_CLIPPED = 1 << 15  # gyro clipping flagged: yaw-rate update skipped
+
+REJECTED = REJECT_NON_FINITE | REJECT_RANGE | REJECT_ORDER
+
+FLAG_NAMES = {
+    NOT_INITIALISED: "not_initialised", REJECT_NON_FINITE: "non_finite", REJECT_RANGE: "out_of_range",
+    REJECT_ORDER: "out_of_order", DT_INVALID: "dt_invalid", GAP: "gap", ACCEL_SKIPPED: "accel_skipped",
+    ACCEL_GATED: "accel_gated", YAW_GATED: "yaw_gated", ALT_FUSED: "alt_fused", ALT_GATED: "alt_gated",
+    ALT_RESET: "alt_reset", FORCED: "forced", INITIALISED_NOW: "initialised_now", DIVERGED: "diverged",
+    GYRO_CLIPPED: "gyro_clipped",
+}
+
+
+def flag_names(flags: int) -> list[str]:
+    return [name for bit, name in FLAG_NAMES.items() if flags & bit]
+
+
+@dataclass(frozen=True)
+class EkfParams:
+    """Every tunable of the filter, units in the names. ``rt_hz`` = per sqrt(Hz)."""
+
+    gravity_m_s2: float = 9.80665
+    # --- process noise densities (Q = density^2 * dt) ---
+    gyro_noise_rad_s_rt_hz: float = 2.5e-4  # attitude random walk from gyro white noise
+    yaw_rate_rw_rad_s2_rt_hz: float = 0.5  # how fast the yaw rate may change
+    accel_noise_m_s2_rt_hz: float = 0.02  # vz random walk (accel white noise + unmodelled)
+    z_noise_m_rt_hz: float = 0.002  # small extra random walk on z
+    accel_bias_rw_m_s3_rt_hz: float = 0.002  # default: accel z-bias random walk
+    gyro_bias_rw_rad_s2_rt_hz: float = 2e-4  # default: gyro x/y bias random walk
+    # default: attitude uncertainty mapped into the vertical acceleration, as a correlated
+    # input error of this correlation time (s) (0 disables)
+    attitude_consider_tau_s: float = 1.0
+    # default: extra vz noise density while the accelerometer reports clipping
+    clip_accel_noise_m_s2_rt_hz: float = 2.0
+    # --- measurement noise (standard deviations) ---
+    accel_meas_m_s2: float = 0.7  # accel attitude update, per axis (includes manoeuvre accel)
+    gyro_z_meas_rad_s: float = 0.004  # yaw-rate update
+    alt_meas_m: float = 0.02  # altimeter z
+    # --- initialisation ---
+    init_samples: int = 25  # IMU samples averaged for the initial roll/pitch/yaw rate
+    init_att_sigma_rad: float = math.radians(3.0)
+    init_yaw_rate_sigma_rad_s: float = 0.05
+    init_vz_sigma_m_s: float = 0.5
+    init_accel_bias_sigma_m_s2: float = 0.1
+    init_gyro_bias_sigma_rad_s: float = 0.005
+    # --- input validation ---
+    max_dt_s: float = 0.05  # dt <= 0 or above this: not propagated; IMU gap above this: flagged
+    max_accel_m_s2: float = 1000.0  # |f| above this is not a measurement
+    max_gyro_rad_s: float = 100.0
+    max_abs_alt_m: float = 1.0e5
+    # --- default model: robustness ---
+    gate_chi2_1dof: float = 10.83  # 99.9 %
+    gate_chi2_2dof: float = 13.82  # 99.9 %
+    gate_timeout_accel_s: float = 5.0  # gated this long in a row: inflate P and accept (counted)
+    gate_timeout_yaw_s: float = 0.5
+    gate_timeout_alt_s: float = 1.0
+    accel_norm_deweight_m_s2: float = 0.5  # R_acc *= 1 + ((|f| - g) / this)^2
+    accel_norm_skip_m_s2: float = 2.0  # | |f| - g | above this: no attitude update
+    alt_latency_comp: bool = True  # predict the altimeter at its own t_us with vz
+    alt_max_latency_s: float = 0.1
+    # --- health ---
+    alt_timeout_s: float = 0.5  # no altimeter this long (IMU time): unhealthy
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool):
+                continue
+            if isinstance(v, int | float):
+                if not math.isfinite(v):
+                    raise ValueError(f"estimator parameter {f.name} must be finite, got {v!r}")
+                if v < 0:
+                    raise ValueError(f"estimator parameter {f.name} must be >= 0, got {v!r}")
+        for name in ("gravity_m_s2", "accel_meas_m_s2", "gyro_z_meas_rad_s", "alt_meas_m", "max_dt_s",
+                     "init_att_sigma_rad", "init_vz_sigma_m_s", "accel_norm_deweight_m_s2"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"estimator parameter {name} must be > 0")
+        if int(self.init_samples) != self.init_samples or self.init_samples < 1:
+            raise ValueError("estimator parameter init_samples must be an integer >= 1")
+
+    def replace(self, **kw: object) -> EkfParams:
+        return dataclasses.replace(self, **kw)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+
+# Model-specific defaults (a config file or flags override them). The seed has no gyro-bias
+# states, so its accelerometer update must be trusted more to hold the gyro bias down.
+MODEL_DEFAULTS: dict[str, dict[str, float]] = {
+    "seed": {"accel_meas_m_s2": 0.5},
+    "default": {},
+}
+
+
+def default_params(model: str, **overrides: object) -> EkfParams:
+    if model not in MODELS:
+        raise ValueError(f"unknown estimator model {model!r} (one of {', '.join(MODELS)})")
+    kw: dict[str, object] = dict(MODEL_DEFAULTS[model])
+    kw.update(overrides)
+    return EkfParams(**kw)  # type: ignore[arg-type]

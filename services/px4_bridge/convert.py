@@ -1,0 +1,213 @@
+"""MAVLink messages (parsed by pymavlink) to the project's schemas. Pure: no I/O, no clock; the
+host receive time comes in as ``rx_us``.
+
+Frames: PX4 already sends HIGHRES_IMU in body FRD (m/s², rad/s), LOCAL_POSITION_NED in NED and
+quaternions (w, x, y, z) rotating body FRD into NED, so no axis changes are needed here.
+"""
+
+from __future__ import annotations
+
+import math
+
+from schemas.messages import BaroAltitude, ImuSample, LocalPosition, Px4Attitude, VehicleStatus
+from services.px4_bridge import mav, modes
+
+_nan = float("nan")
+
+
+# --- attitude maths -------------------------------------------------------------------------
+
+
+def quat_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in rad, ZYX (as PX4's matrix::Eulerf)."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = 2.0 * (w * y - z * x)
+    pitch = math.asin(1.0 if s > 1.0 else -1.0 if s < -1.0 else s)
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+# --- IMU and barometer ----------------------------------------------------------------------
+
+
+class ImuConverter:
+    """HIGHRES_IMU -> ImuSample; dt from consecutive ``time_usec``.
+
+    The first sample, and one after PX4's clock jumped back (reboot) or forward by more than
+    ``max_dt_s``, gets the nominal dt; a repeated ``time_usec`` is not a new sample (dropped,
+    counted). HIGHRES_IMU carries no clipping information, so the clipping flags stay 0.
+    """
+
+    def __init__(self, nominal_dt_s: float = 0.004, max_dt_s: float = 0.5, imu_id: int = 0) -> None:
+        self.nominal_dt_s = nominal_dt_s
+        self.max_dt_s = max_dt_s
+        self.imu_id = imu_id
+        self.last_t_us: int | None = None
+        self.duplicates = 0
+        self.clock_jumps = 0
+        self.other_ids = 0
+
+    def convert(self, m, rx_us: int) -> ImuSample | None:
+        if getattr(m, "id", 0) != self.imu_id:
+            self.other_ids += 1
+            return None
+        t = m.time_usec
+        last = self.last_t_us
+        if last is None:
+            dt = self.nominal_dt_s
+        else:
+            d = t - last
+            if d == 0:
+                self.duplicates += 1
+                return None
+            if d < 0 or d > self.max_dt_s * 1e6:
+                self.clock_jumps += 1
+                dt = self.nominal_dt_s
+            else:
+                dt = d * 1e-6
+        self.last_t_us = t
+        fu = m.fields_updated
+        return ImuSample(
+            t_us=t,
+            rx_us=rx_us,
+            accel_m_s2=(m.xacc, m.yacc, m.zacc),
+            gyro_rad_s=(m.xgyro, m.ygyro, m.zgyro),
+            accel_dt_s=dt,
+            gyro_dt_s=dt,
+            pressure_alt_m=m.pressure_alt if fu & mav.HIGHRES_PRESSURE_ALT else _nan,
+            temperature_c=m.temperature if fu & mav.HIGHRES_TEMPERATURE else _nan,
+        )
+
+
+class BaroConverter:
+    """Barometric altitude (AMSL, m) -> BaroAltitude with z_ned_m down-positive relative to the
+    first accepted sample. Non-finite altitudes are dropped (counted)."""
+
+    def __init__(self) -> None:
+        self.ref_alt_m: float | None = None
+        self.rejected = 0
+
+    def convert(self, t_us: int, alt_amsl_m: float, rx_us: int) -> BaroAltitude | None:
+        if not math.isfinite(alt_amsl_m):
+            self.rejected += 1
+            return None
+        if self.ref_alt_m is None:
+            self.ref_alt_m = alt_amsl_m
+        return BaroAltitude(t_us=t_us, rx_us=rx_us, pressure_alt_amsl_m=alt_amsl_m,
+                            z_ned_m=-(alt_amsl_m - self.ref_alt_m))
+
+
+def highres_has_baro(m) -> bool:
+    return bool(m.fields_updated & mav.HIGHRES_PRESSURE_ALT)
+
+
+# --- position and attitude ------------------------------------------------------------------
+
+
+def local_position(m, rx_us: int, reset_counter: int = 0) -> LocalPosition:
+    """LOCAL_POSITION_NED (time_boot_ms) -> LocalPosition. The message has no validity flags;
+    a NaN component marks that part invalid."""
+    xy = math.isfinite(m.x) and math.isfinite(m.y)
+    vxy = math.isfinite(m.vx) and math.isfinite(m.vy)
+    return LocalPosition(
+        t_us=m.time_boot_ms * 1000, rx_us=rx_us,
+        x_ned_m=m.x, y_ned_m=m.y, z_ned_m=m.z, vx_ned_m_s=m.vx, vy_ned_m_s=m.vy, vz_ned_m_s=m.vz,
+        xy_valid=xy, z_valid=math.isfinite(m.z), v_xy_valid=vxy, v_z_valid=math.isfinite(m.vz),
+        z_reset_counter=reset_counter,
+    )
+
+
+def attitude_from_quaternion(m, rx_us: int) -> Px4Attitude:
+    """ATTITUDE_QUATERNION -> Px4Attitude (Euler angles derived from the quaternion)."""
+    w, x, y, z = m.q1, m.q2, m.q3, m.q4
+    roll, pitch, yaw = quat_to_euler(w, x, y, z)
+    return Px4Attitude(
+        t_us=m.time_boot_ms * 1000, rx_us=rx_us, q_wxyz=(w, x, y, z), roll_rad=roll, pitch_rad=pitch,
+        yaw_rad=yaw, rollspeed_rad_s=m.rollspeed, pitchspeed_rad_s=m.pitchspeed, yawspeed_rad_s=m.yawspeed,
+    )
+
+
+def attitude_from_euler(m, rx_us: int) -> Px4Attitude:
+    """ATTITUDE -> Px4Attitude (quaternion derived from the Euler angles)."""
+    return Px4Attitude(
+        t_us=m.time_boot_ms * 1000, rx_us=rx_us, q_wxyz=euler_to_quat(m.roll, m.pitch, m.yaw),
+        roll_rad=m.roll, pitch_rad=m.pitch, yaw_rad=m.yaw, rollspeed_rad_s=m.rollspeed,
+        pitchspeed_rad_s=m.pitchspeed, yawspeed_rad_s=m.yawspeed,
+    )
+
+
+# --- vehicle state --------------------------------------------------------------------------
+
+
+class VehicleState:
+    """What PX4 says about itself (HEARTBEAT, EXTENDED_SYS_STATE, SYS_STATUS). Each ``on_*``
+    returns True when something a subscriber cares about changed (armed, mode, landed state,
+    failsafe), so the bridge can publish on change."""
+
+    def __init__(self) -> None:
+        self.heartbeat_seen = False
+        self.armed = False
+        self.base_mode = 0
+        self.custom_mode = 0
+        self.main_mode = 0
+        self.sub_mode = 0
+        self.nav_state = -1
+        self.nav_state_name = "UNKNOWN"
+        self.system_status = 0
+        self.landed_state = 0
+        self.battery_remaining_pct = -1
+        self.vehicle_type = 0
+        self.autopilot = 0
+
+    def on_heartbeat(self, base_mode: int, custom_mode: int, system_status: int, vehicle_type: int = 0,
+                     autopilot: int = 0) -> bool:
+        before = self._key()
+        self.heartbeat_seen = True
+        self.base_mode = base_mode
+        self.custom_mode = custom_mode
+        self.system_status = system_status
+        self.vehicle_type = vehicle_type
+        self.autopilot = autopilot
+        self.armed = modes.is_armed(base_mode)
+        self.nav_state, self.nav_state_name, self.main_mode, self.sub_mode = modes.nav_state_from_heartbeat(
+            base_mode, custom_mode)
+        return self._key() != before
+
+    def on_extended_sys_state(self, landed_state: int) -> bool:
+        changed = landed_state != self.landed_state
+        self.landed_state = landed_state
+        return changed
+
+    def on_sys_status(self, battery_remaining: int) -> bool:
+        self.battery_remaining_pct = int(battery_remaining)
+        return False
+
+    @property
+    def failsafe(self) -> bool:
+        """PX4's HEARTBEAT reports an armed failsafe as MAV_STATE_CRITICAL (and worse)."""
+        return self.system_status in (mav.MAV_STATE_CRITICAL, mav.MAV_STATE_EMERGENCY,
+                                      mav.MAV_STATE_FLIGHT_TERMINATION)
+
+    def _key(self) -> tuple:
+        return (self.armed, self.nav_state, self.main_mode, self.sub_mode, self.landed_state, self.failsafe)
+
+    def to_status(self, **kw) -> VehicleStatus:
+        return VehicleStatus(
+            armed=self.armed, nav_state=self.nav_state, nav_state_name=self.nav_state_name,
+            main_mode=self.main_mode, sub_mode=self.sub_mode, base_mode=self.base_mode,
+            custom_mode=self.custom_mode, system_status=self.system_status, landed_state=self.landed_state,
+            landed_state_name=mav.LANDED_STATE_NAMES.get(self.landed_state, f"UNKNOWN({self.landed_state})"),
+            failsafe=self.failsafe, battery_remaining_pct=self.battery_remaining_pct, **kw,
+        )

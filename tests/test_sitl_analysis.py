@@ -1,0 +1,115 @@
+"""The flight analysis on synthetic flights whose answers are known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from schemas.messages import AttitudeSetpoint, ControllerStatus, EstimatorState, GroundTruth, VehicleStatus
+from services.sitl.analysis import Flight, analyse, estimator_rmse, step_response
+
+S = 1_000_000  # µs per second
+
+
+def _truth(t_s: float, alt: float, vz_up: float = 0.0, on_ground: bool = False, roll: float = 0.0) -> GroundTruth:
+    us = int(t_s * S)
+    return GroundTruth(t_us=us, pub_us=us, position_ned_m=(0.0, 0.0, -alt), velocity_ned_m_s=(0.0, 0.0, -vz_up),
+                       q_wxyz=(1.0, 0.0, 0.0, 0.0), roll_rad=roll, pitch_rad=0.0, yaw_rad=0.0,
+                       angular_velocity_frd_rad_s=(0.0, 0.0, 0.0), specific_force_frd_m_s2=(0.0, 0.0, -9.81),
+                       motor_thrust_n=(0.0,) * 4, on_ground=on_ground)
+
+
+def _ctrl(t_s: float, phase: str, alt_sp: float, step: str) -> ControllerStatus:
+    return ControllerStatus(pub_us=int(t_s * S), phase=phase, z_setpoint_ned_m=-alt_sp, mission_step_name=step)
+
+
+def test_step_response_of_a_known_second_order_curve():
+    t = np.linspace(0, 10, 10001)
+    wn, zeta = 2.0, 0.6
+    wd = wn * math.sqrt(1 - zeta**2)
+    y = 1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * t))
+    alt = 2.0 + 3.0 * y
+    overshoot, settling = step_response(t * S, alt, 0.0, 2.0, 5.0, 10 * S, 0.02)
+    assert overshoot == pytest.approx(100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2)), rel=1e-3)
+    # 2% settling of this curve (computed by brute force on the same samples).
+    outside = np.abs(alt - 5.0) > 0.06
+    assert settling == pytest.approx(t[np.nonzero(outside)[0][-1] + 1], abs=1e-3)
+
+
+def test_step_that_never_settles_is_infinite():
+    t = np.linspace(0, 5, 501) * S
+    alt = np.full_like(t, 4.0)
+    assert step_response(t, alt, 0.0, 2.0, 5.0, 5 * S, 0.02)[1] == math.inf
+
+
+def _flight(hover_noise_m: float, touchdown_v: float) -> Flight:
+    rng = np.random.default_rng(0)
+    f = Flight()
+    f.setpoints.append(AttitudeSetpoint(pub_us=0, q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.1))
+    f.vehicle.append(VehicleStatus(pub_us=int(0.5 * S), link_up=True, nav_state_name="OFFBOARD", armed=False))
+    f.vehicle.append(VehicleStatus(pub_us=int(1.5 * S), link_up=True, nav_state_name="OFFBOARD", armed=True,
+                                   landed_state=2))
+    for i in range(0, 600):  # 60 s at 10 Hz
+        t = i / 10
+        if t < 10:
+            f.controller.append(_ctrl(t, "MISSION", 2.0, "takeoff"))
+        elif t < 40:
+            f.controller.append(_ctrl(t, "MISSION", 5.0, "hover"))
+        else:
+            f.controller.append(_ctrl(t, "LAND", float("nan"), ""))
+    for i in range(0, 6000):  # 100 Hz truth
+        t = i / 100
+        if t < 2:
+            alt = 0.0
+        elif t < 10:
+            alt = 2.0
+        elif t < 40:
+            alt = 5.0 + (3.0 * math.exp(-(t - 10) * 2) * -1 if t < 12 else 0.0) + rng.normal(0, hover_noise_m)
+        elif t < 45:
+            alt = max(0.0, 5.0 - (t - 40))
+        else:
+            alt = 0.0
+        on_ground = t < 2 or t >= 45
+        vz = touchdown_v if 44 <= t < 45 else 0.0
+        f.truth.append(_truth(t, alt, vz_up=-vz, on_ground=on_ground))
+    f.vehicle.append(VehicleStatus(pub_us=int(59 * S), link_up=True, nav_state_name="AUTO_LOITER", armed=False,
+                                   landed_state=1))
+    return f
+
+
+def test_a_good_flight_passes_its_checks():
+    s = analyse(_flight(hover_noise_m=0.01, touchdown_v=0.3))
+    assert s["reached_offboard"] and s["landed_disarmed"]
+    assert s["time_to_offboard_s"] == pytest.approx(1.5)
+    assert s["hover_rms_m"] == pytest.approx(0.01, rel=0.15)
+    assert s["hover_window_s"] == pytest.approx(20.0, abs=0.2)
+    assert s["step_from_m"] == 2.0 and s["step_to_m"] == 5.0
+    assert s["step_overshoot_pct"] < 5.0
+    assert s["touchdown_speed_m_s"] == pytest.approx(0.3)
+    assert s["checks"]["hover_rms"] and s["checks"]["touchdown_speed"]
+
+
+def test_a_noisy_hover_and_hard_landing_fail():
+    s = analyse(_flight(hover_noise_m=0.2, touchdown_v=1.2))
+    assert not s["checks"]["hover_rms"]
+    assert not s["checks"]["touchdown_speed"]
+    assert not s["passed"]
+
+
+def test_a_flight_that_never_reached_offboard_fails_cleanly():
+    s = analyse(Flight())
+    assert s["reached_offboard"] is False and s["passed"] is False
+    assert s["hover_rms_m"] is None and s["time_to_offboard_s"] is None
+
+
+def test_estimator_rmse_against_interpolated_truth():
+    truth = [_truth(t / 100, 3.0 + t / 100, roll=0.01) for t in range(0, 1000)]
+    est = [EstimatorState(t_us=int(t * 0.004 * S), model="default", roll_rad=0.01 + 0.001, pitch_rad=0.0,
+                          yaw_rate_rad_s=0.0, z_ned_m=-(3.0 + t * 0.004) + 0.02, vz_ned_m_s=0.0)
+           for t in range(1, 2000)]
+    r = estimator_rmse(truth, est)
+    assert r["z_m"] == pytest.approx(0.02, abs=1e-6)  # µs rounding of t_us
+    assert r["roll_deg"] == pytest.approx(math.degrees(0.001), rel=1e-6)
+    assert r["samples"] == len(est)  # all inside the truth span, all airborne
