@@ -13,6 +13,8 @@ Conventions (the contract; change it only with a SCHEMA_VERSION bump):
               boot clock for vehicle data, the sim's clock for ground truth),
   ``pub_us``  host wall clock (``time.time_ns() // 1000``) when the sample was published, so any
               process on a time-synchronised host can measure latency.
+  ``rx_us``   (optional, default 0) host wall clock when the px4_bridge received the MAVLink
+              datagram that carried the sample; vehicle data only.
 
 Thrust is normalised collective thrust 0..1 (PX4's ``thrust``) unless named ``thrust_body``,
 the body-frame normalised thrust vector where upward thrust is negative z.
@@ -31,6 +33,9 @@ class Message(msgspec.Struct, kw_only=True, omit_defaults=False, forbid_unknown_
     seq: int = 0
     t_us: int = 0
     pub_us: int = 0
+    # Host wall clock (µs) when the bridge received the MAVLink datagram this sample came in
+    # (vehicle data only; 0 for everything not received from the autopilot link).
+    rx_us: int = 0
 
 
 Vec3 = tuple[float, float, float]
@@ -165,6 +170,13 @@ class EstimatorHealth(msgspec.Struct, kw_only=True):
     alt_updates: int = 0
     alt_resets: int = 0
     time_since_alt_s: float = float("inf")
+    # IMU gaps (time between samples > max dt), altimeter rejections by reason, the last step's
+    # flag bits (services.estimator.models), divergence re-initialisations, altimeter source.
+    imu_gaps: int = 0
+    rejected_alt: dict[str, int] = {}
+    flags: int = 0
+    diverged: int = 0
+    alt_source: str = ""
 
 
 class EstimatorState(Message):
@@ -184,6 +196,8 @@ class EstimatorState(Message):
     # Latest innovation per measurement ("accel_x", "accel_y", "gyro_z", "alt") in its unit.
     innovations: dict[str, float] = {}
     health: EstimatorHealth = msgspec.field(default_factory=EstimatorHealth)
+    # Latest normalised innovation squared ("accel" 2 dof, "gyro_z", "alt"); NaN when not fused.
+    nis: dict[str, float] = {}
 
 
 class AttitudeSetpoint(Message):

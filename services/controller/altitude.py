@@ -176,8 +176,8 @@ class HorizontalGains:
     vel_max_m_s: float = 1.0
     vel_kp_1_s: float = 1.8  # m/s^2 per m/s of velocity error
     vel_ki_1_s2: float = 0.3  # m/s^2 per m of integrated velocity error
-    accel_i_limit_m_s2: float = 1.0
-    tilt_max_rad: float = 0.17  # ~10 degrees
+    accel_i_limit_m_s2: float = 2.5
+    tilt_max_rad: float = 0.26  # ~15 degrees
 
     def validate(self) -> None:
         for name in ("pos_kp_1_s", "vel_max_m_s", "vel_kp_1_s", "tilt_max_rad"):

@@ -208,4 +208,4 @@ class MissionResult:
     timeline: list[tuple[float, str, str]] = field(default_factory=list)  # (t since start, phase, reason)
     first_setpoint_to_armed_s: float | None = None
     flight_time_s: float | None = None
-    touchdown_vz_m_s: float | None = None
+    touchdown_vz_m_s: float | None = None  # estimated descent speed just before touchdown (m/s, down positive)

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 
 from schemas.messages import (
@@ -179,7 +179,7 @@ class SequencerConfig:
     land_speed_m_s: float = 0.7  # descent speed above slow_height_m
     touchdown_speed_m_s: float = 0.3  # descent speed below it
     slow_height_m: float = 1.5
-    touchdown_vz_m_s: float = 0.3  # PX4 says landed and |vz| below this: touchdown
+    touchdown_vz_m_s: float = 0.5  # PX4 says landed and |vz| below this: touchdown
     still_vz_m_s: float = 0.15  # or: below slow_height, descending commanded, |vz| below this ...
     still_s: float = 1.0  # ... for this long
     land_timeout_s: float = 120.0  # LAND longer than this: failsafe (PX4 lands)
@@ -281,6 +281,7 @@ class Sequencer:
         # commands
         self._token = 0
         self._pending: tuple[int, str, float] | None = None  # token, command, sent at
+        self._arm_tokens: set[int] = set()
         self._accepted_t: float | None = None  # the current step's command accepted at
         self._next_attempt = -math.inf
         self._offboard_losses = 0
@@ -301,7 +302,10 @@ class Sequencer:
         self._step_from_alt = 0.0
         self._settle_since: float | None = None
         self.mission_failure = ""
+        self.steps_completed = 0
         self._still_since: float | None = None
+        self._land_vz: deque[tuple[float, float]] = deque(maxlen=1000)
+        self.touchdown_vz: float | None = None  # peak estimated descent speed in the last second before touchdown
         self._stream_stopped = False
         self._failsafe_reason = ""
         # outputs
@@ -394,22 +398,27 @@ class Sequencer:
     def on_command_result(self, token: int, result: VehicleCommandResult | None, error: str,
                           now: float) -> list[Action]:
         self._begin(now)
+        ok = result is not None and result.ok
+        if token in self._arm_tokens and ok and not self.done:
+            # the vehicle is armed whatever we wait for now: from here on, loss of the estimate or
+            # of the link is a failsafe
+            self.armed_t = self.armed_t if self.armed_t is not None else now
+            self.armed_by_us = True
         if self._pending is None or token != self._pending[0]:
-            return []  # an answer to a command we no longer wait for
+            return self._advance(now, [])  # an answer to a command we no longer wait for
         _, command, sent_t = self._pending
         self._pending = None
-        actions: list[Action] = []
-        if result is not None and result.ok:
-            self._accepted_t = now
-            if command == "arm":
-                self.armed_t = now
-                self.armed_by_us = True
-            elif command == "land" and self.phase is Phase.FAILSAFE:
-                self._finish(now, False, f"{self._failsafe_reason}; PX4 accepted LAND and lands by itself")
-        else:
-            texts = [t for (tt, t) in self.texts if tt >= sent_t - 0.2]
-            self._attempt_failed(now, describe_refusal(command, result, error, texts))
-        return self._advance(now, actions)
+        phase_command = {Phase.REQUEST_OFFBOARD: "set_mode", Phase.ARM: "arm", Phase.DISARM: "disarm",
+                         Phase.FAILSAFE: "land"}.get(self.phase)
+        if command == phase_command and not self.done:
+            if ok:
+                self._accepted_t = now
+                if command == "land":
+                    self._finish(now, False, f"{self._failsafe_reason}; PX4 accepted LAND and lands by itself")
+            else:
+                texts = [t for (tt, t) in self.texts if tt >= sent_t - 0.2]
+                self._attempt_failed(now, describe_refusal(command, result, error, texts))
+        return self._advance(now, [])
 
     def tick(self, now: float) -> list[Action]:
         self._begin(now)
@@ -424,8 +433,6 @@ class Sequencer:
         if self.armed_by_us or (self.status is not None and self.status.armed and self.phase not in PRE_ARM):
             if self.phase is not Phase.FAILSAFE:
                 self._enter_failsafe(now, f"controller stopping ({reason}) while armed")
-                self._next_attempt = -math.inf
-                self._pending = None
                 self._run_failsafe(now, actions)
         else:
             self._abort(now, f"controller stopped ({reason}) during {self.phase.value}; the vehicle was not armed")
@@ -440,11 +447,11 @@ class Sequencer:
         flight = None
         if self.takeoff_t is not None and self.touchdown_t is not None:
             flight = self.touchdown_t - self.takeoff_t
-        done_steps = max(0, self.step_index) if self.phase not in (Phase.DONE,) else len(self.mission.steps)
+        done_steps = self.steps_completed + (1 if self.phase is Phase.DONE else 0)
         return MissionResult(
             success=self.success, phase=self.phase.value, reason=self.reason, steps_completed=done_steps,
             steps_total=len(self.mission.steps), timeline=[(t - t0, p, r) for (t, p, r) in self.timeline],
-            first_setpoint_to_armed_s=arm, flight_time_s=flight,
+            first_setpoint_to_armed_s=arm, flight_time_s=flight, touchdown_vz_m_s=self.touchdown_vz,
         )
 
     def status_message(self, now_t_us: int = 0) -> ControllerStatus:
@@ -502,6 +509,7 @@ class Sequencer:
 
     def _enter_failsafe(self, now: float, reason: str) -> None:
         self._failsafe_reason = reason
+        self._pending = None  # whatever was in flight no longer matters; LAND goes out now
         self._set_phase(now, Phase.FAILSAFE, f"{reason}: stopped offboard control, commanding PX4 to LAND")
 
     def _backoff(self, n: int) -> float:
@@ -526,12 +534,15 @@ class Sequencer:
     def _send(self, now: float, actions: list[Action], command: str, mode: str | None = None) -> None:
         self._token += 1
         self._pending = (self._token, command, now)
+        if command == "arm":
+            self._arm_tokens.add(self._token)
         self._accepted_t = None
         req = VehicleCommandRequest(command=command, mode=mode, timeout_s=self.cfg.command_timeout_s)
         actions.append(SendCommand(self._token, req))
 
     def _pending_overdue(self, now: float) -> bool:
-        return self._pending is not None and now - self._pending[2] > self.cfg.command_timeout_s + self.cfg.answer_grace_s
+        limit = self.cfg.command_timeout_s + self.cfg.answer_grace_s
+        return self._pending is not None and now - self._pending[2] > limit
 
     def _link_problem(self, now: float) -> str:
         if self.status is None:
@@ -562,11 +573,13 @@ class Sequencer:
             return self.status.landed_state == LANDED_ON_GROUND
         return self._height() < 0.1
 
-    def _idle_setpoint(self, now: float, actions: list[Action]) -> None:
+    def _idle_setpoint(self, now: float, actions: list[Action]) -> bool:
         if now - self._last_sp_t < self.cfg.idle_period_s - 1e-9:
-            return
+            return False
         self.thrust = self.cfg.idle_thrust
+        self.z_sp = self.vz_sp = math.nan
         self._emit_setpoint(now, actions, 0.0, 0.0, self.cfg.idle_thrust)
+        return True
 
     def _emit_setpoint(self, now: float, actions: list[Action], roll: float, pitch: float, thrust: float) -> None:
         self._last_sp_t = now
@@ -597,17 +610,18 @@ class Sequencer:
         s = self.status
 
         # --- what the vehicle did by itself while we command it ---
-        flying = self.phase in FLIGHT or (self.phase is Phase.ARM and self.armed_by_us)
+        flying = self.phase in FLIGHT or (self.phase in PRE_ARM and self.armed_by_us)
         if (flying or self.phase is Phase.DISARM) and s is not None and not link:
             if self._seen_armed and not s.armed:
                 if self.phase in (Phase.LAND, Phase.DISARM) and (self.phase is Phase.DISARM or self._height() < 1.0
                                                                   or s.landed_state == LANDED_ON_GROUND):
                     self.touchdown_t = self.touchdown_t or now
-                    self._set_phase(now, Phase.DONE, "landed and disarmed")
+                    self._set_phase(now, Phase.DONE, self._done_reason())
                     self._finish(now, not self.mission_failure, self._done_reason())
                 else:
-                    self._abort(now, f"PX4 disarmed the vehicle in flight (mode {mode_name(s)}); "
-                                     "stopped commanding")
+                    where = "on the ground" if s.landed_state == LANDED_ON_GROUND else "in flight"
+                    self._abort(now, f"PX4 disarmed the vehicle {where} (mode {mode_name(s)}); "
+                                     "stopped commanding, will not re-arm")
                 return
             if not is_offboard(s):
                 fs = " (PX4 failsafe)" if s.failsafe else ""
@@ -657,8 +671,8 @@ class Sequencer:
             back = Phase.WAIT_LINK if link else Phase.WAIT_ESTIMATE
             self._set_phase(now, back, f"{link or est}; stopped streaming before arming")
         elif p is Phase.STREAM:
-            self._idle_setpoint(now, actions)
-            self._stream_count += sum(isinstance(a, SendSetpoint) for a in actions[-1:])
+            if self._idle_setpoint(now, actions):
+                self._stream_count += 1
             assert self._stream_t is not None
             if now - self._stream_t >= cfg.stream_s and self._stream_count >= cfg.min_stream_setpoints:
                 self._set_phase(now, Phase.REQUEST_OFFBOARD, "asking PX4 for OFFBOARD")
@@ -679,8 +693,8 @@ class Sequencer:
                 if self._offboard_losses > cfg.max_retries:
                     self._abort(now, f"PX4 keeps leaving OFFBOARD before arming (now {mode_name(s)})")
                 else:
-                    self._set_phase(now, Phase.REQUEST_OFFBOARD, f"PX4 left OFFBOARD before arming (now {mode_name(s)}); "
-                                                                 "asking again")
+                    self._set_phase(now, Phase.REQUEST_OFFBOARD,
+                                    f"PX4 left OFFBOARD before arming (now {mode_name(s)}); asking again")
             elif s is not None and s.armed and is_offboard(s) and self.armed_by_us and self._pending is None:
                 self._start_mission(now)
             else:
@@ -695,7 +709,7 @@ class Sequencer:
             if not self._stream_stopped:
                 self._idle_setpoint(now, actions)
             if s is not None and not s.armed and not link:
-                self._set_phase(now, Phase.DONE, "landed and disarmed")
+                self._set_phase(now, Phase.DONE, self._done_reason())
                 self._finish(now, not self.mission_failure, self._done_reason())
             else:
                 self._command_step(now, actions, "disarm", None,
@@ -757,6 +771,8 @@ class Sequencer:
 
     def _enter_step(self, now: float, index: int) -> None:
         prev_alt = self._step_target() if self.step_index >= 0 else 0.0
+        if index == self.step_index + 1 and self.step_index >= 0:
+            self.steps_completed += 1
         self.step_index = index
         self._step_t = now
         self._settle_since = None
@@ -804,6 +820,7 @@ class Sequencer:
         if self.est is None:
             return
         vz = self.est.vz_ned_m_s
+        self._land_vz.append((now, vz))
         h = self._height()
         s = self.status
         px4_landed = s is not None and s.landed_state == LANDED_ON_GROUND and abs(vz) < self.cfg.touchdown_vz_m_s
@@ -814,6 +831,8 @@ class Sequencer:
         still = self._still_since is not None and now - self._still_since >= self.cfg.still_s
         if px4_landed or still:
             self.touchdown_t = now
+            window = now - (self.cfg.still_s if still else 0.0) - 1.0
+            self.touchdown_vz = max((v for (t, v) in self._land_vz if t >= window), default=vz)
             how = "PX4 reports landed" if px4_landed else f"no vertical motion for {self.cfg.still_s:g} s"
             self._set_phase(now, Phase.DISARM, f"touchdown ({how}); disarming")
 

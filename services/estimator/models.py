@@ -34,7 +34,8 @@ from dataclasses import dataclass
 MODELS = ("seed", "default")
 
 SEED_STATES = ("roll_rad", "pitch_rad", "yaw_rate_rad_s", "z_ned_m", "vz_ned_m_s")
-DEFAULT_STATES = (*SEED_STATES, "accel_bias_z_m_s2", "gyro_bias_x_rad_s", "gyro_bias_y_rad_s")
+DEFAULT_STATES = (*SEED_STATES, "accel_bias_z_m_s2", "gyro_bias_x_rad_s", "gyro_bias_y_rad_s",
+                  "body_vel_x_m_s", "body_vel_y_m_s")
 
 # --- status flags returned by Ekf.imu() / Ekf.altimeter() (bit mask) -------------------------
 OK = 0
@@ -78,19 +79,27 @@ class EkfParams:
     # --- process noise densities (Q = density^2 * dt) ---
     gyro_noise_rad_s_rt_hz: float = 2.5e-4  # attitude random walk from gyro white noise
     yaw_rate_rw_rad_s2_rt_hz: float = 0.5  # how fast the yaw rate may change
-    accel_noise_m_s2_rt_hz: float = 0.02  # vz random walk (accel white noise + unmodelled)
-    z_noise_m_rt_hz: float = 0.002  # small extra random walk on z
+    accel_noise_m_s2_rt_hz: float = 0.005  # vz random walk (accel white noise + unmodelled)
+    z_noise_m_rt_hz: float = 0.0005  # small extra random walk on z
     accel_bias_rw_m_s3_rt_hz: float = 0.002  # default: accel z-bias random walk
     gyro_bias_rw_rad_s2_rt_hz: float = 2e-4  # default: gyro x/y bias random walk
+    # default: body (air-relative) velocity random walk (gusts, drag-model error)
+    body_vel_noise_m_s2_rt_hz: float = 0.1
+    # default: linear drag / mass (1/s): horizontal specific force f_xy = -c * v_body_xy
+    # (PX4 SIH: SIH_KDV 1.0 N/(m/s) on 1 kg)
+    drag_coeff_1_s: float = 1.0
     # default: attitude uncertainty mapped into the vertical acceleration, as a correlated
     # input error of this correlation time (s) (0 disables)
     attitude_consider_tau_s: float = 1.0
     # default: extra vz noise density while the accelerometer reports clipping
     clip_accel_noise_m_s2_rt_hz: float = 2.0
     # --- measurement noise (standard deviations) ---
-    accel_meas_m_s2: float = 0.7  # accel attitude update, per axis (includes manoeuvre accel)
+    # accelerometer update noise per axis: default, around the drag model f_xy = -c v_body; the
+    # seed's hover model (f = gravity direction) needs room for manoeuvre accelerations (see
+    # MODEL_DEFAULTS)
+    accel_meas_m_s2: float = 0.1
     gyro_z_meas_rad_s: float = 0.004  # yaw-rate update
-    alt_meas_m: float = 0.02  # altimeter z
+    alt_meas_m: float = 0.01  # altimeter z (PX4 local position; use ~0.1 for the barometer)
     # --- initialisation ---
     init_samples: int = 25  # IMU samples averaged for the initial roll/pitch/yaw rate
     init_att_sigma_rad: float = math.radians(3.0)
@@ -98,6 +107,7 @@ class EkfParams:
     init_vz_sigma_m_s: float = 0.5
     init_accel_bias_sigma_m_s2: float = 0.1
     init_gyro_bias_sigma_rad_s: float = 0.005
+    init_body_vel_sigma_m_s: float = 0.5
     # --- input validation ---
     max_dt_s: float = 0.05  # dt <= 0 or above this: not propagated; IMU gap above this: flagged
     max_accel_m_s2: float = 1000.0  # |f| above this is not a measurement
@@ -105,12 +115,11 @@ class EkfParams:
     max_abs_alt_m: float = 1.0e5
     # --- default model: robustness ---
     gate_chi2_1dof: float = 10.83  # 99.9 %
-    gate_chi2_2dof: float = 13.82  # 99.9 %
     gate_timeout_accel_s: float = 5.0  # gated this long in a row: inflate P and accept (counted)
     gate_timeout_yaw_s: float = 0.5
     gate_timeout_alt_s: float = 1.0
-    accel_norm_deweight_m_s2: float = 0.5  # R_acc *= 1 + ((|f| - g) / this)^2
-    accel_norm_skip_m_s2: float = 2.0  # | |f| - g | above this: no attitude update
+    accel_norm_deweight_m_s2: float = 2.0  # R_acc *= 1 + ((|f| - g) / this)^2
+    accel_norm_skip_m_s2: float = 5.0  # | |f| - g | above this: no attitude update
     alt_latency_comp: bool = True  # predict the altimeter at its own t_us with vz
     alt_max_latency_s: float = 0.1
     # --- health ---
@@ -127,7 +136,8 @@ class EkfParams:
                 if v < 0:
                     raise ValueError(f"estimator parameter {f.name} must be >= 0, got {v!r}")
         for name in ("gravity_m_s2", "accel_meas_m_s2", "gyro_z_meas_rad_s", "alt_meas_m", "max_dt_s",
-                     "init_att_sigma_rad", "init_vz_sigma_m_s", "accel_norm_deweight_m_s2"):
+                     "init_att_sigma_rad", "init_vz_sigma_m_s", "accel_norm_deweight_m_s2", "drag_coeff_1_s",
+                     "init_body_vel_sigma_m_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimator parameter {name} must be > 0")
         if int(self.init_samples) != self.init_samples or self.init_samples < 1:

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
 MAVLink = mavlink.MAVLink
 MAVError = mavlink.MAVError

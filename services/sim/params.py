@@ -186,10 +186,7 @@ class SimParams:
     def from_file(cls, path: str | Path, base: SimParams | None = None) -> SimParams:
         p = Path(path)
         text = p.read_text()
-        if p.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            data = tomllib.loads(text)
+        data = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
         if not isinstance(data, dict):
             raise ValueError(f"{p}: expected a table of parameters")
         return cls.from_mapping(data, base)

@@ -22,12 +22,6 @@ def pressure_to_alt_m(pressure_pa: float) -> float:
     return (1.0 - (pressure_pa / SEA_LEVEL_PA) ** (1.0 / 5.25588)) / 2.25577e-5
 
 
-class ImuSampleRaw(tuple):
-    """(t_us, ax, ay, az, gx, gy, gz, accel_clip, gyro_clip, dt_s); a tuple for speed."""
-
-    __slots__ = ()
-
-
 class Sensors:
     def __init__(self, p: SimParams, seed: int = 0, noise: float = 1.0) -> None:
         if not (math.isfinite(noise) and noise >= 0.0):

@@ -1,0 +1,5 @@
+import sys
+
+from services.controller.app import main
+
+sys.exit(main())

@@ -1,0 +1,373 @@
+"""The controller service: the sequencer and the control law wired to Zenoh.
+
+Subscribes the estimate (the control law runs on each one), the vehicle status, PX4's status
+texts, PX4's local position (x, y for position hold) and PX4's attitude (heading to hold);
+publishes attitude setpoints and the controller status; sends commands through the bridge's
+command query on worker threads, so the control loop never blocks on PX4.
+
+Python API: :func:`run_mission` flies one mission and returns a
+:class:`~services.controller.mission.MissionResult`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import queue
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from schemas import keys
+from schemas.messages import AttitudeSetpoint, ControllerStatus, VehicleCommandResult
+from services.controller.altitude import AltitudeGains, HorizontalGains
+from services.controller.mission import (
+    MAX_ALTITUDE_M,
+    Mission,
+    MissionError,
+    MissionResult,
+    load_mission,
+    simple_mission,
+)
+from services.controller.sequencer import (
+    Action,
+    PublishStatus,
+    SendCommand,
+    SendSetpoint,
+    Sequencer,
+    SequencerConfig,
+)
+from services.runtime import (
+    ConfigError,
+    QueryError,
+    RuntimeConfig,
+    Service,
+    add_runtime_args,
+    build_config,
+    mono_s,
+    now_us,
+)
+
+EXIT_MISSION_FAILED = 3
+EXIT_CONFIG = 2
+
+
+@dataclass
+class ControllerConfig:
+    """Everything the controller runs with (units in the names)."""
+
+    runtime: RuntimeConfig
+    mission: Mission
+    sequencer: SequencerConfig = field(default_factory=SequencerConfig)
+    altitude: AltitudeGains = field(default_factory=AltitudeGains)
+    horizontal: HorizontalGains = field(default_factory=HorizontalGains)
+    tick_hz: float = 50.0  # timer for staleness checks, retries, idle setpoints and status
+    query_margin_s: float = 2.0  # the Zenoh query waits the bridge's timeout plus this
+    stay: bool = False  # keep running (and publishing status) after the mission ends
+    command_workers: int = 2
+
+
+def _apply_overrides(obj: Any, table: Any, section: str) -> None:
+    if not isinstance(table, dict):
+        raise ConfigError(f"parameter file section [{section}] must be a table")
+    names = {f.name: f for f in dataclasses.fields(obj)}
+    for k, v in table.items():
+        if k not in names:
+            raise ConfigError(f"parameter file [{section}]: unknown parameter {k!r} "
+                              f"(known: {', '.join(sorted(names))})")
+        cur = getattr(obj, k)
+        if isinstance(cur, bool) or isinstance(v, bool):
+            ok = isinstance(v, bool) and isinstance(cur, bool)
+        elif isinstance(cur, int | float) or cur is None:
+            ok = isinstance(v, int | float)
+        else:
+            ok = isinstance(v, type(cur))
+        if not ok:
+            raise ConfigError(f"parameter file [{section}] {k}: expected {type(cur).__name__}, got {v!r}")
+        setattr(obj, k, float(v) if isinstance(cur, float) and not isinstance(v, bool) else v)
+
+
+def load_parameters(path: str | Path, conf: ControllerConfig) -> None:
+    """Override gains and timings from a TOML/YAML file with [altitude], [horizontal], [sequencer]."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"parameter file {p} does not exist")
+    try:
+        doc = tomllib.loads(p.read_text()) if p.suffix.lower() == ".toml" else yaml.safe_load(p.read_text())
+    except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"parameter file {p} does not parse: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"parameter file {p} must hold tables [altitude], [horizontal], [sequencer]")
+    for section, obj in (("altitude", conf.altitude), ("horizontal", conf.horizontal), ("sequencer", conf.sequencer)):
+        if section in doc:
+            _apply_overrides(obj, doc.pop(section), section)
+    if doc:
+        raise ConfigError(f"parameter file {p}: unknown section(s) {', '.join(sorted(doc))}")
+
+
+def run_mission(
+    mission: Mission,
+    runtime: RuntimeConfig,
+    sequencer: SequencerConfig | None = None,
+    altitude: AltitudeGains | None = None,
+    horizontal: HorizontalGains | None = None,
+    *,
+    stay: bool = False,
+    tick_hz: float = 50.0,
+    stop_event: threading.Event | None = None,
+    on_status: Callable[[ControllerStatus], None] | None = None,
+) -> MissionResult:
+    """Fly ``mission`` through the bridge on the Zenoh mesh of ``runtime``; return when done.
+
+    ``stop_event`` (set from another thread) stops it early, as SIGTERM does: if the vehicle is
+    armed, PX4 is commanded to LAND first. Signal handlers are installed only on the main thread.
+    """
+    conf = ControllerConfig(runtime=runtime, mission=mission, sequencer=sequencer or SequencerConfig(),
+                            altitude=altitude or AltitudeGains(), horizontal=horizontal or HorizontalGains(),
+                            stay=stay, tick_hz=tick_hz)
+    return _run(conf, stop_event, on_status)
+
+
+def _run(conf: ControllerConfig, stop_event: threading.Event | None,
+         on_status: Callable[[ControllerStatus], None] | None) -> MissionResult:
+    seq = Sequencer(conf.mission, conf.sequencer, conf.altitude, conf.horizontal)
+    install = threading.current_thread() is threading.main_thread()
+    with Service("controller", conf.runtime, install_signal_handlers=install) as svc:
+        lock = threading.Lock()
+        sp_pub = svc.publisher(keys.ATTITUDE_SETPOINT)
+        st_pub = svc.publisher(keys.CONTROLLER_STATUS)
+        commands: queue.Queue[SendCommand] = queue.Queue()
+        logged = [0]
+        counters = svc.counters
+        counters.update(setpoints=0, commands=0, command_failures=0, estimates=0, statuses=0)
+
+        def execute(actions: list[Action]) -> None:
+            log_transitions()
+            for a in actions:
+                if isinstance(a, SendSetpoint):
+                    sp_pub.put(AttitudeSetpoint(t_us=now_us(), q_wxyz=a.q_wxyz, thrust=a.thrust))
+                    counters["setpoints"] += 1
+                elif isinstance(a, SendCommand):
+                    counters["commands"] += 1
+                    commands.put(a)
+                elif isinstance(a, PublishStatus):
+                    msg = a.status
+                    msg.t_us = now_us()
+                    st_pub.put(msg)
+                    if on_status is not None:
+                        on_status(msg)
+
+        def log_transitions() -> None:
+            while logged[0] < len(seq.timeline):
+                _t, phase, reason = seq.timeline[logged[0]]
+                logged[0] += 1
+                level = svc.log.warning if phase in ("FAILSAFE", "ABORTED") or "retry" in reason else svc.log.info
+                level("%s: %s", phase, reason, extra={"fields": {"phase": phase}})
+                svc.set_state("running" if phase not in ("FAILSAFE", "ABORTED") else "degraded", f"{phase}: {reason}")
+
+        def feed(fn: Callable[..., list[Action]], *args: Any) -> None:
+            with lock:
+                execute(fn(*args, mono_s()))
+
+        def on_estimate(msg: Any) -> None:
+            counters["estimates"] += 1
+            feed(seq.on_estimate, msg)
+
+        def on_vehicle_status(msg: Any) -> None:
+            counters["statuses"] += 1
+            feed(seq.on_status, msg)
+
+        def on_text(msg: Any) -> None:
+            svc.log.info("PX4: %s", msg.text, extra={"fields": {"severity": msg.severity_name}})
+            feed(seq.on_text, msg.text)
+
+        svc.subscribe(keys.ESTIMATOR_STATE, on_estimate)
+        svc.subscribe(keys.VEHICLE_STATUS, on_vehicle_status)
+        svc.subscribe(keys.STATUSTEXT, on_text)
+        svc.subscribe(keys.LOCAL_POSITION, lambda m: feed(seq.on_local_position, m))
+        svc.subscribe(keys.ATTITUDE, lambda m: feed(seq.on_px4_yaw, m.yaw_rad))
+
+        def query(a: SendCommand) -> tuple[VehicleCommandResult | None, str]:
+            req = a.request
+            desc = req.command + (f" {req.mode}" if req.mode else "")
+            svc.log.info("command %s", desc)
+            try:
+                res = svc.query(keys.VEHICLE_COMMAND, req, timeout_s=req.timeout_s + conf.query_margin_s)
+            except QueryError as exc:
+                counters["command_failures"] += 1
+                svc.log.warning("command %s: no answer: %s", desc, exc)
+                return None, str(exc)
+            if not res.ok:
+                counters["command_failures"] += 1
+            svc.log.info("command %s -> %s %s", desc, "ok" if res.ok else "refused", res.result_name,
+                         extra={"fields": {"texts": "|".join(res.status_texts), "message": res.message}})
+            return res, ""
+
+        def command_worker() -> None:
+            while not svc.stopping:
+                try:
+                    a = commands.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                res, err = query(a)
+                feed(seq.on_command_result, a.token, res, err)
+
+        for i in range(max(1, conf.command_workers)):
+            svc.spawn(command_worker, f"command-{i}")
+
+        period = 1.0 / conf.tick_hz
+
+        def ticker() -> None:
+            while not svc.wait(period):
+                feed(seq.tick)
+
+        svc.spawn(ticker, "tick")
+        ext_stop = stop_event or threading.Event()
+        while not svc.stopping and not ext_stop.is_set():
+            if seq.done and not conf.stay:
+                break
+            svc.wait(0.05)
+
+        if not seq.done:
+            reason = svc.exit_reason or ("stop requested" if ext_stop.is_set() else "stopping")
+            svc.stop_event.set()  # workers and ticker end; we finish on this thread
+            with lock:
+                actions = seq.stop(mono_s(), reason)
+                execute([a for a in actions if not isinstance(a, SendCommand)])
+            for a in actions:
+                if isinstance(a, SendCommand):
+                    res, err = query(a)
+                    with lock:
+                        execute(seq.on_command_result(a.token, res, err, mono_s()))
+        # the final status, a few times so that late joiners and lossy links see it
+        for _ in range(3):
+            with lock:
+                execute([PublishStatus(seq.status_message())])
+            time.sleep(0.05)
+        result = seq.result()
+        svc.log.log(20 if result.success else 30, "mission %s: %s (%s)",
+                    "succeeded" if result.success else "failed", result.reason, result.phase)
+    return result
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="flightstack controller",
+        description=(
+            "Cascaded altitude control and the offboard sequencer: waits for the link and a healthy "
+            "estimate, streams idle setpoints, asks PX4 for OFFBOARD, arms, flies the mission, lands, "
+            "disarms. Every refusal is retried with backoff and explained from PX4's ack and status "
+            "texts. Exit status: 0 mission flown, 3 mission failed or aborted, 2 bad configuration."
+        ),
+        epilog=(
+            "examples:\n"
+            "  flightstack controller                          take off to 2 m, hold 5 s, land\n"
+            "  flightstack controller --takeoff-alt 5 --hold 20 --steps 2,5 --position-hold\n"
+            "  flightstack controller --mission services/controller/missions/steps.yaml\n"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    m = p.add_argument_group("mission (a file, or the flags below)")
+    m.add_argument("--mission", metavar="FILE", help="mission file (.toml, .yaml); overrides the flags below")
+    m.add_argument("--takeoff-alt", type=float, default=2.0, metavar="M",
+                   help="take-off altitude above the take-off point, m (default 2)")
+    m.add_argument("--hold", type=float, default=5.0, metavar="S", help="hold after take-off, s (default 5)")
+    m.add_argument("--steps", default="", metavar="M[,M...]",
+                   help="altitude steps after the hold, m above the take-off point, e.g. 5,2")
+    m.add_argument("--step-hold", type=float, default=5.0, metavar="S", help="hold after each step, s (default 5)")
+    m.add_argument("--position-hold", action="store_true",
+                   help="hold x, y from PX4's local position (small tilt commands); default: level")
+    m.add_argument("--max-altitude", type=float, default=30.0, metavar="M",
+                   help=f"refuse missions above this altitude, m (default 30, at most {MAX_ALTITUDE_M:g})")
+    m.add_argument("--stay", action="store_true",
+                   help="keep running after the mission ends (until SIGTERM) instead of exiting")
+    s = p.add_argument_group("sequencing")
+    s.add_argument("--estimate-timeout-ms", type=float, default=100.0,
+                   help="estimate older than this (local receive time) is stale: failsafe LAND in flight (100)")
+    s.add_argument("--stream-s", type=float, default=1.0, help="idle setpoints before asking for OFFBOARD, s (1.0)")
+    s.add_argument("--max-retries", type=int, default=8, help="retries per step (mode, arm, disarm, land) (8)")
+    s.add_argument("--backoff-s", type=float, default=0.5, help="first retry delay, doubling, s (0.5)")
+    s.add_argument("--backoff-max-s", type=float, default=2.0, help="longest retry delay, s (2.0)")
+    s.add_argument("--command-timeout-s", type=float, default=3.0,
+                   help="the bridge's timeout per command (request timeout_s), s (3.0)")
+    s.add_argument("--confirm-timeout-s", type=float, default=2.5,
+                   help="an accepted mode/arm must show in the vehicle status within this, s (2.5)")
+    s.add_argument("--start-timeout-s", type=float, default=60.0,
+                   help="abort if link and estimate are not ready within this, s; 0 waits forever (60)")
+    c = p.add_argument_group("control")
+    c.add_argument("--hover-thrust", type=float, default=0.5, help="initial hover-thrust estimate, 0..1 (0.5)")
+    c.add_argument("--idle-thrust", type=float, default=0.1, help="thrust streamed on the ground, 0..1 (0.1)")
+    c.add_argument("--land-speed", type=float, default=0.7, help="descent speed, m/s (0.7)")
+    c.add_argument("--touchdown-speed", type=float, default=0.3, help="descent speed below 1.5 m, m/s (0.3)")
+    c.add_argument("--yaw-deg", type=float, default=None,
+                   help="heading to hold, deg; default: PX4's heading when streaming starts")
+    c.add_argument("--params", metavar="FILE",
+                   help="TOML/YAML with [altitude], [horizontal], [sequencer] tables overriding any gain or timing")
+    c.add_argument("--tick-hz", type=float, default=50.0, help="sequencer timer rate, Hz (50)")
+    add_runtime_args(p)
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> ControllerConfig:
+    runtime = build_config("controller", args)
+    try:
+        if not 0 < args.max_altitude <= MAX_ALTITUDE_M:
+            raise ConfigError(f"--max-altitude {args.max_altitude:g} must be within (0, {MAX_ALTITUDE_M:g}]")
+        if args.mission:
+            mission = load_mission(args.mission, args.max_altitude)
+            if args.position_hold:
+                mission = dataclasses.replace(mission, position_hold=True)
+        else:
+            try:
+                steps = [float(x) for x in args.steps.split(",") if x.strip()]
+            except ValueError:
+                raise ConfigError(f"--steps {args.steps!r}: expected altitudes in m separated by commas") from None
+            mission = simple_mission(args.takeoff_alt, args.hold, steps, args.step_hold, args.position_hold,
+                                     args.max_altitude)
+    except MissionError as exc:
+        raise ConfigError(str(exc)) from None
+    seqc = SequencerConfig(
+        estimate_timeout_s=args.estimate_timeout_ms / 1000.0, stream_s=args.stream_s, max_retries=args.max_retries,
+        backoff_s=args.backoff_s, backoff_max_s=args.backoff_max_s, command_timeout_s=args.command_timeout_s,
+        confirm_timeout_s=args.confirm_timeout_s, start_timeout_s=args.start_timeout_s, idle_thrust=args.idle_thrust,
+        land_speed_m_s=args.land_speed, touchdown_speed_m_s=args.touchdown_speed,
+        yaw_rad=None if args.yaw_deg is None else math.radians(args.yaw_deg),
+    )
+    alt = AltitudeGains(hover_thrust=args.hover_thrust)
+    conf = ControllerConfig(runtime=runtime, mission=mission, sequencer=seqc, altitude=alt, stay=args.stay,
+                            tick_hz=args.tick_hz)
+    if args.params:
+        load_parameters(args.params, conf)
+    if not 5.0 <= conf.tick_hz <= 500.0:
+        raise ConfigError(f"--tick-hz {conf.tick_hz:g} must be within [5, 500]")
+    try:
+        conf.sequencer.validate()
+        conf.altitude.validate()
+        conf.horizontal.validate()
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return conf
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        conf = config_from_args(args)
+    except ConfigError as exc:
+        print(f"controller: configuration error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    result = _run(conf, None, None)
+    return 0 if result.success else EXIT_MISSION_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,314 @@
+"""Fly the sequencer against the socket-free sim (``services.sim.batch.BatchSim``), in sim time.
+
+This is the controller's own closed loop without processes: the same :class:`Sequencer` the
+service runs, fed with what the bridge and the estimator would publish, its actions carried out
+on the emulated PX4. Used by ``bench/report_controller.py`` and by tests.
+
+What it models of the real stack (all configurable):
+
+- the estimate: the project's EKF core (``services.estimator.ekf``, model ``default``) fed with
+  the sim's IMU and PX4's local position z as the altimeter, as the estimator service does; if
+  that core is not importable, PX4's LocalPosition z / vz is used as the estimate (``estimate_source``
+  says which);
+- setpoint latency: a setpoint computed on IMU sample k reaches PX4 after ``setpoint_delay_steps``
+  physics steps;
+- command round trip: a command reaches PX4 after ``command_delay_s / 2`` and its answer comes
+  back after ``command_delay_s``;
+- PX4's 1 Hz HEARTBEAT: the mode and armed bit in VehicleStatus change only on a heartbeat
+  (``heartbeat_hz``), as the bridge sees them over MAVLink; landed state comes at 5 Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+
+from schemas.messages import (
+    EstimatorHealth,
+    EstimatorState,
+    GroundTruth,
+    ImuSample,
+    LocalPosition,
+    Px4Attitude,
+    StatusText,
+    VehicleCommandResult,
+    VehicleStatus,
+)
+from services.controller.altitude import AltitudeGains, HorizontalGains
+from services.controller.mission import Mission
+from services.controller.sequencer import PublishStatus, SendCommand, SendSetpoint, Sequencer, SequencerConfig
+
+RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+                5: "IN_PROGRESS"}
+
+
+@dataclass
+class Sample:
+    t: float
+    phase: str
+    z_est: float
+    vz_est: float
+    z_sp: float
+    thrust: float
+    hover: float
+
+
+@dataclass
+class TruthSample:
+    t: float
+    x: float
+    y: float
+    z: float
+    vz: float
+    on_ground: bool
+    armed: bool
+    nav: str
+
+
+@dataclass
+class FlightLog:
+    samples: list[Sample] = field(default_factory=list)
+    truth: list[TruthSample] = field(default_factory=list)
+    setpoints: list[tuple[float, float]] = field(default_factory=list)  # (t, thrust)
+    commands: list[tuple[float, str, str | None, int, list[str]]] = field(default_factory=list)
+    texts: list[tuple[float, str]] = field(default_factory=list)
+    first_setpoint_t: float | None = None
+    armed_offboard_t: float | None = None  # first time PX4 itself was armed in OFFBOARD
+
+
+class BatchFlight:
+    """One vehicle in the batch sim with the controller's sequencer in the loop."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        sequencer: SequencerConfig | None = None,
+        altitude: AltitudeGains | None = None,
+        horizontal: HorizontalGains | None = None,
+        *,
+        seed: int = 1,
+        noise: float = 1.0,
+        boot_arming_delay_s: float | None = None,
+        sim_kwargs: dict[str, Any] | None = None,
+        estimate_source: str = "auto",  # "auto", "ekf", "local_position"
+        setpoint_delay_steps: int = 2,
+        command_delay_s: float = 0.02,
+        heartbeat_hz: float = 1.0,
+        heartbeat_phase_s: float = 0.37,
+    ) -> None:
+        from services.sim.batch import BatchSim
+
+        self.sim = BatchSim(seed=seed, noise=noise, imu_hz=250.0, boot_arming_delay_s=boot_arming_delay_s,
+                            **(sim_kwargs or {}))
+        self.seq = Sequencer(mission, sequencer, altitude, horizontal)
+        self.log = FlightLog()
+        self.ekf = None
+        if estimate_source in ("auto", "ekf"):
+            try:
+                from services.estimator.ekf import make_ekf
+
+                self.ekf = make_ekf("default")
+                self.estimate_source = "ekf (services.estimator, model default; altimeter: PX4 local position z)"
+            except ImportError:
+                if estimate_source == "ekf":
+                    raise
+        if self.ekf is None:
+            self.estimate_source = "PX4 LocalPosition z/vz (no estimator core available)"
+        self.setpoint_delay_steps = max(1, int(setpoint_delay_steps))
+        self.command_delay_s = command_delay_s
+        self.hb_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else 0.0
+        self._next_hb = heartbeat_phase_s
+        self._hb: tuple[bool, int, str, int, int] | None = None
+        self.estimates_on = True  # False: the estimator "dies"
+        self._sp_queue: list[tuple[int, SendSetpoint]] = []
+        self._cmd_queue: list[tuple[float, str, SendCommand, Any]] = []  # (due, stage, cmd, result)
+        self._lp: LocalPosition | None = None
+        self._att: Px4Attitude | None = None
+        self.hooks: list[Callable[[BatchFlight], None]] = []
+
+    # --- time ---------------------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        return self.sim.time_s
+
+    # --- actions ------------------------------------------------------------------------
+
+    def _take(self, actions: list) -> None:
+        for a in actions:
+            if isinstance(a, SendSetpoint):
+                self._sp_queue.append((self.sim.core.steps + self.setpoint_delay_steps, a))
+                self.log.setpoints.append((self.t, a.thrust))
+                if self.log.first_setpoint_t is None:
+                    self.log.first_setpoint_t = self.t
+            elif isinstance(a, SendCommand):
+                self._cmd_queue.append((self.t + self.command_delay_s / 2, "send", a, None))
+            elif isinstance(a, PublishStatus):
+                pass
+
+    def _run_command(self, a: SendCommand) -> VehicleCommandResult:
+        req = a.request
+        kw = {"mode": req.mode} if req.command == "set_mode" else {}
+        try:
+            result, texts = self.sim.command(req.command, **kw)
+        except ValueError as exc:
+            return VehicleCommandResult(command=req.command, ok=False, result=-1, message=str(exc))
+        self.log.commands.append((self.t, req.command, req.mode, result, list(texts)))
+        return VehicleCommandResult(command=req.command, ok=result == 0, result=result,
+                                    result_name=RESULT_NAMES.get(result, str(result)), status_texts=list(texts),
+                                    acks=[result])
+
+    def _service_queues(self) -> None:
+        steps = self.sim.core.steps
+        if self._sp_queue:
+            keep = []
+            for due, sp in self._sp_queue:
+                if due <= steps:
+                    self.sim.set_attitude_target(sp.q_wxyz, thrust=sp.thrust)
+                else:
+                    keep.append((due, sp))
+            self._sp_queue = keep
+        if self._cmd_queue:
+            now = self.t
+            keep2 = []
+            for item in self._cmd_queue:
+                due, stage, cmd, res = item
+                if due > now + 1e-9:
+                    keep2.append(item)
+                elif stage == "send":
+                    keep2.append((due + self.command_delay_s / 2, "answer", cmd, self._run_command(cmd)))
+                else:
+                    self._take(self.seq.on_command_result(cmd.token, res, "", now))
+            self._cmd_queue = keep2
+
+    # --- messages -----------------------------------------------------------------------
+
+    def _status(self, st: VehicleStatus) -> VehicleStatus:
+        if self.hb_period <= 0:
+            return st
+        if self._hb is None:
+            self._hb = (st.armed, st.nav_state, st.nav_state_name, st.base_mode, st.custom_mode)
+        return msgspec.structs.replace(st, armed=self._hb[0], nav_state=self._hb[1], nav_state_name=self._hb[2],
+                                       base_mode=self._hb[3], custom_mode=self._hb[4])
+
+    def _heartbeat(self) -> None:
+        if self.hb_period > 0 and self.t >= self._next_hb:
+            self._next_hb += self.hb_period
+            ap = self.sim.autopilot
+            self._hb = (ap.armed, ap.nav_state, ap.nav_state_name, ap.base_mode, ap.custom_mode)
+
+    def _estimate_from_ekf(self, m: ImuSample) -> EstimatorState | None:
+        ekf = self.ekf
+        ekf.imu(m.t_us, *m.accel_m_s2, *m.gyro_rad_s, m.accel_dt_s, m.gyro_dt_s, m.accel_clipping, m.gyro_clipping)
+        if not ekf.initialised:
+            return None
+        x = ekf.state()
+        h = ekf.health()
+        return EstimatorState(
+            t_us=m.t_us, model="default", roll_rad=x[0], pitch_rad=x[1], yaw_rate_rad_s=x[2], z_ned_m=x[3],
+            vz_ned_m_s=x[4], accel_bias_z_m_s2=x[5] if len(x) > 5 else 0.0,
+            health=EstimatorHealth(initialised=bool(h["initialised"]), healthy=bool(h["healthy"]),
+                                   reason=str(h["reason"])),
+        )
+
+    def _estimate_from_lp(self, m: ImuSample) -> EstimatorState | None:
+        lp, att = self._lp, self._att
+        if lp is None:
+            return None
+        return EstimatorState(
+            t_us=m.t_us, model="local_position", roll_rad=att.roll_rad if att else 0.0,
+            pitch_rad=att.pitch_rad if att else 0.0, yaw_rate_rad_s=0.0, z_ned_m=lp.z_ned_m, vz_ned_m_s=lp.vz_ned_m_s,
+            health=EstimatorHealth(initialised=True, healthy=True),
+        )
+
+    def _handle(self, m: Any) -> None:
+        seq = self.seq
+        t = self.t
+        if isinstance(m, ImuSample):
+            est = self._estimate_from_ekf(m) if self.ekf is not None else self._estimate_from_lp(m)
+            if est is not None and self.estimates_on:
+                t_m = m.t_us * 1e-6
+                self._take(seq.on_estimate(est, t_m))
+                self.log.samples.append(Sample(t_m, seq.phase.value, est.z_ned_m, est.vz_ned_m_s, seq.z_sp,
+                                               seq.thrust, seq.alt.hover))
+        elif isinstance(m, LocalPosition):
+            self._lp = m
+            if self.ekf is not None:
+                self.ekf.altimeter(m.t_us, m.z_ned_m, m.z_reset_counter)
+            self._take(seq.on_local_position(m, t))
+        elif isinstance(m, Px4Attitude):
+            self._att = m
+            self._take(seq.on_px4_yaw(m.yaw_rad, t))
+        elif isinstance(m, VehicleStatus):
+            self._take(seq.on_status(self._status(m), t))
+        elif isinstance(m, StatusText):
+            self.log.texts.append((t, m.text))
+            self._take(seq.on_text(m.text, t))
+        elif isinstance(m, GroundTruth):
+            p = m.position_ned_m
+            self.log.truth.append(TruthSample(m.t_us * 1e-6, p[0], p[1], p[2], m.velocity_ned_m_s[2], m.on_ground,
+                                              m.armed, m.nav_state_name))
+            if self.log.armed_offboard_t is None and m.armed and m.nav_state_name == "OFFBOARD":
+                self.log.armed_offboard_t = m.t_us * 1e-6
+
+    # --- running ------------------------------------------------------------------------
+
+    def step(self, n_steps: int = 4) -> None:
+        self._heartbeat()
+        self._service_queues()
+        for m in self.sim.step(n_steps):
+            self._handle(m)
+        self._service_queues()
+        if self.sim.core.steps % 20 == 0:
+            self._take(self.seq.tick(self.t))
+        for h in self.hooks:
+            h(self)
+
+    def run_until(self, pred: Callable[[BatchFlight], bool], timeout_s: float) -> bool:
+        end = self.t + timeout_s
+        while self.t < end:
+            self.step()
+            if pred(self):
+                return True
+        return False
+
+    def run_for(self, seconds: float) -> None:
+        end = self.t + seconds
+        while self.t < end - 1e-9:
+            self.step()
+
+    def fly(self, timeout_s: float = 300.0, after_s: float = 3.0) -> bool:
+        """Run until the sequencer is done (plus ``after_s`` to see what PX4 does); True if done."""
+        done = self.run_until(lambda f: f.seq.done, timeout_s)
+        self.run_for(after_s)
+        return done
+
+    def truth_height(self) -> float:
+        """Height of the vehicle above its start point (truth), m up."""
+        if not self.log.truth:
+            return 0.0
+        return self.log.truth[0].z - self.log.truth[-1].z
+
+
+def wait_boot(flight: BatchFlight, seconds: float) -> None:
+    """Run the sim alone (no controller events) for ``seconds``: PX4 booting before the controller starts."""
+    end = flight.t + seconds
+    while flight.t < end:
+        flight._heartbeat()
+        for m in flight.sim.step(20):
+            if isinstance(m, GroundTruth):
+                flight._handle(m)
+            elif isinstance(m, ImuSample) and flight.ekf is not None:
+                flight._estimate_from_ekf(m)
+            elif isinstance(m, LocalPosition):
+                flight._lp = m
+                if flight.ekf is not None:
+                    flight.ekf.altimeter(m.t_us, m.z_ned_m, m.z_reset_counter)
+
+
+def rms(values: list[float]) -> float:
+    return math.sqrt(math.fsum(v * v for v in values) / len(values)) if values else math.nan

@@ -1,0 +1,214 @@
+"""The setpoint safety gate: the last check before anything reaches the vehicle. Pure; the
+host clock comes in as ``now_us``.
+
+Every inbound setpoint is checked, in this order, and a refused one is counted under exactly one
+reason:
+
+- ``non_finite``: any NaN/inf in a field that will be sent;
+- ``quaternion_norm``: | 1 - |q| | beyond the tolerance (within it, q is normalised and sent);
+- ``thrust_missing`` / ``thrust_ambiguous``: neither or both of ``thrust`` and ``thrust_body``;
+- ``thrust_range``: ``thrust`` outside [0, 1]; ``thrust_body_range``: a component outside [-1, 1];
+- ``body_rates_range``, ``position_range``, ``velocity_range``, ``yaw_range``: beyond sane limits;
+- ``stale``: older than the deadline (or without a timestamp); ``future``: ahead of the host clock
+  by more than the allowed skew;
+- ``duplicate``: not newer than the last setpoint of its kind already sent (each setpoint is
+  sent at most once, and never an older one after a newer);
+- ``link_down``: no autopilot to send to.
+
+The gate never produces a setpoint of its own: nothing here repeats an old one, so if the
+controller stops, PX4's offboard-loss failsafe fires as it must.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from schemas.messages import AttitudeSetpoint, PositionSetpoint
+from services.px4_bridge import mav
+
+REASONS = (
+    "malformed", "non_finite", "quaternion_norm", "thrust_missing", "thrust_ambiguous", "thrust_range",
+    "thrust_body_range", "body_rates_range", "position_range", "velocity_range", "yaw_range", "stale",
+    "future", "duplicate", "link_down",
+)
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    deadline_s: float = 0.100  # a setpoint older than this is never sent
+    future_skew_s: float = 0.020  # allowed lead of a setpoint's clock over ours
+    quaternion_tolerance: float = 1e-3  # | 1 - |q| | up to this is normalised, beyond rejected
+    max_body_rate_rad_s: float = 20.0
+    max_abs_position_m: float = 10_000.0
+    max_speed_m_s: float = 50.0
+
+
+@dataclass(frozen=True)
+class AttitudeCommand:
+    """A checked attitude setpoint, ready for SET_ATTITUDE_TARGET."""
+
+    t_us: int
+    q_wxyz: tuple[float, float, float, float]
+    thrust: float | None
+    thrust_body: tuple[float, float, float] | None
+    body_rates: tuple[float, float, float] | None
+
+
+@dataclass(frozen=True)
+class PositionCommand:
+    """A checked position setpoint, ready for SET_POSITION_TARGET_LOCAL_NED."""
+
+    t_us: int
+    position_ned_m: tuple[float, float, float]
+    yaw_rad: float
+    velocity_ned_m_s: tuple[float | None, float | None, float | None]
+
+
+@dataclass
+class Verdict:
+    ok: bool
+    reason: str = ""
+    detail: str = ""
+    command: AttitudeCommand | PositionCommand | None = None
+
+
+def _finite(*values: float) -> bool:
+    try:
+        return all(math.isfinite(v) for v in values)
+    except TypeError:
+        return False
+
+
+@dataclass
+class SetpointGate:
+    config: GateConfig = field(default_factory=GateConfig)
+    rejections: dict[str, int] = field(default_factory=dict)
+    forwarded: int = 0
+    _last_t_us: dict[str, int] = field(default_factory=dict)
+
+    # --- bookkeeping --------------------------------------------------------------------
+
+    def reject(self, reason: str, detail: str = "") -> Verdict:
+        self.rejections[reason] = self.rejections.get(reason, 0) + 1
+        return Verdict(False, reason, detail)
+
+    def _timing(self, kind: str, t_us: int, now_us: int) -> Verdict | None:
+        c = self.config
+        if t_us <= 0:
+            return self.reject("stale", "no timestamp (t_us = 0)")
+        age_us = now_us - t_us
+        if age_us > c.deadline_s * 1e6:
+            return self.reject("stale", f"{age_us / 1000:.1f} ms old (deadline {c.deadline_s * 1000:.0f} ms)")
+        if -age_us > c.future_skew_s * 1e6:
+            return self.reject("future", f"{-age_us / 1000:.1f} ms in the future")
+        last = self._last_t_us.get(kind)
+        if last is not None and t_us <= last:
+            return self.reject("duplicate", f"t_us {t_us} not newer than the last sent {last}")
+        return None
+
+    def _accept(self, kind: str, cmd: AttitudeCommand | PositionCommand) -> Verdict:
+        self._last_t_us[kind] = cmd.t_us
+        self.forwarded += 1
+        return Verdict(True, command=cmd)
+
+    # --- attitude -----------------------------------------------------------------------
+
+    def check_attitude(self, sp: AttitudeSetpoint, now_us: int, link_up: bool = True) -> Verdict:
+        c = self.config
+        q = sp.q_wxyz
+        thrust, tb, rates = sp.thrust, sp.thrust_body, sp.body_rates_frd_rad_s
+        values = list(q) + ([thrust] if thrust is not None else []) + (list(tb) if tb is not None else [])
+        values += list(rates) if rates is not None else []
+        if not _finite(*values):
+            return self.reject("non_finite", "NaN or inf in the attitude setpoint")
+        n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if abs(1.0 - n) > c.quaternion_tolerance:
+            return self.reject("quaternion_norm", f"|q| = {n:.6f}")
+        if thrust is None and tb is None:
+            return self.reject("thrust_missing", "neither thrust nor thrust_body")
+        if thrust is not None and tb is not None:
+            return self.reject("thrust_ambiguous", "both thrust and thrust_body")
+        if thrust is not None and not 0.0 <= thrust <= 1.0:
+            return self.reject("thrust_range", f"thrust {thrust} outside [0, 1]")
+        if tb is not None and not all(-1.0 <= v <= 1.0 for v in tb):
+            return self.reject("thrust_body_range", f"thrust_body {tuple(tb)} outside [-1, 1]")
+        if rates is not None and not all(abs(v) <= c.max_body_rate_rad_s for v in rates):
+            return self.reject("body_rates_range", f"body rates {tuple(rates)} beyond {c.max_body_rate_rad_s} rad/s")
+        bad = self._timing("attitude", sp.t_us, now_us)
+        if bad is not None:
+            return bad
+        if not link_up:
+            return self.reject("link_down", "no heartbeat from the autopilot")
+        qn = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+        cmd = AttitudeCommand(
+            t_us=sp.t_us, q_wxyz=qn, thrust=None if thrust is None else float(thrust),
+            thrust_body=None if tb is None else (float(tb[0]), float(tb[1]), float(tb[2])),
+            body_rates=None if rates is None else (float(rates[0]), float(rates[1]), float(rates[2])),
+        )
+        return self._accept("attitude", cmd)
+
+    # --- position -----------------------------------------------------------------------
+
+    def check_position(self, sp: PositionSetpoint, now_us: int, link_up: bool = True) -> Verdict:
+        c = self.config
+        vel = (sp.vx_ned_m_s, sp.vy_ned_m_s, sp.vz_ned_m_s)
+        given = [v for v in vel if v is not None]
+        if not _finite(sp.x_ned_m, sp.y_ned_m, sp.z_ned_m, sp.yaw_rad, *given):
+            return self.reject("non_finite", "NaN or inf in the position setpoint")
+        if not all(abs(v) <= c.max_abs_position_m for v in (sp.x_ned_m, sp.y_ned_m, sp.z_ned_m)):
+            return self.reject("position_range", f"position beyond {c.max_abs_position_m} m")
+        if abs(sp.yaw_rad) > 4 * math.pi:
+            return self.reject("yaw_range", f"yaw {sp.yaw_rad} rad")
+        if not all(abs(v) <= c.max_speed_m_s for v in given):
+            return self.reject("velocity_range", f"velocity beyond {c.max_speed_m_s} m/s")
+        bad = self._timing("position", sp.t_us, now_us)
+        if bad is not None:
+            return bad
+        if not link_up:
+            return self.reject("link_down", "no heartbeat from the autopilot")
+        cmd = PositionCommand(
+            t_us=sp.t_us, position_ned_m=(float(sp.x_ned_m), float(sp.y_ned_m), float(sp.z_ned_m)),
+            yaw_rad=float(sp.yaw_rad), velocity_ned_m_s=tuple(None if v is None else float(v) for v in vel),
+        )
+        return self._accept("position", cmd)
+
+
+# --- to MAVLink fields ----------------------------------------------------------------------
+
+
+def attitude_target_fields(cmd: AttitudeCommand) -> dict:
+    """type_mask and field values of SET_ATTITUDE_TARGET for a checked command.
+
+    Body rates are ignored (bits 1|2|4) unless given; with ``thrust_body`` the THRUST_BODY_SET
+    bit (32) is set and ``thrust`` carries -thrust_body[2] for readers without the extension.
+    """
+    mask = 0
+    if cmd.body_rates is None:
+        mask |= mav.ATT_IGNORE_ROLL_RATE | mav.ATT_IGNORE_PITCH_RATE | mav.ATT_IGNORE_YAW_RATE
+        rates = (0.0, 0.0, 0.0)
+    else:
+        rates = cmd.body_rates
+    if cmd.thrust_body is not None:
+        mask |= mav.ATT_THRUST_BODY_SET
+        thrust_body = cmd.thrust_body
+        thrust = min(1.0, max(0.0, -thrust_body[2]))
+    else:
+        thrust_body = (0.0, 0.0, 0.0)
+        thrust = cmd.thrust
+    return {"type_mask": mask, "q": cmd.q_wxyz, "body_rates": rates, "thrust": thrust, "thrust_body": thrust_body}
+
+
+def position_target_fields(cmd: PositionCommand) -> dict:
+    """type_mask and field values of SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED):
+    2552 (position + yaw) with the velocity-ignore bit cleared for each velocity given."""
+    mask = mav.POS_TYPE_MASK_POSITION_YAW
+    vel = []
+    for v, bit in zip(cmd.velocity_ned_m_s, (mav.POS_IGNORE_VX, mav.POS_IGNORE_VY, mav.POS_IGNORE_VZ), strict=True):
+        if v is not None:
+            mask &= ~bit
+            vel.append(v)
+        else:
+            vel.append(0.0)
+    return {"type_mask": mask, "frame": mav.MAV_FRAME_LOCAL_NED, "position": cmd.position_ned_m,
+            "velocity": tuple(vel), "yaw": cmd.yaw_rad}

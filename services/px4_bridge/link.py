@@ -1,0 +1,137 @@
+"""Link bookkeeping: heartbeat liveness, MAVLink sequence gaps, message rates and the TIMESYNC
+clock offset. Pure; times come in as arguments (``now`` monotonic seconds, ``*_ns`` wall clock).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+
+class LinkMonitor:
+    """Up while the autopilot's HEARTBEAT is younger than ``timeout_s``.
+
+    ``on_heartbeat`` returns "up" on the first heartbeat, "reconnected" on the first one after the
+    link was declared lost, else None; ``check`` returns "lost" once when the timeout passes.
+    """
+
+    def __init__(self, timeout_s: float = 3.0) -> None:
+        self.timeout_s = timeout_s
+        self.last_heartbeat: float | None = None
+        self.up = False
+        self.ever_up = False
+        self.reconnects = 0
+        self.losses = 0
+
+    def on_heartbeat(self, now: float) -> str | None:
+        self.last_heartbeat = now
+        if self.up:
+            return None
+        self.up = True
+        if self.ever_up:
+            self.reconnects += 1
+            return "reconnected"
+        self.ever_up = True
+        return "up"
+
+    def check(self, now: float) -> str | None:
+        if self.up and self.last_heartbeat is not None and now - self.last_heartbeat > self.timeout_s:
+            self.up = False
+            self.losses += 1
+            return "lost"
+        return None
+
+    def heartbeat_age(self, now: float) -> float:
+        return float("inf") if self.last_heartbeat is None else max(0.0, now - self.last_heartbeat)
+
+
+class SeqTracker:
+    """Counts messages missing from each sender's MAVLink sequence (uint8, wraps)."""
+
+    def __init__(self) -> None:
+        self._last: dict[tuple[int, int], int] = {}
+        self.gaps = 0
+        self.received = 0
+
+    def update(self, source: tuple[int, int], seq: int) -> int:
+        self.received += 1
+        last = self._last.get(source)
+        self._last[source] = seq
+        if last is None:
+            return 0
+        missing = (seq - last - 1) & 0xFF
+        if missing > 128:  # a duplicate or reordering, or the sender restarted: not loss
+            return 0
+        self.gaps += missing
+        return missing
+
+    def reset(self) -> None:
+        self._last.clear()
+
+
+class RateMeter:
+    """Per-name message rates from cumulative counts sampled now and then."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+        self._prev: dict[str, int] = {}
+        self._prev_t: float | None = None
+        self.rates_hz: dict[str, float] = {}
+
+    def count(self, name: str) -> None:
+        self.counts[name] = self.counts.get(name, 0) + 1
+
+    def sample(self, now: float) -> dict[str, float]:
+        counts = dict(self.counts)
+        if self._prev_t is not None and now > self._prev_t:
+            dt = now - self._prev_t
+            self.rates_hz = {k: round((v - self._prev.get(k, 0)) / dt, 2) for k, v in counts.items()
+                             if v != self._prev.get(k, 0) or k in self.rates_hz}
+        self._prev, self._prev_t = counts, now
+        return self.rates_hz
+
+
+@dataclass
+class TimesyncEstimator:
+    """MAVLink TIMESYNC: we send (tc1=0, ts1=host_ns); PX4 answers (tc1=px4_ns, ts1=our ts1).
+    Offset host - px4 is taken from the lowest-RTT answer among the last ``window``; answers to
+    requests we did not send (or older than ``max_age_ns``) are ignored."""
+
+    window: int = 10
+    max_rtt_ns: int = 50_000_000
+    max_pending: int = 32
+    samples: deque = field(default_factory=lambda: deque(maxlen=10))
+    _sent: deque = field(default_factory=lambda: deque(maxlen=32))
+    offset_ns: int | None = None
+    rtt_ns: int | None = None
+    answered: int = 0
+
+    def request(self, host_ns: int) -> tuple[int, int]:
+        """(tc1, ts1) to send."""
+        self._sent.append(host_ns)
+        return 0, host_ns
+
+    def on_timesync(self, tc1: int, ts1: int, host_ns: int) -> tuple[int, int] | None:
+        """Feed a received TIMESYNC. Returns (tc1, ts1) to answer with when it is PX4's request."""
+        if tc1 == 0:
+            return host_ns, ts1
+        if ts1 not in self._sent:
+            return None
+        self._sent.remove(ts1)
+        rtt = host_ns - ts1
+        if rtt < 0 or rtt > self.max_rtt_ns:
+            return None
+        offset = (ts1 + host_ns) // 2 - tc1
+        if self.samples.maxlen != self.window:
+            self.samples = deque(self.samples, maxlen=self.window)
+        self.samples.append((rtt, offset))
+        best = min(self.samples)
+        self.rtt_ns, self.offset_ns = best
+        self.answered += 1
+        return None
+
+    def px4_us(self, host_us: int) -> int | None:
+        """PX4 boot time (µs) that corresponds to a host wall-clock time, once synchronised."""
+        if self.offset_ns is None:
+            return None
+        return host_us - self.offset_ns // 1000

@@ -1,0 +1,88 @@
+"""One simulated vehicle: plant + sensors + emulated PX4 on one fixed-step clock.
+
+``SimCore.advance(n)`` runs ``n`` physics steps; on the step grid it samples the IMU
+(imu_hz) and the barometer (50 Hz), runs the attitude/rate controllers and the mixer
+(control_hz) and the commander + position controller (position_hz). Samples are appended to
+``imu_out`` / ``baro_out`` for whichever shell drives the core (batch API or MAVLink).
+The sim boot clock is ``t_us = steps * 1e6 / physics_hz``: every timestamp comes from it.
+"""
+
+from __future__ import annotations
+
+import math
+
+from services.sim.autopilot import Autopilot
+from services.sim.dynamics import Plant, Wind
+from services.sim.params import SimParams
+from services.sim.sensors import Sensors
+
+BARO_HZ = 50.0
+
+
+def _div(physics_hz: float, hz: float) -> int:
+    return max(1, round(physics_hz / hz))
+
+
+class SimCore:
+    def __init__(self, params: SimParams | None = None, seed: int = 0, noise: float = 1.0,
+                 wind: Wind | None = None) -> None:
+        self.p = p = params or SimParams()
+        if wind is None and (any(p.wind_ned_m_s) or p.gust_std_m_s > 0):
+            wind = Wind(p.wind_ned_m_s, p.gust_std_m_s, p.gust_tau_s, seed=seed)
+        self.plant = Plant(p, wind)
+        self.sensors = Sensors(p, seed=seed, noise=noise)
+        self.ap = Autopilot(p, self.plant)
+        self.steps = 0
+        self.physics_hz = p.physics_hz
+        self.imu_div = _div(p.physics_hz, p.imu_hz)
+        self.ctrl_div = _div(p.physics_hz, p.control_hz)
+        self.pos_div = _div(p.physics_hz, p.position_hz)
+        self.baro_div = _div(p.physics_hz, BARO_HZ)
+        self.base_div = math.gcd(math.gcd(self.imu_div, self.ctrl_div), math.gcd(self.pos_div, self.baro_div))
+        self.imu_dt = self.imu_div / p.physics_hz
+        self.ctrl_dt = self.ctrl_div / p.physics_hz
+        self.pos_dt = self.pos_div / p.physics_hz
+        self.baro_dt = self.baro_div / p.physics_hz
+        self._us_per_step = 1e6 / p.physics_hz
+        self.imu_out: list[tuple] = []
+        self.baro_out: list[tuple[int, float, float, float]] = []  # (t_us, alt_amsl_m, hpa, temp_c)
+        self.collect = True
+
+    @property
+    def t_us(self) -> int:
+        return round(self.steps * self._us_per_step)
+
+    def steps_until(self, t_us: int) -> int:
+        """Physics steps needed to reach sim time ``t_us`` (>= 0)."""
+        target = math.ceil(t_us / self._us_per_step - 1e-9)
+        return max(0, target - self.steps)
+
+    def advance(self, n: int) -> None:
+        plant = self.plant
+        base = self.base_div
+        while n > 0:
+            k = self.steps
+            m = base - (k % base)
+            if m > n:
+                m = n
+            plant.integrate(m)
+            k += m
+            self.steps = k
+            n -= m
+            if k % base == 0:
+                self._events(k)
+
+    def _events(self, k: int) -> None:
+        t_us = round(k * self._us_per_step)
+        ap = self.ap
+        if k % self.imu_div == 0 and self.collect:
+            self.imu_out.append(self.sensors.imu(self.plant, t_us, self.imu_dt))
+        if k % self.baro_div == 0 and self.collect:
+            alt, hpa, temp = self.sensors.baro(self.plant, self.baro_dt)
+            self.baro_out.append((t_us, alt, hpa, temp))
+        if k % self.pos_div == 0:
+            self.plant.update_wind(self.pos_dt)
+            ap.update_commander(t_us)
+            ap.update_position(t_us, self.pos_dt)
+        if k % self.ctrl_div == 0:
+            ap.update_attitude(self.ctrl_dt)

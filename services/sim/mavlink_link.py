@@ -1,0 +1,412 @@
+"""The emulated PX4's MAVLink API link: MAVLink v2 over UDP, PX4's streams, commands, parameters
+and TIMESYNC, wrapped around a ``SimCore``. No clock of its own: ``step_to(steps, mono_s)`` is
+driven by the real-time loop in ``app.py`` (or by a test); the socket is given to it.
+
+What it does like PX4 SITL's API link (ROMFS px4-rc.mavlink, src/modules/mavlink):
+- HEARTBEAT 1 Hz: type quadrotor, autopilot PX4, base_mode/custom_mode as PX4 packs them.
+- Streams at PX4-like default rates, changed by MAV_CMD_SET_MESSAGE_INTERVAL (HIGHRES_IMU up to
+  the IMU rate). HIGHRES_IMU carries the raw baro with its ``fields_updated`` bits.
+- COMMAND_LONG / COMMAND_INT -> COMMAND_ACK (DO_SET_MODE: two acks, ACCEPTED then the verdict).
+- STATUSTEXT only while the link hears HEARTBEATs of type MAV_TYPE_GCS, in 50-char chunks
+  with ``id`` / ``chunk_seq`` as PX4's STATUSTEXT stream.
+- PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, INT32 values byte-wise encoded in the
+  float (PX4's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
+- Replies go to the address the last datagram came from (as PX4 updates its UDP partner).
+- Anything malformed or unknown is ignored and counted, never raised.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+from collections.abc import Callable
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from services.sim import autopilot as ap_mod
+from services.sim.core import SimCore
+from services.sim.params import PX4_PARAM_SPECS
+
+MAV_TYPE_QUADROTOR = 2
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_PX4 = 12
+GCS_TIMEOUT_S = 3.0
+PARAM_TYPE_INT32 = 6
+PARAM_TYPE_REAL32 = 9
+
+# message id -> (name, default rate Hz); measured on PX4 SITL's API link (px4-reference.md)
+STREAMS: dict[int, tuple[str, float]] = {
+    0: ("HEARTBEAT", 1.0),
+    1: ("SYS_STATUS", 5.0),
+    30: ("ATTITUDE", 80.0),
+    31: ("ATTITUDE_QUATERNION", 40.0),
+    32: ("LOCAL_POSITION_NED", 30.0),
+    105: ("HIGHRES_IMU", 50.0),
+    111: ("TIMESYNC", 10.0),
+    141: ("ALTITUDE", 10.0),
+    245: ("EXTENDED_SYS_STATE", 5.0),
+}
+STREAM_IDS = {v[0]: k for k, v in STREAMS.items()}
+MAX_STREAM_HZ = 250.0
+
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_GET_MESSAGE_INTERVAL = 510
+CMD_REQUEST_MESSAGE = 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+MSG_AUTOPILOT_VERSION = 148
+
+# SYS_STATUS sensor bits: gyro, accel, mag, abs pressure, rate/attitude/z-xy/motor control, AHRS
+SENSORS_PRESENT = 0x1 | 0x2 | 0x4 | 0x8 | 0x400 | 0x800 | 0x1000 | 0x2000 | 0x8000 | 0x200000
+HIGHRES_IMU_BASE_FIELDS = 0x3F  # acc + gyro
+HIGHRES_IMU_BARO_FIELDS = (1 << 9) | (1 << 11) | (1 << 12)  # abs_pressure, pressure_alt, temperature
+
+
+def int_to_param_float(v: int) -> float:
+    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
+
+
+def param_float_to_int(f: float) -> int:
+    return struct.unpack("<i", struct.pack("<f", f))[0]
+
+
+class MavlinkLink:
+    def __init__(self, core: SimCore, sock: socket.socket, target: tuple[str, int], sysid: int = 1,
+                 compid: int = 1, counters: dict | None = None, stream_hz: dict[str, float] | None = None,
+                 on_truth: Callable[[int], None] | None = None, truth_hz: float = 100.0) -> None:
+        self.core = core
+        self.sock = sock
+        self.target = target
+        self.sysid = sysid
+        self.compid = compid
+        self.counters = counters if counters is not None else {}
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.parser = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.parser.robust_parsing = True
+        self.imu_max_hz = core.p.physics_hz / core.imu_div
+        self.interval_us: dict[int, int] = {}
+        self.default_interval_us: dict[int, int] = {}
+        for mid, (name, hz) in STREAMS.items():
+            if stream_hz and name in stream_hz:
+                hz = stream_hz[name]
+            iv = -1 if hz <= 0 else round(1e6 / hz)
+            self.default_interval_us[mid] = iv
+            self.interval_us[mid] = iv
+        self.next_due_us: dict[int, int] = {mid: 0 for mid in STREAMS}
+        self.last_gcs_hb_mono: float | None = None
+        self.text_id = 0
+        self.baro_since_imu = False
+        self.last_baro: tuple | None = None
+        self.on_truth = on_truth
+        self.truth_div = max(1, round(core.p.physics_hz / truth_hz)) if truth_hz > 0 else 0
+        self.mono_s = 0.0
+        self.param_names = list(PX4_PARAM_SPECS)
+
+    # --- counters / sending -------------------------------------------------------------
+
+    def count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def send(self, msg) -> None:
+        try:
+            buf = msg.pack(self.mav)
+            self.mav.seq = (self.mav.seq + 1) % 256
+            self.sock.sendto(buf, self.target)
+            self.count("mavlink_sent")
+        except OSError:
+            self.count("send_errors")  # e.g. nobody listening yet (ECONNREFUSED on loopback)
+
+    def gcs_connected(self) -> bool:
+        return self.last_gcs_hb_mono is not None and self.mono_s - self.last_gcs_hb_mono < GCS_TIMEOUT_S
+
+    # --- receiving ----------------------------------------------------------------------
+
+    def receive(self, data: bytes, addr) -> None:
+        """One datagram: parse every MAVLink message in it and handle it."""
+        self.count("datagrams_received")
+        try:
+            msgs = self.parser.parse_buffer(data) or []
+        except Exception:
+            self.count("parse_errors")
+            return
+        got_valid = False
+        for msg in msgs:
+            try:
+                t = msg.get_type()
+                if t == "BAD_DATA":
+                    reason = str(getattr(msg, "reason", ""))
+                    self.count("unknown_messages" if "unknown" in reason.lower() else "bad_data")
+                    continue
+                if t.startswith("UNKNOWN"):
+                    self.count("unknown_messages")
+                    continue
+                got_valid = True
+                self.handle(msg)
+            except Exception:
+                self.count("handler_errors")
+        # a leftover partial frame in the parser would corrupt the next datagram: UDP frames are
+        # self-contained, so start fresh each time
+        if self.parser.buf_len() > 0:
+            self.count("truncated")
+            self.parser.buf = bytearray()
+            self.parser.buf_index = 0
+            self.parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            self.parser.have_prefix_error = False
+        if got_valid and addr is not None and tuple(addr) != tuple(self.target):
+            self.target = (addr[0], addr[1])
+            self.count("partner_updates")
+
+    def handle(self, msg) -> None:
+        t = msg.get_type()
+        core = self.core
+        ap = core.ap
+        now = core.t_us
+        self.count("rx_" + t)
+        if t == "HEARTBEAT":
+            if msg.type == MAV_TYPE_GCS:
+                self.last_gcs_hb_mono = self.mono_s
+        elif t == "SET_ATTITUDE_TARGET":
+            if not self._for_us(msg.target_system, msg.target_component):
+                return
+            tb = getattr(msg, "thrust_body", None)
+            ok = ap.set_attitude_target(now, msg.type_mask, tuple(msg.q),
+                                        (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust,
+                                        tuple(tb) if tb is not None else None)
+            if not ok:
+                self.count("setpoints_ignored")
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            if not self._for_us(msg.target_system, msg.target_component):
+                return
+            ok = ap.set_position_target(now, msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z),
+                                        (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate)
+            if not ok:
+                self.count("setpoints_ignored")
+        elif t in ("COMMAND_LONG", "COMMAND_INT"):
+            if not self._for_us(msg.target_system, msg.target_component):
+                return
+            if t == "COMMAND_LONG":
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+            else:
+                params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+            self.command(msg.command, params, msg.get_srcSystem(), msg.get_srcComponent())
+        elif t == "PARAM_REQUEST_LIST":
+            if self._for_us(msg.target_system, msg.target_component):
+                for i in range(len(self.param_names)):
+                    self._send_param(i)
+        elif t == "PARAM_REQUEST_READ":
+            if self._for_us(msg.target_system, msg.target_component):
+                name = _param_id(msg.param_id)
+                if msg.param_index >= 0:
+                    idx = msg.param_index if msg.param_index < len(self.param_names) else None
+                else:
+                    idx = self.param_names.index(name) if name in self.param_names else None
+                if idx is None:
+                    self.count("param_unknown")
+                else:
+                    self._send_param(idx)
+        elif t == "PARAM_SET":
+            if self._for_us(msg.target_system, msg.target_component):
+                name = _param_id(msg.param_id)
+                if name not in PX4_PARAM_SPECS:
+                    self.count("param_unknown")
+                    return
+                value = msg.param_value
+                if PX4_PARAM_SPECS[name][1] == PARAM_TYPE_INT32:
+                    value = float(param_float_to_int(value))  # PX4 copies the bytes into the int32
+                if ap.set_param(name, value):
+                    self.count("param_set")
+                else:
+                    self.count("param_rejected")
+                self._send_param(self.param_names.index(name))
+        elif t == "TIMESYNC":
+            if msg.tc1 == 0:
+                self.send(self.mav.timesync_encode(now * 1000, msg.ts1))
+            else:
+                self.count("timesync_responses")
+        else:
+            self.count("unhandled_messages")
+
+    def _for_us(self, target_system: int, target_component: int) -> bool:
+        if target_system not in (0, self.sysid) or target_component not in (0, self.compid):
+            self.count("not_for_us")
+            return False
+        return True
+
+    def _send_param(self, idx: int) -> None:
+        name = self.param_names[idx]
+        ptype = PX4_PARAM_SPECS[name][1]
+        v = self.core.ap.params[name]
+        value = int_to_param_float(round(v)) if ptype == PARAM_TYPE_INT32 else float(v)
+        self.send(self.mav.param_value_encode(name.encode(), value, ptype, len(self.param_names), idx))
+
+    def command(self, cmd: int, params, src_sys: int, src_comp: int) -> None:
+        ap = self.core.ap
+        now = self.core.t_us
+        results: list[int]
+        extra = None
+        if cmd == CMD_SET_MESSAGE_INTERVAL:
+            results = [self._set_interval(params[0], params[1])]
+        elif cmd == CMD_GET_MESSAGE_INTERVAL:
+            mid = int(params[0]) if math.isfinite(params[0]) else -1
+            if mid in STREAMS:
+                results = [ap_mod.ACCEPTED]
+                iv = self.interval_us[mid]
+                extra = self.mav.message_interval_encode(mid, iv if iv > 0 else -1)
+            else:
+                results = [ap_mod.DENIED]
+        elif cmd in (CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = MSG_AUTOPILOT_VERSION if cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES else (
+                int(params[0]) if math.isfinite(params[0]) else -1)
+            extra = self._one_shot(mid)
+            results = [ap_mod.ACCEPTED if extra is not None else ap_mod.DENIED]
+        else:
+            results = ap.command(now, cmd, *[float(p) for p in params])
+        for r in results:
+            self.send(self.mav.command_ack_encode(cmd, r, 0, 0, src_sys, src_comp))
+        if extra is not None:
+            self.send(extra)
+        self.flush_texts()
+
+    def _set_interval(self, p1: float, p2: float) -> int:
+        if not (math.isfinite(p1) and math.isfinite(p2)):
+            return ap_mod.DENIED
+        mid = int(p1)
+        if mid not in STREAMS:
+            return ap_mod.DENIED
+        iv = int(p2)
+        if iv == 0:
+            iv = self.default_interval_us[mid]
+        elif iv < 0:
+            iv = -1
+        else:
+            max_hz = self.imu_max_hz if mid == 105 else MAX_STREAM_HZ
+            iv = max(iv, round(1e6 / max_hz))
+        self.interval_us[mid] = iv
+        self.next_due_us[mid] = self.core.t_us
+        return ap_mod.ACCEPTED
+
+    def _one_shot(self, mid: int):
+        if mid == MSG_AUTOPILOT_VERSION:
+            caps = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x80 | 0x100 | 0x400 | 0x2000 | 0x8000 | 0x10000
+            return self.mav.autopilot_version_encode(caps, 0x01110000 | 0xFF, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                                     0, 0, 0x5151_0000 + self.sysid)
+        if mid in STREAMS and mid not in (105, 111):
+            return self._build(mid)
+        return None
+
+    # --- streams ------------------------------------------------------------------------
+
+    def after_steps(self) -> None:
+        """Call after every advance of the core: sends what has become due."""
+        core = self.core
+        now = core.t_us
+        if core.baro_out:
+            self.last_baro = core.baro_out[-1]
+            self.baro_since_imu = True
+            core.baro_out.clear()
+        if core.imu_out:
+            s = core.imu_out[-1]
+            core.imu_out.clear()
+            if self._due(105, s[0]):
+                self._send_imu(s)
+        for mid in (30, 31, 32, 141, 245, 1, 0, 111):
+            if self._due(mid, now):
+                if mid == 111:
+                    self.send(self.mav.timesync_encode(0, now * 1000))
+                else:
+                    m = self._build(mid)
+                    if m is not None:
+                        self.send(m)
+        self.flush_texts()
+        if self.on_truth is not None and self.truth_div and core.steps % self.truth_div == 0:
+            self.on_truth(now)
+
+    def _due(self, mid: int, t_us: int) -> bool:
+        iv = self.interval_us[mid]
+        if iv <= 0:
+            return False
+        due = self.next_due_us[mid]
+        if t_us + 500 < due:  # half a physics step of slack against rounding
+            return False
+        nxt = due + iv
+        if nxt <= t_us:
+            nxt = t_us + iv  # fell behind (or first time): restart the grid, do not burst
+        self.next_due_us[mid] = nxt
+        return True
+
+    def _send_imu(self, s) -> None:
+        fields = HIGHRES_IMU_BASE_FIELDS
+        b = self.last_baro
+        if b is not None:
+            alt, hpa, temp = b[1], b[2], b[3]
+        else:
+            alt, hpa, temp = 0.0, 0.0, 0.0
+        if self.baro_since_imu:
+            fields |= HIGHRES_IMU_BARO_FIELDS
+            self.baro_since_imu = False
+        self.send(self.mav.highres_imu_encode(s[0], s[1], s[2], s[3], s[4], s[5], s[6], 0.0, 0.0, 0.0,
+                                              hpa, 0.0, alt, temp, fields, 0))
+
+    def _build(self, mid: int):
+        core = self.core
+        ap = core.ap
+        now = core.t_us
+        ms = now // 1000
+        mav = self.mav
+        if mid == 0:
+            return mav.heartbeat_encode(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, ap.base_mode, ap.custom_mode,
+                                        ap.system_status, 3)
+        if mid == 30:
+            _q, (r, p, y), (wx, wy, wz) = core.sensors.attitude(core.plant)
+            return mav.attitude_encode(ms, r, p, y, wx, wy, wz)
+        if mid == 31:
+            q, _e, (wx, wy, wz) = core.sensors.attitude(core.plant)
+            return mav.attitude_quaternion_encode(ms, q[0], q[1], q[2], q[3], wx, wy, wz, (0.0, 0.0, 0.0, 0.0))
+        if mid == 32:
+            x, y, z, vx, vy, vz = core.sensors.local_position(core.plant)
+            return mav.local_position_ned_encode(ms, x, y, z, vx, vy, vz)
+        if mid == 141:
+            b = self.last_baro
+            amsl = b[1] if b is not None else core.p.home_alt_amsl_m
+            x, y, z, vx, vy, vz = core.sensors.local_position(core.plant)
+            home_amsl = core.p.home_alt_amsl_m
+            return mav.altitude_encode(now, amsl, home_amsl - z, -z, -(z - ap.home[2]), math.nan, math.nan)
+        if mid == 245:
+            return mav.extended_sys_state_encode(0, ap.landed_state)
+        if mid == 1:
+            return mav.sys_status_encode(SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_PRESENT, 250, 16200, -1, 100,
+                                         0, 0, 0, 0, 0, 0)
+        return None
+
+    def flush_texts(self) -> None:
+        ap = self.core.ap
+        if not ap.texts:
+            return
+        if not self.gcs_connected():
+            self.count("statustext_dropped_no_gcs", len(ap.texts))
+            ap.texts.clear()
+            return
+        for _t, sev, text in ap.texts:
+            self.send_statustext(sev, text)
+        ap.texts.clear()
+
+    def send_statustext(self, severity: int, text: str) -> None:
+        """PX4's STATUSTEXT stream: 50-byte chunks, same ``id``, increasing ``chunk_seq``."""
+        raw = text.encode("utf-8", errors="replace")
+        msg_id = self.text_id
+        self.text_id = (self.text_id + 1) % 65536
+        seq = 0
+        while raw:
+            chunk = raw[:50]
+            self.send(self.mav.statustext_encode(severity, chunk, msg_id, seq))
+            if len(raw) <= 50:
+                break
+            raw = raw[50:]
+            seq += 1
+
+
+def _param_id(pid) -> str:
+    if isinstance(pid, bytes):
+        pid = pid.decode("ascii", errors="replace")
+    return str(pid).split("\x00", 1)[0].strip()

@@ -1,0 +1,381 @@
+"""A scripted PX4 stand-in speaking MAVLink 2 over real UDP, for the bridge's tests and bench.
+
+It behaves like PX4 SITL's API link where the bridge can tell (px4-reference.md): HEARTBEAT at
+1 Hz (type quadrotor, autopilot PX4, custom_mode packing, armed bit), streams at the rates asked
+with MAV_CMD_SET_MESSAGE_INTERVAL, two acks for DO_SET_MODE, arming refused in OFFBOARD without
+the offboard signal ("Arming denied: Resolve system health failures first"), STATUSTEXT only
+after a GCS-typed heartbeat and in PX4's 50-character chunks, parameters with byte-wise integer
+encoding, TIMESYNC answers. Everything the bridge sends is recorded raw and parsed, so tests
+assert on the MAVLink bytes that arrived.
+
+Use in-process (``Px4Peer(...).start()``) or as a process:
+``python tests/mavlink_peer.py --bridge-port 14540 --imu-hz 250``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socket
+import struct
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from services.px4_bridge import mav
+from services.px4_bridge.modes import (
+    MAIN_AUTO,
+    MAIN_OFFBOARD,
+    SUB_AUTO_LAND,
+    SUB_AUTO_LOITER,
+    pack_custom_mode,
+)
+
+NAMES = {
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "HIGHRES_IMU",
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "ATTITUDE_QUATERNION",
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: "SYS_STATUS",
+    mavlink.MAVLINK_MSG_ID_ALTITUDE: "ALTITUDE",
+}
+DEFAULT_RATES = {"HIGHRES_IMU": 50.0, "LOCAL_POSITION_NED": 28.0, "ATTITUDE_QUATERNION": 41.0, "ATTITUDE": 0.0,
+                 "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0, "ALTITUDE": 10.0}
+
+
+@dataclass
+class Received:
+    t: float  # monotonic receive time
+    name: str
+    msg: object
+    raw: bytes
+    fields: dict = field(default_factory=dict)  # SET_ATTITUDE_TARGET with thrust_body
+
+
+class Px4Peer:
+    """An emulated PX4 API link: binds ``port`` (0 = any), sends to ``bridge_port``."""
+
+    def __init__(self, bridge_port: int, port: int = 0, sysid: int = 1, rates: dict[str, float] | None = None,
+                 boot_delay_s: float = 0.0, heartbeat_hz: float = 1.0, verbose: bool = False) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.bridge = ("127.0.0.1", bridge_port)
+        self.sysid = sysid
+        self.mav = mavlink.MAVLink(None, sysid, 1)
+        self.parser = mavlink.MAVLink(None, sysid, 1)
+        self.parser.robust_parsing = True
+        self.rates = dict(DEFAULT_RATES)
+        if rates:
+            self.rates.update(rates)
+        self.heartbeat_hz = heartbeat_hz
+        self.verbose = verbose
+        self.boot = time.monotonic()
+        self.boot_delay_s = boot_delay_s
+        self.lock = threading.RLock()
+        self.received: list[Received] = []
+        self.sent_counts: dict[str, int] = {}
+        self.sent_log: dict[str, list[tuple[int, int]]] = {}  # name -> [(sample time, wall ns sent)]
+        self.log_sends = False
+        # vehicle state
+        self.armed = False
+        self.custom_mode = pack_custom_mode(MAIN_AUTO, SUB_AUTO_LOITER)
+        self.landed_state = 1
+        self.last_setpoint = -1e9
+        self.gcs_seen = False
+        self.text_id = 0
+        self.params: dict[str, tuple[float, int]] = {
+            "MPC_XY_VEL_MAX": (12.0, mav.MAV_PARAM_TYPE_REAL32),
+            "COM_OF_LOSS_T": (1.0, mav.MAV_PARAM_TYPE_REAL32),
+            "COM_OBL_RC_ACT": (0.0, mav.MAV_PARAM_TYPE_INT32),
+            "NAV_RCL_ACT": (2.0, mav.MAV_PARAM_TYPE_INT32),
+            "SYS_AUTOSTART": (10040.0, mav.MAV_PARAM_TYPE_INT32),
+            "TEST_NEG_INT": (-1.0, mav.MAV_PARAM_TYPE_INT32),
+        }
+        # scripting knobs
+        self.drop_commands = 0  # ignore this many COMMAND_LONGs (no ack) before answering
+        self.silent_commands: set[int] = set()  # never answer these command ids
+        self.single_mode_ack = False  # answer DO_SET_MODE with one ack only (not PX4-like)
+        self.paused = False  # True: neither send nor answer (PX4 gone)
+        self.text_after_ack_s = 0.05  # reason texts trail the ack, as they may on PX4
+        self.imu_accel = (-0.03, 0.07, -9.82)
+        self.imu_gyro = (0.01, -0.01, 0.005)
+        self.baro_alt = 489.8
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._imu_t0 = 1_000_000
+
+    # --- lifecycle ------------------------------------------------------------------
+
+    def start(self) -> Px4Peer:
+        for fn in (self._rx_loop, self._stream_loop):
+            t = threading.Thread(target=fn, daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(2)
+        self.sock.close()
+
+    def __enter__(self) -> Px4Peer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # --- helpers --------------------------------------------------------------------
+
+    def boot_us(self) -> int:
+        return self._imu_t0 + int((time.monotonic() - self.boot) * 1e6)
+
+    def _send(self, msg, name: str | None = None) -> None:
+        if self.paused:
+            return
+        with self.lock:
+            buf = msg.pack(self.mav)
+            self.mav.seq = (self.mav.seq + 1) & 0xFF
+        try:
+            self.sock.sendto(buf, self.bridge)
+        except OSError:
+            return
+        n = name or msg.get_type()
+        self.sent_counts[n] = self.sent_counts.get(n, 0) + 1
+
+    def offboard_signal(self) -> bool:
+        return time.monotonic() - self.last_setpoint < 1.0
+
+    def base_mode(self) -> int:
+        return (0x9D if self.armed else 0x1D)
+
+    def statustext(self, severity: int, text: str) -> None:
+        """Send a text the way PX4's STATUSTEXT stream does (only to a GCS-typed link)."""
+        if not self.gcs_seen:
+            return
+        tid = self.text_id
+        self.text_id = (self.text_id + 1) & 0xFFFF
+        data = text.encode()
+        seq = 0
+        while data:
+            chunk, data = data[:50], data[50:]
+            self._send(self.mav.statustext_encode(severity, chunk, tid, seq))
+            seq += 1
+            if len(chunk) < 50:
+                break
+
+    def records(self, name: str | None = None) -> list[Received]:
+        with self.lock:
+            return [r for r in self.received if name is None or r.name == name]
+
+    def clear(self) -> None:
+        with self.lock:
+            self.received.clear()
+
+    # --- streams --------------------------------------------------------------------
+
+    def _stream_msg(self, name: str, t_us: int):
+        m = self.mav
+        if name == "HIGHRES_IMU":
+            ax, ay, az = self.imu_accel
+            gx, gy, gz = self.imu_gyro
+            fu = 0x3F | mav.HIGHRES_ABS_PRESSURE | mav.HIGHRES_PRESSURE_ALT | mav.HIGHRES_TEMPERATURE
+            return m.highres_imu_encode(t_us, ax, ay, az, gx, gy, gz, 0.2, 0.0, 0.4, 955.8, 0.0, self.baro_alt, 25.0,
+                                        fu, 0)
+        if name == "LOCAL_POSITION_NED":
+            return m.local_position_ned_encode(t_us // 1000, 0.1, -0.2, -0.05, 0.0, 0.0, 0.01)
+        if name == "ATTITUDE_QUATERNION":
+            return m.attitude_quaternion_encode(t_us // 1000, 1.0, 0.0, 0.0, 0.0, 0.01, -0.01, 0.005)
+        if name == "ATTITUDE":
+            return m.attitude_encode(t_us // 1000, 0.0, 0.0, 0.0, 0.01, -0.01, 0.005)
+        if name == "EXTENDED_SYS_STATE":
+            return m.extended_sys_state_encode(0, self.landed_state)
+        if name == "SYS_STATUS":
+            return m.sys_status_encode(0, 0, 0, 100, 12600, 100, 87, 0, 0, 0, 0, 0, 0)
+        if name == "ALTITUDE":
+            return m.altitude_encode(t_us, self.baro_alt, self.baro_alt, 0.0, 0.0, float("nan"), float("nan"))
+        raise KeyError(name)
+
+    def _stream_loop(self) -> None:
+        next_t: dict[str, float] = {}
+        next_hb = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self.heartbeat_hz > 0 and now >= next_hb:
+                self._send(self.mav.heartbeat_encode(2, mav.MAV_AUTOPILOT_PX4, self.base_mode(), self.custom_mode,
+                                                     mav.MAV_STATE_ACTIVE if self.armed else 3))
+                next_hb += 1.0 / self.heartbeat_hz
+                if next_hb < now:
+                    next_hb = now + 1.0 / self.heartbeat_hz
+            soonest = next_hb
+            for name, hz in list(self.rates.items()):
+                if hz <= 0:
+                    continue
+                nt = next_t.setdefault(name, now)
+                if now >= nt:
+                    t_us = self.boot_us()
+                    msg = self._stream_msg(name, t_us)
+                    if self.log_sends and not self.paused:
+                        self.sent_log.setdefault(name, []).append((t_us, time.time_ns()))
+                    self._send(msg, name)
+                    nt += 1.0 / hz
+                    if nt < now - 0.05:  # far behind (a stall): do not burst
+                        nt = now + 1.0 / hz
+                    next_t[name] = nt
+                soonest = min(soonest, next_t[name])
+            delay = soonest - time.monotonic()
+            if delay > 0:
+                time.sleep(min(delay, 0.01))
+
+    # --- receiving ------------------------------------------------------------------
+
+    def _rx_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, _addr = self.sock.recvfrom(65535)
+            except (TimeoutError, OSError):
+                continue
+            if self.paused:
+                continue
+            msgs = self.parser.parse_buffer(data) or []
+            for m in msgs:
+                name = m.get_type()
+                fields = {}
+                if name == "SET_ATTITUDE_TARGET":
+                    fields = mav.unpack_set_attitude_target(m)
+                rec = Received(time.monotonic(), name, m, bytes(m.get_msgbuf()), fields)
+                with self.lock:
+                    self.received.append(rec)
+                try:
+                    self._handle(m, name)
+                except Exception as exc:  # a test peer must not die on odd input
+                    print(f"peer: handling {name} failed: {exc}", file=sys.stderr)
+
+    def _ack(self, command: int, result: int, target: tuple[int, int]) -> None:
+        self._send(self.mav.command_ack_encode(command, result, 0, 0, target[0], target[1]))
+
+    def _later(self, delay_s: float, fn) -> None:
+        t = threading.Timer(delay_s, fn)
+        t.daemon = True
+        t.start()
+
+    def _handle(self, m, name: str) -> None:
+        src = (m._header.srcSystem, m._header.srcComponent)
+        if name == "HEARTBEAT":
+            if m.type == mavlink.MAV_TYPE_GCS:
+                self.gcs_seen = True
+        elif name in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"):
+            self.last_setpoint = time.monotonic()
+        elif name == "COMMAND_LONG":
+            self._on_command(m, src)
+        elif name == "PARAM_REQUEST_READ":
+            pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+            if pid in self.params:
+                self._send_param(pid)
+        elif name == "PARAM_SET":
+            pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+            if pid in self.params:
+                _, ptype = self.params[pid]
+                raw = mav.payload_of(m).ljust(4, b"\x00")[:4]
+                self.params[pid] = (mav.decode_param_value(raw, ptype), ptype)
+                self._send_param(pid)
+        elif name == "TIMESYNC" and m.tc1 == 0:
+            self._send(self.mav.timesync_encode(self.boot_us() * 1000, m.ts1))
+
+    def _send_param(self, pid: str) -> None:
+        value, ptype = self.params[pid]
+        raw = mav.encode_param_value(value, ptype)
+        names = sorted(self.params)
+        msg = mavlink.MAVLink_param_value_message(pid.encode(), 0.0, ptype, len(names), names.index(pid))
+        payload = struct.pack("<4sHH16sB", raw, len(names), names.index(pid), pid.encode(), ptype)
+        with self.lock:
+            buf = msg._pack(self.mav, mavlink.MAVLink_param_value_message.crc_extra, payload)
+            self.mav.seq = (self.mav.seq + 1) & 0xFF
+        if not self.paused:
+            self.sock.sendto(buf, self.bridge)
+
+    def _on_command(self, m, src: tuple[int, int]) -> None:
+        cmd = m.command
+        if cmd in self.silent_commands:
+            return
+        if self.drop_commands > 0:
+            self.drop_commands -= 1
+            return
+        A, TR, DEN = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_TEMPORARILY_REJECTED, mav.MAV_RESULT_DENIED
+        if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = NAMES.get(int(m.param1))
+            if name is not None:
+                self.rates[name] = 0.0 if m.param2 < 0 else (1e6 / m.param2 if m.param2 > 0 else DEFAULT_RATES[name])
+            self._ack(cmd, A, src)
+        elif cmd == mav.MAV_CMD_DO_SET_MODE:
+            if not self.single_mode_ack:
+                self._ack(cmd, A, src)  # the MAVLink receiver's ack
+            main, sub = int(m.param2), int(m.param3)
+            if main == MAIN_OFFBOARD and self.armed and not self.offboard_signal():
+                self._ack(cmd, TR, src)
+                self._later(self.text_after_ack_s, lambda: self.statustext(
+                    4, "Switching to Offboard is currently not available"))
+                return
+            self.custom_mode = pack_custom_mode(main, sub)
+            self._ack(cmd, A, src)
+        elif cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = abs(m.param2 - mav.ARM_FORCE_MAGIC) < 0.5
+            if m.param1 >= 0.5:
+                if not force and time.monotonic() - self.boot < self.boot_delay_s:
+                    self._ack(cmd, DEN, src)
+                    self._later(self.text_after_ack_s, lambda: self.statustext(
+                        2, "Preflight Fail: heading estimate not stable"))
+                    return
+                if not force and self.custom_mode == pack_custom_mode(MAIN_OFFBOARD) and not self.offboard_signal():
+                    self._ack(cmd, TR, src)
+                    self._later(self.text_after_ack_s, lambda: self.statustext(
+                        2, "Arming denied: Resolve system health failures first"))
+                    return
+                self.armed = True
+                self._ack(cmd, A, src)
+                self._later(self.text_after_ack_s, lambda: self.statustext(6, "Armed by external command"))
+            else:
+                self.armed = False
+                self._ack(cmd, A, src)
+                self._later(self.text_after_ack_s, lambda: self.statustext(6, "Disarmed by external command"))
+        elif cmd == mav.MAV_CMD_NAV_LAND:
+            self.custom_mode = pack_custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
+            self._ack(cmd, A, src)
+        else:
+            self._ack(cmd, mav.MAV_RESULT_UNSUPPORTED, src)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description="scripted PX4 MAVLink peer (tests/bench)")
+    p.add_argument("--bridge-port", type=int, default=14540)
+    p.add_argument("--port", type=int, default=0)
+    p.add_argument("--imu-hz", type=float, default=None, help="start HIGHRES_IMU at this rate")
+    p.add_argument("--duration-s", type=float, default=math.inf)
+    args = p.parse_args(argv)
+    rates = {"HIGHRES_IMU": args.imu_hz} if args.imu_hz is not None else None
+    peer = Px4Peer(args.bridge_port, args.port, rates=rates).start()
+    print(f"peer on 127.0.0.1:{peer.port} -> {args.bridge_port}", flush=True)
+    try:
+        t_end = time.monotonic() + args.duration_s
+        while time.monotonic() < t_end:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    peer.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

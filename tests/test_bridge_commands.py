@@ -1,0 +1,259 @@
+"""The command state machine (pure, simulated time): acks, PX4's double ack of DO_SET_MODE,
+resends, timeouts, reason texts, heartbeat confirmation, parameters."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+
+from services.px4_bridge import mav, modes
+from services.px4_bridge.commands import Transaction, plan_request, stream_interval_spec
+
+A, TR, DENIED, IN_PROGRESS = 0, 1, 2, 5
+HOLD = modes.pack_custom_mode(4, 3)
+OFFBOARD = modes.pack_custom_mode(6, 0)
+DISARMED, ARMED = 0x1D, 0x9D
+
+
+def spec(command: str, **kw):
+    plan = plan_request(command, **kw)
+    assert plan.spec is not None, plan.error
+    return plan.spec
+
+
+def run(tx: Transaction, t_end: float, dt: float = 0.01, t0: float = 0.0):
+    """Poll until done or t_end; returns the sends made by polling."""
+    sends, t = [], t0
+    while not tx.done and t <= t_end:
+        s = tx.poll(t)
+        if s is not None:
+            sends.append((t, s))
+        t += dt
+    return sends
+
+
+def test_arm_accepted_and_confirmed_by_heartbeat():
+    tx = Transaction(spec("arm"), 0.0)
+    first = tx.start(0.0)
+    assert first.kind == "command_long" and first.command == 400 and first.params[0] == 1.0
+    assert first.params[1] == 0.0 and first.confirmation == 0
+    tx.on_ack(400, A, 0.05)
+    assert not tx.done  # waits for the heartbeat
+    tx.on_heartbeat(DISARMED, HOLD, 0.3)  # stale heartbeat: not yet
+    assert not tx.done
+    tx.on_heartbeat(ARMED, HOLD, 1.3)
+    assert tx.done and tx.outcome.ok
+    assert tx.outcome.result_name == "ACCEPTED" and tx.outcome.acks == [0]
+    assert "heartbeat confirms armed" in tx.outcome.message
+
+
+def test_forced_arm_sends_the_magic_number():
+    s = spec("arm", force=True)
+    assert s.params[1] == 21196.0 and "forced" in s.what
+
+
+def test_arm_refused_with_the_reason_text_that_trails_the_ack():
+    tx = Transaction(spec("arm"), 0.0)
+    tx.start(0.0)
+    tx.on_ack(400, TR, 0.05)
+    assert not tx.done  # grace for the reason text
+    tx.on_statustext("Arming denied: Resolve system health failures first", 0.1)
+    run(tx, 1.0, t0=0.1)
+    o = tx.outcome
+    assert o is not None and not o.ok and o.result == TR and o.result_name == "TEMPORARILY_REJECTED"
+    assert o.message == ("PX4 refused arming (TEMPORARILY_REJECTED): "
+                         "Arming denied: Resolve system health failures first")
+    assert o.status_texts == ["Arming denied: Resolve system health failures first"]
+    assert o.elapsed_s <= 0.4
+
+
+def test_no_ack_resends_up_to_attempts_then_a_clear_timeout():
+    tx = Transaction(spec("arm", timeout_s=3.0, attempts=3), 0.0)
+    tx.start(0.0)
+    sends = run(tx, 5.0)
+    assert [s.confirmation for _, s in sends] == [1, 2]
+    assert [round(t, 1) for t, _ in sends] == [1.0, 2.0]
+    o = tx.outcome
+    assert not o.ok and o.result == -1 and o.result_name == "TIMEOUT" and o.attempts == 3
+    assert "no COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM after 3 attempt(s)" in o.message
+    assert 2.99 <= o.elapsed_s <= 3.02
+
+
+def test_ack_after_a_resend_finishes():
+    tx = Transaction(spec("disarm", confirm=False), 0.0)
+    tx.start(0.0)
+    run(tx, 1.05)
+    tx.on_ack(400, A, 1.1)
+    assert tx.done and tx.outcome.ok and tx.outcome.attempts == 2
+
+
+def test_acks_of_other_commands_are_ignored():
+    tx = Transaction(spec("arm", confirm=False), 0.0)
+    tx.start(0.0)
+    tx.on_ack(176, A, 0.01)
+    assert not tx.done
+    tx.on_ack(400, A, 0.02)
+    assert tx.done and tx.outcome.acks == [0]
+
+
+def test_set_mode_waits_for_px4s_second_ack_the_real_verdict():
+    tx = Transaction(spec("set_mode", mode="OFFBOARD"), 0.0)
+    s = tx.start(0.0)
+    assert s.command == 176 and s.params[:3] == (1.0, 6.0, 0.0)
+    tx.on_ack(176, A, 0.01)  # the MAVLink receiver's ACCEPTED
+    assert not tx.done
+    tx.on_ack(176, TR, 0.02)  # the commander's verdict
+    tx.on_statustext("Switching to Offboard is currently not available", 0.05)
+    run(tx, 2.0, t0=0.05)
+    o = tx.outcome
+    assert not o.ok and o.result == TR and o.acks == [A, TR]
+    assert "refused mode change to OFFBOARD (TEMPORARILY_REJECTED): Switching to Offboard" in o.message
+
+
+def test_set_mode_double_accept_then_heartbeat_confirms():
+    tx = Transaction(spec("set_mode", mode="hold"), 0.0)
+    tx.start(0.0)
+    tx.on_ack(176, A, 0.01)
+    tx.on_ack(176, A, 0.02)
+    assert not tx.done
+    tx.on_heartbeat(DISARMED, OFFBOARD, 0.5)  # still the old mode
+    assert not tx.done
+    tx.on_heartbeat(DISARMED, HOLD, 1.5)
+    assert tx.done and tx.outcome.ok and "confirms AUTO_LOITER" in tx.outcome.message
+
+
+def test_set_mode_heartbeat_that_keeps_contradicting_is_a_failure():
+    tx = Transaction(spec("set_mode", mode="OFFBOARD", timeout_s=3.0), 0.0)
+    tx.start(0.0)
+    tx.on_ack(176, A, 0.01)
+    tx.on_ack(176, A, 0.02)
+    for t in (0.5, 1.5, 2.5):
+        tx.on_heartbeat(DISARMED, HOLD, t)
+    run(tx, 4.0, t0=0.5)
+    o = tx.outcome
+    assert not o.ok and o.result == A
+    assert "accepted mode change to OFFBOARD but its heartbeat still reports AUTO_LOITER" in o.message
+
+
+def test_single_accept_is_final_after_the_verdict_window_or_an_earlier_heartbeat():
+    tx = Transaction(spec("set_mode", mode="LAND"), 0.0)
+    tx.start(0.0)
+    tx.on_ack(176, A, 0.01)
+    tx.on_heartbeat(ARMED, modes.pack_custom_mode(4, 6), 0.4)
+    assert tx.done and tx.outcome.ok
+    tx = Transaction(spec("set_mode", mode="LAND", confirm=False), 0.0)
+    tx.start(0.0)
+    tx.on_ack(176, A, 0.01)
+    run(tx, 3.0, t0=0.01)
+    assert tx.outcome.ok and 0.9 <= tx.outcome.elapsed_s <= 1.1
+
+
+def test_accepted_without_any_heartbeat_is_ok_but_says_unconfirmed():
+    tx = Transaction(spec("arm", timeout_s=2.0), 0.0)
+    tx.start(0.0)
+    tx.on_ack(400, A, 0.01)
+    run(tx, 3.0, t0=0.01)
+    assert tx.outcome.ok and "no heartbeat yet" in tx.outcome.message
+
+
+def test_in_progress_waits_without_resending():
+    tx = Transaction(spec("land", timeout_s=2.0, confirm=False), 0.0)
+    tx.start(0.0)
+    tx.on_ack(21, IN_PROGRESS, 0.1)
+    sends = run(tx, 1.5, t0=0.1)
+    assert sends == [] and not tx.done
+    tx.on_ack(21, A, 1.6)
+    assert tx.done and tx.outcome.ok and tx.outcome.acks == [IN_PROGRESS, A]
+    tx = Transaction(spec("land", timeout_s=1.0, confirm=False), 0.0)
+    tx.start(0.0)
+    tx.on_ack(21, IN_PROGRESS, 0.1)
+    run(tx, 2.0, t0=0.1)
+    assert not tx.outcome.ok and tx.outcome.result == IN_PROGRESS
+
+
+def test_texts_are_collected_only_while_the_command_runs():
+    tx = Transaction(spec("disarm", confirm=False), 0.0)
+    tx.start(0.0)
+    tx.on_statustext("Disarmed by external command", 0.01)
+    tx.on_ack(400, A, 0.02)
+    tx.on_statustext("late", 0.03)
+    assert tx.outcome.status_texts == ["Disarmed by external command"]
+
+
+def test_land_confirms_auto_land_or_disarmed():
+    s = spec("land")
+    assert s.command == 21 and all(math.isnan(p) for p in s.params[3:])
+    assert s.confirm(ARMED, modes.pack_custom_mode(4, 6)) and s.confirm(DISARMED, HOLD)
+    assert not s.confirm(ARMED, OFFBOARD)
+
+
+@pytest.mark.parametrize(("kw", "needle"), [
+    ({"command": "fly"}, "unknown command 'fly'"),
+    ({"command": "set_mode", "mode": "WARP"}, "unknown mode 'WARP'"),
+    ({"command": "set_mode"}, "unknown mode None"),
+    ({"command": "arm", "timeout_s": -1.0}, "timeout_s"),
+    ({"command": "arm", "timeout_s": float("nan")}, "timeout_s"),
+    ({"command": "get_param"}, "param_name"),
+    ({"command": "get_param", "param_name": "WAY_TOO_LONG_PARAM_NAME"}, "param_name"),
+    ({"command": "set_param", "param_name": "MPC_XY_VEL_MAX"}, "finite number"),
+    ({"command": "set_param", "param_name": "MPC_XY_VEL_MAX", "param_value": float("inf")}, "finite number"),
+])
+def test_bad_requests_give_clear_errors_not_exceptions(kw, needle):
+    command = kw.pop("command")
+    plan = plan_request(command, **kw)
+    assert plan.spec is None and needle in plan.error
+
+
+def _raw_int(v: int) -> bytes:
+    return struct.pack("<i", v)
+
+
+def test_get_param_decodes_px4s_bytewise_int32():
+    tx = Transaction(spec("get_param", param_name="com_obl_rc_act"), 0.0)
+    s = tx.start(0.0)
+    assert s.kind == "param_request_read" and s.param_name == "COM_OBL_RC_ACT"
+    tx.on_param_value("OTHER", _raw_int(9), mav.MAV_PARAM_TYPE_INT32, 0.01)
+    assert not tx.done
+    tx.on_param_value("COM_OBL_RC_ACT", _raw_int(-1), mav.MAV_PARAM_TYPE_INT32, 0.02)
+    assert tx.outcome.ok and tx.outcome.param_value == -1.0 and tx.outcome.param_type == 6
+
+
+def test_get_param_timeout_names_the_parameter():
+    tx = Transaction(spec("get_param", param_name="NOPE", timeout_s=1.0), 0.0)
+    tx.start(0.0)
+    sends = run(tx, 2.0)
+    assert len(sends) == 2 and all(s.kind == "param_request_read" for _, s in sends)
+    assert not tx.outcome.ok and "no PARAM_VALUE for NOPE" in tx.outcome.message
+
+
+def test_set_param_reads_the_type_first_then_sets_bytewise_and_checks_the_echo():
+    tx = Transaction(spec("set_param", param_name="COM_OBL_RC_ACT", param_value=4), 0.0)
+    assert tx.start(0.0).kind == "param_request_read"
+    s = tx.on_param_value("COM_OBL_RC_ACT", _raw_int(0), mav.MAV_PARAM_TYPE_INT32, 0.01)
+    assert s.kind == "param_set" and s.param_raw == _raw_int(4) and s.param_type == 6
+    tx.on_param_value("COM_OBL_RC_ACT", _raw_int(4), mav.MAV_PARAM_TYPE_INT32, 0.02)
+    assert tx.outcome.ok and tx.outcome.param_value == 4.0
+
+
+def test_set_param_with_known_type_and_a_refusing_echo():
+    tx = Transaction(spec("set_param", param_name="MPC_XY_VEL_MAX", param_value=5.5,
+                          param_types={"MPC_XY_VEL_MAX": 9}), 0.0)
+    s = tx.start(0.0)
+    assert s.kind == "param_set" and s.param_raw == struct.pack("<f", 5.5)
+    tx.on_param_value("MPC_XY_VEL_MAX", struct.pack("<f", 12.0), 9, 0.01)
+    assert not tx.outcome.ok and "PX4 kept MPC_XY_VEL_MAX = 12" in tx.outcome.message
+
+
+def test_set_param_non_integer_value_for_an_int_parameter_is_refused_before_sending():
+    tx = Transaction(spec("set_param", param_name="NAV_RCL_ACT", param_value=1.5), 0.0)
+    tx.start(0.0)
+    assert tx.on_param_value("NAV_RCL_ACT", _raw_int(2), 6, 0.01) is None
+    assert not tx.outcome.ok and "integer parameter" in tx.outcome.message
+
+
+def test_stream_interval_spec():
+    s = stream_interval_spec(105, "HIGHRES_IMU", 250.0)
+    assert s.command == 511 and s.params[:2] == (105.0, 4000.0)
+    assert stream_interval_spec(105, "HIGHRES_IMU", 0).params[1] == -1.0

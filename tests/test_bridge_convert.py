@@ -1,0 +1,202 @@
+"""MAVLink -> schema conversion, link bookkeeping, TIMESYNC, encodings and connection strings."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+
+from services.px4_bridge import convert, mav
+from services.px4_bridge.link import LinkMonitor, RateMeter, SeqTracker, TimesyncEstimator
+from services.px4_bridge.transport import parse_connection
+
+enc = mav.MAVLink(None, 1, 1)
+ALL = 0x3F | mav.HIGHRES_PRESSURE_ALT | mav.HIGHRES_TEMPERATURE
+
+
+def roundtrip(msg):
+    """Encode with pymavlink and parse back, as the bridge sees it."""
+    p = mav.MAVLink(None, 245, 190)
+    return p.parse_buffer(msg.pack(enc))[0]
+
+
+def imu(t_us, fields=ALL, alt=489.8, imu_id=0):
+    return roundtrip(enc.highres_imu_encode(t_us, -0.03, 0.07, -9.82, 0.01, 0.02, -0.03, 0, 0, 0, 955.8, 0, alt,
+                                            25.0, fields, imu_id))
+
+
+def test_imu_sample_fields_units_and_dt_from_consecutive_time_usec():
+    c = convert.ImuConverter(nominal_dt_s=0.004)
+    a = c.convert(imu(1_000_000), rx_us=42)
+    assert a.t_us == 1_000_000 and a.rx_us == 42 and a.accel_dt_s == 0.004
+    assert a.accel_m_s2 == pytest.approx((-0.03, 0.07, -9.82)) and a.gyro_rad_s == pytest.approx((0.01, 0.02, -0.03))
+    assert a.pressure_alt_m == pytest.approx(489.8) and a.temperature_c == pytest.approx(25.0)
+    b = c.convert(imu(1_004_270), rx_us=43)
+    assert b.accel_dt_s == pytest.approx(0.00427) and b.gyro_dt_s == b.accel_dt_s
+
+
+def test_imu_without_baro_bit_has_nan_pressure_alt():
+    s = convert.ImuConverter().convert(imu(5, fields=0x3F), 0)
+    assert math.isnan(s.pressure_alt_m) and math.isnan(s.temperature_c)
+    assert not convert.highres_has_baro(imu(5, fields=0x3F))
+
+
+def test_imu_duplicate_time_is_dropped_and_clock_jumps_use_nominal_dt():
+    c = convert.ImuConverter(nominal_dt_s=0.004)
+    c.convert(imu(1_000_000), 0)
+    assert c.convert(imu(1_000_000), 0) is None and c.duplicates == 1
+    back = c.convert(imu(10), 0)  # PX4 rebooted
+    assert back.accel_dt_s == 0.004 and c.clock_jumps == 1
+    gap = c.convert(imu(5_000_000), 0)
+    assert gap.accel_dt_s == 0.004 and c.clock_jumps == 2
+
+
+def test_imu_other_ids_are_not_published():
+    c = convert.ImuConverter(imu_id=0)
+    assert c.convert(imu(1, imu_id=1), 0) is None and c.other_ids == 1
+
+
+def test_baro_z_is_down_positive_relative_to_the_first_sample():
+    b = convert.BaroConverter()
+    first = b.convert(10, 489.8, 1)
+    assert first.z_ned_m == 0.0 and first.pressure_alt_amsl_m == 489.8
+    up = b.convert(20, 494.8, 2)
+    assert up.z_ned_m == pytest.approx(-5.0)
+    assert b.convert(30, float("nan"), 3) is None and b.rejected == 1
+
+
+def test_local_position_and_validity_from_nan():
+    m = roundtrip(enc.local_position_ned_encode(1234, 1.0, 2.0, -3.0, 0.1, 0.2, -0.3))
+    lp = convert.local_position(m, rx_us=7, reset_counter=2)
+    assert lp.t_us == 1_234_000 and lp.rx_us == 7 and lp.z_reset_counter == 2
+    assert (lp.x_ned_m, lp.y_ned_m, lp.z_ned_m) == pytest.approx((1.0, 2.0, -3.0))
+    assert lp.xy_valid and lp.z_valid and lp.v_xy_valid and lp.v_z_valid
+    m = roundtrip(enc.local_position_ned_encode(1, float("nan"), 0.0, 0.0, 0.0, 0.0, float("nan")))
+    lp = convert.local_position(m, 0)
+    assert not lp.xy_valid and lp.z_valid and not lp.v_z_valid
+
+
+def test_attitude_from_quaternion_and_from_euler_agree():
+    roll, pitch, yaw = 0.1, -0.2, 1.0
+    q = convert.euler_to_quat(roll, pitch, yaw)
+    a = convert.attitude_from_quaternion(roundtrip(enc.attitude_quaternion_encode(500, *q, 0.1, 0.2, 0.3)), 9)
+    assert a.t_us == 500_000 and a.rx_us == 9
+    assert (a.roll_rad, a.pitch_rad, a.yaw_rad) == pytest.approx((roll, pitch, yaw), abs=1e-6)
+    assert a.rollspeed_rad_s == pytest.approx(0.1)
+    e = convert.attitude_from_euler(roundtrip(enc.attitude_encode(500, roll, pitch, yaw, 0.1, 0.2, 0.3)), 9)
+    assert e.q_wxyz == pytest.approx(a.q_wxyz, abs=1e-6)
+
+
+def test_vehicle_state_reports_changes_and_failsafe():
+    v = convert.VehicleState()
+    assert v.on_heartbeat(0x1D, 0x03040000, 3)
+    assert v.nav_state_name == "AUTO_LOITER" and not v.armed
+    assert not v.on_heartbeat(0x1D, 0x03040000, 3)  # nothing new
+    assert v.on_heartbeat(0x9D, 0x00060000, 4) and v.armed and v.nav_state == 14
+    assert v.on_heartbeat(0x9D, 0x00060000, mav.MAV_STATE_CRITICAL) and v.failsafe
+    assert v.on_extended_sys_state(2) and not v.on_extended_sys_state(2)
+    st = v.to_status(link_up=True)
+    assert st.landed_state_name == "IN_AIR" and st.nav_state_name == "OFFBOARD" and st.failsafe
+
+
+def test_link_monitor_lost_after_timeout_and_reconnect_counted():
+    lm = LinkMonitor(timeout_s=3.0)
+    assert lm.check(10.0) is None and not lm.up
+    assert lm.on_heartbeat(0.0) == "up"
+    assert lm.on_heartbeat(1.0) is None
+    assert lm.check(3.9) is None
+    assert lm.check(4.01) == "lost" and not lm.up
+    assert lm.check(5.0) is None  # reported once
+    assert lm.on_heartbeat(6.0) == "reconnected" and lm.reconnects == 1 and lm.losses == 1
+
+
+def test_seq_tracker_counts_missing_messages_per_sender_with_wrap():
+    s = SeqTracker()
+    for q in (250, 251, 252):
+        s.update((1, 1), q)
+    assert s.gaps == 0
+    s.update((1, 1), 255)  # 253, 254 missing
+    s.update((1, 1), 1)  # 0 missing (wrap)
+    assert s.gaps == 3
+    s.update((1, 100), 7)  # another component starts its own sequence
+    assert s.gaps == 3
+    s.update((1, 1), 1)  # duplicate: not loss
+    assert s.gaps == 3
+
+
+def test_rate_meter():
+    r = RateMeter()
+    r.sample(0.0)
+    for _ in range(250):
+        r.count("HIGHRES_IMU")
+    r.count("HEARTBEAT")
+    rates = r.sample(1.0)
+    assert rates == {"HIGHRES_IMU": 250.0, "HEARTBEAT": 1.0}
+    assert r.sample(2.0) == {"HIGHRES_IMU": 0.0, "HEARTBEAT": 0.0}
+
+
+def test_timesync_offset_from_the_lowest_rtt_and_answers_px4s_requests():
+    ts = TimesyncEstimator()
+    host0 = 1_700_000_000_000_000_000
+    offset = host0 - 5_000_000_000  # PX4 booted 5 s before host0
+    for i, rtt in enumerate((4_000_000, 400_000, 2_000_000)):
+        sent = host0 + i * 1_000_000_000
+        tc1, ts1 = ts.request(sent)
+        assert tc1 == 0 and ts1 == sent
+        px4 = sent + rtt // 2 - offset + (100_000 if rtt > 500_000 else 0)  # asymmetry on slow answers
+        assert ts.on_timesync(px4, ts1, sent + rtt) is None
+    assert ts.rtt_ns == 400_000 and ts.offset_ns == offset
+    assert ts.px4_us(host0 // 1000) == 5_000_000
+    # an answer to a request we never sent is ignored
+    assert ts.on_timesync(123, 456, host0) is None and ts.answered == 3
+    # PX4's own request gets (our time, its ts1) back
+    assert ts.on_timesync(0, 999, host0) == (host0, 999)
+
+
+def test_set_attitude_target_carries_the_thrust_body_extension():
+    buf = mav.pack_set_attitude_target(enc, 77, 1, 1, 32 | 7, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.6,
+                                       (0.0, 0.1, -0.6))
+    m = mav.MAVLink(None, 2, 2).parse_buffer(buf)[0]
+    assert m.get_type() == "SET_ATTITUDE_TARGET"  # CRC fine for a plain common-dialect reader
+    assert m.thrust == pytest.approx(0.6) and m.type_mask == 39
+    f = mav.unpack_set_attitude_target(m)
+    assert f["thrust_body"] == pytest.approx((0.0, 0.1, -0.6)) and f["target_system"] == 1
+    assert f["time_boot_ms"] == 77 and f["q"] == (1.0, 0.0, 0.0, 0.0)
+
+
+def test_param_set_packs_raw_bytes_and_param_value_raw_reads_them():
+    raw = struct.pack("<i", -8388607)  # a bit pattern that is a signalling NaN as float32
+    buf = mav.pack_param_set(enc, 1, 1, "TEST_NEG_INT", raw, mav.MAV_PARAM_TYPE_INT32)
+    m = mav.MAVLink(None, 2, 2).parse_buffer(buf)[0]
+    assert m.get_type() == "PARAM_SET" and mav.payload_of(m)[:4] == raw
+    assert mav.decode_param_value(raw, mav.MAV_PARAM_TYPE_INT32) == -8388607.0
+    pv = mav.mavlink.MAVLink_param_value_message(b"X", 0.0, 6, 1, 0)
+    payload = struct.pack("<4sHH16sB", raw, 1, 0, b"X", 6)
+    m = mav.MAVLink(None, 2, 2).parse_buffer(pv._pack(enc, pv.crc_extra, payload))[0]
+    assert mav.param_value_raw(m) == raw
+
+
+@pytest.mark.parametrize(("text", "kind", "where"), [
+    ("udpin:127.0.0.1:14540", "udpin", ("127.0.0.1", 14540)),
+    ("udp:0.0.0.0:14550", "udpin", ("0.0.0.0", 14550)),
+    ("udpout:10.0.0.2:14580", "udpout", ("10.0.0.2", 14580)),
+    ("tcp:localhost:5760", "tcp", ("localhost", 5760)),
+])
+def test_network_connection_strings(text, kind, where):
+    ep = parse_connection(text)
+    assert ep.kind == kind and (ep.host, ep.port) == where and str(ep) == f"{kind}:{where[0]}:{where[1]}"
+
+
+def test_serial_connection_strings():
+    ep = parse_connection("/dev/ttyACM0:921600")
+    assert ep.kind == "serial" and ep.device == "/dev/ttyACM0" and ep.baud == 921600
+    assert parse_connection("serial:/dev/ttyUSB0", baud=57600).baud == 57600
+    assert parse_connection("/dev/ttyS1").baud == 921600
+
+
+@pytest.mark.parametrize("bad", ["", "udpin:14540", "udpin:host:port", "bogus:1.2.3.4:5", "udpout:h:0",
+                                 "serial:", "serial:/dev/x:fast", "tcp:h:70000"])
+def test_bad_connection_strings_raise_value_error(bad):
+    with pytest.raises(ValueError):
+        parse_connection(bad)

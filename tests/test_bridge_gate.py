@@ -1,0 +1,162 @@
+"""The setpoint safety gate and the SET_*_TARGET field mapping (pure)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from schemas.messages import AttitudeSetpoint, PositionSetpoint
+from services.px4_bridge.gate import GateConfig, SetpointGate, attitude_target_fields, position_target_fields
+
+NOW = 1_800_000_000_000_000  # host µs
+NAN, INF = float("nan"), float("inf")
+
+
+def att(**kw) -> AttitudeSetpoint:
+    base = {"t_us": NOW - 5_000, "q_wxyz": (1.0, 0.0, 0.0, 0.0), "thrust": 0.5}
+    base.update(kw)
+    return AttitudeSetpoint(**base)
+
+
+def pos(**kw) -> PositionSetpoint:
+    base = {"t_us": NOW - 5_000, "x_ned_m": 0.0, "y_ned_m": 0.0, "z_ned_m": -5.0, "yaw_rad": 0.0}
+    base.update(kw)
+    return PositionSetpoint(**base)
+
+
+def test_a_good_setpoint_passes_and_is_counted_as_forwarded():
+    g = SetpointGate()
+    v = g.check_attitude(att(), NOW)
+    assert v.ok and v.command.thrust == 0.5 and v.command.q_wxyz == (1.0, 0.0, 0.0, 0.0)
+    assert g.forwarded == 1 and g.rejections == {}
+
+
+@pytest.mark.parametrize(("kw", "reason"), [
+    ({"q_wxyz": (NAN, 0.0, 0.0, 0.0)}, "non_finite"),
+    ({"q_wxyz": (1.0, INF, 0.0, 0.0)}, "non_finite"),
+    ({"thrust": NAN}, "non_finite"),
+    ({"thrust": None, "thrust_body": (0.0, NAN, -0.5)}, "non_finite"),
+    ({"body_rates_frd_rad_s": (0.0, 0.0, INF)}, "non_finite"),
+    ({"q_wxyz": (1.01, 0.0, 0.0, 0.0)}, "quaternion_norm"),
+    ({"q_wxyz": (0.0, 0.0, 0.0, 0.0)}, "quaternion_norm"),
+    ({"q_wxyz": (0.5, 0.5, 0.5, 0.6)}, "quaternion_norm"),
+    ({"thrust": None}, "thrust_missing"),
+    ({"thrust": 0.5, "thrust_body": (0.0, 0.0, -0.5)}, "thrust_ambiguous"),
+    ({"thrust": 1.0001}, "thrust_range"),
+    ({"thrust": -0.01}, "thrust_range"),
+    ({"thrust": None, "thrust_body": (0.0, 0.0, -1.5)}, "thrust_body_range"),
+    ({"thrust": None, "thrust_body": (1.2, 0.0, -0.5)}, "thrust_body_range"),
+    ({"body_rates_frd_rad_s": (0.0, 0.0, 100.0)}, "body_rates_range"),
+    ({"t_us": NOW - 100_001}, "stale"),
+    ({"t_us": NOW - 10_000_000}, "stale"),
+    ({"t_us": 0}, "stale"),
+    ({"t_us": NOW + 20_001}, "future"),
+])
+def test_bad_attitude_setpoints_are_rejected_with_their_reason(kw, reason):
+    g = SetpointGate()
+    v = g.check_attitude(att(**kw), NOW)
+    assert not v.ok
+    assert v.reason == reason, v.detail
+    assert g.rejections == {reason: 1} and g.forwarded == 0
+
+
+def test_quaternion_within_tolerance_is_normalised():
+    g = SetpointGate()
+    v = g.check_attitude(att(q_wxyz=(1.0009, 0.0, 0.0, 0.0)), NOW)
+    assert v.ok
+    assert math.isclose(math.sqrt(sum(c * c for c in v.command.q_wxyz)), 1.0, abs_tol=1e-12)
+    v = g.check_attitude(att(t_us=NOW - 1000, q_wxyz=(0.7, 0.0, 0.0, 0.7)), NOW)  # |q| = 0.98995: beyond
+    assert not v.ok and v.reason == "quaternion_norm"
+
+
+def test_tolerance_and_deadline_are_configurable():
+    g = SetpointGate(GateConfig(deadline_s=0.5, quaternion_tolerance=0.02))
+    assert g.check_attitude(att(t_us=NOW - 400_000, q_wxyz=(1.015, 0, 0, 0)), NOW).ok
+
+
+def test_boundaries_are_inclusive():
+    g = SetpointGate()
+    assert g.check_attitude(att(t_us=NOW - 100_000, thrust=1.0), NOW).ok
+    assert g.check_attitude(att(t_us=NOW - 99_000, thrust=0.0), NOW).ok
+    assert g.check_attitude(att(t_us=NOW + 20_000, thrust_body=(-1.0, 1.0, -1.0), thrust=None), NOW).ok
+
+
+def test_each_setpoint_is_sent_at_most_once_and_never_an_older_one():
+    g = SetpointGate()
+    sp = att(t_us=NOW - 3000)
+    assert g.check_attitude(sp, NOW).ok
+    again = g.check_attitude(sp, NOW + 1000)
+    assert not again.ok and again.reason == "duplicate"
+    older = g.check_attitude(att(t_us=NOW - 4000), NOW + 1000)
+    assert not older.ok and older.reason == "duplicate"
+    assert g.check_attitude(att(t_us=NOW - 2000), NOW + 1000).ok
+    assert g.forwarded == 2 and g.rejections == {"duplicate": 2}
+
+
+def test_attitude_and_position_streams_are_independent():
+    g = SetpointGate()
+    assert g.check_attitude(att(t_us=NOW - 1000), NOW).ok
+    assert g.check_position(pos(t_us=NOW - 2000), NOW).ok
+
+
+def test_link_down_rejects_even_a_good_setpoint():
+    g = SetpointGate()
+    v = g.check_attitude(att(), NOW, link_up=False)
+    assert not v.ok and v.reason == "link_down"
+
+
+@pytest.mark.parametrize(("kw", "reason"), [
+    ({"x_ned_m": NAN}, "non_finite"),
+    ({"yaw_rad": INF}, "non_finite"),
+    ({"vz_ned_m_s": NAN}, "non_finite"),
+    ({"z_ned_m": -20_000.0}, "position_range"),
+    ({"vx_ned_m_s": 80.0}, "velocity_range"),
+    ({"yaw_rad": 100.0}, "yaw_range"),
+    ({"t_us": NOW - 200_000}, "stale"),
+    ({"t_us": NOW + 1_000_000}, "future"),
+])
+def test_bad_position_setpoints_are_rejected(kw, reason):
+    g = SetpointGate()
+    v = g.check_position(pos(**kw), NOW)
+    assert not v.ok and v.reason == reason
+
+
+def test_attitude_type_mask_thrust():
+    g = SetpointGate()
+    f = attitude_target_fields(g.check_attitude(att(thrust=0.6), NOW).command)
+    assert f["type_mask"] == 1 | 2 | 4  # body rates ignored, thrust used
+    assert f["thrust"] == 0.6 and f["thrust_body"] == (0.0, 0.0, 0.0)
+
+
+def test_attitude_type_mask_thrust_body_sets_bit_32():
+    g = SetpointGate()
+    f = attitude_target_fields(g.check_attitude(att(thrust=None, thrust_body=(0.0, 0.1, -0.55)), NOW).command)
+    assert f["type_mask"] == 1 | 2 | 4 | 32
+    assert f["thrust_body"] == (0.0, 0.1, -0.55)
+    assert f["thrust"] == pytest.approx(0.55)
+
+
+def test_attitude_type_mask_with_body_rates_keeps_rates():
+    g = SetpointGate()
+    f = attitude_target_fields(g.check_attitude(att(body_rates_frd_rad_s=(0.1, -0.2, 0.3)), NOW).command)
+    assert f["type_mask"] == 0
+    assert f["body_rates"] == (0.1, -0.2, 0.3)
+
+
+def test_position_type_mask_2552_for_position_and_yaw():
+    g = SetpointGate()
+    f = position_target_fields(g.check_position(pos(yaw_rad=0.3), NOW).command)
+    assert f["type_mask"] == 2552
+    assert f["frame"] == 1  # MAV_FRAME_LOCAL_NED
+    assert f["position"] == (0.0, 0.0, -5.0) and f["yaw"] == 0.3
+
+
+def test_position_type_mask_uses_the_velocities_given():
+    g = SetpointGate()
+    f = position_target_fields(g.check_position(pos(vz_ned_m_s=-1.0), NOW).command)
+    assert f["type_mask"] == 2552 & ~32
+    assert f["velocity"] == (0.0, 0.0, -1.0)
+    f = position_target_fields(g.check_position(pos(t_us=NOW - 100, vx_ned_m_s=1.0, vy_ned_m_s=2.0,
+                                                    vz_ned_m_s=3.0), NOW).command)
+    assert f["type_mask"] == 2552 & ~(8 | 16 | 32)

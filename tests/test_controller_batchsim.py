@@ -1,0 +1,118 @@
+"""The sequencer and control law closed around the sim's emulated PX4 (BatchSim), in sim time.
+
+No processes: the same pure core the service runs, driving ``services.sim.batch.BatchSim`` with
+the estimate from the estimator's EKF core (``services.controller.simflight``). PX4's rules are
+the sim's (offboard signal, refusals, failsafes, land detection, auto-disarm). Quality numbers
+are the report's job (bench/report_controller.py); these tests check behaviour.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from services.controller.mission import mission_from_dict
+from services.controller.sequencer import Phase, SequencerConfig
+
+sim_batch = pytest.importorskip("services.sim.batch")
+from services.controller.simflight import BatchFlight, wait_boot  # noqa: E402
+
+
+def mission(hold_s: float = 3.0, alt: float = 2.0):
+    return mission_from_dict({"name": "t", "steps": [{"takeoff": alt}, {"hold": hold_s}, {"land": True}]})
+
+
+def ready_flight(m, **kw) -> BatchFlight:
+    f = BatchFlight(m, seed=kw.pop("seed", 2), **kw)
+    wait_boot(f, 6.0)  # PX4 past its "heading estimate not stable" window
+    return f
+
+
+def test_flies_takeoff_hover_land_and_px4_agrees():
+    f = ready_flight(mission())
+    assert f.fly(timeout_s=120.0)
+    assert f.seq.success, f.seq.timeline
+    assert f.seq.phase is Phase.DONE
+    ap = f.sim.autopilot
+    assert not ap.armed  # disarmed on the ground
+    peak = max(f.log.truth[0].z - s.z for s in f.log.truth)
+    assert 1.9 < peak < 2.2
+    assert f.log.truth[-1].on_ground
+    texts = [t for _, t in f.log.texts]
+    assert "Armed by external command" in texts and "Takeoff detected" in texts
+    assert "Failsafe activated" not in texts
+    # PX4 was in OFFBOARD the whole flight (no failsafe mode in between)
+    flying = [s.nav for s in f.log.truth if s.armed]
+    assert set(flying) == {"OFFBOARD"}
+
+
+def test_cold_start_arming_refused_then_retried_with_px4s_reason():
+    f = BatchFlight(mission(), seed=3)  # controller starts with PX4's boot
+    assert f.fly(timeout_s=120.0)
+    assert f.seq.success
+    reasons = [r for _, _, r in f.seq.timeline]
+    assert "PX4 refused arming: Preflight Fail: heading estimate not stable; retry 1/8 in 0.5 s" in reasons
+    assert any("retry 2/8 in 1 s" in r for r in reasons)
+
+
+def test_estimator_dies_in_flight_px4_lands_by_itself():
+    f = ready_flight(mission(hold_s=60.0))
+    assert f.run_until(lambda fl: fl.seq.phase is Phase.MISSION and fl.truth_height() > 1.5, 60.0)
+    f.estimates_on = False
+    assert f.run_until(lambda fl: fl.seq.done, 5.0)
+    assert f.seq.phase is Phase.FAILSAFE
+    assert "estimate stale" in f.seq.reason and "PX4 accepted LAND" in f.seq.reason
+    assert f.sim.nav_state_name == "AUTO_LAND"
+    n_sp = len(f.log.setpoints)
+    # PX4 lands and disarms by itself; the controller sends nothing more
+    assert f.run_until(lambda fl: not fl.sim.armed, 60.0)
+    assert f.log.truth[-1].on_ground
+    assert len(f.log.setpoints) == n_sp
+    assert [c[1] for c in f.log.commands] == ["set_mode", "arm", "land"]
+
+
+def test_pilot_switches_to_hold_controller_stops_and_stays_out():
+    f = ready_flight(mission(hold_s=60.0))
+    assert f.run_until(lambda fl: fl.seq.phase is Phase.MISSION and fl.truth_height() > 1.5, 60.0)
+    assert f.sim.command("set_mode", mode="HOLD")[0] == 0  # the pilot, on PX4 directly
+    assert f.run_until(lambda fl: fl.seq.done, 5.0)
+    assert f.seq.phase is Phase.ABORTED
+    assert f.seq.reason.startswith("vehicle left OFFBOARD by itself: now AUTO_LOITER")
+    n_sp, n_cmd = len(f.log.setpoints), len(f.log.commands)
+    f.run_for(5.0)
+    assert len(f.log.setpoints) == n_sp and len(f.log.commands) == n_cmd
+    assert f.sim.nav_state_name == "AUTO_LOITER" and f.sim.armed  # PX4 holds; nobody re-entered OFFBOARD
+    assert f.truth_height() > 1.0
+
+
+def test_offboard_loss_failsafe_of_px4_is_reported():
+    """If the setpoints stop reaching PX4 (the bridge drops them), PX4's own failsafe takes over:
+    the controller sees the vehicle leave OFFBOARD and reports it as PX4's failsafe."""
+    f = ready_flight(mission(hold_s=60.0), sequencer=SequencerConfig())
+    assert f.run_until(lambda fl: fl.seq.phase is Phase.MISSION and fl.truth_height() > 1.5, 60.0)
+    f.setpoint_delay_steps = 10**9  # nothing reaches PX4 any more
+    assert f.run_until(lambda fl: fl.seq.done, 10.0)
+    assert f.seq.phase is Phase.ABORTED
+    assert "vehicle left OFFBOARD by itself" in f.seq.reason and "PX4 failsafe" in f.seq.reason
+    assert "Failsafe activated" in [t for _, t in f.log.texts]
+
+
+def test_local_position_as_estimate_fallback_flies_too():
+    f = ready_flight(mission(), estimate_source="local_position")
+    assert "LocalPosition" in f.estimate_source
+    assert f.fly(timeout_s=120.0)
+    assert f.seq.success
+
+
+def test_position_hold_keeps_the_vehicle_over_its_start_point_in_wind():
+    m = mission_from_dict({"name": "t", "position_hold": True,
+                           "steps": [{"takeoff": 3.0}, {"hold": 15.0}, {"land": True}]})
+    m_free = mission_from_dict({"name": "t", "steps": [{"takeoff": 3.0}, {"hold": 15.0}, {"land": True}]})
+    drift = {}
+    for name, mm in (("hold", m), ("free", m_free)):
+        f = ready_flight(mm, sim_kwargs={"wind": (2.0, 0.0, 0.0)})
+        assert f.fly(timeout_s=120.0)
+        assert f.seq.success
+        t0 = f.log.truth[0]
+        drift[name] = max(((s.x - t0.x) ** 2 + (s.y - t0.y) ** 2) ** 0.5 for s in f.log.truth)
+    assert drift["hold"] < 1.0
+    assert drift["free"] > 3 * drift["hold"]

@@ -1,0 +1,123 @@
+"""Missions: files (TOML, YAML), the CLI flags, validation errors that name the problem."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from services.controller.app import build_parser, config_from_args, load_parameters
+from services.controller.mission import MissionError, Step, load_mission, mission_from_dict, simple_mission
+from services.runtime import ConfigError
+
+MISSIONS = Path(__file__).resolve().parents[1] / "services" / "controller" / "missions"
+
+
+def test_example_missions_load():
+    files = sorted(MISSIONS.glob("*.toml")) + sorted(MISSIONS.glob("*.yaml"))
+    assert len(files) >= 3
+    for f in files:
+        m = load_mission(f)
+        assert m.steps[0].kind == "takeoff" and m.steps[-1].kind == "land"
+
+
+def test_toml_short_and_long_forms(tmp_path):
+    f = tmp_path / "m.toml"
+    f.write_text('name = "t"\nposition_hold = true\n[[steps]]\ntakeoff = 3\n[[steps]]\nhold = 2.5\n'
+                 '[[steps]]\ntype = "altitude"\naltitude_m = 6\ntimeout_s = 30\ntolerance_m = 0.2\n')
+    m = load_mission(f)
+    assert m.name == "t" and m.position_hold
+    assert m.steps == (Step("takeoff", altitude_m=3.0), Step("hold", duration_s=2.5),
+                       Step("altitude", altitude_m=6.0, timeout_s=30.0, tolerance_m=0.2), Step("land"))
+    assert m.describe() == "takeoff 3 m -> hold 2.5 s -> altitude 6 m -> land"
+
+
+def test_yaml_file(tmp_path):
+    f = tmp_path / "m.yaml"
+    f.write_text("steps:\n  - takeoff: 2\n  - hold: 1\n  - land: true\n")
+    m = load_mission(f)
+    assert [s.kind for s in m.steps] == ["takeoff", "hold", "land"]
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        ({"steps": []}, "no steps"),
+        ({"steps": [{"hold": 1}]}, "step 1 must be a takeoff"),
+        ({"steps": [{"takeoff": 2}, {"takeoff": 3}]}, "step 2: only the first step can be a takeoff"),
+        ({"steps": [{"takeoff": 2}, {"land": True}, {"hold": 1}]}, "step 2: land must be the last step"),
+        ({"steps": [{"takeoff": 500}]}, "step 1 (takeoff) altitude: 500 is outside"),
+        ({"steps": [{"takeoff": "high"}]}, "expected a number"),
+        ({"steps": [{"takeoff": 2, "hold": 3}]}, "exactly one of"),
+        ({"steps": [{"takeoff": 2, "speed": 3}]}, "unknown field(s) speed"),
+        ({"steps": [{"type": "flip"}]}, "type 'flip' is not one of"),
+        ({"steps": [{"takeoff": 2}], "colour": "red"}, "unknown mission field(s): colour"),
+        ({"steps": [{"takeoff": float("nan")}]}, "outside"),
+        ({"steps": [{"takeoff": 2}, {"hold": -1}]}, "step 2 (hold) duration: -1 is outside"),
+        ([1, 2], "a mission is a table"),
+    ],
+)
+def test_bad_missions_name_the_problem(doc, message):
+    with pytest.raises(MissionError, match=None) as exc:
+        mission_from_dict(doc)
+    assert message in str(exc.value)
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(MissionError, match="does not exist"):
+        load_mission(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("steps = [")
+    with pytest.raises(MissionError, match="does not parse"):
+        load_mission(bad)
+    other = tmp_path / "m.json"
+    other.write_text("{}")
+    with pytest.raises(MissionError, match=r"use a \.toml"):
+        load_mission(other)
+
+
+def test_land_is_appended_and_max_altitude_enforced():
+    m = mission_from_dict({"steps": [{"takeoff": 2}, {"hold": 1}]})
+    assert m.steps[-1] == Step("land")
+    with pytest.raises(MissionError, match="outside"):
+        mission_from_dict({"steps": [{"takeoff": 2}, {"altitude": 12}]}, max_altitude_m=10)
+
+
+def test_cli_flags_build_the_mission():
+    args = build_parser().parse_args(["--takeoff-alt", "3", "--hold", "4", "--steps", "5, 2", "--step-hold", "1",
+                                      "--position-hold"])
+    conf = config_from_args(args)
+    m = conf.mission
+    assert m.describe() == "takeoff 3 m -> hold 4 s -> altitude 5 m -> hold 1 s -> altitude 2 m -> hold 1 s -> land"
+    assert m.position_hold
+    assert simple_mission(2.0, 0.0).describe() == "takeoff 2 m -> land"
+
+
+def test_cli_mission_file_and_config_errors(tmp_path):
+    conf = config_from_args(build_parser().parse_args(["--mission", str(MISSIONS / "hover.toml")]))
+    assert conf.mission.name == "hover"
+    with pytest.raises(ConfigError, match="--steps"):
+        config_from_args(build_parser().parse_args(["--steps", "5,x"]))
+    with pytest.raises(ConfigError, match="outside"):
+        config_from_args(build_parser().parse_args(["--takeoff-alt", "40"]))
+    with pytest.raises(ConfigError, match="hover thrust"):
+        config_from_args(build_parser().parse_args(["--hover-thrust", "0.95"]))
+    with pytest.raises(ConfigError, match="idle_thrust"):
+        config_from_args(build_parser().parse_args(["--idle-thrust", "0.6"]))
+
+
+def test_parameter_file_overrides_and_rejects_unknown(tmp_path):
+    conf = config_from_args(build_parser().parse_args([]))
+    f = tmp_path / "p.toml"
+    f.write_text("[altitude]\nvz_kp = 0.4\n[sequencer]\nmax_retries = 3\n[horizontal]\ntilt_max_rad = 0.1\n")
+    load_parameters(f, conf)
+    assert conf.altitude.vz_kp == 0.4 and conf.sequencer.max_retries == 3 and conf.horizontal.tilt_max_rad == 0.1
+    f.write_text("[altitude]\nvz_kpp = 0.4\n")
+    with pytest.raises(ConfigError, match="unknown parameter 'vz_kpp'"):
+        load_parameters(f, conf)
+    f.write_text("[altitude]\nvz_kp = 'fast'\n")
+    with pytest.raises(ConfigError, match="expected float"):
+        load_parameters(f, conf)
+    f.write_text("[motors]\nx = 1\n")
+    with pytest.raises(ConfigError, match="unknown section"):
+        load_parameters(f, conf)

@@ -1,0 +1,553 @@
+"""The offboard sequencer against a scripted PX4 (pure: events in, actions out, no clock).
+
+``ScriptedPX4`` plays the bridge + PX4: it publishes VehicleStatus at 5 Hz with the mode and
+armed bit changing only on PX4's 1 Hz heartbeat, answers command requests after a delay with
+scripted results and status texts, and moves a point mass with the thrust the sequencer sends
+while armed in OFFBOARD. The estimator is a scripted stream of EstimatorState at 250 Hz.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import pytest
+
+from schemas.messages import (
+    EstimatorHealth,
+    EstimatorState,
+    LocalPosition,
+    VehicleCommandResult,
+    VehicleStatus,
+)
+from services.controller.altitude import G
+from services.controller.mission import Mission, simple_mission
+from services.controller.sequencer import (
+    Phase,
+    PublishStatus,
+    SendCommand,
+    SendSetpoint,
+    Sequencer,
+    SequencerConfig,
+    describe_refusal,
+)
+
+NAV = {"OFFBOARD": 14, "AUTO_LOITER": 4, "AUTO_LAND": 18, "AUTO_RTL": 5, "POSCTL": 2}
+
+
+@dataclass
+class Reply:
+    ok: bool
+    result: int = 0
+    texts: list[str] = field(default_factory=list)
+    delay_s: float = 0.05
+    apply: bool = True  # whether PX4 really does it
+    none: bool = False  # no reply at all (query error)
+
+
+class ScriptedPX4:
+    def __init__(self, seq: Sequencer, replies: dict[str, list[Reply]] | None = None,
+                 heartbeat_s: float = 1.0, hover: float = 0.49, auto_disarm_s: float | None = 2.0) -> None:
+        self.seq = seq
+        self.t = 0.0
+        self.replies = {k: list(v) for k, v in (replies or {}).items()}
+        self.heartbeat_s = heartbeat_s
+        self.hover = hover
+        self.auto_disarm_s = auto_disarm_s
+        # PX4's real state and what the last heartbeat said
+        self.nav = "AUTO_LOITER"
+        self.armed = False
+        self.hb_nav, self.hb_armed = self.nav, self.armed
+        self.link_up = True
+        self.status_enabled = True
+        self.estimator_alive = True
+        self.estimate_healthy = True
+        self.failsafe = False
+        self.z = 0.0
+        self.vz = 0.0
+        self.thrust = 0.0
+        self.last_sp_t = -math.inf
+        self.landed_since: float | None = None
+        self.pending: list[tuple[float, SendCommand, Reply]] = []
+        self.setpoints: list[tuple[float, SendSetpoint]] = []
+        self.commands: list[tuple[float, str, str | None]] = []
+        self.statuses = []
+        self.phases: list[Phase] = [seq.phase]
+        self.hooks: list[tuple[Callable[[ScriptedPX4], bool], Callable[[ScriptedPX4], None]]] = []
+        self._k = 0
+
+    # the sequencer's actions
+    def _take(self, actions):
+        for a in actions:
+            if isinstance(a, SendSetpoint):
+                self.setpoints.append((self.t, a))
+                self.last_sp_t = self.t
+                if self.nav == "OFFBOARD":
+                    self.thrust = a.thrust
+            elif isinstance(a, SendCommand):
+                self.commands.append((self.t, a.request.command, a.request.mode))
+                queue = self.replies.get(a.request.command, [])
+                reply = queue.pop(0) if queue else Reply(ok=True)
+                self.pending.append((self.t + reply.delay_s, a, reply))
+            elif isinstance(a, PublishStatus):
+                self.statuses.append((self.t, a.status))
+        if self.seq.phase is not self.phases[-1]:
+            self.phases.append(self.seq.phase)
+
+    def _answer(self, a: SendCommand, r: Reply):
+        req = a.request
+        if r.none:
+            self._take(self.seq.on_command_result(a.token, None, "no reply within 5.0 s", self.t))
+            return
+        if r.ok and r.apply:
+            if req.command == "set_mode":
+                self.nav = req.mode
+            elif req.command == "arm":
+                self.armed = True
+            elif req.command == "disarm":
+                self.armed = False
+            elif req.command == "land":
+                self.nav = "AUTO_LAND"
+        res = VehicleCommandResult(command=req.command, ok=r.ok, result=r.result,
+                                   result_name={0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED",
+                                                4: "FAILED", -1: "NONE"}.get(r.result, "?"),
+                                   status_texts=list(r.texts))
+        for text in r.texts:
+            self._take(self.seq.on_text(text, self.t))
+        self._take(self.seq.on_command_result(a.token, res, "", self.t))
+
+    def landed_state(self) -> int:
+        return 1 if self.z >= 0.0 and abs(self.vz) < 0.05 else 2
+
+    def status(self) -> VehicleStatus:
+        return VehicleStatus(link_up=self.link_up, armed=self.hb_armed, nav_state=NAV.get(self.hb_nav, 0),
+                             nav_state_name=self.hb_nav, landed_state=self.landed_state(), failsafe=self.failsafe)
+
+    def estimate(self) -> EstimatorState:
+        return EstimatorState(t_us=round(self.t * 1e6), model="default", roll_rad=0.0, pitch_rad=0.0,
+                              yaw_rate_rad_s=0.0, z_ned_m=self.z, vz_ned_m_s=self.vz,
+                              health=EstimatorHealth(initialised=True, healthy=self.estimate_healthy,
+                                                     reason="" if self.estimate_healthy else "alt timeout"))
+
+    def _physics(self, dt: float):
+        if not self.armed:
+            f = 0.0
+        elif self.nav == "OFFBOARD":
+            f = self.thrust if self.t - self.last_sp_t < 1.0 else 0.0
+        else:  # PX4 flying itself (Land, Hold, RTL): descend at 0.7 m/s
+            f = self.hover * (1 + 0.5 * (0.7 - self.vz)) if self.z < 0 else 0.0
+        acc = G - G * f / self.hover
+        self.vz += acc * dt
+        self.z += self.vz * dt
+        if self.z >= 0.0:
+            self.z, self.vz = 0.0, min(0.0, self.vz)
+        if self.armed and self.z >= 0.0 and f < self.hover and self.auto_disarm_s is not None:
+            self.landed_since = self.landed_since if self.landed_since is not None else self.t
+            if self.t - self.landed_since > self.auto_disarm_s and self.t > 3.0 + self._armed_at:
+                self.armed = False
+        else:
+            self.landed_since = None
+
+    _armed_at = math.inf
+
+    def run(self, seconds: float, until: Callable[[ScriptedPX4], bool] | None = None, dt: float = 0.004) -> None:
+        end = self.t + seconds
+        while self.t < end - 1e-9:
+            self.t = round(self.t + dt, 9)
+            self._k += 1
+            was_armed = self.armed
+            self._physics(dt)
+            if self.armed and not was_armed:
+                self._armed_at = self.t
+            if self._k % round(self.heartbeat_s / dt) == 0:
+                self.hb_nav, self.hb_armed = self.nav, self.armed
+            for due, a, r in list(self.pending):
+                if due <= self.t:
+                    self.pending.remove((due, a, r))
+                    self._answer(a, r)
+                    if self.armed and self._armed_at == math.inf:
+                        self._armed_at = self.t
+            if self.estimator_alive:
+                self._take(self.seq.on_estimate(self.estimate(), self.t))
+            if self._k % 10 == 0:
+                self._take(self.seq.on_local_position(
+                    LocalPosition(t_us=round(self.t * 1e6), x_ned_m=0.0, y_ned_m=0.0, z_ned_m=self.z,
+                                  vx_ned_m_s=0.0, vy_ned_m_s=0.0, vz_ned_m_s=self.vz), self.t))
+            if self._k % 50 == 0 and self.status_enabled:
+                self._take(self.seq.on_status(self.status(), self.t))
+            if self._k % 5 == 0:
+                self._take(self.seq.tick(self.t))
+            for cond, fn in list(self.hooks):
+                if cond(self):
+                    self.hooks.remove((cond, fn))
+                    fn(self)
+            if until is not None and until(self):
+                return
+            if self.seq.done and until is None:
+                return
+
+    def phase_path(self) -> list[Phase]:
+        out: list[Phase] = []
+        for _t, p, _r in self.seq.timeline:
+            if not out or out[-1] != p:
+                out.append(Phase(p))
+        return out
+
+    def reasons(self) -> list[str]:
+        return [r for (_t, _p, r) in self.seq.timeline]
+
+
+def quick_mission(**kw) -> Mission:
+    return simple_mission(takeoff_m=kw.pop("takeoff_m", 2.0), hold_s=kw.pop("hold_s", 2.0), **kw)
+
+
+def make(replies=None, mission=None, **cfg) -> ScriptedPX4:
+    seq = Sequencer(mission or quick_mission(), SequencerConfig(**cfg))
+    return ScriptedPX4(seq, replies)
+
+
+# --- the whole sequence ------------------------------------------------------------------------
+
+
+def test_happy_path_visits_every_phase_in_order_and_lands():
+    px4 = make()
+    px4.run(80.0)
+    assert px4.seq.done and px4.seq.success, px4.reasons()
+    assert px4.phase_path() == [Phase.WAIT_LINK, Phase.WAIT_ESTIMATE, Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM,
+                          Phase.MISSION, Phase.LAND, Phase.DISARM, Phase.DONE]
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm", "disarm"] or \
+        [c[1] for c in px4.commands] == ["set_mode", "arm"]  # PX4 may disarm by itself first
+    assert px4.commands[0][2] == "OFFBOARD"
+    res = px4.seq.result()
+    assert res.success and res.phase == "DONE" and res.steps_completed == res.steps_total
+    assert "complete" in res.reason
+    assert px4.z == 0.0 and not px4.armed
+
+
+def test_offboard_requested_only_after_streaming_for_the_configured_time():
+    px4 = make(stream_s=1.0, min_stream_setpoints=20)
+    px4.run(20.0, until=lambda p: any(c[1] == "set_mode" for c in p.commands))
+    t_mode = px4.commands[0][0]
+    before = [t for t, _ in px4.setpoints if t <= t_mode]
+    assert len(before) >= 20
+    assert t_mode - before[0] >= 1.0
+    # all of those were idle: level, idle thrust, and they kept coming at >= 50 Hz
+    assert all(sp.thrust == pytest.approx(0.1) and sp.q_wxyz == pytest.approx((1, 0, 0, 0))
+               for t, sp in px4.setpoints)
+    gaps = [b - a for a, b in itertools.pairwise(before)]
+    assert max(gaps) <= 0.02 + 1e-6
+
+
+def test_arming_is_sent_only_after_offboard_shows_in_the_status():
+    px4 = make()
+    px4.run(20.0, until=lambda p: any(c[1] == "arm" for c in p.commands))
+    t_arm = next(t for t, c, _ in px4.commands if c == "arm")
+    # the heartbeat that showed OFFBOARD came before the arm request
+    offboard_seen = [t for t, st in px4.statuses if st.nav_state_name == "OFFBOARD"]
+    assert offboard_seen and offboard_seen[0] <= t_arm
+
+
+def test_setpoints_always_finite_unit_quaternion_and_within_thrust_limits():
+    px4 = make(mission=simple_mission(takeoff_m=3.0, hold_s=2.0, steps_m=[1.0, 4.0], step_hold_s=1.0,
+                                      position_hold=True))
+    px4.run(120.0)
+    assert px4.seq.success, px4.reasons()
+    assert len(px4.setpoints) > 1000
+    for _, sp in px4.setpoints:
+        assert math.isfinite(sp.thrust) and 0.0 <= sp.thrust <= 0.8
+        assert math.fsum(q * q for q in sp.q_wxyz) == pytest.approx(1.0)
+
+
+def test_mission_steps_are_flown_and_reported():
+    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=1.0, steps_m=[4.0], step_hold_s=1.0))
+    max_alt = [0.0]
+    px4.hooks.append((lambda p: (max_alt.__setitem__(0, max(max_alt[0], -p.z)) and False), lambda p: None))
+    px4.run(80.0)
+    assert px4.seq.success
+    assert max_alt[0] == pytest.approx(4.0, abs=0.15)
+    names = {st.mission_step_name for _, st in px4.statuses}
+    assert {"takeoff 2 m", "hold 1 s", "altitude 4 m", "land"} <= names
+
+
+# --- refusals and retries ------------------------------------------------------------------------
+
+
+def test_arming_refusal_is_explained_and_retried_with_backoff():
+    heading = "Preflight Fail: heading estimate not stable"
+    px4 = make(replies={"arm": [Reply(ok=False, result=1, texts=[heading]),
+                                Reply(ok=False, result=1, texts=[heading]),
+                                Reply(ok=True)]}, max_retries=5, backoff_s=0.5)
+    px4.run(80.0)
+    reasons = px4.reasons()
+    assert f"PX4 refused arming: {heading}; retry 1/5 in 0.5 s" in reasons
+    assert f"PX4 refused arming: {heading}; retry 2/5 in 1 s" in reasons
+    arms = [t for t, c, _ in px4.commands if c == "arm"]
+    assert len(arms) == 3
+    assert arms[1] - arms[0] == pytest.approx(0.5 + 0.05, abs=0.03)
+    assert arms[2] - arms[1] == pytest.approx(1.0 + 0.05, abs=0.03)
+    assert px4.seq.success
+    # the retry shows in the published status
+    assert any(st.retry == 2 and "heading" in st.reason for _, st in px4.statuses)
+
+
+def test_refusal_without_reason_text_names_the_result_and_the_gcs_hint():
+    px4 = make(replies={"arm": [Reply(ok=False, result=1)]})
+    px4.run(30.0, until=lambda p: p.seq.retry == 1)
+    assert "PX4 refused arming: TEMPORARILY_REJECTED" in px4.seq.reason
+    assert "GCS" in px4.seq.reason
+
+
+def test_statustext_received_meanwhile_counts_as_the_reason():
+    # the reply carries no texts, but a STATUSTEXT arrived while the command was in flight
+    px4 = make(replies={"set_mode": [Reply(ok=False, result=2, delay_s=0.2)]})
+    px4.hooks.append((lambda p: any(c[1] == "set_mode" for c in p.commands),
+                      lambda p: p._take(p.seq.on_text("Switching to Offboard is currently not available", p.t))))
+    px4.run(30.0, until=lambda p: p.seq.retry == 1)
+    assert px4.seq.reason.startswith("PX4 refused switching to OFFBOARD: Switching to Offboard is currently "
+                                     "not available; retry 1/")
+
+
+def test_retries_exhausted_aborts_with_the_last_reason_and_stops_streaming():
+    px4 = make(replies={"arm": [Reply(ok=False, result=2, texts=["Arming denied: Resolve system health failures first"])
+                                for _ in range(10)]}, max_retries=3)
+    px4.run(60.0)
+    assert px4.seq.done and not px4.seq.success
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason == ("gave up arming after 3 retries: PX4 refused arming: Arming denied: Resolve system "
+                              "health failures first")
+    assert len([c for c in px4.commands if c[1] == "arm"]) == 4
+    n = len(px4.setpoints)
+    px4.run(2.0, until=lambda p: False)
+    assert len(px4.setpoints) == n  # nothing more sent
+
+
+def test_accepted_but_never_confirmed_mode_is_retried():
+    px4 = make(replies={"set_mode": [Reply(ok=True, apply=False), Reply(ok=True)]}, confirm_timeout_s=2.5)
+    px4.run(60.0)
+    assert any("PX4 accepted OFFBOARD but the status still shows AUTO_LOITER after 2.5 s; retry 1/" in r
+               for r in px4.reasons())
+    assert len([c for c in px4.commands if c[1] == "set_mode"]) == 2
+    assert px4.seq.success
+
+
+def test_no_answer_from_the_bridge_is_explained():
+    px4 = make(replies={"set_mode": [Reply(ok=False, none=True)]})
+    px4.run(30.0, until=lambda p: p.seq.retry == 1)
+    assert px4.seq.reason.startswith("no answer from the bridge for switching to OFFBOARD: no reply within 5.0 s;")
+
+
+def test_a_command_whose_answer_never_comes_is_given_up_and_retried():
+    px4 = make(replies={"set_mode": [Reply(ok=True, delay_s=1e9)]}, command_timeout_s=1.0, answer_grace_s=1.0)
+    px4.run(60.0)
+    assert any("no reply from the bridge's command query" in r for r in px4.reasons())
+    assert px4.seq.success
+
+
+def test_backoff_doubles_up_to_the_maximum():
+    px4 = make(replies={"arm": [Reply(ok=False, result=1, delay_s=0.0) for _ in range(6)]},
+               backoff_s=0.5, backoff_max_s=2.0, max_retries=6)
+    px4.run(60.0, until=lambda p: len([c for c in p.commands if c[1] == "arm"]) == 7)
+    arms = [t for t, c, _ in px4.commands if c == "arm"]
+    gaps = [round(b - a, 2) for a, b in itertools.pairwise(arms)]
+    assert gaps == pytest.approx([0.5, 1.0, 2.0, 2.0, 2.0, 2.0], abs=0.03)
+
+
+def test_refusal_texts_prefer_the_relevant_line():
+    res = VehicleCommandResult(command="arm", ok=False, result=1, result_name="TEMPORARILY_REJECTED",
+                               status_texts=["Takeoff detected", "Arming denied: Resolve system health failures first"])
+    assert describe_refusal("arm", res, "", []) == \
+        "PX4 refused arming: Arming denied: Resolve system health failures first"
+    res = VehicleCommandResult(command="arm", ok=False, result=-1, message="no COMMAND_ACK within 3.0 s")
+    assert describe_refusal("arm", res, "", []) == "no acknowledgement from PX4 for arming: no COMMAND_ACK within 3.0 s"
+
+
+# --- waiting for what is needed -------------------------------------------------------------------
+
+
+def test_waits_for_link_then_for_a_healthy_estimate_and_sends_nothing_meanwhile():
+    px4 = make()
+    px4.status_enabled = False
+    px4.run(3.0, until=lambda p: False)
+    assert px4.seq.phase is Phase.WAIT_LINK
+    assert px4.seq.reason == "waiting for the bridge's vehicle status"
+    px4.status_enabled = True
+    px4.link_up = False
+    px4.run(1.0, until=lambda p: False)
+    assert px4.seq.reason == "the bridge reports the MAVLink link to PX4 down"
+    px4.link_up = True
+    px4.estimate_healthy = False
+    px4.run(1.0, until=lambda p: False)
+    assert px4.seq.phase is Phase.WAIT_ESTIMATE
+    assert px4.seq.reason == "waiting for the estimate: estimator unhealthy: alt timeout"
+    assert px4.setpoints == [] and px4.commands == []
+    px4.estimate_healthy = True
+    px4.run(60.0)
+    assert px4.seq.success
+
+
+def test_start_timeout_aborts_with_what_was_missing():
+    px4 = make(start_timeout_s=5.0)
+    px4.estimator_alive = False
+    px4.run(10.0)
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason == "not ready after 5 s: waiting for the estimate: no estimate yet from the estimator"
+
+
+def test_estimate_lost_before_arming_stops_streaming_and_waits_again():
+    px4 = make()
+    px4.run(20.0, until=lambda p: p.seq.phase is Phase.STREAM)
+    px4.estimator_alive = False
+    px4.run(0.5, until=lambda p: False)
+    assert px4.seq.phase is Phase.WAIT_ESTIMATE
+    assert "stopped streaming before arming" in px4.reasons()[-2] or px4.seq.phase is Phase.WAIT_ESTIMATE
+    n = len(px4.setpoints)
+    px4.run(0.5, until=lambda p: False)
+    assert len(px4.setpoints) == n
+    px4.estimator_alive = True
+    px4.run(60.0)
+    assert px4.seq.success
+
+
+def test_already_armed_vehicle_is_not_touched():
+    px4 = make()
+    px4.armed = px4.hb_armed = True
+    px4.run(5.0)
+    assert px4.seq.phase is Phase.ABORTED
+    assert "already armed" in px4.seq.reason
+    assert px4.commands == [] and px4.setpoints == []
+
+
+# --- failsafes ------------------------------------------------------------------------------------
+
+
+def _in_flight(px4: ScriptedPX4) -> None:
+    px4.run(60.0, until=lambda p: p.seq.phase is Phase.MISSION and -p.z > 1.5)
+    assert px4.seq.phase is Phase.MISSION
+
+
+def test_estimate_stale_in_flight_commands_land_and_stops_setpoints():
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    _in_flight(px4)
+    t_kill = px4.t
+    px4.estimator_alive = False
+    px4.run(3.0, until=lambda p: False)
+    assert px4.seq.phase is Phase.FAILSAFE
+    lands = [t for t, c, _ in px4.commands if c == "land"]
+    assert len(lands) == 1
+    assert 0.1 <= lands[0] - t_kill <= 0.14  # 100 ms stale + one tick
+    assert all(t <= t_kill + 0.01 for t, _ in px4.setpoints)  # no setpoint after the estimate stopped
+    assert px4.seq.done and not px4.seq.success
+    assert px4.seq.reason.startswith("estimate stale: last one 10")
+    assert "PX4 accepted LAND and lands by itself" in px4.seq.reason
+    assert px4.nav == "AUTO_LAND"
+    # nothing more: no re-arm, no OFFBOARD
+    px4.run(20.0, until=lambda p: False)
+    assert [c[1] for c in px4.commands].count("set_mode") == 1
+    assert [c[1] for c in px4.commands].count("arm") == 1
+
+
+def test_unhealthy_estimate_in_flight_commands_land():
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    _in_flight(px4)
+    px4.estimate_healthy = False
+    px4.run(1.0, until=lambda p: False)
+    assert px4.seq.phase is Phase.FAILSAFE
+    assert px4.seq.reason.startswith("estimator unhealthy: alt timeout while armed")
+    assert [c[1] for c in px4.commands][-1] == "land"
+
+
+def test_land_refused_in_failsafe_is_retried():
+    px4 = make(mission=quick_mission(hold_s=30.0), replies={"land": [Reply(ok=False, result=4, texts=["busy"]),
+                                                                      Reply(ok=True)]})
+    _in_flight(px4)
+    px4.estimator_alive = False
+    px4.run(5.0, until=lambda p: False)
+    assert [c[1] for c in px4.commands].count("land") == 2
+    assert px4.seq.done and "PX4 accepted LAND" in px4.seq.reason
+
+
+def test_vehicle_leaving_offboard_stops_commanding_and_never_reenters():
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    _in_flight(px4)
+    n_cmd = len(px4.commands)
+    px4.nav = "AUTO_LOITER"  # pilot switched to Hold (or PX4 failsafe)
+    px4.failsafe = True
+    px4.run(1.5, until=lambda p: p.seq.done)
+    assert px4.seq.phase is Phase.ABORTED and not px4.seq.success
+    assert px4.seq.reason == ("vehicle left OFFBOARD by itself: now AUTO_LOITER (PX4 failsafe); stopped commanding, "
+                              "will not re-enter OFFBOARD or re-arm")
+    t_abort = px4.t
+    # PX4 lands, disarms; even when it comes back to OFFBOARD and disarmed the controller stays out
+    px4.run(30.0, until=lambda p: False)
+    px4.nav = px4.hb_nav = "OFFBOARD"
+    px4.run(5.0, until=lambda p: False)
+    assert len(px4.commands) == n_cmd
+    assert all(t <= t_abort for t, _ in px4.setpoints)
+
+
+def test_disarmed_in_flight_is_reported_and_not_rearmed():
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    _in_flight(px4)
+    px4.armed = px4.hb_armed = False
+    px4.run(1.0, until=lambda p: p.seq.done)
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason.startswith("PX4 disarmed the vehicle in flight (mode OFFBOARD)")
+    px4.run(5.0, until=lambda p: False)
+    assert [c[1] for c in px4.commands].count("arm") == 1
+
+
+def test_disarmed_on_the_ground_during_takeoff_says_so():
+    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=1.0))
+    px4.hover = 0.85  # cannot lift off; PX4 disarms it after a while on the ground
+    px4.run(60.0)
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason.startswith("PX4 disarmed the vehicle on the ground (mode OFFBOARD)")
+
+
+def test_link_lost_in_flight_is_a_failsafe():
+    px4 = make(mission=quick_mission(hold_s=30.0), status_timeout_s=1.0)
+    _in_flight(px4)
+    px4.status_enabled = False
+    px4.run(2.0, until=lambda p: p.seq.phase is Phase.FAILSAFE)
+    assert px4.seq.reason.startswith("link lost while armed (no vehicle status from the bridge for 1.")
+
+
+def test_stop_while_flying_lands():
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    _in_flight(px4)
+    actions = px4.seq.stop(px4.t, "SIGTERM")
+    cmds = [a.request.command for a in actions if isinstance(a, SendCommand)]
+    assert cmds == ["land"]
+    assert px4.seq.phase is Phase.FAILSAFE
+    assert "controller stopping (SIGTERM) while armed" in px4.seq.reason
+
+
+def test_stop_before_arming_just_aborts():
+    px4 = make()
+    px4.run(20.0, until=lambda p: p.seq.phase is Phase.STREAM)
+    actions = px4.seq.stop(px4.t, "SIGTERM")
+    assert not [a for a in actions if isinstance(a, SendCommand)]
+    assert px4.seq.phase is Phase.ABORTED and "was not armed" in px4.seq.reason
+
+
+def test_step_timeout_lands_and_reports_mission_failure():
+    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=1.0))
+    px4.auto_disarm_s = None
+    px4.hover = 0.85  # a vehicle that cannot lift off at the 0.8 thrust clamp never reaches the altitude
+    px4.run(120.0)
+    assert px4.seq.done and not px4.seq.success
+    assert px4.seq.phase is Phase.DONE
+    assert "takeoff 2 m) not settled within 19 s" in px4.seq.reason
+
+
+def test_status_published_on_change_and_at_10_hz():
+    px4 = make()
+    px4.run(5.0, until=lambda p: False)
+    times = [t for t, _ in px4.statuses]
+    assert len(times) >= 45
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    assert max(gaps) <= 0.1 + 0.021
+    phases = {st.phase for _, st in px4.statuses}
+    assert {"WAIT_LINK", "WAIT_ESTIMATE", "STREAM"} <= phases or "REQUEST_OFFBOARD" in phases

@@ -1,0 +1,276 @@
+"""The controller service as a real process against scripted real Zenoh peers.
+
+The test process plays bridge and estimator on a real Zenoh session: it serves the command
+queryable (scripted PX4 answers, including refusals with reason texts), publishes VehicleStatus
+(mode and armed bit on a 1 Hz "heartbeat", as PX4), StatusText, and EstimatorState at 250 Hz
+from a point mass driven by the thrust the controller publishes while "armed in OFFBOARD".
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+
+import pytest
+
+from schemas import keys
+from schemas.messages import (
+    EstimatorHealth,
+    EstimatorState,
+    StatusText,
+    VehicleCommandResult,
+    VehicleStatus,
+)
+from tests.support import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
+
+pytestmark = pytest.mark.integration
+
+G = 9.80665
+NAV = {"OFFBOARD": 14, "AUTO_LOITER": 4, "AUTO_LAND": 18}
+
+
+class FakeVehicle:
+    """Bridge + PX4 + estimator, scripted, on a real Zenoh session."""
+
+    def __init__(self, base: int, arm_refusals: int = 0) -> None:
+        self.svc = client(base, name="fakestack")
+        self.lock = threading.Lock()
+        self.nav = "AUTO_LOITER"
+        self.armed = False
+        self.hb_nav, self.hb_armed = self.nav, self.armed
+        self.z = 0.0
+        self.vz = 0.0
+        self.thrust = 0.0
+        self.last_sp = -math.inf
+        self.arm_refusals = arm_refusals
+        self.commands: list[tuple[float, str, str | None]] = []
+        self.setpoint_times: list[float] = []
+        self.estimates_on = True
+        self.stop = threading.Event()
+        self.statuses = Collector()
+
+    def __enter__(self) -> FakeVehicle:
+        svc = self.svc.__enter__()
+        self.status_pub = svc.publisher(keys.VEHICLE_STATUS)
+        self.text_pub = svc.publisher(keys.STATUSTEXT)
+        self.est_pub = svc.publisher(keys.ESTIMATOR_STATE)
+        svc.subscribe(keys.ATTITUDE_SETPOINT, self._on_setpoint)
+        svc.subscribe(keys.CONTROLLER_STATUS, self.statuses)
+        svc.queryable(keys.VEHICLE_COMMAND, self._on_command)
+        self.threads = [threading.Thread(target=self._loop, daemon=True)]
+        for t in self.threads:
+            t.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        for t in self.threads:
+            t.join(3)
+        self.svc.__exit__(None, None, None)
+
+    def _on_setpoint(self, sp) -> None:
+        with self.lock:
+            self.setpoint_times.append(time.monotonic())
+            self.last_sp = time.monotonic()
+            assert sp.thrust is not None and 0.0 <= sp.thrust <= 0.8
+            if self.nav == "OFFBOARD":
+                self.thrust = sp.thrust
+
+    def _on_command(self, req) -> VehicleCommandResult:
+        with self.lock:
+            self.commands.append((time.monotonic(), req.command, req.mode))
+            texts: list[str] = []
+            ok, result = True, 0
+            if req.command == "set_mode":
+                if time.monotonic() - self.last_sp > 0.5 and self.armed:
+                    ok, result, texts = False, 1, ["Switching to Offboard is currently not available"]
+                else:
+                    self.nav = req.mode
+            elif req.command == "arm":
+                if self.arm_refusals > 0:
+                    self.arm_refusals -= 1
+                    ok, result, texts = False, 1, ["Preflight Fail: heading estimate not stable"]
+                elif self.nav == "OFFBOARD" and time.monotonic() - self.last_sp > 0.5:
+                    ok, result, texts = False, 1, ["Arming denied: Resolve system health failures first"]
+                else:
+                    self.armed = True
+                    texts = ["Armed by external command"]
+            elif req.command == "disarm":
+                self.armed = False
+            elif req.command == "land":
+                self.nav = "AUTO_LAND"
+            else:
+                ok, result = False, 3
+        for t in texts:
+            self.text_pub.put(StatusText(t_us=0, severity=4, severity_name="WARNING", text=t))
+        return VehicleCommandResult(command=req.command, ok=ok, result=result,
+                                    result_name={0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 3: "UNSUPPORTED"}[result],
+                                    status_texts=texts, acks=[result])
+
+    def landed_state(self) -> int:
+        return 1 if self.z >= 0.0 and abs(self.vz) < 0.05 else 2
+
+    def _loop(self) -> None:
+        dt = 0.004
+        k = 0
+        t0 = time.monotonic()
+        next_t = t0
+        while not self.stop.is_set():
+            next_t += dt
+            k += 1
+            with self.lock:
+                now = time.monotonic()
+                if not self.armed:
+                    f = 0.0
+                elif self.nav == "OFFBOARD":
+                    f = self.thrust if now - self.last_sp < 1.0 else 0.0
+                else:  # PX4 landing by itself
+                    f = 0.49 * (1 + 0.5 * (0.7 - self.vz)) if self.z < 0 else 0.0
+                self.vz += (G - G * f / 0.49) * dt
+                self.z += self.vz * dt
+                if self.z >= 0.0:
+                    self.z, self.vz = 0.0, min(0.0, self.vz)
+                if k % 250 == 0:
+                    self.hb_nav, self.hb_armed = self.nav, self.armed
+                z, vz = self.z, self.vz
+                status = VehicleStatus(t_us=round((now - t0) * 1e6), link_up=True, armed=self.hb_armed,
+                                       nav_state=NAV.get(self.hb_nav, 0), nav_state_name=self.hb_nav,
+                                       landed_state=self.landed_state())
+            if self.estimates_on:
+                self.est_pub.put(EstimatorState(
+                    t_us=round((now - t0) * 1e6), model="default", roll_rad=0.0, pitch_rad=0.0, yaw_rate_rad_s=0.0,
+                    z_ned_m=z, vz_ned_m_s=vz, health=EstimatorHealth(initialised=True, healthy=True)))
+            if k % 50 == 0:
+                self.status_pub.put(status)
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.monotonic()
+
+    def phases(self) -> list[str]:
+        out: list[str] = []
+        for s in self.statuses.snapshot():
+            if not out or out[-1] != s.phase:
+                out.append(s.phase)
+        return out
+
+    def last_status(self):
+        items = self.statuses.snapshot()
+        return items[-1] if items else None
+
+
+def controller(base: int, *args: str) -> ServiceProcess:
+    return ServiceProcess.module("services.controller", "--estimate-timeout-ms", "250", *args,
+                                 env=stack_env(base))
+
+
+def test_help_and_bad_config_exit_codes():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "services.controller", "--help"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0
+    for flag in ("--mission", "--takeoff-alt", "--steps", "--position-hold", "--stay", "--estimate-timeout-ms"):
+        assert flag in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "services.controller", "--takeoff-alt", "500"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2
+    assert "takeoff" in bad.stderr and "outside" in bad.stderr
+
+
+@pytest.mark.timeout(120)
+def test_flies_the_mission_through_refusals_and_exits_zero():
+    base = free_port_base()
+    with FakeVehicle(base, arm_refusals=2) as fv, \
+            controller(base, "--takeoff-alt", "2", "--hold", "2", "--backoff-s", "0.3") as ctl:
+        wait_until(lambda: not ctl.alive(), 90, "the controller to finish the mission")
+        assert ctl.proc.returncode == 0, ctl.output()
+        phases = fv.phases()
+        for p in ("STREAM", "REQUEST_OFFBOARD", "ARM", "MISSION", "LAND", "DONE"):
+            assert p in phases, (phases, ctl.output())
+        assert phases.index("STREAM") < phases.index("REQUEST_OFFBOARD") < phases.index("ARM") \
+            < phases.index("MISSION") < phases.index("LAND") < phases.index("DONE")
+        reasons = [s.reason for s in fv.statuses.snapshot()]
+        assert any(r.startswith("PX4 refused arming: Preflight Fail: heading estimate not stable; retry 2/8 in")
+                   for r in reasons), reasons
+        last = fv.last_status()
+        assert last.done and last.success and last.phase == "DONE"
+        cmds = [c[1] for c in fv.commands]
+        assert cmds[:4] == ["set_mode", "arm", "arm", "arm"]
+        # setpoints streamed before OFFBOARD was asked for, and kept coming through the flight
+        t_mode = fv.commands[0][0]
+        before = [t for t in fv.setpoint_times if t < t_mode]
+        assert len(before) >= 20 and t_mode - before[0] >= 1.0
+        assert "PX4 refused arming" in ctl.output()
+
+
+@pytest.mark.timeout(120)
+def test_estimator_lost_in_flight_commands_land_and_exits_nonzero():
+    base = free_port_base()
+    with FakeVehicle(base) as fv, controller(base, "--takeoff-alt", "2", "--hold", "60") as ctl:
+        wait_until(lambda: (s := fv.last_status()) is not None and s.phase == "MISSION" and -fv.z > 1.0, 60,
+                   "the vehicle in flight")
+        fv.estimates_on = False
+        t_off = time.monotonic()
+        wait_until(lambda: not ctl.alive(), 30, "the controller to exit")
+        assert ctl.proc.returncode == 3, ctl.output()
+        lands = [t for t, c, _ in fv.commands if c == "land"]
+        assert len(lands) == 1
+        assert lands[0] - t_off < 5.0
+        last = fv.last_status()
+        assert last.phase == "FAILSAFE" and last.done and not last.success
+        assert "estimate stale" in last.reason and "PX4 accepted LAND" in last.reason
+        with fv.lock:
+            late = [t for t in fv.setpoint_times if t > t_off + 0.3]
+        assert late == []
+        assert fv.nav == "AUTO_LAND"
+
+
+@pytest.mark.timeout(120)
+def test_leaving_offboard_stops_commanding_and_never_reenters():
+    base = free_port_base()
+    with FakeVehicle(base) as fv, controller(base, "--takeoff-alt", "2", "--hold", "60", "--stay") as ctl:
+        wait_until(lambda: (s := fv.last_status()) is not None and s.phase == "MISSION" and -fv.z > 1.0, 60,
+                   "the vehicle in flight")
+        with fv.lock:
+            fv.nav = "AUTO_LOITER"  # the pilot switched to Hold
+            n_cmds = len(fv.commands)
+        wait_until(lambda: (s := fv.last_status()) is not None and s.phase == "ABORTED", 10, "ABORTED")
+        t_abort = time.monotonic()
+        time.sleep(3.0)  # --stay: the process keeps running and must stay out
+        assert ctl.alive()
+        with fv.lock:
+            assert len(fv.commands) == n_cmds
+            assert [t for t in fv.setpoint_times if t > t_abort + 0.3] == []
+        last = fv.last_status()
+        assert "vehicle left OFFBOARD by itself: now AUTO_LOITER" in last.reason
+        assert ctl.stop() == 3
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_in_flight_commands_land():
+    base = free_port_base()
+    with FakeVehicle(base) as fv, controller(base, "--takeoff-alt", "2", "--hold", "60") as ctl:
+        wait_until(lambda: (s := fv.last_status()) is not None and s.phase == "MISSION" and -fv.z > 1.0, 60,
+                   "the vehicle in flight")
+        ctl.signal(signal.SIGTERM)
+        wait_until(lambda: not ctl.alive(), 20, "the controller to exit")
+        assert ctl.proc.returncode == 3
+        assert [c for _, c, _ in fv.commands][-1] == "land"
+        assert "controller stopping (SIGTERM) while armed" in fv.last_status().reason
+
+
+@pytest.mark.timeout(60)
+def test_no_bridge_waits_for_link_then_times_out_with_the_reason():
+    base = free_port_base()
+    with controller(base, "--start-timeout-s", "3") as ctl, client(base) as c:
+        got = Collector()
+        c.subscribe(keys.CONTROLLER_STATUS, got)
+        wait_until(lambda: not ctl.alive(), 30, "the controller to give up")
+        assert ctl.proc.returncode == 3
+        assert "not ready after 3 s: waiting for the bridge's vehicle status" in ctl.output()
+        assert any(s.phase == "WAIT_LINK" for s in got.snapshot())
