@@ -3,6 +3,9 @@
 # as local processes. `x-local` says what differs locally (see services/launcher.py):
 #   - no Zenoh router: local services form a peer-to-peer mesh on loopback;
 #   - the Zenoh variables below are removed, so the built-in default (peer, loopback mesh) applies.
+# ${VAR:-default} is interpolated by Docker Compose (from the shell) and by the launcher (from its
+# environment): FLIGHTSTACK_INSTANCE (PX4 SITL instance i: autopilot 14580+i -> 14540+i) with
+# FLIGHTSTACK_MAVLINK_API_PORT (14540+i), FLIGHTSTACK_SEED, FLIGHTSTACK_FLIGHT_DIR.
 #
 # Profiles: `sim` (default) flies the project's SITL plant; `px4` flies real PX4 SITL (SIH
 # quadrotor) in place of the sim:  docker compose --profile px4 up
@@ -45,7 +48,7 @@ services:
   px4_bridge:
     <<: *service
     networks: [flightstack]
-    command: ["flightstack", "px4_bridge", "--mavlink", "udpin:127.0.0.1:14540"]
+    command: ["flightstack", "px4_bridge", "--mavlink", "udpin:127.0.0.1:${FLIGHTSTACK_MAVLINK_API_PORT:-14540}"]
     environment:
       <<: *zenoh-client
     depends_on: [zenoh]
@@ -60,7 +63,7 @@ services:
   sim:
     <<: *service
     profiles: [sim]
-    command: ["flightstack", "sim", "--instance", "0", "--seed", "1"]
+    command: ["flightstack", "sim", "--instance", "${FLIGHTSTACK_INSTANCE:-0}", "--seed", "${FLIGHTSTACK_SEED:-1}"]
     environment:
       <<: *zenoh-client
     network_mode: "service:px4_bridge"

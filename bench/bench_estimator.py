@@ -31,17 +31,18 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from schemas.codec import encode  # noqa: E402
-from services.estimator.convert import estimator_state  # noqa: E402
-from services.estimator.ekf import DefaultEkf, SeedEkf, make_ekf  # noqa: E402
-from services.estimator.models import default_params  # noqa: E402
-from services.estimator.reference import ref_default_step  # noqa: E402
+from schemas.codec import encode
+from services.estimator.convert import estimator_state
+from services.estimator.ekf import DefaultEkf, make_ekf
+from services.estimator.models import default_params
+from services.estimator.reference import ref_default_step
 
 G = 9.80665
 TARGET_MEDIAN_US = 10.0
 TARGET_EQUAL = 1e-9
 TARGET_TRACEMALLOC_GROWTH_B = 64 * 1024
 TARGET_RSS_GROWTH_B = 2 * 1024 * 1024
+TARGET_BLOCKS_GROWTH = 500
 
 
 def synthetic_flight(seconds: float, seed: int = 1, c: float = 1.0):
@@ -282,44 +283,66 @@ def rss_bytes() -> int:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def memory_replay(model: str, data, steps: int, with_message: bool = True):
+def memory_replay(model: str, data, steps: int, trace_steps: int, with_message: bool = True):
     """Replay ``steps`` IMU samples (looping the data with a continuing clock), building and
-    encoding the EstimatorState of every step as the service does."""
+    encoding the EstimatorState of every step as the service does. Over the whole replay: RSS
+    and ``sys.getallocatedblocks()`` (live interpreter blocks; no tracing cost); over the first
+    ``trace_steps``: tracemalloc (it traces every float temporary, ~100x slower)."""
     e = start(model, data)
     period_us = data[-1][0] - data[0][0] + 4000
     n = len(data)
+    state = {"t_base": 0, "k": 0}
+
+    def run(count: int) -> None:
+        for _ in range(count):
+            k = state["k"]
+            i = 50 + k % (n - 50)
+            if i == 50 and k:
+                state["t_base"] += period_us
+            s = data[i]
+            t = s[0] + state["t_base"]
+            if s[9] is not None:
+                e.altimeter(t, s[9])
+            e.imu(t, s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8])
+            if with_message:
+                encode(estimator_state(e, t))
+            state["k"] = k + 1
+
+    warm = min(5_000, trace_steps // 4)
+    run(warm)
+    # tracemalloc over a sub-replay
     gc.collect()
     tracemalloc.start()
-    warm = min(10_000, steps // 10)
-    t_base = 0
-    first = last = None
-    rss0 = rss1 = 0
-    t0 = time.perf_counter()
-    for k in range(steps):
-        i = 50 + k % (n - 50)
-        if i == 50 and k:
-            t_base += period_us
-        s = data[i]
-        t = s[0] + t_base
-        if s[9] is not None:
-            e.altimeter(t, s[9])
-        e.imu(t, *s[1:9])
-        if with_message:
-            encode(estimator_state(e, t))
-        if k == warm:
-            gc.collect()
-            first = tracemalloc.get_traced_memory()[0]
-            rss0 = rss_bytes()
+    run(1000)
     gc.collect()
-    last = tracemalloc.get_traced_memory()[0]
-    peak = tracemalloc.get_traced_memory()[1]
-    rss1 = rss_bytes()
+    tm0 = tracemalloc.get_traced_memory()[0]
+    run(max(0, trace_steps - 1000))
+    gc.collect()
+    tm1, tm_peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    # the long replay, untraced
+    gc.collect()
+    blocks0, rss0 = sys.getallocatedblocks(), rss_bytes()
+    t0 = time.perf_counter()
+    rest = max(0, steps - state["k"])
+    samples = []
+    chunk = max(1, rest // 10)
+    while rest > 0:
+        m = min(chunk, rest)
+        run(m)
+        rest -= m
+        gc.collect()
+        samples.append((state["k"], sys.getallocatedblocks(), rss_bytes()))
+    wall = time.perf_counter() - t0
+    blocks1, rss1 = samples[-1][1:] if samples else (blocks0, rss0)
     return {
-        "steps": steps, "replayed_s": steps / 250.0, "wall_s": time.perf_counter() - t0,
+        "steps": state["k"], "replayed_s": state["k"] / 250.0, "untraced_wall_s": wall,
         "with_message_encode": with_message,
-        "tracemalloc_after_warmup_b": first, "tracemalloc_end_b": last, "tracemalloc_growth_b": last - first,
-        "tracemalloc_peak_b": peak, "rss_after_warmup_b": rss0, "rss_end_b": rss1, "rss_growth_b": rss1 - rss0,
+        "tracemalloc_steps": trace_steps, "tracemalloc_growth_b": tm1 - tm0, "tracemalloc_peak_b": tm_peak,
+        "allocated_blocks_start": blocks0, "allocated_blocks_end": blocks1,
+        "allocated_blocks_growth": blocks1 - blocks0,
+        "rss_start_b": rss0, "rss_end_b": rss1, "rss_growth_b": rss1 - rss0,
+        "trend": [{"step": k, "blocks": b, "rss_b": r} for k, b, r in samples],
         "imu_steps_counted": e.imu_steps, "initialised": e.initialised,
     }
 
@@ -342,7 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     res["filterpy_seed"] = compare_seed_with_filterpy(data, n_equal=2000 if quick else 5000,
                                                       n_time=2000 if quick else 5000)
     res["default_vs_dense_numpy"] = compare_default_with_dense(data, n=300 if quick else 1000)
-    res["memory"] = {m: memory_replay(m, data, mem_steps) for m in ("seed", "default")}
+    trace_steps = 2_000 if quick else 10_000
+    res["memory"] = {m: memory_replay(m, data, mem_steps, trace_steps) for m in ("seed", "default")}
     fp = res["filterpy_seed"]
     res["speedup_seed_vs_filterpy"] = fp["filterpy_imu_step_median_us"] / res["seed_model"]["imu_step_median_us"]
     res["speedup_default_vs_filterpy_seed"] = (fp["filterpy_imu_step_median_us"]
@@ -356,6 +380,8 @@ def main(argv: list[str] | None = None) -> int:
         "memory_flat_tracemalloc_le_64KiB": all(v["tracemalloc_growth_b"] <= TARGET_TRACEMALLOC_GROWTH_B
                                                for v in res["memory"].values()),
         "memory_flat_rss_le_2MiB": all(v["rss_growth_b"] <= TARGET_RSS_GROWTH_B for v in res["memory"].values()),
+        "memory_flat_allocated_blocks_le_500": all(v["allocated_blocks_growth"] <= TARGET_BLOCKS_GROWTH
+                                                   for v in res["memory"].values()),
     }
     res["memory_replay_note"] = (f"{mem_steps} steps = {mem_steps / 250 / 60:.1f} min of 250 Hz data"
                                  + ("" if mem_steps >= 900_000 else "; --full-hour for the 900k-step hour"))

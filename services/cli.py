@@ -25,6 +25,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "cmd": ("services.tools", "send one vehicle command through the bridge (arm, set_mode, ...)"),
     "keys": ("services.tools", "print the Zenoh key table (markdown)"),
     "schemas": ("services.tools", "write the JSON Schema of every message to a folder"),
+    "router": ("services.tools", "run a Zenoh router (Python; no zenohd needed) for client-mode services"),
 }
 ALIASES = {"bridge": "px4_bridge"}
 

@@ -124,5 +124,32 @@ def _cmd(argv: list[str]) -> int:
     return 0 if res.ok else 1
 
 
+def _router(argv: list[str]) -> int:
+    """A Zenoh router in Python (no zenohd binary exists on PyPI or in Debian)."""
+    p = argparse.ArgumentParser(
+        prog="flightstack router",
+        description="Run a Zenoh router (a Python session in mode 'router'). Services then join it with "
+        "--zenoh-mode client --connect tcp/<router>:7447 --listen none, or as peers with a listen endpoint "
+        "of their own (peers behind a router need one to reach each other).",
+    )
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable; default tcp/0.0.0.0:7447)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to connect to")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    args = p.parse_args(argv)
+    env = {"FLIGHTSTACK_ZENOH_MODE": "router", "FLIGHTSTACK_ZENOH_LISTEN": ",".join(args.listen or
+                                                                                   ["tcp/0.0.0.0:7447"]),
+           "FLIGHTSTACK_ZENOH_CONNECT": ",".join(args.connect or []), "FLIGHTSTACK_LOG_LEVEL": args.log_level}
+    try:
+        conf = build_config("router", env=env)
+    except ConfigError as exc:
+        print(f"flightstack router: {exc}", file=sys.stderr)
+        return 2
+    with Service("router", conf) as svc:
+        svc.run_forever()
+    return 0
+
+
 def main(tool: str, argv: list[str]) -> int:
-    return {"keys": _keys, "schemas": _schemas, "status": _status, "cmd": _cmd}[tool](argv)
+    tools = {"keys": _keys, "schemas": _schemas, "status": _status, "cmd": _cmd, "router": _router}
+    return tools[tool](argv)

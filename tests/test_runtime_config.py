@@ -32,6 +32,18 @@ def test_port_base_moves_the_whole_mesh():
     assert all(e.startswith("tcp/127.0.0.1:300") for e in c.zenoh["connect"]["endpoints"])
 
 
+def test_mesh_spans_hosts_by_host_and_peers():
+    env = {"FLIGHTSTACK_ZENOH_MESH_HOST": "10.0.0.2", "FLIGHTSTACK_ZENOH_MESH_PEERS": "10.0.0.1, 10.0.0.3"}
+    z = build_config("controller", env=env).zenoh
+    assert z["listen"]["endpoints"] == ["tcp/10.0.0.2:7454"]
+    connect = z["connect"]["endpoints"]
+    assert "tcp/10.0.0.2:7453" in connect and "tcp/10.0.0.2:7454" not in connect
+    assert "tcp/10.0.0.1:7452" in connect and "tcp/10.0.0.3:7455" in connect
+    assert "tcp/10.0.0.1:7454" in connect  # a controller elsewhere is another peer
+    with pytest.raises(ConfigError, match="mesh host"):
+        build_config("controller", env={"FLIGHTSTACK_ZENOH_MESH_PEERS": "10.0.0.1:7447"})
+
+
 def test_unknown_tool_connects_but_does_not_listen():
     c = build_config("flightstack-status", env={})
     assert c.zenoh["listen"]["endpoints"] == []

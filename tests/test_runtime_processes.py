@@ -118,3 +118,31 @@ def test_sigint_is_a_clean_exit_0(mesh):
     proc.proc.wait(10)
     assert proc.proc.returncode == 0
     assert "stopped (SIGINT)" in proc.output()
+
+
+def test_client_mode_through_a_python_router_by_config_alone():
+    base = free_port_base()
+    router_ep = f"tcp/127.0.0.1:{base + 7}"
+    router = ServiceProcess([sys.executable, "-m", "services.cli", "router", "--listen", router_ep],
+                            stack_env(base), "router")
+    client_env = {"FLIGHTSTACK_ZENOH_MODE": "client", "FLIGHTSTACK_ZENOH_CONNECT": router_ep,
+                  "FLIGHTSTACK_ZENOH_LISTEN": "none"}
+    echo = ServiceProcess([sys.executable, "tests/echo_service.py", "--name", "aux"],
+                          stack_env(base, **client_env), "echo")
+    try:
+        from services.runtime import Service, build_config
+
+        conf = build_config("tester", env=stack_env(base, FLIGHTSTACK_LOG_LEVEL="WARNING", **client_env))
+        assert conf.zenoh["mode"] == "client"
+        with Service("tester", conf, install_signal_handlers=False) as c:
+            wait_until(lambda: "aux" in c.alive_services(), 20, "the echo service through the router")
+            got = Collector()
+            c.subscribe(ECHO, got)
+            pub = c.publisher(keys.IMU)
+            time.sleep(0.3)
+            for i in range(20):
+                pub.put(_imu(i))
+            wait_until(lambda: len(got) >= 20, 10, "echoes through the router")
+    finally:
+        assert echo.stop() == 0
+        assert router.stop() == 0

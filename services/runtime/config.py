@@ -14,7 +14,11 @@ Environment variables (all optional):
 ``FLIGHTSTACK_ZENOH_MODE``     ``peer``, ``client`` or ``router``
 ``FLIGHTSTACK_ZENOH_CONNECT``  comma-separated endpoints to connect to
 ``FLIGHTSTACK_ZENOH_LISTEN``   comma-separated endpoints to listen on (empty: none)
-``FLIGHTSTACK_ZENOH_PORT_BASE``  first port of the default loopback mesh (default 7450)
+``FLIGHTSTACK_ZENOH_PORT_BASE``  first port of the default mesh (default 7450)
+``FLIGHTSTACK_ZENOH_MESH_HOST``  address this host's services listen on in the default mesh
+                               (default 127.0.0.1)
+``FLIGHTSTACK_ZENOH_MESH_PEERS`` comma-separated other hosts running mesh services (default none):
+                               the default mesh spans hosts with these two alone
 ``FLIGHTSTACK_LOG_LEVEL``      DEBUG, INFO, WARNING, ERROR
 ``FLIGHTSTACK_LOG_FORMAT``     ``text`` (default) or ``json``
 =============================  ==========================================================
@@ -80,12 +84,21 @@ def _split_endpoints(value: str | list[str] | None) -> list[str] | None:
     return out
 
 
-def default_zenoh(service: str, port_base: int = DEFAULT_PORT_BASE) -> dict[str, Any]:
-    """Peer on loopback: listen on our mesh port, connect to every other mesh port."""
+def default_zenoh(
+    service: str,
+    port_base: int = DEFAULT_PORT_BASE,
+    mesh_host: str = "127.0.0.1",
+    mesh_peers: tuple[str, ...] = (),
+) -> dict[str, Any]:
+    """Peer mesh: listen on our mesh port, connect to every other service's mesh port on this
+    host and on each peer host."""
     own = MESH_OFFSETS.get(service)
-    listen = [f"tcp/127.0.0.1:{port_base + own}"] if own is not None else []
+    listen = [f"tcp/{mesh_host}:{port_base + own}"] if own is not None else []
     connect = [
-        f"tcp/127.0.0.1:{port_base + off}" for name, off in MESH_OFFSETS.items() if name != service
+        f"tcp/{host}:{port_base + off}"
+        for host in (mesh_host, *mesh_peers)
+        for name, off in MESH_OFFSETS.items()
+        if not (host == mesh_host and name == service)
     ]
     return {
         "mode": "peer",
@@ -119,7 +132,10 @@ def add_runtime_args(parser: argparse.ArgumentParser) -> None:
         "--listen", action="append", metavar="ENDPOINT",
         help="Zenoh endpoint to listen on (repeatable, comma-separated; 'none' for none)",
     )
-    g.add_argument("--port-base", type=int, help="first port of the default loopback mesh (7450)")
+    g.add_argument("--port-base", type=int, help="first port of the default mesh (7450)")
+    g.add_argument("--mesh-host", help="address our services listen on in the default mesh (127.0.0.1)")
+    g.add_argument("--mesh-peer", action="append", metavar="HOST",
+                   help="another host running mesh services (repeatable, comma-separated)")
     g.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     g.add_argument("--log-format", choices=("text", "json"))
 
@@ -145,7 +161,15 @@ def build_config(
         raise ConfigError(f"port base {port_base_raw!r} is not an integer") from None
     if not 1024 <= port_base <= 65000:
         raise ConfigError(f"port base {port_base} must be within 1024..65000")
-    zconf = default_zenoh(service, port_base)
+    mesh_host = pick("mesh_host", "ZENOH_MESH_HOST") or "127.0.0.1"
+    peers_raw = pick("mesh_peer", "ZENOH_MESH_PEERS") or []
+    peers = [h.strip() for item in ([peers_raw] if isinstance(peers_raw, str) else peers_raw)
+             for h in item.split(",") if h.strip()]
+    for host in (mesh_host, *peers):
+        bracketed_ipv6 = host.startswith("[") and host.endswith("]")
+        if "/" in host or (":" in host and not bracketed_ipv6):
+            raise ConfigError(f"mesh host {host!r} must be an address or name (IPv6 in brackets), no port")
+    zconf = default_zenoh(service, port_base, mesh_host, tuple(peers))
 
     path = pick("zenoh_config", "ZENOH_CONFIG")
     if path:

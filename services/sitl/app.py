@@ -48,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=240.0, help="give up after this many seconds (240)")
     p.add_argument("--port-base", type=int, help="Zenoh loopback mesh base port (default 7450)")
     p.add_argument("--vehicle", default="1", help="vehicle id (default 1)")
+    p.add_argument("--instance", type=int, default=0,
+                   help="PX4 SITL instance i: the sim binds 14580+i and sends to 14540+i (default 0)")
+    p.add_argument("--seed", type=int, default=1, help="sim random seed (default 1)")
     p.add_argument("--verbose", action="store_true", help="print every service's log lines too")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                    help="extra environment for every service (repeatable)")
@@ -170,7 +173,9 @@ def main(argv: list[str] | None = None) -> int:
     flight_dir.mkdir(parents=True, exist_ok=True)
     try:
         env = launcher.parse_env_pairs(args.env)
-        env.update(FLIGHTSTACK_FLIGHT_DIR=str(flight_dir), FLIGHTSTACK_VEHICLE=args.vehicle)
+        env.update(FLIGHTSTACK_FLIGHT_DIR=str(flight_dir), FLIGHTSTACK_VEHICLE=args.vehicle,
+                   FLIGHTSTACK_INSTANCE=str(args.instance), FLIGHTSTACK_MAVLINK_API_PORT=str(14540 + args.instance),
+                   FLIGHTSTACK_SEED=str(args.seed))
         if args.port_base:
             env["FLIGHTSTACK_ZENOH_PORT_BASE"] = str(args.port_base)
         services = launcher.select(launcher.load_compose(args.compose), args.profile, None)

@@ -1,0 +1,62 @@
+"""The sim shell's configuration (no process, no sockets)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from services.sim.app import build_parser, make_config
+from services.sim.mavlink_link import int_to_param_float, param_float_to_int
+
+
+def conf(*argv):
+    return make_config(build_parser().parse_args(list(argv)))
+
+
+def test_instance_ports_and_identity_like_px4_sitl():
+    c = conf()
+    assert (c.bind_port, c.target_port, c.target_host, c.sysid, c.compid) == (14580, 14540, "127.0.0.1", 1, 1)
+    c = conf("--instance", "2")
+    assert (c.bind_port, c.target_port, c.sysid) == (14582, 14542, 3)
+    c = conf("--instance", "2", "--mavlink-bind-port", "20000", "--mavlink-target-port", "20001",
+             "--mavlink-host", "10.0.0.5")
+    assert (c.bind_port, c.target_port, c.target_host) == (20000, 20001, "10.0.0.5")
+    assert conf().params.boot_arming_delay_s == 5.0
+    assert conf("--boot-arming-delay-s", "0.5").params.boot_arming_delay_s == 0.5
+
+
+def test_params_file_and_flags(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text("imu_hz = 500\nboot_arming_delay_s = 1.0\n[px4]\nCOM_OF_LOSS_T = 0.4\n")
+    c = conf("--params", str(f))
+    assert c.params.imu_hz == 500 and c.params.px4["COM_OF_LOSS_T"] == 0.4 and c.params.boot_arming_delay_s == 1.0
+    c = conf("--params", str(f), "--imu-hz", "1000", "--boot-arming-delay-s", "2")
+    assert c.params.imu_hz == 1000 and c.params.boot_arming_delay_s == 2.0
+    with pytest.raises(ValueError):
+        conf("--imu-hz", "5000")
+    with pytest.raises(ValueError):
+        conf("--instance", "-1")
+    with pytest.raises(ValueError):
+        conf("--noise", "nan")
+
+
+def test_int32_params_travel_bytewise_like_px4():
+    assert param_float_to_int(int_to_param_float(2)) == 2
+    assert int_to_param_float(2) != 2.0
+
+
+def test_help_documents_instance_rates_seed_noise_params():
+    out = subprocess.run([sys.executable, "-m", "services.sim", "--help"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0
+    for flag in ("--instance", "--imu-hz", "--physics-hz", "--seed", "--noise", "--params",
+                 "--boot-arming-delay-s", "--mavlink-bind-port", "--mavlink-target-port", "--mavlink-host"):
+        assert flag in out.stdout
+    out = subprocess.run([sys.executable, "-m", "services.sim", "--list-params"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0 and "COM_OF_LOSS_T" in out.stdout and "mass_kg" in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "services.sim", "--imu-hz", "99999"], capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 2 and "imu_hz" in bad.stderr
