@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import signal
 import time
-from pathlib import Path
 
 import pytest
 
@@ -49,6 +48,7 @@ class SimRig:
         self.att_pub = self.c.publisher(keys.ATTITUDE_SETPOINT)
 
     def start_sim(self) -> ServiceProcess:
+        self.sim_started = time.monotonic()
         return ServiceProcess.module(
             "services.sim", "--mavlink-bind-host", "127.0.0.1", "--mavlink-bind-port", str(self.sim_port),
             "--mavlink-target-port", str(self.bridge_port), "--boot-arming-delay-s", str(self.boot_delay_s),
@@ -86,9 +86,16 @@ class SimRig:
 
 @pytest.mark.timeout(120)
 def test_streams_commands_and_refusals_against_the_sim():
-    with SimRig(boot_delay_s=6.0) as rig:
+    boot_delay_s = 8.0
+    with SimRig(boot_delay_s=boot_delay_s) as rig:
         st = rig.wait_status(lambda s: s.link_up, 30, "link up with the sim")
         assert st.nav_state_name == "AUTO_LOITER" and not st.armed  # no RC: the vehicle starts in Hold
+        # arming during the estimator warm-up is refused with PX4's reason
+        r = rig.cmd("arm")
+        assert not r.ok and r.result > 0, r.message
+        assert any("Preflight Fail" in t for t in r.status_texts), r
+        assert "Preflight Fail: heading estimate not stable" in r.message
+
         # every stream, typed, on its key; IMU at the rate the bridge asked for
         g = rig.got
         wait_until(lambda: all(len(g[k]) > 5 for k in ("imu", "baro", "local_position", "attitude")), 15,
@@ -102,16 +109,10 @@ def test_streams_commands_and_refusals_against_the_sim():
         assert isinstance(g["attitude"].snapshot()[-1], Px4Attitude)
         assert rig.status().landed_state_name == "ON_GROUND"
 
-        # arming during the estimator warm-up is refused with PX4's reason
-        r = rig.cmd("arm")
-        assert not r.ok and r.result > 0, r.message
-        assert any("Preflight Fail" in t for t in r.status_texts), r
-        assert "Preflight Fail: heading estimate not stable" in r.message
-
         # disarmed: OFFBOARD is accepted without a signal (rule 1), and the heartbeat confirms it
         r = rig.cmd("set_mode", mode="OFFBOARD")
         assert r.ok and r.acks[-1] == 0 and "confirms OFFBOARD" in r.message, r.message
-        time.sleep(max(0.0, 6.5 - 0))  # past the warm-up
+        time.sleep(max(0.0, rig.sim_started + boot_delay_s + 0.5 - time.monotonic()))  # past the warm-up
         # arming in OFFBOARD without the signal: TEMPORARILY_REJECTED with the reason (rule 2)
         r = rig.cmd("arm")
         assert not r.ok and r.result_name == "TEMPORARILY_REJECTED", r.message
@@ -208,4 +209,3 @@ def test_link_loss_and_reconnect_with_the_sim():
         rig.wait_status(lambda s: s.link.rates_hz.get("HIGHRES_IMU", 0) > 150, 15, "HIGHRES_IMU ~250 Hz again")
         r = rig.cmd("set_mode", mode="POSCTL")
         assert r.result >= 0, r.message  # an answer from the new autopilot (its verdict, whatever it is)
-        assert Path(ROOT).exists()

@@ -103,7 +103,10 @@ def default_zenoh(
     return {
         "mode": "peer",
         "listen": {"endpoints": listen},
-        "connect": {"endpoints": connect},
+        # Never fail at start because a peer or router is not up yet: keep retrying in the
+        # background (client mode would otherwise exit at once).
+        "connect": {"endpoints": connect, "exit_on_failure": False,
+                    "retry": {"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2}},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
     }
 

@@ -107,8 +107,7 @@ class Service:
         if self._install_signals and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self._on_signal)
             signal.signal(signal.SIGINT, self._on_signal)
-        conf = zenoh.Config.from_json5(self.config.zenoh_json())
-        self.session = zenoh.open(conf)
+        self.session = self._open_session()
         self._token = self.session.liveliness().declare_token(keys.liveliness_key(self.vehicle, self.name))
         self._health_pub = self.publisher(keys.SERVICE_STATUS, key=keys.health_key(self.vehicle, self.name))
         self.spawn(self._health_loop, name="health")
@@ -121,6 +120,23 @@ class Service:
         )
         self.state = "running"
         return self
+
+    def _open_session(self) -> zenoh.Session:
+        """Open the session; in client mode wait for the router (a client cannot start without
+        one), retrying until it answers or the service is told to stop."""
+        mode = self.config.zenoh.get("mode", "peer")
+        delay_s = 0.25
+        while True:
+            try:
+                return zenoh.open(zenoh.Config.from_json5(self.config.zenoh_json()))
+            except zenoh.ZError as exc:
+                if mode != "client":
+                    raise
+                self.log.warning("no router reachable yet, retrying in %.1f s: %s", delay_s, exc)
+            if self.stop_event.wait(delay_s):
+                self.log.info("stopped before a router was reachable (%s)", self.exit_reason)
+                raise SystemExit(0)
+            delay_s = min(2.0, delay_s * 2)
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         if exc_type is not None and exc_type not in (KeyboardInterrupt, SystemExit):

@@ -1,0 +1,5 @@
+import sys
+
+from services.estimator.app import main
+
+sys.exit(main())

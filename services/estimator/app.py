@@ -1,0 +1,178 @@
+"""The estimator service: IMU + altimeter in, EstimatorState out on every IMU sample.
+
+Subscribes ``uav/<v>/sensors/imu`` (ImuSample) and the altimeter, ``sensors/local_position``
+(LocalPosition.z_ned_m, z_reset_counter; the default) or ``sensors/baro`` (BaroAltitude,
+``--altimeter baro``), and publishes ``uav/<v>/estimator/state`` (EstimatorState) with the
+state, covariance, innovations, NIS and health; its ``t_us`` is the IMU sample's.
+
+Threading: Zenoh's callback threads deliver the samples. The work per IMU sample (one filter
+step, a few µs, plus building and encoding the message, ~25 µs) is done right in the callback
+under one lock shared with the altimeter callback (which only queues its sample), so the
+estimate is published in IMU order without a queue and without blocking (the publisher drops
+rather than blocks under congestion). A watchdog thread reports a stale IMU and copies the
+counters into the 1 Hz health message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+
+import zenoh
+
+from schemas import keys
+from schemas.messages import BaroAltitude, ImuSample, LocalPosition
+from services.estimator.config import (
+    ALTIMETERS,
+    EstimatorConfig,
+    EstimatorConfigError,
+    build_estimator_config,
+    describe_params,
+    load_file,
+    parse_param_assignments,
+)
+from services.estimator.convert import estimator_state, feed_baro, feed_imu, feed_local_position
+from services.estimator.ekf import EkfBase, make_ekf
+from services.estimator.models import DT_INVALID, MODELS, REJECTED, flag_names
+from services.runtime import ConfigError, Service, add_runtime_args, build_config, mono_s
+
+
+class EstimatorNode:
+    """The filter wired to a Service (callbacks, publisher, watchdog)."""
+
+    def __init__(self, svc: Service, conf: EstimatorConfig) -> None:
+        self.svc = svc
+        self.conf = conf
+        self.ekf: EkfBase = make_ekf(conf.model, conf.params)
+        self.lock = threading.Lock()
+        self.pub = svc.publisher(keys.ESTIMATOR_STATE, congestion_control=zenoh.CongestionControl.DROP)
+        self.imu_key = svc.key(keys.IMU)
+        self.alt_topic = keys.LOCAL_POSITION if conf.altimeter == "local_position" else keys.BARO
+        self.alt_key = svc.key(self.alt_topic)
+        self.last_imu_mono: float | None = None
+        self.n = {"imu_received": 0, "imu_rejected": 0, "imu_not_propagated": 0, "published": 0,
+                  "alt_received": 0, "alt_rejected": 0, "alt_invalid": 0}
+
+    def start(self) -> None:
+        self.svc.subscribe(keys.IMU, self.on_imu)
+        if self.alt_topic is keys.LOCAL_POSITION:
+            self.svc.subscribe(keys.LOCAL_POSITION, self.on_local_position)
+        else:
+            self.svc.subscribe(keys.BARO, self.on_baro)
+        self.svc.spawn(self.watchdog, name="watchdog")
+        self.svc.set_state("degraded", "initialising: waiting for IMU and altimeter")
+        self.svc.log.info("estimating", extra={"fields": {"model": self.conf.model, "altimeter": self.conf.altimeter,
+                                                          "imu": self.imu_key, "alt": self.alt_key}})
+
+    # --- callbacks (Zenoh threads) --------------------------------------------------------
+
+    def on_imu(self, m: ImuSample) -> None:
+        with self.lock:
+            self.n["imu_received"] += 1
+            self.last_imu_mono = mono_s()
+            flags = feed_imu(self.ekf, m)
+            if flags & (REJECTED | DT_INVALID):
+                if flags & REJECTED:
+                    self.n["imu_rejected"] += 1
+                    self.svc.count_rejection(self.imu_key, ",".join(flag_names(flags & REJECTED)))
+                else:
+                    self.n["imu_not_propagated"] += 1
+                return  # this sample was not used: nothing new to publish
+            msg = estimator_state(self.ekf, m.t_us, self.conf.publish_covariance, self.conf.altimeter)
+            self.pub.put(msg)
+            self.n["published"] += 1
+
+    def _alt(self, flags: int | None) -> None:
+        self.n["alt_received"] += 1
+        if flags is None:
+            self.n["alt_invalid"] += 1
+        elif flags & REJECTED:
+            self.n["alt_rejected"] += 1
+            self.svc.count_rejection(self.alt_key, ",".join(flag_names(flags)))
+
+    def on_local_position(self, m: LocalPosition) -> None:
+        with self.lock:
+            self._alt(feed_local_position(self.ekf, m))
+
+    def on_baro(self, m: BaroAltitude) -> None:
+        with self.lock:
+            self._alt(feed_baro(self.ekf, m))
+
+    # --- watchdog ---------------------------------------------------------------------------
+
+    def watchdog(self) -> None:
+        while not self.svc.wait(0.2):
+            with self.lock:
+                h = self.ekf.health()
+                n = dict(self.n)
+                last = self.last_imu_mono
+            c = self.svc.counters
+            c.update({k: float(v) for k, v in n.items()})
+            c.update({"initialised": float(h["initialised"]), "imu_steps": float(h["imu_steps"]),
+                      "accel_skipped": float(h["accel_skipped"]), "alt_updates": float(h["alt_updates"]),
+                      "alt_resets": float(h["alt_resets"]), "imu_gaps": float(h["imu_gaps"]),
+                      "diverged": float(h["diverged"])})
+            for k, v in h["gated"].items():
+                c[f"gated_{k}"] = float(v)
+            age = None if last is None else mono_s() - last
+            if age is None:
+                self.svc.set_state("degraded", "no IMU yet")
+            elif age > self.conf.imu_timeout_s:
+                self.svc.set_state("degraded", f"no IMU for {age:.1f} s")
+            elif not h["healthy"]:
+                self.svc.set_state("degraded", str(h["reason"]))
+            else:
+                self.svc.set_state("running", "")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="flightstack estimator",
+        description="The EKF: IMU + altimeter -> roll, pitch, yaw rate, z, vz (EstimatorState at the IMU rate). "
+                    "Subscribes uav/<v>/sensors/imu and the altimeter (sensors/local_position or sensors/baro), "
+                    "publishes uav/<v>/estimator/state.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="models:\n  default  drag-model attitude, gyro/accel-z biases, Joseph form, chi-square gates, resets\n"
+               "  seed     the seed report's EKF, eqs. (1)-(12), as the reference\n\n"
+               "examples:\n  flightstack estimator\n  flightstack estimator --model seed --altimeter baro\n"
+               "  flightstack estimator --config est.toml --param accel_meas_m_s2=0.2\n"
+               "  flightstack estimator --print-config     # every parameter with its value, then exit",
+    )
+    g = p.add_argument_group("estimator")
+    g.add_argument("--model", choices=MODELS, help="filter model (default: default)")
+    g.add_argument("--altimeter", choices=ALTIMETERS, help="altimeter source (default: local_position)")
+    g.add_argument("--config", metavar="FILE", help="TOML or JSON file: model, altimeter, [params], [params.<model>]")
+    g.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="override one filter parameter (repeatable); see --print-config for the names")
+    g.add_argument("--imu-timeout", type=float, metavar="S", help="report degraded after S s without IMU (0.5)")
+    g.add_argument("--print-config", action="store_true", help="print the resolved configuration and exit")
+    add_runtime_args(p)
+    return p
+
+
+def resolve(args: argparse.Namespace) -> EstimatorConfig:
+    data = load_file(args.config) if args.config else None
+    return build_estimator_config(data, model=args.model, altimeter=args.altimeter,
+                                  params=parse_param_assignments(args.param), imu_timeout_s=args.imu_timeout)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        conf = resolve(args)
+        runtime = build_config("estimator", args)
+    except (EstimatorConfigError, ConfigError) as exc:
+        print(f"estimator: {exc}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(json.dumps({"model": conf.model, "altimeter": conf.altimeter, "imu_timeout_s": conf.imu_timeout_s,
+                          "vehicle": runtime.vehicle}))
+        print(describe_params(conf.params))
+        return 0
+    with Service("estimator", runtime) as svc:
+        node = EstimatorNode(svc, conf)
+        node.start()
+        svc.run_forever()
+    return 0
