@@ -508,6 +508,9 @@ class Bridge:
                     tx.on_heartbeat(m.base_mode, m.custom_mode, now)
                 self._tx_cond.notify_all()
         if event is not None:
+            # announce ourselves at once (on udpin this is the first moment we can): PX4 sends its
+            # reason texts only once it has heard a GCS-typed heartbeat on this link
+            self._send_heartbeat()
             if event == "reconnected":
                 self.seq.reset()
                 self.timesync = TimesyncEstimator()

@@ -1,0 +1,138 @@
+"""The whole stack flies: `flightstack sitl` (what `make sitl` runs), split over three hosts,
+and two vehicles at once. Every service is a real process started from compose.yaml."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import pytest
+from netns import Hosts, available
+from support import ServiceProcess, free_port_base, stack_env
+
+from schemas import keys
+from services.recorder.mcap_sink import read_mcap
+from services.sitl.analysis import Goals
+from services.sitl.app import write_report
+
+pytestmark = pytest.mark.integration
+
+# Keys every flight must have recorded (position setpoints are not used by this mission and
+# vehicle commands are queries, not samples).
+EXPECTED = [t for t in keys.TOPICS if t not in (keys.POSITION_SETPOINT, keys.VEHICLE_COMMAND, keys.SERVICE_STATUS)]
+SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
+
+
+def _sitl(out: Path, base: int, vehicle: str = "1", instance: int = 0, extra_env: dict | None = None) -> ServiceProcess:
+    return ServiceProcess(
+        [sys.executable, "-m", "services.cli", "sitl", "--output", str(out), "--port-base", str(base),
+         "--vehicle", vehicle, "--instance", str(instance), "--timeout", "200"],
+        stack_env(base, vehicle, **(extra_env or {})), f"sitl-{vehicle}",
+    )
+
+
+def _check_flight(summary: dict, mcap: Path, vehicle: str) -> None:
+    assert summary["reached_offboard"], summary
+    assert summary["checks"]["hover_rms"], f"hover RMS {summary['hover_rms_m']} m"
+    assert summary["landed_disarmed"], summary
+    assert summary["mission_success"], summary
+    rec = read_mcap(mcap)
+    for t in EXPECTED:
+        assert rec.get(t.key(vehicle)), f"{t.key(vehicle)} missing from the recording"
+    for svc in SERVICES:
+        assert rec.get(keys.health_key(vehicle, svc)), f"health of {svc} missing from the recording"
+    # Only this vehicle's keys: vehicles are separated by their key prefix.
+    assert all(k.startswith(f"uav/{vehicle}/") for k in rec)
+    # Estimates are checked against truth (summary from the recording).
+    rmse = summary["estimator_rmse"]
+    assert rmse["samples"] > 1000
+    assert rmse["z_m"] < 0.2 and rmse["roll_deg"] < 2.0
+
+
+@pytest.mark.timeout(300)
+def test_make_sitl_flight_meets_its_checks(tmp_path):
+    out = tmp_path / "flight"
+    proc = _sitl(out, free_port_base())
+    proc.proc.wait(280)
+    log = proc.output()
+    assert proc.proc.returncode == 0, log[-4000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["passed"] and all(summary["checks"].values()), summary["checks"]
+    _check_flight(summary, out / "recording.mcap", "1")
+    assert (out / "flight.png").stat().st_size > 20_000
+    assert "phase MISSION" in log and "flight summary" in log and "PASSED" in log
+    assert summary["versions"]["eclipse-zenoh"]
+
+
+@pytest.mark.timeout(360)
+def test_two_vehicles_fly_at_once_through_one_router(tmp_path):
+    base = free_port_base()
+    router_ep = f"tcp/127.0.0.1:{base + 8}"
+    router = ServiceProcess([sys.executable, "-m", "services.cli", "router", "--listen", router_ep],
+                            stack_env(base), "router")
+    client = {"FLIGHTSTACK_ZENOH_MODE": "client", "FLIGHTSTACK_ZENOH_CONNECT": router_ep,
+              "FLIGHTSTACK_ZENOH_LISTEN": "none"}
+    flights = []
+    try:
+        for vehicle, instance in (("1", 0), ("2", 1)):
+            out = tmp_path / f"uav{vehicle}"
+            flights.append((vehicle, out, _sitl(out, base, vehicle, instance, client)))
+        for vehicle, out, p in flights:
+            p.proc.wait(330)
+            assert p.proc.returncode in (0, 1), p.output()[-3000:]
+            summary = json.loads((out / "summary.json").read_text())
+            _check_flight(summary, out / "recording.mcap", vehicle)
+    finally:
+        for _, _, p in flights:
+            p.stop()
+        router.stop()
+
+
+@pytest.mark.netns
+@pytest.mark.timeout(360)
+@pytest.mark.skipif(available() is not None, reason=f"network namespaces: {available()}")
+def test_flight_split_over_vehicle_companion_and_ground_hosts(tmp_path):
+    """vehicle: sim + px4_bridge; companion: estimator + controller; ground: recorder. Zenoh runs
+    over veth links with explicit endpoints (the default mesh spanning the three addresses)."""
+    placement = {"vehicle": ["sim", "px4_bridge"], "companion": ["estimator", "controller"], "ground": ["recorder"]}
+    out = tmp_path / "flight"
+    out.mkdir()
+    with Hosts(list(placement)) as hosts:
+        procs = {}
+        for host, services in placement.items():
+            peers = ",".join(a for h, a in hosts.addresses.items() if h != host)
+            env = stack_env(7450, "1", FLIGHTSTACK_ZENOH_MESH_HOST=hosts.addresses[host],
+                            FLIGHTSTACK_ZENOH_MESH_PEERS=peers, FLIGHTSTACK_FLIGHT_DIR=str(out))
+            argv = [*hosts.prefix(host), sys.executable, "-m", "services.cli", "up"]
+            for s in services:
+                argv += ["--only", s]
+            if "controller" in services:
+                argv += ["--exit-code-from", "controller"]
+            procs[host] = ServiceProcess(argv, env, f"up-{host}")
+        try:
+            procs["companion"].proc.wait(300)
+        finally:
+            codes = {h: p.stop(20) for h, p in procs.items()}
+        logs = {h: p.output() for h, p in procs.items()}
+        assert codes["companion"] == 0, logs["companion"][-3000:]
+        assert codes["vehicle"] == 0 and codes["ground"] == 0, codes
+        # Each host ran only its own services, on its own address.
+        assert "px4_bridge" in logs["vehicle"] and "estimator" not in logs["vehicle"]
+        assert f"listen=tcp/{hosts.addresses['companion']}:7454" in logs["companion"]
+    summary = write_report(out, "1", codes["companion"], Goals())
+    _check_flight(summary, out / "recording.mcap", "1")
+
+
+def test_netns_hosts_are_made_and_removed():
+    reason = available()
+    if reason is not None:
+        pytest.skip(reason)
+    with Hosts(["a", "b"], subnet=78) as hosts:
+        names = set(os.popen("ip netns list").read().split())
+        assert {hosts.namespaces["a"], hosts.namespaces["b"]} <= names
+        assert hosts.addresses == {"a": "10.78.0.1", "b": "10.78.0.2"}
+    names = set(os.popen("ip netns list").read().split())
+    assert not ({hosts.tag + "-a", hosts.tag + "-b"} & names)
+
