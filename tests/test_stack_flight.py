@@ -25,11 +25,14 @@ EXPECTED = [t for t in keys.TOPICS if t not in (keys.POSITION_SETPOINT, keys.VEH
 SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
 
 
-def _sitl(out: Path, base: int, vehicle: str = "1", instance: int = 0, extra_env: dict | None = None) -> ServiceProcess:
+def _sitl(out: Path, base: int, vehicle: str = "1", instance: int = 0,
+          service_env: dict | None = None) -> ServiceProcess:
+    """`flightstack sitl`; ``service_env`` reaches every service through --env (it overrides compose)."""
+    env_args = [f"--env={k}={v}" for k, v in (service_env or {}).items()]
     return ServiceProcess(
         [sys.executable, "-m", "services.cli", "sitl", "--output", str(out), "--port-base", str(base),
-         "--vehicle", vehicle, "--instance", str(instance), "--timeout", "200"],
-        stack_env(base, vehicle, **(extra_env or {})), f"sitl-{vehicle}",
+         "--vehicle", vehicle, "--instance", str(instance), "--timeout", "200", *env_args],
+        stack_env(base, vehicle, **(service_env or {})), f"sitl-{vehicle}",
     )
 
 

@@ -1,0 +1,183 @@
+"""The estimator as a real process on a real Zenoh mesh: sim data in, estimates out, garbage
+counted while good data still flows; and its configuration layer."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import pytest
+
+from schemas import keys
+from schemas.messages import BaroAltitude, GroundTruth, ImuSample, LocalPosition
+from services.estimator.config import EstimatorConfigError, build_estimator_config, load_file
+from services.estimator.models import default_params
+from tests.support import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
+
+
+def sim_messages(seconds: float = 4.0, seed: int = 2):
+    """A short recorded sim flight: armed, climbing off the ground with a small roll."""
+    from services.sim.batch import BatchSim
+
+    sim = BatchSim(seed=seed, boot_arming_delay_s=0.3, outputs={"imu", "local_position", "baro", "truth"})
+    msgs = sim.run_for(0.5)
+    sim.set_attitude_target((1.0, 0.0, 0.0, 0.0), thrust=0.0)
+    sim.command("set_mode", mode="OFFBOARD")
+    sim.command("arm")
+    q = (math.cos(math.radians(3) / 2), math.sin(math.radians(3) / 2), 0.0, 0.0)
+    while sim.time_s < seconds:
+        sim.set_attitude_target(q, thrust=0.55)
+        msgs += sim.step(10)
+    return msgs
+
+
+def publish(c, msgs, pace_s: float = 0.0005, on=(ImuSample, LocalPosition, BaroAltitude)):
+    pubs = {ImuSample: c.publisher(keys.IMU), LocalPosition: c.publisher(keys.LOCAL_POSITION),
+            BaroAltitude: c.publisher(keys.BARO)}
+    n = 0
+    for m in msgs:
+        if type(m) in on:
+            pubs[type(m)].put(m)
+            if type(m) is ImuSample:
+                n += 1
+                time.sleep(pace_s)
+    return n
+
+
+def start_estimator(base, *args):
+    proc = ServiceProcess.module("services.estimator", *args, env=stack_env(base))
+    return proc
+
+
+def connected(c, proc):
+    wait_until(lambda: "estimator" in c.alive_services() or not proc.alive(), 30.0, "estimator liveliness")
+    assert proc.alive(), proc.output()
+    time.sleep(1.0)  # let its subscriptions reach this session
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(150)
+def test_service_estimates_from_imu_and_local_position_and_counts_garbage():
+    msgs = sim_messages()
+    imu_t = {m.t_us for m in msgs if isinstance(m, ImuSample)}
+    truth = {m.t_us: m for m in msgs if isinstance(m, GroundTruth)}
+    base = free_port_base()
+    with start_estimator(base) as proc, client(base) as c:
+        got = Collector()
+        status = Collector()
+        c.subscribe(keys.ESTIMATOR_STATE, got)
+        c.subscribe(keys.SERVICE_STATUS, status, key=keys.health_key("1", "estimator"))
+        connected(c, proc)
+        half = len(msgs) // 2
+        n1 = publish(c, msgs[:half])
+        wait_until(lambda: any(e.health.initialised for e in got.snapshot()), 30.0, "an initialised estimate")
+
+        # garbage on the IMU key (undecodable), and a decodable sample with NaN: both counted
+        c.session.put(keys.IMU.key("1"), b"\xc1 definitely not msgpack")
+        bad = ImuSample(t_us=max(imu_t) + 10**9, accel_m_s2=(math.nan, 0.0, -9.8), gyro_rad_s=(0.0, 0.0, 0.0),
+                        accel_dt_s=0.004, gyro_dt_s=0.004)
+        c.publisher(keys.IMU).put(bad)
+        before = len(got)
+        n2 = publish(c, msgs[half:])  # good data still flows after the garbage
+        wait_until(lambda: len(got) > before + 0.5 * n2, 30.0, "estimates after the garbage")
+
+        def rejected():
+            s = status.snapshot()
+            return s and s[-1].rejected.get(keys.IMU.key("1"), 0) >= 2 and s[-1].counters.get("published", 0) > 0
+
+        wait_until(rejected, 10.0, "the garbage and the NaN sample counted in the estimator's health")
+        st = status.snapshot()[-1]
+        assert st.service == "estimator"
+        assert st.counters["imu_rejected"] >= 1  # the NaN one (the undecodable one never reaches the filter)
+
+        est = got.snapshot()
+        assert len(est) >= 0.5 * (n1 + n2)
+        assert all(e.t_us in imu_t for e in est)  # stamped with the IMU sample it used
+        assert all(e.t_us != bad.t_us for e in est)
+        assert [e.t_us for e in est] == sorted(e.t_us for e in est)
+        last = est[-1]
+        assert last.model == "default" and last.health.initialised and last.health.healthy
+        assert last.health.alt_updates > 0 and last.health.alt_source == "local_position"
+        assert last.health.rejected_imu["non_finite"] == 1
+        assert len(last.state) == len(last.state_names) == 10
+        assert len(last.covariance) == 100 and all(math.isfinite(v) for v in last.covariance)
+        assert set(last.innovations) == {"accel_x", "accel_y", "gyro_z", "alt"}
+        # and the estimates are right: against the sim's truth at the same instants
+        errs = [(abs(e.roll_rad - truth[e.t_us].roll_rad), abs(e.z_ned_m - truth[e.t_us].position_ned_m[2]))
+                for e in est if e.t_us in truth and e.health.initialised]
+        assert errs
+        assert max(math.degrees(a) for a, _ in errs[len(errs) // 2:]) < 1.0
+        assert max(b for _, b in errs[len(errs) // 2:]) < 0.1
+        assert proc.stop() == 0
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(150)
+def test_service_seed_model_on_the_barometer():
+    msgs = sim_messages(seconds=2.5, seed=3)
+    base = free_port_base()
+    with start_estimator(base, "--model", "seed", "--altimeter", "baro") as proc, client(base) as c:
+        got = Collector()
+        c.subscribe(keys.ESTIMATOR_STATE, got)
+        connected(c, proc)
+        publish(c, msgs, on=(ImuSample, BaroAltitude, LocalPosition))
+        wait_until(lambda: any(e.health.alt_updates > 20 for e in got.snapshot()), 30.0, "baro-fused estimates")
+        last = got.snapshot()[-1]
+        assert last.model == "seed" and len(last.state) == 5 and len(last.covariance) == 25
+        assert last.health.alt_source == "baro"
+        assert proc.stop() == 0
+
+
+def test_bad_configuration_exits_with_a_clear_error():
+    base = free_port_base()
+    proc = start_estimator(base, "--param", "accel_meas_m_s2=-1")
+    assert proc.proc.wait(30) == 2
+    assert "accel_meas_m_s2" in proc.output()
+
+
+# --- configuration layer (pure) ----------------------------------------------------------------
+
+
+def test_config_layers(tmp_path):
+    f = tmp_path / "est.toml"
+    f.write_text('model = "seed"\naltimeter = "baro"\n[params]\ngyro_z_meas_rad_s = 0.01\n'
+                 '[params.seed]\naccel_meas_m_s2 = 0.9\n[params.default]\naccel_meas_m_s2 = 0.2\n')
+    conf = build_estimator_config(load_file(f))
+    assert conf.model == "seed" and conf.altimeter == "baro"
+    assert conf.params.accel_meas_m_s2 == 0.9 and conf.params.gyro_z_meas_rad_s == 0.01
+    assert conf.params.alt_meas_m == 0.15  # the barometer's noise when not given
+    conf = build_estimator_config(load_file(f), model="default", altimeter="local_position",
+                                  params={"gyro_z_meas_rad_s": 0.02})
+    assert conf.params.accel_meas_m_s2 == 0.2 and conf.params.gyro_z_meas_rad_s == 0.02
+    assert conf.params.alt_meas_m == default_params("default").alt_meas_m
+    j = tmp_path / "est.json"
+    j.write_text(json.dumps({"model": "default", "params": {"alt_latency_comp": False, "init_samples": 10}}))
+    conf = build_estimator_config(load_file(j))
+    assert conf.params.alt_latency_comp is False and conf.params.init_samples == 10
+
+
+@pytest.mark.parametrize(("data", "match"), [
+    ({"model": "ukf"}, "model"),
+    ({"altimeter": "gps"}, "altimeter"),
+    ({"params": {"no_such": 1}}, "unknown estimator parameter"),
+    ({"params": {"accel_meas_m_s2": "fast"}}, "not a finite"),
+    ({"params": {"init_samples": 2.5}}, "init_samples"),
+    ({"params": {"max_dt_s": 0}}, "max_dt_s"),
+])
+def test_config_rejects_bad_values(data, match):
+    with pytest.raises(EstimatorConfigError, match=match):
+        build_estimator_config(data)
+
+
+def test_config_file_errors(tmp_path):
+    with pytest.raises(EstimatorConfigError, match="does not exist"):
+        load_file(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("model = \n")
+    with pytest.raises(EstimatorConfigError, match=r"bad\.toml"):
+        load_file(bad)
+    odd = tmp_path / "odd.toml"
+    odd.write_text("speed = 3\n")
+    with pytest.raises(EstimatorConfigError, match="unknown keys"):
+        load_file(odd)
