@@ -129,6 +129,9 @@ class VehicleStatus(Message):
     landed_state: int = 0  # MAV_LANDED_STATE: 0 undefined, 1 on ground, 2 in air, 3 takeoff, 4 landing
     landed_state_name: str = "UNDEFINED"
     failsafe: bool = False
+    # SYS_STATUS' MAV_SYS_STATUS_PREARM_CHECK health bit: PX4 would accept arming now.
+    # None when the autopilot does not report it.
+    prearm_ok: bool | None = None
     battery_remaining_pct: int = -1
     sysid: int = 0
     link: LinkStats = msgspec.field(default_factory=LinkStats)

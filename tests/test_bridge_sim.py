@@ -48,7 +48,6 @@ class SimRig:
         self.att_pub = self.c.publisher(keys.ATTITUDE_SETPOINT)
 
     def start_sim(self) -> ServiceProcess:
-        self.sim_started = time.monotonic()
         return ServiceProcess.module(
             "services.sim", "--mavlink-bind-host", "127.0.0.1", "--mavlink-bind-port", str(self.sim_port),
             "--mavlink-target-port", str(self.bridge_port), "--boot-arming-delay-s", str(self.boot_delay_s),
@@ -112,7 +111,8 @@ def test_streams_commands_and_refusals_against_the_sim():
         # disarmed: OFFBOARD is accepted without a signal (rule 1), and the heartbeat confirms it
         r = rig.cmd("set_mode", mode="OFFBOARD")
         assert r.ok and r.acks[-1] == 0 and "confirms OFFBOARD" in r.message, r.message
-        time.sleep(max(0.0, rig.sim_started + boot_delay_s + 0.5 - time.monotonic()))  # past the warm-up
+        # past the warm-up, by the autopilot's own clock (IMU t_us is its boot time)
+        wait_until(lambda: g["imu"].snapshot()[-1].t_us > (boot_delay_s + 0.3) * 1e6, 30, "the sim past its warm-up")
         # arming in OFFBOARD without the signal: TEMPORARILY_REJECTED with the reason (rule 2)
         r = rig.cmd("arm")
         assert not r.ok and r.result_name == "TEMPORARILY_REJECTED", r.message

@@ -4,6 +4,7 @@ Schema of their msgspec Struct) out. No Zenoh here: testable alone."""
 from __future__ import annotations
 
 import json
+from functools import cache
 from pathlib import Path
 from typing import BinaryIO
 
@@ -91,19 +92,33 @@ class McapSink:
             self.closed = True
 
 
-def _from_json(schema: type, doc: dict) -> dict:
-    """JSON has no NaN or inf (msgspec writes them as null): put NaN back for float fields."""
-    out = dict(doc)
-    for f in msgspec.structs.fields(schema):
-        v = out.get(f.name)
-        if v is None and f.type is float:
-            out[f.name] = float("nan")
-        elif isinstance(v, dict) and isinstance(f.type, type) and issubclass(f.type, msgspec.Struct):
-            out[f.name] = _from_json(f.type, v)
-    return out
+def _nan_back(info: msgspec.inspect.Type, value: object) -> object:
+    """JSON has no NaN or inf (msgspec writes them as null): where the schema says a plain
+    float, a null was a non-finite float; read it back as NaN (lists, dicts, tuples, structs)."""
+    mi = msgspec.inspect
+    if value is None:
+        return float("nan") if isinstance(info, mi.FloatType) else None
+    if isinstance(info, mi.StructType) and isinstance(value, dict):
+        return {f.name: _nan_back(f.type, value[f.name]) for f in info.fields if f.name in value}
+    if isinstance(info, mi.DictType) and isinstance(value, dict):
+        return {k: _nan_back(info.value_type, v) for k, v in value.items()}
+    if isinstance(info, mi.ListType) and isinstance(value, list):
+        return [_nan_back(info.item_type, v) for v in value]
+    if isinstance(info, mi.TupleType) and isinstance(value, list):
+        return [_nan_back(t, v) for t, v in zip(info.item_types, value, strict=False)]
+    if isinstance(info, mi.UnionType):
+        for t in info.types:
+            if isinstance(t, mi.StructType | mi.DictType | mi.ListType | mi.TupleType):
+                return _nan_back(t, value)
+    return value
 
 
 SCHEMAS_BY_NAME = {f"flightstack.{t.schema.__name__}": t.schema for t in keys.TOPICS}
+
+
+@cache
+def _type_info(struct: type) -> msgspec.inspect.Type:
+    return msgspec.inspect.type_info(struct)
 
 
 def read_mcap(path: Path) -> dict[str, list]:
@@ -116,6 +131,6 @@ def read_mcap(path: Path) -> dict[str, list]:
             struct = SCHEMAS_BY_NAME.get(schema.name) if schema else None
             if struct is None:
                 continue
-            doc = _from_json(struct, json.loads(message.data))
+            doc = _nan_back(_type_info(struct), json.loads(message.data))
             out.setdefault(channel.topic, []).append(msgspec.convert(doc, struct))
     return out

@@ -235,6 +235,11 @@ class Autopilot:
     def estimator_ready(self, t_us: int) -> bool:
         return t_us >= self.p.boot_arming_delay_s * 1e6
 
+    def prearm_ok(self, t_us: int) -> bool:
+        """What PX4 reports in SYS_STATUS' MAV_SYS_STATUS_PREARM_CHECK health bit: arming would
+        pass its checks now in the current mode (OFFBOARD also needs the offboard signal)."""
+        return self.estimator_ready(t_us) and (self.nav_state != OFFBOARD or self.signal_ok(t_us))
+
     # --- parameters ---------------------------------------------------------------------
 
     def set_param(self, name: str, value: float) -> bool:

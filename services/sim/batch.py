@@ -365,7 +365,8 @@ class BatchSim:
             main_mode=main, sub_mode=sub, base_mode=ap.base_mode, custom_mode=ap.custom_mode,
             system_status=ap.system_status, landed_state=ap.landed_state,
             landed_state_name=LANDED_STATE_NAMES[ap.landed_state], failsafe=ap.failsafe,
-            battery_remaining_pct=100, sysid=self.sysid, link=LinkStats(last_heartbeat_age_s=0.0),
+            prearm_ok=ap.prearm_ok(t), battery_remaining_pct=100, sysid=self.sysid,
+            link=LinkStats(last_heartbeat_age_s=0.0),
         )
 
     def _truth_msg(self, t: int) -> GroundTruth:

@@ -58,6 +58,8 @@ MSG_AUTOPILOT_VERSION = 148
 
 # SYS_STATUS sensor bits: gyro, accel, mag, abs pressure, rate/attitude/z-xy/motor control, AHRS
 SENSORS_PRESENT = 0x1 | 0x2 | 0x4 | 0x8 | 0x400 | 0x800 | 0x1000 | 0x2000 | 0x8000 | 0x200000
+# MAV_SYS_STATUS_PREARM_CHECK: present and enabled always; healthy while arming checks pass.
+PREARM_CHECK = 0x10000000
 HIGHRES_IMU_BASE_FIELDS = 0x3F  # acc + gyro
 HIGHRES_IMU_BARO_FIELDS = (1 << 9) | (1 << 11) | (1 << 12)  # abs_pressure, pressure_alt, temperature
 
@@ -375,8 +377,9 @@ class MavlinkLink:
         if mid == 245:
             return mav.extended_sys_state_encode(0, ap.landed_state)
         if mid == 1:
-            return mav.sys_status_encode(SENSORS_PRESENT, SENSORS_PRESENT, SENSORS_PRESENT, 250, 16200, -1, 100,
-                                         0, 0, 0, 0, 0, 0)
+            health = SENSORS_PRESENT | (PREARM_CHECK if ap.prearm_ok(now) else 0)
+            return mav.sys_status_encode(SENSORS_PRESENT | PREARM_CHECK, SENSORS_PRESENT | PREARM_CHECK, health,
+                                         250, 16200, -1, 100, 0, 0, 0, 0, 0, 0)
         return None
 
     def flush_texts(self) -> None:

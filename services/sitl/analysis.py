@@ -179,7 +179,7 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
     out["estimator_rmse"] = estimator_rmse(f.truth, f.estimates)
 
     def ok(value, limit) -> bool:
-        return value is not None and math.isfinite(value) and value <= limit
+        return bool(value is not None and math.isfinite(value) and value <= limit)
 
     out["checks"] = {
         "reached_offboard": out["reached_offboard"],
