@@ -21,11 +21,11 @@ Measured in the same run:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import signal
 import socket
-import statistics
 import sys
 import tempfile
 import threading
@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from schemas import keys  # noqa: E402
-from services.px4_bridge import mav  # noqa: E402
+from services import px4_mavlink as mav  # noqa: E402
 from tests.mavlink_peer import Px4Peer  # noqa: E402
 from tests.support import ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until  # noqa: E402
 
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
             lost_lp = [t for t, _ in sent.get("LOCAL_POSITION_NED", []) if (t // 1000) * 1000 not in lp_rx]
             lost_att = [t for t, _ in sent.get("ATTITUDE_QUATERNION", []) if (t // 1000) * 1000 not in att_rx]
             e2e = [imu_rx[t] - ns for t, ns in imu_sent if t in imu_rx]
-            seq_gaps = sum(b - a - 1 for a, b in zip(imu_seq, imu_seq[1:], strict=False) if b > a + 1)
+            seq_gaps = sum(b - a - 1 for a, b in itertools.pairwise(imu_seq) if b > a + 1)
             st = status[-1] if status else None
             doc["throughput"] = {
                 "messages_sent_in_window": {k: len(v) for k, v in sent.items()},

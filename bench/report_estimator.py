@@ -317,7 +317,7 @@ def plot(series, seeds, path: Path, lo_mc: float, hi_mc: float, altimeter: str) 
         j = {0: 0, 1: 1, 3: 2, 4: 3}[i]
         sd = s0["default"]["sd"][:, j] * sc
         b.fill_between(t, -2 * sd, 2 * sd, color="tab:blue", alpha=0.15, label="default +-2 sigma")
-        lim = {0: 1.5, 1: 1.5, 3: 0.1, 4: 0.15}[i]
+        lim = {0: 1.5, 1: 1.5, 3: 0.05, 4: 0.05}[i]
         b.set_ylim(-lim * 2, lim * 2)
         b.set_ylabel(f"error {name}")
         b.grid(alpha=0.3)

@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from services.px4_bridge import mav
+from services import px4_mavlink as mav
 from services.px4_bridge.modes import (
     MAIN_AUTO,
     MAIN_OFFBOARD,
@@ -61,17 +61,124 @@ class Received:
     fields: dict = field(default_factory=dict)  # SET_ATTITUDE_TARGET with thrust_body
 
 
-class Px4Peer:
-    """An emulated PX4 API link: binds ``port`` (0 = any), sends to ``bridge_port``."""
+class UdpIO:
+    """PX4 SITL's API link: bind ``port`` (0 = any), send to ``bridge_port``."""
 
-    def __init__(self, bridge_port: int, port: int = 0, sysid: int = 1, rates: dict[str, float] | None = None,
-                 boot_delay_s: float = 0.0, heartbeat_hz: float = 1.0, verbose: bool = False) -> None:
+    def __init__(self, bridge_port: int, port: int = 0) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
         self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.05)
         self.port = self.sock.getsockname()[1]
         self.bridge = ("127.0.0.1", bridge_port)
+
+    def send(self, buf: bytes) -> None:
+        self.sock.sendto(buf, self.bridge)
+
+    def recv(self) -> bytes | None:
+        try:
+            return self.sock.recvfrom(65535)[0]
+        except (TimeoutError, OSError):
+            return None
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class PtyIO:
+    """A flight controller on a serial port: the bridge opens ``device`` (a pty slave)."""
+
+    def __init__(self) -> None:
+        import tty
+
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)  # no echo, no line editing before the bridge opens it
+        self.device = os.ttyname(self.slave)
+        os.set_blocking(self.master, False)
+
+    def send(self, buf: bytes) -> None:
+        try:
+            os.write(self.master, buf)
+        except BlockingIOError:
+            pass
+
+    def recv(self) -> bytes | None:
+        import select
+
+        r, _, _ = select.select([self.master], [], [], 0.05)
+        if not r:
+            return None
+        try:
+            return os.read(self.master, 65536)
+        except (BlockingIOError, OSError):
+            return None
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class TcpServerIO:
+    """An autopilot that offers MAVLink on a TCP port (the bridge connects as a client)."""
+
+    def __init__(self, port: int = 0) -> None:
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", port))
+        self.server.listen(1)
+        self.server.settimeout(0.05)
+        self.port = self.server.getsockname()[1]
+        self.conn: socket.socket | None = None
+        self.accepted = 0
+
+    def drop(self) -> None:
+        """Close the current connection (a cable pulled); the next one is accepted."""
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
+
+    def send(self, buf: bytes) -> None:
+        if self.conn is not None:
+            try:
+                self.conn.sendall(buf)
+            except OSError:
+                self.drop()
+
+    def recv(self) -> bytes | None:
+        if self.conn is None:
+            try:
+                self.conn, _ = self.server.accept()
+                self.conn.settimeout(0.05)
+                self.accepted += 1
+            except (TimeoutError, OSError):
+                return None
+        try:
+            data = self.conn.recv(65536)
+        except TimeoutError:
+            return None
+        except OSError:
+            self.drop()
+            return None
+        if not data:
+            self.drop()
+        return data or None
+
+    def close(self) -> None:
+        self.drop()
+        self.server.close()
+
+
+class Px4Peer:
+    """An emulated PX4 API link: binds ``port`` (0 = any), sends to ``bridge_port`` (or speaks over
+    another ``io``: PtyIO for serial, TcpServerIO for TCP)."""
+
+    def __init__(self, bridge_port: int = 0, port: int = 0, sysid: int = 1, rates: dict[str, float] | None = None,
+                 boot_delay_s: float = 0.0, heartbeat_hz: float = 1.0, verbose: bool = False, io=None) -> None:
+        self.io = io if io is not None else UdpIO(bridge_port, port)
+        self.port = getattr(self.io, "port", 0)
         self.sysid = sysid
         self.mav = mavlink.MAVLink(None, sysid, 1)
         self.parser = mavlink.MAVLink(None, sysid, 1)
@@ -129,7 +236,7 @@ class Px4Peer:
         self._stop.set()
         for t in self._threads:
             t.join(2)
-        self.sock.close()
+        self.io.close()
 
     def __enter__(self) -> Px4Peer:
         return self.start()
@@ -149,7 +256,7 @@ class Px4Peer:
             buf = msg.pack(self.mav)
             self.mav.seq = (self.mav.seq + 1) & 0xFF
         try:
-            self.sock.sendto(buf, self.bridge)
+            self.io.send(buf)
         except OSError:
             return
         n = name or msg.get_type()
@@ -157,6 +264,11 @@ class Px4Peer:
 
     def offboard_signal(self) -> bool:
         return time.monotonic() - self.last_setpoint < 1.0
+
+    def prearm_ok(self) -> bool:
+        """PX4's MAV_SYS_STATUS_PREARM_CHECK health: arming would pass its checks now."""
+        warm = time.monotonic() - self.boot >= self.boot_delay_s
+        return warm and (self.custom_mode != pack_custom_mode(MAIN_OFFBOARD) or self.offboard_signal())
 
     def base_mode(self) -> int:
         return (0x9D if self.armed else 0x1D)
@@ -203,7 +315,9 @@ class Px4Peer:
         if name == "EXTENDED_SYS_STATE":
             return m.extended_sys_state_encode(0, self.landed_state)
         if name == "SYS_STATUS":
-            return m.sys_status_encode(0, 0, 0, 100, 12600, 100, 87, 0, 0, 0, 0, 0, 0)
+            pre = mav.MAV_SYS_STATUS_PREARM_CHECK
+            return m.sys_status_encode(pre, pre, pre if self.prearm_ok() else 0, 100, 12600, 100, 87, 0, 0, 0, 0,
+                                       0, 0)
         if name == "ALTITUDE":
             return m.altitude_encode(t_us, self.baro_alt, self.baro_alt, 0.0, 0.0, float("nan"), float("nan"))
         raise KeyError(name)
@@ -243,9 +357,8 @@ class Px4Peer:
 
     def _rx_loop(self) -> None:
         while not self._stop.is_set():
-            try:
-                data, _addr = self.sock.recvfrom(65535)
-            except (TimeoutError, OSError):
+            data = self.io.recv()
+            if data is None:
                 continue
             if self.paused:
                 continue
@@ -304,7 +417,7 @@ class Px4Peer:
             buf = msg._pack(self.mav, mavlink.MAVLink_param_value_message.crc_extra, payload)
             self.mav.seq = (self.mav.seq + 1) & 0xFF
         if not self.paused:
-            self.sock.sendto(buf, self.bridge)
+            self.io.send(buf)
 
     def _on_command(self, m, src: tuple[int, int]) -> None:
         cmd = m.command

@@ -8,7 +8,8 @@ import struct
 
 import pytest
 
-from services.px4_bridge import mav, modes
+from services import px4_mavlink as mav
+from services.px4_bridge import modes
 from services.px4_bridge.commands import Transaction, plan_request, stream_interval_spec
 
 A, TR, DENIED, IN_PROGRESS = 0, 1, 2, 5

@@ -100,6 +100,16 @@ def test_vehicle_state_reports_changes_and_failsafe():
     assert st.landed_state_name == "IN_AIR" and st.nav_state_name == "OFFBOARD" and st.failsafe
 
 
+def test_prearm_ok_from_the_sys_status_prearm_check_bit():
+    v = convert.VehicleState()
+    pre = mav.MAV_SYS_STATUS_PREARM_CHECK
+    assert v.prearm_ok is None and not v.on_sys_status(80, 0, 0)  # not reported: stays None
+    assert v.on_sys_status(80, pre, pre) and v.prearm_ok is True and v.battery_remaining_pct == 80
+    assert not v.on_sys_status(79, pre, pre)
+    assert v.on_sys_status(79, pre | 1, 1) and v.prearm_ok is False
+    assert v.to_status(link_up=True).prearm_ok is False
+
+
 def test_link_monitor_lost_after_timeout_and_reconnect_counted():
     lm = LinkMonitor(timeout_s=3.0)
     assert lm.check(10.0) is None and not lm.up

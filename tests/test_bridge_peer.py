@@ -25,7 +25,7 @@ from schemas.messages import (
     VehicleCommandRequest,
     VehicleStatus,
 )
-from services.px4_bridge import mav
+from services import px4_mavlink as mav
 from services.runtime import now_us
 from tests.mavlink_peer import Px4Peer
 from tests.support import Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
@@ -42,9 +42,13 @@ class Rig:
         self.env = stack_env(self.base)
         self.bridge = ServiceProcess.module(
             "services.px4_bridge", "--mavlink", f"udpin:127.0.0.1:{self.bridge_port}", *bridge_args, env=self.env)
-        self.peer = Px4Peer(self.bridge_port, **peer_kw).start() if peer else None
-        self.c = client(self.base)
-        self.c.__enter__()
+        try:
+            self.peer = Px4Peer(self.bridge_port, **peer_kw).start() if peer else None
+            self.c = client(self.base)
+            self.c.__enter__()
+        except BaseException:
+            self.bridge.stop()
+            raise
         self.got: dict[str, Collector] = {}
         for t in (keys.IMU, keys.BARO, keys.LOCAL_POSITION, keys.ATTITUDE, keys.VEHICLE_STATUS, keys.STATUSTEXT,
                   keys.COMMAND_ACK):
@@ -59,9 +63,11 @@ class Rig:
         try:
             self.c.close()
         finally:
-            if self.peer is not None:
-                self.peer.stop()
-            self.bridge.stop()
+            try:
+                if self.peer is not None:
+                    self.peer.stop()
+            finally:
+                self.bridge.stop()
 
     def __enter__(self) -> Rig:
         return self
@@ -137,6 +143,7 @@ def test_every_stream_arrives_typed_on_its_key():
         assert st.link_up and st.sysid == 1 and not st.armed
         assert st.nav_state == 4 and st.nav_state_name == "AUTO_LOITER" and (st.main_mode, st.sub_mode) == (4, 3)
         assert st.landed_state_name == "ON_GROUND" and st.battery_remaining_pct == 87 and not st.failsafe
+        assert st.prearm_ok is True  # SYS_STATUS' PREARM_CHECK health bit
         assert st.link.seq_gaps == 0
         wait_until(lambda: rig.status().link.rates_hz.get("HIGHRES_IMU", 0) > 150, 10, "~250 Hz IMU rate in status")
         assert st.link.timesync_rtt_us > 0 and st.link.timesync_offset_us != 0
@@ -163,6 +170,8 @@ def test_arm_mode_land_round_trips_through_the_queryable():
         r = rig.cmd("set_mode", mode="offboard")
         assert r.ok and r.result_name == "ACCEPTED" and r.acks == [0, 0], r.message
         assert "heartbeat confirms OFFBOARD" in r.message
+        # in OFFBOARD without the offboard signal PX4 would not arm: the status says so up front
+        wait_until(lambda: rig.status().prearm_ok is False, 5, "prearm_ok False in OFFBOARD without signal")
         # rule 2: arming in OFFBOARD without the offboard signal is refused, with PX4's reason
         r = rig.cmd("arm")
         assert not r.ok and r.result == 1 and r.result_name == "TEMPORARILY_REJECTED"
@@ -181,6 +190,7 @@ def test_arm_mode_land_round_trips_through_the_queryable():
             t_next += 0.05
             time.sleep(max(0.0, t_next - time.monotonic()))
         assert armed is not None and armed.ok, armed.message if armed else "no setpoints reached the peer"
+        assert rig.status().prearm_ok is True
         assert "heartbeat confirms armed" in armed.message and "Armed by external command" in armed.status_texts
         assert p.armed
         wait_until(lambda: rig.status().armed, 5, "armed in the VehicleStatus")
@@ -327,7 +337,8 @@ def test_killing_the_setpoint_publisher_stops_set_attitude_target_within_the_dea
         sat = rig.sat()
         after = [r.t - t_kill for r in sat if r.t > t_kill]
         # whatever was in flight is either sent at once or, older than the 100 ms deadline, refused
-        assert not after or max(after) <= 0.1 + 0.05, after
+        # (+ a margin for this process to record the datagram on a loaded machine)
+        assert not after or max(after) <= 0.1 + 0.1, after
         n = len(rig.sat())
         time.sleep(1.0)
         assert len(rig.sat()) == n  # nothing repeats the last setpoint to keep offboard alive

@@ -36,9 +36,13 @@ class SimRig:
         self.boot_delay_s = boot_delay_s
         self.bridge = ServiceProcess.module("services.px4_bridge", "--mavlink", f"udpin:127.0.0.1:{self.bridge_port}",
                                             env=self.env)
-        self.sim = self.start_sim()
-        self.c = client(self.base)
-        self.c.__enter__()
+        try:
+            self.sim = self.start_sim()
+            self.c = client(self.base)
+            self.c.__enter__()
+        except BaseException:
+            self.bridge.stop()
+            raise
         self.got: dict[str, Collector] = {}
         for t in (keys.IMU, keys.BARO, keys.LOCAL_POSITION, keys.ATTITUDE, keys.VEHICLE_STATUS, keys.STATUSTEXT):
             self.got[t.name] = Collector()
@@ -61,8 +65,10 @@ class SimRig:
         try:
             self.c.close()
         finally:
-            self.sim.stop()
-            self.bridge.stop()
+            try:
+                self.sim.stop()
+            finally:
+                self.bridge.stop()
         if exc_type is not None:
             print("---- bridge output ----\n" + outs[0][-5000:])
             print("---- sim output ----\n" + outs[1][-3000:])
@@ -113,7 +119,9 @@ def test_streams_commands_and_refusals_against_the_sim():
         assert r.ok and r.acks[-1] == 0 and "confirms OFFBOARD" in r.message, r.message
         # past the warm-up, by the autopilot's own clock (IMU t_us is its boot time)
         wait_until(lambda: g["imu"].snapshot()[-1].t_us > (boot_delay_s + 0.3) * 1e6, 30, "the sim past its warm-up")
-        # arming in OFFBOARD without the signal: TEMPORARILY_REJECTED with the reason (rule 2)
+        # the autopilot says up front that it would not arm (SYS_STATUS PREARM_CHECK), and indeed:
+        # arming in OFFBOARD without the signal is TEMPORARILY_REJECTED with the reason (rule 2)
+        rig.wait_status(lambda s: s.prearm_ok is False, 5, "prearm_ok False")
         r = rig.cmd("arm")
         assert not r.ok and r.result_name == "TEMPORARILY_REJECTED", r.message
         assert "Arming denied: Resolve system health failures first" in r.message
@@ -131,6 +139,7 @@ def test_streams_commands_and_refusals_against_the_sim():
             time.sleep(0.04)
         assert armed is not None and armed.ok, armed.message if armed else "not attempted"
         assert "Armed by external command" in armed.status_texts
+        rig.wait_status(lambda s: s.prearm_ok is True, 5, "prearm_ok True with the offboard signal")
         rig.wait_status(lambda s: s.armed and s.nav_state_name == "OFFBOARD", 5, "armed in OFFBOARD")
         wait_until(lambda: rig.sim_counter("rx_SET_ATTITUDE_TARGET") > before, 5, "setpoints counted by the sim")
 

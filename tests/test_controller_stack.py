@@ -7,6 +7,7 @@ not what the controller says.
 
 from __future__ import annotations
 
+import re
 import signal
 import time
 from pathlib import Path
@@ -91,6 +92,14 @@ class Stack:
                    "the vehicle flying the mission", period_s=0.1)
 
 
+def logged_phases(log: str) -> list[str]:
+    out: list[str] = []
+    for m in re.finditer(r" controller: ([A-Z_]+): .* phase=([A-Z_]+)$", log, re.M):
+        if not out or out[-1] != m.group(2):
+            out.append(m.group(2))
+    return out
+
+
 @pytest.mark.timeout(240)
 def test_reaches_offboard_hovers_and_lands():
     with Stack("--takeoff-alt", "2", "--hold", "6") as s:
@@ -110,14 +119,12 @@ def test_reaches_offboard_hovers_and_lands():
         time.sleep(1.0)
         end = s.last()
         assert end.on_ground and not end.armed
+        # every transition is in the controller's log (the test's subscription may join late)
+        phases = logged_phases(ctl.output())
+        assert phases == ["WAIT_LINK", "WAIT_ESTIMATE", "STREAM", "REQUEST_OFFBOARD", "ARM", "MISSION", "LAND",
+                          "DISARM", "DONE"], phases
         statuses = s.status.snapshot()
-        phases = []
-        for st in statuses:
-            if not phases or phases[-1] != st.phase:
-                phases.append(st.phase)
-        for p in ("STREAM", "REQUEST_OFFBOARD", "ARM", "MISSION", "LAND", "DONE"):
-            assert p in phases, phases
-        assert statuses[-1].done and statuses[-1].success
+        assert statuses[-1].phase == "DONE" and statuses[-1].done and statuses[-1].success
 
 
 @pytest.mark.timeout(240)

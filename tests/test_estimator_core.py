@@ -36,10 +36,10 @@ def seed_start(rng):
 
 
 def default_start(rng):
-    x = np.array([0.12, -0.07, 0.2, -2.0, 0.5, 0.03, 0.002, -0.003, -0.25, 0.35])
-    P = np.zeros((10, 10))
-    ia = [0, 1, 6, 7, 8, 9]
-    P[np.ix_(ia, ia)] = random_spd(rng, 6, 0.05)
+    x = np.array([0.12, -0.07, 0.2, -2.0, 0.5, 0.03, 0.002, -0.003, -0.25, 0.35, 0.02, -0.01])
+    P = np.zeros((12, 12))
+    ia = [0, 1, 6, 7, 8, 9, 10, 11]
+    P[np.ix_(ia, ia)] = random_spd(rng, 8, 0.05)
     P[2, 2] = 0.03
     P[3:6, 3:6] = random_spd(rng, 3, 0.1)
     return x, P
@@ -141,7 +141,7 @@ def test_covariance_is_symmetric_and_blocks_uncoupled():
     P = matrix(e)
     np.testing.assert_array_equal(P, P.T)
     assert P[0, 3] == 0.0 and P[2, 8] == 0.0  # attitude / vertical / yaw-rate blocks
-    assert len(e.state()) == len(M.DEFAULT_STATES) == 10
+    assert len(e.state()) == len(M.DEFAULT_STATES) == 12
 
 
 # --- behaviour on synthetic data -------------------------------------------------------------
@@ -387,7 +387,7 @@ def test_altimeter_latency_is_compensated():
     prm = default_params("default")
     for comp, expect in ((True, True), (False, False)):
         e = DefaultEkf(prm.replace(alt_latency_comp=comp))
-        e.set_state([0, 0, 0, -2.0, -1.0, 0, 0, 0, 0, 0], np.diag([1e-4] * 3 + [0.01, 1e-4] + [1e-4] * 5).tolist(),
+        e.set_state([0, 0, 0, -2.0, -1.0] + [0] * 7, np.diag([1e-4] * 3 + [0.01, 1e-4] + [1e-4] * 7).tolist(),
                     t_us=100_000)
         # climbing at 1 m/s; the altimeter saw z = -2.0 + 1.0 * 0.05 s ago... i.e. the same truth
         e.altimeter(100_000 - 50_000 + 4000, -2.0 + 1.0 * 0.05)

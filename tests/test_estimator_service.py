@@ -100,8 +100,8 @@ def test_service_estimates_from_imu_and_local_position_and_counts_garbage():
         assert last.model == "default" and last.health.initialised and last.health.healthy
         assert last.health.alt_updates > 0 and last.health.alt_source == "local_position"
         assert last.health.rejected_imu["non_finite"] == 1
-        assert len(last.state) == len(last.state_names) == 10
-        assert len(last.covariance) == 100 and all(math.isfinite(v) for v in last.covariance)
+        assert len(last.state) == len(last.state_names) == 12
+        assert len(last.covariance) == 144 and all(math.isfinite(v) for v in last.covariance)
         assert set(last.innovations) == {"accel_x", "accel_y", "gyro_z", "alt"}
         # and the estimates are right: against the sim's truth at the same instants
         errs = [(abs(e.roll_rad - truth[e.t_us].roll_rad), abs(e.z_ned_m - truth[e.t_us].position_ned_m[2]))

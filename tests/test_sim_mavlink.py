@@ -312,3 +312,48 @@ def test_malformed_and_unknown_mavlink_ignored_and_counted(sim_factory):
         assert st.state == "running"
         assert st.counters.get("unknown_messages", 0) + st.counters.get("bad_data", 0) >= 3
         assert st.counters.get("truncated", 0) >= 1
+
+
+PREARM_CHECK = 0x10000000
+
+
+def test_prearm_bit_and_thrust_body_setpoints(sim_factory):
+    """SYS_STATUS' pre-arm health bit says when PX4 would arm (after the boot window; in OFFBOARD
+    only with the signal), and a THRUST_BODY_SET setpoint (the MAVLink 2 extension pymavlink's
+    common.xml lacks) flies like the same collective thrust."""
+    from services.px4_mavlink import pack_set_attitude_target
+
+    _proc, mc, _ = sim_factory(boot_delay="2.0")
+    mc.send(mc.mav.command_long_encode(1, 1, 511, 0, 1, 100_000, 0, 0, 0, 0, 0))  # SYS_STATUS at 10 Hz
+    early = mc.wait("SYS_STATUS", timeout_s=5)
+    assert early.onboard_control_sensors_present & PREARM_CHECK
+    assert not early.onboard_control_sensors_health & PREARM_CHECK  # inside the boot window
+    mc.wait("SYS_STATUS", pred=lambda m: m.onboard_control_sensors_health & PREARM_CHECK, timeout_s=10)
+    assert mc.command(176, 1, 6, 0, n_acks=2) == [ACCEPTED, ACCEPTED]  # OFFBOARD, no signal yet
+    t = time.monotonic()
+    mc.wait("SYS_STATUS", pred=lambda m: not m.onboard_control_sensors_health & PREARM_CHECK, since=t)
+
+    def body_setpoint():
+        return pack_set_attitude_target(mc.mav, 0, 1, 1, 7 | 32, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0,
+                                        (0.0, 0.0, -0.72))
+
+    stop = threading.Event()
+
+    def stream():
+        while not stop.is_set():
+            with mc.send_lock:
+                mc.send_raw(body_setpoint())
+            time.sleep(0.05)
+
+    streamer = threading.Thread(target=stream, daemon=True)
+    streamer.start()
+    try:
+        t = time.monotonic()
+        mc.wait("SYS_STATUS", pred=lambda m: m.onboard_control_sensors_health & PREARM_CHECK, since=t, timeout_s=5)
+        assert mc.command(400, 1) == [ACCEPTED]
+        # `thrust` is 0 in these frames: only a used thrust_body makes it climb.
+        lp = mc.wait("LOCAL_POSITION_NED", pred=lambda m: m.z < -1.5, since=t, timeout_s=10)
+        assert lp.vz < -0.5
+    finally:
+        stop.set()
+        streamer.join(2)

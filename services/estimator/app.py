@@ -3,7 +3,9 @@
 Subscribes ``uav/<v>/sensors/imu`` (ImuSample) and the altimeter, ``sensors/local_position``
 (LocalPosition.z_ned_m, z_reset_counter; the default) or ``sensors/baro`` (BaroAltitude,
 ``--altimeter baro``), and publishes ``uav/<v>/estimator/state`` (EstimatorState) with the
-state, covariance, innovations, NIS and health; its ``t_us`` is the IMU sample's.
+state, covariance, innovations, NIS and health, for every IMU sample the filter uses (initialising
+included, with ``health.initialised`` false; a rejected or non-propagated sample publishes
+nothing new); its ``t_us`` is that IMU sample's.
 
 Threading: Zenoh's callback threads deliver the samples. The work per IMU sample (one filter
 step, a few µs, plus building and encoding the message, ~25 µs) is done right in the callback
@@ -108,7 +110,8 @@ class EstimatorNode:
                 h = self.ekf.health()
                 n = dict(self.n)
                 last = self.last_imu_mono
-            c = self.svc.counters
+            # a new dict swapped in whole: the runtime's health thread copies it concurrently
+            c = dict(self.svc.counters)
             c.update({k: float(v) for k, v in n.items()})
             c.update({"initialised": float(h["initialised"]), "imu_steps": float(h["imu_steps"]),
                       "accel_skipped": float(h["accel_skipped"]), "alt_updates": float(h["alt_updates"]),
@@ -116,6 +119,7 @@ class EstimatorNode:
                       "diverged": float(h["diverged"])})
             for k, v in h["gated"].items():
                 c[f"gated_{k}"] = float(v)
+            self.svc.counters = c
             age = None if last is None else mono_s() - last
             if age is None:
                 self.svc.set_state("degraded", "no IMU yet")

@@ -11,12 +11,15 @@ scalar float math on the sparsity of F and H instead of generic matrices:
   joint 2-D accelerometer update separates exactly into two scalar ones. The kernel is
   therefore three scalar filters and a 2x2 one; it equals the textbook 5x5 EKF (the tests and
   the benchmark check it against numpy and filterpy).
-- default: blocks ``[roll, pitch, gyro_bias_x, gyro_bias_y]`` (4x4, coupled by the Euler
-  kinematics and the accelerometer model), ``[yaw_rate]`` and ``[z, vz, accel_bias_z]`` (3x3).
-  Roll and pitch enter the vertical block as known inputs (the rotation of the specific force);
-  their uncertainty is mapped into the vertical process noise instead of a cross-covariance.
-  The Joseph form ``(I-KH) P (I-KH)^T + K R K^T`` is evaluated in its expanded, exactly equal
-  form ``P - K h^T - h K^T + K S K^T`` (``h = P H^T``) on the upper triangle.
+- default: blocks ``[roll, pitch, gyro_bias_x, gyro_bias_y, body_vel_x, body_vel_y,
+  accel_bias_x, accel_bias_y]`` (8x8, coupled by the Euler kinematics, the drag dynamics and
+  the accelerometer model), ``[yaw_rate]`` and ``[z, vz, accel_bias_z]`` (3x3). Roll and pitch
+  enter the vertical block as known inputs (the rotation of the specific force); their
+  uncertainty is mapped into the vertical process noise instead of a cross-covariance. The
+  accelerometer model is linear, so its two axes are fused as sequential scalar updates, exactly
+  equal to the joint 2-D update. The Joseph form ``(I-KH) P (I-KH)^T + K R K^T`` is evaluated in
+  its expanded, exactly equal form ``P - K h^T - h K^T + s K K^T`` (``h = P H^T``) on the upper
+  triangle. The kernel lines for the 8x8 block were generated from F's and H's sparsity pattern.
 
 Use::
 
@@ -97,9 +100,9 @@ class EkfBase:
         self.forced = {"accel": 0, "yaw": 0, "alt": 0}
         self.diverged = 0
         self.initialisations = 0
-        # latest innovations and normalised innovation squared
-        self._inn = (_NAN, _NAN, _NAN)  # accel_x, accel_y, gyro_z
-        self._nis = (_NAN, _NAN)  # accel (2 dof), gyro_z
+        # latest innovations and normalised innovation squared, one tuple (one allocation per
+        # step): accel_x, accel_y, gyro_z innovations, accel NIS (2 dof), gyro_z NIS
+        self._io = (_NAN,) * 5
         self.inn_alt = _NAN
         self.nis_alt = _NAN
 
@@ -269,11 +272,11 @@ class EkfBase:
         return [flat[i * n:(i + 1) * n] for i in range(n)]
 
     def innovations(self) -> dict[str, float]:
-        ix, iy, ig = self._inn
+        ix, iy, ig = self._io[:3]
         return {"accel_x": ix, "accel_y": iy, "gyro_z": ig, "alt": self.inn_alt}
 
     def nis(self) -> dict[str, float]:
-        return {"accel": self._nis[0], "gyro_z": self._nis[1], "alt": self.nis_alt}
+        return {"accel": self._io[3], "gyro_z": self._io[4], "alt": self.nis_alt}
 
     def accel_updates(self) -> int:
         return self.imu_steps - self.accel_skipped - self.accel_gated
@@ -346,19 +349,18 @@ class SeedEkf(EkfBase):
                    p.accel_noise_m_s2_rt_hz ** 2, p.z_noise_m_rt_hz ** 2, p.accel_meas_m_s2 ** 2,
                    p.gyro_z_meas_rad_s ** 2)
         self._ralt = p.alt_meas_m ** 2
-        self._x = (0.0,) * 5
-        self._P = (0.0,) * 6
+        # state and covariance in one tuple (one allocation per step, little GC pressure):
+        # roll, pitch, yaw rate, z, vz, then P_roll, P_pitch, P_yawrate, P_zz, P_zvz, P_vzvz
+        self._s = (0.0,) * 11
 
     def _initialise(self, roll, pitch, yaw_rate, z, alt_age_s):
         p = self.params
-        self._x = (roll, pitch, yaw_rate, z, 0.0)
         sa = p.init_att_sigma_rad ** 2
-        # (P_roll, P_pitch, P_yawrate, P_zz, P_zvz, P_vzvz)
-        self._P = (sa, sa, p.init_yaw_rate_sigma_rad_s ** 2, p.alt_meas_m ** 2, 0.0, p.init_vz_sigma_m_s ** 2)
+        self._s = (roll, pitch, yaw_rate, z, 0.0,
+                   sa, sa, p.init_yaw_rate_sigma_rad_s ** 2, p.alt_meas_m ** 2, 0.0, p.init_vz_sigma_m_s ** 2)
 
     def _step(self, t_us, ax, ay, az, p, q, r, ad, gd, aclip, gclip, a2):
-        ph, th, yr, z, vz = self._x
-        Pp, Pt, Pr, V00, V01, V11 = self._P
+        ph, th, yr, z, vz, Pp, Pt, Pr, V00, V01, V11 = self._s
         g, qg, qr, qa, qz, racc, rr = self._k
         # prediction (1)-(5), vz from accel z + g as in the report's code; gyro dt for the
         # attitude rows, accel dt for the vertical rows
@@ -396,16 +398,13 @@ class SeedEkf(EkfBase):
         chk = ph + th + yr + z + vz + Pp + Pt + Pr + V00 + V11
         if chk - chk != 0.0:
             return self._diverged()
-        self._x = (ph, th, yr, z, vz)
-        self._P = (Pp, Pt, Pr, V00, V01, V11)
-        self._inn = (y1, y2, yg)
-        self._nis = (y1 * y1 / s1 + y2 * y2 / s2, yg * yg / sr)
+        self._s = (ph, th, yr, z, vz, Pp, Pt, Pr, V00, V01, V11)
+        self._io = (y1, y2, yg, y1 * y1 / s1 + y2 * y2 / s2, yg * yg / sr)
         return OK
 
     def _alt_update(self, t_us, t_alt, z_meas, reset):
         # the seed ignores the reset counter (only counted): z_meas = z, H = [0 0 0 1 0]
-        ph, th, yr, z, vz = self._x
-        Pp, Pt, Pr, V00, V01, V11 = self._P
+        ph, th, yr, z, vz, Pp, Pt, Pr, V00, V01, V11 = self._s
         s = V00 + self._ralt
         k0 = V00 / s
         k1 = V01 / s
@@ -418,22 +417,20 @@ class SeedEkf(EkfBase):
         V01 *= 1.0 - k0
         if (z + vz + V00 + V11) - (z + vz + V00 + V11) != 0.0:
             return self._diverged()
-        self._x = (ph, th, yr, z, vz)
-        self._P = (Pp, Pt, Pr, V00, V01, V11)
+        self._s = (ph, th, yr, z, vz, Pp, Pt, Pr, V00, V01, V11)
         self.inn_alt = y
         self.nis_alt = y * y / s
         self.alt_updates += 1
         return ALT_FUSED | (ALT_RESET if reset else 0)
 
     def state(self):
-        return list(self._x)
+        return list(self._s[:5])
 
     def _load(self, x, blocks):
-        self._x = x
-        self._P = (blocks[0][0], blocks[1][0], blocks[2][0], *blocks[3])
+        self._s = (*x, blocks[0][0], blocks[1][0], blocks[2][0], *blocks[3])
 
     def covariance_blocks(self):
-        Pp, Pt, Pr, V00, V01, V11 = self._P
+        Pp, Pt, Pr, V00, V01, V11 = self._s[5:]
         return [((0,), (Pp,)), ((1,), (Pt,)), ((2,), (Pr,)), ((3, 4), (V00, V01, V11))]
 
 
@@ -458,11 +455,13 @@ class DefaultEkf(EkfBase):
         self._to_yaw_us = p.gate_timeout_yaw_s * 1e6
         self._to_alt_us = p.gate_timeout_alt_s * 1e6
         self._lat_max = p.alt_max_latency_s if p.alt_latency_comp else 0.0
-        self._x = (0.0,) * 10
-        # attitude block [roll, pitch, gyro bias x, gyro bias y, body vel x, body vel y], upper triangle
-        self._A = (0.0,) * 21
-        self._Prr = 0.0
-        self._V = (0.0,) * 6  # [z, vz, accel bias z], upper triangle
+        # state, covariance blocks in one tuple (one allocation per step, little GC pressure):
+        #   [0:12]  the 12 states (DEFAULT_STATES order)
+        #   [12:48] attitude block [roll, pitch, gyro bias x, gyro bias y, body vel x, body vel y,
+        #           accel bias x, accel bias y], upper triangle row-major
+        #   [48:54] vertical block [z, vz, accel bias z], upper triangle
+        #   [54]    yaw-rate variance
+        self._s = (0.0,) * 55
         self._alt_off = 0.0  # added to the altimeter; re-referenced at each reset
         self._gate_t0_ax: int | None = None
         self._gate_t0_ay: int | None = None
@@ -471,18 +470,23 @@ class DefaultEkf(EkfBase):
 
     def _initialise(self, roll, pitch, yaw_rate, z, alt_age_s):
         p = self.params
+        g = p.gravity_m_s2
         self._alt_off = 0.0
-        self._x = (roll, pitch, yaw_rate, z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         sa = p.init_att_sigma_rad ** 2
         sb = p.init_gyro_bias_sigma_rad_s ** 2
         su = p.init_body_vel_sigma_m_s ** 2
-        A = [0.0] * 21
-        A[_UP[0, 0]] = A[_UP[1, 1]] = sa
+        sab = p.init_accel_bias_xy_sigma_m_s2 ** 2
+        A = [0.0] * 36
+        # roll/pitch come from the mean specific force, which holds the accel x/y bias:
+        # roll error = -b_y / g, pitch error = +b_x / g (correlated with the bias states' errors)
+        A[_UP[0, 0]] = A[_UP[1, 1]] = sa + sab / (g * g)
         A[_UP[2, 2]] = A[_UP[3, 3]] = sb
         A[_UP[4, 4]] = A[_UP[5, 5]] = su
-        self._A = tuple(A)
-        self._Prr = p.init_yaw_rate_sigma_rad_s ** 2
-        self._V = (p.alt_meas_m ** 2, 0.0, 0.0, p.init_vz_sigma_m_s ** 2, 0.0, p.init_accel_bias_sigma_m_s2 ** 2)
+        A[_UP[6, 6]] = A[_UP[7, 7]] = sab
+        A[_UP[0, 7]] = sab / g
+        A[_UP[1, 6]] = -sab / g
+        V = (p.alt_meas_m ** 2, 0.0, 0.0, p.init_vz_sigma_m_s ** 2, 0.0, p.init_accel_bias_sigma_m_s2 ** 2)
+        self._s = (roll, pitch, yaw_rate, z) + (0.0,) * 8 + tuple(A) + V + (p.init_yaw_rate_sigma_rad_s ** 2,)
         self._gate_t0_ax = self._gate_t0_ay = self._gate_t0_yaw = self._gate_t0_alt = None
 
     def _on_gap(self, gap_s):
@@ -491,27 +495,26 @@ class DefaultEkf(EkfBase):
             return
         _g, qg, qr, qa, qz, qba, qbg = self._k[:7]
         quv = self._k[15]
-        A = list(self._A)
-        for i, q in ((0, qg), (1, qg), (2, qbg), (3, qbg), (4, quv), (5, quv)):
-            A[_UP[i, i]] += q * gap_s
-        self._A = tuple(A)
-        self._Prr += qr * gap_s
-        V00, V01, V02, V11, V12, V22 = self._V
-        self._V = (V00 + qz * gap_s + V11 * gap_s * gap_s, V01, V02, V11 + qa * gap_s, V12, V22 + qba * gap_s)
+        s = list(self._s)
+        for i, q in ((0, qg), (1, qg), (2, qbg), (3, qbg), (4, quv), (5, quv), (6, qba), (7, qba)):
+            s[12 + _UP[i, i]] += q * gap_s
+        V00, V01, V02, V11, V12, V22 = s[48:54]
+        s[48:54] = (V00 + qz * gap_s + V11 * gap_s * gap_s, V01, V02, V11 + qa * gap_s, V12, V22 + qba * gap_s)
+        s[54] += qr * gap_s
+        self._s = tuple(s)
 
     def _step(self, t_us, ax, ay, az, p, q, r, ad, gd, aclip, gclip, a2):
-        ph, th, yr, z, vz, ba, bx, by, u, v = self._x
-        (A00, A01, A02, A03, A04, A05, A11, A12, A13, A14, A15,
-         A22, A23, A24, A25, A33, A34, A35, A44, A45, A55) = self._A
-        V00, V01, V02, V11, V12, V22 = self._V
-        Prr = self._Prr
+        (ph, th, yr, z, vz, ba, bx, by, u, v, bax, bay,
+         A00, A01, A02, A03, A04, A05, A06, A07, A11, A12, A13, A14, A15, A16, A17, A22, A23, A24,
+         A25, A26, A27, A33, A34, A35, A36, A37, A44, A45, A46, A47, A55, A56, A57, A66, A67, A77,
+         V00, V01, V02, V11, V12, V22, Prr) = self._s
         g, qg, qr, qa, qz, qba, qbg, tauc, qclip, racc, rr, dw2, skip, gate1, c, quv = self._k
         flags = 0
 
         # --- attitude block prediction ---
         # Euler kinematics with bias-corrected rates; body velocity (air-relative, FRD):
         #   du/dt = -g sin(th) - c u - (q w - r v),  dv/dt = g sin(ph) cos(th) - c v - (r u - p w)
-        # with the body z velocity w from vz, roll, pitch (an input here)
+        # with the body z velocity w from vz, roll, pitch (an input here); biases: random walks
         pc = p - bx
         qc = q - by
         sph = sin(ph)
@@ -530,9 +533,9 @@ class DefaultEkf(EkfBase):
         ph = ph_n
         th = th_n
         u = u_n
-        # F rows (rows 2, 3 are identity):
-        #   0: [f00 f01 -gd f03 0 0]   1: [f10 1 0 f13 0 0]
-        #   4: [0 g41 0 g43 g44 g45]   5: [g50 g51 g52 0 g54 g55]
+        # F rows (rows 2, 3, 6, 7 are identity):
+        #   0: [f00 f01 -gd f03 0 0 0 0]   1: [f10 1 0 f13 0 0 0 0]
+        #   4: [0 g41 0 g43 g44 g45 0 0]   5: [g50 g51 g52 0 g54 g55 0 0]
         f00 = 1.0 + gd * e2 * tth
         f01 = gd * e1 / (cth * cth)
         f03 = -gd * sph * tth
@@ -553,42 +556,58 @@ class DefaultEkf(EkfBase):
         R03 = f00 * A03 + f01 * A13 - gd * A23 + f03 * A33
         R04 = f00 * A04 + f01 * A14 - gd * A24 + f03 * A34
         R05 = f00 * A05 + f01 * A15 - gd * A25 + f03 * A35
+        R06 = f00 * A06 + f01 * A16 - gd * A26 + f03 * A36
+        R07 = f00 * A07 + f01 * A17 - gd * A27 + f03 * A37
         R10 = f10 * A00 + A01 + f13 * A03
         R11 = f10 * A01 + A11 + f13 * A13
         R12 = f10 * A02 + A12 + f13 * A23
         R13 = f10 * A03 + A13 + f13 * A33
         R14 = f10 * A04 + A14 + f13 * A34
         R15 = f10 * A05 + A15 + f13 * A35
+        R16 = f10 * A06 + A16 + f13 * A36
+        R17 = f10 * A07 + A17 + f13 * A37
         R40 = g41 * A01 + g43 * A03 + g44 * A04 + g45 * A05
         R41 = g41 * A11 + g43 * A13 + g44 * A14 + g45 * A15
         R42 = g41 * A12 + g43 * A23 + g44 * A24 + g45 * A25
         R43 = g41 * A13 + g43 * A33 + g44 * A34 + g45 * A35
         R44 = g41 * A14 + g43 * A34 + g44 * A44 + g45 * A45
         R45 = g41 * A15 + g43 * A35 + g44 * A45 + g45 * A55
+        R46 = g41 * A16 + g43 * A36 + g44 * A46 + g45 * A56
+        R47 = g41 * A17 + g43 * A37 + g44 * A47 + g45 * A57
         R50 = g50 * A00 + g51 * A01 + g52 * A02 + g54 * A04 + g55 * A05
         R51 = g50 * A01 + g51 * A11 + g52 * A12 + g54 * A14 + g55 * A15
         R52 = g50 * A02 + g51 * A12 + g52 * A22 + g54 * A24 + g55 * A25
         R53 = g50 * A03 + g51 * A13 + g52 * A23 + g54 * A34 + g55 * A35
         R54 = g50 * A04 + g51 * A14 + g52 * A24 + g54 * A44 + g55 * A45
         R55 = g50 * A05 + g51 * A15 + g52 * A25 + g54 * A45 + g55 * A55
+        R56 = g50 * A06 + g51 * A16 + g52 * A26 + g54 * A46 + g55 * A56
+        R57 = g50 * A07 + g51 * A17 + g52 * A27 + g54 * A47 + g55 * A57
         A00 = f00 * R00 + f01 * R01 - gd * R02 + f03 * R03
         A01 = f10 * R00 + R01 + f13 * R03
         A02 = R02
         A03 = R03
         A04 = g41 * R01 + g43 * R03 + g44 * R04 + g45 * R05
         A05 = g50 * R00 + g51 * R01 + g52 * R02 + g54 * R04 + g55 * R05
+        A06 = R06
+        A07 = R07
         A11 = f10 * R10 + R11 + f13 * R13
         A12 = R12
         A13 = R13
         A14 = g41 * R11 + g43 * R13 + g44 * R14 + g45 * R15
         A15 = g50 * R10 + g51 * R11 + g52 * R12 + g54 * R14 + g55 * R15
+        A16 = R16
+        A17 = R17
         A24 = R42
         A25 = R52
         A34 = R43
         A35 = R53
         A44 = g41 * R41 + g43 * R43 + g44 * R44 + g45 * R45
         A45 = g50 * R40 + g51 * R41 + g52 * R42 + g54 * R44 + g55 * R45
+        A46 = R46
+        A47 = R47
         A55 = g50 * R50 + g51 * R51 + g52 * R52 + g54 * R54 + g55 * R55
+        A56 = R56
+        A57 = R57
         qgd = qg * gd
         A00 += qgd
         A11 += qgd
@@ -598,6 +617,9 @@ class DefaultEkf(EkfBase):
         qud = quv * gd
         A44 += qud
         A55 += qud
+        qad = qba * ad
+        A66 += qad
+        A77 += qad
         Prr += qr * gd
 
         # --- vertical prediction: specific force rotated by the predicted roll and pitch ---
@@ -626,8 +648,9 @@ class DefaultEkf(EkfBase):
         V12 = u2
         V22 += qba * ad
 
-        # --- accelerometer update: body drag, f_x = -c u, f_y = -c v (linear; sequential scalar
-        # updates are exactly the joint one), Joseph form, per-axis chi-square gates ---
+        # --- accelerometer update: body drag plus bias, f_x = -c u + b_ax, f_y = -c v + b_ay
+        # (linear: sequential scalar updates are exactly the joint one), Joseph form, per-axis
+        # chi-square gates ---
         dev = sqrt(a2) - g
         y1 = y2 = nis1 = nis2 = _NAN
         if aclip or dev > skip or dev < -skip:
@@ -635,81 +658,46 @@ class DefaultEkf(EkfBase):
             self.accel_skipped += 1
         else:
             re = racc * (1.0 + dev * dev * dw2)
-            h0 = -c * A04
-            h1 = -c * A14
-            h2 = -c * A24
-            h3 = -c * A34
-            h4 = -c * A44
-            h5 = -c * A45
-            s = re - c * h4
-            y = ax + c * u
-            y1 = y
-            nis1 = y * y / s
-            if nis1 > gate1:
-                gf = self._gated_acc(t_us, 0)
-                flags |= gf
-                if gf & FORCED:
-                    A44 += y * y / (c * c)
-            else:
-                if self._gate_t0_ax is not None:
-                    self._gate_t0_ax = None
-                iss = 1.0 / s
-                K0 = h0 * iss
-                K1 = h1 * iss
-                K2 = h2 * iss
-                K3 = h3 * iss
-                K4 = h4 * iss
-                K5 = h5 * iss
-                n0 = h0 - K0 * s
-                n1 = h1 - K1 * s
-                n2 = h2 - K2 * s
-                n3 = h3 - K3 * s
-                n4 = h4 - K4 * s
-                n5 = h5 - K5 * s
-                ph += K0 * y
-                th += K1 * y
-                bx += K2 * y
-                by += K3 * y
-                u += K4 * y
-                v += K5 * y
-                A00 -= K0 * h0 + n0 * K0
-                A01 -= K0 * h1 + n0 * K1
-                A02 -= K0 * h2 + n0 * K2
-                A03 -= K0 * h3 + n0 * K3
-                A04 -= K0 * h4 + n0 * K4
-                A05 -= K0 * h5 + n0 * K5
-                A11 -= K1 * h1 + n1 * K1
-                A12 -= K1 * h2 + n1 * K2
-                A13 -= K1 * h3 + n1 * K3
-                A14 -= K1 * h4 + n1 * K4
-                A15 -= K1 * h5 + n1 * K5
-                A22 -= K2 * h2 + n2 * K2
-                A23 -= K2 * h3 + n2 * K3
-                A24 -= K2 * h4 + n2 * K4
-                A25 -= K2 * h5 + n2 * K5
-                A33 -= K3 * h3 + n3 * K3
-                A34 -= K3 * h4 + n3 * K4
-                A35 -= K3 * h5 + n3 * K5
-                A44 -= K4 * h4 + n4 * K4
-                A45 -= K4 * h5 + n4 * K5
-                A55 -= K5 * h5 + n5 * K5
-            h0 = -c * A05
-            h1 = -c * A15
-            h2 = -c * A25
-            h3 = -c * A35
-            h4 = -c * A45
-            h5 = -c * A55
-            s = re - c * h5
-            y = ay + c * v
-            y2 = y
-            nis2 = y * y / s
-            if nis2 > gate1:
-                gf = self._gated_acc(t_us, 1)
-                flags |= gf
-                if gf & FORCED:
-                    A55 += y * y / (c * c)
-            else:
-                if self._gate_t0_ay is not None:
+            for axis in (0, 1):
+                if axis == 0:
+                    h0 = A06 - c * A04
+                    h1 = A16 - c * A14
+                    h2 = A26 - c * A24
+                    h3 = A36 - c * A34
+                    h4 = A46 - c * A44
+                    h5 = A56 - c * A45
+                    h6 = A66 - c * A46
+                    h7 = A67 - c * A47
+                    s = re + h6 - c * h4
+                    y = ax + c * u - bax
+                    y1 = y
+                    nis1 = nis = y * y / s
+                else:
+                    h0 = A07 - c * A05
+                    h1 = A17 - c * A15
+                    h2 = A27 - c * A25
+                    h3 = A37 - c * A35
+                    h4 = A47 - c * A45
+                    h5 = A57 - c * A55
+                    h6 = A67 - c * A56
+                    h7 = A77 - c * A57
+                    s = re + h7 - c * h5
+                    y = ay + c * v - bay
+                    y2 = y
+                    nis2 = nis = y * y / s
+                if nis > gate1:
+                    gf = self._gated_acc(t_us, axis)
+                    flags |= gf
+                    if gf & FORCED:
+                        if axis == 0:
+                            A44 += y * y / (c * c)
+                        else:
+                            A55 += y * y / (c * c)
+                    continue
+                if axis == 0:
+                    if self._gate_t0_ax is not None:
+                        self._gate_t0_ax = None
+                elif self._gate_t0_ay is not None:
                     self._gate_t0_ay = None
                 iss = 1.0 / s
                 K0 = h0 * iss
@@ -718,39 +706,60 @@ class DefaultEkf(EkfBase):
                 K3 = h3 * iss
                 K4 = h4 * iss
                 K5 = h5 * iss
+                K6 = h6 * iss
+                K7 = h7 * iss
                 n0 = h0 - K0 * s
                 n1 = h1 - K1 * s
                 n2 = h2 - K2 * s
                 n3 = h3 - K3 * s
                 n4 = h4 - K4 * s
                 n5 = h5 - K5 * s
+                n6 = h6 - K6 * s
+                n7 = h7 - K7 * s
                 ph += K0 * y
                 th += K1 * y
                 bx += K2 * y
                 by += K3 * y
                 u += K4 * y
                 v += K5 * y
+                bax += K6 * y
+                bay += K7 * y
                 A00 -= K0 * h0 + n0 * K0
                 A01 -= K0 * h1 + n0 * K1
                 A02 -= K0 * h2 + n0 * K2
                 A03 -= K0 * h3 + n0 * K3
                 A04 -= K0 * h4 + n0 * K4
                 A05 -= K0 * h5 + n0 * K5
+                A06 -= K0 * h6 + n0 * K6
+                A07 -= K0 * h7 + n0 * K7
                 A11 -= K1 * h1 + n1 * K1
                 A12 -= K1 * h2 + n1 * K2
                 A13 -= K1 * h3 + n1 * K3
                 A14 -= K1 * h4 + n1 * K4
                 A15 -= K1 * h5 + n1 * K5
+                A16 -= K1 * h6 + n1 * K6
+                A17 -= K1 * h7 + n1 * K7
                 A22 -= K2 * h2 + n2 * K2
                 A23 -= K2 * h3 + n2 * K3
                 A24 -= K2 * h4 + n2 * K4
                 A25 -= K2 * h5 + n2 * K5
+                A26 -= K2 * h6 + n2 * K6
+                A27 -= K2 * h7 + n2 * K7
                 A33 -= K3 * h3 + n3 * K3
                 A34 -= K3 * h4 + n3 * K4
                 A35 -= K3 * h5 + n3 * K5
+                A36 -= K3 * h6 + n3 * K6
+                A37 -= K3 * h7 + n3 * K7
                 A44 -= K4 * h4 + n4 * K4
                 A45 -= K4 * h5 + n4 * K5
+                A46 -= K4 * h6 + n4 * K6
+                A47 -= K4 * h7 + n4 * K7
                 A55 -= K5 * h5 + n5 * K5
+                A56 -= K5 * h6 + n5 * K6
+                A57 -= K5 * h7 + n5 * K7
+                A66 -= K6 * h6 + n6 * K6
+                A67 -= K6 * h7 + n6 * K7
+                A77 -= K7 * h7 + n7 * K7
 
         # --- yaw-rate update from gyro z ---
         yg = nis_g = _NAN
@@ -779,16 +788,15 @@ class DefaultEkf(EkfBase):
                 yr += kr * yg
                 Prr = (1.0 - kr) * (1.0 - kr) * Prr + kr * kr * rr  # Joseph, scalar
 
-        chk = ph + th + yr + z + vz + ba + bx + by + u + v + A00 + A11 + A22 + A33 + A44 + A55 + Prr + V00 + V11 + V22
+        chk = (ph + th + yr + z + vz + ba + bx + by + u + v + bax + bay + A00 + A11 + A22 + A33 + A44 + A55
+               + A66 + A77 + Prr + V00 + V11 + V22)
         if chk - chk != 0.0:
             return self._diverged()
-        self._x = (ph, th, yr, z, vz, ba, bx, by, u, v)
-        self._A = (A00, A01, A02, A03, A04, A05, A11, A12, A13, A14, A15,
-                   A22, A23, A24, A25, A33, A34, A35, A44, A45, A55)
-        self._V = (V00, V01, V02, V11, V12, V22)
-        self._Prr = Prr
-        self._inn = (y1, y2, yg)
-        self._nis = (nis1 + nis2 if nis1 <= gate1 and nis2 <= gate1 else _NAN, nis_g)
+        self._s = (ph, th, yr, z, vz, ba, bx, by, u, v, bax, bay,
+                   A00, A01, A02, A03, A04, A05, A06, A07, A11, A12, A13, A14, A15, A16, A17, A22, A23, A24,
+                   A25, A26, A27, A33, A34, A35, A36, A37, A44, A45, A46, A47, A55, A56, A57, A66, A67, A77,
+                   V00, V01, V02, V11, V12, V22, Prr)
+        self._io = (y1, y2, yg, nis1 + nis2 if nis1 <= gate1 and nis2 <= gate1 else _NAN, nis_g)
         return flags
 
     def _gated_acc(self, t_us, axis):
@@ -806,8 +814,9 @@ class DefaultEkf(EkfBase):
         return ACCEL_GATED
 
     def _alt_update(self, t_us, t_alt, z_meas, reset):
-        ph, th, yr, z, vz, ba, bx, by, u, v = self._x
-        V00, V01, V02, V11, V12, V22 = self._V
+        st = self._s
+        z, vz, ba = st[3:6]
+        V00, V01, V02, V11, V12, V22 = st[48:54]
         # the sample is older than the estimate by lat: predict it there with vz
         lat = (t_us - t_alt) * 1e-6
         lat = 0.0 if lat < 0.0 else self._lat_max if lat > self._lat_max else lat
@@ -831,7 +840,7 @@ class DefaultEkf(EkfBase):
             if t0g is None:
                 self._gate_t0_alt = t_us
             elif t_us - t0g > self._to_alt_us:
-                self._V = (V00 + y * y, V01, V02, V11, V12, V22)
+                self._s = (*st[:48], V00 + y * y, *st[49:])
                 self._gate_t0_alt = None
                 self.forced["alt"] += 1
                 return ALT_GATED | FORCED
@@ -852,28 +861,28 @@ class DefaultEkf(EkfBase):
         V22 += s * k2 * k2 - 2.0 * k2 * p2
         if (z + vz + ba + V00 + V11 + V22) - (z + vz + ba + V00 + V11 + V22) != 0.0:
             return self._diverged()
-        self._x = (ph, th, yr, z, vz, ba, bx, by, u, v)
-        self._V = (V00, V01, V02, V11, V12, V22)
+        self._s = (*st[:3], z, vz, ba, *st[6:48], V00, V01, V02, V11, V12, V22, *st[54:])
         self.alt_updates += 1
         return ALT_FUSED
 
     def state(self):
-        return list(self._x)
+        return list(self._s[:12])
 
     def _load(self, x, blocks):
-        self._x = x
-        self._A, (self._Prr,), self._V = blocks
+        A, (prr,), V = blocks
+        self._s = tuple(x) + tuple(A) + tuple(V) + (prr,)
         self._alt_off = 0.0
 
     def covariance_blocks(self):
-        return [((0, 1, 6, 7, 8, 9), self._A), ((2,), (self._Prr,)), ((3, 4, 5), self._V)]
+        s = self._s
+        return [((0, 1, 6, 7, 8, 9, 10, 11), s[12:48]), ((2,), s[54:55]), ((3, 4, 5), s[48:54])]
 
 
-# index of (i, j) in the 6x6 attitude block's upper triangle (row-major)
+# index of (i, j) in the 8x8 attitude block's upper triangle (row-major)
 _UP: dict[tuple[int, int], int] = {}
-for _i in range(6):
-    for _j in range(_i, 6):
-        _UP[_i, _j] = _UP[_j, _i] = sum(6 - k for k in range(_i)) + _j - _i
+for _i in range(8):
+    for _j in range(_i, 8):
+        _UP[_i, _j] = _UP[_j, _i] = sum(8 - k for k in range(_i)) + _j - _i
 MODEL_CLASSES: dict[str, type[EkfBase]] = {"seed": SeedEkf, "default": DefaultEkf}
 
 

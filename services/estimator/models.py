@@ -10,14 +10,28 @@ Models
     ``a_y = -g sin(phi)`` (6)-(7) with ``H_acc``; yaw-rate update from gyro z; altimeter update
     ``z_meas = z``; standard Kalman equations with ``P = (I - K H) P`` (12). No gating.
 ``default``
-    The seed with its weaknesses fixed: state
-    ``[roll, pitch, yaw_rate, z, vz, accel_bias_z, gyro_bias_x, gyro_bias_y]``; Euler-angle
-    kinematics with bias-corrected body rates; vertical acceleration from the specific force
-    rotated by the estimated roll and pitch (minus the z-bias state); exact gravity-direction
-    accelerometer model on the measured |f| (de-weighted as |f| leaves g, skipped when far or
-    clipping); Joseph-form updates; chi-square innovation gates with counters (and a forced,
-    counted re-acceptance after a long gated streak so a gate can never lock the filter out);
-    altimeter resets re-referenced without a jump; altimeter latency compensated with vz.
+    The seed with its weaknesses fixed. State ``[roll, pitch, yaw_rate, z, vz, accel_bias_z,
+    gyro_bias_x, gyro_bias_y, body_vel_x, body_vel_y, accel_bias_x, accel_bias_y]``.
+
+    - Attitude: Euler-angle kinematics with bias-corrected body rates (gyro x/y bias states).
+    - Accelerometer: not "specific force = gravity direction" (the seed's hover assumption,
+      wrong for seconds after every tilt change of a multirotor, whose thrust stays on body z),
+      but the multirotor drag model: ``f_x = -c u + b_ax``, ``f_y = -c v + b_ay`` with the body
+      (air-relative) velocity ``u, v`` driven by gravity, ``du/dt = -g sin(theta) - c u -
+      (q w - r v)``, ``dv/dt = g sin(phi) cos(theta) - c v - (r u - p w)``. Roll and pitch are
+      observed through that dynamics, during manoeuvres as well; in steady flight it reduces to
+      the seed's eqs. (6)-(7). ``c`` = linear drag / mass (``drag_coeff_1_s``); a wrong ``c``
+      changes the transients only, never the steady state. The accelerometer x/y biases are
+      unobservable here (indistinguishable from a tilt without horizontal aiding); as states
+      they keep the attitude covariance honest.
+    - Vertical: acceleration from the specific force rotated by the estimated roll and pitch
+      minus the accel z-bias state (not raw accel z + g); roll/pitch uncertainty mapped into the
+      vz process noise.
+    - Joseph-form updates; chi-square gate per scalar innovation with counters, and a forced,
+      counted re-acceptance (covariance widened) after a long gated streak so a gate can never
+      lock the filter out; the accelerometer update is de-weighted as |f| leaves g and skipped
+      when far from it or when clipping is flagged; altimeter resets (reset counter change)
+      re-referenced without a jump; altimeter latency compensated with vz.
 
 Noise is given as continuous-time densities; the discrete process noise of a step is
 ``Q = density**2 * dt`` with the gyro dt for the attitude/yaw-rate rows and the accelerometer dt
@@ -35,7 +49,7 @@ MODELS = ("seed", "default")
 
 SEED_STATES = ("roll_rad", "pitch_rad", "yaw_rate_rad_s", "z_ned_m", "vz_ned_m_s")
 DEFAULT_STATES = (*SEED_STATES, "accel_bias_z_m_s2", "gyro_bias_x_rad_s", "gyro_bias_y_rad_s",
-                  "body_vel_x_m_s", "body_vel_y_m_s")
+                  "body_vel_x_m_s", "body_vel_y_m_s", "accel_bias_x_m_s2", "accel_bias_y_m_s2")
 
 # --- status flags returned by Ekf.imu() / Ekf.altimeter() (bit mask) -------------------------
 OK = 0
@@ -79,12 +93,12 @@ class EkfParams:
     # --- process noise densities (Q = density^2 * dt) ---
     gyro_noise_rad_s_rt_hz: float = 2.5e-4  # attitude random walk from gyro white noise
     yaw_rate_rw_rad_s2_rt_hz: float = 0.5  # how fast the yaw rate may change
-    accel_noise_m_s2_rt_hz: float = 0.005  # vz random walk (accel white noise + unmodelled)
+    accel_noise_m_s2_rt_hz: float = 0.004  # vz random walk (accel white noise + unmodelled)
     z_noise_m_rt_hz: float = 0.0005  # small extra random walk on z
-    accel_bias_rw_m_s3_rt_hz: float = 0.002  # default: accel z-bias random walk
+    accel_bias_rw_m_s3_rt_hz: float = 0.002  # default: accel bias random walk (x, y, z)
     gyro_bias_rw_rad_s2_rt_hz: float = 2e-4  # default: gyro x/y bias random walk
     # default: body (air-relative) velocity random walk (gusts, drag-model error)
-    body_vel_noise_m_s2_rt_hz: float = 0.1
+    body_vel_noise_m_s2_rt_hz: float = 0.02
     # default: linear drag / mass (1/s): horizontal specific force f_xy = -c * v_body_xy
     # (PX4 SIH: SIH_KDV 1.0 N/(m/s) on 1 kg)
     drag_coeff_1_s: float = 1.0
@@ -106,8 +120,9 @@ class EkfParams:
     init_yaw_rate_sigma_rad_s: float = 0.05
     init_vz_sigma_m_s: float = 0.5
     init_accel_bias_sigma_m_s2: float = 0.1
-    init_gyro_bias_sigma_rad_s: float = 0.005
+    init_gyro_bias_sigma_rad_s: float = 0.003
     init_body_vel_sigma_m_s: float = 0.5
+    init_accel_bias_xy_sigma_m_s2: float = 0.025  # default: accel x/y bias (unobservable; holds P honest)
     # --- input validation ---
     max_dt_s: float = 0.05  # dt <= 0 or above this: not propagated; IMU gap above this: flagged
     max_accel_m_s2: float = 1000.0  # |f| above this is not a measurement
@@ -151,10 +166,12 @@ class EkfParams:
         return tuple(f.name for f in dataclasses.fields(cls))
 
 
-# Model-specific defaults (a config file or flags override them). The seed has no gyro-bias
-# states, so its accelerometer update must be trusted more to hold the gyro bias down.
+# Model-specific defaults (a config file or flags override them); the default model's values above
+# were tuned on the report's flights (seeds 1-5) and checked on held-out seeds 6-10.
+# (seed: swept on the report's flights, seeds 1-5; its Q must also cover the unmodelled gyro bias
+# and its R the manoeuvre accelerations, the best RMSE it gets.)
 MODEL_DEFAULTS: dict[str, dict[str, float]] = {
-    "seed": {"accel_meas_m_s2": 0.5},
+    "seed": {"accel_meas_m_s2": 1.2, "accel_noise_m_s2_rt_hz": 0.05, "gyro_noise_rad_s_rt_hz": 2e-3},
     "default": {},
 }
 

@@ -62,16 +62,16 @@ def ref_seed_step(x, P, imu, prm: EkfParams, alt=None):
 
 
 def ref_default_step(x, P, imu, prm: EkfParams, alt=None, alt_lat_s=0.0):
-    """x = [roll, pitch, r, z, vz, baz, bgx, bgy, u, v]."""
+    """x = [roll, pitch, r, z, vz, baz, bgx, bgy, u, v, bax, bay]."""
     ax, ay, az, p, q, r, ad, gd = imu
     g, c = prm.gravity_m_s2, prm.drag_coeff_1_s
-    ia = [0, 1, 6, 7, 8, 9]
+    ia = [0, 1, 6, 7, 8, 9, 10, 11]
     iv = [3, 4, 5]
     ph0, th0 = x[0], x[1]
     wb = (x[4] + math.sin(th0) * x[8] - math.sin(ph0) * math.cos(th0) * x[9]) / (math.cos(ph0) * math.cos(th0))
 
     def f_att(xa):
-        ph, th, bx, by, u, v = xa
+        ph, th, bx, by, u, v, _bax, _bay = xa
         pc, qc = p - bx, q - by
         d = np.array([
             pc + (qc * np.sin(ph) + r * np.cos(ph)) * np.tan(th),
@@ -79,6 +79,7 @@ def ref_default_step(x, P, imu, prm: EkfParams, alt=None, alt_lat_s=0.0):
             0.0, 0.0,
             -g * np.sin(th) - c * u - (qc * wb - r * v),
             g * np.sin(ph) * np.cos(th) - c * v - (r * u - pc * wb),
+            0.0, 0.0,
         ])
         return xa + gd * d
 
@@ -97,7 +98,7 @@ def ref_default_step(x, P, imu, prm: EkfParams, alt=None, alt_lat_s=0.0):
     xv = np.array([x[i] for i in iv])
     xv_m = f_v(xv).real
     Fv = cjac(f_v, xv)
-    F = np.eye(10)
+    F = np.eye(12)
     for a, i in enumerate(ia):
         for b, j in enumerate(ia):
             F[i, j] = Fa[a, b]
@@ -107,9 +108,11 @@ def ref_default_step(x, P, imu, prm: EkfParams, alt=None, alt_lat_s=0.0):
     qg = prm.gyro_noise_rad_s_rt_hz ** 2
     qbg = prm.gyro_bias_rw_rad_s2_rt_hz ** 2
     quv = prm.body_vel_noise_m_s2_rt_hz ** 2
-    Q = np.zeros((10, 10))
-    for i, qq in zip(ia, (qg, qg, qbg, qbg, quv, quv), strict=True):
+    qba = prm.accel_bias_rw_m_s3_rt_hz ** 2
+    Q = np.zeros((12, 12))
+    for i, qq in zip(ia[:6], (qg, qg, qbg, qbg, quv, quv), strict=True):
         Q[i, i] = qq * gd
+    Q[10, 10] = Q[11, 11] = qba * ad
     Q[2, 2] = prm.yaw_rate_rw_rad_s2_rt_hz ** 2 * gd
     Pm = F @ P @ F.T + Q
     # attitude uncertainty of the predicted roll/pitch mapped into the vz noise
@@ -123,17 +126,18 @@ def ref_default_step(x, P, imu, prm: EkfParams, alt=None, alt_lat_s=0.0):
         xm[i] = xa_m[a]
     for a, i in enumerate(iv):
         xm[i] = xv_m[a]
-    # accelerometer, joint 2-D: f_xy = -c [u, v]
+    # accelerometer, joint 2-D: f_xy = -c [u, v] + [b_ax, b_ay]
     dev = math.sqrt(ax * ax + ay * ay + az * az) - g
     re = prm.accel_meas_m_s2 ** 2 * (1.0 + (dev / prm.accel_norm_deweight_m_s2) ** 2)
-    H = np.zeros((2, 10))
+    H = np.zeros((2, 12))
     H[0, 8] = H[1, 9] = -c
+    H[0, 10] = H[1, 11] = 1.0
     x1, P1 = kf_update(xm, Pm, np.array([ax, ay]) - H @ xm, H, np.eye(2) * re, True)
-    Hr = np.zeros((1, 10))
+    Hr = np.zeros((1, 12))
     Hr[0, 2] = 1.0
     x2, P2 = kf_update(x1, P1, np.array([r - x1[2]]), Hr, np.eye(1) * prm.gyro_z_meas_rad_s ** 2, True)
     if alt is not None:
-        Ha = np.zeros((1, 10))
+        Ha = np.zeros((1, 12))
         Ha[0, 3] = 1.0
         Ha[0, 4] = -alt_lat_s
         x2, P2 = kf_update(x2, P2, np.array([alt - (Ha @ x2)[0]]), Ha, np.eye(1) * prm.alt_meas_m ** 2, True)

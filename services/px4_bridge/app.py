@@ -39,7 +39,8 @@ from schemas.messages import (
     VehicleCommandRequest,
     VehicleCommandResult,
 )
-from services.px4_bridge import commands, convert, mav
+from services import px4_mavlink as mav
+from services.px4_bridge import commands, convert
 from services.px4_bridge.gate import GateConfig, SetpointGate, attitude_target_fields, position_target_fields
 from services.px4_bridge.link import LinkMonitor, RateMeter, SeqTracker, TimesyncEstimator
 from services.px4_bridge.statustext import StatusTextJoiner
@@ -321,6 +322,7 @@ class Bridge:
         self._odom_reset_counter = 0
         self._kernel_ns = 0
         self._recv_perf_ns = 0
+        self._transport_warned: tuple[str, float] = ("", 0.0)
 
         self._handlers = {
             mav.MSG_HEARTBEAT: self._on_heartbeat,
@@ -569,7 +571,9 @@ class Bridge:
             self.publish_status()
 
     def _on_sys_status(self, m, rx_us: int, now: float) -> None:
-        self.vehicle.on_sys_status(m.battery_remaining)
+        if self.vehicle.on_sys_status(m.battery_remaining, m.onboard_control_sensors_present,
+                                      m.onboard_control_sensors_health):
+            self.publish_status()
 
     def _on_statustext(self, m, rx_us: int, now: float) -> None:
         src = (m._header.srcSystem, m._header.srcComponent)
@@ -685,10 +689,25 @@ class Bridge:
             if now >= next_rates:
                 self.rates.sample(now)
                 self._update_counters()
+                self._check_transport(now)
                 next_rates = now + 1.0
             if now >= next_status:
                 self.publish_status()
                 next_status = max(next_status + status_period, now)
+
+    def _check_transport(self, now: float) -> None:
+        """Say why a serial/TCP link cannot be opened (it keeps retrying by itself)."""
+        tr = self.transport
+        if not tr.is_stream or tr.connected:
+            self._transport_warned = ("", 0.0)
+            return
+        err = getattr(tr, "last_error", "") or "not open yet"
+        last_err, last_t = self._transport_warned
+        if err != last_err or now - last_t > 30.0:
+            self.log.warning("cannot open %s: %s (retrying every %.0f s)", self.conf.mavlink, err, tr.retry_s)
+            self._transport_warned = (err, now)
+        if not self.link.up:
+            self.svc.set_state("degraded", f"cannot open {self.conf.mavlink}: {err}")
 
     def _stream_loop(self) -> None:
         while not self.svc.stopping:

@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 
 from schemas.messages import BaroAltitude, ImuSample, LocalPosition, Px4Attitude, VehicleStatus
-from services.px4_bridge import mav, modes
+from services import px4_mavlink as mav
+from services.px4_bridge import modes
 
 _nan = float("nan")
 
@@ -168,6 +169,7 @@ class VehicleState:
         self.system_status = 0
         self.landed_state = 0
         self.battery_remaining_pct = -1
+        self.prearm_ok: bool | None = None
         self.vehicle_type = 0
         self.autopilot = 0
 
@@ -190,9 +192,16 @@ class VehicleState:
         self.landed_state = landed_state
         return changed
 
-    def on_sys_status(self, battery_remaining: int) -> bool:
+    def on_sys_status(self, battery_remaining: int, sensors_present: int = 0, sensors_health: int = 0) -> bool:
+        """Battery, and PX4's pre-arm verdict: the MAV_SYS_STATUS_PREARM_CHECK health bit (None when
+        the autopilot does not report the bit as present)."""
         self.battery_remaining_pct = int(battery_remaining)
-        return False
+        before = self.prearm_ok
+        if sensors_present & mav.MAV_SYS_STATUS_PREARM_CHECK:
+            self.prearm_ok = bool(sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK)
+        else:
+            self.prearm_ok = None
+        return self.prearm_ok != before
 
     @property
     def failsafe(self) -> bool:
@@ -201,7 +210,8 @@ class VehicleState:
                                       mav.MAV_STATE_FLIGHT_TERMINATION)
 
     def _key(self) -> tuple:
-        return (self.armed, self.nav_state, self.main_mode, self.sub_mode, self.landed_state, self.failsafe)
+        return (self.armed, self.nav_state, self.main_mode, self.sub_mode, self.landed_state, self.failsafe,
+                self.prearm_ok)
 
     def to_status(self, **kw) -> VehicleStatus:
         return VehicleStatus(
@@ -209,5 +219,6 @@ class VehicleState:
             main_mode=self.main_mode, sub_mode=self.sub_mode, base_mode=self.base_mode,
             custom_mode=self.custom_mode, system_status=self.system_status, landed_state=self.landed_state,
             landed_state_name=mav.LANDED_STATE_NAMES.get(self.landed_state, f"UNKNOWN({self.landed_state})"),
-            failsafe=self.failsafe, battery_remaining_pct=self.battery_remaining_pct, **kw,
+            failsafe=self.failsafe, prearm_ok=self.prearm_ok, battery_remaining_pct=self.battery_remaining_pct,
+            **kw,
         )

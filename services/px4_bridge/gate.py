@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass, field
 
 from schemas.messages import AttitudeSetpoint, PositionSetpoint
-from services.px4_bridge import mav
+from services import px4_mavlink as mav
 
 REASONS = (
     "malformed", "non_finite", "quaternion_norm", "thrust_missing", "thrust_ambiguous", "thrust_range",

@@ -24,6 +24,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from services.px4_mavlink import unpack_set_attitude_target
 from services.sim import autopilot as ap_mod
 from services.sim.core import SimCore
 from services.sim.params import PX4_PARAM_SPECS
@@ -171,7 +172,8 @@ class MavlinkLink:
         elif t == "SET_ATTITUDE_TARGET":
             if not self._for_us(msg.target_system, msg.target_component):
                 return
-            tb = getattr(msg, "thrust_body", None)
+            # pymavlink's common.xml lacks the thrust_body extension: read it from the raw payload.
+            tb = unpack_set_attitude_target(msg)["thrust_body"] if msg.type_mask & 32 else None
             ok = ap.set_attitude_target(now, msg.type_mask, tuple(msg.q),
                                         (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust,
                                         tuple(tb) if tb is not None else None)

@@ -1,4 +1,5 @@
-"""The MAVLink dialect the bridge speaks, and the few encodings pymavlink does not do for us.
+"""PX4's MAVLink vocabulary, shared by the bridge and the sim's emulated autopilot: the dialect,
+constants and names, and the few encodings pymavlink does not do for us.
 
 MAVLink 2, dialect ``common`` (everything PX4's offboard interface needs is in it). pymavlink
 2.4.50's bundled common.xml lacks the ``thrust_body`` extension of SET_ATTITUDE_TARGET that PX4
@@ -56,6 +57,7 @@ MAV_COMP_ID_AUTOPILOT1 = mavlink.MAV_COMP_ID_AUTOPILOT1
 MAV_COMP_ID_MISSIONPLANNER = mavlink.MAV_COMP_ID_MISSIONPLANNER
 MAV_COMP_ID_ONBOARD_COMPUTER = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_FRAME_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
+MAV_SYS_STATUS_PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK  # SYS_STATUS bit: PX4 would arm now
 
 MAV_CMD_DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE  # 176
 MAV_CMD_COMPONENT_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM  # 400
