@@ -88,6 +88,34 @@ def test_dropped_plant_lands_and_rests():
     assert pl.on_ground and pl.z == 0.0
 
 
+def _drop_and_integrate_imu(height_m: float) -> tuple[float, int, Plant]:
+    p = SimParams()
+    pl = Plant(p)
+    pl.reset(position_ned=(0.0, 0.0, -height_m))
+    s = Sensors(p, noise=0.0)
+    dt = 0.004
+    s.imu(pl, 0, dt)  # first sample: the reference velocity
+    vz_integrated, clipped = 0.0, 0
+    for i in range(1, 300):
+        pl.integrate(4)  # 1 kHz physics, 250 Hz IMU
+        sample = s.imu(pl, i * 4000, dt)
+        vz_integrated += (sample[3] + G) * dt  # level body: FRD z is NED z
+        clipped |= sample[7]
+    return vz_integrated, clipped, pl
+
+
+def test_imu_reads_the_mean_specific_force_so_the_touchdown_impulse_is_there():
+    """Integrating the IMU's vertical specific force (plus g) gives the true velocity change,
+    through a landing too: the impulse that stops the vehicle is not lost between samples."""
+    vz_integrated, clipped, pl = _drop_and_integrate_imu(0.01)  # lands at about 0.44 m/s
+    assert pl.on_ground and pl.vz == 0.0
+    assert clipped == 0
+    assert vz_integrated == pytest.approx(0.0, abs=1e-9)
+    # A hard landing exceeds the accelerometer's range: flagged as clipping, as a real IMU would.
+    _, clipped, pl = _drop_and_integrate_imu(0.5)
+    assert pl.on_ground and clipped & 4
+
+
 def test_positive_roll_torque_rotates_right_wing_down():
     p = SimParams()
     pl = Plant(p)

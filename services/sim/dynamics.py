@@ -167,9 +167,13 @@ class Plant:
     # --- derived quantities -------------------------------------------------------------
 
     def specific_force_frd(self) -> tuple[float, float, float]:
-        """What an ideal accelerometer reads: R^T (a - g), body FRD, m/s^2."""
+        """What an ideal accelerometer reads now: R^T (a - g), body FRD, m/s^2."""
+        return self.specific_force_from_accel_ned(self.ax, self.ay, self.az)
+
+    def specific_force_from_accel_ned(self, ax: float, ay: float, az: float) -> tuple[float, float, float]:
+        """R^T (a - g) for a given NED acceleration (e.g. the mean over an IMU interval)."""
         qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
-        fx, fy, fz = self.ax, self.ay, self.az - self.p.gravity_m_s2
+        fx, fy, fz = ax, ay, az - self.p.gravity_m_s2
         # R^T v (rows of R^T are the columns of R)
         return (
             (1 - 2 * (qy * qy + qz * qz)) * fx + 2 * (qx * qy + qw * qz) * fy + 2 * (qx * qz - qw * qy) * fz,

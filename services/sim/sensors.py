@@ -36,11 +36,25 @@ class Sensors:
         self.baro_offset_m = 0.0
         self.att_err = [g(0.0, p.att_noise_rad * n) for _ in range(3)]  # slowly varying estimate error
         self.last_imu_t_us: int | None = None
+        self._v_at_last_imu: tuple[float, float, float] | None = None
         self.z_reset_counter = 0
 
     def imu(self, plant: Plant, t_us: int, dt_s: float) -> tuple:
-        """One IMU sample: (t_us, ax, ay, az, gx, gy, gz, accel_clip, gyro_clip, dt_s)."""
+        """One IMU sample: (t_us, ax, ay, az, gx, gy, gz, accel_clip, gyro_clip, dt_s).
+
+        The accelerometer reads the mean specific force over the sample interval (the velocity
+        change over it, as a real IMU's delta-velocity does), so short events such as the
+        touchdown impulse are in the data even though the physics runs faster than the IMU."""
         p = self.p
+        v_now = (plant.vx, plant.vy, plant.vz)
+        v_then = self._v_at_last_imu
+        self._v_at_last_imu = v_now
+        if v_then is None:
+            sf = plant.specific_force_frd()
+        else:
+            inv = 1.0 / dt_s
+            sf = plant.specific_force_from_accel_ned((v_now[0] - v_then[0]) * inv, (v_now[1] - v_then[1]) * inv,
+                                                     (v_now[2] - v_then[2]) * inv)
         n = self.noise
         gauss = self.rng.gauss
         ba, bg = self.accel_bias, self.gyro_bias
@@ -54,7 +68,7 @@ class Sensors:
             bg[1] += gauss(0.0, sg)
             bg[2] += gauss(0.0, sg)
             na, ng = p.accel_noise_m_s2 * n, p.gyro_noise_rad_s * n
-            fx, fy, fz = plant.specific_force_frd()
+            fx, fy, fz = sf
             ax = fx + ba[0] + gauss(0.0, na)
             ay = fy + ba[1] + gauss(0.0, na)
             az = fz + ba[2] + gauss(0.0, na)
@@ -62,7 +76,7 @@ class Sensors:
             gy = plant.wy + bg[1] + gauss(0.0, ng)
             gz = plant.wz + bg[2] + gauss(0.0, ng)
         else:
-            ax, ay, az = plant.specific_force_frd()
+            ax, ay, az = sf
             gx, gy, gz = plant.wx, plant.wy, plant.wz
         ra, rg = p.accel_range_m_s2, p.gyro_range_rad_s
         ca = cg = 0
