@@ -7,7 +7,8 @@ import struct
 
 import pytest
 
-from services.px4_bridge import convert, mav
+from services import px4_mavlink as mav
+from services.px4_bridge import convert
 from services.px4_bridge.link import LinkMonitor, RateMeter, SeqTracker, TimesyncEstimator
 from services.px4_bridge.transport import parse_connection
 
