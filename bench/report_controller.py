@@ -13,9 +13,10 @@ project's EKF core (see ``services.controller.simflight``), and measures against
 - time from the first streamed setpoint to PX4 armed in OFFBOARD (target <= 2.5 s), with
   PX4's 1 Hz heartbeat modelled (the status shows mode and armed bit only on a heartbeat).
 
-A second "cold start" flight starts the controller together with PX4's boot, so arming is
-refused for the first seconds ("Preflight Fail: heading estimate not stable"); it shows the
-retries and their reasons. Prints the JSON document; writes report.json and report.png.
+Two "cold start" flights start the controller together with PX4's boot: as configured (it
+waits until PX4 has been up 5.5 s) and with that wait off, so PX4 refuses arming for its first
+seconds ("Preflight Fail: heading estimate not stable") and the retries and their reasons show.
+Prints the JSON document; writes report.json and report.png.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from services.controller.mission import load_mission, mission_from_dict  # noqa: E402
+from services.controller.sequencer import SequencerConfig  # noqa: E402
 from services.controller.simflight import BatchFlight, rms, wait_boot  # noqa: E402
 
 TARGETS = {"hover_rms_m": 0.05, "step_overshoot_pct": 5.0, "step_settling_s": 5.0, "touchdown_vz_m_s": 0.5,
@@ -106,6 +108,8 @@ def analyse(flight: BatchFlight, hover_window_s: float) -> dict:
     if log.first_setpoint_t is not None and log.armed_offboard_t is not None:
         out["arming"] = {"first_setpoint_t_s": log.first_setpoint_t, "armed_in_offboard_t_s": log.armed_offboard_t,
                          "setpoint_to_armed_s": log.armed_offboard_t - log.first_setpoint_t,
+                         "setpoint_to_armed_seen_in_status_s": (log.status_armed_offboard_t - log.first_setpoint_t
+                                                                if log.status_armed_offboard_t else None),
                          "sequencer_setpoint_to_arm_accepted_s": res.first_setpoint_to_armed_s}
     out["texts"] = [t for _, t in log.texts]
     out["commands"] = [{"t_s": round(t, 3), "command": c, "mode": m, "result": r, "texts": tx}
@@ -165,11 +169,11 @@ def plot(flight: BatchFlight, cold: BatchFlight | None, path: Path) -> None:
     ax[3].set_ylabel("m from start")
     ax[3].set_xlabel("sim time, s")
     ax[3].legend(loc="upper right")
-    if cold is not None:
+    if cold is not None:  # the flight without the boot wait
         retries = [r for _, _p, r in cold.seq.timeline if "retry" in r]
         armed = cold.log.armed_offboard_t
         first = retries[0].split(";")[0] if retries else "no refusal"
-        ax[3].set_title(f"cold start (controller starts with PX4's boot): {len(retries)} refusal(s), "
+        ax[3].set_title(f"cold start without boot wait: {len(retries)} refusal(s), "
                         f"'{first}', armed in OFFBOARD at {armed if armed is None else round(armed, 2)} s",
                         fontsize=9)
     fig.savefig(path, dpi=110)
@@ -200,12 +204,17 @@ def main(argv: list[str] | None = None) -> int:
         f = fly(seed, mission, boot_wait_s=6.0, noise=args.noise, heartbeat_phase_s=(0.37 * seed) % 1.0)
         flights.append((seed, f, analyse(f, hover_window)))
     cold = None
-    cold_doc = None
+    cold_doc = {}
     if not args.quick:
-        cold = fly(1, mission_from_dict({"name": "cold", "steps": [{"takeoff": 2.0}, {"hold": 3.0}, {"land": True}]}),
-                   boot_wait_s=0.0, noise=args.noise)
-        cold_doc = analyse(cold, hover_window)
-        cold_doc = {k: cold_doc[k] for k in ("mission", "timeline", "commands", "arming") if k in cold_doc}
+        short = mission_from_dict({"name": "cold", "steps": [{"takeoff": 2.0}, {"hold": 3.0}, {"land": True}]})
+        # the controller started together with PX4: as configured (waits for PX4's boot), and
+        # with that wait off (PX4 refuses arming until its heading estimate is stable)
+        for name, seqc in (("default", SequencerConfig()), ("no_boot_wait", SequencerConfig(min_px4_uptime_s=0.0))):
+            f = fly(1, short, boot_wait_s=0.0, noise=args.noise, sequencer=seqc)
+            a = analyse(f, hover_window)
+            cold_doc[name] = {k: a[k] for k in ("mission", "timeline", "commands", "arming") if k in a}
+            if name == "no_boot_wait":
+                cold = f
 
     def worst(key: str, sub: str, fn=max):
         vals = [a[key][sub] for _, _, a in flights if key in a]
@@ -218,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         "touchdown_vz_m_s": worst("touchdown", "vz_truth_m_s"),
         "setpoint_to_armed_s": worst("arming", "setpoint_to_armed_s"),
     }
+    info = {"setpoint_to_armed_seen_in_status_s": worst("arming", "setpoint_to_armed_seen_in_status_s")}
     passes = {k: (v is not None and v <= TARGETS[k]) for k, v in measured.items()}
     passes["missions_succeeded"] = all(a["mission"]["success"] for _, _, a in flights)
     doc = {
@@ -229,6 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         "seeds": seeds,
         "targets": TARGETS,
         "measured_worst_over_seeds": measured,
+        "measured_info": info,
         "pass": passes,
         "all_pass": all(passes.values()),
         "per_seed": {str(seed): a for seed, _, a in flights},

@@ -45,8 +45,18 @@ def test_flies_takeoff_hover_land_and_px4_agrees():
     assert set(flying) == {"OFFBOARD"}
 
 
-def test_cold_start_arming_refused_then_retried_with_px4s_reason():
+def test_cold_start_waits_for_px4_to_boot_and_arms_first_time():
     f = BatchFlight(mission(), seed=3)  # controller starts with PX4's boot
+    assert f.fly(timeout_s=120.0)
+    assert f.seq.success
+    assert [c[1] for c in f.log.commands].count("arm") == 1
+    assert f.log.first_setpoint_t >= 5.5
+    assert any("waiting for PX4 to finish booting" in r for _, _, r in f.seq.timeline)
+
+
+def test_cold_start_arming_refused_then_retried_with_px4s_reason():
+    # without the boot wait PX4 refuses arming for its first 5 s; the controller retries
+    f = BatchFlight(mission(), SequencerConfig(min_px4_uptime_s=0.0), seed=3)
     assert f.fly(timeout_s=120.0)
     assert f.seq.success
     reasons = [r for _, _, r in f.seq.timeline]

@@ -18,6 +18,7 @@ import pytest
 from schemas.messages import (
     EstimatorHealth,
     EstimatorState,
+    LinkStats,
     LocalPosition,
     VehicleCommandResult,
     VehicleStatus,
@@ -49,7 +50,8 @@ class Reply:
 
 class ScriptedPX4:
     def __init__(self, seq: Sequencer, replies: dict[str, list[Reply]] | None = None,
-                 heartbeat_s: float = 1.0, hover: float = 0.49, auto_disarm_s: float | None = 2.0) -> None:
+                 heartbeat_s: float = 1.0, hover: float = 0.49, auto_disarm_s: float | None = 2.0,
+                 uptime0_s: float = 30.0, heartbeat_age: bool = False, land_detect_s: float = 0.0) -> None:
         self.seq = seq
         self.t = 0.0
         self.replies = {k: list(v) for k, v in (replies or {}).items()}
@@ -60,6 +62,11 @@ class ScriptedPX4:
         self.nav = "AUTO_LOITER"
         self.armed = False
         self.hb_nav, self.hb_armed = self.nav, self.armed
+        self.hb_t = 0.0
+        self.uptime0 = uptime0_s  # PX4 was booted this long before the test's t = 0
+        self.heartbeat_age = heartbeat_age  # report LinkStats.last_heartbeat_age_s as the bridge does
+        self.land_detect_s = land_detect_s  # PX4's land detector: on the ground this long before "landed"
+        self._ground_since: float | None = 0.0
         self.link_up = True
         self.status_enabled = True
         self.estimator_alive = True
@@ -74,6 +81,7 @@ class ScriptedPX4:
         self.setpoints: list[tuple[float, SendSetpoint]] = []
         self.commands: list[tuple[float, str, str | None]] = []
         self.statuses = []
+        self.heartbeats: list[float] = []
         self.phases: list[Phase] = [seq.phase]
         self.hooks: list[tuple[Callable[[ScriptedPX4], bool], Callable[[ScriptedPX4], None]]] = []
         self._k = 0
@@ -101,6 +109,8 @@ class ScriptedPX4:
         if r.none:
             self._take(self.seq.on_command_result(a.token, None, "no reply within 5.0 s", self.t))
             return
+        if req.command == "disarm" and self.landed_state() != 1 and r.ok:
+            r = Reply(ok=False, result=1, texts=["Disarming denied: not landed"])
         if r.ok and r.apply:
             if req.command == "set_mode":
                 self.nav = req.mode
@@ -119,14 +129,22 @@ class ScriptedPX4:
         self._take(self.seq.on_command_result(a.token, res, "", self.t))
 
     def landed_state(self) -> int:
-        return 1 if self.z >= 0.0 and abs(self.vz) < 0.05 else 2
+        on_ground = self.z >= 0.0 and abs(self.vz) < 0.05
+        if not on_ground:
+            self._ground_since = None
+            return 2
+        if self._ground_since is None:
+            self._ground_since = self.t
+        return 1 if self.t - self._ground_since >= self.land_detect_s else 2
 
     def status(self) -> VehicleStatus:
+        link = LinkStats(last_heartbeat_age_s=self.t - self.hb_t if self.heartbeat_age else math.inf)
         return VehicleStatus(link_up=self.link_up, armed=self.hb_armed, nav_state=NAV.get(self.hb_nav, 0),
-                             nav_state_name=self.hb_nav, landed_state=self.landed_state(), failsafe=self.failsafe)
+                             nav_state_name=self.hb_nav, landed_state=self.landed_state(), failsafe=self.failsafe,
+                             link=link)
 
     def estimate(self) -> EstimatorState:
-        return EstimatorState(t_us=round(self.t * 1e6), model="default", roll_rad=0.0, pitch_rad=0.0,
+        return EstimatorState(t_us=round((self.t + self.uptime0) * 1e6), model="default", roll_rad=0.0, pitch_rad=0.0,
                               yaw_rate_rad_s=0.0, z_ned_m=self.z, vz_ned_m_s=self.vz,
                               health=EstimatorHealth(initialised=True, healthy=self.estimate_healthy,
                                                      reason="" if self.estimate_healthy else "alt timeout"))
@@ -163,6 +181,8 @@ class ScriptedPX4:
                 self._armed_at = self.t
             if self._k % round(self.heartbeat_s / dt) == 0:
                 self.hb_nav, self.hb_armed = self.nav, self.armed
+                self.hb_t = self.t
+                self.heartbeats.append(self.t)
             for due, a, r in list(self.pending):
                 if due <= self.t:
                     self.pending.remove((due, a, r))
@@ -173,7 +193,7 @@ class ScriptedPX4:
                 self._take(self.seq.on_estimate(self.estimate(), self.t))
             if self._k % 10 == 0:
                 self._take(self.seq.on_local_position(
-                    LocalPosition(t_us=round(self.t * 1e6), x_ned_m=0.0, y_ned_m=0.0, z_ned_m=self.z,
+                    LocalPosition(t_us=round((self.t + self.uptime0) * 1e6), x_ned_m=0.0, y_ned_m=0.0, z_ned_m=self.z,
                                   vx_ned_m_s=0.0, vy_ned_m_s=0.0, vz_ned_m_s=self.vz), self.t))
             if self._k % 50 == 0 and self.status_enabled:
                 self._take(self.seq.on_status(self.status(), self.t))
@@ -203,9 +223,9 @@ def quick_mission(**kw) -> Mission:
     return simple_mission(takeoff_m=kw.pop("takeoff_m", 2.0), hold_s=kw.pop("hold_s", 2.0), **kw)
 
 
-def make(replies=None, mission=None, **cfg) -> ScriptedPX4:
+def make(replies=None, mission=None, px4: dict | None = None, **cfg) -> ScriptedPX4:
     seq = Sequencer(mission or quick_mission(), SequencerConfig(**cfg))
-    return ScriptedPX4(seq, replies)
+    return ScriptedPX4(seq, replies, **(px4 or {}))
 
 
 # --- the whole sequence ------------------------------------------------------------------------
@@ -240,6 +260,41 @@ def test_offboard_requested_only_after_streaming_for_the_configured_time():
     assert max(gaps) <= 0.02 + 1e-6
 
 
+def test_waits_for_px4_to_finish_booting_before_streaming():
+    px4 = make(px4={"uptime0_s": 0.0})  # controller and PX4 start together
+    px4.run(30.0, until=lambda p: p.seq.phase is Phase.ARM)
+    assert px4.setpoints[0][0] >= 5.5
+    assert any(r.startswith("waiting for PX4 to finish booting (up 0.") for r in px4.reasons())
+    # and the reason was published once, not on every estimate
+    assert len([r for r in px4.reasons() if "finish booting" in r]) == 1
+    px4.run(60.0)
+    assert px4.seq.success
+
+
+def test_stream_timed_so_offboard_is_requested_just_before_a_heartbeat():
+    px4 = make(px4={"heartbeat_age": True}, heartbeat_lead_s=0.25)
+    px4.run(30.0, until=lambda p: p.seq.phase is Phase.MISSION)
+    t_mode = next(t for t, c, _ in px4.commands if c == "set_mode")
+    next_hb = min(h for h in px4.heartbeats if h > t_mode)
+    assert next_hb - t_mode == pytest.approx(0.25, abs=0.025)
+    t_first = px4.setpoints[0][0]
+    assert t_mode - t_first == pytest.approx(1.0, abs=0.025)
+    # armed (status, i.e. heartbeat) 1 s after that heartbeat: first setpoint -> armed seen ~2.25 s
+    armed_seen = next(t for t, st in px4.statuses if st.armed)
+    assert armed_seen - t_first < 2.5
+    assert any("timing the stream" in r for r in px4.reasons())
+
+
+def test_without_heartbeat_alignment_the_wait_can_be_a_second_longer():
+    # the same, alignment off: the mode waits for whatever heartbeat comes next
+    px4 = make(px4={"heartbeat_age": True}, heartbeat_lead_s=0.0)
+    px4.run(30.0, until=lambda p: p.seq.phase is Phase.MISSION)
+    t_mode = next(t for t, c, _ in px4.commands if c == "set_mode")
+    next_hb = min(h for h in px4.heartbeats if h > t_mode)
+    assert next_hb - t_mode > 0.3
+    assert not any("timing the stream" in r for r in px4.reasons())
+
+
 def test_arming_is_sent_only_after_offboard_shows_in_the_status():
     px4 = make()
     px4.run(20.0, until=lambda p: any(c[1] == "arm" for c in p.commands))
@@ -258,6 +313,22 @@ def test_setpoints_always_finite_unit_quaternion_and_within_thrust_limits():
     for _, sp in px4.setpoints:
         assert math.isfinite(sp.thrust) and 0.0 <= sp.thrust <= 0.8
         assert math.fsum(q * q for q in sp.q_wxyz) == pytest.approx(1.0)
+
+
+def test_after_touchdown_waits_for_px4s_land_detector_before_disarming():
+    px4 = make(px4={"land_detect_s": 1.5, "auto_disarm_s": None})
+    px4.run(80.0)
+    assert px4.seq.success, px4.reasons()
+    assert [c[1] for c in px4.commands].count("disarm") == 1
+    assert not any("Disarming denied" in r for r in px4.reasons())
+    assert any("waiting up to 3 s for PX4's land detector" in r for r in px4.reasons())
+
+
+def test_disarm_refused_while_px4_thinks_it_flies_is_retried():
+    px4 = make(px4={"land_detect_s": 4.0, "auto_disarm_s": None}, land_detect_wait_s=1.0)
+    px4.run(80.0)
+    assert px4.seq.success
+    assert any(r.startswith("PX4 refused disarming: Disarming denied: not landed; retry 1/8") for r in px4.reasons())
 
 
 def test_mission_steps_are_flown_and_reported():

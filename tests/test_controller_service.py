@@ -19,6 +19,7 @@ from schemas import keys
 from schemas.messages import (
     EstimatorHealth,
     EstimatorState,
+    LinkStats,
     StatusText,
     VehicleCommandResult,
     VehicleStatus,
@@ -29,6 +30,7 @@ pytestmark = pytest.mark.integration
 
 G = 9.80665
 NAV = {"OFFBOARD": 14, "AUTO_LOITER": 4, "AUTO_LAND": 18}
+UPTIME0_S = 60.0  # the scripted PX4 booted a minute ago (no boot wait in the controller)
 
 
 class FakeVehicle:
@@ -116,6 +118,7 @@ class FakeVehicle:
         dt = 0.004
         k = 0
         t0 = time.monotonic()
+        hb_t = t0
         next_t = t0
         while not self.stop.is_set():
             next_t += dt
@@ -134,13 +137,16 @@ class FakeVehicle:
                     self.z, self.vz = 0.0, min(0.0, self.vz)
                 if k % 250 == 0:
                     self.hb_nav, self.hb_armed = self.nav, self.armed
+                    hb_t = now
                 z, vz = self.z, self.vz
-                status = VehicleStatus(t_us=round((now - t0) * 1e6), link_up=True, armed=self.hb_armed,
+                t_us = round((now - t0 + UPTIME0_S) * 1e6)
+                status = VehicleStatus(t_us=t_us, link_up=True, armed=self.hb_armed,
                                        nav_state=NAV.get(self.hb_nav, 0), nav_state_name=self.hb_nav,
-                                       landed_state=self.landed_state())
+                                       landed_state=self.landed_state(),
+                                       link=LinkStats(last_heartbeat_age_s=now - hb_t))
             if self.estimates_on:
                 self.est_pub.put(EstimatorState(
-                    t_us=round((now - t0) * 1e6), model="default", roll_rad=0.0, pitch_rad=0.0, yaw_rate_rad_s=0.0,
+                    t_us=t_us, model="default", roll_rad=0.0, pitch_rad=0.0, yaw_rate_rad_s=0.0,
                     z_ned_m=z, vz_ned_m_s=vz, health=EstimatorHealth(initialised=True, healthy=True)))
             if k % 50 == 0:
                 self.status_pub.put(status)

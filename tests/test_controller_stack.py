@@ -62,8 +62,13 @@ class Stack:
         c.subscribe(keys.ATTITUDE_SETPOINT, lambda m: self.setpoints((time.monotonic(), m)))
         est = Collector()
         c.subscribe(keys.ESTIMATOR_STATE, est)
-        wait_until(lambda: len(est) > 50 and len(self.truth) > 10, 60, "estimates and ground truth flowing",
-                   period_s=0.2)
+        try:
+            wait_until(lambda: len(est) > 50 and len(self.truth) > 10, 60, "estimates and ground truth flowing",
+                       period_s=0.2)
+        except AssertionError:
+            self.__exit__()
+            raise AssertionError(f"stack did not come up: {len(est)} estimates, {len(self.truth)} truth\n"
+                                 f"{self.logs()}") from None
         self.controller = self._start("services.controller", *self.controller_args, env=self.env)
         return self
 

@@ -113,3 +113,23 @@ def test_estimator_rmse_against_interpolated_truth():
     assert r["z_m"] == pytest.approx(0.02, abs=1e-6)  # µs rounding of t_us
     assert r["roll_deg"] == pytest.approx(math.degrees(0.001), rel=1e-6)
     assert r["samples"] == len(est)  # all inside the truth span, all airborne
+
+
+def test_px4_estimate_stands_in_for_truth_on_real_px4():
+    from schemas.messages import LocalPosition, Px4Attitude
+    from services.sitl.app import px4_as_reference
+
+    local = []
+    for i in range(300):  # boots at z=0.1 (NED), climbs to 2 m, descends at 0.4 m/s, rests
+        t = i / 50
+        z = 0.1 if t < 1 else max(-1.9, 0.1 - (t - 1) * 2) if t < 3 else min(0.1, -1.9 + (t - 3) * 0.4)
+        vz = 0.0 if z >= 0.1 else 0.4 if t >= 3 else -2.0
+        local.append(LocalPosition(t_us=int(t * S), pub_us=int(t * S), x_ned_m=0.0, y_ned_m=0.0, z_ned_m=z,
+                                   vx_ned_m_s=0.0, vy_ned_m_s=0.0, vz_ned_m_s=vz))
+    att = [Px4Attitude(t_us=0, q_wxyz=(1.0, 0.0, 0.0, 0.0), roll_rad=0.01, pitch_rad=0.0, yaw_rad=0.0,
+                       rollspeed_rad_s=0.0, pitchspeed_rad_s=0.0, yawspeed_rad_s=0.0)]
+    ref = px4_as_reference(local, att)
+    assert len(ref) == len(local) and ref[0].on_ground and not ref[100].on_ground and ref[-1].on_ground
+    assert ref[5].roll_rad == 0.01
+    s = analyse(Flight(truth=ref))
+    assert s["touchdown_speed_m_s"] == pytest.approx(0.4)

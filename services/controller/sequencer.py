@@ -165,6 +165,13 @@ class SequencerConfig:
     status_timeout_s: float = 3.0  # VehicleStatus older than this: link to the bridge lost
     start_timeout_s: float = 60.0  # WAIT_LINK + WAIT_ESTIMATE longer than this: abort (0 = wait forever)
     stream_s: float = 1.0  # idle setpoints before asking for OFFBOARD
+    # PX4 refuses arming for its first seconds ("heading estimate not stable"); the stream starts
+    # once PX4's uptime (the estimate's t_us is PX4's boot clock) reaches this (0: no wait)
+    min_px4_uptime_s: float = 5.5
+    # start the stream so that OFFBOARD is requested this long before PX4's next heartbeat (the
+    # bridge confirms modes on heartbeats, 1 Hz): saves up to a second of waiting (0: off)
+    heartbeat_lead_s: float = 0.25
+    heartbeat_period_s: float = 1.0
     min_stream_setpoints: int = 20
     idle_thrust: float = 0.1  # thrust while streaming on the ground
     idle_period_s: float = 0.02  # idle setpoints at most this often (50 Hz)
@@ -183,6 +190,7 @@ class SequencerConfig:
     still_vz_m_s: float = 0.15  # or: below slow_height, descending commanded, |vz| below this ...
     still_s: float = 1.0  # ... for this long
     land_timeout_s: float = 120.0  # LAND longer than this: failsafe (PX4 lands)
+    land_detect_wait_s: float = 3.0  # after touchdown, wait this long for PX4 to say landed before disarming
     position_timeout_s: float = 0.5  # local position older than this: no horizontal hold
     status_period_s: float = 0.1  # status published this often (and on change)
 
@@ -190,11 +198,17 @@ class SequencerConfig:
         pos = ("estimate_timeout_s", "status_timeout_s", "stream_s", "idle_period_s", "confirm_timeout_s",
                "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
                "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
-               "land_timeout_s", "position_timeout_s", "status_period_s")
+               "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s")
         for name in pos:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"sequencer {name} must be > 0, got {v!r}")
+        for name in ("min_px4_uptime_s", "heartbeat_lead_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 60):
+                raise ValueError(f"sequencer {name} must be within [0, 60], got {v!r}")
+        if not (math.isfinite(self.heartbeat_period_s) and 0.1 <= self.heartbeat_period_s <= 10):
+            raise ValueError(f"sequencer heartbeat_period_s must be within [0.1, 10], got {self.heartbeat_period_s!r}")
         if not (math.isfinite(self.start_timeout_s) and self.start_timeout_s >= 0):
             raise ValueError(f"sequencer start_timeout_s must be >= 0, got {self.start_timeout_s!r}")
         if not 0.0 <= self.idle_thrust <= 0.3:
@@ -278,6 +292,8 @@ class Sequencer:
         self._lp_prev_t_us: int | None = None
         self.px4_yaw: float | None = None
         self.texts: deque[tuple[float, str]] = deque(maxlen=32)
+        self._hb_t: float | None = None  # when PX4's last heartbeat reached the bridge (our clock)
+        self._wait_kind = ""
         # commands
         self._token = 0
         self._pending: tuple[int, str, float] | None = None  # token, command, sent at
@@ -343,6 +359,9 @@ class Sequencer:
         self._begin(now)
         self.status = status
         self.status_t = now
+        age = status.link.last_heartbeat_age_s
+        if math.isfinite(age) and 0.0 <= age < 5.0:
+            self._hb_t = now - age
         if status.armed and self.armed_by_us:
             self._seen_armed = True
         return self._advance(now, [])
@@ -659,7 +678,13 @@ class Sequencer:
             elif est:
                 self._set_reason(now, f"waiting for the estimate: {est}")
                 self._check_start_timeout(now)
+            elif wait := self._not_ready(now):
+                if wait[0] != self._wait_kind:
+                    self._wait_kind = wait[0]
+                    self._set_reason(now, wait[1])
+                self._check_start_timeout(now)
             else:
+                self._wait_kind = ""
                 self._stream_t = now
                 self._stream_count = 0
                 if cfg.yaw_rad is None and self.px4_yaw is not None:
@@ -711,12 +736,35 @@ class Sequencer:
             if s is not None and not s.armed and not link:
                 self._set_phase(now, Phase.DONE, self._done_reason())
                 self._finish(now, not self.mission_failure, self._done_reason())
+            elif (s is not None and s.landed_state not in (0, LANDED_ON_GROUND) and self.retry == 0
+                  and self._pending is None and now - self.phase_t < cfg.land_detect_wait_s):
+                # PX4 refuses to disarm until its own land detector agrees ("Disarming denied: not
+                # landed"); idle thrust on the ground lets it conclude within about a second
+                self._set_reason(now, f"touchdown; waiting up to {cfg.land_detect_wait_s:g} s for PX4's land "
+                                      "detector before disarming")
             else:
                 self._command_step(now, actions, "disarm", None,
                                    lambda: f"PX4 accepted disarming but the status still shows armed after "
                                            f"{cfg.confirm_timeout_s:g} s")
         elif p is Phase.FAILSAFE:
             self._run_failsafe(now, actions)
+
+    def _not_ready(self, now: float) -> tuple[str, str] | None:
+        """Reasons to hold the stream back a little: PX4 still booting, heartbeat alignment."""
+        cfg = self.cfg
+        assert self.est is not None
+        uptime = self.est.t_us * 1e-6 + (now - self.est_t)  # estimate t_us is PX4's boot clock
+        if cfg.min_px4_uptime_s > 0 and uptime < cfg.min_px4_uptime_s:
+            return "boot", (f"waiting for PX4 to finish booting (up {uptime:.1f} s; PX4 refuses arming for about "
+                            f"its first {cfg.min_px4_uptime_s:g} s: heading estimate not stable)")
+        if cfg.heartbeat_lead_s > 0 and self._hb_t is not None and now - self._hb_t < 3 * cfg.heartbeat_period_s:
+            period = cfg.heartbeat_period_s
+            n = math.ceil((now + cfg.stream_s + cfg.heartbeat_lead_s - self._hb_t) / period)
+            start = self._hb_t + n * period - cfg.heartbeat_lead_s - cfg.stream_s
+            if start - now > cfg.idle_period_s:
+                return "heartbeat", (f"timing the stream so that OFFBOARD is requested {cfg.heartbeat_lead_s:g} s "
+                                     "before PX4's next heartbeat (it confirms the mode)")
+        return None
 
     def _check_start_timeout(self, now: float) -> None:
         if self.cfg.start_timeout_s > 0 and self.t_start is not None and now - self.t_start > self.cfg.start_timeout_s:

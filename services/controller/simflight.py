@@ -78,6 +78,7 @@ class FlightLog:
     texts: list[tuple[float, str]] = field(default_factory=list)
     first_setpoint_t: float | None = None
     armed_offboard_t: float | None = None  # first time PX4 itself was armed in OFFBOARD
+    status_armed_offboard_t: float | None = None  # ... and the status (heartbeat) showed it
 
 
 class BatchFlight:
@@ -122,7 +123,9 @@ class BatchFlight:
         self.command_delay_s = command_delay_s
         self.hb_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else 0.0
         self._next_hb = heartbeat_phase_s
+        self._last_hb = heartbeat_phase_s - self.hb_period
         self._hb: tuple[bool, int, str, int, int] | None = None
+        self._raw_status: VehicleStatus | None = None
         self.estimates_on = True  # False: the estimator "dies"
         self._sp_queue: list[tuple[int, SendSetpoint]] = []
         self._cmd_queue: list[tuple[float, str, SendCommand, Any]] = []  # (due, stage, cmd, result)
@@ -192,14 +195,20 @@ class BatchFlight:
             return st
         if self._hb is None:
             self._hb = (st.armed, st.nav_state, st.nav_state_name, st.base_mode, st.custom_mode)
+        link = msgspec.structs.replace(st.link, last_heartbeat_age_s=max(0.0, self.t - self._last_hb))
         return msgspec.structs.replace(st, armed=self._hb[0], nav_state=self._hb[1], nav_state_name=self._hb[2],
-                                       base_mode=self._hb[3], custom_mode=self._hb[4])
+                                       base_mode=self._hb[3], custom_mode=self._hb[4], link=link)
 
     def _heartbeat(self) -> None:
         if self.hb_period > 0 and self.t >= self._next_hb:
+            self._last_hb = self._next_hb
             self._next_hb += self.hb_period
             ap = self.sim.autopilot
-            self._hb = (ap.armed, ap.nav_state, ap.nav_state_name, ap.base_mode, ap.custom_mode)
+            hb = (ap.armed, ap.nav_state, ap.nav_state_name, ap.base_mode, ap.custom_mode)
+            changed = hb != self._hb
+            self._hb = hb
+            if changed and self._raw_status is not None:  # the bridge publishes a status on change
+                self._handle(self._raw_status)
 
     def _estimate_from_ekf(self, m: ImuSample) -> EstimatorState | None:
         ekf = self.ekf
@@ -244,7 +253,11 @@ class BatchFlight:
             self._att = m
             self._take(seq.on_px4_yaw(m.yaw_rad, t))
         elif isinstance(m, VehicleStatus):
-            self._take(seq.on_status(self._status(m), t))
+            self._raw_status = m
+            st = self._status(m)
+            if self.log.status_armed_offboard_t is None and st.armed and st.nav_state_name == "OFFBOARD":
+                self.log.status_armed_offboard_t = t
+            self._take(seq.on_status(st, t))
         elif isinstance(m, StatusText):
             self.log.texts.append((t, m.text))
             self._take(seq.on_text(m.text, t))

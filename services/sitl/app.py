@@ -27,7 +27,15 @@ from importlib import metadata
 from pathlib import Path
 
 from schemas import keys
-from schemas.messages import ControllerStatus, EstimatorState, GroundTruth, StatusText, VehicleStatus
+from schemas.messages import (
+    ControllerStatus,
+    EstimatorState,
+    GroundTruth,
+    LocalPosition,
+    Px4Attitude,
+    StatusText,
+    VehicleStatus,
+)
 from services import __version__, launcher
 from services.recorder.mcap_sink import read_mcap
 from services.runtime import ConfigError, Service, build_config
@@ -115,22 +123,55 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int]]:
+def px4_as_reference(local: list[LocalPosition], attitude: list[Px4Attitude]) -> list[GroundTruth]:
+    """Without a simulator's ground truth (real PX4 SITL or a vehicle), PX4's own estimate is the
+    best reference there is: local position with the nearest attitude. On the ground means within
+    3 cm of the boot altitude (PX4's land detector confirms a touchdown only about 1 s later)."""
+    out = []
+    ai = 0
+    ground_z = local[0].z_ned_m if local else 0.0
+    for lp in local:
+        while ai + 1 < len(attitude) and attitude[ai + 1].t_us <= lp.t_us:
+            ai += 1
+        att = attitude[ai] if attitude else None
+        out.append(GroundTruth(
+            t_us=lp.t_us, pub_us=lp.pub_us,
+            position_ned_m=(lp.x_ned_m, lp.y_ned_m, lp.z_ned_m),
+            velocity_ned_m_s=(lp.vx_ned_m_s, lp.vy_ned_m_s, lp.vz_ned_m_s),
+            q_wxyz=att.q_wxyz if att else (1.0, 0.0, 0.0, 0.0),
+            roll_rad=att.roll_rad if att else 0.0, pitch_rad=att.pitch_rad if att else 0.0,
+            yaw_rad=att.yaw_rad if att else 0.0, angular_velocity_frd_rad_s=(0.0, 0.0, 0.0),
+            specific_force_frd_m_s2=(0.0, 0.0, 0.0), motor_thrust_n=(0.0, 0.0, 0.0, 0.0),
+            on_ground=lp.z_ned_m >= ground_z - 0.03,
+        ))
+    return out
+
+
+def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
+    """The flight from its recording, and what the reference ("truth") is."""
     rec = read_mcap(path)
+    status = rec.get(keys.VEHICLE_STATUS.key(vehicle), [])
+    truth = rec.get(keys.GROUND_TRUTH.key(vehicle), [])
+    source = "sim ground truth"
+    if not truth:
+        truth = px4_as_reference(rec.get(keys.LOCAL_POSITION.key(vehicle), []),
+                                 rec.get(keys.ATTITUDE.key(vehicle), []))
+        source = "PX4 local position (no simulator ground truth in the recording)"
     flight = Flight(
-        truth=rec.get(keys.GROUND_TRUTH.key(vehicle), []),
+        truth=truth,
         estimates=rec.get(keys.ESTIMATOR_STATE.key(vehicle), []),
-        vehicle=rec.get(keys.VEHICLE_STATUS.key(vehicle), []),
+        vehicle=status,
         controller=rec.get(keys.CONTROLLER_STATUS.key(vehicle), []),
         setpoints=rec.get(keys.ATTITUDE_SETPOINT.key(vehicle), []),
     )
-    return flight, {k: len(v) for k, v in sorted(rec.items())}
+    return flight, {k: len(v) for k, v in sorted(rec.items())}, source
 
 
 def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, goals: Goals) -> dict:
     mcap_path = flight_dir / "recording.mcap"
-    flight, counts = load_flight(mcap_path, vehicle)
+    flight, counts, truth_source = load_flight(mcap_path, vehicle)
     summary = analyse(flight, goals)
+    summary["truth_source"] = truth_source
     summary["controller_exit_code"] = controller_code
     summary["recording"] = {"path": str(mcap_path), "messages_per_key": counts}
     summary["versions"] = _versions()
