@@ -120,7 +120,7 @@ def test_px4_estimate_stands_in_for_truth_on_real_px4():
     from services.sitl.app import px4_as_reference
 
     local = []
-    for i in range(300):  # boots at z=0.1 (NED), climbs to 2 m, descends at 0.4 m/s, rests
+    for i in range(500):  # boots at z=0.1 (NED), climbs to 2 m, descends at 0.4 m/s, rests
         t = i / 50
         z = 0.1 if t < 1 else max(-1.9, 0.1 - (t - 1) * 2) if t < 3 else min(0.1, -1.9 + (t - 3) * 0.4)
         vz = 0.0 if z >= 0.1 else 0.4 if t >= 3 else -2.0
