@@ -280,3 +280,32 @@ def test_no_bridge_waits_for_link_then_times_out_with_the_reason():
         assert ctl.proc.returncode == 3
         assert "not ready after 3 s: waiting for the bridge's vehicle status" in ctl.output()
         assert any(s.phase == "WAIT_LINK" for s in got.snapshot())
+
+
+@pytest.mark.timeout(120)
+def test_python_api_run_mission_returns_the_result():
+    from services.controller.app import run_mission
+    from services.controller.mission import simple_mission
+    from services.controller.sequencer import SequencerConfig
+    from services.runtime import build_config
+
+    base = free_port_base()
+    with FakeVehicle(base) as fv:
+        runtime = build_config("controller", env=stack_env(base))
+        out: dict = {}
+        seen: list = []
+
+        def fly() -> None:
+            out["result"] = run_mission(simple_mission(takeoff_m=1.5, hold_s=1.0), runtime,
+                                        SequencerConfig(estimate_timeout_s=0.25), on_status=seen.append)
+
+        t = threading.Thread(target=fly)
+        t.start()
+        t.join(100)
+        assert not t.is_alive()
+        res = out["result"]
+        assert res.success and res.phase == "DONE" and res.steps_completed == res.steps_total == 3
+        assert res.first_setpoint_to_armed_s is not None and res.first_setpoint_to_armed_s > 1.0
+        assert [p for _, p, _ in res.timeline][-1] == "DONE"
+        assert seen and seen[-1].done
+        assert [c[1] for c in fv.commands][:2] == ["set_mode", "arm"]

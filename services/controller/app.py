@@ -300,6 +300,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the bridge's timeout per command (request timeout_s), s (3.0)")
     s.add_argument("--confirm-timeout-s", type=float, default=2.5,
                    help="an accepted mode/arm must show in the vehicle status within this, s (2.5)")
+    s.add_argument("--min-px4-uptime-s", type=float, default=5.5,
+                   help="start streaming once PX4 has been up this long (it refuses arming its first ~5 s); "
+                        "0: no wait (5.5)")
+    s.add_argument("--heartbeat-lead-s", type=float, default=0.25,
+                   help="time the stream so OFFBOARD is requested this long before PX4's 1 Hz heartbeat "
+                        "(which confirms it); 0: off (0.25)")
     s.add_argument("--start-timeout-s", type=float, default=60.0,
                    help="abort if link and estimate are not ready within this, s; 0 waits forever (60)")
     c = p.add_argument_group("control")
@@ -338,6 +344,7 @@ def config_from_args(args: argparse.Namespace) -> ControllerConfig:
         estimate_timeout_s=args.estimate_timeout_ms / 1000.0, stream_s=args.stream_s, max_retries=args.max_retries,
         backoff_s=args.backoff_s, backoff_max_s=args.backoff_max_s, command_timeout_s=args.command_timeout_s,
         confirm_timeout_s=args.confirm_timeout_s, start_timeout_s=args.start_timeout_s, idle_thrust=args.idle_thrust,
+        min_px4_uptime_s=args.min_px4_uptime_s, heartbeat_lead_s=args.heartbeat_lead_s,
         land_speed_m_s=args.land_speed, touchdown_speed_m_s=args.touchdown_speed,
         yaw_rad=None if args.yaw_deg is None else math.radians(args.yaw_deg),
     )
