@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pymavlink.dialects.v20 import common as mavlink
 
 from services import px4_mavlink as mav
-from services.px4_bridge.modes import (
+from services.px4_modes import (
     MAIN_AUTO,
     MAIN_OFFBOARD,
     SUB_AUTO_LAND,

@@ -9,7 +9,7 @@ import struct
 import pytest
 
 from services import px4_mavlink as mav
-from services.px4_bridge import modes
+from services import px4_modes as modes
 from services.px4_bridge.commands import Transaction, plan_request, stream_interval_spec
 
 A, TR, DENIED, IN_PROGRESS = 0, 1, 2, 5

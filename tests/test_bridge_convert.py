@@ -8,6 +8,7 @@ import struct
 import pytest
 
 from services import px4_mavlink as mav
+from services.frames import euler_to_quat
 from services.px4_bridge import convert
 from services.px4_bridge.link import LinkMonitor, RateMeter, SeqTracker, TimesyncEstimator
 from services.px4_bridge.transport import parse_connection
@@ -80,7 +81,7 @@ def test_local_position_and_validity_from_nan():
 
 def test_attitude_from_quaternion_and_from_euler_agree():
     roll, pitch, yaw = 0.1, -0.2, 1.0
-    q = convert.euler_to_quat(roll, pitch, yaw)
+    q = euler_to_quat(roll, pitch, yaw)
     a = convert.attitude_from_quaternion(roundtrip(enc.attitude_quaternion_encode(500, *q, 0.1, 0.2, 0.3)), 9)
     assert a.t_us == 500_000 and a.rx_us == 9
     assert (a.roll_rad, a.pitch_rad, a.yaw_rad) == pytest.approx((roll, pitch, yaw), abs=1e-6)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.px4_bridge import modes
+from services import px4_modes as modes
 
 
 def test_nav_state_numbers_match_px4():

@@ -13,9 +13,8 @@ from services.controller.altitude import (
     AltitudeGains,
     G,
     HorizontalHold,
-    euler_from_quat,
-    quat_from_euler,
 )
+from services.frames import euler_to_quat, quat_to_euler
 
 
 class PointMass:
@@ -164,16 +163,16 @@ def test_non_finite_inputs_rejected():
 
 @pytest.mark.parametrize("rpy", [(0.0, 0.0, 0.0), (0.1, -0.2, 0.3), (-0.5, 0.4, -2.5), (0.0, 0.0, math.pi / 2)])
 def test_quaternion_roundtrip_and_unit_norm(rpy):
-    q = quat_from_euler(*rpy)
+    q = euler_to_quat(*rpy)
     assert math.fsum(v * v for v in q) == pytest.approx(1.0)
-    assert euler_from_quat(q) == pytest.approx(rpy, abs=1e-9)
+    assert quat_to_euler(*q) == pytest.approx(rpy, abs=1e-9)
 
 
 def test_quaternion_known_values():
-    assert quat_from_euler(0, 0, 0) == pytest.approx((1, 0, 0, 0))
+    assert euler_to_quat(0, 0, 0) == pytest.approx((1, 0, 0, 0))
     s = math.sqrt(0.5)
-    assert quat_from_euler(math.pi / 2, 0, 0) == pytest.approx((s, s, 0, 0))  # roll right about x
-    assert quat_from_euler(0, 0, math.pi / 2) == pytest.approx((s, 0, 0, s))  # yaw to east about z
+    assert euler_to_quat(math.pi / 2, 0, 0) == pytest.approx((s, s, 0, 0))  # roll right about x
+    assert euler_to_quat(0, 0, math.pi / 2) == pytest.approx((s, 0, 0, s))  # yaw to east about z
 
 
 def test_position_hold_tilts_toward_the_setpoint_in_the_heading_frame():

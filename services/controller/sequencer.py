@@ -51,9 +51,9 @@ from services.controller.altitude import (
     AltitudeGains,
     HorizontalGains,
     HorizontalHold,
-    quat_from_euler,
 )
 from services.controller.mission import Mission, MissionResult, Step
+from services.frames import euler_to_quat
 
 OFFBOARD_NAV_STATE = 14
 LANDED_ON_GROUND = 1
@@ -605,7 +605,7 @@ class Sequencer:
         self.setpoints_sent += 1
         if self.first_setpoint_t is None and self.phase is Phase.STREAM:
             self.first_setpoint_t = now
-        actions.append(SendSetpoint(quat_from_euler(roll, pitch, self.yaw_sp), thrust))
+        actions.append(SendSetpoint(euler_to_quat(roll, pitch, self.yaw_sp), thrust))
 
     def _publish(self, now: float, actions: list[Action], force: bool = False) -> None:
         key = (self.phase, self.reason, self.retry, self.step_index, self.done)

@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from services import px4_mavlink as mav
-from services.px4_bridge import modes
+from services import px4_modes as modes
 
 COMMANDS = ("arm", "disarm", "set_mode", "land", "get_param", "set_param")
 _PARAM_NAME_RE = re.compile(r"^[A-Za-z0-9_]{1,16}$")

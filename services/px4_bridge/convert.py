@@ -11,7 +11,8 @@ import math
 
 from schemas.messages import BaroAltitude, ImuSample, LocalPosition, Px4Attitude, VehicleStatus
 from services import px4_mavlink as mav
-from services.px4_bridge import modes
+from services import px4_modes as modes
+from services.frames import euler_to_quat, quat_to_euler
 
 _nan = float("nan")
 
@@ -19,25 +20,8 @@ _nan = float("nan")
 # --- attitude maths -------------------------------------------------------------------------
 
 
-def quat_to_euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) in rad, ZYX (as PX4's matrix::Eulerf)."""
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    s = 2.0 * (w * y - z * x)
-    pitch = math.asin(1.0 if s > 1.0 else -1.0 if s < -1.0 else s)
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
-def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 # --- IMU and barometer ----------------------------------------------------------------------

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import random
 
+from services.frames import euler_to_quat, quat_to_euler
 from services.sim.dynamics import Plant
 from services.sim.params import SimParams
 
@@ -124,7 +125,6 @@ class Sensors:
     def attitude(self, plant: Plant) -> tuple[tuple[float, float, float, float], tuple[float, float, float],
                                               tuple[float, float, float]]:
         """PX4's attitude estimate: (q_wxyz, (roll, pitch, yaw), (p, q, r) bias-corrected rates)."""
-        from services.sim.dynamics import euler_to_quat, quat_to_euler
 
         r, pt, y = quat_to_euler(plant.qw, plant.qx, plant.qy, plant.qz)
         n = self.noise

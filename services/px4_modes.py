@@ -1,5 +1,6 @@
-"""PX4 flight modes: nav_state numbers and names, HEARTBEAT custom_mode packing, and the mode
-names a caller may ask for in ``set_mode``. Pure tables and functions, no I/O.
+"""PX4 flight modes, shared by the bridge and the sim's emulated autopilot: nav_state numbers
+and names, HEARTBEAT custom_mode packing, and the mode names a caller may ask for in ``set_mode``.
+Pure tables and functions, no I/O.
 
 Facts from PX4 (msg/versioned/VehicleStatus.msg, src/modules/commander/px4_custom_mode.h):
 ``custom_mode = main_mode << 16 | sub_mode << 24``; ``get_px4_custom_mode(nav_state)`` maps each
