@@ -122,7 +122,9 @@ services:
     healthcheck:
       <<: *alive-check
       test: ["CMD", "flightstack", "status", "--wait-alive", "recorder", "--timeout", "5"]
-    x-local: *local-mesh
+    x-local:
+      <<: *local-mesh
+      observer: true  # starts first and stops last: it records everything the others publish
 
 networks:
   flightstack: {}

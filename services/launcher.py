@@ -7,6 +7,7 @@ run them as plain processes on one machine (no Docker, no router). Per service, 
 
     x-local:
       skip: true                 # not run locally (e.g. the Zenoh router container)
+      observer: true             # starts first and stops last (the recorder sees everything)
       environment: {KEY: value}  # overrides; a null value removes the variable
       command: [...]             # replaces the command (avoid: it leaves Docker's untested)
 
@@ -48,6 +49,7 @@ class LocalService:
     environment: dict[str, str | None]
     depends_on: list[str] = field(default_factory=list)
     profiles: list[str] = field(default_factory=list)
+    observer: bool = False  # starts first, stops last (the recorder)
 
 
 def _as_env(name: str, raw: Any) -> dict[str, str | None]:
@@ -110,7 +112,8 @@ def local_services(doc: dict[str, Any], profiles: set[str]) -> list[LocalService
         env.update(_as_env(name, local.get("environment")))
         deps = spec.get("depends_on") or []
         deps = list(deps.keys()) if isinstance(deps, dict) else list(deps)
-        chosen[name] = LocalService(name, _as_command(name, raw_cmd), env, deps, svc_profiles)
+        chosen[name] = LocalService(name, _as_command(name, raw_cmd), env, deps, svc_profiles,
+                                    observer=bool(local.get("observer")))
     ordered: list[LocalService] = []
     seen: set[str] = set()
 
@@ -139,7 +142,10 @@ def resolve_argv(command: list[str]) -> list[str]:
 
 
 class Launcher:
-    """Starts services as child processes, prefixes their output, stops them all together."""
+    """Starts services as child processes, prefixes their output, stops them all together.
+
+    Observers (``x-local: {observer: true}``, the recorder) start first and stop last, so they
+    see everything the others publish, including their last messages."""
 
     def __init__(
         self,
@@ -149,17 +155,19 @@ class Launcher:
         exit_code_from: str | None = None,
         color: bool | None = None,
     ) -> None:
-        self.services = services
+        self.services = sorted(services, key=lambda s: not s.observer)  # stable: observers first
         self.env_overrides = env_overrides or {}
         self.out = out or sys.stdout
         self.exit_code_from = exit_code_from
         self.color = self.out.isatty() if color is None else color
         self.procs: dict[str, subprocess.Popen] = {}
         self.tails: dict[str, deque[str]] = {}
+        self.stop_codes: dict[str, int] = {}
         self._width = max((len(s.name) for s in services), default=8)
         self._out_lock = threading.Lock()
         self._pump: threading.Thread | None = None
         self._sel = selectors.DefaultSelector()
+        self._partial: dict[str, bytes] = {}
         self.failed: tuple[str, int] | None = None
         self.stop_reason = ""
 
@@ -172,39 +180,67 @@ class Launcher:
             self.out.write(prefix + line.rstrip("\n") + "\n")
             self.out.flush()
 
+    def _env_for(self, svc: LocalService) -> dict[str, str]:
+        # compose's environment, then x-local's (None removes), then the caller's overrides
+        env = dict(os.environ)
+        for k, v in svc.environment.items():
+            if v is None:
+                env.pop(k, None)
+            else:
+                env[k] = _interpolate(v, env)
+        env.update(self.env_overrides)
+        env["PYTHONUNBUFFERED"] = "1"
+        env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+        return env
+
     def start(self) -> None:
+        """Start every service; if one cannot be started, stop those already running and raise."""
         for svc in self.services:
-            env = dict(os.environ)
-            env.update(self.env_overrides)
-            for k, v in svc.environment.items():
-                if v is None:
-                    env.pop(k, None)
-                else:
-                    env[k] = _interpolate(v, env)
-            env.update({k: v for k, v in self.env_overrides.items() if k.startswith("FLIGHTSTACK_")})
-            env["PYTHONUNBUFFERED"] = "1"
-            env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+            env = self._env_for(svc)
             argv = [_interpolate(a, env) for a in resolve_argv(svc.command)]
-            proc = subprocess.Popen(
-                argv, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL, text=True, bufsize=1, start_new_session=True,
-            )
+            try:
+                proc = subprocess.Popen(
+                    argv, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL, start_new_session=True,
+                )
+            except OSError as exc:
+                self.stop_reason = f"{svc.name} could not be started: {exc}"
+                self.stop()
+                raise ComposeError(f"service {svc.name}: cannot run {argv[0]!r}: {exc}") from None
             self.procs[svc.name] = proc
             self.tails[svc.name] = deque(maxlen=30)
+            os.set_blocking(proc.stdout.fileno(), False)
             self._sel.register(proc.stdout, selectors.EVENT_READ, svc.name)
             self._emit(svc.name, f"started (pid {proc.pid}): {' '.join(svc.command)}")
         self._pump = threading.Thread(target=self._pump_output, name="launcher-output", daemon=True)
         self._pump.start()
 
     def _pump_output(self) -> None:
+        # Raw reads split into lines here: a partial line never blocks the other services' output.
         while self._sel.get_map():
             for key, _ in self._sel.select(timeout=0.2):
-                line = key.fileobj.readline()
-                if line == "":
-                    self._sel.unregister(key.fileobj)
+                name = key.data
+                try:
+                    chunk = os.read(key.fileobj.fileno(), 65536)
+                except BlockingIOError:
                     continue
-                self.tails[key.data].append(line.rstrip("\n"))
-                self._emit(key.data, line)
+                if not chunk:
+                    self._sel.unregister(key.fileobj)
+                    rest = self._partial.pop(name, b"")
+                    if rest:
+                        self._line(name, rest)
+                    continue
+                data = self._partial.pop(name, b"") + chunk
+                *lines, tail = data.split(b"\n")
+                if tail:
+                    self._partial[name] = tail
+                for raw in lines:
+                    self._line(name, raw)
+
+    def _line(self, name: str, raw: bytes) -> None:
+        line = raw.decode(errors="replace").rstrip("\r")
+        self.tails[name].append(line)
+        self._emit(name, line)
 
     def poll(self) -> tuple[str, int] | None:
         """The first service that has exited, with its code."""
@@ -215,7 +251,11 @@ class Launcher:
         return None
 
     def wait(self, stop_event: threading.Event) -> int:
-        """Run until Ctrl-C/SIGTERM (stop_event) or a service exits; then stop all."""
+        """Run until Ctrl-C/SIGTERM (stop_event) or a service exits; then stop all.
+
+        Returns the ``exit_code_from`` service's code when it is the one that ended the run, the
+        failed service's code when one exited unexpectedly, else 0 only if every service stopped
+        cleanly (exit 0 after SIGTERM)."""
         code = 0
         while not stop_event.wait(0.1):
             exited = self.poll()
@@ -232,27 +272,42 @@ class Launcher:
             break
         else:
             self.stop_reason = self.stop_reason or "stop requested"
-        self.stop()
+        codes = self.stop()
+        unclean = {n: c for n, c in codes.items() if c != 0 and (n, c) != self.failed and n != self.exit_code_from}
+        if unclean and code == 0:
+            self.stop_reason += "; not stopped cleanly: " + ", ".join(f"{n} ({c})" for n, c in unclean.items())
+            code = 1
         return code
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
-        """SIGTERM everything (reverse start order), SIGKILL what does not stop in time."""
-        for proc in reversed(list(self.procs.values())):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + timeout_s
-        codes = {}
-        for name, proc in self.procs.items():
-            try:
-                proc.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                self._emit(name, f"did not stop within {timeout_s:.0f} s of SIGTERM: killing")
-                proc.kill()
-                proc.wait(5)
-            codes[name] = proc.returncode
+        """SIGTERM every process group, observers last; SIGKILL what does not stop in time."""
+        observers = {s.name for s in self.services if s.observer}
+        first = [n for n in reversed(list(self.procs)) if n not in observers]
+        last = [n for n in self.procs if n in observers]
+        for group in (first, last):
+            for name in group:
+                self._signal(name, signal.SIGTERM)
+            deadline = time.monotonic() + timeout_s
+            for name in group:
+                proc = self.procs[name]
+                try:
+                    proc.wait(max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    self._emit(name, f"did not stop within {timeout_s:.0f} s of SIGTERM: killing")
+                    self._signal(name, signal.SIGKILL)
+                    proc.wait(5)
+                self.stop_codes[name] = proc.returncode
         if self._pump is not None:
             self._pump.join(timeout=3)
-        return codes
+        return dict(self.stop_codes)
+
+    def _signal(self, name: str, sig: int) -> None:
+        proc = self.procs[name]
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                pass
 
     def report(self) -> str:
         lines = [f"stack stopped: {self.stop_reason}"]
@@ -313,14 +368,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"flightstack up: {exc}", file=sys.stderr)
         return 2
     if args.list:
-        for s in services:
+        for s in sorted(services, key=lambda s: not s.observer):  # start order
             print(f"{s.name:<12} {' '.join(s.command)}")
         return 0
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     launcher = Launcher(services, env, exit_code_from=args.exit_code_from)
-    launcher.start()
+    try:
+        launcher.start()
+    except ComposeError as exc:
+        print(f"flightstack up: {exc}", file=sys.stderr)
+        return 1
     code = launcher.wait(stop)
     print(launcher.report(), file=sys.stderr)
     return code

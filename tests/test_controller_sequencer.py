@@ -51,7 +51,8 @@ class Reply:
 class ScriptedPX4:
     def __init__(self, seq: Sequencer, replies: dict[str, list[Reply]] | None = None,
                  heartbeat_s: float = 1.0, hover: float = 0.49, auto_disarm_s: float | None = 2.0,
-                 uptime0_s: float = 30.0, heartbeat_age: bool = False, land_detect_s: float = 0.0) -> None:
+                 uptime0_s: float = 30.0, heartbeat_age: bool = False, land_detect_s: float = 0.0,
+                 prearm_after_s: float | None = None) -> None:
         self.seq = seq
         self.t = 0.0
         self.replies = {k: list(v) for k, v in (replies or {}).items()}
@@ -64,6 +65,7 @@ class ScriptedPX4:
         self.hb_nav, self.hb_armed = self.nav, self.armed
         self.hb_t = 0.0
         self.uptime0 = uptime0_s  # PX4 was booted this long before the test's t = 0
+        self.prearm_after_s = prearm_after_s  # SYS_STATUS pre-arm bit: None = not reported
         self.heartbeat_age = heartbeat_age  # report LinkStats.last_heartbeat_age_s as the bridge does
         self.land_detect_s = land_detect_s  # PX4's land detector: on the ground this long before "landed"
         self._ground_since: float | None = 0.0
@@ -141,7 +143,8 @@ class ScriptedPX4:
         link = LinkStats(last_heartbeat_age_s=self.t - self.hb_t if self.heartbeat_age else math.inf)
         return VehicleStatus(link_up=self.link_up, armed=self.hb_armed, nav_state=NAV.get(self.hb_nav, 0),
                              nav_state_name=self.hb_nav, landed_state=self.landed_state(), failsafe=self.failsafe,
-                             link=link)
+                             link=link,
+                             prearm_ok=None if self.prearm_after_s is None else self.t >= self.prearm_after_s)
 
     def estimate(self) -> EstimatorState:
         return EstimatorState(t_us=round((self.t + self.uptime0) * 1e6), model="default", roll_rad=0.0, pitch_rad=0.0,
@@ -269,6 +272,24 @@ def test_waits_for_px4_to_finish_booting_before_streaming():
     assert len([r for r in px4.reasons() if "finish booting" in r]) == 1
     px4.run(60.0)
     assert px4.seq.success
+
+
+def test_waits_for_px4_prearm_checks_when_px4_reports_them():
+    # PX4 booted long ago (no uptime wait) but its pre-arm checks pass only at t = 8 s.
+    px4 = make(px4={"prearm_after_s": 8.0})
+    px4.run(30.0, until=lambda p: p.seq.phase is Phase.ARM)
+    assert px4.setpoints[0][0] >= 8.0
+    assert "waiting for PX4's pre-arm checks to pass (SYS_STATUS: not ready to arm)" in px4.reasons()
+    px4.run(60.0)
+    assert px4.seq.success
+
+
+def test_prearm_report_replaces_the_uptime_guess():
+    # PX4 just booted but reports its checks passing at 1 s: no 5.5 s uptime wait.
+    px4 = make(px4={"uptime0_s": 0.0, "prearm_after_s": 1.0})
+    px4.run(30.0, until=lambda p: p.seq.phase is Phase.ARM)
+    assert 1.0 <= px4.setpoints[0][0] < 3.0
+    assert not any("finish booting" in r for r in px4.reasons())
 
 
 def test_stream_timed_so_offboard_is_requested_just_before_a_heartbeat():

@@ -89,3 +89,45 @@ def test_exit_code_from_ends_the_stack_with_that_code():
     proc.proc.wait(30)
     assert proc.proc.returncode == 3
     assert "broken finished with exit code 3" in proc.output()
+
+
+def test_observer_starts_first_and_stops_last():
+    base = free_port_base()
+    up = _up(DATA / "compose-shutdown.yaml", base)
+    with client(base) as c:
+        wait_until(lambda: {"aux", "sim"} <= c.alive_services(), 20, "both services alive")
+    up.signal(signal.SIGINT)
+    up.proc.wait(30)
+    out = up.output()
+    assert up.proc.returncode == 0, out
+    assert out.index("watcher | started") < out.index("worker  | started")
+    worker_stopped = out.index("sim: stopped (SIGTERM)")
+    watcher_stopped = out.index("aux: stopped (SIGTERM)")
+    assert worker_stopped < watcher_stopped
+
+
+def test_a_service_that_does_not_stop_cleanly_fails_the_run():
+    base = free_port_base()
+    up = ServiceProcess([sys.executable, "-m", "services.cli", "up", "--compose", str(DATA / "compose-shutdown.yaml"),
+                         "--profile", "sloppy", "--only", "sloppy"], stack_env(base), "launcher")
+    wait_until(lambda: "sloppy ready" in up.output(), 20, "the sloppy service")
+    up.signal(signal.SIGINT)
+    up.proc.wait(30)
+    assert up.proc.returncode == 1
+    assert "not stopped cleanly: sloppy (4)" in up.output()
+
+
+def test_unrunnable_command_is_reported_and_nothing_is_left_running(tmp_path):
+    bad = tmp_path / "c.yaml"
+    bad.write_text("services:\n  ok: {command: [python, tests/echo_service.py, --name, aux]}\n"
+                   "  missing: {command: [/nonexistent/binary]}\n")
+    base = free_port_base()
+    up = ServiceProcess([sys.executable, "-m", "services.cli", "up", "--compose", str(bad)], stack_env(base),
+                        "launcher")
+    up.proc.wait(30)
+    out = up.output()
+    assert up.proc.returncode == 1
+    assert "service missing: cannot run '/nonexistent/binary'" in out
+    with client(base) as c:
+        time.sleep(1.0)
+        assert "aux" not in c.alive_services()

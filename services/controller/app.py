@@ -301,7 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--confirm-timeout-s", type=float, default=2.5,
                    help="an accepted mode/arm must show in the vehicle status within this, s (2.5)")
     s.add_argument("--min-px4-uptime-s", type=float, default=5.5,
-                   help="start streaming once PX4 has been up this long (it refuses arming its first ~5 s); "
+                   help="start streaming once PX4's pre-arm checks pass (SYS_STATUS); if the autopilot does "
+                        "not report them, once it has been up this long (PX4 refuses arming its first ~5 s); "
                         "0: no wait (5.5)")
     s.add_argument("--heartbeat-lead-s", type=float, default=0.25,
                    help="time the stream so OFFBOARD is requested this long before PX4's 1 Hz heartbeat "

@@ -165,8 +165,9 @@ class SequencerConfig:
     status_timeout_s: float = 3.0  # VehicleStatus older than this: link to the bridge lost
     start_timeout_s: float = 60.0  # WAIT_LINK + WAIT_ESTIMATE longer than this: abort (0 = wait forever)
     stream_s: float = 1.0  # idle setpoints before asking for OFFBOARD
-    # PX4 refuses arming for its first seconds ("heading estimate not stable"); the stream starts
-    # once PX4's uptime (the estimate's t_us is PX4's boot clock) reaches this (0: no wait)
+    # The stream starts once PX4's pre-arm checks pass (SYS_STATUS PREARM_CHECK, VehicleStatus.
+    # prearm_ok). An autopilot that does not report them: once its uptime (the estimate's t_us is
+    # PX4's boot clock) reaches this, as PX4 refuses arming its first ~5 s (0: no wait)
     min_px4_uptime_s: float = 5.5
     # start the stream so that OFFBOARD is requested this long before PX4's next heartbeat (the
     # bridge confirms modes on heartbeats, 1 Hz): saves up to a second of waiting (0: off)
@@ -750,11 +751,17 @@ class Sequencer:
             self._run_failsafe(now, actions)
 
     def _not_ready(self, now: float) -> tuple[str, str] | None:
-        """Reasons to hold the stream back a little: PX4 still booting, heartbeat alignment."""
+        """Reasons to hold the stream back a little: PX4's pre-arm checks not passing yet (or, when
+        the autopilot does not report them, PX4 still in its first seconds), heartbeat alignment."""
         cfg = self.cfg
         assert self.est is not None
+        prearm = self.status.prearm_ok if self.status is not None else None
+        if prearm is False and self.status.nav_state_name != "OFFBOARD":
+            # SYS_STATUS' MAV_SYS_STATUS_PREARM_CHECK: PX4 would refuse to arm now. (In OFFBOARD
+            # it is False until our stream gives the offboard signal, so it cannot gate that.)
+            return "prearm", "waiting for PX4's pre-arm checks to pass (SYS_STATUS: not ready to arm)"
         uptime = self.est.t_us * 1e-6 + (now - self.est_t)  # estimate t_us is PX4's boot clock
-        if cfg.min_px4_uptime_s > 0 and uptime < cfg.min_px4_uptime_s:
+        if prearm is None and cfg.min_px4_uptime_s > 0 and uptime < cfg.min_px4_uptime_s:
             return "boot", (f"waiting for PX4 to finish booting (up {uptime:.1f} s; PX4 refuses arming for about "
                             f"its first {cfg.min_px4_uptime_s:g} s: heading estimate not stable)")
         if cfg.heartbeat_lead_s > 0 and self._hb_t is not None and now - self._hb_t < 3 * cfg.heartbeat_period_s:

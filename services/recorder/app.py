@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import queue
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +17,7 @@ from pathlib import Path
 from schemas import keys
 from services import __version__
 from services.recorder.mcap_sink import McapSink
-from services.runtime import RuntimeConfig, Service, add_runtime_args, build_config
+from services.runtime import ConfigError, RuntimeConfig, Service, add_runtime_args, build_config
 
 
 @dataclass
@@ -74,5 +75,9 @@ def run(conf: RecorderConfig) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     output = args.output or Path("flights") / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) / "recording.mcap"
-    return run(RecorderConfig(runtime=build_config("recorder", args), output=output,
-                              all_vehicles=args.all_vehicles))
+    try:
+        runtime = build_config("recorder", args)
+    except ConfigError as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        return 2
+    return run(RecorderConfig(runtime=runtime, output=output, all_vehicles=args.all_vehicles))

@@ -293,7 +293,7 @@ class Service:
         """Serve ``topic`` (request schema -> reply schema). ``handler`` may block (it runs on
         a worker thread, not on Zenoh's); a bad request is answered with an error reply."""
         keyexpr = self.key(topic)
-        pending: queue.Queue[zenoh.Query | None] = queue.Queue(maxsize=64)
+        pending: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
 
         def on_query(q: zenoh.Query) -> None:
             try:
@@ -307,8 +307,6 @@ class Service:
                     q = pending.get(timeout=0.2)
                 except queue.Empty:
                     continue
-                if q is None:
-                    return
                 try:
                     payload = q.payload.to_bytes() if q.payload is not None else b""
                     try:
