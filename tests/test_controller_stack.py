@@ -10,7 +10,6 @@ from __future__ import annotations
 import re
 import signal
 import time
-from pathlib import Path
 
 import pytest
 
@@ -19,12 +18,6 @@ from schemas.messages import VehicleCommandRequest
 from tests.support import Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
 
 pytestmark = pytest.mark.integration
-
-ROOT = Path(__file__).resolve().parents[1]
-NEEDED = ("services/sim/app.py", "services/px4_bridge/app.py", "services/estimator/app.py")
-_missing = [p for p in NEEDED if not (ROOT / p).is_file()]
-if _missing:
-    pytest.skip(f"stack services not there yet: {', '.join(_missing)}", allow_module_level=True)
 
 # generous for a loaded 2-core machine; the 100 ms default is exercised by the pure tests
 ESTIMATE_TIMEOUT_MS = "250"
