@@ -128,10 +128,18 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
     out: dict = {}
     armed_offboard = [v for v in f.vehicle if v.armed and v.nav_state_name == "OFFBOARD"]
     out["reached_offboard"] = bool(armed_offboard)
-    if armed_offboard and f.setpoints:
-        out["time_to_offboard_s"] = (armed_offboard[0].pub_us - f.setpoints[0].pub_us) / 1e6
+    # First streamed setpoint to armed in OFFBOARD: exact from the autopilot's own state when the
+    # sim reports it in its truth; else as the vehicle status shows it (PX4's 1 Hz heartbeat).
+    first_sp = f.setpoints[0].pub_us if f.setpoints else None
+    from_status = (armed_offboard[0].pub_us - first_sp) / 1e6 if armed_offboard and first_sp is not None else None
+    in_truth = next((g.pub_us for g in f.truth if g.armed and g.nav_state_name == "OFFBOARD"), None)
+    out["time_to_offboard_status_s"] = from_status
+    if in_truth is not None and first_sp is not None:
+        out["time_to_offboard_s"] = (in_truth - first_sp) / 1e6
+        out["time_to_offboard_source"] = "autopilot state (sim ground truth)"
     else:
-        out["time_to_offboard_s"] = None
+        out["time_to_offboard_s"] = from_status
+        out["time_to_offboard_source"] = "vehicle status (heartbeat)"
 
     t, alt, vz = truth_on_host_clock(f.truth) if f.truth else (np.array([]),) * 3
     segs = setpoint_segments(f.controller)
