@@ -133,3 +133,14 @@ def test_px4_estimate_stands_in_for_truth_on_real_px4():
     assert ref[5].roll_rad == 0.01
     s = analyse(Flight(truth=ref))
     assert s["touchdown_speed_m_s"] == pytest.approx(0.4)
+
+
+def test_time_to_offboard_prefers_the_autopilots_own_state():
+    f = _flight(hover_noise_m=0.01, touchdown_v=0.3)
+    for g in f.truth:
+        if g.pub_us >= int(1.2 * S):
+            g.armed, g.nav_state_name = True, "OFFBOARD"
+    s = analyse(f)
+    assert s["time_to_offboard_s"] == pytest.approx(1.2)
+    assert s["time_to_offboard_status_s"] == pytest.approx(1.5)  # the heartbeat showed it later
+    assert s["time_to_offboard_source"].startswith("autopilot state")
