@@ -47,6 +47,13 @@ def test_a_good_setpoint_passes_and_is_counted_as_forwarded():
     ({"thrust": -0.01}, "thrust_range"),
     ({"thrust": None, "thrust_body": (0.0, 0.0, -1.5)}, "thrust_body_range"),
     ({"thrust": None, "thrust_body": (1.2, 0.0, -0.5)}, "thrust_body_range"),
+    # every component within [-1, 1] but more than full thrust in total
+    ({"thrust": None, "thrust_body": (0.9, 0.9, 0.9)}, "thrust_body_range"),
+    ({"thrust": None, "thrust_body": (0.8, 0.0, -0.8)}, "thrust_body_range"),
+    ({"thrust": None, "thrust_body": (-1.0, 1.0, -1.0)}, "thrust_body_range"),
+    # pushing the vehicle down: upward thrust is negative z
+    ({"thrust": None, "thrust_body": (0.0, 0.0, 0.5)}, "thrust_body_direction"),
+    ({"thrust": None, "thrust_body": (0.1, 0.0, 1e-6)}, "thrust_body_direction"),
     ({"body_rates_frd_rad_s": (0.0, 0.0, 100.0)}, "body_rates_range"),
     ({"t_us": NOW - 100_001}, "stale"),
     ({"t_us": NOW - 10_000_000}, "stale"),
@@ -79,7 +86,46 @@ def test_boundaries_are_inclusive():
     g = SetpointGate()
     assert g.check_attitude(att(t_us=NOW - 100_000, thrust=1.0), NOW).ok
     assert g.check_attitude(att(t_us=NOW - 99_000, thrust=0.0), NOW).ok
-    assert g.check_attitude(att(t_us=NOW + 20_000, thrust_body=(-1.0, 1.0, -1.0), thrust=None), NOW).ok
+    assert g.check_attitude(att(t_us=NOW + 20_000, thrust_body=(0.0, 0.0, -1.0), thrust=None), NOW).ok
+
+
+@pytest.mark.parametrize("tb", [(0.0, 0.0, -1.0), (0.6, 0.0, -0.8), (0.0, -0.8, -0.6), (0.0, 0.0, 0.0),
+                                (0.0, 0.0, -0.0), (0.3, 0.0, 0.0)])
+def test_thrust_body_up_to_full_thrust_and_not_downwards_passes(tb):
+    g = SetpointGate()
+    v = g.check_attitude(att(thrust=None, thrust_body=tb), NOW)
+    assert v.ok, v.detail
+    assert attitude_target_fields(v.command)["thrust_body"] == tb
+
+
+def test_host_clock_step_back_does_not_refuse_every_setpoint_as_a_duplicate():
+    g = SetpointGate()
+    assert g.check_attitude(att(t_us=NOW - 1000), NOW).ok
+    step = 10_000_000  # the host clock steps back 10 s (NTP, a manual date)
+    now2 = NOW - step
+    fresh = att(t_us=now2 - 1000, thrust=0.4)
+    v = g.check_attitude(fresh, now2)
+    assert v.ok, v.detail
+    assert g.clock_resets == 1
+    # still: each setpoint at most once, and never an older one after a newer
+    assert g.check_attitude(fresh, now2 + 500).reason == "duplicate"
+    assert g.check_attitude(att(t_us=now2 - 2000), now2 + 500).reason == "duplicate"
+    assert g.check_attitude(att(t_us=now2), now2 + 500).ok
+    # a setpoint stamped before the step is now from the future
+    assert g.check_attitude(att(t_us=NOW - 500), now2 + 1000).reason == "future"
+    assert g.clock_resets == 1
+
+
+def test_a_small_step_back_never_lets_a_setpoint_through_twice():
+    g = SetpointGate()
+    sent = att(t_us=NOW - 10_000)
+    assert g.check_attitude(sent, NOW).ok
+    assert g.check_attitude(att(t_us=NOW), NOW).ok
+    now2 = NOW - 25_000  # back 25 ms: the last sent is 25 ms ahead (beyond the 20 ms skew)
+    v = g.check_attitude(sent, now2)  # the earlier one, delivered again: 15 ms ahead, within the skew
+    assert not v.ok and v.reason == "duplicate", v
+    assert g.check_attitude(att(t_us=now2 - 1000), now2).ok
+    assert g.clock_resets == 1
 
 
 def test_each_setpoint_is_sent_at_most_once_and_never_an_older_one():

@@ -58,6 +58,7 @@ from services.estimator.models import (
 )
 
 _NEVER = -(1 << 62)
+_SPANS = 1 << 30  # internal: the sample's dt spans an IMU gap
 _NAN = float("nan")
 _INF = float("inf")
 
@@ -76,6 +77,10 @@ class EkfBase:
         self._amax2 = p.max_accel_m_s2 ** 2
         self._wmax2 = p.max_gyro_rad_s ** 2
         self._n_init = int(p.init_samples)
+        self._max_gap_s = p.max_gap_s
+        self._clock_us = p.clock_reset_s * 1e6
+        self._back_t: int | None = None  # first sample of a suspected clock restart
+        self._aclip2 = (0.98 * p.accel_range_m_s2) ** 2 if p.accel_range_m_s2 > 0 else _INF
         self.initialised = False
         self._t_last = _NEVER  # last in-order IMU sample
         self._t_state = _NEVER  # t_us of the current estimate
@@ -88,8 +93,11 @@ class EkfBase:
         # counters (only rare events are counted in the hot path; the rest is derived)
         self.imu_steps = 0
         self.rejected_imu = {"non_finite": 0, "out_of_range": 0, "out_of_order": 0, "dt_invalid": 0}
-        self.rejected_alt = {"non_finite": 0, "out_of_range": 0, "out_of_order": 0, "overwritten": 0}
+        self.rejected_alt = {"non_finite": 0, "out_of_range": 0, "out_of_order": 0, "overwritten": 0,
+                             "ahead_of_imu": 0}
         self.imu_gaps = 0
+        self.gap_reinits = 0
+        self.clock_resets = 0
         self.accel_skipped = 0
         self.accel_gated = 0
         self.yaw_gated = 0
@@ -123,21 +131,30 @@ class EkfBase:
             return REJECT_RANGE
         tl = self._t_last
         if t_us <= tl:
-            self.rejected_imu["out_of_order"] += 1
-            self.last_flags = REJECT_ORDER
-            return REJECT_ORDER
+            if t_us >= tl - self._clock_us or not self._clock_restarted(t_us):
+                self.rejected_imu["out_of_order"] += 1
+                self.last_flags = REJECT_ORDER
+                return REJECT_ORDER
+            tl = _NEVER  # PX4 rebooted: this is the first sample on the new clock
         self._t_last = t_us
-        md = self._max_dt
-        if not (0.0 < accel_dt <= md and 0.0 < gyro_dt <= md):
-            self.rejected_imu["dt_invalid"] += 1
-            self.last_flags = DT_INVALID
-            return DT_INVALID
-        flags = OK
         if t_us - tl > self._gap_us and tl != _NEVER:
-            flags = GAP
-            self.imu_gaps += 1
-            if self.initialised:
-                self._on_gap((t_us - tl) * 1e-6 - gyro_dt)
+            # samples were lost: handled before the dt check, as the sample after the gap may carry
+            # the gap as its dt (the bridge's dt is the time since the previous HIGHRES_IMU)
+            flags = self._gap(t_us - tl, accel_dt, gyro_dt)
+            if flags & DT_INVALID:
+                return flags
+            if flags & _SPANS:  # its dt is the gap, already accounted: measurement update only
+                flags = GAP
+                accel_dt = gyro_dt = 0.0
+        else:
+            md = self._max_dt
+            if not (0.0 < accel_dt <= md and 0.0 < gyro_dt <= md):
+                self.rejected_imu["dt_invalid"] += 1
+                self.last_flags = DT_INVALID
+                return DT_INVALID
+            flags = OK
+        if a2 > self._aclip2:
+            accel_clip |= 8  # at the IMU's range: treated as clipped
         if not self.initialised:
             flags |= self._init_step(t_us, ax, ay, az, gx, gy, gz)
             self.last_flags = flags
@@ -168,11 +185,58 @@ class EkfBase:
         if t_us <= self._t_alt_last:
             self.rejected_alt["out_of_order"] += 1
             return REJECT_ORDER
+        tl = self._t_last
+        if t_us > tl + self._clock_us and tl != _NEVER:
+            # far ahead of the IMU's clock: from before a PX4 reboot the IMU stream has already seen
+            # (accepting it would reject every sample on the new clock), or bogus
+            self.rejected_alt["ahead_of_imu"] += 1
+            return REJECT_ORDER
         self._t_alt_last = t_us
         if self._alt is not None:
             self.rejected_alt["overwritten"] += 1
         self._alt = (t_us, float(z_ned_m), int(reset_counter))
         return OK
+
+    # --- clock restarts and gaps --------------------------------------------------------------
+
+    def _clock_restarted(self, t_us: int) -> bool:
+        """``t_us`` is more than clock_reset_s behind the last sample. A PX4 reboot restarts its
+        boot clock; confirmed by a second such sample after this one (a single stale or corrupt
+        sample is only rejected), it resets the filter onto the new clock."""
+        b = self._back_t
+        if b is None or not b < t_us <= b + self._clock_us:
+            self._back_t = t_us
+            return False
+        self.clock_resets += 1
+        self.reinitialise()
+        self._back_t = None
+        self._t_last = self._t_state = self._t_alt_last = _NEVER
+        self._alt = None  # queued on the old clock
+        self._reset_last = None  # PX4's reset counters restart too
+        return True
+
+    def _gap(self, gap_us: int, accel_dt: float, gyro_dt: float) -> int:
+        """IMU samples were lost (more than max_dt_s since the previous one): flag, count, grow the
+        covariance over the missing time (re-initialise when longer than max_gap_s). Returns GAP,
+        plus _SPANS when the sample's own dt spans the gap (not propagated; the gap growth covers
+        it), or DT_INVALID when its dt is invalid otherwise."""
+        self.imu_gaps += 1
+        md = self._max_dt
+        valid = 0.0 < accel_dt <= md and 0.0 < gyro_dt <= md
+        gap_s = gap_us * 1e-6
+        if self.initialised:
+            if gap_s > self._max_gap_s:
+                self.gap_reinits += 1
+                self.reinitialise()
+            else:
+                self._on_gap(gap_s - gyro_dt if valid else gap_s)
+        if valid:
+            return GAP
+        if accel_dt > md and gyro_dt > md:
+            return GAP | _SPANS
+        self.rejected_imu["dt_invalid"] += 1
+        self.last_flags = GAP | DT_INVALID
+        return GAP | DT_INVALID
 
     # --- initialisation ----------------------------------------------------------------------
 
@@ -308,6 +372,8 @@ class EkfBase:
             "alt_resets": self.alt_resets,
             "time_since_alt_s": tsa,
             "imu_gaps": self.imu_gaps,
+            "gap_reinits": self.gap_reinits,
+            "clock_resets": self.clock_resets,
             "rejected_alt": dict(self.rejected_alt),
             "flags": self.last_flags,
             "diverged": self.diverged,
@@ -455,6 +521,14 @@ class DefaultEkf(EkfBase):
         self._to_yaw_us = p.gate_timeout_yaw_s * 1e6
         self._to_alt_us = p.gate_timeout_alt_s * 1e6
         self._lat_max = p.alt_max_latency_s if p.alt_latency_comp else 0.0
+        self._vz0 = p.init_vz_sigma_m_s ** 2
+        self._ba0 = p.init_accel_bias_sigma_m_s2 ** 2
+        self._alt_w = 1.0 / p.alt_noise_adapt_tau_s if p.alt_noise_adapt_tau_s > 0 else 0.0
+        self._alt_scale_max = max(1.0, p.alt_noise_scale_max)
+        self._alt_m = 1.0  # running mean of (y^2 - H P H^T) / R
+        self._t_alt_fused = _NEVER
+        self.alt_noise_scale = 1.0  # altimeter variance used / configured (>= 1)
+        self._gap_q = (p.gap_rate_sigma_rad_s ** 2, p.gap_accel_sigma_m_s2 ** 2)
         # state, covariance blocks in one tuple (one allocation per step, little GC pressure):
         #   [0:12]  the 12 states (DEFAULT_STATES order)
         #   [12:48] attitude block [roll, pitch, gyro bias x, gyro bias y, body vel x, body vel y,
@@ -488,19 +562,31 @@ class DefaultEkf(EkfBase):
         V = (p.alt_meas_m ** 2, 0.0, 0.0, p.init_vz_sigma_m_s ** 2, 0.0, p.init_accel_bias_sigma_m_s2 ** 2)
         self._s = (roll, pitch, yaw_rate, z) + (0.0,) * 8 + tuple(A) + V + (p.init_yaw_rate_sigma_rad_s ** 2,)
         self._gate_t0_ax = self._gate_t0_ay = self._gate_t0_yaw = self._gate_t0_alt = None
+        self._t_alt_fused = _NEVER
 
     def _on_gap(self, gap_s):
-        # samples were lost: the covariance grows over the missing time (the state cannot move)
+        # samples were lost: predict over the missing time without them. z moves with vz, the rest
+        # holds; the covariance grows by the noise densities over the gap plus the motion the lost
+        # samples would have shown (unknown body rates / accelerations held over the gap)
         if gap_s <= 0.0:
             return
         _g, qg, qr, qa, qz, qba, qbg = self._k[:7]
         quv = self._k[15]
+        qw, qacc = self._gap_q
+        T = gap_s
+        T2 = T * T
         s = list(self._s)
-        for i, q in ((0, qg), (1, qg), (2, qbg), (3, qbg), (4, quv), (5, quv), (6, qba), (7, qba)):
-            s[12 + _UP[i, i]] += q * gap_s
+        for i, q in ((0, qg + qw * T), (1, qg + qw * T), (2, qbg), (3, qbg), (4, quv + qacc * T),
+                     (5, quv + qacc * T), (6, qba), (7, qba)):
+            s[12 + _UP[i, i]] += q * T
+        s[3] += s[4] * T
         V00, V01, V02, V11, V12, V22 = s[48:54]
-        s[48:54] = (V00 + qz * gap_s + V11 * gap_s * gap_s, V01, V02, V11 + qa * gap_s, V12, V22 + qba * gap_s)
-        s[54] += qr * gap_s
+        # F = [[1, T, 0], [0, 1, 0], [0, 0, 1]]; Q from the densities plus a constant unknown
+        # acceleration sigma over T: [[T^4/4, T^3/2], [T^3/2, T^2]] * sigma^2
+        s[48:54] = (V00 + 2.0 * T * V01 + T2 * V11 + qz * T + qacc * T2 * T2 * 0.25,
+                    V01 + T * V11 + qacc * T2 * T * 0.5, V02 + T * V12,
+                    V11 + qa * T + qacc * T2, V12, V22 + qba * T)
+        s[54] += qr * T
         self._s = tuple(s)
 
     def _step(self, t_us, ax, ay, az, p, q, r, ad, gd, aclip, gclip, a2):
@@ -647,6 +733,10 @@ class DefaultEkf(EkfBase):
         V11 = V11 - kk * V12 - kk * u2 + qv * ad
         V12 = u2
         V22 += qba * ad
+        if aclip:
+            # the clipped sample lost an unknown part of its velocity change (at a hard touchdown
+            # up to the whole vertical speed): open vz up, the altimeter pulls the estimate back
+            V11 += vz * vz
 
         # --- accelerometer update: body drag plus bias, f_x = -c u + b_ax, f_y = -c v + b_ay
         # (linear: sequential scalar updates are exactly the joint one), Joseph form, per-axis
@@ -830,22 +920,48 @@ class DefaultEkf(EkfBase):
         p0 = V00 - lat * V01  # h = P H^T
         p1 = V01 - lat * V11
         p2 = V02 - lat * V12
-        s = p0 - lat * p1 + self._ralt
+        hph = p0 - lat * p1
+        ralt = self._ralt * self.alt_noise_scale
+        s = hph + ralt
         nis = y * y / s
         self.inn_alt = y
         self.nis_alt = nis
+        out = ALT_FUSED
         if nis > self.params.gate_chi2_1dof:
             self.alt_gated += 1
             t0g = self._gate_t0_alt
             if t0g is None:
                 self._gate_t0_alt = t_us
-            elif t_us - t0g > self._to_alt_us:
-                self._s = (*st[:48], V00 + y * y, *st[49:])
-                self._gate_t0_alt = None
-                self.forced["alt"] += 1
-                return ALT_GATED | FORCED
-            return ALT_GATED
-        self._gate_t0_alt = None
+                return ALT_GATED
+            if t_us - t0g <= self._to_alt_us:
+                return ALT_GATED
+            # gated for gate_timeout_alt_s in a row: the vertical estimate, not the altimeter, is
+            # wrong (a drifted vz or bias makes every innovation fail). Widening z alone would let z
+            # jump and drift off again with the same vz; so the whole vertical block is reopened: z
+            # by the innovation, vz and the bias at least to their initial uncertainty, their
+            # correlations dropped; then this sample is fused (counted, flagged).
+            self._gate_t0_alt = None
+            self.forced["alt"] += 1
+            V00 += y * y
+            V11 = max(V11, self._vz0)
+            V22 = max(V22, self._ba0)
+            V01 = V02 = V12 = 0.0
+            p0, p1, p2 = V00, -lat * V11, 0.0
+            hph = p0 - lat * p1
+            s = hph + ralt
+            out = ALT_FUSED | ALT_GATED | FORCED
+        else:
+            self._gate_t0_alt = None
+            w = self._alt_w
+            if w > 0.0:
+                # innovation-based noise scale: exponential average of (y^2 - H P H^T) / R over the
+                # accepted samples (R is at least the configured one; capped)
+                dta = (t_alt - self._t_alt_fused) * 1e-6
+                a = 1.0 if dta > 1.0 / w else dta * w if dta > 0.0 else 0.0
+                m = self._alt_m + a * ((y * y - hph) / self._ralt - self._alt_m)
+                self._alt_m = m
+                self.alt_noise_scale = 1.0 if m < 1.0 else self._alt_scale_max if m > self._alt_scale_max else m
+        self._t_alt_fused = t_alt
         k0 = p0 / s
         k1 = p1 / s
         k2 = p2 / s
@@ -863,7 +979,7 @@ class DefaultEkf(EkfBase):
             return self._diverged()
         self._s = (*st[:3], z, vz, ba, *st[6:48], V00, V01, V02, V11, V12, V22, *st[54:])
         self.alt_updates += 1
-        return ALT_FUSED
+        return out
 
     def state(self):
         return list(self._s[:12])

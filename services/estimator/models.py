@@ -105,8 +105,11 @@ class EkfParams:
     # default: attitude uncertainty mapped into the vertical acceleration, as a correlated
     # input error of this correlation time (s) (0 disables)
     attitude_consider_tau_s: float = 1.0
-    # default: extra vz noise density while the accelerometer reports clipping
+    # default: a clipped accelerometer sample (flagged, or |f| >= 0.98 accel_range_m_s2) has lost an
+    # unknown part of its velocity change (a hard touchdown: up to the whole vertical speed). The
+    # vz variance of that step grows by this density^2 * dt plus vz^2, so the altimeter takes over
     clip_accel_noise_m_s2_rt_hz: float = 2.0
+    accel_range_m_s2: float = 16 * 9.80665  # the IMU's range (HIGHRES_IMU has no clip flag); 0: flags only
     # --- measurement noise (standard deviations) ---
     # accelerometer update noise per axis: default, around the drag model f_xy = -c v_body; the
     # seed's hover model (f = gravity direction) needs room for manoeuvre accelerations (see
@@ -125,6 +128,15 @@ class EkfParams:
     init_accel_bias_xy_sigma_m_s2: float = 0.025  # default: accel x/y bias (unobservable; holds P honest)
     # --- input validation ---
     max_dt_s: float = 0.05  # dt <= 0 or above this: not propagated; IMU gap above this: flagged
+    # IMU samples lost (gap > max_dt_s): the covariance grows over the missing time with the noise
+    # densities above plus these unknown-motion terms (the rates and accelerations of the lost
+    # samples are not known); a gap longer than max_gap_s re-initialises instead
+    gap_rate_sigma_rad_s: float = 0.3
+    gap_accel_sigma_m_s2: float = 2.0
+    max_gap_s: float = 1.0
+    # IMU t_us this far behind the last accepted one, on two samples in a row: PX4's clock restarted
+    # (reboot); counted, the filter re-initialises on the new clock
+    clock_reset_s: float = 1.0
     max_accel_m_s2: float = 1000.0  # |f| above this is not a measurement
     max_gyro_rad_s: float = 100.0
     max_abs_alt_m: float = 1.0e5
@@ -133,6 +145,11 @@ class EkfParams:
     gate_timeout_accel_s: float = 5.0  # gated this long in a row: inflate P and accept (counted)
     gate_timeout_yaw_s: float = 0.5
     gate_timeout_alt_s: float = 1.0
+    # altimeter noise adaptation: the altimeter variance used is alt_meas_m^2 times a scale >= 1,
+    # estimated from the accepted innovations (exponential average over this time constant, s;
+    # 0 disables), capped; keeps the gate relative to the noise actually seen
+    alt_noise_adapt_tau_s: float = 5.0
+    alt_noise_scale_max: float = 100.0
     accel_norm_deweight_m_s2: float = 2.0  # R_acc *= 1 + ((|f| - g) / this)^2
     accel_norm_skip_m_s2: float = 5.0  # | |f| - g | above this: no attitude update
     alt_latency_comp: bool = True  # predict the altimeter at its own t_us with vz
@@ -152,7 +169,7 @@ class EkfParams:
                     raise ValueError(f"estimator parameter {f.name} must be >= 0, got {v!r}")
         for name in ("gravity_m_s2", "accel_meas_m_s2", "gyro_z_meas_rad_s", "alt_meas_m", "max_dt_s",
                      "init_att_sigma_rad", "init_vz_sigma_m_s", "accel_norm_deweight_m_s2", "drag_coeff_1_s",
-                     "init_body_vel_sigma_m_s"):
+                     "init_body_vel_sigma_m_s", "max_gap_s", "clock_reset_s", "alt_noise_scale_max"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimator parameter {name} must be > 0")
         if int(self.init_samples) != self.init_samples or self.init_samples < 1:

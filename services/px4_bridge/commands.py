@@ -9,13 +9,17 @@ What PX4 does that this handles (see ../shared/px4-reference.md):
   is a clear timeout.
 - MAV_CMD_DO_SET_MODE gets two acks: the MAVLink receiver's ACCEPTED first, then the
   commander's real verdict, so after a first ACCEPTED the machine waits for the second one (or a
-  heartbeat already showing the mode, or ``verdict_window_s``).
+  heartbeat already showing the mode, or ``verdict_window_s``). A verdict that comes later than
+  the window, while the heartbeat confirmation is still pending, still decides: a refusal then
+  is the answer, with its reason text.
 - IN_PROGRESS means "wait for the final ack", not "resend".
 - The status texts PX4 sends meanwhile ("Arming denied: ...") are collected; after a refusal
   the machine waits ``text_grace_s`` for the reason text, which may trail the ack.
-- With confirmation on, an accepted command is confirmed by the next HEARTBEAT(s) (armed bit,
-  custom_mode); a heartbeat that keeps contradicting the ack until ``confirm_timeout_s`` makes
-  the reply a failure naming what the vehicle reports.
+- With confirmation on (the default), ``ok`` means PX4 accepted the command AND a HEARTBEAT showed
+  the result (armed bit, custom_mode) within ``confirm_timeout_s`` and the request's timeout. An
+  accepted command that no heartbeat confirms in time is ``ok=False`` with ``result`` ACCEPTED and
+  a message saying so (whether the heartbeat said otherwise or none came at all): the caller must
+  not assume a state the vehicle never reported. With confirmation off, the final ack decides.
 - Parameters: PARAM_REQUEST_READ -> PARAM_VALUE; PARAM_SET (type learnt from a read first,
   value byte-wise as PX4 encodes integers) -> the PARAM_VALUE echo, compared with the request.
 """
@@ -106,6 +110,7 @@ class Transaction:
         self._resend_s = max(0.15, spec.timeout_s / max(1, spec.attempts))
         self._phase_deadline = self.deadline
         self._mismatch: str | None = None
+        self._confirm_t0 = now
         self._param_value: float | None = None
         self._param_type: int | None = spec.param_type
         self._set_raw = b""
@@ -203,6 +208,10 @@ class Transaction:
                 self._final(result, now)
         elif st == "await_verdict" or (st == "in_progress" and result != mav.MAV_RESULT_IN_PROGRESS):
             self._final(result, now)
+        elif (st == "confirm" and self.spec.double_ack and len(self.acks) == 2
+              and result not in (mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_IN_PROGRESS)):
+            # the commander's verdict, later than the verdict window: it is the answer
+            self._final(result, now)
         return None
 
     def on_statustext(self, text: str, now: float) -> None:
@@ -279,6 +288,7 @@ class Transaction:
                 self._finish_ok(now, confirmed=False)
             else:
                 self.state = "confirm"
+                self._confirm_t0 = now
                 self._phase_deadline = min(self.deadline, now + self.spec.confirm_timeout_s)
         else:
             self.state = "grace"
@@ -291,21 +301,18 @@ class Transaction:
 
     def _finish_ok(self, now: float, confirmed: bool) -> None:
         s = self.spec
-        if confirmed:
-            msg = f"PX4 accepted {s.what}; heartbeat confirms {s.confirm_label}"
-        elif s.confirm is not None:
-            msg = f"PX4 accepted {s.what} (no heartbeat yet to confirm {s.confirm_label})"
-        else:
-            msg = f"PX4 accepted {s.what}"
+        msg = f"PX4 accepted {s.what}" + (f"; heartbeat confirms {s.confirm_label}" if confirmed else "")
         self._finish(True, mav.MAV_RESULT_ACCEPTED, now=now, message=msg)
 
     def _finish_confirm(self, now: float) -> None:
+        """The confirmation phase ran out without a heartbeat showing the expected state: never ok."""
+        waited = now - self._confirm_t0
         if self._mismatch is None:
-            self._finish_ok(now, confirmed=False)
+            why = f"no heartbeat from PX4 confirmed {self.spec.confirm_label} within {waited:.1f} s"
         else:
-            self._finish(False, mav.MAV_RESULT_ACCEPTED, now=now,
-                         message=f"PX4 accepted {self.spec.what} but its heartbeat still reports "
-                                 f"{self._mismatch}{self._texts_suffix()}")
+            why = f"its heartbeat still reports {self._mismatch} after {waited:.1f} s"
+        self._finish(False, mav.MAV_RESULT_ACCEPTED, now=now,
+                     message=f"PX4 accepted {self.spec.what} but {why}{self._texts_suffix()}")
 
     def _finish_refused(self, now: float) -> None:
         r = self.final if self.final is not None else -1

@@ -7,12 +7,19 @@ reason:
 - ``non_finite``: any NaN/inf in a field that will be sent;
 - ``quaternion_norm``: | 1 - |q| | beyond the tolerance (within it, q is normalised and sent);
 - ``thrust_missing`` / ``thrust_ambiguous``: neither or both of ``thrust`` and ``thrust_body``;
-- ``thrust_range``: ``thrust`` outside [0, 1]; ``thrust_body_range``: a component outside [-1, 1];
+- ``thrust_range``: ``thrust`` outside [0, 1]; ``thrust_body_range``: ``|thrust_body|`` above 1 (the
+  vector is normalised thrust, so no component and no magnitude can exceed full thrust);
+  ``thrust_body_direction``: ``thrust_body[2]`` positive, i.e. pushing the vehicle down (upward thrust
+  is negative z in body FRD; a multirotor's rotors cannot push the other way);
 - ``body_rates_range``, ``position_range``, ``velocity_range``, ``yaw_range``: beyond sane limits;
 - ``stale``: older than the deadline (or without a timestamp); ``future``: ahead of the host clock
   by more than the allowed skew;
 - ``duplicate``: not newer than the last setpoint of its kind already sent (each setpoint is
-  sent at most once, and never an older one after a newer);
+  sent at most once, and never an older one after a newer). When the host clock steps back, the
+  last sent time is ahead of the clock; once it is further ahead than the allowed future skew it is
+  forgotten (``clock_resets`` counts this), so the stream resumes at once instead of being refused
+  as "duplicate" for as long as the step. Nothing old can slip through: a setpoint stamped before
+  the step is now "future", and one stamped after it is checked against the new reference;
 - ``link_down``: no autopilot to send to.
 
 The gate never produces a setpoint of its own: nothing here repeats an old one, so if the
@@ -22,6 +29,7 @@ controller stops, PX4's offboard-loss failsafe fires as it must.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 from schemas.messages import AttitudeSetpoint, PositionSetpoint
@@ -29,9 +37,10 @@ from services import px4_mavlink as mav
 
 REASONS = (
     "malformed", "non_finite", "quaternion_norm", "thrust_missing", "thrust_ambiguous", "thrust_range",
-    "thrust_body_range", "body_rates_range", "position_range", "velocity_range", "yaw_range", "stale",
-    "future", "duplicate", "link_down",
+    "thrust_body_range", "thrust_body_direction", "body_rates_range", "position_range", "velocity_range",
+    "yaw_range", "stale", "future", "duplicate", "link_down",
 )
+_RECENT = 256  # stamps of the last setpoints sent, per kind: never the same one twice, even across a clock step
 
 
 @dataclass(frozen=True)
@@ -73,6 +82,9 @@ class Verdict:
     command: AttitudeCommand | PositionCommand | None = None
 
 
+_THRUST_BODY_EPS = 1e-9  # |thrust_body| <= 1 up to float rounding (0.6, 0, -0.8 is exactly full thrust)
+
+
 def _finite(*values: float) -> bool:
     try:
         return all(math.isfinite(v) for v in values)
@@ -85,7 +97,9 @@ class SetpointGate:
     config: GateConfig = field(default_factory=GateConfig)
     rejections: dict[str, int] = field(default_factory=dict)
     forwarded: int = 0
+    clock_resets: int = 0  # duplicate references dropped because the host clock stepped back
     _last_t_us: dict[str, int] = field(default_factory=dict)
+    _recent: dict[str, tuple[deque, set]] = field(default_factory=dict)
 
     # --- bookkeeping --------------------------------------------------------------------
 
@@ -103,12 +117,25 @@ class SetpointGate:
         if -age_us > c.future_skew_s * 1e6:
             return self.reject("future", f"{-age_us / 1000:.1f} ms in the future")
         last = self._last_t_us.get(kind)
+        if last is not None and last - now_us > c.future_skew_s * 1e6:
+            # the last setpoint sent is now "from the future": our clock stepped back since
+            self._last_t_us.pop(kind)
+            self.clock_resets += 1
+            last = None
         if last is not None and t_us <= last:
             return self.reject("duplicate", f"t_us {t_us} not newer than the last sent {last}")
+        recent = self._recent.get(kind)
+        if recent is not None and t_us in recent[1]:
+            return self.reject("duplicate", f"t_us {t_us} was sent already (before the host clock stepped back)")
         return None
 
     def _accept(self, kind: str, cmd: AttitudeCommand | PositionCommand) -> Verdict:
         self._last_t_us[kind] = cmd.t_us
+        order, seen = self._recent.setdefault(kind, (deque(), set()))
+        order.append(cmd.t_us)
+        seen.add(cmd.t_us)
+        if len(order) > _RECENT:
+            seen.discard(order.popleft())
         self.forwarded += 1
         return Verdict(True, command=cmd)
 
@@ -131,8 +158,13 @@ class SetpointGate:
             return self.reject("thrust_ambiguous", "both thrust and thrust_body")
         if thrust is not None and not 0.0 <= thrust <= 1.0:
             return self.reject("thrust_range", f"thrust {thrust} outside [0, 1]")
-        if tb is not None and not all(-1.0 <= v <= 1.0 for v in tb):
-            return self.reject("thrust_body_range", f"thrust_body {tuple(tb)} outside [-1, 1]")
+        if tb is not None:
+            mag = math.sqrt(tb[0] * tb[0] + tb[1] * tb[1] + tb[2] * tb[2])
+            if mag > 1.0 + _THRUST_BODY_EPS:
+                return self.reject("thrust_body_range", f"|thrust_body| = {mag:.4f} > 1 for {tuple(tb)}")
+            if tb[2] > 0.0:
+                return self.reject("thrust_body_direction",
+                                   f"thrust_body[2] = {tb[2]} > 0 points down (upward thrust is negative z)")
         if rates is not None and not all(abs(v) <= c.max_body_rate_rad_s for v in rates):
             return self.reject("body_rates_range", f"body rates {tuple(rates)} beyond {c.max_body_rate_rad_s} rad/s")
         bad = self._timing("attitude", sp.t_us, now_us)
