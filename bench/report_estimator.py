@@ -3,6 +3,7 @@
     python bench/report_estimator.py            # 5 seeded flights of ~60 s -> out/estimator/
     python bench/report_estimator.py --quick    # 3 shorter flights
     python bench/report_estimator.py --altimeter baro
+    python bench/report_estimator.py --noise 3    # sim noise x3 (robustness; the goals are for noise 1)
 
 Flight: ``services.sim.batch.BatchSim`` (plant + emulated PX4, seeded noise, gyro/accel biases),
 flown open loop in attitude with a simple altitude PD on the truth (a data generator only):
@@ -127,11 +128,11 @@ PROFILE = [
 QUICK_PROFILE = [PROFILE[i] for i in (0, 1, 2, 3, 4, 5, 6, 7, 9, 11, 13, 17, 18)]
 
 
-def fly(seed: int, profile, altimeter: str) -> tuple[list, dict]:
+def fly(seed: int, profile, altimeter: str, noise: float = 1.0) -> tuple[list, dict]:
     from services.sim.batch import BatchSim
 
     outputs = {"imu", "truth", "local_position" if altimeter == "local_position" else "baro"}
-    sim = BatchSim(seed=seed, boot_arming_delay_s=0.5, outputs=outputs)
+    sim = BatchSim(seed=seed, noise=noise, boot_arming_delay_s=0.5, outputs=outputs)
     msgs = sim.run_for(1.0)
     sim.set_attitude_target((1.0, 0.0, 0.0, 0.0), thrust=0.0)
     r1 = sim.command("set_mode", mode="OFFBOARD")
@@ -221,6 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, help="number of seeded flights (default 5, quick 3)")
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--altimeter", choices=("local_position", "baro"), default="local_position")
+    ap.add_argument("--noise", type=float, default=1.0, help="sim noise scale (default 1; the goals are for 1)")
     ap.add_argument("--out", default="out/estimator", help="output folder (default out/estimator)")
     ap.add_argument("--no-plot", action="store_true")
     a = ap.parse_args(argv)
@@ -233,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     flights = []
     health = {m: [] for m in MODELS}
     for s in seeds:
-        msgs, info = fly(s, profile, a.altimeter)
+        msgs, info = fly(s, profile, a.altimeter, a.noise)
         flights.append(info)
         for model in MODELS:
             e, rows = replay(msgs, model, a.altimeter)
@@ -243,9 +245,10 @@ def main(argv: list[str] | None = None) -> int:
             series[model].append(ser)
             h = e.health()
             health[model].append({k: h[k] for k in ("imu_steps", "accel_updates", "accel_skipped", "gated",
-                                                    "alt_updates", "alt_resets", "rejected_imu", "diverged")})
+                                                    "alt_updates", "alt_resets", "rejected_imu", "diverged",
+                                                    "alt_noise_scale")})
     # pooled RMSE over all seeds, and the Monte-Carlo NEES test
-    report: dict = {"report": "estimator", "altimeter": a.altimeter, "seeds": seeds,
+    report: dict = {"report": "estimator", "altimeter": a.altimeter, "noise": a.noise, "seeds": seeds,
                     "profile": [list(p) for p in profile], "flights": flights, "goals_default": GOALS,
                     "models": {}}
     m_runs = len(seeds)

@@ -180,6 +180,11 @@ class EstimatorHealth(msgspec.Struct, kw_only=True):
     flags: int = 0
     diverged: int = 0
     alt_source: str = ""
+    # PX4 clock restarts (reboots) seen, re-initialisations after an IMU gap > max_gap_s, and the
+    # altimeter noise scale in use (variance used / configured, >= 1)
+    clock_resets: int = 0
+    gap_reinits: int = 0
+    alt_noise_scale: float = 1.0
 
 
 class EstimatorState(Message):

@@ -239,3 +239,109 @@ def resolve_mode(name: str | None) -> ModeRequest | None:
         return None
     nav = MODE_TO_NAV_STATE.get(pair, -1)
     return ModeRequest(key, pair[0], pair[1], nav)
+
+
+# --- nav_state numbers by name (msg/versioned/VehicleStatus.msg) ------------------------------
+
+NAV_MANUAL = 0
+NAV_ALTCTL = 1
+NAV_POSCTL = 2
+NAV_AUTO_MISSION = 3
+NAV_AUTO_LOITER = 4
+NAV_AUTO_RTL = 5
+NAV_POSITION_SLOW = 6
+NAV_ALTITUDE_CRUISE = 8
+NAV_ACRO = 10
+NAV_DESCEND = 12
+NAV_TERMINATION = 13
+NAV_OFFBOARD = 14
+NAV_STAB = 15
+NAV_AUTO_TAKEOFF = 17
+NAV_AUTO_LAND = 18
+NAV_AUTO_FOLLOW_TARGET = 19
+NAV_AUTO_PRECLAND = 20
+NAV_ORBIT = 21
+NAV_AUTO_VTOL_TAKEOFF = 22
+NAV_EXTERNAL1 = 23  # .. EXTERNAL8 = 30
+NAV_EXTERNAL_MODES = frozenset(range(NAV_EXTERNAL1, NAV_EXTERNAL1 + 8))
+
+# The names PX4's commander puts in its texts, e.g. "Switching to Position is currently not
+# available" (src/modules/commander/ModeUtil/ui.hpp, mode_util::nav_state_names).
+NAV_STATE_DISPLAY_NAMES: dict[int, str] = {
+    NAV_MANUAL: "Manual",
+    NAV_ALTCTL: "Altitude",
+    NAV_POSCTL: "Position",
+    NAV_AUTO_MISSION: "Mission",
+    NAV_AUTO_LOITER: "Hold",
+    NAV_AUTO_RTL: "Return",
+    NAV_POSITION_SLOW: "Position Slow",
+    NAV_ALTITUDE_CRUISE: "Altitude Cruise",
+    NAV_ACRO: "Acro",
+    NAV_DESCEND: "Descend",
+    NAV_TERMINATION: "Termination",
+    NAV_OFFBOARD: "Offboard",
+    NAV_STAB: "Stabilized",
+    NAV_AUTO_TAKEOFF: "Takeoff",
+    NAV_AUTO_LAND: "Land",
+    NAV_AUTO_FOLLOW_TARGET: "Follow Target",
+    NAV_AUTO_PRECLAND: "Precision Landing",
+    NAV_ORBIT: "Orbit",
+    NAV_AUTO_VTOL_TAKEOFF: "VTOL Takeoff",
+    **{NAV_EXTERNAL1 + i: f"External {i + 1}" for i in range(8)},
+}
+
+# Mode requirements (src/modules/commander/ModeUtil/mode_requirements.cpp): the modes that need
+# manual control (RC or MAVLink joystick) to arm or run, and the modes PX4 never arms in.
+MODES_NEED_MANUAL_CONTROL = frozenset({NAV_MANUAL, NAV_ALTCTL, NAV_ALTITUDE_CRUISE, NAV_POSCTL, NAV_POSITION_SLOW,
+                                       NAV_ACRO, NAV_STAB})
+MODES_PREVENT_ARMING = frozenset({NAV_AUTO_RTL, NAV_DESCEND, NAV_TERMINATION, NAV_AUTO_LAND, NAV_AUTO_FOLLOW_TARGET,
+                                  NAV_AUTO_PRECLAND, NAV_ORBIT})
+
+# What the commander does with MAV_CMD_DO_SET_MODE (src/modules/commander/Commander.cpp,
+# VEHICLE_CMD_DO_SET_MODE). It is not the inverse of NAV_STATE_TO_MODE: POSCTL with any sub mode
+# but SLOW is Position (ORBIT is entered by DO_ORBIT only), AUTO without a sub mode is Mission,
+# AUTO/READY and AUTO/VTOL_TAKEOFF are refused ("Unsupported auto mode"), and a main mode the
+# commander does not handle (RATTITUDE_LEGACY, SIMPLE, TERMINATION) is ACCEPTED with no change.
+SET_MODE_IGNORED = -1
+SET_MODE_UNSUPPORTED = -2
+_SET_MODE_AUTO_SUBS: dict[int, int] = {
+    SUB_AUTO_LOITER: NAV_AUTO_LOITER,
+    SUB_AUTO_MISSION: NAV_AUTO_MISSION,
+    SUB_AUTO_RTL: NAV_AUTO_RTL,
+    SUB_AUTO_TAKEOFF: NAV_AUTO_TAKEOFF,
+    SUB_AUTO_LAND: NAV_AUTO_LAND,
+    SUB_AUTO_FOLLOW_TARGET: NAV_AUTO_FOLLOW_TARGET,
+    SUB_AUTO_PRECLAND: NAV_AUTO_PRECLAND,
+    **{SUB_AUTO_EXTERNAL1 + i: NAV_EXTERNAL1 + i for i in range(8)},
+}
+_SET_MODE_MAINS: dict[int, int] = {
+    MAIN_MANUAL: NAV_MANUAL,
+    MAIN_ALTCTL: NAV_ALTCTL,
+    MAIN_ACRO: NAV_ACRO,
+    MAIN_STABILIZED: NAV_STAB,
+    MAIN_OFFBOARD: NAV_OFFBOARD,
+    MAIN_ALTITUDE_CRUISE: NAV_ALTITUDE_CRUISE,  # v1.17
+}
+
+
+def set_mode_target(base_mode: int, main_mode: int, sub_mode: int) -> int:
+    """The nav_state PX4's commander asks UserModeIntention for on DO_SET_MODE(base, main, sub),
+    SET_MODE_IGNORED (acked ACCEPTED, nothing changes) or SET_MODE_UNSUPPORTED (refused)."""
+    if base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if main_mode == MAIN_POSCTL:
+            return NAV_POSITION_SLOW if sub_mode == SUB_POSCTL_SLOW else NAV_POSCTL
+        if main_mode == MAIN_AUTO:
+            if sub_mode == 0:
+                return NAV_AUTO_MISSION
+            return _SET_MODE_AUTO_SUBS.get(sub_mode, SET_MODE_UNSUPPORTED)
+        return _SET_MODE_MAINS.get(main_mode, SET_MODE_IGNORED)
+    # without the custom-mode flag the base mode flags pick the mode
+    if base_mode & 0x04:  # MAV_MODE_FLAG_AUTO_ENABLED
+        return NAV_AUTO_MISSION
+    if base_mode & 0x40:  # MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if base_mode & 0x08:  # GUIDED
+            return NAV_POSCTL
+        if base_mode & 0x10:  # STABILIZE
+            return NAV_STAB
+        return NAV_MANUAL
+    return SET_MODE_IGNORED

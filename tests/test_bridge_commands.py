@@ -10,7 +10,7 @@ import pytest
 
 from services import px4_mavlink as mav
 from services import px4_modes as modes
-from services.px4_bridge.commands import Transaction, plan_request, stream_interval_spec
+from services.px4_bridge.commands import Transaction, plan_request, request_expired, stream_interval_spec
 
 A, TR, DENIED, IN_PROGRESS = 0, 1, 2, 5
 HOLD = modes.pack_custom_mode(4, 3)
@@ -151,12 +151,55 @@ def test_single_accept_is_final_after_the_verdict_window_or_an_earlier_heartbeat
     assert tx.outcome.ok and 0.9 <= tx.outcome.elapsed_s <= 1.1
 
 
-def test_accepted_without_any_heartbeat_is_ok_but_says_unconfirmed():
+def test_accepted_but_never_confirmed_by_a_heartbeat_is_not_ok():
     tx = Transaction(spec("arm", timeout_s=2.0), 0.0)
     tx.start(0.0)
     tx.on_ack(400, A, 0.01)
     run(tx, 3.0, t0=0.01)
-    assert tx.outcome.ok and "no heartbeat yet" in tx.outcome.message
+    o = tx.outcome
+    assert not o.ok and o.result == A and o.result_name == "ACCEPTED"
+    assert "PX4 accepted arming but no heartbeat from PX4 confirmed armed within 2.0 s" in o.message
+    # the same for a mode change that only got the receiver's ACCEPTED
+    tx = Transaction(spec("set_mode", mode="LAND", timeout_s=3.0), 0.0)
+    tx.start(0.0)
+    tx.on_ack(176, A, 0.01)
+    run(tx, 4.0, t0=0.01)
+    assert not tx.outcome.ok and "no heartbeat from PX4 confirmed AUTO_LAND" in tx.outcome.message
+
+
+def test_without_heartbeat_confirmation_the_final_ack_decides():
+    tx = Transaction(spec("arm", timeout_s=2.0, confirm=False), 0.0)
+    tx.start(0.0)
+    tx.on_ack(400, A, 0.01)
+    assert tx.done and tx.outcome.ok and tx.outcome.message == "PX4 accepted arming"
+
+
+def test_px4s_verdict_after_the_verdict_window_still_decides():
+    tx = Transaction(spec("set_mode", mode="OFFBOARD", timeout_s=3.0), 0.0)
+    tx.start(0.0)
+    tx.on_ack(176, A, 0.01)  # the receiver's ACCEPTED
+    run(tx, 1.2, t0=0.01)  # the 1 s verdict window passes: now confirming by heartbeat
+    assert not tx.done and tx.state == "confirm"
+    tx.on_heartbeat(ARMED, HOLD, 1.3)  # still HOLD
+    tx.on_ack(176, TR, 1.5)  # the commander's verdict, late
+    tx.on_statustext("Switching to Offboard is currently not available", 1.55)
+    run(tx, 4.0, t0=1.5)
+    o = tx.outcome
+    assert not o.ok and o.result == TR and o.result_name == "TEMPORARILY_REJECTED" and o.acks == [A, TR]
+    assert o.message == ("PX4 refused mode change to OFFBOARD (TEMPORARILY_REJECTED): "
+                         "Switching to Offboard is currently not available")
+    assert o.elapsed_s < 2.0
+
+
+def test_a_late_accepted_verdict_still_needs_the_heartbeat():
+    tx = Transaction(spec("set_mode", mode="HOLD", timeout_s=3.0), 0.0)
+    tx.start(0.0)
+    tx.on_ack(176, A, 0.01)
+    run(tx, 1.2, t0=0.01)
+    tx.on_ack(176, A, 1.3)
+    assert not tx.done
+    tx.on_heartbeat(DISARMED, HOLD, 1.6)
+    assert tx.outcome.ok and tx.outcome.acks == [A, A]
 
 
 def test_in_progress_waits_without_resending():
@@ -194,8 +237,15 @@ def test_land_confirms_auto_land_or_disarmed():
     ({"command": "fly"}, "unknown command 'fly'"),
     ({"command": "set_mode", "mode": "WARP"}, "unknown mode 'WARP'"),
     ({"command": "set_mode"}, "unknown mode None"),
-    ({"command": "arm", "timeout_s": -1.0}, "timeout_s"),
-    ({"command": "arm", "timeout_s": float("nan")}, "timeout_s"),
+    ({"command": "arm", "timeout_s": -1.0}, "timeout_s -1.0 must be positive"),
+    ({"command": "arm", "timeout_s": 0.0}, "timeout_s 0.0 must be positive"),
+    ({"command": "arm", "timeout_s": float("nan")}, "timeout_s nan must be a finite number"),
+    ({"command": "arm", "timeout_s": float("inf")}, "must be a finite number"),
+    ({"command": "arm", "timeout_s": 0.01}, "too short"),
+    ({"command": "arm", "timeout_s": 61.0}, "timeout_s 61.0 is absurd for a vehicle command (at most 60 s)"),
+    ({"command": "set_mode", "mode": "HOLD", "timeout_s": 3600.0}, "absurd"),
+    ({"command": "arm", "param_value": float("nan")}, "arm: param_value nan must be a finite number"),
+    ({"command": "get_param", "param_name": "NAV_RCL_ACT", "param_value": float("-inf")}, "finite number"),
     ({"command": "get_param"}, "param_name"),
     ({"command": "get_param", "param_name": "WAY_TOO_LONG_PARAM_NAME"}, "param_name"),
     ({"command": "set_param", "param_name": "MPC_XY_VEL_MAX"}, "finite number"),
@@ -258,3 +308,17 @@ def test_stream_interval_spec():
     s = stream_interval_spec(105, "HIGHRES_IMU", 250.0)
     assert s.command == 511 and s.params[:2] == (105.0, 4000.0)
     assert stream_interval_spec(105, "HIGHRES_IMU", 0).params[1] == -1.0
+
+
+def test_timeout_limits_are_inclusive():
+    assert plan_request("arm", timeout_s=60.0).spec is not None
+    assert plan_request("arm", timeout_s=0.1).spec is not None
+
+
+def test_a_request_older_than_its_own_timeout_is_expired():
+    now = 1_800_000_000_000_000
+    assert request_expired(now - 2_900_000, 3.0, now) == ""
+    assert request_expired(0, 3.0, now) == ""  # sender did not stamp it: nothing to check
+    assert request_expired(now + 500_000, 3.0, now) == ""  # sender's clock a little ahead
+    why = request_expired(now - 3_100_000, 3.0, now)
+    assert why.startswith("expired before it could be sent: the request is 3.1 s old, its timeout_s is 3 s")

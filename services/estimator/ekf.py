@@ -377,6 +377,7 @@ class EkfBase:
             "rejected_alt": dict(self.rejected_alt),
             "flags": self.last_flags,
             "diverged": self.diverged,
+            "alt_noise_scale": getattr(self, "alt_noise_scale", 1.0),
         }
 
     # --- model interface ---------------------------------------------------------------------
@@ -467,6 +468,16 @@ class SeedEkf(EkfBase):
         self._s = (ph, th, yr, z, vz, Pp, Pt, Pr, V00, V01, V11)
         self._io = (y1, y2, yg, y1 * y1 / s1 + y2 * y2 / s2, yg * yg / sr)
         return OK
+
+    def _on_gap(self, gap_s):
+        # samples were lost: the seed's prediction (F, Q = density^2 dt) over the missing time
+        if gap_s <= 0.0:
+            return
+        ph, th, yr, z, vz, Pp, Pt, Pr, V00, V01, V11 = self._s
+        g, qg, qr, qa, qz = self._k[:5]
+        T = gap_s
+        self._s = (ph, th, yr, z + vz * T, vz, Pp + qg * T, Pt + qg * T, Pr + qr * T,
+                   V00 + T * (V01 + V01 + T * V11) + qz * T, V01 + T * V11, V11 + qa * T)
 
     def _alt_update(self, t_us, t_alt, z_meas, reset):
         # the seed ignores the reset counter (only counted): z_meas = z, H = [0 0 0 1 0]
@@ -956,8 +967,8 @@ class DefaultEkf(EkfBase):
             if w > 0.0:
                 # innovation-based noise scale: exponential average of (y^2 - H P H^T) / R over the
                 # accepted samples (R is at least the configured one; capped)
-                dta = (t_alt - self._t_alt_fused) * 1e-6
-                a = 1.0 if dta > 1.0 / w else dta * w if dta > 0.0 else 0.0
+                a = (t_alt - self._t_alt_fused) * 1e-6 * w
+                a = 0.05 if a > 0.05 else a if a > 0.0 else 0.0
                 m = self._alt_m + a * ((y * y - hph) / self._ralt - self._alt_m)
                 self._alt_m = m
                 self.alt_noise_scale = 1.0 if m < 1.0 else self._alt_scale_max if m > self._alt_scale_max else m

@@ -376,6 +376,45 @@ def _landing_or_disarmed(base_mode: int, custom_mode: int) -> bool:
     return (not modes.is_armed(base_mode)) or _is_mode(modes.MAIN_AUTO, modes.SUB_AUTO_LAND)(base_mode, custom_mode)
 
 
+MIN_TIMEOUT_S = 0.1  # shorter: no round trip to PX4 could make it
+MAX_TIMEOUT_S = 60.0  # longer: nobody is waiting that long for an arm or a mode change
+
+
+def _is_finite(v: object) -> bool:
+    try:
+        return math.isfinite(v)  # type: ignore[arg-type]
+    except TypeError:
+        return False
+
+
+def check_timeout(timeout_s: object) -> str:
+    """'' when ``timeout_s`` is a sensible command timeout, else why not."""
+    if isinstance(timeout_s, bool) or not _is_finite(timeout_s):
+        return f"timeout_s {timeout_s!r} must be a finite number of seconds"
+    if timeout_s <= 0:
+        return f"timeout_s {timeout_s!r} must be positive"
+    if timeout_s < MIN_TIMEOUT_S:
+        return f"timeout_s {timeout_s!r} is too short for a round trip to PX4 (at least {MIN_TIMEOUT_S:g} s)"
+    if timeout_s > MAX_TIMEOUT_S:
+        return f"timeout_s {timeout_s!r} is absurd for a vehicle command (at most {MAX_TIMEOUT_S:g} s)"
+    return ""
+
+
+def request_expired(pub_us: int, timeout_s: float, now_us: int) -> str:
+    """'' when a request sent at ``pub_us`` (the sender's wall clock, µs; 0 = unknown) may still be
+    sent to the vehicle at ``now_us``; else why not. A request older than its own timeout has been
+    given up by its caller: sending it now would act on the vehicle long after anyone waits for it.
+    (Compares two hosts' wall clocks: a sender whose clock lags ours by more than timeout_s has all
+    its requests refused here, and the message says so.)"""
+    if not pub_us or pub_us <= 0:
+        return ""
+    age_s = (now_us - pub_us) / 1e6
+    if age_s > timeout_s:
+        return (f"expired before it could be sent: the request is {age_s:.1f} s old, its timeout_s is "
+                f"{timeout_s:g} s (queued behind other commands, or the sender's clock is behind ours)")
+    return ""
+
+
 @dataclass
 class Plan:
     spec: CommandSpec | None = None
@@ -389,12 +428,11 @@ def plan_request(command: str, *, mode: str | None = None, force: bool = False, 
     if not isinstance(command, str) or command.strip().lower() not in COMMANDS:
         return Plan(error=f"unknown command {command!r}; use one of {', '.join(COMMANDS)}")
     command = command.strip().lower()
-    try:
-        timeout_ok = math.isfinite(timeout_s) and 0.1 <= timeout_s <= 120.0
-    except TypeError:
-        timeout_ok = False
-    if not timeout_ok:
-        return Plan(error=f"timeout_s {timeout_s!r} must be a number within 0.1..120 s")
+    err = check_timeout(timeout_s)
+    if err:
+        return Plan(error=f"{command}: {err}")
+    if param_value is not None and not _is_finite(param_value):
+        return Plan(error=f"{command}: param_value {param_value!r} must be a finite number")
     common = {"timeout_s": float(timeout_s), "attempts": max(1, attempts)}
     if command in ("arm", "disarm"):
         arm = command == "arm"
@@ -429,11 +467,7 @@ def plan_request(command: str, *, mode: str | None = None, force: bool = False, 
         if command == "get_param":
             spec = CommandSpec(command, f"get_param {name}", kind="param_get", param_name=name, **common)
         else:
-            try:
-                finite = param_value is not None and math.isfinite(param_value)
-            except TypeError:
-                finite = False
-            if not finite:
+            if param_value is None:
                 return Plan(error=f"set_param {name}: param_value {param_value!r} must be a finite number")
             spec = CommandSpec(command, f"set_param {name} = {param_value:g}", kind="param_set", param_name=name,
                                param_value=float(param_value), param_type=(param_types or {}).get(name), **common)
