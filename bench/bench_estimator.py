@@ -35,7 +35,7 @@ from schemas.codec import encode
 from services.estimator.convert import estimator_state
 from services.estimator.ekf import DefaultEkf, make_ekf
 from services.estimator.models import default_params
-from services.estimator.reference import ref_default_step
+from tests.estimator_reference import ref_default_step
 
 G = 9.80665
 TARGET_MEDIAN_US = 10.0
@@ -247,7 +247,8 @@ def compare_seed_with_filterpy(data, n_equal: int, n_time: int):
 
 
 def compare_default_with_dense(data, n: int):
-    prm = default_params("default", gate_chi2_1dof=1e12)  # the dense reference has no gates
+    # the dense reference has no gates and no altimeter noise adaptation
+    prm = default_params("default", gate_chi2_1dof=1e12, alt_noise_adapt_tau_s=0.0)
     ours = DefaultEkf(prm)
     e0 = start("default", data)
     x = np.array(e0.state())

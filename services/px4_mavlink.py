@@ -201,3 +201,56 @@ def pack_param_set(mav: MAVLink, target_system: int, target_component: int, name
 
 def is_integer_param_type(param_type: int) -> bool:
     return param_type in (1, 2, 3, 4, 5, 6)  # UINT8 .. INT32
+
+
+# --- more of the vocabulary (used by the sim's emulated PX4) --------------------------------
+
+MSG_AUTOPILOT_VERSION = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+MAV_TYPE_QUADROTOR = mavlink.MAV_TYPE_QUADROTOR
+MAV_STATE_STANDBY = mavlink.MAV_STATE_STANDBY
+MAV_FRAME_BODY_NED = mavlink.MAV_FRAME_BODY_NED
+MAV_CMD_NAV_RETURN_TO_LAUNCH = mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH  # 20
+MAV_CMD_NAV_TAKEOFF = mavlink.MAV_CMD_NAV_TAKEOFF  # 22
+MAV_CMD_GET_MESSAGE_INTERVAL = mavlink.MAV_CMD_GET_MESSAGE_INTERVAL  # 510
+MAV_CMD_REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE  # 512
+MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES  # 520
+
+MAV_SEVERITY_EMERGENCY = mavlink.MAV_SEVERITY_EMERGENCY  # 0
+MAV_SEVERITY_ALERT = mavlink.MAV_SEVERITY_ALERT
+MAV_SEVERITY_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
+MAV_SEVERITY_ERROR = mavlink.MAV_SEVERITY_ERROR
+MAV_SEVERITY_WARNING = mavlink.MAV_SEVERITY_WARNING
+MAV_SEVERITY_NOTICE = mavlink.MAV_SEVERITY_NOTICE
+MAV_SEVERITY_INFO = mavlink.MAV_SEVERITY_INFO
+MAV_SEVERITY_DEBUG = mavlink.MAV_SEVERITY_DEBUG  # 7
+
+MAV_LANDED_STATE_UNDEFINED = mavlink.MAV_LANDED_STATE_UNDEFINED  # 0
+MAV_LANDED_STATE_ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+MAV_LANDED_STATE_IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
+MAV_LANDED_STATE_TAKEOFF = mavlink.MAV_LANDED_STATE_TAKEOFF
+MAV_LANDED_STATE_LANDING = mavlink.MAV_LANDED_STATE_LANDING  # 4
+
+# HEARTBEAT.base_mode bits
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # 1
+MAV_MODE_FLAG_AUTO_ENABLED = mavlink.MAV_MODE_FLAG_AUTO_ENABLED  # 4
+MAV_MODE_FLAG_GUIDED_ENABLED = mavlink.MAV_MODE_FLAG_GUIDED_ENABLED  # 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED  # 16
+MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED  # 64
+MAV_MODE_FLAG_SAFETY_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
+
+# HIGHRES_IMU.fields_updated: xacc..zgyro (bits 0-5)
+HIGHRES_ACC_GYRO = 0x3F
+
+# SET_POSITION_TARGET_*: the acceleration bits together
+POS_IGNORE_ACC = POS_IGNORE_AX | POS_IGNORE_AY | POS_IGNORE_AZ
+
+_PARAM_VALUE = struct.Struct("<4sHH16sB")
+_PARAM_VALUE_CRC_EXTRA = mavlink.MAVLink_param_value_message.crc_extra
+
+
+def pack_param_value(mav: MAVLink, name: str, raw4: bytes, param_type: int, param_count: int,
+                     param_index: int) -> bytes:
+    """One PARAM_VALUE frame carrying the 4 raw value bytes unchanged (byte-wise encoding)."""
+    msg = mavlink.MAVLink_param_value_message(param_id_bytes(name), 0.0, param_type, param_count, param_index)
+    payload = _PARAM_VALUE.pack(raw4, param_count & 0xFFFF, param_index & 0xFFFF, param_id_bytes(name), param_type)
+    return msg._pack(mav, _PARAM_VALUE_CRC_EXTRA, payload)

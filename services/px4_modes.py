@@ -36,7 +36,6 @@ NAV_STATE_NAMES: dict[int, str] = {
     22: "AUTO_VTOL_TAKEOFF",
     **{23 + i: f"EXTERNAL{i + 1}" for i in range(8)},
 }
-NAV_STATE_BY_NAME: dict[str, int] = {v: k for k, v in NAV_STATE_NAMES.items()}
 
 # --- main / sub modes -----------------------------------------------------------------------
 

@@ -41,17 +41,26 @@ def test_imu_sample_fields_units_and_dt_from_consecutive_time_usec():
 def test_imu_without_baro_bit_has_nan_pressure_alt():
     s = convert.ImuConverter().convert(imu(5, fields=0x3F), 0)
     assert math.isnan(s.pressure_alt_m) and math.isnan(s.temperature_c)
-    assert not convert.highres_has_baro(imu(5, fields=0x3F))
 
 
-def test_imu_duplicate_time_is_dropped_and_clock_jumps_use_nominal_dt():
+def test_imu_duplicate_time_is_dropped_and_a_reboot_restarts_the_interval():
     c = convert.ImuConverter(nominal_dt_s=0.004)
     c.convert(imu(1_000_000), 0)
     assert c.convert(imu(1_000_000), 0) is None and c.duplicates == 1
-    back = c.convert(imu(10), 0)  # PX4 rebooted
+    back = c.convert(imu(10), 0)  # PX4 rebooted: its clock went back
     assert back.accel_dt_s == 0.004 and c.clock_jumps == 1
-    gap = c.convert(imu(5_000_000), 0)
-    assert gap.accel_dt_s == 0.004 and c.clock_jumps == 2
+    after = c.convert(imu(4_010), 0)  # the interval counts from the new clock
+    assert after.accel_dt_s == pytest.approx(0.004) and c.clock_jumps == 1 and c.gaps == 0
+
+
+@pytest.mark.parametrize("gap_us", [60_000, 200_000, 500_000, 5_000_000])
+def test_imu_gap_keeps_the_true_dt_for_the_estimator_to_flag(gap_us):
+    c = convert.ImuConverter(nominal_dt_s=0.004)
+    c.convert(imu(1_000_000), 0)
+    s = c.convert(imu(1_000_000 + gap_us), 0)  # datagrams lost, or the link was down
+    assert s.accel_dt_s == pytest.approx(gap_us * 1e-6) and s.gyro_dt_s == s.accel_dt_s
+    assert c.gaps == 1 and c.clock_jumps == 0
+    assert c.convert(imu(1_004_000 + gap_us), 0).accel_dt_s == pytest.approx(0.004)
 
 
 def test_imu_other_ids_are_not_published():
@@ -164,6 +173,37 @@ def test_timesync_offset_from_the_lowest_rtt_and_answers_px4s_requests():
     assert ts.on_timesync(123, 456, host0) is None and ts.answered == 3
     # PX4's own request gets (our time, its ts1) back
     assert ts.on_timesync(0, 999, host0) == (host0, 999)
+
+
+def _answer(ts: TimesyncEstimator, host_ns: int, rtt_ns: int, offset_ns: int) -> None:
+    _, ts1 = ts.request(host_ns)
+    ts.on_timesync(host_ns + rtt_ns // 2 - offset_ns, ts1, host_ns + rtt_ns)
+
+
+def test_timesync_window_and_pending_limits_are_the_ones_given():
+    ts = TimesyncEstimator(window=2, max_pending=3)
+    host0, off = 1_700_000_000_000_000_000, 1_000_000_000
+    _answer(ts, host0, 100_000, off)  # best RTT, then pushed out of the 2-answer window
+    _answer(ts, host0 + 10**9, 900_000, off + 1_000)
+    assert ts.rtt_ns == 100_000
+    _answer(ts, host0 + 2 * 10**9, 800_000, off + 2_000)
+    assert ts.rtt_ns == 800_000 and ts.offset_ns == off + 2_000
+    first = ts.request(host0 + 3 * 10**9)[1]
+    for i in range(3):
+        ts.request(host0 + (4 + i) * 10**9)
+    ts.on_timesync(5, first, first + 1000)  # its request is no longer among the last 3 pending
+    assert ts.answered == 3
+
+
+def test_timesync_restarts_after_the_host_clock_steps():
+    ts = TimesyncEstimator()
+    host0, off = 1_700_000_000_000_000_000, 1_000_000_000
+    _answer(ts, host0, 100_000, off)  # a very good answer that would otherwise win for 10 answers
+    step = -3_000_000_000  # the host clock steps back 3 s
+    _answer(ts, host0 + 10**9 + step, 2_000_000, off + step)
+    assert ts.offset_ns == off + step and ts.steps == 1
+    _answer(ts, host0 + 2 * 10**9 + step, 1_000_000, off + step + 100_000)
+    assert ts.offset_ns == off + step + 100_000 and ts.steps == 1  # ordinary jitter: no restart
 
 
 def test_set_attitude_target_carries_the_thrust_body_extension():

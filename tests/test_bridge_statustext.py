@@ -71,3 +71,12 @@ def test_severity_is_the_most_severe_chunk_and_nul_padding_is_stripped():
     j = StatusTextJoiner()
     done = j.add(SRC, 3, "abc\x00\x00\x00", 2, 0, 0.0)
     assert done[0].text == "abc" and done[0].severity == 3
+
+
+def test_pending_counts_texts_waiting_for_more_chunks():
+    j = StatusTextJoiner(hold_s=0.3)
+    assert j.pending == 0
+    assert feed(j, "x" * 50, 3, now=0.0) == []  # a full chunk: more may follow
+    assert j.pending == 1
+    assert [d.text for d in j.poll(0.5)] == ["x" * 50]
+    assert j.pending == 0

@@ -1,6 +1,6 @@
 """The estimator's pure EKF core: equations, convergence, tilt tracking, resets, bad inputs.
 
-``services.estimator.reference`` holds dense references written from the equations (generic
+``tests.estimator_reference`` holds dense references written from the equations (generic
 numpy matrices, complex-step Jacobians, the literal Joseph product, joint 2-D updates),
 independent of the sparse scalar kernels they check.
 """
@@ -16,7 +16,7 @@ import pytest
 from services.estimator import models as M
 from services.estimator.ekf import DefaultEkf, SeedEkf, make_ekf
 from services.estimator.models import EkfParams, default_params
-from services.estimator.reference import ref_default_step, ref_seed_step
+from tests.estimator_reference import ref_default_step, ref_seed_step
 
 G = 9.80665
 DT = 0.004
@@ -117,7 +117,8 @@ def test_default_step_matches_dense_equations(with_alt):
 
 def test_default_many_steps_match_dense_equations():
     rng = np.random.default_rng(5)
-    prm = default_params("default", gate_chi2_1dof=1e12)  # the reference has no gates
+    # the reference has no gates and no altimeter noise adaptation
+    prm = default_params("default", gate_chi2_1dof=1e12, alt_noise_adapt_tau_s=0.0)
     x, P = default_start(rng)
     e = DefaultEkf(prm)
     e.set_state(x.tolist(), P.tolist(), t_us=0)

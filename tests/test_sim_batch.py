@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from schemas.messages import (
@@ -16,9 +18,14 @@ from schemas.messages import (
     VehicleCommandRequest,
     VehicleStatus,
 )
-from services.sim import autopilot as ap
+from services import px4_mavlink as mav
+from services import px4_modes as pm
 from services.sim.batch import BatchSim
 from services.sim.params import SimParams
+
+ACCEPTED, REJECTED = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_TEMPORARILY_REJECTED
+SET_MODE, ARM_DISARM = mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM
+ARM_DENIED = "Arming denied: Resolve system health failures first"
 
 
 def texts(msgs):
@@ -33,8 +40,8 @@ def ready_sim(**kw) -> BatchSim:
 
 def offboard_armed(sim: BatchSim, thrust: float = 0.7) -> None:
     sim.set_attitude_target((1, 0, 0, 0), thrust=thrust)
-    assert sim.command("set_mode", mode="OFFBOARD")[0] == ap.ACCEPTED
-    assert sim.command("arm") == (ap.ACCEPTED, ["Armed by external command"])
+    assert sim.command("set_mode", mode="OFFBOARD")[0] == ACCEPTED
+    assert sim.command("arm") == (ACCEPTED, ["Armed by external command"])
 
 
 def test_output_rates_and_clock():
@@ -74,54 +81,129 @@ def test_boot_in_hold_and_arming_refused_during_boot_window():
     sim = BatchSim(seed=1)  # default 5 s "heading estimate not stable"
     assert sim.nav_state_name == "AUTO_LOITER"
     sim.run_for(4.5)
-    assert sim.command("arm") == (ap.TEMPORARILY_REJECTED, ["Preflight Fail: heading estimate not stable"])
+    assert sim.command("arm") == (REJECTED, ["Preflight Fail: heading estimate not stable"])
     assert not sim.armed
     sim.run_for(1.0)
-    assert sim.command("arm") == (ap.ACCEPTED, ["Armed by external command"])  # Hold on the ground
+    assert sim.command("arm") == (ACCEPTED, ["Armed by external command"])  # Hold on the ground
     assert sim.armed
 
 
 def test_offboard_rules():
     sim = ready_sim()
     # 1. disarmed: OFFBOARD always accepted, signal or not
-    assert sim.command("set_mode", mode="OFFBOARD") == (ap.ACCEPTED, [])
+    assert sim.command("set_mode", mode="OFFBOARD") == (ACCEPTED, [])
     assert sim.nav_state_name == "OFFBOARD"
     # 2. arming in OFFBOARD without the signal
-    assert sim.command("arm") == (ap.TEMPORARILY_REJECTED, ["Arming denied: Resolve system health failures first"])
+    assert sim.command("arm") == (REJECTED, ["Arming denied: Resolve system health failures first"])
     # 3. arming in Hold on the ground
-    assert sim.command("set_mode", mode="HOLD")[0] == ap.ACCEPTED
-    assert sim.command("arm")[0] == ap.ACCEPTED
+    assert sim.command("set_mode", mode="HOLD")[0] == ACCEPTED
+    assert sim.command("arm")[0] == ACCEPTED
     # 4. armed, OFFBOARD without the signal: mode stays
     res, txt = sim.command("set_mode", mode="OFFBOARD")
-    assert res == ap.TEMPORARILY_REJECTED and txt == ["Switching to Offboard is currently not available"]
+    assert res == REJECTED and txt == ["Switching to Offboard is currently not available"]
     assert sim.nav_state_name == "AUTO_LOITER"
     # with a signal it is accepted; a stale one (older than COM_OF_LOSS_T) is not
     sim.set_attitude_target((1, 0, 0, 0), thrust=0.0)
     sim.run_for(1.2)
-    assert sim.command("set_mode", mode="OFFBOARD")[0] == ap.TEMPORARILY_REJECTED
+    assert sim.command("set_mode", mode="OFFBOARD")[0] == REJECTED
     sim.set_position_target(0, 0, -2)
-    assert sim.command("set_mode", mode="OFFBOARD") == (ap.ACCEPTED, [])
+    assert sim.command("set_mode", mode="OFFBOARD") == (ACCEPTED, [])
 
 
 def test_do_set_mode_gives_two_acks():
     sim = ready_sim()
     core_ap = sim.autopilot
-    assert core_ap.command(sim.time_us, ap.CMD_DO_SET_MODE, 1, 6, 0) == [ap.ACCEPTED, ap.ACCEPTED]
-    core_ap.command(sim.time_us, ap.CMD_DO_SET_MODE, 1, 4, 3)
-    core_ap.command(sim.time_us, ap.CMD_COMPONENT_ARM_DISARM, 1)
-    assert core_ap.command(sim.time_us, ap.CMD_DO_SET_MODE, 1, 6, 0) == [ap.ACCEPTED, ap.TEMPORARILY_REJECTED]
+    assert core_ap.command(sim.time_us, SET_MODE, 1, 6, 0) == [ACCEPTED, ACCEPTED]
+    core_ap.command(sim.time_us, SET_MODE, 1, 4, 3)
+    core_ap.command(sim.time_us, ARM_DISARM, 1)
+    assert core_ap.command(sim.time_us, SET_MODE, 1, 6, 0) == [ACCEPTED, REJECTED]
     # and the batch API publishes both as CommandAck
     sim.command("set_mode", mode="OFFBOARD")
     acks = [m for m in sim.step(1) if isinstance(m, CommandAck)]
-    assert [a.result for a in acks] == [ap.ACCEPTED, ap.TEMPORARILY_REJECTED] and acks[0].command == 176
+    assert [a.result for a in acks] == [ACCEPTED, REJECTED] and acks[0].command == 176
 
 
-def test_modes_needing_rc_are_refused():
+def test_any_mode_selectable_disarmed_then_arming_refused_as_px4():
+    """UserModeIntention: disarmed, every mode is accepted; the mode requirements refuse at arming
+    (no RC for the manual modes, no mission) with the commander's generic reason."""
     sim = ready_sim()
-    res, txt = sim.command("set_mode", mode="POSCTL")
-    assert res == ap.TEMPORARILY_REJECTED and txt == ["Switching to Position is currently not available"]
-    with pytest.raises(ValueError):
-        sim.command("set_mode", mode="WARP")
+    for mode, nav in (("POSCTL", "POSCTL"), ("MANUAL", "MANUAL"), ("ALTCTL", "ALTCTL"), ("STABILIZED", "STAB"),
+                      ("ACRO", "ACRO"), ("POSITION_SLOW", "POSITION_SLOW"), ("ALTITUDE_CRUISE", "ALTITUDE_CRUISE"),
+                      ("MISSION", "AUTO_MISSION"), ("RETURN", "AUTO_RTL"), ("LAND", "AUTO_LAND")):
+        assert sim.command("set_mode", mode=mode) == (ACCEPTED, []), mode
+        assert sim.nav_state_name == nav
+        assert not sim.autopilot.prearm_ok(sim.time_us)
+        assert sim.command("arm") == (REJECTED, [ARM_DENIED]), mode
+        assert sim.command("arm", force=True)[0] == REJECTED  # external: the checks run even when forced
+        assert not sim.armed
+    assert sim.command("set_mode", mode="HOLD")[0] == ACCEPTED
+    assert sim.autopilot.prearm_ok(sim.time_us)
+
+
+def test_armed_modes_that_cannot_run_are_refused_with_a_rate_limited_text():
+    sim = ready_sim()
+    assert sim.command("arm")[0] == ACCEPTED  # Hold
+    assert sim.command("set_mode", mode="POSCTL") == (REJECTED, ["Switching to Position is currently not available"])
+    assert sim.nav_state_name == "AUTO_LOITER"
+    # PX4 prints the refusal at most once a second
+    assert sim.command("set_mode", mode="MISSION") == (REJECTED, [])
+    sim.run_for(1.1)
+    assert sim.command("set_mode", mode="MISSION") == (REJECTED, ["Switching to Mission is currently not available"])
+    # ... and only for a ground station's command (source component 190)
+    sim.run_for(1.1)
+    ap = sim.autopilot
+    n = len(ap.texts)
+    assert ap.command(sim.time_us, SET_MODE, 1, 3, 0, source_component=191) == [ACCEPTED, REJECTED]
+    assert len(ap.texts) == n
+    assert sim.nav_state_name == "AUTO_LOITER" and sim.armed
+
+
+def test_do_set_mode_decoded_like_px4s_commander():
+    sim = ready_sim()
+    ap = sim.autopilot
+
+    def set_mode(*p):
+        n = len(ap.texts)
+        return ap.command(sim.time_us, SET_MODE, *p), [t for _t, _s, t in ap.texts[n:]]
+
+    assert set_mode(1, 3, 1) == ([ACCEPTED, ACCEPTED], []) and sim.nav_state_name == "POSCTL"  # ORBIT: DO_ORBIT only
+    assert set_mode(1, 4, 0)[0] == [ACCEPTED, ACCEPTED] and sim.nav_state_name == "AUTO_MISSION"
+    assert set_mode(1, 4, 1) == ([ACCEPTED, REJECTED], ["Unsupported auto mode"])  # AUTO.READY
+    assert sim.nav_state_name == "AUTO_MISSION"
+    assert set_mode(1, 10, 0) == ([ACCEPTED, ACCEPTED], [])  # TERMINATION: acked, not handled
+    assert sim.nav_state_name == "AUTO_MISSION"
+    assert set_mode(0x40 | 0x10, 0, 0)[0] == [ACCEPTED, ACCEPTED] and sim.nav_state_name == "STAB"  # base mode only
+    assert set_mode(1, 4, 3)[0] == [ACCEPTED, ACCEPTED] and sim.nav_state_name == "AUTO_LOITER"
+
+
+def test_heartbeat_modes_come_from_the_shared_px4_tables():
+    """custom_mode of every nav_state decodes back with services.px4_modes (what the bridge reads)."""
+    from services.sim.autopilot import base_mode_of, custom_mode_of
+
+    for nav, name in pm.NAV_STATE_NAMES.items():
+        got, _name, _main, _sub = pm.nav_state_from_heartbeat(base_mode_of(nav, False), custom_mode_of(nav))
+        assert got == (pm.NAV_AUTO_LAND if nav == pm.NAV_DESCEND else nav), name
+    assert custom_mode_of(pm.NAV_TERMINATION) == pm.pack_custom_mode(pm.MAIN_TERMINATION) == 0x000A0000
+    assert base_mode_of(pm.NAV_POSCTL, False) == 0x51 and base_mode_of(pm.NAV_ACRO, True) == 0xC1
+    assert base_mode_of(pm.NAV_OFFBOARD, True) == 0x91 and base_mode_of(pm.NAV_OFFBOARD, True, False) == 0x81
+
+
+def test_termination_failsafe_reports_main_mode_10_and_stays():
+    sim = ready_sim(params=SimParams(px4={"COM_OBL_RC_ACT": 6, "COM_OF_LOSS_T": 0.5}))
+    offboard_armed(sim)
+    for _ in range(20):
+        sim.set_attitude_target((1, 0, 0, 0), thrust=0.7)
+        sim.step(50)
+    assert sim.run_until(lambda s: s.failsafe, timeout_s=1.0)
+    ap = sim.autopilot
+    assert sim.nav_state_name == "TERMINATION"
+    assert ap.custom_mode == 0x000A0000 and ap.base_mode == 0x81
+    assert ap.system_status == mav.MAV_STATE_FLIGHT_TERMINATION
+    assert pm.nav_state_from_heartbeat(ap.base_mode, ap.custom_mode)[1] == "TERMINATION"
+    sim.step(100)
+    assert max(sim.plant.u) == 0.0  # outputs off
+    assert sim.command("set_mode", mode="HOLD")[0] == REJECTED  # never out of Termination
+    assert sim.nav_state_name == "TERMINATION"
 
 
 def test_stream_mode_arm_climbs_and_takeoff_detected():
@@ -130,8 +212,8 @@ def test_stream_mode_arm_climbs_and_takeoff_detected():
     for _ in range(20):  # ~1 s at 20 Hz
         sim.set_attitude_target((1, 0, 0, 0), thrust=0.75)
         msgs += sim.step(50)
-    assert sim.command("set_mode", mode="OFFBOARD") == (ap.ACCEPTED, [])
-    assert sim.command("arm") == (ap.ACCEPTED, ["Armed by external command"])
+    assert sim.command("set_mode", mode="OFFBOARD") == (ACCEPTED, [])
+    assert sim.command("arm") == (ACCEPTED, ["Armed by external command"])
     for _ in range(40):
         sim.set_attitude_target((1, 0, 0, 0), thrust=0.75)
         msgs += sim.step(50)
@@ -186,11 +268,13 @@ def test_land_command_lands_and_auto_disarms():
     for _ in range(40):
         sim.set_position_target(0, 0, -2)
         sim.step(50)
-    assert sim.command("land") == (ap.ACCEPTED, [])
+    assert sim.command("land") == (ACCEPTED, ["Landing at current position"])
     assert sim.nav_state_name == "AUTO_LAND"
     msgs = []
     assert sim.run_until(lambda s: not s.armed, timeout_s=15.0, sink=msgs)
     assert texts(msgs)[-2:] == ["Landing detected", "Disarmed by landing"]
+    # UserModeIntention::onDisarm: back to the last selected mode that does not prevent arming
+    assert sim.nav_state_name == "OFFBOARD"
 
 
 def test_preflight_auto_disarm_when_never_taking_off():
@@ -208,27 +292,135 @@ def test_disarm_in_air_denied_unless_forced():
     for _ in range(30):
         sim.set_position_target(0, 0, -3)
         sim.step(50)
-    assert sim.command("disarm") == (ap.TEMPORARILY_REJECTED, ["Disarming denied: not landed"])
-    assert sim.command("disarm", force=True)[0] == ap.ACCEPTED and not sim.armed
+    assert sim.command("disarm") == (REJECTED, ["Disarming denied: not landed"])
+    assert sim.command("disarm", force=True)[0] == ACCEPTED and not sim.armed
 
 
 def test_mav_fwdextsp_zero_ignores_setpoints():
     sim = ready_sim()
-    assert sim.command("set_param", param_name="MAV_FWDEXTSP", param_value=0)[0] == ap.ACCEPTED
+    assert sim.command("set_param", param_name="MAV_FWDEXTSP", param_value=0)[0] == ACCEPTED
     assert not sim.set_attitude_target((1, 0, 0, 0), thrust=0.5)
     sim.command("set_mode", mode="HOLD")
     sim.command("arm")
-    assert sim.command("set_mode", mode="OFFBOARD")[0] == ap.TEMPORARILY_REJECTED
+    assert sim.command("set_mode", mode="OFFBOARD")[0] == REJECTED
 
 
-def test_invalid_setpoints_are_refused():
+def test_any_attitude_target_refreshes_the_signal_and_q_is_normalised():
+    """mavlink_receiver.cpp publishes offboard_control_mode for every SET_ATTITUDE_TARGET with the
+    attitude (or roll and pitch rates) used, whatever the values; AttitudeControl normalises q."""
     sim = ready_sim()
-    assert not sim.set_attitude_target((float("nan"), 0, 0, 0), thrust=0.5)
-    assert not sim.set_attitude_target((0, 0, 0, 0), thrust=0.5)
-    assert not sim.set_attitude_target((1, 0, 0, 0), thrust=float("inf"))
-    assert not sim.autopilot.set_position_target(sim.time_us, 7, 0, (0, 0, 0))  # frame not LOCAL/BODY NED
-    assert not sim.autopilot.set_position_target(sim.time_us, 1, 512, (0, 0, 0))  # FORCE_SET
-    assert sim.autopilot.last_signal_us is None
+    ap = sim.autopilot
+    assert sim.set_attitude_target((2.0, 0.0, 0.0, 0.0), thrust=0.5)  # |q| = 2: taken, normalised
+    assert ap.setpoint.q == (1.0, 0.0, 0.0, 0.0) and ap.last_signal_us == sim.time_us
+    assert sim.set_attitude_target((0.0, 0.0, 0.0, 0.3), thrust=0.5)
+    assert ap.setpoint.q == pytest.approx((0.0, 0.0, 0.0, 1.0))
+    sim.run_for(0.5)
+    for bad in ({"q_wxyz": (float("nan"), 0, 0, 0), "thrust": 0.5}, {"q_wxyz": (0, 0, 0, 0), "thrust": 0.5},
+                {"q_wxyz": (1, 0, 0, 0), "thrust": float("inf")},
+                {"q_wxyz": (1, 0, 0, 0), "thrust_body": (0.0, 0.0, float("nan"))}):
+        sim.step(10)
+        assert not sim.set_attitude_target(**bad)  # not used: the previous setpoint stays ...
+        assert ap.last_signal_us == sim.time_us  # ... but the signal is refreshed, as PX4 does
+    assert ap.setpoint.q == pytest.approx((0.0, 0.0, 0.0, 1.0))
+    assert ap.counters["setpoints_invalid"] == 4
+    # the refreshed signal lets an armed vehicle switch to OFFBOARD, even from an odd quaternion
+    assert sim.command("arm")[0] == ACCEPTED
+    sim.run_for(1.2)
+    assert sim.command("set_mode", mode="OFFBOARD")[0] == REJECTED  # signal lost
+    assert sim.set_attitude_target((0.5, 0.0, 0.0, 0.0), thrust=0.1)
+    assert sim.command("set_mode", mode="OFFBOARD")[0] == ACCEPTED
+
+
+def test_attitude_target_fields_as_mavlink_receiver_reads_them():
+    sim = ready_sim()
+    ap = sim.autopilot
+    t = sim.time_us
+    # attitude + rates: only the yaw rate is used (feed-forward), thrust from `thrust`
+    assert ap.set_attitude_target(t, 0, (1, 0, 0, 0), (0.5, 0.6, 0.7), 0.4)
+    assert ap.setpoint.kind == "attitude" and ap.setpoint.yaw_ff == pytest.approx(0.7)
+    assert ap.setpoint.thrust == pytest.approx(0.4)
+    # THROTTLE_IGNORE: PX4 leaves thrust_body at zero
+    assert ap.set_attitude_target(t, mav.ATT_IGNORE_THROTTLE | 7, (1, 0, 0, 0), (0, 0, 0), 0.4)
+    assert ap.setpoint.thrust == 0.0 and math.isnan(ap.setpoint.yaw_ff)
+    # attitude ignored, roll and pitch rates used: a body-rate setpoint
+    mask = mav.ATT_IGNORE_ATTITUDE | mav.ATT_IGNORE_YAW_RATE
+    assert ap.set_attitude_target(t, mask, (0, 0, 0, 0), (0.1, 0.2, 9), 0.3)
+    assert ap.setpoint.kind == "rates" and ap.setpoint.rates == (0.1, 0.2, 0.0)
+    assert ap.offboard_attitude is False
+    # attitude ignored and the roll rate ignored: nothing for PX4 to publish, no signal
+    ap.last_signal_us = None
+    mask = mav.ATT_IGNORE_ATTITUDE | mav.ATT_IGNORE_ROLL_RATE
+    assert not ap.set_attitude_target(t, mask, (1, 0, 0, 0), (0, 0, 0), 0.3)
+    assert ap.last_signal_us is None and ap.counters["setpoints_no_control_flag"] == 1
+
+
+def test_body_rate_setpoint_flies_rates_with_stabilize_bit_clear():
+    sim = ready_sim()
+    ap = sim.autopilot
+    mask = mav.ATT_IGNORE_ATTITUDE
+    assert ap.set_attitude_target(sim.time_us, mask, (0, 0, 0, 0), (0.0, 0.0, 0.0), 0.6)
+    assert sim.command("set_mode", mode="OFFBOARD")[0] == ACCEPTED
+    assert sim.command("arm")[0] == ACCEPTED
+    for _ in range(30):
+        ap.set_attitude_target(sim.time_us, mask, (0, 0, 0, 0), (0.0, 0.0, 0.0), 0.6)
+        sim.step(20)
+    for _ in range(100):  # 2 s of yaw rate 1 rad/s
+        ap.set_attitude_target(sim.time_us, mask, (0, 0, 0, 0), (0.0, 0.0, 1.0), 0.6)
+        sim.step(20)
+    assert sim.truth.angular_velocity_frd_rad_s[2] == pytest.approx(1.0, abs=0.2)
+    assert abs(sim.truth.roll_rad) < 0.1 and abs(sim.truth.pitch_rad) < 0.1
+    assert ap.base_mode == 0x81  # OFFBOARD with body rates: no attitude control, no STABILIZE bit
+
+
+def test_position_target_fields_as_mavlink_receiver_reads_them():
+    sim = ready_sim()
+    ap = sim.autopilot
+    t = sim.time_us
+    only_pos = mav.POS_TYPE_MASK_POSITION_YAW
+    msgs = []
+
+    def new_texts():
+        out = [m.text for m in sim.step(1) if isinstance(m, StatusText)]
+        msgs.extend(out)
+        return out
+
+    assert not ap.set_position_target(t, 7, only_pos, (0, 0, -1))
+    assert new_texts() == ["SET_POSITION_TARGET_LOCAL_NED coordinate frame 7 unsupported"]
+    assert not ap.set_position_target(t, mav.MAV_FRAME_BODY_NED, only_pos, (0, 0, -1))  # BODY_NED: no positions
+    assert new_texts() == ["SET_POSITION_TARGET_LOCAL_NED invalid"]
+    assert ap.last_signal_us is None
+    # FORCE_SET is refused only together with an acceleration
+    assert not ap.set_position_target(t, mav.MAV_FRAME_LOCAL_NED, 0b000111000 | mav.POS_FORCE_SET, (0, 0, -1))
+    assert new_texts() == ["SET_POSITION_TARGET_LOCAL_NED force not supported"]
+    assert ap.set_position_target(t, mav.MAV_FRAME_LOCAL_NED, only_pos | mav.POS_FORCE_SET, (0, 0, -1))
+    assert ap.last_signal_us == t
+    # an infinite field: the signal is refreshed, the setpoint is not used
+    sim.step(10)
+    t = sim.time_us
+    assert not ap.set_position_target(t, mav.MAV_FRAME_LOCAL_NED, only_pos, (0, float("inf"), -1))
+    assert ap.last_signal_us == t and ap.setpoint.pos == (0.0, 0.0, -1.0)
+    # BODY_NED velocity is rotated by the attitude: nose east, forward is +y
+    sim.plant.reset(yaw_rad=math.pi / 2)
+    assert ap.set_position_target(t, mav.MAV_FRAME_BODY_NED, 0b111000111 | 0x400 | 0x800, (0, 0, 0), (1.0, 0, 0))
+    assert ap.setpoint.vel == pytest.approx((0.0, 1.0, 0.0), abs=1e-9) and math.isnan(ap.setpoint.pos[0])
+
+
+def test_acceleration_only_setpoint_accelerates():
+    sim = ready_sim()
+    sim.set_position_target(0.0, 0.0, -3.0)
+    offboard_armed(sim)
+    for _ in range(150):
+        sim.set_position_target(0.0, 0.0, -3.0)
+        sim.step(20)
+    ap = sim.autopilot
+    acc_only = 0b000111111 | mav.POS_IGNORE_YAW | mav.POS_IGNORE_YAW_RATE
+    for _ in range(100):  # 2 s of 0.5 m/s^2 north (linear drag 1/s: v -> 0.5 (1 - e^-t))
+        ap.set_position_target(sim.time_us, mav.MAV_FRAME_LOCAL_NED, acc_only, (0, 0, 0), (0, 0, 0), 0, 0,
+                               (0.5, 0.0, 0.0))
+        sim.step(20)
+    t = sim.truth
+    assert 0.3 < t.velocity_ned_m_s[0] < 0.6
+    assert abs(t.velocity_ned_m_s[1]) < 0.15 and abs(t.position_ned_m[2] + 3.0) < 1.0
 
 
 def test_position_setpoint_flies_there():
@@ -247,7 +439,7 @@ def test_handle_stack_messages_like_the_bridge():
     sim = ready_sim()
     assert sim.handle(AttitudeSetpoint(q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.7))
     r = sim.handle(VehicleCommandRequest(command="set_mode", mode="OFFBOARD"))
-    assert r.ok and r.acks == [ap.ACCEPTED, ap.ACCEPTED]
+    assert r.ok and r.acks == [ACCEPTED, ACCEPTED]
     r = sim.handle(VehicleCommandRequest(command="arm"))
     assert r.ok and r.status_texts == ["Armed by external command"]
     r = sim.handle(VehicleCommandRequest(command="get_param", param_name="COM_OF_LOSS_T"))

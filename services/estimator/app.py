@@ -116,7 +116,8 @@ class EstimatorNode:
             c.update({"initialised": float(h["initialised"]), "imu_steps": float(h["imu_steps"]),
                       "accel_skipped": float(h["accel_skipped"]), "alt_updates": float(h["alt_updates"]),
                       "alt_resets": float(h["alt_resets"]), "imu_gaps": float(h["imu_gaps"]),
-                      "diverged": float(h["diverged"])})
+                      "gap_reinits": float(h["gap_reinits"]), "clock_resets": float(h["clock_resets"]),
+                      "alt_noise_scale": float(h["alt_noise_scale"]), "diverged": float(h["diverged"])})
             for k, v in h["gated"].items():
                 c[f"gated_{k}"] = float(v)
             self.svc.counters = c

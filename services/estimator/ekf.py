@@ -474,7 +474,7 @@ class SeedEkf(EkfBase):
         if gap_s <= 0.0:
             return
         ph, th, yr, z, vz, Pp, Pt, Pr, V00, V01, V11 = self._s
-        g, qg, qr, qa, qz = self._k[:5]
+        _g, qg, qr, qa, qz = self._k[:5]
         T = gap_s
         self._s = (ph, th, yr, z + vz * T, vz, Pp + qg * T, Pt + qg * T, Pr + qr * T,
                    V00 + T * (V01 + V01 + T * V11) + qz * T, V01 + T * V11, V11 + qa * T)
@@ -949,13 +949,16 @@ class DefaultEkf(EkfBase):
             # gated for gate_timeout_alt_s in a row: the vertical estimate, not the altimeter, is
             # wrong (a drifted vz or bias makes every innovation fail). Widening z alone would let z
             # jump and drift off again with the same vz; so the whole vertical block is reopened: z
-            # by the innovation, vz and the bias at least to their initial uncertainty, their
+            # by the innovation y, vz and the bias at least to their initial uncertainty and to what
+            # the drift over the gated time T says (a vz error y/T, or a bias 2y/T^2), their
             # correlations dropped; then this sample is fused (counted, flagged).
+            T = (t_us - t0g) * 1e-6
             self._gate_t0_alt = None
             self.forced["alt"] += 1
-            V00 += y * y
-            V11 = max(V11, self._vz0)
-            V22 = max(V22, self._ba0)
+            yy = y * y
+            V00 += yy
+            V11 = max(V11, self._vz0, yy / (T * T))
+            V22 = max(V22, self._ba0, 4.0 * yy / (T * T * T * T))
             V01 = V02 = V12 = 0.0
             p0, p1, p2 = V00, -lat * V11, 0.0
             hph = p0 - lat * p1

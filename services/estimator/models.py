@@ -29,9 +29,18 @@ Models
       vz process noise.
     - Joseph-form updates; chi-square gate per scalar innovation with counters, and a forced,
       counted re-acceptance (covariance widened) after a long gated streak so a gate can never
-      lock the filter out; the accelerometer update is de-weighted as |f| leaves g and skipped
-      when far from it or when clipping is flagged; altimeter resets (reset counter change)
-      re-referenced without a jump; altimeter latency compensated with vz.
+      lock the filter out (for the altimeter the whole vertical block is reopened: z, vz and
+      the bias, from the size of the innovation and the time gated); the altimeter variance
+      adapts upwards to the innovations actually seen (a scale >= 1, exponential average), so
+      the gate stays relative to the real noise; the accelerometer update is de-weighted as
+      |f| leaves g and skipped when far from it or when clipping is flagged (or |f| is at the
+      IMU's range); a clipped sample opens vz up by its own magnitude (touchdown impulse);
+      altimeter resets (reset counter change) re-referenced without a jump; altimeter latency
+      compensated with vz.
+
+Both models: IMU gaps (lost samples) grow the covariance over the missing time before the dt
+check (the bridge's dt after a loss is the gap itself); longer than ``max_gap_s``, or PX4's clock
+restarting (a reboot), re-initialise the filter.
 
 Noise is given as continuous-time densities; the discrete process noise of a step is
 ``Q = density**2 * dt`` with the gyro dt for the attitude/yaw-rate rows and the accelerometer dt

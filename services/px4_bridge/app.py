@@ -20,6 +20,7 @@ commands and link.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -283,6 +284,7 @@ class Bridge:
         self._active: set[commands.Transaction] = set()
         self._cmd_locks: dict[object, threading.Lock] = {}
         self._cmd_locks_lock = threading.Lock()
+        self._cmd_holders: dict[object, str] = {}  # lock key -> what is running under it (for "busy")
         self._stream_event = threading.Event()
         self._rejection_log = RateLimitedLog(self.log, burst=5, every=200)
 
@@ -312,8 +314,9 @@ class Bridge:
             "rx_datagrams": 0, "rx_messages": 0, "parse_errors": 0, "unknown_messages": 0, "other_systems": 0,
             "other_components": 0, "gcs_forwarded_out": 0, "gcs_forwarded_in": 0, "gcs_setpoints_dropped": 0,
             "gcs_parse_errors": 0, "stream_requests_ok": 0, "stream_requests_failed": 0, "setpoint_send_errors": 0,
-            "commands": 0, "commands_ok": 0,
-        }
+            "commands": 0, "commands_ok": 0, "commands_busy": 0, "commands_expired": 0, "handler_errors": 0,
+            "loop_errors": 0,
+        }  # every key created here: other threads iterate this dict, so no thread may add one later
         self._last_hb_rx_us = 0
         self._last_px4_us = 0
         self._last_px4_mono = 0.0
@@ -323,6 +326,8 @@ class Bridge:
         self._kernel_ns = 0
         self._recv_perf_ns = 0
         self._transport_warned: tuple[str, float] = ("", 0.0)
+        self._threads: list[threading.Thread] = []
+        self._error_counts: dict[object, int] = {}
 
         self._handlers = {
             mav.MSG_HEARTBEAT: self._on_heartbeat,
@@ -348,20 +353,34 @@ class Bridge:
         svc.subscribe_raw(svc.key(keys.ATTITUDE_SETPOINT), self._on_attitude_setpoint)
         svc.subscribe_raw(svc.key(keys.POSITION_SETPOINT), self._on_position_setpoint)
         svc.queryable(keys.VEHICLE_COMMAND, self.handle_command, workers=2)
-        svc.spawn(self._rx_loop, "mavlink-rx")
-        svc.spawn(self._tick_loop, "tick")
-        svc.spawn(self._stream_loop, "streams")
+        self._threads = [svc.spawn(self._rx_loop, "mavlink-rx"), svc.spawn(self._tick_loop, "tick"),
+                         svc.spawn(self._stream_loop, "streams")]
         if self.gcs is not None:
-            svc.spawn(self._gcs_loop, "gcs-forward")
+            self._threads.append(svc.spawn(self._gcs_loop, "gcs-forward"))
         svc.on_stop(self._on_stop)
         self.log.info("bridge up", extra={"fields": {
             "mavlink": str(self.conf.mavlink), "heartbeat_type": self.conf.heartbeat_type,
             "sysid": self.conf.source_system, "compid": self.conf.source_component,
             "target_system": self.target_system or "auto", "gcs_forward": str(self.conf.gcs_forward or "off")}})
 
-    def _on_stop(self) -> None:
-        # give threads a moment to leave their loops, then close the pipes
-        time.sleep(0.1)
+    def _on_stop(self, join_timeout_s: float = 3.0) -> None:
+        """Shutdown in a fixed order (the runtime has set the stop flag before calling this): join our
+        threads (each leaves its loop within one receive/tick timeout, a TCP connect attempt at
+        most), let command transactions still running on the query workers give up (they see the
+        flag within 20 ms), then close the transports. Nothing uses a transport after it closed;
+        a thread that does not leave in time is named in the log (the transports then fail its
+        I/O cleanly: they are thread safe)."""
+        t_end = mono_s() + join_timeout_s
+        for t in self._threads:
+            t.join(max(0.0, t_end - mono_s()))
+        stuck = [t.name for t in self._threads if t.is_alive()]
+        with self._tx_cond:
+            self._tx_cond.notify_all()
+            self._tx_cond.wait_for(lambda: not self._active, timeout=max(0.0, t_end - mono_s()))
+            busy = len(self._active)
+        if stuck or busy:
+            self.log.warning("closing the MAVLink link with work still running",
+                             extra={"fields": {"threads": ",".join(stuck), "commands": busy}})
         if self.instrument is not None:
             try:
                 self.instrument.write()
@@ -408,41 +427,57 @@ class Bridge:
 
     def _rx_loop(self) -> None:
         tr = self.transport
-        parse = self._parser.parse_buffer
+        while not self.svc.stopping:
+            try:
+                data, kns = tr.recv(0.05)
+                if data is None:
+                    self._poll_texts(mono_s())
+                else:
+                    self.handle_datagram(data, kns)
+            except Exception as exc:  # a bug must not stop the bridge: count, log (rate-limited), go on
+                self._loop_error("mavlink-rx", exc)
+
+    def _loop_error(self, where: str, exc: BaseException) -> None:
+        self.stats["loop_errors"] += 1
+        self._log_error(where, "%s loop: %s: %s (continuing)", where, type(exc).__name__, exc)
+
+    def _log_error(self, kind: object, msg: str, *args: object) -> None:
+        """Log an unexpected error with its traceback: the first 3 of a kind, then every 100th."""
+        n = self._error_counts.get(kind, 0) + 1
+        self._error_counts[kind] = n
+        if n <= 3 or n % 100 == 0:
+            self.log.error(msg + " (occurrence %d)", *args, n, exc_info=True)
+
+    def handle_datagram(self, data: bytes, kns: int = 0) -> None:
+        """One datagram (or stream chunk) from the autopilot: forward, parse, dispatch."""
         stats = self.stats
         instr = self.instrument
         perf = time.perf_counter_ns
-        gcs = self.gcs
-        while not self.svc.stopping:
-            data, kns = tr.recv(0.05)
-            now = mono_s()
-            if data is None:
-                self._poll_texts(now)
-                continue
-            self._recv_perf_ns = p0 = perf()
-            self._kernel_ns = kns
-            rx_us = time.time_ns() // 1000
-            stats["rx_datagrams"] += 1
-            if gcs is not None and gcs.send(data):
-                stats["gcs_forwarded_out"] += 1
-            try:
-                msgs = parse(data)
-            except Exception:  # robust_parsing makes this rare; never let a byte kill the loop
-                stats["parse_errors"] += 1
-                self._parser.buf = bytearray()
-                self._parser.buf_index = 0
-                continue
-            if instr is not None and len(instr.parse_ns) < instr.cap:
-                instr.parse_ns.append(perf() - p0)
-            if msgs:
-                for m in msgs:
-                    try:
-                        self._dispatch(m, rx_us, now)
-                    except Exception:
-                        stats["handler_errors"] = stats.get("handler_errors", 0) + 1
-                        self.log.exception("handling %s failed", m.get_type())
-            if self.joiner._pending:
-                self._poll_texts(now)
+        now = mono_s()
+        self._recv_perf_ns = p0 = perf()
+        self._kernel_ns = kns
+        rx_us = time.time_ns() // 1000
+        stats["rx_datagrams"] += 1
+        if self.gcs is not None and self.gcs.send(data):
+            stats["gcs_forwarded_out"] += 1
+        try:
+            msgs = self._parser.parse_buffer(data)
+        except Exception:  # robust_parsing makes this rare; never let a byte kill the loop
+            stats["parse_errors"] += 1
+            self._parser.buf = bytearray()
+            self._parser.buf_index = 0
+            return
+        if instr is not None and len(instr.parse_ns) < instr.cap:
+            instr.parse_ns.append(perf() - p0)
+        if msgs:
+            for m in msgs:
+                try:
+                    self._dispatch(m, rx_us, now)
+                except Exception:
+                    stats["handler_errors"] += 1
+                    self._log_error(("handler", m.get_type()), "handling %s failed", m.get_type())
+        if self.joiner.pending:
+            self._poll_texts(now)
 
     def _dispatch(self, m, rx_us: int, now: float) -> None:
         hdr = m._header
@@ -581,7 +616,7 @@ class Bridge:
             self._emit_text(j, rx_us, now)
 
     def _poll_texts(self, now: float) -> None:
-        if self.joiner._pending:
+        if self.joiner.pending:
             for j in self.joiner.poll(now):
                 self._emit_text(j, now_us(), now)
 
@@ -651,7 +686,7 @@ class Bridge:
 
     def _update_counters(self) -> None:
         c = self.svc.counters
-        for k, v in self.stats.items():
+        for k, v in list(self.stats.items()):  # a copy: other threads write (never add) keys meanwhile
             c[k] = v
         c["link_up"] = 1.0 if self.link.up else 0.0
         c["reconnects"] = self.link.reconnects
@@ -659,41 +694,50 @@ class Bridge:
         c["imu_published"] = self.pub_imu.sent
         c["imu_duplicates"] = self.imu.duplicates
         c["imu_clock_jumps"] = self.imu.clock_jumps
-        c["setpoints_forwarded"] = self.gate.forwarded
-        c["setpoints_rejected"] = sum(self.gate.rejections.values())
+        c["imu_gaps"] = self.imu.gaps
+        with self._sp_lock:  # the gate's rejection dict grows on Zenoh's callback threads
+            c["setpoints_forwarded"] = self.gate.forwarded
+            c["setpoints_rejected"] = sum(self.gate.rejections.values())
+            c["setpoint_clock_resets"] = self.gate.clock_resets
         c["tx_sent"] = self.transport.sent
         c["tx_errors"] = self.transport.send_errors
         if self.timesync.rtt_ns is not None:
             c["timesync_rtt_us"] = self.timesync.rtt_ns // 1000
 
     def _tick_loop(self) -> None:
-        conf = self.conf
-        next_hb = next_ts = next_status = next_rates = mono_s()
-        status_period = 1.0 / conf.status_rate_hz
+        t = mono_s()
+        self._next_hb = self._next_ts = self._next_status = self._next_rates = t
         while not self.svc.wait(0.02):
-            now = mono_s()
-            if now >= next_hb:
-                self._send_heartbeat()
-                next_hb = max(next_hb + conf.heartbeat_period_s, now)
-            if conf.timesync_period_s > 0 and self.link.up and now >= next_ts:
-                tc1, ts1 = self.timesync.request(time.time_ns())
-                self._send_msg(mav.mavlink.MAVLink_timesync_message(tc1, ts1))
-                next_ts = now + conf.timesync_period_s
-            if self.link.check(now) == "lost":
-                age = self.link.heartbeat_age(now)
-                self.log.warning("link lost: no heartbeat from PX4 for %.1f s", age,
-                                 extra={"fields": {"sysid": self.target_system}})
-                self.svc.set_state("degraded", f"link lost: no PX4 heartbeat for {age:.1f} s on {conf.mavlink}")
-                self.publish_status()
-                next_status = now + status_period
-            if now >= next_rates:
-                self.rates.sample(now)
-                self._update_counters()
-                self._check_transport(now)
-                next_rates = now + 1.0
-            if now >= next_status:
-                self.publish_status()
-                next_status = max(next_status + status_period, now)
+            try:
+                self._tick(mono_s())
+            except Exception as exc:  # a bug must not stop the heartbeat and the link watch
+                self._loop_error("tick", exc)
+
+    def _tick(self, now: float) -> None:
+        conf = self.conf
+        status_period = 1.0 / conf.status_rate_hz
+        if now >= self._next_hb:
+            self._next_hb = max(self._next_hb + conf.heartbeat_period_s, now)
+            self._send_heartbeat()
+        if conf.timesync_period_s > 0 and self.link.up and now >= self._next_ts:
+            self._next_ts = now + conf.timesync_period_s
+            tc1, ts1 = self.timesync.request(time.time_ns())
+            self._send_msg(mav.mavlink.MAVLink_timesync_message(tc1, ts1))
+        if self.link.check(now) == "lost":
+            age = self.link.heartbeat_age(now)
+            self.log.warning("link lost: no heartbeat from PX4 for %.1f s", age,
+                             extra={"fields": {"sysid": self.target_system}})
+            self.svc.set_state("degraded", f"link lost: no PX4 heartbeat for {age:.1f} s on {conf.mavlink}")
+            self._next_status = now + status_period
+            self.publish_status()
+        if now >= self._next_rates:
+            self._next_rates = now + 1.0
+            self.rates.sample(now)
+            self._update_counters()
+            self._check_transport(now)
+        if now >= self._next_status:
+            self._next_status = max(self._next_status + status_period, now)
+            self.publish_status()
 
     def _check_transport(self, now: float) -> None:
         """Say why a serial/TCP link cannot be opened (it keeps retrying by itself)."""
@@ -714,21 +758,27 @@ class Bridge:
             if not self._stream_event.wait(0.25):
                 continue
             self._stream_event.clear()
-            ok, failed = 0, []
-            for msg_id, name, hz in self.conf.streams:
-                if self.svc.stopping or not self.link.up:
-                    break
-                if hz <= 0:
-                    continue
-                out = self.run_transaction(commands.stream_interval_spec(msg_id, name, hz))
-                if out.ok:
-                    ok += 1
-                else:
-                    failed.append(name)
-                    self.log.warning("stream rate request failed: %s", out.message)
-            self.stats["stream_requests_ok"] += ok
-            self.stats["stream_requests_failed"] += len(failed)
-            self.log.info("stream rates requested", extra={"fields": {"accepted": ok, "failed": ",".join(failed)}})
+            try:
+                self._request_streams()
+            except Exception as exc:
+                self._loop_error("streams", exc)
+
+    def _request_streams(self) -> None:
+        ok, failed = 0, []
+        for msg_id, name, hz in self.conf.streams:
+            if self.svc.stopping or not self.link.up:
+                break
+            if hz <= 0:
+                continue
+            out = self.run_transaction(commands.stream_interval_spec(msg_id, name, hz))
+            if out.ok:
+                ok += 1
+            else:
+                failed.append(name)
+                self.log.warning("stream rate request failed: %s", out.message)
+        self.stats["stream_requests_ok"] += ok
+        self.stats["stream_requests_failed"] += len(failed)
+        self.log.info("stream rates requested", extra={"fields": {"accepted": ok, "failed": ",".join(failed)}})
 
     # --- ground station forwarding ------------------------------------------------------
 
@@ -739,26 +789,31 @@ class Bridge:
         parser = mav.MAVLink(None, self.conf.source_system, self.conf.source_component)
         parser.robust_parsing = True
         while not self.svc.stopping:
-            data, _ = self.gcs.recv(0.2)
-            if data is None:
-                continue
             try:
-                msgs = parser.parse_buffer(data) or []
-            except Exception:
+                data, _ = self.gcs.recv(0.2)
+                if data is not None:
+                    self._from_gcs(parser, data)
+            except Exception as exc:
+                self._loop_error("gcs-forward", exc)
+
+    def _from_gcs(self, parser, data: bytes) -> None:
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:
+            self.stats["gcs_parse_errors"] += 1
+            parser.buf, parser.buf_index = bytearray(), 0
+            return
+        for m in msgs:
+            mid = m._header.msgId if hasattr(m, "_header") else -1
+            if mid == mav.mavlink.MAVLINK_MSG_ID_BAD_DATA:
                 self.stats["gcs_parse_errors"] += 1
-                parser.buf, parser.buf_index = bytearray(), 0
                 continue
-            for m in msgs:
-                mid = m._header.msgId if hasattr(m, "_header") else -1
-                if mid == mav.mavlink.MAVLINK_MSG_ID_BAD_DATA:
-                    self.stats["gcs_parse_errors"] += 1
-                    continue
-                if mid in self._GCS_BLOCKED:
-                    self.stats["gcs_setpoints_dropped"] += 1
-                    continue
-                with self._tx_lock:
-                    if self.transport.send(bytes(m.get_msgbuf())):
-                        self.stats["gcs_forwarded_in"] += 1
+            if mid in self._GCS_BLOCKED:
+                self.stats["gcs_setpoints_dropped"] += 1
+                continue
+            with self._tx_lock:
+                if self.transport.send(bytes(m.get_msgbuf())):
+                    self.stats["gcs_forwarded_in"] += 1
 
     # --- Zenoh -> vehicle: setpoints ----------------------------------------------------
 
@@ -813,33 +868,67 @@ class Bridge:
 
     # --- Zenoh -> vehicle: commands -----------------------------------------------------
 
-    def run_transaction(self, spec: commands.CommandSpec) -> commands.Outcome:
+    def run_transaction(self, spec: commands.CommandSpec, t_start: float | None = None) -> commands.Outcome:
+        """Run one command to its final answer, at most one per command id at a time.
+
+        The whole thing, waiting for another command with the same id included, fits in
+        ``spec.timeout_s`` counted from ``t_start`` (default now): a command that could not start
+        in time is answered "busy" and never sent, and one that starts late gets only the time
+        left. So nothing reaches the vehicle after its caller's timeout."""
+        t0 = mono_s() if t_start is None else t_start
         key = spec.command if spec.kind == "command_long" else ("param", spec.param_name)
         with self._cmd_locks_lock:
             lock = self._cmd_locks.setdefault(key, threading.Lock())
-        with lock:
-            tx = commands.Transaction(spec, mono_s())
-            with self._tx_cond:
-                out = tx.start(mono_s())
-                self._active.add(tx)
-            try:
-                while True:
-                    if out is not None:
-                        self._transmit(out)
-                    with self._tx_cond:
-                        if tx.done:
-                            break
-                        out = tx.poll(mono_s())
-                        if tx.done:
-                            break
-                        if out is None:
-                            self._tx_cond.wait(0.02)
-                    if self.svc.stopping:
-                        return commands.Outcome(ok=False, message=f"{spec.what}: the bridge is stopping",
-                                                attempts=tx.attempts)
-            finally:
+        left = spec.timeout_s - (mono_s() - t0)
+        t_wait = mono_s()
+        if not lock.acquire(timeout=max(0.0, left)):
+            return self._busy(spec, key, mono_s() - t0)
+        try:
+            waited = mono_s() - t_wait
+            left = spec.timeout_s - (mono_s() - t0)
+            if left < commands.MIN_TIMEOUT_S:
+                return self._busy(spec, key, mono_s() - t0)
+            self._cmd_holders[key] = spec.what
+            if left < spec.timeout_s:
+                spec = dataclasses.replace(spec, timeout_s=left)
+            out = self._run_locked(spec)
+            if waited >= 0.05:
+                out.message += f" (it first waited {waited:.1f} s for another command with the same id)"
+            return out
+        finally:
+            self._cmd_holders.pop(key, None)
+            lock.release()
+
+    def _busy(self, spec: commands.CommandSpec, key: object, waited_s: float) -> commands.Outcome:
+        other = self._cmd_holders.get(key, "another command")
+        return commands.Outcome(ok=False, result_name="BUSY",
+                                message=f"busy: another command is in progress ({other}); {spec.what} not sent "
+                                        f"(waited {waited_s:.1f} s of its {spec.timeout_s:g} s timeout)")
+
+    def _run_locked(self, spec: commands.CommandSpec) -> commands.Outcome:
+        tx = commands.Transaction(spec, mono_s())
+        with self._tx_cond:
+            out = tx.start(mono_s())
+            self._active.add(tx)
+        try:
+            while True:
+                if out is not None:
+                    self._transmit(out)
                 with self._tx_cond:
-                    self._active.discard(tx)
+                    if tx.done:
+                        break
+                    out = tx.poll(mono_s())
+                    if tx.done:
+                        break
+                    if out is None:
+                        self._tx_cond.wait(0.02)
+                if self.svc.stopping:
+                    return commands.Outcome(ok=False, message=f"{spec.what}: the bridge is stopping",
+                                            attempts=tx.attempts)
+        finally:
+            with self._tx_cond:
+                self._active.discard(tx)
+                self._tx_cond.notify_all()
         return tx.outcome
 
     def handle_command(self, req: VehicleCommandRequest) -> VehicleCommandResult:
@@ -854,15 +943,23 @@ class Bridge:
             self.log.warning("command refused: %s", plan.error)
             return VehicleCommandResult(t_us=now_us(), command=str(req.command), ok=False, message=plan.error)
         spec = plan.spec
+        expired = commands.request_expired(req.pub_us, spec.timeout_s, now_us())
+        if expired:
+            self.stats["commands_expired"] += 1
+            self.log.warning("command refused: %s: %s", spec.what, expired)
+            return VehicleCommandResult(t_us=now_us(), command=req.command, ok=False, result_name="EXPIRED",
+                                        message=f"{spec.what} not sent: {expired}")
         if not self._link_ok():
             age = self.link.heartbeat_age(mono_s())
             why = ("no PX4 heartbeat received yet" if not self.link.ever_up
                    else f"no PX4 heartbeat for {age:.1f} s")
             return VehicleCommandResult(t_us=now_us(), command=req.command, ok=False,
                                         message=f"link to PX4 is down ({why}); {spec.what} not sent")
-        out = self.run_transaction(spec)
+        out = self.run_transaction(spec, t_start=t0)
         if out.ok:
             self.stats["commands_ok"] += 1
+        elif out.result_name == "BUSY":
+            self.stats["commands_busy"] += 1
         if out.param_type is not None:
             self.param_types[spec.param_name] = out.param_type
         self.log.info("command %s: %s", req.command, out.message,
@@ -895,8 +992,12 @@ def main(argv: list[str] | None = None) -> int:
                 return 1
             bridge.start()
             svc.run_forever()
+            failed = svc.exit_reason.startswith("thread ")  # the runtime's mark of a thread that died
     except OSError as exc:
         print(f"px4_bridge: {exc}", file=sys.stderr)
+        return 1
+    if failed:  # not a clean stop: let a supervisor (systemd, compose) see it and restart us
+        print(f"px4_bridge: stopped because {svc.exit_reason}", file=sys.stderr)
         return 1
     return 0
 

@@ -17,31 +17,32 @@ from services.frames import euler_to_quat, quat_to_euler
 _nan = float("nan")
 
 
-# --- attitude maths -------------------------------------------------------------------------
-
-
-
-
-
-
 # --- IMU and barometer ----------------------------------------------------------------------
 
 
 class ImuConverter:
-    """HIGHRES_IMU -> ImuSample; dt from consecutive ``time_usec``.
+    """HIGHRES_IMU -> ImuSample.
 
-    The first sample, and one after PX4's clock jumped back (reboot) or forward by more than
-    ``max_dt_s``, gets the nominal dt; a repeated ``time_usec`` is not a new sample (dropped,
-    counted). HIGHRES_IMU carries no clipping information, so the clipping flags stay 0.
+    What the published dt fields mean: ``accel_dt_s`` = ``gyro_dt_s`` = the time from the previous
+    published sample to this one on PX4's clock (``time_usec`` difference), the true interval this
+    sample stands for, also when datagrams were lost in between. A gap is never shortened to the
+    nominal interval: the consumer decides (the estimator flags an IMU dt above its ``max_dt_s``,
+    50 ms, and does not propagate it). Gaps above ``gap_s`` are counted (``gaps``).
+
+    The first sample, and the first after PX4's clock went back (a reboot: ``clock_jumps``
+    counts it, and the interval restarts from that sample), has no previous sample: it gets the
+    nominal dt. A repeated ``time_usec`` is not a new sample (dropped, ``duplicates``).
+    HIGHRES_IMU carries no clipping information, so the clipping flags stay 0.
     """
 
-    def __init__(self, nominal_dt_s: float = 0.004, max_dt_s: float = 0.5, imu_id: int = 0) -> None:
+    def __init__(self, nominal_dt_s: float = 0.004, gap_s: float = 0.05, imu_id: int = 0) -> None:
         self.nominal_dt_s = nominal_dt_s
-        self.max_dt_s = max_dt_s
+        self.gap_s = gap_s
         self.imu_id = imu_id
         self.last_t_us: int | None = None
         self.duplicates = 0
         self.clock_jumps = 0
+        self.gaps = 0
         self.other_ids = 0
 
     def convert(self, m, rx_us: int) -> ImuSample | None:
@@ -57,11 +58,13 @@ class ImuConverter:
             if d == 0:
                 self.duplicates += 1
                 return None
-            if d < 0 or d > self.max_dt_s * 1e6:
+            if d < 0:  # PX4 rebooted: its boot clock restarted
                 self.clock_jumps += 1
                 dt = self.nominal_dt_s
             else:
                 dt = d * 1e-6
+                if dt > self.gap_s:
+                    self.gaps += 1
         self.last_t_us = t
         fu = m.fields_updated
         return ImuSample(
@@ -93,9 +96,6 @@ class BaroConverter:
         return BaroAltitude(t_us=t_us, rx_us=rx_us, pressure_alt_amsl_m=alt_amsl_m,
                             z_ned_m=-(alt_amsl_m - self.ref_alt_m))
 
-
-def highres_has_baro(m) -> bool:
-    return bool(m.fields_updated & mav.HIGHRES_PRESSURE_ALT)
 
 
 # --- position and attitude ------------------------------------------------------------------

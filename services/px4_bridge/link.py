@@ -5,7 +5,6 @@ clock offset. Pure; times come in as arguments (``now`` monotonic seconds, ``*_n
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
 
 
 class LinkMonitor:
@@ -91,20 +90,26 @@ class RateMeter:
         return self.rates_hz
 
 
-@dataclass
 class TimesyncEstimator:
     """MAVLink TIMESYNC: we send (tc1=0, ts1=host_ns); PX4 answers (tc1=px4_ns, ts1=our ts1).
-    Offset host - px4 is taken from the lowest-RTT answer among the last ``window``; answers to
-    requests we did not send (or older than ``max_age_ns``) are ignored."""
 
-    window: int = 10
-    max_rtt_ns: int = 50_000_000
-    max_pending: int = 32
-    samples: deque = field(default_factory=lambda: deque(maxlen=10))
-    _sent: deque = field(default_factory=lambda: deque(maxlen=32))
-    offset_ns: int | None = None
-    rtt_ns: int | None = None
-    answered: int = 0
+    The offset host - px4 is taken from the lowest-RTT answer among the last ``window`` answers.
+    Answers to requests we did not send (or not among our last ``max_pending`` requests), and
+    answers with an RTT above ``max_rtt_ns``, are ignored. Two good answers can disagree about the
+    offset by at most about their RTTs; one that disagrees with the current estimate by more than
+    ``max_rtt_ns`` means a clock stepped (the host's, under NTP or by hand): the older answers are
+    dropped and the estimate restarts from the new one (``steps`` counts this)."""
+
+    def __init__(self, window: int = 10, max_rtt_ns: int = 50_000_000, max_pending: int = 32) -> None:
+        self.window = window
+        self.max_rtt_ns = max_rtt_ns
+        self.max_pending = max_pending
+        self.samples: deque[tuple[int, int]] = deque(maxlen=window)  # (rtt, offset)
+        self._sent: deque[int] = deque(maxlen=max_pending)
+        self.offset_ns: int | None = None
+        self.rtt_ns: int | None = None
+        self.answered = 0
+        self.steps = 0
 
     def request(self, host_ns: int) -> tuple[int, int]:
         """(tc1, ts1) to send."""
@@ -122,8 +127,9 @@ class TimesyncEstimator:
         if rtt < 0 or rtt > self.max_rtt_ns:
             return None
         offset = (ts1 + host_ns) // 2 - tc1
-        if self.samples.maxlen != self.window:
-            self.samples = deque(self.samples, maxlen=self.window)
+        if self.offset_ns is not None and abs(offset - self.offset_ns) > self.max_rtt_ns:
+            self.samples.clear()
+            self.steps += 1
         self.samples.append((rtt, offset))
         best = min(self.samples)
         self.rtt_ns, self.offset_ns = best

@@ -40,6 +40,11 @@ class StatusTextJoiner:
         self.max_chunks = max_chunks
         self._pending: dict[tuple[int, int], _Pending] = {}
 
+    @property
+    def pending(self) -> int:
+        """Texts waiting for more chunks (``poll`` finishes them after ``hold_s``)."""
+        return len(self._pending)
+
     def add(self, source: tuple[int, int], severity: int, text: str, text_id: int, chunk_seq: int,
             now: float) -> list[JoinedText]:
         """Feed one STATUSTEXT; returns the texts completed by it (0, 1 or 2)."""
@@ -67,9 +72,6 @@ class StatusTextJoiner:
         """Texts whose last (full) chunk has waited ``hold_s`` with nothing following."""
         done = [s for s, p in self._pending.items() if now - p.since >= self.hold_s]
         return [self._finish(s) for s in done]
-
-    def flush(self) -> list[JoinedText]:
-        return [self._finish(s) for s in list(self._pending)]
 
     def _finish(self, source: tuple[int, int]) -> JoinedText:
         p = self._pending.pop(source)

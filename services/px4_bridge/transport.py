@@ -21,6 +21,7 @@ import os
 import select
 import socket
 import struct
+import threading
 import time
 from dataclasses import dataclass
 
@@ -145,10 +146,10 @@ class UdpTransport(Transport):
             self._remote = self._last_from
 
     def recv(self, timeout_s: float) -> tuple[bytes | None, int]:
-        if timeout_s != self._timeout:
-            self.sock.settimeout(timeout_s)
-            self._timeout = timeout_s
         try:
+            if timeout_s != self._timeout:
+                self.sock.settimeout(timeout_s)
+                self._timeout = timeout_s
             if self.kernel_timestamps:
                 data, anc, _flags, addr = self.sock.recvmsg(65535, 64)
                 kns = 0
@@ -186,112 +187,187 @@ class UdpTransport(Transport):
 
 
 class _ReopeningTransport(Transport):
-    """Common logic of the stream transports: reopen after an error, at most once a second."""
+    """Common logic of the stream transports: reopen after an error, at most once a second.
+
+    Thread safety: the receive thread calls ``recv`` while others ``send`` and any of them may find
+    the link broken. Every use of the socket or file descriptor (read, write, close, install) holds
+    ``_lock`` and first checks that the handle is still the current one (``_gen`` counts opens), so
+    no thread ever reads or writes a handle another thread closed (on serial, a closed fd number may
+    be reused at once by an unrelated file). Only the waits happen outside the lock (``select``, the
+    connect): a wait on a handle closed meanwhile just wakes up and finds it is no longer current.
+    Errors never escape: they mark the link broken and it is reopened later. After ``close()`` the
+    transport stays closed.
+    """
 
     is_stream = True
     retry_s = 1.0
+    _IO_ERRORS = (OSError, ValueError, TypeError, AttributeError)  # closed handle: EBADF, fileno -1, None
 
     def __init__(self, ep: Endpoint) -> None:
         self.endpoint = ep
-        self._fd_ok = False
+        self._lock = threading.Lock()
+        self._open_lock = threading.Lock()  # one opener at a time, without holding up senders
+        self._handle: object | None = None  # socket or fd, only while open
+        self._gen = 0
+        self._closed = False
         self._next_try = 0.0
         self.opens = 0
         self.last_error = ""
 
     @property
     def connected(self) -> bool:
-        return self._fd_ok
+        return self._handle is not None
 
-    def _ensure(self) -> bool:
-        if self._fd_ok:
-            return True
+    def _current(self) -> tuple[object | None, int]:
+        with self._lock:
+            return self._handle, self._gen
+
+    def _ensure(self) -> tuple[object | None, int]:
+        """The open handle and its generation, opening it when due; (None, gen) when not open."""
+        h, gen = self._current()
+        if h is not None or self._closed:
+            return h, gen
         now = time.monotonic()
-        if now < self._next_try:
-            return False
-        self._next_try = now + self.retry_s
+        if now < self._next_try or not self._open_lock.acquire(blocking=False):
+            return None, gen
         try:
-            self._open()
-        except OSError as exc:
-            self.last_error = str(exc)
-            return False
-        self._fd_ok = True
-        self.opens += 1
-        return True
+            self._next_try = now + self.retry_s
+            try:
+                new = self._open()
+            except self._IO_ERRORS as exc:
+                self.last_error = str(exc)
+                return None, gen
+            with self._lock:
+                if self._closed:  # closed while we were connecting
+                    self._close_handle(new)
+                    return None, self._gen
+                self._handle = new
+                self._gen += 1
+                self.opens += 1
+                return new, self._gen
+        finally:
+            self._open_lock.release()
 
-    def _broken(self, exc: BaseException | str) -> None:
-        self.last_error = str(exc)
-        self._fd_ok = False
-        self._close_fd()
+    def _broken_locked(self, gen: int, exc: BaseException | str) -> None:
+        """Mark generation ``gen`` broken (caller holds ``_lock``); a newer one is left alone."""
+        if gen != self._gen or self._handle is None:
+            return
+        self.last_error = str(exc) or type(exc).__name__
+        h, self._handle = self._handle, None
+        self._close_handle(h)
         self._next_try = time.monotonic() + self.retry_s
 
-    def _open(self) -> None:
+    def _broken(self, gen: int, exc: BaseException | str) -> None:
+        with self._lock:
+            self._broken_locked(gen, exc)
+
+    def _open(self) -> object:
         raise NotImplementedError
 
-    def _close_fd(self) -> None:
+    def _close_handle(self, h: object) -> None:
         raise NotImplementedError
 
-    def close(self) -> None:
-        self._fd_ok = False
-        self._close_fd()
+    def _wait_readable(self, h: object, timeout_s: float) -> bool:
+        r, _, _ = select.select([h], [], [], timeout_s)
+        return bool(r)
 
+    def _read(self, h: object) -> bytes:
+        raise NotImplementedError
 
-class TcpTransport(_ReopeningTransport):
-    def __init__(self, ep: Endpoint) -> None:
-        super().__init__(ep)
-        self.sock: socket.socket | None = None
-
-    def _open(self) -> None:
-        s = socket.create_connection((self.endpoint.host, self.endpoint.port), timeout=1.0)
-        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.sock = s
-
-    def _close_fd(self) -> None:
-        if self.sock is not None:
-            try:
-                self.sock.close()
-            except OSError:
-                pass
-            self.sock = None
+    def _write(self, h: object, data: bytes) -> None:
+        raise NotImplementedError
 
     def recv(self, timeout_s: float) -> tuple[bytes | None, int]:
-        if not self._ensure():
+        h, gen = self._ensure()
+        if h is None:
             time.sleep(min(timeout_s, 0.1))
             return None, 0
         try:
-            self.sock.settimeout(timeout_s)
-            data = self.sock.recv(65536)
-        except (TimeoutError, BlockingIOError, InterruptedError):
+            if not self._wait_readable(h, timeout_s):
+                return None, 0
+        except InterruptedError:
             return None, 0
-        except OSError as exc:
-            self._broken(exc)
+        except self._IO_ERRORS as exc:  # closed under us by another thread, or the device went away
+            self._broken(gen, exc)
             return None, 0
-        if not data:
-            self._broken("connection closed by peer")
-            return None, 0
+        with self._lock:
+            if gen != self._gen or self._handle is None:
+                return None, 0  # closed and maybe reopened meanwhile: not ours to read
+            try:
+                data = self._read(h)
+            except (BlockingIOError, InterruptedError, TimeoutError):
+                return None, 0
+            except self._IO_ERRORS as exc:
+                self._broken_locked(gen, exc)
+                return None, 0
+            if not data:  # readable but empty: the peer closed, or the device went away
+                self._broken_locked(gen, "connection closed by peer" if self.endpoint.kind == "tcp"
+                                    else "device closed")
+                return None, 0
         return data, 0
 
     def send(self, data: bytes) -> bool:
-        if not self._fd_ok or self.sock is None:
-            self.send_errors += 1
-            return False
-        try:
-            self.sock.sendall(data)
+        with self._lock:
+            h = self._handle
+            if h is None:
+                self.send_errors += 1
+                return False
+            try:
+                self._write(h, data)
+            except self._IO_ERRORS as exc:
+                self.send_errors += 1
+                if not (isinstance(exc, OSError) and exc.errno == errno.EAGAIN):
+                    self._broken_locked(self._gen, exc)
+                return False
             self.sent += 1
             return True
-        except OSError as exc:
-            self.send_errors += 1
-            self._broken(exc)
-            return False
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            h, self._handle = self._handle, None
+            if h is not None:
+                self._close_handle(h)
+
+
+class TcpTransport(_ReopeningTransport):
+    send_timeout_s = 0.5  # a full socket buffer for this long: the link is broken
+
+    @property
+    def sock(self) -> socket.socket | None:
+        return self._handle  # type: ignore[return-value]
+
+    def _open(self) -> socket.socket:
+        s = socket.create_connection((self.endpoint.host, self.endpoint.port), timeout=1.0)
+        try:
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            s.settimeout(self.send_timeout_s)  # never changed afterwards: recv waits in select
+        except OSError:
+            s.close()
+            raise
+        return s
+
+    def _close_handle(self, h: object) -> None:
+        try:
+            h.close()  # type: ignore[attr-defined]
+        except OSError:
+            pass
+
+    def _read(self, h: object) -> bytes:
+        return h.recv(65536)  # type: ignore[attr-defined]
+
+    def _write(self, h: object, data: bytes) -> None:
+        h.sendall(data)  # type: ignore[attr-defined]
 
 
 class SerialTransport(_ReopeningTransport):
     """A serial port in raw mode via termios (no pyserial needed)."""
 
-    def __init__(self, ep: Endpoint) -> None:
-        super().__init__(ep)
-        self.fd: int | None = None
+    @property
+    def fd(self) -> int | None:
+        return self._handle  # type: ignore[return-value]
 
-    def _open(self) -> None:
+    def _open(self) -> int:
         import termios
 
         speed = getattr(termios, f"B{self.endpoint.baud}", None)
@@ -311,58 +387,29 @@ class SerialTransport(_ReopeningTransport):
         except Exception:
             os.close(fd)
             raise
-        self.fd = fd
+        return fd
 
-    def _close_fd(self) -> None:
-        if self.fd is not None:
+    def _close_handle(self, h: object) -> None:
+        try:
+            os.close(h)  # type: ignore[arg-type]
+        except OSError:
+            pass
+
+    def _read(self, h: object) -> bytes:
+        return os.read(h, 65536)  # type: ignore[arg-type]
+
+    def _write(self, h: object, data: bytes) -> None:
+        view = memoryview(data)
+        deadline = time.monotonic() + 0.05
+        while view:
             try:
-                os.close(self.fd)
-            except OSError:
-                pass
-            self.fd = None
-
-    def recv(self, timeout_s: float) -> tuple[bytes | None, int]:
-        if not self._ensure():
-            time.sleep(min(timeout_s, 0.1))
-            return None, 0
-        try:
-            r, _, _ = select.select([self.fd], [], [], timeout_s)
-            if not r:
-                return None, 0
-            data = os.read(self.fd, 65536)
-        except (BlockingIOError, InterruptedError):
-            return None, 0
-        except OSError as exc:
-            self._broken(exc)
-            return None, 0
-        if not data:  # readable but empty: the device went away
-            self._broken("device closed")
-            return None, 0
-        return data, 0
-
-    def send(self, data: bytes) -> bool:
-        if not self._fd_ok or self.fd is None:
-            self.send_errors += 1
-            return False
-        try:
-            view = memoryview(data)
-            deadline = time.monotonic() + 0.05
-            while view:
-                try:
-                    n = os.write(self.fd, view)
-                except BlockingIOError:
-                    if time.monotonic() > deadline:
-                        raise OSError(errno.EAGAIN, "serial output buffer full") from None
-                    select.select([], [self.fd], [], 0.01)
-                    continue
-                view = view[n:]
-            self.sent += 1
-            return True
-        except OSError as exc:
-            self.send_errors += 1
-            if exc.errno != errno.EAGAIN:
-                self._broken(exc)
-            return False
+                n = os.write(h, view)  # type: ignore[arg-type]
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise OSError(errno.EAGAIN, "serial output buffer full") from None
+                select.select([], [h], [], 0.01)
+                continue
+            view = view[n:]
 
 
 def open_transport(ep: Endpoint, kernel_timestamps: bool = False) -> Transport:

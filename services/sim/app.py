@@ -138,10 +138,9 @@ def make_config(args: argparse.Namespace) -> SimConfig:
 class RealTimeSim:
     """The deadline-scheduled loop: physics step k happens at wall time t0 + k/physics_hz."""
 
-    def __init__(self, conf: SimConfig, counters: dict, publish_truth=None, log=None) -> None:
+    def __init__(self, conf: SimConfig, counters: dict, publish_truth=None) -> None:
         self.conf = conf
         self.counters = counters
-        self.log = log
         self.core = SimCore(conf.params, seed=conf.seed, noise=conf.noise)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((conf.bind_host, conf.bind_port))
@@ -222,14 +221,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         conf = make_config(args)
+        conf.runtime = build_config("sim", args)  # ConfigError (a ValueError) names the setting
     except (ValueError, OSError) as exc:
         print(f"sim: {exc}", file=sys.stderr)
         return 2
-    conf.runtime = build_config("sim", args)
     with Service("sim", conf.runtime) as svc:
         truth_pub = svc.publisher(keys.GROUND_TRUTH)
         try:
-            rt = RealTimeSim(conf, svc.counters, publish_truth=truth_pub.put, log=svc.log)
+            rt = RealTimeSim(conf, svc.counters, publish_truth=truth_pub.put)
         except OSError as exc:
             svc.log.error("cannot bind UDP %s:%d: %s", conf.bind_host, conf.bind_port, exc)
             svc.stop("bind failed")

@@ -3,8 +3,23 @@ auto-disarm), a small navigator (Hold, Takeoff, Land, Return), the position cont
 inner loops (attitude P on the quaternion error -> rate setpoint, rate PID -> torque, mixer ->
 motors). Pure: no I/O, no clock; every entry point takes the sim time ``t_us``.
 
-The rules follow ../shared/px4-reference.md (PX4 v1.17 development line, observed on SITL);
-both the batch API and the MAVLink shell drive this same object.
+The rules follow ../shared/px4-reference.md and the PX4 sources it names (v1.17 development
+line). Mode numbers, names and custom_mode packing come from ``services.px4_modes``, MAVLink
+constants from ``services.px4_mavlink``: no PX4 table is redefined here. Both the batch API and
+the MAVLink shell drive this same object.
+
+Commander rules (src/modules/commander: Commander.cpp, UserModeIntention.cpp,
+ModeUtil/mode_requirements.cpp, HealthAndArmingChecks/checks/modeCheck.cpp):
+- disarmed, any mode may be selected (it is checked at arming); armed, only a mode that can run
+  now ("Switching to <mode> is currently not available", printed for commands from component
+  190 only and at most once a second); nothing leaves Termination;
+- arming runs the checks for every external command, the force magic (21196) included: the
+  first seconds after boot "Preflight Fail: heading estimate not stable"; a mode that cannot run
+  (no RC for the manual modes, no mission, no offboard signal, no external mode registered) or
+  that prevents arming (Return, Land, Descend, ...) "Arming denied: Resolve system health
+  failures first" (PX4 names the failing check, e.g. "No manual control input", only in an
+  EVENT, not in a STATUSTEXT);
+- on disarm the mode returns to the last selected one that does not prevent arming.
 """
 
 from __future__ import annotations
@@ -12,107 +27,48 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from services import px4_mavlink as mav
+from services import px4_modes as pm
 from services.sim.dynamics import Plant
 from services.sim.params import SimParams
 
-# --- PX4 enums (msg/versioned/VehicleStatus.msg, px4_custom_mode.h, MAVLink) ------------------
-
-NAV_STATE_NAMES: dict[int, str] = {
-    0: "MANUAL", 1: "ALTCTL", 2: "POSCTL", 3: "AUTO_MISSION", 4: "AUTO_LOITER", 5: "AUTO_RTL",
-    6: "POSITION_SLOW", 8: "ALTITUDE_CRUISE", 10: "ACRO", 12: "DESCEND", 13: "TERMINATION",
-    14: "OFFBOARD", 15: "STAB", 17: "AUTO_TAKEOFF", 18: "AUTO_LAND", 19: "AUTO_FOLLOW_TARGET",
-    20: "AUTO_PRECLAND", 21: "ORBIT", 22: "AUTO_VTOL_TAKEOFF",
-}
-MANUAL, ALTCTL, POSCTL, AUTO_MISSION, AUTO_LOITER, AUTO_RTL = 0, 1, 2, 3, 4, 5
-POSITION_SLOW, ACRO, DESCEND, TERMINATION, OFFBOARD, STAB = 6, 10, 12, 13, 14, 15
-AUTO_TAKEOFF, AUTO_LAND, ORBIT = 17, 18, 21
-
-# PX4 display names (used in "Switching to ... is currently not available")
-NAV_STATE_DISPLAY: dict[int, str] = {
-    MANUAL: "Manual", ALTCTL: "Altitude", POSCTL: "Position", AUTO_MISSION: "Mission",
-    AUTO_LOITER: "Hold", AUTO_RTL: "Return", POSITION_SLOW: "Position Slow", ACRO: "Acro",
-    DESCEND: "Descend", TERMINATION: "Termination", OFFBOARD: "Offboard", STAB: "Stabilized",
-    AUTO_TAKEOFF: "Takeoff", AUTO_LAND: "Land", ORBIT: "Orbit",
-}
-
-# custom_mode = main << 16 | sub << 24
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STAB = 1, 2, 3, 4, 5, 6, 7
-SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
-
-# nav_state -> (main, sub)
-NAV_TO_MODE: dict[int, tuple[int, int]] = {
-    MANUAL: (MAIN_MANUAL, 0), ALTCTL: (MAIN_ALTCTL, 0), POSCTL: (MAIN_POSCTL, 0),
-    POSITION_SLOW: (MAIN_POSCTL, 2), ORBIT: (MAIN_POSCTL, 1), AUTO_MISSION: (MAIN_AUTO, SUB_MISSION),
-    AUTO_LOITER: (MAIN_AUTO, SUB_LOITER), AUTO_RTL: (MAIN_AUTO, SUB_RTL), AUTO_TAKEOFF: (MAIN_AUTO, SUB_TAKEOFF),
-    AUTO_LAND: (MAIN_AUTO, SUB_LAND), DESCEND: (MAIN_AUTO, SUB_LAND), ACRO: (MAIN_ACRO, 0),
-    OFFBOARD: (MAIN_OFFBOARD, 0), STAB: (MAIN_STAB, 0), TERMINATION: (MAIN_MANUAL, 0),
-}
-# (main, sub) of a DO_SET_MODE -> nav_state
-MODE_TO_NAV: dict[tuple[int, int], int] = {
-    (MAIN_MANUAL, 0): MANUAL, (MAIN_ALTCTL, 0): ALTCTL, (MAIN_POSCTL, 0): POSCTL,
-    (MAIN_POSCTL, 1): ORBIT, (MAIN_POSCTL, 2): POSITION_SLOW, (MAIN_ACRO, 0): ACRO,
-    (MAIN_OFFBOARD, 0): OFFBOARD, (MAIN_STAB, 0): STAB,
-    (MAIN_AUTO, SUB_TAKEOFF): AUTO_TAKEOFF, (MAIN_AUTO, SUB_LOITER): AUTO_LOITER,
-    (MAIN_AUTO, SUB_MISSION): AUTO_MISSION, (MAIN_AUTO, SUB_RTL): AUTO_RTL, (MAIN_AUTO, SUB_LAND): AUTO_LAND,
-}
-# mode names accepted by the batch API / the bridge's VehicleCommandRequest.mode
-MODE_NAMES: dict[str, tuple[int, int]] = {
-    "MANUAL": (MAIN_MANUAL, 0), "ALTCTL": (MAIN_ALTCTL, 0), "ALTITUDE": (MAIN_ALTCTL, 0),
-    "POSCTL": (MAIN_POSCTL, 0), "POSITION": (MAIN_POSCTL, 0), "ACRO": (MAIN_ACRO, 0),
-    "OFFBOARD": (MAIN_OFFBOARD, 0), "STABILIZED": (MAIN_STAB, 0), "STAB": (MAIN_STAB, 0),
-    "TAKEOFF": (MAIN_AUTO, SUB_TAKEOFF), "HOLD": (MAIN_AUTO, SUB_LOITER), "LOITER": (MAIN_AUTO, SUB_LOITER),
-    "AUTO_LOITER": (MAIN_AUTO, SUB_LOITER), "MISSION": (MAIN_AUTO, SUB_MISSION),
-    "RETURN": (MAIN_AUTO, SUB_RTL), "RTL": (MAIN_AUTO, SUB_RTL), "AUTO_RTL": (MAIN_AUTO, SUB_RTL),
-    "LAND": (MAIN_AUTO, SUB_LAND), "AUTO_LAND": (MAIN_AUTO, SUB_LAND),
-}
-
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED, IN_PROGRESS = 0, 1, 2, 3, 4, 5
-RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-                5: "IN_PROGRESS", 6: "CANCELLED"}
-# MAV_SEVERITY
-EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO, DEBUG = range(8)
-SEVERITY_NAMES = ["EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG"]
-# MAV_LANDED_STATE
-LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
-LANDED_STATE_NAMES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
-# MAV_STATE
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
-
-# MAV_CMD
-CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 20, 21, 22
-CMD_DO_SET_MODE, CMD_COMPONENT_ARM_DISARM = 176, 400
-FORCE_MAGIC = 21196
-
-# SET_ATTITUDE_TARGET type_mask
-ATT_IGNORE_ROLL_RATE, ATT_IGNORE_PITCH_RATE, ATT_IGNORE_YAW_RATE = 1, 2, 4
-ATT_THRUST_BODY_SET, ATT_IGNORE_THROTTLE, ATT_IGNORE_ATTITUDE = 32, 64, 128
-# SET_POSITION_TARGET_LOCAL_NED
-FRAME_LOCAL_NED, FRAME_BODY_NED = 1, 8
-POS_FORCE_SET, POS_IGNORE_YAW, POS_IGNORE_YAW_RATE = 512, 1024, 2048
-
 NAN = float("nan")
+
+# nav_states used by the controllers below (numbers from services.px4_modes)
+AUTO_MISSION, AUTO_LOITER, AUTO_RTL = pm.NAV_AUTO_MISSION, pm.NAV_AUTO_LOITER, pm.NAV_AUTO_RTL
+DESCEND, TERMINATION, OFFBOARD = pm.NAV_DESCEND, pm.NAV_TERMINATION, pm.NAV_OFFBOARD
+AUTO_TAKEOFF, AUTO_LAND, AUTO_PRECLAND = pm.NAV_AUTO_TAKEOFF, pm.NAV_AUTO_LAND, pm.NAV_AUTO_PRECLAND
+
+# Commander::printRejectMode: DO_SET_MODE refusals are printed only for MAV_COMP_ID_MISSIONPLANNER
+# sources, and at most once a second
+REJECT_TEXT_COMPONENT = mav.MAV_COMP_ID_MISSIONPLANNER
+REJECT_TEXT_INTERVAL_US = 1_000_000
+
+# vehicle_control_mode flags per nav_state (src/modules/commander/ModeUtil/control_mode.cpp) as
+# HEARTBEAT.base_mode reports them (src/modules/mavlink/streams/HEARTBEAT.hpp)
+_AUTO_ENABLED = frozenset({pm.NAV_AUTO_RTL, pm.NAV_AUTO_LAND, pm.NAV_AUTO_PRECLAND, pm.NAV_AUTO_MISSION,
+                           pm.NAV_AUTO_LOITER, pm.NAV_AUTO_TAKEOFF, pm.NAV_AUTO_VTOL_TAKEOFF, pm.NAV_DESCEND})
+_MANUAL_ENABLED = frozenset({pm.NAV_MANUAL, pm.NAV_STAB, pm.NAV_ALTCTL, pm.NAV_ALTITUDE_CRUISE, pm.NAV_POSCTL,
+                             pm.NAV_POSITION_SLOW, pm.NAV_ACRO})
+_ATTITUDE_ENABLED = (_AUTO_ENABLED | _MANUAL_ENABLED | {pm.NAV_AUTO_FOLLOW_TARGET, pm.NAV_ORBIT}) - {pm.NAV_ACRO}
 
 
 def custom_mode_of(nav_state: int) -> int:
-    main, sub = NAV_TO_MODE.get(nav_state, (0, 0))
-    return (main << 16) | (sub << 24)
+    """HEARTBEAT.custom_mode of a nav_state (PX4's get_px4_custom_mode)."""
+    main, sub = pm.NAV_STATE_TO_MODE.get(nav_state, (0, 0))
+    return pm.pack_custom_mode(main, sub)
 
 
-def base_mode_of(nav_state: int, armed: bool) -> int:
-    """HEARTBEAT.base_mode as PX4 builds it (observed: Hold 0x1d, armed Offboard 0x91)."""
-    custom, manual, stab, guided, auto = 0x01, 0x40, 0x10, 0x08, 0x04
-    b = custom | (0x80 if armed else 0)
-    if nav_state in (AUTO_MISSION, AUTO_LOITER, AUTO_RTL, AUTO_TAKEOFF, AUTO_LAND, DESCEND):
-        b |= auto | stab | guided
-    elif nav_state == OFFBOARD:
-        b |= stab
-    elif nav_state in (POSCTL, POSITION_SLOW, ORBIT):
-        b |= manual | stab | guided
-    elif nav_state in (ALTCTL, STAB, MANUAL):
-        b |= manual | stab
-    elif nav_state in (ACRO, TERMINATION):
-        b |= manual
+def base_mode_of(nav_state: int, armed: bool, offboard_attitude: bool = True) -> int:
+    """HEARTBEAT.base_mode as PX4 builds it (observed: Hold 0x1d, armed Offboard 0x91). In OFFBOARD
+    the attitude controller (STABILIZE bit) runs unless the last setpoint was body rates only."""
+    b = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    if nav_state in _MANUAL_ENABLED:
+        b |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    if nav_state in _ATTITUDE_ENABLED or (nav_state == OFFBOARD and offboard_attitude):
+        b |= mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if nav_state in _AUTO_ENABLED:
+        b |= mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
     return b
 
 
@@ -124,16 +80,26 @@ def _finite(*vals: float) -> bool:
     return all(math.isfinite(v) for v in vals)
 
 
+def _floats(vals, n: int) -> tuple[float, ...] | None:
+    """``n`` floats from a sequence, or None when it is not one."""
+    try:
+        out = tuple(float(v) for v in vals)
+    except (TypeError, ValueError):
+        return None
+    return out if len(out) == n else None
+
+
 @dataclass
 class OffboardSetpoint:
-    kind: str  # "attitude" or "position"
+    kind: str  # "attitude", "rates" (SET_ATTITUDE_TARGET) or "trajectory" (SET_POSITION_TARGET_LOCAL_NED)
     t_us: int
-    q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)  # unit, body FRD -> NED
     thrust: float = 0.0
-    rates: tuple[float, float, float] | None = None
-    attitude_valid: bool = True
+    yaw_ff: float = NAN  # attitude: yaw rate feed-forward about NED z, rad/s (NaN: none)
+    rates: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rates: body FRD, rad/s
     pos: tuple[float, float, float] = (NAN, NAN, NAN)
     vel: tuple[float, float, float] = (NAN, NAN, NAN)
+    acc: tuple[float, float, float] = (NAN, NAN, NAN)
     yaw: float = NAN
     yaw_rate: float = NAN
 
@@ -147,26 +113,29 @@ class Autopilot:
         self.params: dict[str, float] = dict(p.px4)
         self.nav_state = AUTO_LOITER
         self.user_intent = AUTO_LOITER
+        self.nav_after_disarm = AUTO_LOITER  # UserModeIntention::_nav_state_after_disarming
         self.armed = False
         self.failsafe = False
         self.in_air = False
-        self.landed_state = LANDED_ON_GROUND
+        self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
         self.taken_off_since_arming = False
         self.armed_since_us = 0
         self.landed_since_us: int | None = None
         self.contact_since_us: int | None = None
-        self.last_signal_us: int | None = None  # last setpoint that refreshes the offboard signal
+        self.last_signal_us: int | None = None  # last setpoint that refreshed the offboard signal
+        self.offboard_attitude = False  # the last offboard_control_mode runs the attitude controller
         self.setpoint: OffboardSetpoint | None = None
         self.texts: list[tuple[int, int, str]] = []  # outbox: (t_us, severity, text)
-        self.acks: list[tuple[int, int, int]] = []  # outbox: (t_us, command, result)
         self.counters: dict[str, int] = {}
         self.home = (plant.x, plant.y, plant.z)
         self.status_changes = 0  # increments on every externally visible state change
         self.hover_thrust = p.hover_thrust()  # PX4's hover thrust estimate (converged)
+        self._last_reject_text_us: int | None = None
         # controller state
         self._att_sp = (1.0, 0.0, 0.0, 0.0)
         self._thrust_sp = 0.0
-        self._rates_ff: tuple[float, float, float] | None = None
+        self._yaw_ff = NAN
+        self._rates_direct: tuple[float, float, float] | None = None  # offboard body-rate setpoint
         self._rate_int = [0.0, 0.0, 0.0]
         self._prev_rates = (0.0, 0.0, 0.0)
         self._vel_int = [0.0, 0.0, 0.0]
@@ -212,7 +181,7 @@ class Autopilot:
 
     @property
     def nav_state_name(self) -> str:
-        return NAV_STATE_NAMES.get(self.nav_state, f"NAV_{self.nav_state}")
+        return pm.nav_state_name(self.nav_state)
 
     @property
     def custom_mode(self) -> int:
@@ -220,13 +189,16 @@ class Autopilot:
 
     @property
     def base_mode(self) -> int:
-        return base_mode_of(self.nav_state, self.armed)
+        return base_mode_of(self.nav_state, self.armed, self.offboard_attitude)
 
     @property
     def system_status(self) -> int:
-        if self.failsafe:
-            return MAV_STATE_CRITICAL
-        return MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
+        """HEARTBEAT.system_status as PX4's HEARTBEAT stream sets it."""
+        if self.nav_state == TERMINATION:
+            return mav.MAV_STATE_FLIGHT_TERMINATION
+        if self.armed:
+            return mav.MAV_STATE_CRITICAL if self.failsafe else mav.MAV_STATE_ACTIVE
+        return mav.MAV_STATE_STANDBY
 
     def signal_ok(self, t_us: int) -> bool:
         """The offboard signal: a setpoint with a control flag younger than COM_OF_LOSS_T."""
@@ -235,10 +207,25 @@ class Autopilot:
     def estimator_ready(self, t_us: int) -> bool:
         return t_us >= self.p.boot_arming_delay_s * 1e6
 
+    def can_run(self, nav: int, t_us: int) -> bool:
+        """HealthAndArmingChecks::canRun: the mode's requirements hold now. The sim has no RC
+        (COM_RC_IN_MODE 4), no mission and no registered external mode."""
+        if nav in pm.MODES_NEED_MANUAL_CONTROL or nav in pm.NAV_EXTERNAL_MODES:
+            return False
+        if nav == AUTO_MISSION:
+            return False
+        if nav == OFFBOARD:
+            return self.signal_ok(t_us)
+        return nav in pm.NAV_STATE_NAMES
+
+    def can_arm(self, nav: int, t_us: int) -> bool:
+        """HealthAndArmingChecks::canArm(nav_state)."""
+        return self.estimator_ready(t_us) and nav not in pm.MODES_PREVENT_ARMING and self.can_run(nav, t_us)
+
     def prearm_ok(self, t_us: int) -> bool:
         """What PX4 reports in SYS_STATUS' MAV_SYS_STATUS_PREARM_CHECK health bit: arming would
-        pass its checks now in the current mode (OFFBOARD also needs the offboard signal)."""
-        return self.estimator_ready(t_us) and (self.nav_state != OFFBOARD or self.signal_ok(t_us))
+        pass its checks now in the current mode."""
+        return self.can_arm(self.nav_state, t_us)
 
     # --- parameters ---------------------------------------------------------------------
 
@@ -253,72 +240,84 @@ class Autopilot:
     # --- commands (COMMAND_LONG / COMMAND_INT) ------------------------------------------
 
     def command(self, t_us: int, cmd: int, p1: float = 0.0, p2: float = 0.0, p3: float = 0.0,
-                p4: float = 0.0, p5: float = 0.0, p6: float = 0.0, p7: float = 0.0) -> list[int]:
-        """Handle a vehicle command; returns the results of every COMMAND_ACK PX4 would send, in
-        order (DO_SET_MODE: two). Texts go to ``self.texts``."""
-        if cmd == CMD_DO_SET_MODE:
-            return [ACCEPTED, self._do_set_mode(t_us, p1, p2, p3)]  # mavlink receiver, then commander
-        if cmd == CMD_COMPONENT_ARM_DISARM:
-            if not math.isfinite(p1):
-                return [DENIED]
-            force = abs(p2 - FORCE_MAGIC) < 0.5
-            if p1 > 0.5:
-                return [self.arm(t_us, force=force)]
-            return [self.disarm(t_us, force=force)]
-        if cmd == CMD_NAV_LAND:
-            return [self._switch(t_us, AUTO_LAND)]
-        if cmd == CMD_NAV_RETURN_TO_LAUNCH:
-            return [self._switch(t_us, AUTO_RTL)]
-        if cmd == CMD_NAV_TAKEOFF:
+                p4: float = 0.0, p5: float = 0.0, p6: float = 0.0, p7: float = 0.0,
+                source_component: int = REJECT_TEXT_COMPONENT) -> list[int]:
+        """Handle a vehicle command from outside (MAVLink or the batch API); returns the results
+        of every COMMAND_ACK PX4 would send, in order (DO_SET_MODE: two). Texts go to
+        ``self.texts``."""
+        if cmd == mav.MAV_CMD_DO_SET_MODE:  # mavlink receiver's ACCEPTED, then the commander's verdict
+            return [mav.MAV_RESULT_ACCEPTED, self._do_set_mode(t_us, p1, p2, p3, source_component)]
+        if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            action = round(p1) if math.isfinite(p1) else None
+            if action not in (0, 1):
+                self._text(t_us, mav.MAV_SEVERITY_CRITICAL, f"Unsupported ARM_DISARM param: {p1:.3f}")
+                return [mav.MAV_RESULT_UNSUPPORTED]
+            forced = math.isfinite(p2) and round(p2) == round(mav.ARM_FORCE_MAGIC)
+            if action == 1:
+                return [self.arm(t_us)]  # external: the checks run even when forced
+            return [self.disarm(t_us, force=forced)]
+        if cmd == mav.MAV_CMD_NAV_LAND:
+            return [self._switch(t_us, AUTO_LAND, "Landing at current position")]
+        if cmd == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return [self._switch(t_us, AUTO_RTL, "Returning to launch")]
+        if cmd == mav.MAV_CMD_NAV_TAKEOFF:
             return [self._switch(t_us, AUTO_TAKEOFF)]
         self._count("unsupported_commands")
-        return [UNSUPPORTED]
+        return [mav.MAV_RESULT_UNSUPPORTED]
 
-    def _do_set_mode(self, t_us: int, p1: float, p2: float, p3: float) -> int:
-        if not _finite(p1, p2, p3) or not (int(p1) & 1):
-            return DENIED  # only custom modes (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-        nav = MODE_TO_NAV.get((int(p2), int(p3)))
-        if nav is None:
-            return TEMPORARILY_REJECTED
-        return self._switch(t_us, nav)
+    def _do_set_mode(self, t_us: int, p1: float, p2: float, p3: float, source_component: int) -> int:
+        if not _finite(p1, p2, p3):
+            return mav.MAV_RESULT_DENIED
+        nav = pm.set_mode_target(int(p1) & 0xFF, int(p2) & 0xFF, int(p3) & 0xFF)
+        if nav == pm.SET_MODE_IGNORED:
+            return mav.MAV_RESULT_ACCEPTED  # a main mode the commander does not handle: no change
+        if nav == pm.SET_MODE_UNSUPPORTED:
+            self._text(t_us, mav.MAV_SEVERITY_CRITICAL, "Unsupported auto mode")
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED
+        return self._switch(t_us, nav, print_reject=source_component == REJECT_TEXT_COMPONENT)
 
-    def _mode_available(self, t_us: int, nav: int) -> bool:
-        if nav in (MANUAL, ALTCTL, POSCTL, POSITION_SLOW, ACRO, STAB, ORBIT):
-            return False  # need manual control (RC); the sim has none
-        if nav == AUTO_MISSION:
-            return False  # no mission uploaded
-        if nav == OFFBOARD:
-            return self.signal_ok(t_us)
-        return True
+    def _switch(self, t_us: int, nav: int, accepted_text: str = "", print_reject: bool = True) -> int:
+        """A user mode change (UserModeIntention::change and the commander's verdict)."""
+        allowed = not self.armed or self.can_run(nav, t_us)  # always allowed while disarmed
+        allowed = allowed and self.nav_state != TERMINATION  # never out of Termination
+        if not allowed:
+            if print_reject:
+                self._reject_text(t_us, nav)
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED
+        self._user_mode(t_us, nav)
+        if accepted_text:
+            self._text(t_us, mav.MAV_SEVERITY_INFO, accepted_text)
+        return mav.MAV_RESULT_ACCEPTED
 
-    def _switch(self, t_us: int, nav: int) -> int:
-        """A user mode change (commander's verdict)."""
-        # UserModeIntention: disarmed, any mode may be selected (it is checked at arming)
-        if self.armed and not self._mode_available(t_us, nav):
-            self._text(t_us, CRITICAL, f"Switching to {NAV_STATE_DISPLAY.get(nav, 'mode')} is currently not available")
-            return TEMPORARILY_REJECTED
-        if not self.armed and nav in (MANUAL, ALTCTL, POSCTL, POSITION_SLOW, ACRO, STAB, ORBIT, AUTO_MISSION):
-            self._text(t_us, CRITICAL, f"Switching to {NAV_STATE_DISPLAY.get(nav, 'mode')} is currently not available")
-            return TEMPORARILY_REJECTED
+    def _reject_text(self, t_us: int, nav: int) -> None:
+        last = self._last_reject_text_us
+        if last is not None and t_us - last <= REJECT_TEXT_INTERVAL_US:
+            return
+        self._last_reject_text_us = t_us
+        name = pm.NAV_STATE_DISPLAY_NAMES.get(nav, f"{nav}: unknown")
+        self._text(t_us, mav.MAV_SEVERITY_CRITICAL, f"Switching to {name} is currently not available")
+
+    def _user_mode(self, t_us: int, nav: int) -> None:
         self.user_intent = nav
+        if nav not in pm.MODES_PREVENT_ARMING or nav == TERMINATION:
+            self.nav_after_disarm = nav
         if self.failsafe:
             self.failsafe = False
             self.status_changes += 1
         if nav == self.nav_state:
             self._enter_mode(nav, t_us)
         self._set_nav(nav, t_us)
-        return ACCEPTED
 
-    def arm(self, t_us: int, force: bool = False) -> int:
+    def arm(self, t_us: int, run_checks: bool = True) -> int:
         if self.armed:
-            return ACCEPTED
-        if not force:
+            return mav.MAV_RESULT_ACCEPTED
+        if run_checks:
             if not self.estimator_ready(t_us):
-                self._text(t_us, CRITICAL, "Preflight Fail: heading estimate not stable")
-                return TEMPORARILY_REJECTED
-            if not self._mode_available(t_us, self.nav_state) or self.nav_state in (AUTO_RTL, AUTO_LAND):
-                self._text(t_us, CRITICAL, "Arming denied: Resolve system health failures first")
-                return TEMPORARILY_REJECTED
+                self._text(t_us, mav.MAV_SEVERITY_CRITICAL, "Preflight Fail: heading estimate not stable")
+                return mav.MAV_RESULT_TEMPORARILY_REJECTED
+            if not self.can_arm(self.nav_state, t_us):
+                self._text(t_us, mav.MAV_SEVERITY_CRITICAL, "Arming denied: Resolve system health failures first")
+                return mav.MAV_RESULT_TEMPORARILY_REJECTED
         self.armed = True
         self.armed_since_us = t_us
         self.taken_off_since_arming = False
@@ -329,26 +328,29 @@ class Autopilot:
         self._reset_controllers()
         self._enter_mode(self.nav_state, t_us)
         self.status_changes += 1
-        self._text(t_us, INFO, "Armed by external command")
-        return ACCEPTED
+        self._text(t_us, mav.MAV_SEVERITY_INFO, "Armed by external command")
+        return mav.MAV_RESULT_ACCEPTED
 
     def disarm(self, t_us: int, force: bool = False, reason: str = "external command") -> int:
         if not self.armed:
-            return ACCEPTED
+            return mav.MAV_RESULT_ACCEPTED
         if self.in_air and not force:
-            self._text(t_us, CRITICAL, "Disarming denied: not landed")
-            return TEMPORARILY_REJECTED
+            self._text(t_us, mav.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED
         self._do_disarm(t_us, reason)
-        return ACCEPTED
+        return mav.MAV_RESULT_ACCEPTED
 
     def _do_disarm(self, t_us: int, reason: str) -> None:
         self.armed = False
         self.in_air = False
-        self.landed_state = LANDED_ON_GROUND
+        self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
         self.status_changes += 1
-        self._text(t_us, INFO, f"Disarmed by {reason}")
-        if self.failsafe:
-            self.failsafe = False
+        self._text(t_us, mav.MAV_SEVERITY_INFO, f"Disarmed by {reason}")
+        # UserModeIntention::onDisarm: back to the last mode that does not prevent arming
+        # (a failsafe Termination stays)
+        self.failsafe = False
+        if self.nav_state != TERMINATION:
+            self.user_intent = self.nav_after_disarm
             self._set_nav(self.user_intent, t_us)
         self._reset_controllers()
 
@@ -360,86 +362,109 @@ class Autopilot:
 
     def set_attitude_target(self, t_us: int, type_mask: int, q, body_rates=(0.0, 0.0, 0.0),
                             thrust: float = 0.0, thrust_body=None) -> bool:
-        """As mavlink_receiver handles SET_ATTITUDE_TARGET. Returns False when ignored."""
+        """As mavlink_receiver.cpp handles SET_ATTITUDE_TARGET: with the attitude used (bit 128
+        clear) or roll and pitch rates used (bits 1, 2 clear) the message publishes
+        offboard_control_mode, which refreshes the offboard signal whatever its values. The
+        setpoint itself: q normalised (PX4's AttitudeControl does), only the yaw rate as a
+        feed-forward next to an attitude; without THRUST_BODY_SET ``thrust_body[2] = -thrust``,
+        with THROTTLE_IGNORE zero thrust (PX4 leaves thrust_body at 0). A setpoint PX4 would pass on
+        with non-finite or zero-norm values is counted and not used (the previous one stays).
+        Returns True when the setpoint was taken."""
         if self.params["MAV_FWDEXTSP"] < 0.5:
             self._count("setpoints_ignored_fwdextsp")
             return False
-        att_ignore = bool(type_mask & ATT_IGNORE_ATTITUDE)
-        rates_ignored = (type_mask & 7) == 7
-        if att_ignore and rates_ignored:
+        attitude = not type_mask & mav.ATT_IGNORE_ATTITUDE
+        rates_used = not type_mask & (mav.ATT_IGNORE_ROLL_RATE | mav.ATT_IGNORE_PITCH_RATE)
+        if not (attitude or rates_used):
             self._count("setpoints_no_control_flag")
             return False
-        prev = self.setpoint if (self.setpoint is not None and self.setpoint.kind == "attitude") else None
-        qv = tuple(float(v) for v in q)
-        if not att_ignore:
-            n = math.sqrt(sum(v * v for v in qv)) if _finite(*qv) else 0.0
-            if len(qv) != 4 or not (0.5 < n < 1.5):
-                self._count("setpoints_invalid")
-                return False
-            qv = tuple(v / n for v in qv)
-        elif prev is not None:
-            qv = prev.q
+        self.last_signal_us = t_us  # offboard_control_mode published
+        self.offboard_attitude = attitude
+        if attitude and type_mask & mav.ATT_THRUST_BODY_SET:
+            tb = _floats(thrust_body, 3) if thrust_body is not None else (0.0, 0.0, 0.0)
+            thr = NAN if tb is None else -tb[2]
+        elif type_mask & mav.ATT_IGNORE_THROTTLE:
+            thr = 0.0
         else:
-            qv = self._att_sp
-        if type_mask & ATT_IGNORE_THROTTLE:
-            thr = prev.thrust if prev is not None else self._thrust_sp
-        elif type_mask & ATT_THRUST_BODY_SET:
-            if thrust_body is None or not _finite(*thrust_body):
-                self._count("setpoints_invalid")
-                return False
-            thr = -float(thrust_body[2])
-        else:
-            if not _finite(thrust):
-                self._count("setpoints_invalid")
-                return False
             thr = float(thrust)
-        thr = _clip(thr, 0.0, 1.0)
-        rates = None
-        if not rates_ignored:
-            r = [float(v) for v in body_rates]
-            if not _finite(*r):
+        if attitude:
+            qv = _floats(q, 4)
+            n = math.sqrt(sum(v * v for v in qv)) if qv is not None and _finite(*qv) else 0.0
+            yaw_ff = NAN if type_mask & mav.ATT_IGNORE_YAW_RATE else float(body_rates[2])
+            if n < 1e-6 or not math.isfinite(thr):
                 self._count("setpoints_invalid")
                 return False
-            rates = (0.0 if type_mask & 1 else r[0], 0.0 if type_mask & 2 else r[1], 0.0 if type_mask & 4 else r[2])
-        self.setpoint = OffboardSetpoint("attitude", t_us, q=qv, thrust=thr, rates=rates,  # type: ignore[arg-type]
-                                         attitude_valid=not att_ignore)
-        self.last_signal_us = t_us
+            self.setpoint = OffboardSetpoint("attitude", t_us, q=tuple(v / n for v in qv),  # type: ignore[arg-type]
+                                             thrust=_clip(thr, 0.0, 1.0),
+                                             yaw_ff=yaw_ff if math.isfinite(yaw_ff) else NAN)
+        else:
+            r = _floats(body_rates, 3)
+            if r is None or not _finite(*r, thr):
+                self._count("setpoints_invalid")
+                return False
+            rates = (r[0], r[1], 0.0 if type_mask & mav.ATT_IGNORE_YAW_RATE else r[2])
+            self.setpoint = OffboardSetpoint("rates", t_us, rates=rates, thrust=_clip(thr, 0.0, 1.0))
         self._count("attitude_setpoints")
         return True
 
     def set_position_target(self, t_us: int, frame: int, type_mask: int, pos, vel=(0.0, 0.0, 0.0),
-                            yaw: float = 0.0, yaw_rate: float = 0.0) -> bool:
-        """As mavlink_receiver handles SET_POSITION_TARGET_LOCAL_NED. Returns False when ignored."""
+                            yaw: float = 0.0, yaw_rate: float = 0.0, acc=(0.0, 0.0, 0.0)) -> bool:
+        """As mavlink_receiver.cpp handles SET_POSITION_TARGET_LOCAL_NED: LOCAL_NED takes each
+        field not ignored; BODY_NED takes velocity (all three axes or none) and acceleration
+        rotated by the attitude, never a position; another frame, FORCE_SET with an acceleration,
+        or no finite position, velocity or acceleration is refused with PX4's STATUSTEXT. Any
+        finite control field refreshes the offboard signal; an infinite value makes the setpoint
+        unused (counted). Returns True when the setpoint was taken."""
         if self.params["MAV_FWDEXTSP"] < 0.5:
             self._count("setpoints_ignored_fwdextsp")
             return False
-        if frame not in (FRAME_LOCAL_NED, FRAME_BODY_NED) or type_mask & POS_FORCE_SET:
+        crit = mav.MAV_SEVERITY_CRITICAL
+        m = type_mask
+        if frame == mav.MAV_FRAME_LOCAL_NED:
+            p3 = tuple(NAN if m & (1 << i) else float(pos[i]) for i in range(3))
+            v3 = tuple(NAN if m & (1 << (i + 3)) else float(vel[i]) for i in range(3))
+            a3 = tuple(NAN if m & (1 << (i + 6)) else float(acc[i]) for i in range(3))
+        elif frame == mav.MAV_FRAME_BODY_NED:
+            p3 = (NAN, NAN, NAN)
+            v3 = (NAN, NAN, NAN)
+            a3 = (NAN, NAN, NAN)
+            if not m & (mav.POS_IGNORE_VX | mav.POS_IGNORE_VY | mav.POS_IGNORE_VZ):
+                v3 = self._body_to_ned(float(vel[0]), float(vel[1]), float(vel[2]))
+            if not m & mav.POS_IGNORE_ACC:
+                a3 = self._body_to_ned(float(acc[0]), float(acc[1]), float(acc[2]))
+        else:
+            self._text(t_us, crit, f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {frame} unsupported")
             self._count("setpoints_rejected_frame")
             return False
-        px, py, pz = (NAN if type_mask & (1 << i) else float(pos[i]) for i in range(3))
-        vx, vy, vz = (NAN if type_mask & (1 << (i + 3)) else float(vel[i]) for i in range(3))
-        yw = NAN if type_mask & POS_IGNORE_YAW else float(yaw)
-        yr = NAN if type_mask & POS_IGNORE_YAW_RATE else float(yaw_rate)
-        vals = (px, py, pz, vx, vy, vz, yw, yr)
-        if any(math.isinf(v) for v in vals):
-            self._count("setpoints_invalid")
+        yw = NAN if m & mav.POS_IGNORE_YAW else float(yaw)
+        yr = NAN if m & mav.POS_IGNORE_YAW_RATE else float(yaw_rate)
+        use_pos, use_vel, use_acc = (any(math.isfinite(v) for v in t) for t in (p3, v3, a3))
+        if use_acc and m & mav.POS_FORCE_SET:
+            self._text(t_us, crit, "SET_POSITION_TARGET_LOCAL_NED force not supported")
+            self._count("setpoints_rejected_force")
             return False
-        if all(math.isnan(v) for v in (px, py, pz, vx, vy, vz)):
+        if not (use_pos or use_vel or use_acc):
+            self._text(t_us, crit, "SET_POSITION_TARGET_LOCAL_NED invalid")
             self._count("setpoints_no_control_flag")
             return False
-        if frame == FRAME_BODY_NED:
-            pl = self.plant
-            cy, sy = math.cos(pl.euler()[2]), math.sin(pl.euler()[2])
-            if not (math.isnan(px) or math.isnan(py)):
-                px, py = pl.x + cy * px - sy * py, pl.y + sy * px + cy * py
-            if not math.isnan(pz):
-                pz = pl.z + pz
-            if not (math.isnan(vx) or math.isnan(vy)):
-                vx, vy = cy * vx - sy * vy, sy * vx + cy * vy
-        self.setpoint = OffboardSetpoint("position", t_us, pos=(px, py, pz), vel=(vx, vy, vz), yaw=yw, yaw_rate=yr)
-        self.last_signal_us = t_us
+        self.last_signal_us = t_us  # offboard_control_mode published
+        self.offboard_attitude = True
+        if any(math.isinf(v) for v in (*p3, *v3, *a3, yw, yr)):
+            self._count("setpoints_invalid")
+            return False
+        self.setpoint = OffboardSetpoint("trajectory", t_us, pos=p3, vel=v3, acc=a3,  # type: ignore[arg-type]
+                                         yaw=yw, yaw_rate=yr)
         self._count("position_setpoints")
         return True
+
+    def _body_to_ned(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        pl = self.plant
+        qw, qx, qy, qz = pl.qw, pl.qx, pl.qy, pl.qz
+        return (
+            (1 - 2 * (qy * qy + qz * qz)) * x + 2 * (qx * qy - qw * qz) * y + 2 * (qx * qz + qw * qy) * z,
+            2 * (qx * qy + qw * qz) * x + (1 - 2 * (qx * qx + qz * qz)) * y + 2 * (qy * qz - qw * qx) * z,
+            2 * (qx * qz - qw * qy) * x + 2 * (qy * qz + qw * qx) * y + (1 - 2 * (qx * qx + qy * qy)) * z,
+        )
 
     # --- commander tick (position_hz) ---------------------------------------------------
 
@@ -450,7 +475,7 @@ class Autopilot:
         if self.armed and self.nav_state == OFFBOARD and not self.failsafe and not self.signal_ok(t_us):
             self.failsafe = True
             self.status_changes += 1
-            self._text(t_us, CRITICAL, "Failsafe activated")
+            self._text(t_us, mav.MAV_SEVERITY_CRITICAL, "Failsafe activated")
             self._failsafe_action(t_us)
         # land detector (only meaningful when armed)
         if self.armed:
@@ -461,9 +486,9 @@ class Autopilot:
                     self.taken_off_since_arming = True
                     self.landed_since_us = None
                     self.contact_since_us = None
-                    self.landed_state = LANDED_IN_AIR
+                    self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
                     self.status_changes += 1
-                    self._text(t_us, INFO, "Takeoff detected")
+                    self._text(t_us, mav.MAV_SEVERITY_INFO, "Takeoff detected")
             else:
                 if pl.on_ground:
                     if self.contact_since_us is None:
@@ -471,13 +496,14 @@ class Autopilot:
                     elif t_us - self.contact_since_us >= self.p.land_detect_s * 1e6:
                         self.in_air = False
                         self.landed_since_us = t_us
-                        self.landed_state = LANDED_ON_GROUND
+                        self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
                         self.status_changes += 1
-                        self._text(t_us, INFO, "Landing detected")
+                        self._text(t_us, mav.MAV_SEVERITY_INFO, "Landing detected")
                 else:
                     self.contact_since_us = None
-                    ls = LANDED_LANDING if self.nav_state in (AUTO_LAND, DESCEND) or (
-                        self.nav_state == AUTO_RTL and self._rtl_phase == "land") else LANDED_IN_AIR
+                    landing = self.nav_state in (AUTO_LAND, AUTO_PRECLAND, DESCEND) or (
+                        self.nav_state == AUTO_RTL and self._rtl_phase == "land")
+                    ls = mav.MAV_LANDED_STATE_LANDING if landing else mav.MAV_LANDED_STATE_IN_AIR
                     if ls != self.landed_state:
                         self.landed_state = ls
                         self.status_changes += 1
@@ -491,30 +517,30 @@ class Autopilot:
                     delay = prm["COM_DISARM_PRFLT"]
                     if delay > 0 and t_us - self.armed_since_us >= delay * 1e6:
                         self._do_disarm(t_us, "auto preflight disarming")
-        # navigator transitions
+        # navigator transitions: a finished takeoff switches to Hold
         if (self.armed and self.nav_state == AUTO_TAKEOFF
                 and self.home[2] - pl.z >= prm["MIS_TAKEOFF_ALT"] - 0.1):
-            self.user_intent = AUTO_LOITER
-            self._set_nav(AUTO_LOITER, t_us)
+            self._user_mode(t_us, AUTO_LOITER)
 
     def _failsafe_action(self, t_us: int) -> None:
+        """COM_OBL_RC_ACT (0 Position, 1 Altitude, 2 Stabilized need RC: there is none, so
+        NAV_RCL_ACT applies), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm."""
         act = int(self.params["COM_OBL_RC_ACT"])
-        nav = None
-        if act in (0, 1, 2):  # Position / Altitude / Manual need RC: there is none -> NAV_RCL_ACT
-            rcl = int(self.params["NAV_RCL_ACT"])
-            nav = {0: AUTO_LOITER, 1: AUTO_LOITER, 2: AUTO_RTL, 3: AUTO_LAND, 5: TERMINATION}.get(rcl)
+        nav: int | None
+        if act in (0, 1, 2):
+            rcl = int(self.params["NAV_RCL_ACT"])  # 0 disabled, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm
             if rcl == 6:
-                nav = "disarm"  # type: ignore[assignment]
-            if nav is None:
-                nav = AUTO_LOITER
+                nav = None
+            else:
+                nav = {0: AUTO_LOITER, 1: AUTO_LOITER, 2: AUTO_RTL, 3: AUTO_LAND, 5: TERMINATION}.get(rcl, AUTO_LOITER)
+        elif act == 7:
+            nav = None
         else:
             nav = {3: AUTO_RTL, 4: AUTO_LAND, 5: AUTO_LOITER, 6: TERMINATION}.get(act, AUTO_LOITER)
-            if act == 7:
-                nav = "disarm"  # type: ignore[assignment]
-        if nav == "disarm":
+        if nav is None:
             self._do_disarm(t_us, "failsafe")
             return
-        self._set_nav(nav, t_us)  # type: ignore[arg-type]
+        self._set_nav(nav, t_us)
 
     # --- position control (position_hz) -------------------------------------------------
 
@@ -522,23 +548,31 @@ class Autopilot:
         """Navigator + position controller: sets the attitude and thrust setpoints."""
         pl = self.plant
         prm = self.params
+        self._rates_direct = None
+        self._yaw_ff = NAN
         if not self.armed or self.nav_state == TERMINATION:
             self._att_sp = (pl.qw, 0.0, 0.0, pl.qz)
             self._thrust_sp = 0.0
-            self._rates_ff = None
             return
         nav = self.nav_state
         sp = self.setpoint
         if nav == OFFBOARD and sp is not None and sp.kind == "attitude":
-            self._att_sp = sp.q if sp.attitude_valid else self._att_sp
+            self._att_sp = sp.q
             self._thrust_sp = sp.thrust
-            self._rates_ff = sp.rates
+            self._yaw_ff = sp.yaw_ff
             self._vel_int = [0.0, 0.0, 0.0]
             return
-        self._rates_ff = None
+        if nav == OFFBOARD and sp is not None and sp.kind == "rates":
+            self._att_sp = (pl.qw, pl.qx, pl.qy, pl.qz)  # the attitude loop is off; resume from here
+            self._rates_direct = sp.rates
+            self._thrust_sp = sp.thrust
+            self._vel_int = [0.0, 0.0, 0.0]
+            return
         hp = self._hold_pos or (pl.x, pl.y, pl.z)
         pos = [hp[0], hp[1], hp[2]]
         vel_ff = [0.0, 0.0, 0.0]
+        acc_ff = [0.0, 0.0, 0.0]
+        vel_ctrl = [True, True, True]
         yaw = self._hold_yaw
         vmax_xy = prm["MPC_XY_CRUISE"]
         vmax_up, vmax_dn = prm["MPC_Z_VEL_MAX_UP"], prm["MPC_Z_VEL_MAX_DN"]
@@ -547,9 +581,13 @@ class Autopilot:
             vmax_xy = prm["MPC_XY_VEL_MAX"]
             pos = list(sp.pos)
             vel_ff = [0.0 if math.isnan(v) else v for v in sp.vel]
+            acc_ff = [0.0 if math.isnan(a) else a for a in sp.acc]
             for i in range(3):
                 if math.isnan(pos[i]) and math.isnan(sp.vel[i]):
-                    pos[i] = hp[i]  # neither given: hold
+                    if math.isnan(sp.acc[i]):
+                        pos[i] = hp[i]  # nothing given on this axis: hold
+                    else:
+                        vel_ctrl[i] = False  # acceleration only (PX4 skips the velocity PID)
             if not math.isnan(sp.yaw):
                 yaw = sp.yaw
             elif not math.isnan(sp.yaw_rate):
@@ -560,7 +598,7 @@ class Autopilot:
             idle = not self.in_air
         elif nav == AUTO_TAKEOFF:
             pos = [hp[0], hp[1], self.home[2] - prm["MIS_TAKEOFF_ALT"]]
-        elif nav in (AUTO_LAND, DESCEND):
+        elif nav in (AUTO_LAND, AUTO_PRECLAND, DESCEND):
             lx, ly = self._land_xy or (pl.x, pl.y)
             pos = [lx, ly, NAN]
             vel_ff[2] = self._land_speed()
@@ -572,7 +610,7 @@ class Autopilot:
             self._thrust_sp = 0.0
             self._vel_int = [0.0, 0.0, 0.0]
             return
-        self._position_control(pos, vel_ff, yaw, dt, vmax_xy, vmax_up, vmax_dn)
+        self._position_control(pos, vel_ff, yaw, dt, vmax_xy, vmax_up, vmax_dn, acc_ff, vel_ctrl)
 
     def _land_speed(self) -> float:
         prm = self.params
@@ -613,8 +651,10 @@ class Autopilot:
         return pos, vel_ff, ph == "land" and not self.in_air
 
     def _position_control(self, pos, vel_ff, yaw: float, dt: float, vmax_xy: float, vmax_up: float,
-                          vmax_dn: float) -> None:
-        """PX4 PositionControl: P position -> velocity, PID velocity -> acceleration -> thrust."""
+                          vmax_dn: float, acc_ff=(0.0, 0.0, 0.0), vel_ctrl=(True, True, True)) -> None:
+        """PX4 PositionControl: P position -> velocity, PID velocity -> acceleration (plus the
+        acceleration feed-forward) -> thrust. An axis without velocity control takes the
+        acceleration setpoint alone."""
         pl = self.plant
         prm = self.params
         g = self.p.gravity_m_s2
@@ -637,8 +677,11 @@ class Autopilot:
         a_sp = [0.0, 0.0, 0.0]
         err = [0.0, 0.0, 0.0]
         for i in range(3):
-            err[i] = vsp[i] - vel[i]
-            a_sp[i] = kvp[i] * err[i] + vi[i] - kvd[i] * acc[i]
+            if vel_ctrl[i]:
+                err[i] = vsp[i] - vel[i]
+                a_sp[i] = acc_ff[i] + kvp[i] * err[i] + vi[i] - kvd[i] * acc[i]
+            else:
+                a_sp[i] = acc_ff[i]
         # acceleration -> thrust (PX4 _accelerationControl)
         ht = self.hover_thrust
         bz = (-a_sp[0], -a_sp[1], g)
@@ -659,6 +702,8 @@ class Autopilot:
         thr_vec = (bz[0] * collective, bz[1] * collective, bz[2] * collective)  # NED, up negative
         # integrators with anti-windup (stop integrating z into the saturation)
         for i in range(3):
+            if not vel_ctrl[i]:
+                continue
             if i == 2 and ((sat and err[2] < 0) or (collective >= -thr_min and err[2] > 0)):
                 continue
             vi[i] = _clip(vi[i] + kvi[i] * err[i] * dt, -g, g)
@@ -669,33 +714,37 @@ class Autopilot:
 
     def update_attitude(self, dt: float) -> None:
         pl = self.plant
-        if not self.armed:
+        if not self.armed or self.nav_state == TERMINATION:  # Termination: outputs off
             pl.set_motors(0.0, 0.0, 0.0, 0.0)
             self._rate_int[0] = self._rate_int[1] = self._rate_int[2] = 0.0
             return
         prm = self.params
         qw, qx, qy, qz = pl.qw, pl.qx, pl.qy, pl.qz
-        dw, dx, dy, dz = self._att_sp
-        # qe = q^-1 (x) qd
-        ew = qw * dw + qx * dx + qy * dy + qz * dz
-        ex = qw * dx - qx * dw - qy * dz + qz * dy
-        ey = qw * dy + qx * dz - qy * dw - qz * dx
-        ez = qw * dz - qx * dy + qy * dx - qz * dw
-        if ew < 0.0:
-            ex, ey, ez = -ex, -ey, -ez
-        rr = 2.0 * prm["MC_ROLL_P"] * ex
-        rp = 2.0 * prm["MC_PITCH_P"] * ey
-        ry = 2.0 * prm["MC_YAW_P"] * ez
-        ff = self._rates_ff
-        if ff is not None:
-            rr += ff[0]
-            rp += ff[1]
-            ry += ff[2]
-        d2r = math.pi / 180.0
-        lr, lp, ly = prm["MC_ROLLRATE_MAX"] * d2r, prm["MC_PITCHRATE_MAX"] * d2r, prm["MC_YAWRATE_MAX"] * d2r
-        rr = _clip(rr, -lr, lr)
-        rp = _clip(rp, -lp, lp)
-        ry = _clip(ry, -ly, ly)
+        direct = self._rates_direct
+        if direct is not None:  # offboard body rates: the attitude loop is bypassed
+            rr, rp, ry = direct
+        else:
+            dw, dx, dy, dz = self._att_sp
+            # qe = q^-1 (x) qd
+            ew = qw * dw + qx * dx + qy * dy + qz * dz
+            ex = qw * dx - qx * dw - qy * dz + qz * dy
+            ey = qw * dy + qx * dz - qy * dw - qz * dx
+            ez = qw * dz - qx * dy + qy * dx - qz * dw
+            if ew < 0.0:
+                ex, ey, ez = -ex, -ey, -ez
+            rr = 2.0 * prm["MC_ROLL_P"] * ex
+            rp = 2.0 * prm["MC_PITCH_P"] * ey
+            ry = 2.0 * prm["MC_YAW_P"] * ez
+            yff = self._yaw_ff
+            if yff == yff:  # yaw rate feed-forward about NED z, in body axes (AttitudeControl)
+                rr += 2.0 * (qx * qz - qw * qy) * yff
+                rp += 2.0 * (qy * qz + qw * qx) * yff
+                ry += (1.0 - 2.0 * (qx * qx + qy * qy)) * yff
+            d2r = math.pi / 180.0
+            lr, lp, ly = prm["MC_ROLLRATE_MAX"] * d2r, prm["MC_PITCHRATE_MAX"] * d2r, prm["MC_YAWRATE_MAX"] * d2r
+            rr = _clip(rr, -lr, lr)
+            rp = _clip(rp, -lp, lp)
+            ry = _clip(ry, -ly, ly)
         self.rate_sp = (rr, rp, ry)
         # rate PID (PX4 RateControl): P on error, I with limit, D on measured angular acceleration
         wx, wy, wz = pl.wx, pl.wy, pl.wz

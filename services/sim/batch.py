@@ -39,14 +39,9 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
-from services.sim import autopilot as ap_mod
-from services.sim.autopilot import (
-    LANDED_STATE_NAMES,
-    MODE_NAMES,
-    NAV_TO_MODE,
-    RESULT_NAMES,
-    SEVERITY_NAMES,
-)
+from services import px4_mavlink as mav
+from services import px4_modes as pm
+from services.px4_mavlink import LANDED_STATE_NAMES, RESULT_NAMES, SEVERITY_NAMES
 from services.sim.core import SimCore
 from services.sim.dynamics import Wind
 from services.sim.params import SimParams
@@ -150,43 +145,43 @@ class BatchSim:
     # --- inputs -------------------------------------------------------------------------
 
     def command(self, name: str, **kw) -> tuple[int, list[str]]:
-        """"arm" / "disarm" (force=False), "set_mode" (mode=...), "land", "return", "takeoff",
+        """"arm" / "disarm" (force=False: the magic 21196; PX4 still runs the arming checks for an
+        external command, so it only matters for disarming in the air), "set_mode" (mode=...,
+        any name ``services.px4_modes.resolve_mode`` knows), "land", "return", "takeoff",
         "set_param" (param_name, param_value), "get_param" (param_name) -> (MAV_RESULT, texts).
         For get_param the value is in ``self.last_param_value``."""
         ap = self.core.ap
         t = self.core.t_us
         n0 = len(ap.texts)
         force = bool(kw.get("force", False))
-        if name == "arm":
-            results = ap.command(t, ap_mod.CMD_COMPONENT_ARM_DISARM, 1.0, ap_mod.FORCE_MAGIC if force else 0.0)
-            cmd = ap_mod.CMD_COMPONENT_ARM_DISARM
-        elif name == "disarm":
-            results = ap.command(t, ap_mod.CMD_COMPONENT_ARM_DISARM, 0.0, ap_mod.FORCE_MAGIC if force else 0.0)
-            cmd = ap_mod.CMD_COMPONENT_ARM_DISARM
+        if name in ("arm", "disarm"):
+            # external, as over MAVLink: arming runs PX4's checks even when forced
+            cmd = mav.MAV_CMD_COMPONENT_ARM_DISARM
+            results = ap.command(t, cmd, 1.0 if name == "arm" else 0.0, mav.ARM_FORCE_MAGIC if force else 0.0)
         elif name == "set_mode":
-            mode = str(kw.get("mode", "")).upper().replace(".", "_").replace(" ", "_")
-            if mode not in MODE_NAMES:
-                raise ValueError(f"unknown mode {kw.get('mode')!r}; known: {', '.join(sorted(MODE_NAMES))}")
-            main, sub = MODE_NAMES[mode]
-            results = ap.command(t, ap_mod.CMD_DO_SET_MODE, 1.0, float(main), float(sub))
-            cmd = ap_mod.CMD_DO_SET_MODE
+            req = pm.resolve_mode(kw.get("mode"))
+            if req is None:
+                raise ValueError(f"unknown mode {kw.get('mode')!r}; known: {', '.join(pm.SET_MODE_NAMES)}")
+            cmd = mav.MAV_CMD_DO_SET_MODE
+            results = ap.command(t, cmd, float(pm.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(req.main_mode),
+                                 float(req.sub_mode))
         elif name == "land":
-            cmd = ap_mod.CMD_NAV_LAND
+            cmd = mav.MAV_CMD_NAV_LAND
             results = ap.command(t, cmd)
         elif name in ("return", "rtl"):
-            cmd = ap_mod.CMD_NAV_RETURN_TO_LAUNCH
+            cmd = mav.MAV_CMD_NAV_RETURN_TO_LAUNCH
             results = ap.command(t, cmd)
         elif name == "takeoff":
-            cmd = ap_mod.CMD_NAV_TAKEOFF
+            cmd = mav.MAV_CMD_NAV_TAKEOFF
             results = ap.command(t, cmd)
         elif name == "set_param":
             v = kw.get("param_value")
             ok = ap.set_param(str(kw.get("param_name")), float("nan") if v is None else float(v))
             self.last_param_value = ap.params.get(str(kw.get("param_name")))
-            return (ap_mod.ACCEPTED if ok else ap_mod.FAILED), []
+            return (mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_FAILED), []
         elif name == "get_param":
             self.last_param_value = ap.params.get(str(kw.get("param_name")))
-            return (ap_mod.ACCEPTED if self.last_param_value is not None else ap_mod.FAILED), []
+            return (mav.MAV_RESULT_ACCEPTED if self.last_param_value is not None else mav.MAV_RESULT_FAILED), []
         else:
             raise ValueError(f"unknown command {name!r}")
         for r in results:
@@ -198,11 +193,11 @@ class BatchSim:
         """As if SET_ATTITUDE_TARGET arrived now (refreshes the offboard signal)."""
         mask = 0
         if thrust_body is not None:
-            mask |= ap_mod.ATT_THRUST_BODY_SET
+            mask |= mav.ATT_THRUST_BODY_SET
         elif thrust is None:
             raise ValueError("give thrust or thrust_body")
         if body_rates_frd_rad_s is None:
-            mask |= 7
+            mask |= mav.ATT_IGNORE_ROLL_RATE | mav.ATT_IGNORE_PITCH_RATE | mav.ATT_IGNORE_YAW_RATE
             rates = (0.0, 0.0, 0.0)
         else:
             rates = tuple(body_rates_frd_rad_s)
@@ -213,15 +208,15 @@ class BatchSim:
                             vz_ned_m_s=None) -> bool:
         """As if SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED) arrived now; None/NaN fields ignored."""
         vals = [x_ned_m, y_ned_m, z_ned_m, vx_ned_m_s, vy_ned_m_s, vz_ned_m_s]
-        mask = 0b111000000  # accelerations ignored
+        mask = mav.POS_IGNORE_ACC
         for i, v in enumerate(vals):
             if v is None or (isinstance(v, float) and math.isnan(v)):
                 mask |= 1 << i
         if yaw_rad is None:
-            mask |= ap_mod.POS_IGNORE_YAW
-        mask |= ap_mod.POS_IGNORE_YAW_RATE
+            mask |= mav.POS_IGNORE_YAW
+        mask |= mav.POS_IGNORE_YAW_RATE
         f = [0.0 if v is None else float(v) for v in vals]
-        return self.core.ap.set_position_target(self.core.t_us, ap_mod.FRAME_LOCAL_NED, mask, f[:3], f[3:],
+        return self.core.ap.set_position_target(self.core.t_us, mav.MAV_FRAME_LOCAL_NED, mask, f[:3], f[3:],
                                                 0.0 if yaw_rad is None else float(yaw_rad), 0.0)
 
     def handle(self, msg: Message) -> VehicleCommandResult | bool:
@@ -242,7 +237,7 @@ class BatchSim:
                 return VehicleCommandResult(t_us=self.time_us, command=msg.command, ok=False, message=str(exc))
             acks = [r for _t, _c, r in self._acks[n_acks:]]
             return VehicleCommandResult(
-                t_us=self.time_us, command=msg.command, ok=result == ap_mod.ACCEPTED, result=result,
+                t_us=self.time_us, command=msg.command, ok=result == mav.MAV_RESULT_ACCEPTED, result=result,
                 result_name=RESULT_NAMES.get(result, str(result)), message=txts[-1] if txts else "",
                 acks=acks, status_texts=txts, attempts=1,
                 param_value=self.last_param_value if msg.command in ("get_param", "set_param") else None)
@@ -340,7 +335,7 @@ class BatchSim:
                                                vy_ned_m_s=vy, vz_ned_m_s=vz,
                                                z_reset_counter=core.sensors.z_reset_counter)))
             if "attitude" in outs:
-                q, (r, pt, yw), (wx, wy, wz) = core.sensors.attitude(core.plant)
+                q, (r, pt, yw), (wx, wy, wz) = core.sensors.attitude(core.plant, t)
                 out.append(stamp(Px4Attitude(t_us=t, q_wxyz=q, roll_rad=r, pitch_rad=pt, yaw_rad=yw,
                                              rollspeed_rad_s=wx, pitchspeed_rad_s=wy, yawspeed_rad_s=wz)))
         if "status" in outs:
@@ -359,7 +354,7 @@ class BatchSim:
 
     def _status_msg(self, t: int) -> VehicleStatus:
         ap = self.core.ap
-        main, sub = NAV_TO_MODE.get(ap.nav_state, (0, 0))
+        main, sub = pm.NAV_STATE_TO_MODE.get(ap.nav_state, (0, 0))
         return VehicleStatus(
             t_us=t, link_up=True, armed=ap.armed, nav_state=ap.nav_state, nav_state_name=ap.nav_state_name,
             main_mode=main, sub_mode=sub, base_mode=ap.base_mode, custom_mode=ap.custom_mode,

@@ -52,11 +52,6 @@ class SimCore:
     def t_us(self) -> int:
         return round(self.steps * self._us_per_step)
 
-    def steps_until(self, t_us: int) -> int:
-        """Physics steps needed to reach sim time ``t_us`` (>= 0)."""
-        target = math.ceil(t_us / self._us_per_step - 1e-9)
-        return max(0, target - self.steps)
-
     def advance(self, n: int) -> None:
         plant = self.plant
         base = self.base_div

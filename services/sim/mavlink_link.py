@@ -8,69 +8,73 @@ What it does like PX4 SITL's API link (ROMFS px4-rc.mavlink, src/modules/mavlink
   the IMU rate). HIGHRES_IMU carries the raw baro with its ``fields_updated`` bits.
 - COMMAND_LONG / COMMAND_INT -> COMMAND_ACK (DO_SET_MODE: two acks, ACCEPTED then the verdict).
 - STATUSTEXT only while the link hears HEARTBEATs of type MAV_TYPE_GCS, in 50-char chunks
-  with ``id`` / ``chunk_seq`` as PX4's STATUSTEXT stream.
+  with ``id`` / ``chunk_seq`` as PX4's STATUSTEXT stream. Texts raised while no GCS listens wait
+  in a queue of the last 8 (uORB mavlink_log's queue length) and go out once a GCS heartbeat
+  arrives, unless older than 5 s by then (STATUSTEXT.hpp does not send stale ones).
 - PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, INT32 values byte-wise encoded in the
-  float (PX4's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
+  float (PX4's MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), the 4 bytes kept as they are.
 - Replies go to the address the last datagram came from (as PX4 updates its UDP partner).
 - Anything malformed or unknown is ignored and counted, never raised.
+
+Constants, dialect and the byte-wise parameter encoding come from ``services.px4_mavlink``.
 """
 
 from __future__ import annotations
 
 import math
 import socket
-import struct
+from collections import deque
 from collections.abc import Callable
 
-from pymavlink.dialects.v20 import common as mavlink2
-
+from services import px4_mavlink as mav
 from services.px4_mavlink import unpack_set_attitude_target
-from services.sim import autopilot as ap_mod
 from services.sim.core import SimCore
 from services.sim.params import PX4_PARAM_SPECS
 
-MAV_TYPE_QUADROTOR = 2
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_PX4 = 12
 GCS_TIMEOUT_S = 3.0
-PARAM_TYPE_INT32 = 6
-PARAM_TYPE_REAL32 = 9
+STATUSTEXT_QUEUE_LEN = 8  # uORB mavlink_log ORB_QUEUE_LENGTH
+STATUSTEXT_MAX_AGE_US = 5_000_000  # STATUSTEXT.hpp: "don't send stale messages"
+STATUSTEXT_MAX_LEN = 126  # mavlink_log.text is char[127]
+STATUSTEXT_CHUNK = 50  # STATUSTEXT.text
 
 # message id -> (name, default rate Hz); measured on PX4 SITL's API link (px4-reference.md)
 STREAMS: dict[int, tuple[str, float]] = {
-    0: ("HEARTBEAT", 1.0),
-    1: ("SYS_STATUS", 5.0),
-    30: ("ATTITUDE", 80.0),
-    31: ("ATTITUDE_QUATERNION", 40.0),
-    32: ("LOCAL_POSITION_NED", 30.0),
-    105: ("HIGHRES_IMU", 50.0),
-    111: ("TIMESYNC", 10.0),
-    141: ("ALTITUDE", 10.0),
-    245: ("EXTENDED_SYS_STATE", 5.0),
+    mav.MSG_HEARTBEAT: ("HEARTBEAT", 1.0),
+    mav.MSG_SYS_STATUS: ("SYS_STATUS", 5.0),
+    mav.MSG_ATTITUDE: ("ATTITUDE", 80.0),
+    mav.MSG_ATTITUDE_QUATERNION: ("ATTITUDE_QUATERNION", 40.0),
+    mav.MSG_LOCAL_POSITION_NED: ("LOCAL_POSITION_NED", 30.0),
+    mav.MSG_HIGHRES_IMU: ("HIGHRES_IMU", 50.0),
+    mav.MSG_TIMESYNC: ("TIMESYNC", 10.0),
+    mav.MSG_ALTITUDE: ("ALTITUDE", 10.0),
+    mav.MSG_EXTENDED_SYS_STATE: ("EXTENDED_SYS_STATE", 5.0),
 }
 STREAM_IDS = {v[0]: k for k, v in STREAMS.items()}
 MAX_STREAM_HZ = 250.0
+# sent after the IMU in this order on every tick
+_TICK_STREAMS = (mav.MSG_ATTITUDE, mav.MSG_ATTITUDE_QUATERNION, mav.MSG_LOCAL_POSITION_NED, mav.MSG_ALTITUDE,
+                 mav.MSG_EXTENDED_SYS_STATE, mav.MSG_SYS_STATUS, mav.MSG_HEARTBEAT, mav.MSG_TIMESYNC)
 
-CMD_SET_MESSAGE_INTERVAL = 511
-CMD_GET_MESSAGE_INTERVAL = 510
-CMD_REQUEST_MESSAGE = 512
-CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-MSG_AUTOPILOT_VERSION = 148
-
+_m = mav.mavlink
 # SYS_STATUS sensor bits: gyro, accel, mag, abs pressure, rate/attitude/z-xy/motor control, AHRS
-SENSORS_PRESENT = 0x1 | 0x2 | 0x4 | 0x8 | 0x400 | 0x800 | 0x1000 | 0x2000 | 0x8000 | 0x200000
+SENSORS_PRESENT = (_m.MAV_SYS_STATUS_SENSOR_3D_GYRO | _m.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | _m.MAV_SYS_STATUS_SENSOR_3D_MAG | _m.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                   | _m.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | _m.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                   | _m.MAV_SYS_STATUS_SENSOR_YAW_POSITION | _m.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                   | _m.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _m.MAV_SYS_STATUS_AHRS)
 # MAV_SYS_STATUS_PREARM_CHECK: present and enabled always; healthy while arming checks pass.
-PREARM_CHECK = 0x10000000
-HIGHRES_IMU_BASE_FIELDS = 0x3F  # acc + gyro
-HIGHRES_IMU_BARO_FIELDS = (1 << 9) | (1 << 11) | (1 << 12)  # abs_pressure, pressure_alt, temperature
-
-
-def int_to_param_float(v: int) -> float:
-    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
-
-
-def param_float_to_int(f: float) -> int:
-    return struct.unpack("<i", struct.pack("<f", f))[0]
+PREARM_CHECK = mav.MAV_SYS_STATUS_PREARM_CHECK
+HIGHRES_IMU_BASE_FIELDS = mav.HIGHRES_ACC_GYRO
+HIGHRES_IMU_BARO_FIELDS = mav.HIGHRES_ABS_PRESSURE | mav.HIGHRES_PRESSURE_ALT | mav.HIGHRES_TEMPERATURE
+# what PX4's Mavlink::send_autopilot_capabilities() claims (0x400: the former SET_ACTUATOR_TARGET)
+AUTOPILOT_CAPABILITIES = (
+    _m.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | _m.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | _m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | _m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | _m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | _m.MAV_PROTOCOL_CAPABILITY_FTP
+    | _m.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | _m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | 0x400 | _m.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | _m.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | _m.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | _m.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+)
 
 
 class MavlinkLink:
@@ -83,9 +87,9 @@ class MavlinkLink:
         self.sysid = sysid
         self.compid = compid
         self.counters = counters if counters is not None else {}
-        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
-        self.parser = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.parser = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.parser.robust_parsing = True
         self.imu_max_hz = core.p.physics_hz / core.imu_div
         self.interval_us: dict[int, int] = {}
@@ -99,6 +103,7 @@ class MavlinkLink:
         self.next_due_us: dict[int, int] = {mid: 0 for mid in STREAMS}
         self.last_gcs_hb_mono: float | None = None
         self.text_id = 0
+        self.text_queue: deque[tuple[int, int, str]] = deque(maxlen=STATUSTEXT_QUEUE_LEN)  # (t_us, severity, text)
         self.baro_since_imu = False
         self.last_baro: tuple | None = None
         self.on_truth = on_truth
@@ -112,9 +117,12 @@ class MavlinkLink:
         self.counters[key] = self.counters.get(key, 0) + n
 
     def send(self, msg) -> None:
+        self.send_frame(msg.pack(self.mav))
+
+    def send_frame(self, buf: bytes) -> None:
+        """One packed frame (built with ``self.mav``'s current sequence number)."""
+        self.mav.seq = (self.mav.seq + 1) % 256
         try:
-            buf = msg.pack(self.mav)
-            self.mav.seq = (self.mav.seq + 1) % 256
             self.sock.sendto(buf, self.target)
             self.count("mavlink_sent")
         except OSError:
@@ -154,7 +162,7 @@ class MavlinkLink:
             self.count("truncated")
             self.parser.buf = bytearray()
             self.parser.buf_index = 0
-            self.parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            self.parser.expected_length = mav.mavlink.HEADER_LEN_V1 + 2
             self.parser.have_prefix_error = False
         if got_valid and addr is not None and tuple(addr) != tuple(self.target):
             self.target = (addr[0], addr[1])
@@ -167,13 +175,13 @@ class MavlinkLink:
         now = core.t_us
         self.count("rx_" + t)
         if t == "HEARTBEAT":
-            if msg.type == MAV_TYPE_GCS:
+            if msg.type == mav.MAV_TYPE_GCS:
                 self.last_gcs_hb_mono = self.mono_s
         elif t == "SET_ATTITUDE_TARGET":
             if not self._for_us(msg.target_system, msg.target_component):
                 return
             # pymavlink's common.xml lacks the thrust_body extension: read it from the raw payload.
-            tb = unpack_set_attitude_target(msg)["thrust_body"] if msg.type_mask & 32 else None
+            tb = unpack_set_attitude_target(msg)["thrust_body"] if msg.type_mask & mav.ATT_THRUST_BODY_SET else None
             ok = ap.set_attitude_target(now, msg.type_mask, tuple(msg.q),
                                         (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust,
                                         tuple(tb) if tb is not None else None)
@@ -183,7 +191,7 @@ class MavlinkLink:
             if not self._for_us(msg.target_system, msg.target_component):
                 return
             ok = ap.set_position_target(now, msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z),
-                                        (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate)
+                                        (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate, (msg.afx, msg.afy, msg.afz))
             if not ok:
                 self.count("setpoints_ignored")
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
@@ -215,9 +223,8 @@ class MavlinkLink:
                 if name not in PX4_PARAM_SPECS:
                     self.count("param_unknown")
                     return
-                value = msg.param_value
-                if PX4_PARAM_SPECS[name][1] == PARAM_TYPE_INT32:
-                    value = float(param_float_to_int(value))  # PX4 copies the bytes into the int32
+                # PX4 reads the 4 bytes as its own type of the parameter (byte-wise for INT32)
+                value = mav.decode_param_value(mav.param_value_raw(msg), PX4_PARAM_SPECS[name][1])
                 if ap.set_param(name, value):
                     self.count("param_set")
                 else:
@@ -241,31 +248,31 @@ class MavlinkLink:
         name = self.param_names[idx]
         ptype = PX4_PARAM_SPECS[name][1]
         v = self.core.ap.params[name]
-        value = int_to_param_float(round(v)) if ptype == PARAM_TYPE_INT32 else float(v)
-        self.send(self.mav.param_value_encode(name.encode(), value, ptype, len(self.param_names), idx))
+        raw = mav.encode_param_value(round(v) if mav.is_integer_param_type(ptype) else v, ptype)
+        self.send_frame(mav.pack_param_value(self.mav, name, raw, ptype, len(self.param_names), idx))
 
     def command(self, cmd: int, params, src_sys: int, src_comp: int) -> None:
         ap = self.core.ap
         now = self.core.t_us
         results: list[int]
         extra = None
-        if cmd == CMD_SET_MESSAGE_INTERVAL:
+        if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             results = [self._set_interval(params[0], params[1])]
-        elif cmd == CMD_GET_MESSAGE_INTERVAL:
+        elif cmd == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(params[0]) if math.isfinite(params[0]) else -1
             if mid in STREAMS:
-                results = [ap_mod.ACCEPTED]
+                results = [mav.MAV_RESULT_ACCEPTED]
                 iv = self.interval_us[mid]
                 extra = self.mav.message_interval_encode(mid, iv if iv > 0 else -1)
             else:
-                results = [ap_mod.DENIED]
-        elif cmd in (CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = MSG_AUTOPILOT_VERSION if cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES else (
+                results = [mav.MAV_RESULT_DENIED]
+        elif cmd in (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = mav.MSG_AUTOPILOT_VERSION if cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else (
                 int(params[0]) if math.isfinite(params[0]) else -1)
             extra = self._one_shot(mid)
-            results = [ap_mod.ACCEPTED if extra is not None else ap_mod.DENIED]
+            results = [mav.MAV_RESULT_ACCEPTED if extra is not None else mav.MAV_RESULT_DENIED]
         else:
-            results = ap.command(now, cmd, *[float(p) for p in params])
+            results = ap.command(now, cmd, *[float(p) for p in params], source_component=src_comp)
         for r in results:
             self.send(self.mav.command_ack_encode(cmd, r, 0, 0, src_sys, src_comp))
         if extra is not None:
@@ -274,28 +281,27 @@ class MavlinkLink:
 
     def _set_interval(self, p1: float, p2: float) -> int:
         if not (math.isfinite(p1) and math.isfinite(p2)):
-            return ap_mod.DENIED
+            return mav.MAV_RESULT_DENIED
         mid = int(p1)
         if mid not in STREAMS:
-            return ap_mod.DENIED
+            return mav.MAV_RESULT_DENIED
         iv = int(p2)
         if iv == 0:
             iv = self.default_interval_us[mid]
         elif iv < 0:
             iv = -1
         else:
-            max_hz = self.imu_max_hz if mid == 105 else MAX_STREAM_HZ
+            max_hz = self.imu_max_hz if mid == mav.MSG_HIGHRES_IMU else MAX_STREAM_HZ
             iv = max(iv, round(1e6 / max_hz))
         self.interval_us[mid] = iv
         self.next_due_us[mid] = self.core.t_us
-        return ap_mod.ACCEPTED
+        return mav.MAV_RESULT_ACCEPTED
 
     def _one_shot(self, mid: int):
-        if mid == MSG_AUTOPILOT_VERSION:
-            caps = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x80 | 0x100 | 0x400 | 0x2000 | 0x8000 | 0x10000
-            return self.mav.autopilot_version_encode(caps, 0x01110000 | 0xFF, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                                     0, 0, 0x5151_0000 + self.sysid)
-        if mid in STREAMS and mid not in (105, 111):
+        if mid == mav.MSG_AUTOPILOT_VERSION:
+            return self.mav.autopilot_version_encode(AUTOPILOT_CAPABILITIES, 0x01110000 | 0xFF, 0, 0, 0, [0] * 8,
+                                                     [0] * 8, [0] * 8, 0, 0, 0x5151_0000 + self.sysid)
+        if mid in STREAMS and mid not in (mav.MSG_HIGHRES_IMU, mav.MSG_TIMESYNC):
             return self._build(mid)
         return None
 
@@ -312,11 +318,11 @@ class MavlinkLink:
         if core.imu_out:
             s = core.imu_out[-1]
             core.imu_out.clear()
-            if self._due(105, s[0]):
+            if self._due(mav.MSG_HIGHRES_IMU, s[0]):
                 self._send_imu(s)
-        for mid in (30, 31, 32, 141, 245, 1, 0, 111):
+        for mid in _TICK_STREAMS:
             if self._due(mid, now):
-                if mid == 111:
+                if mid == mav.MSG_TIMESYNC:
                     self.send(self.mav.timesync_encode(0, now * 1000))
                 else:
                     m = self._build(mid)
@@ -357,57 +363,66 @@ class MavlinkLink:
         ap = core.ap
         now = core.t_us
         ms = now // 1000
-        mav = self.mav
-        if mid == 0:
-            return mav.heartbeat_encode(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, ap.base_mode, ap.custom_mode,
+        enc = self.mav
+        if mid == mav.MSG_HEARTBEAT:
+            return enc.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, ap.base_mode, ap.custom_mode,
                                         ap.system_status, 3)
-        if mid == 30:
-            _q, (r, p, y), (wx, wy, wz) = core.sensors.attitude(core.plant)
-            return mav.attitude_encode(ms, r, p, y, wx, wy, wz)
-        if mid == 31:
-            q, _e, (wx, wy, wz) = core.sensors.attitude(core.plant)
-            return mav.attitude_quaternion_encode(ms, q[0], q[1], q[2], q[3], wx, wy, wz, (0.0, 0.0, 0.0, 0.0))
-        if mid == 32:
+        if mid == mav.MSG_ATTITUDE:
+            _q, (r, p, y), (wx, wy, wz) = core.sensors.attitude(core.plant, now)
+            return enc.attitude_encode(ms, r, p, y, wx, wy, wz)
+        if mid == mav.MSG_ATTITUDE_QUATERNION:
+            q, _e, (wx, wy, wz) = core.sensors.attitude(core.plant, now)
+            return enc.attitude_quaternion_encode(ms, q[0], q[1], q[2], q[3], wx, wy, wz, (0.0, 0.0, 0.0, 0.0))
+        if mid == mav.MSG_LOCAL_POSITION_NED:
             x, y, z, vx, vy, vz = core.sensors.local_position(core.plant)
-            return mav.local_position_ned_encode(ms, x, y, z, vx, vy, vz)
-        if mid == 141:
+            return enc.local_position_ned_encode(ms, x, y, z, vx, vy, vz)
+        if mid == mav.MSG_ALTITUDE:
             b = self.last_baro
             amsl = b[1] if b is not None else core.p.home_alt_amsl_m
             x, y, z, vx, vy, vz = core.sensors.local_position(core.plant)
             home_amsl = core.p.home_alt_amsl_m
-            return mav.altitude_encode(now, amsl, home_amsl - z, -z, -(z - ap.home[2]), math.nan, math.nan)
-        if mid == 245:
-            return mav.extended_sys_state_encode(0, ap.landed_state)
-        if mid == 1:
+            return enc.altitude_encode(now, amsl, home_amsl - z, -z, -(z - ap.home[2]), math.nan, math.nan)
+        if mid == mav.MSG_EXTENDED_SYS_STATE:
+            return enc.extended_sys_state_encode(0, ap.landed_state)
+        if mid == mav.MSG_SYS_STATUS:
             health = SENSORS_PRESENT | (PREARM_CHECK if ap.prearm_ok(now) else 0)
-            return mav.sys_status_encode(SENSORS_PRESENT | PREARM_CHECK, SENSORS_PRESENT | PREARM_CHECK, health,
+            return enc.sys_status_encode(SENSORS_PRESENT | PREARM_CHECK, SENSORS_PRESENT | PREARM_CHECK, health,
                                          250, 16200, -1, 100, 0, 0, 0, 0, 0, 0)
         return None
 
     def flush_texts(self) -> None:
+        """Move the autopilot's new texts into the bounded queue (oldest dropped first) and send
+        the queue while a GCS is connected; a text older than 5 s by then is dropped."""
         ap = self.core.ap
-        if not ap.texts:
-            return
-        if not self.gcs_connected():
-            self.count("statustext_dropped_no_gcs", len(ap.texts))
+        q = self.text_queue
+        if ap.texts:
+            for item in ap.texts:
+                if len(q) == STATUSTEXT_QUEUE_LEN:
+                    self.count("statustext_overwritten")
+                q.append(item)
             ap.texts.clear()
+        if not q or not self.gcs_connected():
             return
-        for _t, sev, text in ap.texts:
+        now = self.core.t_us
+        while q:
+            t_us, sev, text = q.popleft()
+            if now - t_us >= STATUSTEXT_MAX_AGE_US:
+                self.count("statustext_stale")
+                continue
             self.send_statustext(sev, text)
-        ap.texts.clear()
 
     def send_statustext(self, severity: int, text: str) -> None:
         """PX4's STATUSTEXT stream: 50-byte chunks, same ``id``, increasing ``chunk_seq``."""
-        raw = text.encode("utf-8", errors="replace")
+        raw = text.encode("utf-8", errors="replace")[:STATUSTEXT_MAX_LEN]
         msg_id = self.text_id
         self.text_id = (self.text_id + 1) % 65536
         seq = 0
         while raw:
-            chunk = raw[:50]
+            chunk = raw[:STATUSTEXT_CHUNK]
             self.send(self.mav.statustext_encode(severity, chunk, msg_id, seq))
-            if len(raw) <= 50:
+            if len(raw) <= STATUSTEXT_CHUNK:
                 break
-            raw = raw[50:]
+            raw = raw[STATUSTEXT_CHUNK:]
             seq += 1
 
 

@@ -76,6 +76,28 @@ PX4_PARAM_SPECS: dict[str, tuple[float, int, str]] = {
 }
 
 
+MAV_PARAM_TYPE_INT32 = 6
+
+# physical quantities that must be > 0 / >= 0 (the rest only finite)
+_POSITIVE = ("mass_kg", "ixx_kg_m2", "iyy_kg_m2", "izz_kg_m2", "arm_roll_m", "arm_pitch_m", "max_thrust_n",
+             "max_yaw_torque_nm", "motor_tau_s", "gravity_m_s2", "gust_tau_s", "accel_range_m_s2", "gyro_range_rad_s",
+             "takeoff_height_m")
+_NON_NEGATIVE = ("drag_n_per_m_s", "angular_damping_nm_per_rad_s", "gust_std_m_s", "accel_noise_m_s2",
+                 "gyro_noise_rad_s", "accel_bias_rw_m_s2_sqrt_s", "gyro_bias_rw_rad_s_sqrt_s", "accel_bias_init_m_s2",
+                 "gyro_bias_init_rad_s", "baro_noise_m", "baro_drift_m_sqrt_s", "pos_noise_m", "vel_noise_m_s",
+                 "att_noise_rad", "boot_arming_delay_s", "land_detect_s")
+
+
+def _number(name: str, v: Any) -> float:
+    """``v`` as a finite float, or ValueError naming the parameter."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ValueError(f"{name} must be a number, got {v!r}")
+    fv = float(v)
+    if not math.isfinite(fv):
+        raise ValueError(f"{name} must be finite, got {v!r}")
+    return fv
+
+
 def default_px4_params() -> dict[str, float]:
     return {k: v[0] for k, v in PX4_PARAM_SPECS.items()}
 
@@ -131,19 +153,34 @@ class SimParams:
     px4: dict[str, float] = field(default_factory=default_px4_params)
 
     def __post_init__(self) -> None:
+        """Coerce and check every value; a bad one raises ValueError naming the parameter."""
+        if not isinstance(self.px4, dict):
+            raise ValueError("px4 must be a table of PX4 parameter names")
         merged = default_px4_params()
-        for k, v in dict(self.px4).items():
+        for k, v in self.px4.items():
             if k not in PX4_PARAM_SPECS:
                 raise ValueError(f"unknown PX4 parameter {k!r} (known: {', '.join(sorted(PX4_PARAM_SPECS))})")
-            merged[k] = float(v)
+            fv = _number(f"PX4 parameter {k}", v)
+            if PX4_PARAM_SPECS[k][1] == MAV_PARAM_TYPE_INT32 and fv != int(fv):
+                raise ValueError(f"PX4 parameter {k} is an integer, got {v!r}")
+            merged[k] = fv
         self.px4 = merged
-        self.wind_ned_m_s = tuple(float(x) for x in self.wind_ned_m_s)  # type: ignore[assignment]
-        if len(self.wind_ned_m_s) != 3:
-            raise ValueError("wind_ned_m_s needs 3 components")
+        try:
+            wind = tuple(self.wind_ned_m_s)
+        except TypeError:
+            raise ValueError(f"wind_ned_m_s must be 3 numbers (NED m/s), got {self.wind_ned_m_s!r}") from None
+        if len(wind) != 3 or isinstance(self.wind_ned_m_s, str | bytes):
+            raise ValueError(f"wind_ned_m_s must be 3 numbers (NED m/s), got {self.wind_ned_m_s!r}")
+        self.wind_ned_m_s = tuple(_number("wind_ned_m_s", x) for x in wind)  # type: ignore[assignment]
         for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"{f.name} must be finite, got {v}")
+            if f.name not in ("px4", "wind_ned_m_s"):
+                setattr(self, f.name, _number(f.name, getattr(self, f.name)))
+        for name in _POSITIVE:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        for name in _NON_NEGATIVE:
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if not 10.0 <= self.physics_hz <= 10000.0:
             raise ValueError(f"physics_hz {self.physics_hz} must be within 10..10000")
         if not 1.0 <= self.imu_hz <= self.physics_hz:
@@ -152,9 +189,6 @@ class SimParams:
             raise ValueError(f"control_hz {self.control_hz} must be within 1..physics_hz")
         if not 1.0 <= self.position_hz <= self.control_hz:
             raise ValueError(f"position_hz {self.position_hz} must be within 1..control_hz")
-        for name in ("mass_kg", "ixx_kg_m2", "iyy_kg_m2", "izz_kg_m2", "max_thrust_n", "motor_tau_s"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0")
 
     def hover_thrust(self) -> float:
         return self.mass_kg * self.gravity_m_s2 / (4.0 * self.max_thrust_n)
@@ -176,7 +210,7 @@ class SimParams:
             elif k in PX4_PARAM_SPECS:
                 px4[k] = v
             elif k in known:
-                kw[k] = tuple(v) if k == "wind_ned_m_s" else float(v) if isinstance(v, int | float) else v
+                kw[k] = v  # checked (and coerced) by __post_init__
             else:
                 raise ValueError(f"unknown sim parameter {k!r}")
         kw["px4"] = px4
@@ -189,7 +223,10 @@ class SimParams:
         data = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
         if not isinstance(data, dict):
             raise ValueError(f"{p}: expected a table of parameters")
-        return cls.from_mapping(data, base)
+        try:
+            return cls.from_mapping(data, base)
+        except ValueError as exc:
+            raise ValueError(f"{p}: {exc}") from None
 
 
 def describe() -> str:

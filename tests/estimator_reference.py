@@ -1,8 +1,10 @@
-"""Dense reference implementations of both models, written from the equations with generic
-numpy matrices: complex-step Jacobians of the process and measurement functions, the literal
-Joseph product ``(I-KH) P (I-KH)^T + K R K^T`` (the seed: ``(I-KH) P``, eq. (12)) and joint 2-D
-accelerometer updates. Independent of the sparse scalar kernels in ``ekf.py``; slow; used by the
-tests and the benchmark to check the kernels.
+"""Dense reference implementations of the estimator's two models (``services.estimator``),
+written from the equations with generic numpy matrices: complex-step Jacobians of the process and
+measurement functions, the literal Joseph product ``(I-KH) P (I-KH)^T + K R K^T`` (the seed:
+``(I-KH) P``, eq. (12)) and joint 2-D accelerometer updates. Independent of the sparse scalar
+kernels in ``services/estimator/ekf.py``; slow; used by the tests and by
+``bench/bench_estimator.py`` to check the kernels (so it lives with the tests, not in the service).
+They cover the prediction and the updates without gates, noise adaptation, gaps or clipping.
 """
 
 from __future__ import annotations

@@ -1,0 +1,278 @@
+"""The estimator core against the failures found in review (issue 5): a PX4 reboot (its clock
+restarts), IMU samples lost with the bridge's dt, sensors noisier than configured (altimeter gate
+lock-out), a drifted vertical estimate forced back, and a hard touchdown clipping the
+accelerometer. Pure: the filter, the bridge's HIGHRES_IMU converter and the batch sim, no I/O."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from schemas.messages import GroundTruth, ImuSample, LocalPosition
+from services import px4_mavlink as mav
+from services.estimator import models as M
+from services.estimator.convert import estimator_state, feed_imu, feed_local_position
+from services.estimator.ekf import DefaultEkf, make_ekf
+from services.estimator.models import default_params
+from services.px4_bridge.convert import ImuConverter
+
+G = 9.80665
+DT = 0.004
+
+
+def static(e, t0_us, seconds, z=-1.0, seed=1, noise=1.0, accel_bias_z=0.0, alt_noise_m=0.01):
+    """A vehicle at rest, level, IMU at 250 Hz from t0_us, altimeter every 5th sample at z."""
+    r = random.Random(seed)
+    t = t0_us
+    flags = []
+    for k in range(round(seconds / DT)):
+        t += 4000
+        if k % 5 == 0:
+            e.altimeter(t, z + r.gauss(0, alt_noise_m))
+        flags.append(e.imu(t, r.gauss(0, 0.05 * noise), r.gauss(0, 0.05 * noise),
+                           -G + accel_bias_z + r.gauss(0, 0.05 * noise), r.gauss(0, 0.004 * noise),
+                           r.gauss(0, 0.004 * noise), r.gauss(0, 0.004 * noise), DT, DT))
+    return t, flags
+
+
+def ready(model, t0_us=0, z=-1.0):
+    e = make_ekf(model)
+    e.altimeter(t0_us + 1, z)
+    t, _ = static(e, t0_us, 1.0, z=z)
+    assert e.initialised
+    return e, t
+
+
+# --- 1. PX4 reboot: the boot clock restarts -------------------------------------------------------
+
+
+@pytest.mark.parametrize("model", M.MODELS)
+def test_px4_reboot_reinitialises_on_the_new_clock(model):
+    e, t = ready(model, t0_us=60_000_000, z=-5.0)  # PX4 up for a minute
+    e.altimeter(t + 1000, -5.0)  # queued on the old clock, never consumed
+    # PX4 reboots: its clock starts again near zero; the vehicle now sits at z = -1 (new origin)
+    t2, flags = static(e, 0, 1.0, z=-1.0)
+    # before: every sample rejected as out of order until the new clock passed the old one
+    assert sum(1 for f in flags if f & M.REJECT_ORDER) == 1  # only the first one (confirmation)
+    assert e.initialised and e.initialisations == 2
+    assert e.t_us == t2 and e.time_since_alt_s() < 0.05
+    assert e.state()[3] == pytest.approx(-1.0, abs=0.05)  # the old clock's queued z = -5 was dropped
+    assert e.clock_resets == 1 and e.rejected_imu["out_of_order"] == 1
+    h = e.health()
+    assert h["healthy"] and h["clock_resets"] == 1
+    assert estimator_state(e, t2).health.clock_resets == 1  # published in EstimatorHealth
+
+
+@pytest.mark.parametrize("model", M.MODELS)
+def test_one_stale_imu_sample_is_rejected_not_taken_for_a_reboot(model):
+    e, t = ready(model, t0_us=60_000_000)
+    steps = e.imu_steps
+    assert e.imu(1000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT) == M.REJECT_ORDER
+    assert e.imu(t + 4000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT) == M.OK
+    assert e.clock_resets == 0 and e.initialised and e.imu_steps == steps + 1
+
+
+def test_altimeter_from_before_the_reboot_does_not_lock_out_the_new_clock():
+    e, t = ready("default", t0_us=60_000_000)
+    static(e, 0, 0.2)  # reboot detected on the IMU stream
+    # a late altimeter sample from the old clock: rejected, so the new clock's samples still count
+    assert e.altimeter(t + 8000, -1.0) == M.REJECT_ORDER
+    n = e.alt_updates
+    static(e, 200_000, 0.5)
+    assert e.alt_updates > n + 10 and e.health()["healthy"]
+    assert e.clock_resets == 1 and e.rejected_alt["ahead_of_imu"] == 1
+
+
+# --- 2. lost IMU samples with the bridge's dt (the gap itself) ---------------------------------------
+
+
+def highres(enc, t_us):
+    m = enc.highres_imu_encode(t_us, 0.0, 0.0, -G, 0.0, 0.0, 0.0, 0, 0, 0, 955.8, 0, 0.0, 25.0, 0x3F, 0)
+    return mav.MAVLink(None, 245, 190).parse_buffer(m.pack(enc))[0]
+
+
+@pytest.mark.parametrize("model", M.MODELS)
+def test_lost_imu_samples_from_the_bridge_are_a_gap_not_an_invalid_dt(model):
+    enc = mav.MAVLink(None, 1, 1)
+    conv = ImuConverter(nominal_dt_s=0.004)
+    e = make_ekf(model)
+    ref = make_ekf(model)
+    lost = set(range(400, 450))  # 200 ms of HIGHRES_IMU lost on the link
+    P_before = None
+    sample_after = None
+    for k in range(600):
+        t = 10_000 + k * 4000
+        if k % 5 == 0:
+            e.altimeter(t, -1.0)
+            ref.altimeter(t, -1.0)
+        if k in lost:
+            continue
+        s = conv.convert(highres(enc, t), rx_us=0)
+        if k == 399:
+            P_before = np.diag(e.covariance_matrix()).copy()
+        if k == 450:
+            sample_after = s
+            x_before = e.state()
+            f = feed_imu(e, s)
+            P_after = np.diag(e.covariance_matrix())
+        else:
+            feed_imu(e, s)
+        if k < 400:
+            feed_imu(ref, s)
+    assert sample_after.accel_dt_s == pytest.approx(0.204)  # the bridge's dt spans the loss
+    assert f & M.GAP and not f & M.DT_INVALID  # flagged as a gap, and used (published)
+    assert e.imu_gaps == 1 and e.rejected_imu["dt_invalid"] == 0
+    assert e.health()["imu_gaps"] == 1
+    assert e.state()[3] == pytest.approx(x_before[3], abs=0.01)
+    # the lost time is in the covariance (compared with just before the gap; the updates on this very
+    # sample shrink z and the yaw rate again): vz, and for the default model roll and pitch too (the
+    # unknown rates of the lost samples; the seed grows by its own small Q only)
+    for i in (0, 1, 4) if model == "default" else (4,):
+        assert P_after[i] > P_before[i] * 1.2, (i, P_after[i], P_before[i])
+    assert e.initialised and e.imu_steps > ref.imu_steps
+
+
+def test_gap_growth_matches_the_lost_time_and_moves_z_with_vz():
+    prm = default_params("default")
+    e = DefaultEkf(prm)
+    P0 = np.diag([1e-4] * 3 + [1e-4, 1e-4] + [1e-4] * 7)
+    e.set_state([0, 0, 0, -2.0, -1.0] + [0] * 7, P0.tolist(), t_us=1_000_000)  # climbing at 1 m/s
+    T = 0.2
+    f = e.imu(1_000_000 + 200_000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, T, T)  # dt = the gap (bridge)
+    assert f & M.GAP and not f & M.DT_INVALID
+    x, P = e.state(), np.array(e.covariance_matrix())
+    assert x[3] == pytest.approx(-2.0 - 1.0 * T, abs=1e-3)  # z moved with vz over the gap
+    assert P[4, 4] >= (prm.gap_accel_sigma_m_s2 * T) ** 2  # unknown acceleration over T
+    assert P[0, 0] >= 0.5 * (prm.gap_rate_sigma_rad_s * T) ** 2  # unknown rates (after the accel update)
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+
+
+@pytest.mark.parametrize("model", M.MODELS)
+def test_gap_longer_than_max_gap_reinitialises(model):
+    e, t = ready(model)
+    f = e.imu(t + 3_000_000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)  # 3 s without IMU
+    assert f & M.GAP and f & M.NOT_INITIALISED
+    assert e.gap_reinits == 1 and not e.initialised
+    static(e, t + 3_000_000, 0.5)
+    assert e.initialised and e.initialisations == 2
+
+
+@pytest.mark.parametrize("model", M.MODELS)
+def test_gap_then_a_bad_dt_is_counted_as_both(model):
+    e, t = ready(model)
+    x0 = e.state()
+    f = e.imu(t + 200_000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, 0.0, DT)
+    assert f & M.GAP and f & M.DT_INVALID
+    assert e.imu_gaps == 1 and e.rejected_imu["dt_invalid"] == 1
+    assert e.state()[:3] == x0[:3]  # not propagated
+
+
+# --- 3. noise beyond the configured one; forced re-acceptance; touchdown --------------------------
+
+
+def sim_hover(noise, seed, seconds=25.0, drop_at_s=None):
+    """BatchSim (seeded): armed, climbs to 2 m on a PD on the truth and hovers; optionally cuts the
+    thrust at drop_at_s (a free fall onto the ground). Returns the messages."""
+    from services.sim.batch import BatchSim
+
+    sim = BatchSim(seed=seed, noise=noise, boot_arming_delay_s=0.5, outputs={"imu", "truth", "local_position"})
+    msgs = sim.run_for(3.0)  # on the ground first, as before every flight
+    sim.set_attitude_target((1.0, 0.0, 0.0, 0.0), thrust=0.0)
+    assert sim.command("set_mode", mode="OFFBOARD")[0] == 0 and sim.command("arm")[0] == 0
+    hover = sim.params.hover_thrust()
+    while sim.time_s < seconds:
+        tr = sim.truth
+        z, vz = tr.position_ned_m[2], tr.velocity_ned_m_s[2]
+        z_sp = max(-2.0, -0.5 * (sim.time_s - 3.0))
+        thr = hover * (1.0 + 1.5 * (z - z_sp) + 1.2 * vz)
+        if drop_at_s is not None and sim.time_s >= drop_at_s:
+            thr = 0.0
+        sim.set_attitude_target((1.0, 0.0, 0.0, 0.0), thrust=min(max(thr, 0.0 if drop_at_s else 0.05), 0.95))
+        msgs += sim.step(10)
+    return msgs
+
+
+def run_default(msgs):
+    e = make_ekf("default")
+    truth = {m.t_us: m for m in msgs if isinstance(m, GroundTruth)}
+    rows = []  # (t_s, z, vz, true z, true vz, clipped)
+    for m in msgs:
+        if isinstance(m, ImuSample):
+            feed_imu(e, m)
+            tr = truth.get(m.t_us)
+            if tr is not None and e.initialised:
+                x = e.state()
+                rows.append((m.t_us * 1e-6, x[3], x[4], tr.position_ned_m[2], tr.velocity_ned_m_s[2],
+                             m.accel_clipping))
+        elif isinstance(m, LocalPosition):
+            feed_local_position(e, m)
+    return e, rows
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_three_times_the_sim_noise_does_not_lock_the_altimeter_out(seed):
+    """At sim noise 3 every sensor is 3x noisier than the filter is configured for. Before: the
+    altimeter gate (99.9 % of the configured noise) rejected most samples, vz drifted to ~0.5-1 m/s
+    while hovering and z jumped at every forced re-acceptance (about once a second)."""
+    e, rows = run_default(sim_hover(3.0, seed))
+    vz_err = [r[2] - r[4] for r in rows if r[0] > 2.0]
+    z_err = [r[1] - r[3] for r in rows if r[0] > 2.0]
+    assert math.sqrt(np.mean(np.square(vz_err))) < 0.05
+    assert max(abs(v) for v in vz_err) < 0.15
+    assert max(abs(v) for v in z_err) < 0.1
+    assert e.forced["alt"] == 0
+    assert e.alt_gated < 0.05 * e.alt_updates
+    assert 4.0 < e.alt_noise_scale < 20.0  # learned: the altimeter is ~3x (variance ~9x) noisier
+
+
+def test_noise_scale_stays_near_one_when_the_noise_is_as_configured():
+    e, rows = run_default(sim_hover(1.0, 2))
+    assert e.alt_noise_scale < 1.5
+    assert e.forced["alt"] == 0
+    assert math.sqrt(np.mean([(r[2] - r[4]) ** 2 for r in rows if r[0] > 2.0])) < 0.02
+
+
+def test_forced_reacceptance_reopens_vz_and_bias():
+    """An accelerometer z bias step of 0.5 m/s^2 (far outside the bias random walk): the altimeter
+    is gated until gate_timeout_alt_s, then forced back in. Before: only the z variance was widened,
+    so z jumped back, vz stayed wrong and the gate closed again, about once a second, for ever."""
+    e = make_ekf("default")
+    e.altimeter(1, -1.0)
+    t, _ = static(e, 0, 5.0)
+    t, flags = static(e, t, 15.0, accel_bias_z=0.5, seed=2)
+    assert 1 <= e.forced["alt"] <= 2
+    assert e.state()[5] == pytest.approx(0.5, abs=0.05)  # the bias state took the step
+    # the last 5 s: back to normal (no forced re-acceptance, at most the odd gated sample, small errors)
+    tail = [f for f in flags[-round(5.0 / DT):] if f & (M.ALT_FUSED | M.ALT_GATED)]
+    assert not any(f & M.FORCED for f in tail)
+    assert sum(1 for f in tail if f & M.ALT_GATED) <= 2
+    assert abs(e.state()[3] + 1.0) < 0.02 and abs(e.state()[4]) < 0.03
+
+
+def test_hard_touchdown_with_a_clipped_accelerometer_is_pulled_back_by_the_altimeter():
+    """A free fall from 2 m onto the ground: the impact (mean specific force over the 4 ms IMU
+    interval, ~100+ g) clips the accelerometer at 16 g, so most of the velocity change is missing
+    from the IMU data. Before: vz stayed at the impact speed, the altimeter was gated and the
+    estimate ran metres below ground."""
+    msgs = sim_hover(1.0, 2, seconds=14.0, drop_at_s=10.0)
+    e, rows = run_default(msgs)
+    impact = next(r[0] for r in rows if r[0] > 10.0 and r[3] >= 0.0)
+    assert any(m.accel_clipping for m in msgs if isinstance(m, ImuSample) and m.t_us * 1e-6 >= 10.0)
+    after = [r for r in rows if r[0] >= impact]
+    assert max(r[1] for r in after) < 0.15  # never more than 15 cm below the ground (z down)
+    settled = [r for r in after if r[0] > impact + 0.2]
+    assert max(abs(r[1]) for r in settled) < 0.03 and max(abs(r[2]) for r in settled) < 0.1
+    assert e.forced["alt"] == 0
+
+
+def test_accelerometer_at_its_range_counts_as_clipped_without_the_flag():
+    """HIGHRES_IMU (the bridge) carries no clipping flag: a sample at the IMU's range is treated as
+    clipped (accel update skipped, vz opened up)."""
+    e = DefaultEkf()
+    e.set_state([0, 0, 0, -1.0, 3.0] + [0] * 7, np.diag([1e-4] * 12).tolist(), t_us=1000)
+    f = e.imu(5000, 0.0, 0.0, -16 * G, 0.0, 0.0, 0.0, DT, DT)
+    assert f & M.ACCEL_SKIPPED
+    assert e.covariance_matrix()[4][4] > 0.5 * 3.0 ** 2  # vz uncertain by about the speed it had
