@@ -38,7 +38,7 @@ x-service: &service
 
 services:
   zenoh:
-    image: eclipse/zenoh:1.4.0
+    image: eclipse/zenoh:1.10.2
     command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
     networks: [flightstack]
     ports: ["7447:7447"]

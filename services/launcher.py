@@ -25,7 +25,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -144,8 +143,9 @@ def resolve_argv(command: list[str]) -> list[str]:
 class Launcher:
     """Starts services as child processes, prefixes their output, stops them all together.
 
-    Observers (``x-local: {observer: true}``, the recorder) start first and stop last, so they
-    see everything the others publish, including their last messages."""
+    Services start in dependency order and stop in reverse, one at a time. Observers
+    (``x-local: {observer: true}``, the recorder) start first and stop last, so they see
+    everything the others publish, including their last messages."""
 
     def __init__(
         self,
@@ -181,8 +181,9 @@ class Launcher:
             self.out.flush()
 
     def _env_for(self, svc: LocalService) -> dict[str, str]:
-        # compose's environment, then x-local's (None removes), then the caller's overrides
-        env = dict(os.environ)
+        # compose's environment, then x-local's (None removes), then the caller's overrides;
+        # ${VAR} in compose values sees the overrides too
+        env = {**os.environ, **self.env_overrides}
         for k, v in svc.environment.items():
             if v is None:
                 env.pop(k, None)
@@ -280,23 +281,23 @@ class Launcher:
         return code
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
-        """SIGTERM every process group, observers last; SIGKILL what does not stop in time."""
+        """Stop one service at a time in reverse start order (dependents before what they depend
+        on, as Docker Compose does), observers last: the controller gets to land the vehicle
+        through a bridge and autopilot that are still running. SIGTERM, then SIGKILL after
+        ``timeout_s``."""
         observers = {s.name for s in self.services if s.observer}
-        first = [n for n in reversed(list(self.procs)) if n not in observers]
-        last = [n for n in self.procs if n in observers]
-        for group in (first, last):
-            for name in group:
-                self._signal(name, signal.SIGTERM)
-            deadline = time.monotonic() + timeout_s
-            for name in group:
-                proc = self.procs[name]
-                try:
-                    proc.wait(max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    self._emit(name, f"did not stop within {timeout_s:.0f} s of SIGTERM: killing")
-                    self._signal(name, signal.SIGKILL)
-                    proc.wait(5)
-                self.stop_codes[name] = proc.returncode
+        order = [n for n in reversed(list(self.procs)) if n not in observers]
+        order += [n for n in self.procs if n in observers]
+        for name in order:
+            proc = self.procs[name]
+            self._signal(name, signal.SIGTERM)
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self._emit(name, f"did not stop within {timeout_s:.0f} s of SIGTERM: killing")
+                self._signal(name, signal.SIGKILL)
+                proc.wait(5)
+            self.stop_codes[name] = proc.returncode
         if self._pump is not None:
             self._pump.join(timeout=3)
         return dict(self.stop_codes)

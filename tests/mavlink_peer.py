@@ -214,6 +214,7 @@ class Px4Peer:
         self.drop_commands = 0  # ignore this many COMMAND_LONGs (no ack) before answering
         self.silent_commands: set[int] = set()  # never answer these command ids
         self.single_mode_ack = False  # answer DO_SET_MODE with one ack only (not PX4-like)
+        self.mode_verdict_delay_s = 0.0  # the commander's DO_SET_MODE verdict this long after the first ack
         self.paused = False  # True: neither send nor answer (PX4 gone)
         self.text_after_ack_s = 0.05  # reason texts trail the ack, as they may on PX4
         self.imu_accel = (-0.03, 0.07, -9.82)
@@ -436,13 +437,20 @@ class Px4Peer:
             if not self.single_mode_ack:
                 self._ack(cmd, A, src)  # the MAVLink receiver's ack
             main, sub = int(m.param2), int(m.param3)
-            if main == MAIN_OFFBOARD and self.armed and not self.offboard_signal():
-                self._ack(cmd, TR, src)
-                self._later(self.text_after_ack_s, lambda: self.statustext(
-                    4, "Switching to Offboard is currently not available"))
-                return
-            self.custom_mode = pack_custom_mode(main, sub)
-            self._ack(cmd, A, src)
+
+            def verdict() -> None:  # the commander's
+                if main == MAIN_OFFBOARD and self.armed and not self.offboard_signal():
+                    self._ack(cmd, TR, src)
+                    self._later(self.text_after_ack_s, lambda: self.statustext(
+                        4, "Switching to Offboard is currently not available"))
+                    return
+                self.custom_mode = pack_custom_mode(main, sub)
+                self._ack(cmd, A, src)
+
+            if self.mode_verdict_delay_s > 0:
+                self._later(self.mode_verdict_delay_s, verdict)
+            else:
+                verdict()
         elif cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             force = abs(m.param2 - mav.ARM_FORCE_MAGIC) < 0.5
             if m.param1 >= 0.5:

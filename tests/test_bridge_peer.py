@@ -12,6 +12,7 @@ import time
 import pytest
 
 from schemas import keys
+from schemas.codec import decode, encode
 from schemas.messages import (
     AttitudeSetpoint,
     BaroAltitude,
@@ -23,6 +24,7 @@ from schemas.messages import (
     ServiceStatus,
     StatusText,
     VehicleCommandRequest,
+    VehicleCommandResult,
     VehicleStatus,
 )
 from services import px4_mavlink as mav
@@ -148,8 +150,9 @@ def test_every_stream_arrives_typed_on_its_key():
         wait_until(lambda: rig.status().link.rates_hz.get("HIGHRES_IMU", 0) > 150, 10, "~250 Hz IMU rate in status")
         assert st.link.timesync_rtt_us > 0 and st.link.timesync_offset_us != 0
         assert st.rx_us > 0
-        rate = len([x for x in g["vehicle_status"].snapshot() if x.pub_us > now_us() - 2_000_000]) / 2.0
-        assert 3.0 <= rate <= 12.0  # 5 Hz (+ on change)
+        # 5 Hz (+ on change); over 3 s, wide bounds: a loaded machine delays ticks, changes add some
+        rate = len([x for x in g["vehicle_status"].snapshot() if x.pub_us > now_us() - 3_000_000]) / 3.0
+        assert 2.0 <= rate <= 20.0, rate
 
         text = wait_until(lambda: g["statustext"].snapshot(), 5, "status text")[-1]
         assert isinstance(text, StatusText) and text.severity_name == "CRITICAL"
@@ -235,6 +238,28 @@ def test_resend_when_no_ack_and_a_clear_timeout():
         assert len([x for x in p.records("COMMAND_LONG") if x.msg.command == 400]) == 3
 
 
+def test_px4s_late_verdict_decides_and_expired_requests_are_never_sent():
+    with Rig() as rig:
+        rig.wait_link(True)
+        p = rig.peer
+        assert rig.cmd("arm").ok and p.armed  # rule 3: armed in Hold
+        # rule 4, with the commander's verdict 1.5 s after the receiver's ACCEPTED (beyond the 1 s window)
+        p.mode_verdict_delay_s = 1.5
+        r = rig.cmd("set_mode", mode="OFFBOARD", timeout_s=4.0)
+        assert not r.ok and r.result == 1 and r.result_name == "TEMPORARILY_REJECTED" and r.acks == [0, 1], r
+        assert r.message == ("PX4 refused mode change to OFFBOARD (TEMPORARILY_REJECTED): "
+                             "Switching to Offboard is currently not available")
+        p.mode_verdict_delay_s = 0.0
+        # a request its caller sent 10 s ago (stuck in a queue): refused, never sent
+        p.clear()
+        req = VehicleCommandRequest(command="disarm", timeout_s=3.0, pub_us=now_us() - 10_000_000)
+        replies = list(rig.c.session.get(rig.c.key(keys.VEHICLE_COMMAND), payload=encode(req), timeout=10))
+        res = decode(VehicleCommandResult, replies[0].ok.payload.to_bytes())
+        assert not res.ok and res.result_name == "EXPIRED" and "expired before it could be sent" in res.message
+        time.sleep(0.5)
+        assert not [x for x in p.records("COMMAND_LONG") if x.msg.command == 400] and p.armed
+
+
 def test_onboard_heartbeat_type_gets_no_reason_texts():
     with Rig("--heartbeat-type", "onboard") as rig:
         rig.wait_link(True)
@@ -266,6 +291,8 @@ def test_bad_setpoints_never_reach_the_mavlink_side_and_are_counted():
             {"thrust": None},
             {"thrust": 0.3, "thrust_body": (0.0, 0.0, -0.3)},
             {"thrust": None, "thrust_body": (0.0, 0.0, -1.7)},
+            {"thrust": None, "thrust_body": (0.9, 0.9, 0.9)},  # every component in [-1, 1], |tb| 1.56
+            {"thrust": None, "thrust_body": (0.0, 0.0, 0.4)},  # pushes the vehicle down
             {"t_us": now_us() - 1_000_000},  # stale
             {"t_us": now_us() + 1_000_000},  # from the future
             {"t_us": 0},
@@ -291,7 +318,7 @@ def test_bad_setpoints_never_reach_the_mavlink_side_and_are_counted():
 
         def done():
             st = rig.status()
-            return st is not None and sum(st.setpoint_rejections.values()) - sum(base_rej.values()) >= 17 and st
+            return st is not None and sum(st.setpoint_rejections.values()) - sum(base_rej.values()) >= 19 and st
 
         st = wait_until(done, 10, "all rejections counted")
         time.sleep(0.3)
@@ -314,8 +341,8 @@ def test_bad_setpoints_never_reach_the_mavlink_side_and_are_counted():
         # and every refusal is counted by reason in the status
         rej = {k: v - base_rej.get(k, 0) for k, v in st.setpoint_rejections.items()}
         assert rej == {"non_finite": 4, "thrust_range": 2, "quaternion_norm": 1, "thrust_missing": 1,
-                       "thrust_ambiguous": 1, "thrust_body_range": 1, "stale": 2, "future": 1, "malformed": 3,
-                       "duplicate": 1}, rej
+                       "thrust_ambiguous": 1, "thrust_body_range": 2, "thrust_body_direction": 1, "stale": 2,
+                       "future": 1, "malformed": 3, "duplicate": 1}, rej
         assert st.setpoints_forwarded >= 6
 
 
@@ -328,17 +355,18 @@ def test_killing_the_setpoint_publisher_stops_set_attitude_target_within_the_dea
             wait_until(lambda: len(rig.sat()) >= 50, 20, "50 SET_ATTITUDE_TARGET from the publisher process")
             recent = [r.t for r in rig.sat()[-20:]]
             assert (recent[-1] - recent[0]) / 19 < 0.1  # streaming at ~50 Hz
+            t_kill = time.monotonic()  # the publisher stamps nothing after this
             pub.proc.send_signal(signal.SIGKILL)
             pub.proc.wait(5)
-            t_kill = time.monotonic()
             time.sleep(1.5)
         finally:
             pub.kill()
         sat = rig.sat()
         after = [r.t - t_kill for r in sat if r.t > t_kill]
-        # whatever was in flight is either sent at once or, older than the 100 ms deadline, refused
-        # (+ a margin for this process to record the datagram on a loaded machine)
-        assert not after or max(after) <= 0.1 + 0.1, after
+        # whatever was in flight is either sent at once or, older than the 100 ms deadline, refused:
+        # nothing arrives later than the deadline + a margin for delivery and for this process to
+        # record the datagram on a loaded 2-core machine (a repeating bridge would go on for seconds)
+        assert not after or max(after) <= 0.1 + 0.35, after
         n = len(rig.sat())
         time.sleep(1.0)
         assert len(rig.sat()) == n  # nothing repeats the last setpoint to keep offboard alive

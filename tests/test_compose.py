@@ -18,9 +18,12 @@ DOC = yaml.safe_load((ROOT / "compose.yaml").read_text())
 STACK = ["px4_bridge", "sim", "estimator", "controller", "recorder"]
 
 
-def test_stack_services_exist_with_the_router():
+def test_stack_services_exist_with_the_router_of_our_zenoh_version():
+    from importlib.metadata import version
+
     assert set(STACK) | {"zenoh", "px4-sitl"} <= set(DOC["services"])
-    assert DOC["services"]["zenoh"]["image"].startswith("eclipse/zenoh:")
+    # The router container runs the same Zenoh release as the services' eclipse-zenoh.
+    assert DOC["services"]["zenoh"]["image"] == f"eclipse/zenoh:{version('eclipse-zenoh')}"
 
 
 @pytest.mark.parametrize("name", STACK)

@@ -7,8 +7,7 @@ import sys
 
 import pytest
 
-from services.sim.app import build_parser, make_config
-from services.sim.mavlink_link import int_to_param_float, param_float_to_int
+from services.sim.app import build_parser, main, make_config
 
 
 def conf(*argv):
@@ -42,9 +41,22 @@ def test_params_file_and_flags(tmp_path):
         conf("--noise", "nan")
 
 
-def test_int32_params_travel_bytewise_like_px4():
-    assert param_float_to_int(int_to_param_float(2)) == 2
-    assert int_to_param_float(2) != 2.0
+def test_config_errors_exit_2_naming_the_setting(tmp_path, capsys):
+    assert main(["--vehicle", "a/b"]) == 2  # the runtime's ConfigError, not a traceback
+    assert "vehicle" in capsys.readouterr().err
+    f = tmp_path / "bad.toml"
+    f.write_text('mass_kg = "x"\n')
+    assert main(["--params", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "mass_kg must be a number" in err and "bad.toml" in err
+    f.write_text("[px4]\nCOM_OF_LOSS_T = -inf\n")
+    assert main(["--params", str(f)]) == 2
+    assert "COM_OF_LOSS_T must be finite" in capsys.readouterr().err
+    f.write_text("mass_kg = \n")  # not TOML
+    assert main(["--params", str(f)]) == 2
+    assert main(["--params", str(tmp_path / "missing.toml")]) == 2
+    assert main(["--physics-hz", "0"]) == 2
+    assert "physics_hz" in capsys.readouterr().err
 
 
 def test_help_documents_instance_rates_seed_noise_params():

@@ -17,7 +17,8 @@ pytestmark = pytest.mark.integration
 
 GCS, ONBOARD = 6, 18
 ACCEPTED, TEMPORARILY_REJECTED = 0, 1
-HOLD_MODE, OFFBOARD_MODE, RTL_MODE = 0x03040000, 0x00060000, 0x05040000
+HOLD_MODE, OFFBOARD_MODE, RTL_MODE, POSCTL_MODE = 0x03040000, 0x00060000, 0x05040000, 0x00030000
+ARM_DENIED = "Arming denied: Resolve system health failures first"
 
 
 class MavClient:
@@ -188,9 +189,16 @@ def test_commander_refusals_two_acks_and_statustext_chunks(sim_factory):
     assert "Switching to Offboard is currently not available" in mc.texts(since)
     hb = mc.heartbeat_after(time.monotonic())
     assert hb.custom_mode == HOLD_MODE and hb.base_mode & 0x80
-    # no RC: Position is not available
+    # no RC: Position cannot run, so it is refused while armed
     assert mc.command(176, 1, 3, 0, n_acks=2) == [ACCEPTED, TEMPORARILY_REJECTED]
     assert mc.command(400, 0) == [ACCEPTED]  # disarm on the ground
+    # disarmed, Position is accepted (UserModeIntention) and arming in it is refused (no RC)
+    assert mc.command(176, 1, 3, 0, n_acks=2) == [ACCEPTED, ACCEPTED]
+    mc.wait("HEARTBEAT", pred=lambda m: m.custom_mode == POSCTL_MODE and not m.base_mode & 0x80,
+            since=time.monotonic())
+    since = time.monotonic()
+    assert mc.command(400, 1) == [TEMPORARILY_REJECTED]
+    assert "".join(mc.texts(since)) == ARM_DENIED
     assert mc.command(31999, 1) == [3]  # unknown command: UNSUPPORTED
 
 
@@ -203,9 +211,11 @@ def test_statustext_only_for_gcs_heartbeats(sim_factory):
     assert mc.of("STATUSTEXT") == []  # an onboard controller hears no reasons
     mc.hb_type = GCS
     mc.send(mc.mav.heartbeat_encode(GCS, 8, 0, 0, 0, 3))
-    time.sleep(0.3)
+    # PX4 kept the reason it could not send (its mavlink_log queue) and delivers it now
+    wait_until(lambda: "".join(mc.texts()) == ARM_DENIED, 5, "the queued reason")
+    since = time.monotonic()
     assert mc.command(400, 1) == [TEMPORARILY_REJECTED]
-    assert "".join(mc.texts()) == "Arming denied: Resolve system health failures first"
+    assert "".join(mc.texts(since)) == ARM_DENIED
 
 
 @pytest.mark.timeout(90)
@@ -320,7 +330,8 @@ PREARM_CHECK = 0x10000000
 def test_prearm_bit_and_thrust_body_setpoints(sim_factory):
     """SYS_STATUS' pre-arm health bit says when PX4 would arm (after the boot window; in OFFBOARD
     only with the signal), and a THRUST_BODY_SET setpoint (the MAVLink 2 extension pymavlink's
-    common.xml lacks) flies like the same collective thrust."""
+    common.xml lacks) flies like the same collective thrust. Its quaternion is not normalised
+    (|q| = 2): PX4 takes it anyway (the signal) and normalises it (the attitude)."""
     from services.px4_mavlink import pack_set_attitude_target
 
     _proc, mc, _ = sim_factory(boot_delay="2.0")
@@ -334,7 +345,7 @@ def test_prearm_bit_and_thrust_body_setpoints(sim_factory):
     mc.wait("SYS_STATUS", pred=lambda m: not m.onboard_control_sensors_health & PREARM_CHECK, since=t)
 
     def body_setpoint():
-        return pack_set_attitude_target(mc.mav, 0, 1, 1, 7 | 32, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0,
+        return pack_set_attitude_target(mc.mav, 0, 1, 1, 7 | 32, (2.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0,
                                         (0.0, 0.0, -0.72))
 
     stop = threading.Event()
@@ -354,6 +365,8 @@ def test_prearm_bit_and_thrust_body_setpoints(sim_factory):
         # `thrust` is 0 in these frames: only a used thrust_body makes it climb.
         lp = mc.wait("LOCAL_POSITION_NED", pred=lambda m: m.z < -1.5, since=t, timeout_s=10)
         assert lp.vz < -0.5
+        att = mc.of("ATTITUDE", since=t)[-1]
+        assert abs(att.roll) < 0.1 and abs(att.pitch) < 0.1  # level: q normalised to identity
     finally:
         stop.set()
         streamer.join(2)

@@ -205,6 +205,35 @@ def test_deterministic_per_seed_and_different_across_seeds():
     assert run(7) != run(8)
 
 
+def test_imu_noise_does_not_depend_on_other_outputs_or_their_rates():
+    """Each sensor has its own generator: reading the estimate outputs (or reading them more
+    often, as a higher LOCAL_POSITION_NED / ATTITUDE stream rate does) leaves the IMU alone."""
+
+    def imu(outputs):
+        sim = BatchSim(seed=5, outputs=outputs)
+        return [(m.accel_m_s2, m.gyro_rad_s) for m in sim.run_for(0.5) if isinstance(m, ImuSample)]
+
+    ref = imu({"imu"})
+    assert len(ref) == 125
+    assert imu(None) == ref  # every output
+    assert imu({"imu", "local_position", "attitude", "baro"}) == ref
+    p = SimParams()
+    a, b = Sensors(p, seed=5), Sensors(p, seed=5)
+    pl = Plant(p)
+    seq_a, seq_b = [], []
+    for k in range(50):
+        t = 4000 * (k + 1)
+        seq_a.append(a.imu(pl, t, 0.004))
+        for _ in range(3):  # b's other outputs read 3x as often
+            b.local_position(pl)
+            b.attitude(pl, t)
+            b.baro(pl, 0.02)
+        seq_b.append(b.imu(pl, t, 0.004))
+    assert seq_a == seq_b
+    # the attitude estimate error evolves on the sim clock: two reads at one time agree
+    assert b.attitude(pl, 999_000) == b.attitude(pl, 999_000)
+
+
 def test_wind_pushes_a_free_body_downwind():
     p = SimParams(wind_ned_m_s=(3.0, 0.0, 0.0))
     pl = Plant(p, Wind((3.0, 0.0, 0.0)))
@@ -234,3 +263,23 @@ def test_params_file_overrides(tmp_path):
         SimParams.from_mapping({"px4": {"NOPE": 1}})
     with pytest.raises(ValueError, match="imu_hz"):
         SimParams(imu_hz=2000.0)
+
+
+@pytest.mark.parametrize(("data", "named"), [
+    ({"mass_kg": "x"}, "mass_kg must be a number"),
+    ({"mass_kg": 0}, "mass_kg must be > 0"),
+    ({"max_thrust_n": -5.0}, "max_thrust_n must be > 0"),
+    ({"drag_n_per_m_s": -1.0}, "drag_n_per_m_s must be >= 0"),
+    ({"accel_noise_m_s2": float("inf")}, "accel_noise_m_s2 must be finite"),
+    ({"imu_hz": True}, "imu_hz must be a number"),
+    ({"home_alt_amsl_m": None}, "home_alt_amsl_m must be a number"),
+    ({"wind_ned_m_s": "abc"}, "wind_ned_m_s must be 3 numbers"),
+    ({"wind_ned_m_s": [1, "x", 0]}, "wind_ned_m_s must be a number"),
+    ({"px4": {"COM_OF_LOSS_T": "x"}}, "PX4 parameter COM_OF_LOSS_T must be a number"),
+    ({"COM_OF_LOSS_T": float("nan")}, "PX4 parameter COM_OF_LOSS_T must be finite"),
+    ({"NAV_RCL_ACT": 2.5}, "PX4 parameter NAV_RCL_ACT is an integer"),
+    ({"px4": [1]}, "must be a table"),
+])
+def test_bad_parameter_values_name_the_parameter(data, named):
+    with pytest.raises(ValueError, match=named):
+        SimParams.from_mapping(data)

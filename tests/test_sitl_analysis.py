@@ -144,3 +144,23 @@ def test_time_to_offboard_prefers_the_autopilots_own_state():
     assert s["time_to_offboard_s"] == pytest.approx(1.2)
     assert s["time_to_offboard_status_s"] == pytest.approx(1.5)  # the heartbeat showed it later
     assert s["time_to_offboard_source"].startswith("autopilot state")
+
+
+def test_step_is_judged_through_the_hold_that_follows_it():
+    """The altitude step's own segment may end before the truth settles (the controller moves
+    on when its estimate is close): overshoot and settling are judged until the setpoint moves."""
+    f = Flight()
+    for i in range(400):
+        t = i / 10
+        step, alt_sp = ("takeoff", 2.0) if t < 10 else ("altitude 5 m", 5.0) if t < 11 else ("hold 29 s", 5.0)
+        if 10 <= t < 10.1:
+            alt_sp = 2.0  # the step's first status still carries the old setpoint
+        f.controller.append(_ctrl(t, "MISSION", alt_sp, step))
+    for i in range(4000):
+        t = i / 100
+        alt = 2.0 if t < 10 else 5.0 + 0.3 * math.exp(-(t - 12) ** 2 * 4) if t < 20 else 5.0  # bump at 12 s
+        f.truth.append(_truth(t, alt))
+    s = analyse(f)
+    assert s["step_from_m"] == 2.0 and s["step_to_m"] == 5.0
+    assert s["step_overshoot_pct"] == pytest.approx(10.0, rel=0.02)  # 0.3 m of a 3 m step, after 11 s
+    assert s["settling_s"] > 2.0  # the bump at 12 s counts; measured from the step's start at 10 s

@@ -41,25 +41,41 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(conf: RecorderConfig) -> int:
+    """0 when the recording was written and closed; 1 when writing failed; 2 when the file
+    cannot be created."""
+    try:
+        sink = McapSink(conf.output, metadata={"vehicle": conf.runtime.vehicle, "version": __version__})
+    except OSError as exc:
+        print(f"recorder: cannot create {conf.output}: {exc}", file=sys.stderr)
+        return 2
+    failures: list[Exception] = []
     with Service("recorder", conf.runtime) as svc:
-        sink = McapSink(conf.output, metadata={"vehicle": svc.vehicle, "version": __version__})
         pending: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
 
         def writer() -> None:
-            while True:
-                item = pending.get()
-                if item is None:
-                    return
-                if not sink.write(*item):
-                    svc.count_rejection(item[0], "not a known key or not decodable")
-                svc.counters["written"] = sink.written
+            try:
+                while True:
+                    item = pending.get()
+                    if item is None:
+                        return
+                    if not sink.write(*item):
+                        svc.count_rejection(item[0], "not a known key or not decodable")
+                    svc.counters["written"] = sink.written
+            except Exception as exc:  # a full disk, most likely: the service stops and says so
+                failures.append(exc)
+                raise
 
         def finish() -> None:
             # Stop receiving first, then drain what is queued, then close the file.
             sub.undeclare()
             pending.put(None)
             writer_thread.join()
-            sink.close()
+            try:
+                sink.close()
+            except OSError as exc:
+                failures.append(exc)
+                svc.log.error("could not finish %s: %s", conf.output, exc)
+                return
             svc.log.info("recording closed", extra={"fields": {"path": str(conf.output),
                                                                 "messages": sink.written}})
 
@@ -69,7 +85,7 @@ def run(conf: RecorderConfig) -> int:
         svc.on_stop(finish)
         svc.log.info("recording", extra={"fields": {"path": str(conf.output), "keys": pattern}})
         svc.run_forever()
-    return 0
+    return 1 if failures else 0
 
 
 def main(argv: list[str] | None = None) -> int:

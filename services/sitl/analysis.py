@@ -7,7 +7,6 @@ on the host wall clock (``pub_us``), the clock every process shares.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -147,11 +146,20 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
         {"step": name, "altitude_m": round(a, 3), "duration_s": round((e - s) / 1e6, 2)} for s, e, a, name in segs
     ]
 
-    # The step: the first change of setpoint between two mission segments, both airborne.
+    # The step: the first change of setpoint between two airborne mission segments. It starts
+    # when its mission step starts (a status may still carry the old setpoint for a moment) and
+    # is judged until the setpoint changes again (the hold after it included).
     out["step_overshoot_pct"] = out["settling_s"] = None
-    for prev, cur in itertools.pairwise(segs):
+    for i in range(1, len(segs)):
+        prev, cur = segs[i - 1], segs[i]
         if prev[2] > 0.5 and cur[2] > 0.5 and abs(cur[2] - prev[2]) > 0.5:
-            os_pct, settle = step_response(t, alt, cur[0], prev[2], cur[2], cur[1], g.settling_band)
+            t0 = prev[0] if prev[3] == cur[3] else cur[0]  # prev may be the step's stale-setpoint start
+            end = cur[1]
+            for later in segs[i + 1:]:
+                if abs(later[2] - cur[2]) > 1e-3:
+                    break
+                end = later[1]
+            os_pct, settle = step_response(t, alt, t0, prev[2], cur[2], end, g.settling_band)
             out["step_overshoot_pct"], out["settling_s"] = os_pct, settle
             out["step_from_m"], out["step_to_m"] = prev[2], cur[2]
             break

@@ -33,7 +33,6 @@ from schemas.messages import (
     GroundTruth,
     LocalPosition,
     Px4Attitude,
-    StatusText,
     VehicleStatus,
 )
 from services import __version__, launcher
@@ -167,15 +166,19 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
     return flight, {k: len(v) for k, v in sorted(rec.items())}, source
 
 
-def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, goals: Goals) -> dict:
+def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, goals: Goals,
+                 stack_code: int | None = 0) -> dict:
+    """summary.json and flight.png from the flight folder's recording. ``stack_code`` is the
+    launcher's verdict (0: every service stopped cleanly and the controller succeeded)."""
     mcap_path = flight_dir / "recording.mcap"
     flight, counts, truth_source = load_flight(mcap_path, vehicle)
     summary = analyse(flight, goals)
     summary["truth_source"] = truth_source
     summary["controller_exit_code"] = controller_code
+    summary["stack_exit_code"] = stack_code
     summary["recording"] = {"path": str(mcap_path), "messages_per_key": counts}
     summary["versions"] = _versions()
-    summary["passed"] = bool(summary["passed"] and controller_code == 0)
+    summary["passed"] = bool(summary["passed"] and controller_code == 0 and stack_code == 0)
     try:
         plot_flight(flight, flight_dir / "flight.png", title=f"SITL flight {flight_dir.name}")
         summary["plot"] = str(flight_dir / "flight.png")
@@ -243,8 +246,12 @@ def main(argv: list[str] | None = None) -> int:
             svc.subscribe(keys.CONTROLLER_STATUS, progress.on("controller"))
             svc.subscribe(keys.ESTIMATOR_STATE, progress.on("estimate"))
             svc.subscribe(keys.GROUND_TRUTH, progress.on("truth"))
-            svc.subscribe(keys.STATUSTEXT, lambda m: progress.on("text")(m) if isinstance(m, StatusText) else None)
-            stack.start()
+            svc.subscribe(keys.STATUSTEXT, progress.on("text"))
+            try:
+                stack.start()
+            except launcher.ComposeError as exc:
+                out.write(f"flightstack sitl: {exc}\n")
+                return 1
             result: dict[str, int] = {}
             waiter = threading.Thread(target=lambda: result.setdefault("code", stack.wait(stop)), daemon=True)
             waiter.start()
@@ -265,7 +272,11 @@ def main(argv: list[str] | None = None) -> int:
     if not (flight_dir / "recording.mcap").exists():
         out.write("no recording was written (did the recorder start?)\n")
         return 1
-    summary = write_report(flight_dir, args.vehicle, controller_rc, Goals())
+    try:
+        summary = write_report(flight_dir, args.vehicle, controller_rc, Goals(), stack_code=result.get("code"))
+    except Exception as exc:  # an unfinished or corrupt MCAP file, most likely
+        out.write(f"the recording {flight_dir / 'recording.mcap'} cannot be read: {type(exc).__name__}: {exc}\n")
+        return 1
     _print_summary(summary, out)
     out.write(f"report: {flight_dir / 'summary.json'}  plot: {summary['plot']}\n")
     return 0 if summary["passed"] else 1

@@ -1,7 +1,7 @@
 # A small stack for the launcher's tests: two echo services on the shared runtime.
 services:
   router:
-    image: eclipse/zenoh:1.4.0
+    image: eclipse/zenoh:1.10.2
     x-local:
       skip: true
   first:
