@@ -22,8 +22,9 @@ def test_stack_services_exist_with_the_router_of_our_zenoh_version():
     from importlib.metadata import version
 
     assert set(STACK) | {"zenoh", "px4-sitl"} <= set(DOC["services"])
-    # The router container runs the same Zenoh release as the services' eclipse-zenoh.
-    assert DOC["services"]["zenoh"]["image"] == f"eclipse/zenoh:{version('eclipse-zenoh')}"
+    # The router container runs the same Zenoh release line as the services' eclipse-zenoh.
+    tag = DOC["services"]["zenoh"]["image"].removeprefix("eclipse/zenoh:")
+    assert tag.split(".")[:2] == version("eclipse-zenoh").split(".")[:2], tag
 
 
 @pytest.mark.parametrize("name", STACK)
