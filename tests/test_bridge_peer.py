@@ -159,7 +159,11 @@ def test_every_stream_arrives_typed_on_its_key():
         assert text.text == "Preflight Fail: this text is longer than fifty characters, so it comes in chunks"
 
         assert rig.cmd("set_mode", mode="HOLD").ok
-        acks = wait_until(lambda: [a for a in g["command_ack"].snapshot() if a.command == 176], 5, "acks")
+        # already in HOLD: the heartbeat may confirm before the second ack even arrived
+        acks = wait_until(lambda: (a := [a for a in g["command_ack"].snapshot() if a.command == 176]) and
+                          len(a) >= 2 and a, 5, "both acks")
+        time.sleep(0.2)
+        acks = [a for a in g["command_ack"].snapshot() if a.command == 176]
         assert all(isinstance(a, CommandAck) and a.result_name == "ACCEPTED" and a.rx_us > 0 for a in acks)
         assert len(acks) == 2  # PX4's double ack, both published raw
         health = wait_until(lambda: rig.health.snapshot(), 5, "bridge health")[-1]

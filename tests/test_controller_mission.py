@@ -116,8 +116,32 @@ def test_parameter_file_overrides_and_rejects_unknown(tmp_path):
     with pytest.raises(ConfigError, match="unknown parameter 'vz_kpp'"):
         load_parameters(f, conf)
     f.write_text("[altitude]\nvz_kp = 'fast'\n")
-    with pytest.raises(ConfigError, match="expected float"):
+    with pytest.raises(ConfigError, match=r"\[altitude\] vz_kp: expected a number, got 'fast'"):
         load_parameters(f, conf)
+
+
+def test_parameter_file_rejects_floats_and_bools_for_integer_settings(tmp_path):
+    conf = config_from_args(build_parser().parse_args([]))
+    f = tmp_path / "p.toml"
+    f.write_text("[sequencer]\nmax_retries = 3.5\n")
+    with pytest.raises(ConfigError, match=r"\[sequencer\] max_retries: expected an integer, got 3.5 \(write it "
+                                          r"without a decimal point\)"):
+        load_parameters(f, conf)
+    f.write_text("[sequencer]\nmin_stream_setpoints = 20.0\n")  # integral, but a float: still refused
+    with pytest.raises(ConfigError, match="min_stream_setpoints: expected an integer, got 20.0"):
+        load_parameters(f, conf)
+    f.write_text("[sequencer]\nmax_retries = true\n")
+    with pytest.raises(ConfigError, match="max_retries: expected an integer, got True"):
+        load_parameters(f, conf)
+    assert conf.sequencer.max_retries == 8 and isinstance(conf.sequencer.max_retries, int)
+    # an integer for a float setting is fine, and stored as a float
+    f.write_text("[sequencer]\nstream_s = 2\nmax_retries = 4\n[altitude]\nvz_kp = true\n")
+    with pytest.raises(ConfigError, match="vz_kp: expected a number, got True"):
+        load_parameters(f, conf)
+    f.write_text("[sequencer]\nstream_s = 2\nmax_retries = 4\n")
+    load_parameters(f, conf)
+    assert conf.sequencer.stream_s == 2.0 and isinstance(conf.sequencer.stream_s, float)
+    assert conf.sequencer.max_retries == 4
     f.write_text("[motors]\nx = 1\n")
     with pytest.raises(ConfigError, match="unknown section"):
         load_parameters(f, conf)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -240,13 +241,22 @@ def test_happy_path_visits_every_phase_in_order_and_lands():
     assert px4.seq.done and px4.seq.success, px4.reasons()
     assert px4.phase_path() == [Phase.WAIT_LINK, Phase.WAIT_ESTIMATE, Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM,
                           Phase.MISSION, Phase.LAND, Phase.DISARM, Phase.DONE]
-    assert [c[1] for c in px4.commands] == ["set_mode", "arm", "disarm"] or \
-        [c[1] for c in px4.commands] == ["set_mode", "arm"]  # PX4 may disarm by itself first
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm", "disarm"]
     assert px4.commands[0][2] == "OFFBOARD"
     res = px4.seq.result()
     assert res.success and res.phase == "DONE" and res.steps_completed == res.steps_total
     assert "complete" in res.reason
     assert px4.z == 0.0 and not px4.armed
+
+
+def test_px4_disarming_by_itself_after_touchdown_needs_no_disarm_command():
+    # PX4's land detector is slow (3 s) but it disarms 0.5 s after ground contact: the controller
+    # sees the vehicle disarmed on the ground while still landing and is done without a disarm
+    px4 = make(px4={"land_detect_s": 3.0, "auto_disarm_s": 0.5})
+    px4.run(80.0)
+    assert px4.seq.success, px4.reasons()
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm"]
+    assert px4.seq.phase is Phase.DONE and not px4.armed
 
 
 def test_offboard_requested_only_after_streaming_for_the_configured_time():
@@ -336,17 +346,60 @@ def test_setpoints_always_finite_unit_quaternion_and_within_thrust_limits():
         assert math.fsum(q * q for q in sp.q_wxyz) == pytest.approx(1.0)
 
 
-def test_after_touchdown_waits_for_px4s_land_detector_before_disarming():
-    px4 = make(px4={"land_detect_s": 1.5, "auto_disarm_s": None})
+def _ground_contact_and_landed_times(px4: ScriptedPX4) -> dict:
+    """Record, during LAND, when the vehicle touched the ground and when PX4 first said landed, and the
+    sequencer's phase then."""
+    seen: dict = {}
+
+    def watch(p: ScriptedPX4) -> bool:
+        if p.seq.phase in (Phase.LAND, Phase.DISARM):
+            if "contact" not in seen and p.z >= 0.0:
+                seen["contact"] = p.t
+            if "contact" in seen and "landed" not in seen and p.landed_state() == 1:
+                seen["landed"] = p.t
+                seen["phase_at_landed"] = p.seq.phase
+        return False
+
+    px4.hooks.append((watch, lambda p: None))
+    return seen
+
+
+def test_no_vertical_motion_while_px4_says_in_air_keeps_descending_until_px4_says_landed():
+    # PX4's land detector needs 2 s on the ground; the estimate shows no vertical motion after 1 s.
+    # Idle thrust then would drop a vehicle that is in fact still flying (estimate off): the
+    # controller keeps the slow descent until PX4 says landed.
+    px4 = make(px4={"land_detect_s": 2.0, "auto_disarm_s": None})
+    seen = _ground_contact_and_landed_times(px4)
     px4.run(80.0)
     assert px4.seq.success, px4.reasons()
+    assert seen["phase_at_landed"] is Phase.LAND  # still descending (not idle) when PX4 concluded
+    entry = next((t, r) for t, p, r in px4.seq.timeline if p == "DISARM")
+    assert entry[1] == "touchdown (PX4 reports landed); disarming"
+    assert entry[0] >= seen["landed"]
+    assert ("landing: no vertical motion, but PX4 still reports IN_AIR: descending slowly for up to 3 s more"
+            in px4.reasons())
+    # until then the cascade commanded thrust, not the idle setpoint
+    descent = [sp.thrust for t, sp in px4.setpoints if seen["contact"] + 1.2 <= t < seen["landed"]]
+    assert descent and min(descent) > 0.1 + 0.05
     assert [c[1] for c in px4.commands].count("disarm") == 1
     assert not any("Disarming denied" in r for r in px4.reasons())
+
+
+def test_px4_never_saying_landed_ends_the_descent_after_a_bounded_time():
+    # PX4's land detector is far slower than touchdown_confirm_s: the controller goes to idle
+    # after still_s + touchdown_confirm_s, then the DISARM phase waits for PX4 before disarming
+    px4 = make(px4={"land_detect_s": 9.0, "auto_disarm_s": None}, touchdown_confirm_s=2.0)
+    seen = _ground_contact_and_landed_times(px4)
+    px4.run(80.0)
+    assert px4.seq.success, px4.reasons()
+    t_disarm, reason = next((t, r) for t, p, r in px4.seq.timeline if p == "DISARM")
+    assert reason.startswith("touchdown (no vertical motion for 3.0 s; PX4 still reports IN_AIR)")
+    assert t_disarm < seen["landed"]
     assert any("waiting up to 3 s for PX4's land detector" in r for r in px4.reasons())
 
 
 def test_disarm_refused_while_px4_thinks_it_flies_is_retried():
-    px4 = make(px4={"land_detect_s": 4.0, "auto_disarm_s": None}, land_detect_wait_s=1.0)
+    px4 = make(px4={"land_detect_s": 4.0, "auto_disarm_s": None}, land_detect_wait_s=1.0, touchdown_confirm_s=0.5)
     px4.run(80.0)
     assert px4.seq.success
     assert any(r.startswith("PX4 refused disarming: Disarming denied: not landed; retry 1/8") for r in px4.reasons())
@@ -361,6 +414,20 @@ def test_mission_steps_are_flown_and_reported():
     assert max_alt[0] == pytest.approx(4.0, abs=0.15)
     names = {st.mission_step_name for _, st in px4.statuses}
     assert {"takeoff 2 m", "hold 1 s", "altitude 4 m", "land"} <= names
+
+
+def test_the_first_status_of_a_step_carries_that_steps_setpoint():
+    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=1.0, steps_m=[4.0], step_hold_s=1.0))
+    px4.run(80.0)
+    assert px4.seq.success
+    first: dict[str, object] = {}
+    for _, st in px4.statuses:
+        first.setdefault(st.mission_step_name, st)
+    # the vehicle took off from z = 0 (NED): 2 m up is z = -2, 4 m up z = -4
+    assert first["takeoff 2 m"].z_setpoint_ned_m == pytest.approx(-2.0)
+    assert first["hold 1 s"].z_setpoint_ned_m == pytest.approx(-2.0)
+    assert first["altitude 4 m"].z_setpoint_ned_m == pytest.approx(-4.0)
+    assert math.isnan(first["land"].z_setpoint_ned_m)
 
 
 # --- refusals and retries ------------------------------------------------------------------------
@@ -493,7 +560,10 @@ def test_estimate_lost_before_arming_stops_streaming_and_waits_again():
     px4.estimator_alive = False
     px4.run(0.5, until=lambda p: False)
     assert px4.seq.phase is Phase.WAIT_ESTIMATE
-    assert "stopped streaming before arming" in px4.reasons()[-2] or px4.seq.phase is Phase.WAIT_ESTIMATE
+    back = [(p, r) for _t, p, r in px4.seq.timeline if r.endswith("; stopped streaming before arming")]
+    assert len(back) == 1
+    assert back[0][0] == "WAIT_ESTIMATE" and back[0][1].startswith("estimate stale: last one 1")
+    assert not [c for c in px4.commands if c[1] in ("set_mode", "arm")]
     n = len(px4.setpoints)
     px4.run(0.5, until=lambda p: False)
     assert len(px4.setpoints) == n
@@ -641,5 +711,198 @@ def test_status_published_on_change_and_at_10_hz():
     assert len(times) >= 45
     gaps = [b - a for a, b in itertools.pairwise(times)]
     assert max(gaps) <= 0.1 + 0.021
-    phases = {st.phase for _, st in px4.statuses}
-    assert {"WAIT_LINK", "WAIT_ESTIMATE", "STREAM"} <= phases or "REQUEST_OFFBOARD" in phases
+    # every phase of those 5 s is published, in order (the script arms at 3 s); WAIT_ESTIMATE lasts
+    # no time here (the estimate is there when the link comes up), so it is in the timeline only
+    phases = [p for p, _ in itertools.groupby(st.phase for _, st in px4.statuses)]
+    assert phases == ["WAIT_LINK", "STREAM", "REQUEST_OFFBOARD", "ARM", "MISSION"]
+    assert px4.phase_path() == [Phase.WAIT_LINK, Phase.WAIT_ESTIMATE, Phase.STREAM, Phase.REQUEST_OFFBOARD,
+                                Phase.ARM, Phase.MISSION]
+
+
+# --- idle setpoint rate -------------------------------------------------------------------------
+
+
+def test_idle_setpoints_keep_50_hz_when_the_events_are_jittered():
+    # events (estimates) every 1..9 ms at random: the idle stream stays on its 20 ms grid, so 20 s
+    # of streaming give 1000 setpoints, not one per "first event at least 20 ms after the last"
+    rng = random.Random(7)
+    seq = Sequencer(quick_mission(), SequencerConfig(stream_s=60.0, heartbeat_lead_s=0.0))
+    status = VehicleStatus(link_up=True, nav_state=4, nav_state_name="AUTO_LOITER", landed_state=1, prearm_ok=True)
+    t, k, sent = 0.0, 0, []
+    while t < 22.0:
+        t += rng.uniform(0.001, 0.009)
+        k += 1
+        if k % 40 == 0:
+            sent += [t for a in seq.on_status(status, t) if isinstance(a, SendSetpoint)]
+        est = EstimatorState(t_us=round((30.0 + t) * 1e6), model="default", roll_rad=0.0, pitch_rad=0.0,
+                             yaw_rate_rad_s=0.0, z_ned_m=0.0, vz_ned_m_s=0.0,
+                             health=EstimatorHealth(initialised=True, healthy=True))
+        sent += [t for a in seq.on_estimate(est, t) if isinstance(a, SendSetpoint)]
+    assert seq.phase is Phase.STREAM
+    window = [x for x in sent if 1.0 <= x < 21.0]
+    assert 999 <= len(window) <= 1001
+    # never more than one event late: the longest gap is the grid plus the longest event gap
+    assert max(b - a for a, b in itertools.pairwise(sent)) < 0.02 + 0.009 + 1e-9
+
+
+# --- estimate ordering ---------------------------------------------------------------------------
+
+
+def _est(t_us: int, z: float = -1.0) -> EstimatorState:
+    return EstimatorState(t_us=t_us, model="default", roll_rad=0.0, pitch_rad=0.0, yaw_rate_rad_s=0.0, z_ned_m=z,
+                          vz_ned_m_s=0.0, health=EstimatorHealth(initialised=True, healthy=True))
+
+
+def test_estimates_not_newer_than_the_last_one_are_dropped_and_counted():
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    _in_flight(px4)
+    seq = px4.seq
+    last = seq.est
+    for t_us in (last.t_us - 4000, last.t_us):  # older, and a repeat of the same sample time
+        actions = seq.on_estimate(_est(t_us, z=-10.0), px4.t)
+        assert not [a for a in actions if isinstance(a, SendSetpoint)]  # no setpoint from an old sample
+        assert seq.est is last
+    assert seq.estimates_dropped == 2
+    assert seq.on_estimate(_est(last.t_us + 1), px4.t + 0.001)  # a newer one is used again
+    assert seq.est.t_us == last.t_us + 1 and seq.estimates_dropped == 2
+
+
+def test_old_estimates_do_not_keep_the_estimate_fresh():
+    # the estimator replays one old sample over and over: that is a stale estimate (failsafe)
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    _in_flight(px4)
+    old = px4.seq.est
+    px4.estimator_alive = False
+    px4.hooks.append((lambda p: p._take(p.seq.on_estimate(old, p.t)) and False, lambda p: None))
+    px4.run(1.0, until=lambda p: p.seq.phase is Phase.FAILSAFE)
+    assert px4.seq.phase is Phase.FAILSAFE
+    assert px4.seq.reason.startswith("estimate stale")
+    assert px4.seq.estimates_dropped > 10
+
+
+# --- FAILSAFE: LAND only while in OFFBOARD, confirmed in the status --------------------------------
+
+
+def test_failsafe_never_overrides_the_pilot():
+    refusal = Reply(ok=False, result=1, texts=["Command denied: busy"])
+    px4 = make(mission=quick_mission(hold_s=30.0), replies={"land": [refusal] * 8})
+    _in_flight(px4)
+    px4.estimator_alive = False
+    px4.run(3.0, until=lambda p: p.seq.retry == 1)
+    assert px4.seq.phase is Phase.FAILSAFE and [c[1] for c in px4.commands].count("land") == 1
+    px4.nav = px4.hb_nav = "POSCTL"  # the pilot takes over (shows in the next status)
+    px4.run(3.0, until=lambda p: p.seq.done)
+    assert px4.seq.done and not px4.seq.success
+    assert px4.seq.reason.endswith("; PX4/pilot has control (mode POSCTL): stopped commanding")
+    px4.run(10.0, until=lambda p: False)
+    assert [c[1] for c in px4.commands].count("land") == 1  # no LAND after the pilot took over
+    assert px4.nav == "POSCTL"
+
+
+def test_failsafe_land_accepted_is_confirmed_in_the_status_and_retried_if_not():
+    px4 = make(mission=quick_mission(hold_s=30.0), px4={"auto_disarm_s": None},
+               replies={"land": [Reply(ok=True, apply=False), Reply(ok=True)]})
+    _in_flight(px4)
+    px4.estimator_alive = False
+    px4.run(1.5, until=lambda p: False)
+    assert [c[1] for c in px4.commands].count("land") == 1
+    assert px4.seq.phase is Phase.FAILSAFE and not px4.seq.done  # the ack alone does not finish it
+    px4.run(10.0)
+    assert px4.seq.done
+    assert "PX4 accepted LAND but the status still shows OFFBOARD after 2.5 s; retry 1/8 in 0.5 s" in px4.reasons()
+    assert [c[1] for c in px4.commands].count("land") == 2
+    assert px4.seq.reason.endswith("; PX4 accepted LAND and lands by itself (mode AUTO_LAND)")
+    t_done = px4.seq.timeline[-1][0]
+    t_hb = min(h for h in px4.heartbeats if h >= max(t for t, c, _ in px4.commands if c == "land"))
+    assert t_done >= t_hb  # done only once a heartbeat (the status) showed AUTO_LAND
+
+
+# --- stopping and aborting -------------------------------------------------------------------------
+
+
+def _stop_when(px4: ScriptedPX4, cond: Callable[[ScriptedPX4], bool], reason: str = "SIGTERM") -> None:
+    px4.hooks.append((cond, lambda p: p._take(p.seq.stop(p.t, reason))))
+
+
+def test_stop_with_an_arm_command_in_flight_waits_for_it_and_disarms_if_accepted():
+    px4 = make(replies={"arm": [Reply(ok=True, delay_s=1.0)]}, px4={"auto_disarm_s": None})
+    _stop_when(px4, lambda p: any(c[1] == "arm" for c in p.commands))
+    px4.run(20.0)
+    assert px4.seq.done and not px4.seq.success
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason == ("controller stopped (SIGTERM) during ARM; PX4 accepted the arm command that was in "
+                              "flight: disarmed it again")
+    assert any(r.startswith("controller stopped (SIGTERM) during ARM: waiting up to 4 s for the answer to the arm "
+                            "command in flight") for r in px4.reasons())
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm", "disarm"]
+    px4.run(3.0, until=lambda p: False)
+    assert not px4.armed  # nobody left an armed vehicle behind
+
+
+def test_stop_with_an_arm_command_in_flight_that_is_refused_just_aborts():
+    px4 = make(replies={"arm": [Reply(ok=False, result=1, texts=["Arming denied: busy"], delay_s=1.0)]})
+    _stop_when(px4, lambda p: any(c[1] == "arm" for c in p.commands))
+    px4.run(20.0)
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason == "controller stopped (SIGTERM) during ARM; PX4 refused the arm command in flight"
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm"]  # no retry, no disarm
+    assert not px4.armed
+
+
+def test_abort_with_an_arm_command_in_flight_disarms_if_px4_armed():
+    # PX4 leaves OFFBOARD while the arm request is in flight (max_retries 0: that aborts), then
+    # accepts the arm: the vehicle would sit armed in Hold with nobody in control
+    px4 = make(replies={"arm": [Reply(ok=True, delay_s=1.0)]}, px4={"auto_disarm_s": None}, max_retries=0)
+
+    def leave(p: ScriptedPX4) -> None:
+        p.nav = p.hb_nav = "AUTO_LOITER"
+
+    px4.hooks.append((lambda p: any(c[1] == "arm" for c in p.commands), leave))
+    px4.run(20.0)
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason == ("PX4 keeps leaving OFFBOARD before arming (now AUTO_LOITER); PX4 accepted the arm "
+                              "command that was in flight: disarmed it again")
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm", "disarm"]
+    px4.run(3.0, until=lambda p: False)
+    assert not px4.armed
+
+
+def test_stop_after_arming_before_the_mission_disarms_instead_of_landing():
+    px4 = make(px4={"auto_disarm_s": None})
+    _stop_when(px4, lambda p: p.seq.armed_by_us and p.seq.phase is Phase.ARM)
+    px4.run(20.0)
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason == "controller stopped (SIGTERM) during ARM; PX4 accepted the arm command: disarmed it again"
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm", "disarm"]
+    assert not px4.armed
+
+
+def test_stop_in_failsafe_between_land_retries_still_retries_land():
+    busy = Reply(ok=False, result=1, texts=["Command denied: busy"])
+    px4 = make(mission=quick_mission(hold_s=30.0), replies={"land": [busy, busy, Reply(ok=True)]})
+    _in_flight(px4)
+    px4.estimator_alive = False
+    _stop_when(px4, lambda p: p.seq.retry == 1)  # SIGTERM while waiting for the first retry
+    px4.run(10.0)
+    assert [c[1] for c in px4.commands].count("land") == 3
+    assert px4.seq.reason.endswith("PX4 accepted LAND and lands by itself (mode AUTO_LAND)")
+
+
+def test_stop_after_touchdown_finishes_disarming():
+    px4 = make(px4={"land_detect_s": 1.5, "auto_disarm_s": None})
+    _stop_when(px4, lambda p: p.seq.phase is Phase.DISARM)
+    px4.run(80.0)
+    assert px4.seq.phase is Phase.DONE and px4.seq.success
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm", "disarm"]  # no LAND on the ground
+    assert not px4.armed
+
+
+def test_expire_finishes_with_what_was_left_undone():
+    px4 = make(mission=quick_mission(hold_s=30.0), replies={"land": [Reply(ok=True, delay_s=1e9)]})
+    _in_flight(px4)
+    px4._take(px4.seq.stop(px4.t, "SIGTERM"))
+    px4.run(1.0, until=lambda p: False)
+    assert not px4.seq.done
+    px4.seq.expire(px4.t, "the controller exits 8 s after the stop request")
+    assert px4.seq.done and not px4.seq.success
+    assert px4.seq.reason.endswith("; unfinished: the controller exits 8 s after the stop request")

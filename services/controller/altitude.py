@@ -14,7 +14,8 @@ u``, clamped to [0.1, 0.8]. Added:
 
 Horizontal (optional): position hold from PX4's local position x, y: P on position to a
 velocity setpoint (limited), PI on velocity to a horizontal acceleration, small-angle mapping to
-roll and pitch in the heading frame, tilt limited.
+roll and pitch in the heading frame, tilt limited (on the combined tilt; while that clamp is
+active the velocity integrators do not grow, so a long clamp does not wind them up).
 
 Sign conventions: NED, z down, ``vz`` positive down. Internally the vertical loop works in "up"
 quantities so that a positive PID output means more thrust.
@@ -28,10 +29,6 @@ from dataclasses import dataclass, field
 from services.controller.pid import PID
 
 G = 9.80665
-
-
-
-
 
 
 @dataclass
@@ -185,11 +182,18 @@ class HorizontalHold:
         self._pid = [PID(g.vel_kp_1_s, g.vel_ki_1_s2, 0.0, -lim, lim, g.accel_i_limit_m_s2) for _ in range(2)]
         self.x_sp: float | None = None
         self.y_sp: float | None = None
+        self.tilt_clamped = False  # the last update hit the tilt limit
+
+    @property
+    def integrals(self) -> tuple[float, float]:
+        """The velocity integrators (x, y NED), m/s^2."""
+        return self._pid[0].integral, self._pid[1].integral
 
     def reset(self, x_sp: float | None = None, y_sp: float | None = None) -> None:
         for p in self._pid:
             p.reset()
         self.x_sp, self.y_sp = x_sp, y_sp
+        self.tilt_clamped = False
 
     def update(self, x: float, y: float, vx: float, vy: float, yaw_rad: float, dt_s: float,
                hold_integrator: bool = False) -> tuple[float, float]:
@@ -203,6 +207,7 @@ class HorizontalHold:
         n = math.hypot(vx_sp, vy_sp)
         if n > g.vel_max_m_s:
             vx_sp, vy_sp = vx_sp * g.vel_max_m_s / n, vy_sp * g.vel_max_m_s / n
+        i_before = [p.integral for p in self._pid]
         ax = self._pid[0].update(vx_sp, vx, dt_s, hold_integrator=hold_integrator)
         ay = self._pid[1].update(vy_sp, vy, dt_s, hold_integrator=hold_integrator)
         # into the heading frame (forward, right)
@@ -214,6 +219,12 @@ class HorizontalHold:
         roll = math.atan2(a_right * math.cos(pitch), G)
         lim = g.tilt_max_rad
         tilt = math.hypot(roll, pitch)
-        if tilt > lim:
+        self.tilt_clamped = tilt > lim
+        if self.tilt_clamped:
             roll, pitch = roll * lim / tilt, pitch * lim / tilt
+            # anti-windup for the combined clamp (each axis' PID only knows its own, wider limit):
+            # an integrator may not grow in the direction of its axis' saturated output
+            for pid, i0, a in zip(self._pid, i_before, (ax, ay), strict=True):
+                if (pid.integral - i0) * a > 0:
+                    pid.integral = i0
         return roll, pitch

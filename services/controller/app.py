@@ -73,6 +73,22 @@ class ControllerConfig:
     query_margin_s: float = 2.0  # the Zenoh query waits the bridge's timeout plus this
     stay: bool = False  # keep running (and publishing status) after the mission ends
     command_workers: int = 2
+    # on SIGTERM / stop in flight the sequencer keeps running (LAND, its retries and confirmation,
+    # or disarming) until it is done or this long, then the process exits: fits a 10 s grace period
+    stop_timeout_s: float = 8.0
+
+
+def _field_kind(f: dataclasses.Field) -> str:
+    """'bool', 'int', 'float' (also ``float | None``) or 'other', from the field's annotation."""
+    t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    t = t.replace(" ", "")
+    if t == "bool":
+        return "bool"
+    if t == "int":
+        return "int"
+    if t in ("float", "float|None", "None|float", "Optional[float]"):
+        return "float"
+    return "other"
 
 
 def _apply_overrides(obj: Any, table: Any, section: str) -> None:
@@ -83,16 +99,23 @@ def _apply_overrides(obj: Any, table: Any, section: str) -> None:
         if k not in names:
             raise ConfigError(f"parameter file [{section}]: unknown parameter {k!r} "
                               f"(known: {', '.join(sorted(names))})")
+        kind = _field_kind(names[k])
         cur = getattr(obj, k)
-        if isinstance(cur, bool) or isinstance(v, bool):
-            ok = isinstance(v, bool) and isinstance(cur, bool)
-        elif isinstance(cur, int | float) or cur is None:
-            ok = isinstance(v, int | float)
-        else:
-            ok = isinstance(v, type(cur))
-        if not ok:
-            raise ConfigError(f"parameter file [{section}] {k}: expected {type(cur).__name__}, got {v!r}")
-        setattr(obj, k, float(v) if isinstance(cur, float) and not isinstance(v, bool) else v)
+        where = f"parameter file [{section}] {k}"
+        if kind == "bool":
+            if not isinstance(v, bool):
+                raise ConfigError(f"{where}: expected true or false, got {v!r}")
+        elif kind == "int":
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"{where}: expected an integer, got {v!r}"
+                                  + (" (write it without a decimal point)" if isinstance(v, float) else ""))
+        elif kind == "float":
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ConfigError(f"{where}: expected a number, got {v!r}")
+            v = float(v)
+        elif not isinstance(v, type(cur)):
+            raise ConfigError(f"{where}: expected {type(cur).__name__}, got {v!r}")
+        setattr(obj, k, v)
 
 
 def load_parameters(path: str | Path, conf: ControllerConfig) -> None:
@@ -124,15 +147,18 @@ def run_mission(
     tick_hz: float = 50.0,
     stop_event: threading.Event | None = None,
     on_status: Callable[[ControllerStatus], None] | None = None,
+    stop_timeout_s: float = 8.0,
 ) -> MissionResult:
     """Fly ``mission`` through the bridge on the Zenoh mesh of ``runtime``; return when done.
 
-    ``stop_event`` (set from another thread) stops it early, as SIGTERM does: if the vehicle is
-    armed, PX4 is commanded to LAND first. Signal handlers are installed only on the main thread.
+    ``stop_event`` (set from another thread) stops it early, as SIGTERM does: in flight PX4 is
+    commanded to LAND (retried, confirmed in the status), an arm command in flight is waited for
+    and undone; this takes at most ``stop_timeout_s``. Signal handlers are installed only on the
+    main thread.
     """
     conf = ControllerConfig(runtime=runtime, mission=mission, sequencer=sequencer or SequencerConfig(),
                             altitude=altitude or AltitudeGains(), horizontal=horizontal or HorizontalGains(),
-                            stay=stay, tick_hz=tick_hz)
+                            stay=stay, tick_hz=tick_hz, stop_timeout_s=stop_timeout_s)
     return _run(conf, stop_event, on_status)
 
 
@@ -147,7 +173,10 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
         commands: queue.Queue[SendCommand] = queue.Queue()
         logged = [0]
         counters = svc.counters
-        counters.update(setpoints=0, commands=0, command_failures=0, estimates=0, statuses=0)
+        counters.update(setpoints=0, commands=0, command_failures=0, estimates=0, statuses=0, estimates_dropped_old=0)
+        # ends the ticker and the command workers; set only after the stop sequence (not by SIGTERM,
+        # which sets svc.stop_event: the sequencer must keep running to land or disarm first)
+        halt = threading.Event()
 
         def execute(actions: list[Action]) -> None:
             log_transitions()
@@ -180,6 +209,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
         def on_estimate(msg: Any) -> None:
             counters["estimates"] += 1
             feed(seq.on_estimate, msg)
+            counters["estimates_dropped_old"] = seq.estimates_dropped
 
         def on_vehicle_status(msg: Any) -> None:
             counters["statuses"] += 1
@@ -212,7 +242,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
             return res, ""
 
         def command_worker() -> None:
-            while not svc.stopping:
+            while not halt.is_set():
                 try:
                     a = commands.get(timeout=0.2)
                 except queue.Empty:
@@ -226,7 +256,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
         period = 1.0 / conf.tick_hz
 
         def ticker() -> None:
-            while not svc.wait(period):
+            while not halt.wait(period):
                 feed(seq.tick)
 
         svc.spawn(ticker, "tick")
@@ -237,16 +267,20 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
             svc.wait(0.05)
 
         if not seq.done:
+            # SIGTERM / stop: the sequencer keeps running (events, ticks, command workers) through
+            # its stop sequence: LAND until PX4 is landing or has left OFFBOARD, or disarming
             reason = svc.exit_reason or ("stop requested" if ext_stop.is_set() else "stopping")
-            svc.stop_event.set()  # workers and ticker end; we finish on this thread
+            svc.stop_event.set()
+            t_stop = mono_s()
             with lock:
-                actions = seq.stop(mono_s(), reason)
-                execute([a for a in actions if not isinstance(a, SendCommand)])
-            for a in actions:
-                if isinstance(a, SendCommand):
-                    res, err = query(a)
-                    with lock:
-                        execute(seq.on_command_result(a.token, res, err, mono_s()))
+                execute(seq.stop(t_stop, reason))
+            while not seq.done and mono_s() - t_stop < conf.stop_timeout_s:
+                halt.wait(0.05)
+            with lock:
+                if not seq.done:
+                    seq.expire(mono_s(), f"the controller exits {conf.stop_timeout_s:g} s after the stop request")
+                log_transitions()
+        halt.set()
         # the final status, a few times so that late joiners and lossy links see it
         for _ in range(3):
             with lock:
@@ -309,6 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(which confirms it); 0: off (0.25)")
     s.add_argument("--start-timeout-s", type=float, default=60.0,
                    help="abort if link and estimate are not ready within this, s; 0 waits forever (60)")
+    s.add_argument("--stop-timeout-s", type=float, default=8.0,
+                   help="on SIGTERM in flight keep commanding LAND (retries, confirmed in the status) or "
+                        "disarming for at most this long before exiting, s (8: fits a 10 s grace period)")
     c = p.add_argument_group("control")
     c.add_argument("--hover-thrust", type=float, default=0.5, help="initial hover-thrust estimate, 0..1 (0.5)")
     c.add_argument("--idle-thrust", type=float, default=0.1, help="thrust streamed on the ground, 0..1 (0.1)")
@@ -351,11 +388,13 @@ def config_from_args(args: argparse.Namespace) -> ControllerConfig:
     )
     alt = AltitudeGains(hover_thrust=args.hover_thrust)
     conf = ControllerConfig(runtime=runtime, mission=mission, sequencer=seqc, altitude=alt, stay=args.stay,
-                            tick_hz=args.tick_hz)
+                            tick_hz=args.tick_hz, stop_timeout_s=args.stop_timeout_s)
     if args.params:
         load_parameters(args.params, conf)
     if not 5.0 <= conf.tick_hz <= 500.0:
         raise ConfigError(f"--tick-hz {conf.tick_hz:g} must be within [5, 500]")
+    if not (math.isfinite(conf.stop_timeout_s) and 0.0 < conf.stop_timeout_s <= 60.0):
+        raise ConfigError(f"--stop-timeout-s {conf.stop_timeout_s:g} must be within (0, 60]")
     try:
         conf.sequencer.validate()
         conf.altitude.validate()

@@ -21,10 +21,15 @@ Phases::
 - MISSION: the mission steps (take off, hold, altitude steps) with the altitude cascade.
 - LAND: controlled descent; touchdown from PX4's landed state and the vertical speed.
 - DISARM: ``disarm`` (or PX4 disarming by itself after landing), confirmed in the status.
-- FAILSAFE: estimate stale or unhealthy, or the link lost, while armed: stop offboard control
-  and command PX4 to LAND (PX4 lands by itself). Terminal once LAND is accepted (or given up).
+- FAILSAFE: estimate stale or unhealthy, or the link lost, while armed (or the controller is
+  stopping in flight): stop offboard control and command PX4 to LAND (PX4 lands by itself), but
+  only while the status still shows OFFBOARD. Terminal once the status shows PX4 landing
+  (AUTO_LAND, DESCEND, PRECLAND), any other mode (PX4 or the pilot has control), the vehicle
+  disarmed, or LAND given up.
 - ABORTED: the vehicle left OFFBOARD or disarmed by itself (pilot or PX4 failsafe): stop
-  commanding, never re-arm or re-enter OFFBOARD. Also: retries exhausted, start timeout.
+  commanding, never re-arm or re-enter OFFBOARD. Also: retries exhausted, start timeout, stop
+  before the mission. An arm command still in flight when stopping or aborting is waited for
+  (``arm_answer_wait_s``); if PX4 accepted it, the vehicle is disarmed again first.
 
 Every failed command or confirmation is retried with exponential backoff up to
 ``max_retries``; the reason says what PX4 said ("PX4 refused arming: Preflight Fail: heading
@@ -54,10 +59,12 @@ from services.controller.altitude import (
 )
 from services.controller.mission import Mission, MissionResult, Step
 from services.frames import euler_to_quat
+from services.px4_mavlink import LANDED_STATE_NAMES, MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_UNDEFINED
+from services.px4_modes import NAV_AUTO_LAND, NAV_AUTO_PRECLAND, NAV_DESCEND, NAV_OFFBOARD, NAV_STATE_NAMES
 
-OFFBOARD_NAV_STATE = 14
-LANDED_ON_GROUND = 1
-LAND_NAV_STATES = {"AUTO_LAND", "DESCEND", "LAND"}
+# the modes in which PX4 lands by itself (RTL's landing phase is not visible in nav_state)
+LANDING_NAV_STATES = frozenset({NAV_AUTO_LAND, NAV_DESCEND, NAV_AUTO_PRECLAND})
+_NAV_BY_NAME = {name: nav for nav, name in NAV_STATE_NAMES.items()}
 
 
 class Phase(StrEnum):
@@ -76,7 +83,6 @@ class Phase(StrEnum):
 
 PRE_ARM = (Phase.WAIT_LINK, Phase.WAIT_ESTIMATE, Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM)
 FLIGHT = (Phase.MISSION, Phase.LAND)
-IDLE_STREAM = (Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM, Phase.DISARM)
 
 
 # --- actions ----------------------------------------------------------------------------------
@@ -102,61 +108,6 @@ class PublishStatus:
 Action = SendSetpoint | SendCommand | PublishStatus
 
 
-# --- events (for scripted streams; the methods can be called directly too) -------------------
-
-
-@dataclass(frozen=True)
-class StatusEvent:
-    t: float
-    status: VehicleStatus
-
-
-@dataclass(frozen=True)
-class TextEvent:
-    t: float
-    text: str
-
-
-@dataclass(frozen=True)
-class EstimateEvent:
-    t: float
-    estimate: EstimatorState
-
-
-@dataclass(frozen=True)
-class PositionEvent:
-    t: float
-    position: LocalPosition
-
-
-@dataclass(frozen=True)
-class YawEvent:
-    t: float
-    yaw_rad: float
-
-
-@dataclass(frozen=True)
-class CommandEvent:
-    t: float
-    token: int
-    result: VehicleCommandResult | None
-    error: str = ""
-
-
-@dataclass(frozen=True)
-class TickEvent:
-    t: float
-
-
-@dataclass(frozen=True)
-class StopEvent:
-    t: float
-    reason: str = "stop requested"
-
-
-Event = StatusEvent | TextEvent | EstimateEvent | PositionEvent | YawEvent | CommandEvent | TickEvent | StopEvent
-
-
 @dataclass
 class SequencerConfig:
     """Timing and limits of the sequence (units in the names)."""
@@ -175,10 +126,13 @@ class SequencerConfig:
     heartbeat_period_s: float = 1.0
     min_stream_setpoints: int = 20
     idle_thrust: float = 0.1  # thrust while streaming on the ground
-    idle_period_s: float = 0.02  # idle setpoints at most this often (50 Hz)
+    idle_period_s: float = 0.02  # idle setpoints on a fixed grid of this period (50 Hz)
     confirm_timeout_s: float = 2.5  # an accepted command must show in the status by then
     command_timeout_s: float = 3.0  # the bridge's own timeout for one command (request.timeout_s)
     answer_grace_s: float = 4.0  # no result at all this long after command_timeout_s: failed
+    # stopping or aborting while an arm command is in flight: wait this long for its answer (if PX4
+    # accepted it, the vehicle is disarmed again)
+    arm_answer_wait_s: float = 4.0
     max_retries: int = 8
     backoff_s: float = 0.5  # first retry delay; doubles each retry ...
     backoff_max_s: float = 2.0  # ... up to this
@@ -190,6 +144,9 @@ class SequencerConfig:
     touchdown_vz_m_s: float = 0.5  # PX4 says landed and |vz| below this: touchdown
     still_vz_m_s: float = 0.15  # or: below slow_height, descending commanded, |vz| below this ...
     still_s: float = 1.0  # ... for this long
+    # no vertical motion but PX4 still reports the vehicle in the air: keep the slow descent up to
+    # this much longer (waiting for PX4's land detector) before idle thrust
+    touchdown_confirm_s: float = 3.0
     land_timeout_s: float = 120.0  # LAND longer than this: failsafe (PX4 lands)
     land_detect_wait_s: float = 3.0  # after touchdown, wait this long for PX4 to say landed before disarming
     position_timeout_s: float = 0.5  # local position older than this: no horizontal hold
@@ -199,7 +156,8 @@ class SequencerConfig:
         pos = ("estimate_timeout_s", "status_timeout_s", "stream_s", "idle_period_s", "confirm_timeout_s",
                "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
                "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
-               "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s")
+               "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s",
+               "arm_answer_wait_s", "touchdown_confirm_s")
         for name in pos:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -220,8 +178,18 @@ class SequencerConfig:
             raise ValueError(f"yaw_rad must be finite, got {self.yaw_rad!r}")
 
 
+def nav_state_of(s: VehicleStatus) -> int:
+    """PX4's nav_state, from the name the bridge decoded when it has one, else the number."""
+    return _NAV_BY_NAME.get(s.nav_state_name, s.nav_state)
+
+
 def is_offboard(s: VehicleStatus | None) -> bool:
-    return s is not None and (s.nav_state_name == "OFFBOARD" or s.nav_state == OFFBOARD_NAV_STATE)
+    return s is not None and nav_state_of(s) == NAV_OFFBOARD
+
+
+def is_landing(s: VehicleStatus | None) -> bool:
+    """PX4 is landing by itself (AUTO_LAND, DESCEND, PRECLAND)."""
+    return s is not None and nav_state_of(s) in LANDING_NAV_STATES
 
 
 def mode_name(s: VehicleStatus | None) -> str:
@@ -229,7 +197,7 @@ def mode_name(s: VehicleStatus | None) -> str:
         return "UNKNOWN"
     if s.nav_state_name and s.nav_state_name != "UNKNOWN":
         return s.nav_state_name
-    return f"nav_state {s.nav_state}"
+    return NAV_STATE_NAMES.get(s.nav_state, f"nav_state {s.nav_state}")
 
 
 _WHAT = {"set_mode": "switching to OFFBOARD", "arm": "arming", "disarm": "disarming", "land": "landing"}
@@ -258,7 +226,7 @@ def describe_refusal(command: str, result: VehicleCommandResult | None, error: s
 
 
 class Sequencer:
-    """The state machine plus the control law. Call the ``on_*`` methods (or :meth:`handle`)."""
+    """The state machine plus the control law. Call the ``on_*`` methods, :meth:`tick` and :meth:`stop`."""
 
     def __init__(
         self,
@@ -298,7 +266,8 @@ class Sequencer:
         # commands
         self._token = 0
         self._pending: tuple[int, str, float] | None = None  # token, command, sent at
-        self._arm_tokens: set[int] = set()
+        self._arm_tokens: set[int] = set()  # every arm command sent
+        self._arms_out: dict[int, float] = {}  # arm commands without an answer yet: token -> sent at
         self._accepted_t: float | None = None  # the current step's command accepted at
         self._next_attempt = -math.inf
         self._offboard_losses = 0
@@ -306,7 +275,7 @@ class Sequencer:
         self.yaw_sp = 0.0 if self.cfg.yaw_rad is None else self.cfg.yaw_rad
         self._stream_t: float | None = None
         self._stream_count = 0
-        self._last_sp_t = -math.inf
+        self._idle_next = -math.inf  # the next slot on the idle setpoints' fixed grid
         self.first_setpoint_t: float | None = None
         self.armed_t: float | None = None  # arm accepted
         self.armed_by_us = False
@@ -321,10 +290,17 @@ class Sequencer:
         self.mission_failure = ""
         self.steps_completed = 0
         self._still_since: float | None = None
-        self._land_vz: deque[tuple[float, float]] = deque(maxlen=1000)
+        self._land_vz: deque[tuple[float, float]] = deque(maxlen=2500)  # 10 s at 250 Hz
         self.touchdown_vz: float | None = None  # peak estimated descent speed in the last second before touchdown
         self._stream_stopped = False
         self._failsafe_reason = ""
+        self._land_accepted = False
+        # stopping / aborting before the mission with an arm command in flight (or accepted): the
+        # reason, and what became of that arm command
+        self._closing = ""
+        self._closing_note = ""
+        self.estimates_dropped = 0  # estimates not newer (t_us) than the previous one
+        self.positions_dropped = 0  # the same for PX4's local position
         # outputs
         self.z_sp: float = math.nan
         self.vz_sp: float = math.nan
@@ -336,25 +312,6 @@ class Sequencer:
         self._last_pub_key: tuple | None = None
 
     # --- public API -------------------------------------------------------------------------
-
-    def handle(self, ev: Event) -> list[Action]:
-        if isinstance(ev, StatusEvent):
-            return self.on_status(ev.status, ev.t)
-        if isinstance(ev, TextEvent):
-            return self.on_text(ev.text, ev.t)
-        if isinstance(ev, EstimateEvent):
-            return self.on_estimate(ev.estimate, ev.t)
-        if isinstance(ev, PositionEvent):
-            return self.on_local_position(ev.position, ev.t)
-        if isinstance(ev, YawEvent):
-            return self.on_px4_yaw(ev.yaw_rad, ev.t)
-        if isinstance(ev, CommandEvent):
-            return self.on_command_result(ev.token, ev.result, ev.error, ev.t)
-        if isinstance(ev, TickEvent):
-            return self.tick(ev.t)
-        if isinstance(ev, StopEvent):
-            return self.stop(ev.t, ev.reason)
-        raise TypeError(f"not a sequencer event: {ev!r}")
 
     def on_status(self, status: VehicleStatus, now: float) -> list[Action]:
         self._begin(now)
@@ -383,6 +340,9 @@ class Sequencer:
         if not (lp.xy_valid and lp.v_xy_valid and all(math.isfinite(v) for v in vals)):
             self.lp = None
             return []
+        if self._lp_prev_t_us is not None and lp.t_us <= self._lp_prev_t_us:
+            self.positions_dropped += 1  # not newer than the last one: never hold on an old sample
+            return []
         dt = self._dt(lp.t_us, self._lp_prev_t_us, now - self.lp_t)
         self._lp_prev_t_us = lp.t_us
         self.lp, self.lp_t = lp, now
@@ -395,6 +355,15 @@ class Sequencer:
 
     def on_estimate(self, est: EstimatorState, now: float) -> list[Action]:
         self._begin(now)
+        prev = self._est_prev_t_us
+        if prev is not None and est.t_us <= prev:
+            # not newer than the last one (reordered or repeated): never compute a setpoint from an
+            # old sample, and it does not make the estimate fresh. Before streaming, a jump back of
+            # more than a second is PX4's boot clock restarting (a reboot): start over from it.
+            if not (self.phase in (Phase.WAIT_LINK, Phase.WAIT_ESTIMATE) and prev - est.t_us > 1_000_000):
+                self.estimates_dropped += 1
+                return []
+            self._est_prev_t_us = None
         vals = (est.roll_rad, est.pitch_rad, est.z_ned_m, est.vz_ned_m_s)
         if not all(math.isfinite(v) for v in vals):
             self.est_problem = "estimate has non-finite values"
@@ -419,45 +388,75 @@ class Sequencer:
                           now: float) -> list[Action]:
         self._begin(now)
         ok = result is not None and result.ok
-        if token in self._arm_tokens and ok and not self.done:
-            # the vehicle is armed whatever we wait for now: from here on, loss of the estimate or
-            # of the link is a failsafe
-            self.armed_t = self.armed_t if self.armed_t is not None else now
-            self.armed_by_us = True
+        actions: list[Action] = []
+        if token in self._arm_tokens:
+            self._arms_out.pop(token, None)
+            if ok:
+                # the vehicle is armed whatever we wait for now: from here on, loss of the estimate
+                # or of the link is a failsafe
+                self.armed_t = self.armed_t if self.armed_t is not None else now
+                self.armed_by_us = True
+                if self._closing and not self._closing_note:
+                    self._closing_note = "PX4 accepted the arm command that was in flight"
+                if self.done and self.phase is Phase.ABORTED and not self._seen_armed:
+                    # an answer later than we waited for: the vehicle is armed on the ground with
+                    # nobody in control; disarm it (once; we are done)
+                    self._set_reason(now, f"{self.reason}; PX4 accepted a late arm command: disarming")
+                    self._send(now, actions, "disarm")
+                    self._pending = None
+            elif self._closing and not self._closing_note:
+                self._closing_note = ("the arm command in flight got no answer" if result is None or result.result < 0
+                                      else "PX4 refused the arm command in flight")
         if self._pending is None or token != self._pending[0]:
-            return self._advance(now, [])  # an answer to a command we no longer wait for
+            return self._advance(now, actions)  # an answer to a command we no longer wait for
         _, command, sent_t = self._pending
         self._pending = None
         phase_command = {Phase.REQUEST_OFFBOARD: "set_mode", Phase.ARM: "arm", Phase.DISARM: "disarm",
                          Phase.FAILSAFE: "land"}.get(self.phase)
-        if command == phase_command and not self.done:
+        if command == phase_command and not self.done and not (self._closing and command != "disarm"):
             if ok:
                 self._accepted_t = now
-                if command == "land":
-                    self._finish(now, False, f"{self._failsafe_reason}; PX4 accepted LAND and lands by itself")
+                self._land_accepted = self._land_accepted or command == "land"
             else:
                 texts = [t for (tt, t) in self.texts if tt >= sent_t - 0.2]
                 self._attempt_failed(now, describe_refusal(command, result, error, texts))
-        return self._advance(now, [])
+        return self._advance(now, actions)
 
     def tick(self, now: float) -> list[Action]:
         self._begin(now)
         return self._advance(now, [])
 
     def stop(self, now: float, reason: str = "stop requested") -> list[Action]:
-        """The shell is shutting down: land if armed, else abort. Returns the last actions."""
+        """The shell is shutting down. In flight: FAILSAFE (command PX4 to LAND); after touchdown:
+        finish disarming; before the mission: abort, but first wait for an arm command in flight and
+        disarm again if PX4 armed. The shell keeps feeding events and ticks until :attr:`done` (or
+        its own deadline, then :meth:`expire`). Returns the actions."""
         self._begin(now)
         actions: list[Action] = []
         if self.done:
             return actions
-        if self.armed_by_us or (self.status is not None and self.status.armed and self.phase not in PRE_ARM):
-            if self.phase is not Phase.FAILSAFE:
-                self._enter_failsafe(now, f"controller stopping ({reason}) while armed")
-                self._run_failsafe(now, actions)
-        else:
-            self._abort(now, f"controller stopped ({reason}) during {self.phase.value}; the vehicle was not armed")
+        p = self.phase
+        if p in FLIGHT:
+            self._enter_failsafe(now, f"controller stopping ({reason}) while armed")
+            self._run_failsafe(now, actions)
+        elif p is Phase.DISARM:
+            self._set_reason(now, f"controller stopping ({reason}) after touchdown: disarming first")
+        elif p in PRE_ARM:
+            why = f"controller stopped ({reason}) during {p.value}"
+            if self.armed_by_us or self._arm_in_flight(now):
+                self._begin_closing(now, why)
+                self._step(now, actions)
+            else:
+                self._abort(now, f"{why}; the vehicle was not armed")
+        # FAILSAFE: carries on (LAND retries, confirmation in the status)
         self._publish(now, actions, force=True)
         return actions
+
+    def expire(self, now: float, why: str) -> None:
+        """The shell gives up waiting (its stop deadline): finish, saying what was left undone."""
+        if not self.done:
+            self._pending = None
+            self._finish(now, False, f"{self.reason}; unfinished: {why}")
 
     def result(self) -> MissionResult:
         t0 = self.t_start or 0.0
@@ -523,9 +522,67 @@ class Sequencer:
         self._set_reason(now, reason)
 
     def _abort(self, now: float, reason: str) -> None:
+        if not self._closing and self.phase in PRE_ARM and self._arm_in_flight(now):
+            # PX4 may still arm: find out (bounded) before letting go, and disarm if it did
+            self._begin_closing(now, reason)
+            return
+        if self._closing:
+            parts = [self._closing]
+            note = self._closing_note or ("the vehicle was not armed" if not self.armed_by_us else "")
+            if note:
+                parts.append(note)
+            if reason != self._closing:
+                parts.append(reason)
+            reason = "; ".join(parts)
         self._pending = None
         self._set_phase(now, Phase.ABORTED, reason)
         self._finish(now, False, reason)
+
+    def _arm_in_flight(self, now: float) -> bool:
+        """An arm command sent and not answered yet (within ``arm_answer_wait_s``)."""
+        return any(now - t <= self.cfg.arm_answer_wait_s for t in self._arms_out.values())
+
+    def _begin_closing(self, now: float, reason: str) -> None:
+        self._closing = reason
+        self._closing_note = "PX4 accepted the arm command" if self.armed_by_us else ""
+        self._pending = None
+        self._accepted_t = None
+        self.retry = 0
+        self._next_attempt = -math.inf
+
+    def _run_closing(self, now: float, actions: list[Action]) -> None:
+        """Stopping / aborting before the mission: make sure we leave the vehicle disarmed."""
+        cfg = self.cfg
+        s = self.status
+        if not self._stream_stopped and (s is None or is_offboard(s)):
+            self._idle_setpoint(now, actions)  # keeps PX4's offboard signal (no failsafe) until disarmed
+        if not self.armed_by_us and self._arm_in_flight(now):
+            self._set_reason(now, f"{self._closing}: waiting up to {cfg.arm_answer_wait_s:g} s for the answer to "
+                                  "the arm command in flight (disarming if PX4 armed)")
+            return
+        armed = self.armed_by_us or (s is not None and s.armed)
+        if not armed:
+            if not self._closing_note and self._arms_out:
+                self._closing_note = (f"no answer to the arm command in flight within {cfg.arm_answer_wait_s:g} s; "
+                                      "the status shows the vehicle disarmed")
+            self._abort(now, self._closing)
+            return
+        if s is not None and s.landed_state not in (MAV_LANDED_STATE_UNDEFINED, MAV_LANDED_STATE_ON_GROUND):
+            # off the ground (PX4 says): not ours to disarm; PX4 lands
+            closing, self._closing = self._closing, ""
+            self._enter_failsafe(now, f"{closing}; {self._closing_note or 'the vehicle is armed'}, in the air")
+            return
+        if self.phase is not Phase.DISARM:
+            self._set_phase(now, Phase.DISARM, f"{self._closing}; {self._closing_note or 'the vehicle is armed'}: "
+                                               "disarming it again")
+        disarmed = s is not None and not s.armed and (self._accepted_t is not None or self._seen_armed)
+        if disarmed:
+            self._closing_note = (self._closing_note or "the vehicle was armed") + ": disarmed it again"
+            self._abort(now, self._closing)
+            return
+        self._command_step(now, actions, "disarm", None,
+                           lambda: f"PX4 accepted disarming but the status still shows armed after "
+                                   f"{cfg.confirm_timeout_s:g} s")
 
     def _enter_failsafe(self, now: float, reason: str) -> None:
         self._failsafe_reason = reason
@@ -556,6 +613,7 @@ class Sequencer:
         self._pending = (self._token, command, now)
         if command == "arm":
             self._arm_tokens.add(self._token)
+            self._arms_out[self._token] = now
         self._accepted_t = None
         req = VehicleCommandRequest(command=command, mode=mode, timeout_s=self.cfg.command_timeout_s)
         actions.append(SendCommand(self._token, req))
@@ -590,19 +648,24 @@ class Sequencer:
 
     def _landed(self) -> bool:
         if self.status is not None and self.status.landed_state != 0:
-            return self.status.landed_state == LANDED_ON_GROUND
+            return self.status.landed_state == MAV_LANDED_STATE_ON_GROUND
         return self._height() < 0.1
 
     def _idle_setpoint(self, now: float, actions: list[Action]) -> bool:
-        if now - self._last_sp_t < self.cfg.idle_period_s - 1e-9:
+        """An idle setpoint when the next slot of a fixed grid (``idle_period_s``) is due: the
+        rate is the grid's whatever the jitter of the events that call this. After a gap longer
+        than a period the grid restarts at ``now`` (no burst to catch up)."""
+        period = self.cfg.idle_period_s
+        if now < self._idle_next - 1e-3 * period:
             return False
+        nxt = self._idle_next + period
+        self._idle_next = nxt if nxt > now else now + period
         self.thrust = self.cfg.idle_thrust
         self.z_sp = self.vz_sp = math.nan
         self._emit_setpoint(now, actions, 0.0, 0.0, self.cfg.idle_thrust)
         return True
 
     def _emit_setpoint(self, now: float, actions: list[Action], roll: float, pitch: float, thrust: float) -> None:
-        self._last_sp_t = now
         self.setpoints_sent += 1
         if self.first_setpoint_t is None and self.phase is Phase.STREAM:
             self.first_setpoint_t = now
@@ -624,6 +687,9 @@ class Sequencer:
         return actions
 
     def _step(self, now: float, actions: list[Action]) -> None:
+        if self._closing:
+            self._run_closing(now, actions)
+            return
         cfg = self.cfg
         link = self._link_problem(now)
         est = self._estimate_problem(now)
@@ -634,12 +700,12 @@ class Sequencer:
         if (flying or self.phase is Phase.DISARM) and s is not None and not link:
             if self._seen_armed and not s.armed:
                 if self.phase in (Phase.LAND, Phase.DISARM) and (self.phase is Phase.DISARM or self._height() < 1.0
-                                                                  or s.landed_state == LANDED_ON_GROUND):
+                                                                  or s.landed_state == MAV_LANDED_STATE_ON_GROUND):
                     self.touchdown_t = self.touchdown_t or now
                     self._set_phase(now, Phase.DONE, self._done_reason())
                     self._finish(now, not self.mission_failure, self._done_reason())
                 else:
-                    where = "on the ground" if s.landed_state == LANDED_ON_GROUND else "in flight"
+                    where = "on the ground" if s.landed_state == MAV_LANDED_STATE_ON_GROUND else "in flight"
                     self._abort(now, f"PX4 disarmed the vehicle {where} (mode {mode_name(s)}); "
                                      "stopped commanding, will not re-arm")
                 return
@@ -737,7 +803,7 @@ class Sequencer:
             if s is not None and not s.armed and not link:
                 self._set_phase(now, Phase.DONE, self._done_reason())
                 self._finish(now, not self.mission_failure, self._done_reason())
-            elif (s is not None and s.landed_state not in (0, LANDED_ON_GROUND) and self.retry == 0
+            elif (s is not None and s.landed_state not in (0, MAV_LANDED_STATE_ON_GROUND) and self.retry == 0
                   and self._pending is None and now - self.phase_t < cfg.land_detect_wait_s):
                 # PX4 refuses to disarm until its own land detector agrees ("Disarming denied: not
                 # landed"); idle thrust on the ground lets it conclude within about a second
@@ -793,20 +859,30 @@ class Sequencer:
             self._send(now, actions, command, mode)
 
     def _run_failsafe(self, now: float, actions: list[Action]) -> None:
+        """Command LAND while the status still shows OFFBOARD; done once it shows PX4 landing, any
+        other mode (PX4 or the pilot has control: never override them) or the vehicle disarmed."""
+        cfg = self.cfg
         s = self.status
-        if s is not None and now - self.status_t <= self.cfg.status_timeout_s and (
-            mode_name(s) in LAND_NAV_STATES or (self._seen_armed and not s.armed)
-        ) and self._pending is None:
-            self._finish(now, False, f"{self._failsafe_reason}; PX4 is {'landing' if s.armed else 'disarmed'} "
-                                     f"(mode {mode_name(s)})")
+        fs = self._failsafe_reason
+        if s is not None and s.link_up and now - self.status_t <= cfg.status_timeout_s:
+            if self._seen_armed and not s.armed:
+                self._finish(now, False, f"{fs}; PX4 disarmed the vehicle (mode {mode_name(s)})")
+                return
+            if is_landing(s):
+                how = "PX4 accepted LAND and lands by itself" if self._land_accepted else "PX4 is landing by itself"
+                self._finish(now, False, f"{fs}; {how} (mode {mode_name(s)})")
+                return
+            if not is_offboard(s):
+                self._finish(now, False, f"{fs}; PX4/pilot has control (mode {mode_name(s)}): stopped commanding")
+                return
+        elif self._accepted_t is not None and now - self._accepted_t > cfg.confirm_timeout_s:
+            # no status to confirm it with: do not send LAND again blindly (the pilot may have taken over)
+            self._finish(now, False, f"{fs}; PX4 accepted LAND, not confirmed: no vehicle status for "
+                                     f"{now - self.status_t:.1f} s")
             return
-        if self._pending is not None:
-            if self._pending_overdue(now):
-                self._pending = None
-                self._attempt_failed(now, "no reply from the bridge's command query for LAND")
-            return
-        if now >= self._next_attempt:
-            self._send(now, actions, "land")
+        self._command_step(now, actions, "land", None,
+                           lambda: f"PX4 accepted LAND but the status still shows {mode_name(s)} after "
+                                   f"{cfg.confirm_timeout_s:g} s")
 
     def _done_reason(self) -> str:
         if self.mission_failure:
@@ -833,6 +909,12 @@ class Sequencer:
         self._settle_since = None
         self._step_from_alt = prev_alt if prev_alt is not None else self._height()
         step = self.mission.steps[index]
+        # the status published with the step change carries the step's setpoint, not the last one
+        target = self._step_target()
+        if step.kind == "land" or target is None or self.z_ground is None:
+            self.z_sp = math.nan
+        else:
+            self.z_sp = self.z_ground - target
         if step.kind == "land":
             self._set_phase(now, Phase.LAND, f"landing: descending at {self.cfg.land_speed_m_s:g} m/s")
             self._still_since = None
@@ -877,18 +959,36 @@ class Sequencer:
         vz = self.est.vz_ned_m_s
         self._land_vz.append((now, vz))
         h = self._height()
+        cfg = self.cfg
         s = self.status
-        px4_landed = s is not None and s.landed_state == LANDED_ON_GROUND and abs(vz) < self.cfg.touchdown_vz_m_s
-        if h < self.cfg.slow_height_m and abs(vz) < self.cfg.still_vz_m_s:
+        landed_state = s.landed_state if s is not None else MAV_LANDED_STATE_UNDEFINED
+        px4_landed = landed_state == MAV_LANDED_STATE_ON_GROUND and abs(vz) < cfg.touchdown_vz_m_s
+        # PX4 reports a landed state and it is not "on the ground" (in air, taking off, landing)
+        px4_in_air = landed_state not in (MAV_LANDED_STATE_UNDEFINED, MAV_LANDED_STATE_ON_GROUND)
+        if h < cfg.slow_height_m and abs(vz) < cfg.still_vz_m_s:
             self._still_since = self._still_since if self._still_since is not None else now
         else:
             self._still_since = None
-        still = self._still_since is not None and now - self._still_since >= self.cfg.still_s
-        if px4_landed or still:
+        still_for = now - self._still_since if self._still_since is not None else -math.inf
+        how = ""
+        if px4_landed:
+            how = "PX4 reports landed"
+        elif still_for >= cfg.still_s:
+            if not px4_in_air:
+                how = f"no vertical motion for {cfg.still_s:g} s"
+            elif still_for >= cfg.still_s + cfg.touchdown_confirm_s:
+                how = (f"no vertical motion for {still_for:.1f} s; PX4 still reports "
+                       f"{LANDED_STATE_NAMES.get(landed_state, str(landed_state))}")
+            else:
+                # the estimate says we stopped, PX4 says we fly: do not drop to idle thrust on the
+                # estimate's word; keep the slow descent and give PX4's land detector time
+                self._set_reason(now, f"landing: no vertical motion, but PX4 still reports "
+                                      f"{LANDED_STATE_NAMES.get(landed_state, str(landed_state))}: descending "
+                                      f"slowly for up to {cfg.touchdown_confirm_s:g} s more")
+        if how:
             self.touchdown_t = now
-            window = now - (self.cfg.still_s if still else 0.0) - 1.0
-            self.touchdown_vz = max((v for (t, v) in self._land_vz if t >= window), default=vz)
-            how = "PX4 reports landed" if px4_landed else f"no vertical motion for {self.cfg.still_s:g} s"
+            contact = self._still_since if self._still_since is not None else now
+            self.touchdown_vz = max((v for (t, v) in self._land_vz if t >= contact - 1.0), default=vz)
             self._set_phase(now, Phase.DISARM, f"touchdown ({how}); disarming")
 
     def _fly(self, est: EstimatorState, dt: float, now: float, actions: list[Action]) -> None:

@@ -15,7 +15,12 @@ What it models of the real stack (all configurable):
 - command round trip: a command reaches PX4 after ``command_delay_s / 2`` and its answer comes
   back after ``command_delay_s``;
 - PX4's 1 Hz HEARTBEAT: the mode and armed bit in VehicleStatus change only on a heartbeat
-  (``heartbeat_hz``), as the bridge sees them over MAVLink; landed state comes at 5 Hz.
+  (``heartbeat_hz``), as the bridge sees them over MAVLink; landed state comes at 5 Hz;
+- PX4's pre-arm report (SYS_STATUS PREARM_CHECK, ``VehicleStatus.prearm_ok``): as the sim says,
+  or hidden (``report_prearm=False``: an autopilot that does not report it).
+
+The sequencer's clock (``now``) is sim time: each message at its own sample time (``t_us``),
+ticks and command answers at the current sim time, never going backwards.
 """
 
 from __future__ import annotations
@@ -41,9 +46,7 @@ from schemas.messages import (
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import Mission
 from services.controller.sequencer import PublishStatus, SendCommand, SendSetpoint, Sequencer, SequencerConfig
-
-RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-                5: "IN_PROGRESS"}
+from services.px4_mavlink import RESULT_NAMES
 
 
 @dataclass
@@ -100,6 +103,7 @@ class BatchFlight:
         command_delay_s: float = 0.02,
         heartbeat_hz: float = 1.0,
         heartbeat_phase_s: float = 0.37,
+        report_prearm: bool = True,
     ) -> None:
         from services.sim.batch import BatchSim
 
@@ -132,6 +136,9 @@ class BatchFlight:
         self._lp: LocalPosition | None = None
         self._att: Px4Attitude | None = None
         self.hooks: list[Callable[[BatchFlight], None]] = []
+        self.report_prearm = report_prearm
+        self._clock = -math.inf  # the last `now` given to the sequencer (never goes back)
+        self.clock_log: list[float] | None = None  # if a list: every `now` given to the sequencer
 
     # --- time ---------------------------------------------------------------------------
 
@@ -139,15 +146,27 @@ class BatchFlight:
     def t(self) -> float:
         return self.sim.time_s
 
+    def _now(self, t: float | None = None) -> float:
+        """The sequencer's clock: ``t`` (a message's sample time; default: the sim's time now),
+        never earlier than what it was already told."""
+        t = self.t if t is None else t
+        if t < self._clock:
+            t = self._clock
+        self._clock = t
+        if self.clock_log is not None:
+            self.clock_log.append(t)
+        return t
+
     # --- actions ------------------------------------------------------------------------
 
     def _take(self, actions: list) -> None:
         for a in actions:
             if isinstance(a, SendSetpoint):
                 self._sp_queue.append((self.sim.core.steps + self.setpoint_delay_steps, a))
-                self.log.setpoints.append((self.t, a.thrust))
+                t_sp = self._clock if math.isfinite(self._clock) else self.t  # when it was computed
+                self.log.setpoints.append((t_sp, a.thrust))
                 if self.log.first_setpoint_t is None:
-                    self.log.first_setpoint_t = self.t
+                    self.log.first_setpoint_t = t_sp
             elif isinstance(a, SendCommand):
                 self._cmd_queue.append((self.t + self.command_delay_s / 2, "send", a, None))
             elif isinstance(a, PublishStatus):
@@ -185,7 +204,7 @@ class BatchFlight:
                 elif stage == "send":
                     keep2.append((due + self.command_delay_s / 2, "answer", cmd, self._run_command(cmd)))
                 else:
-                    self._take(self.seq.on_command_result(cmd.token, res, "", now))
+                    self._take(self.seq.on_command_result(cmd.token, res, "", self._now()))
             self._cmd_queue = keep2
 
     # --- messages -----------------------------------------------------------------------
@@ -197,7 +216,8 @@ class BatchFlight:
             self._hb = (st.armed, st.nav_state, st.nav_state_name, st.base_mode, st.custom_mode)
         link = msgspec.structs.replace(st.link, last_heartbeat_age_s=max(0.0, self.t - self._last_hb))
         return msgspec.structs.replace(st, armed=self._hb[0], nav_state=self._hb[1], nav_state_name=self._hb[2],
-                                       base_mode=self._hb[3], custom_mode=self._hb[4], link=link)
+                                       base_mode=self._hb[3], custom_mode=self._hb[4], link=link,
+                                       prearm_ok=st.prearm_ok if self.report_prearm else None)
 
     def _heartbeat(self) -> None:
         if self.hb_period > 0 and self.t >= self._next_hb:
@@ -208,7 +228,7 @@ class BatchFlight:
             changed = hb != self._hb
             self._hb = hb
             if changed and self._raw_status is not None:  # the bridge publishes a status on change
-                self._handle(self._raw_status)
+                self._handle(self._raw_status, at=self.t)
 
     def _estimate_from_ekf(self, m: ImuSample) -> EstimatorState | None:
         ekf = self.ekf
@@ -234,31 +254,34 @@ class BatchFlight:
             health=EstimatorHealth(initialised=True, healthy=True),
         )
 
-    def _handle(self, m: Any) -> None:
+    def _handle(self, m: Any, at: float | None = None) -> None:
+        """Feed one sim message to the sequencer at its sample time (or ``at``)."""
         seq = self.seq
-        t = self.t
+        t_msg = m.t_us * 1e-6 if at is None else at
         if isinstance(m, ImuSample):
             est = self._estimate_from_ekf(m) if self.ekf is not None else self._estimate_from_lp(m)
             if est is not None and self.estimates_on:
-                t_m = m.t_us * 1e-6
-                self._take(seq.on_estimate(est, t_m))
-                self.log.samples.append(Sample(t_m, seq.phase.value, est.z_ned_m, est.vz_ned_m_s, seq.z_sp,
+                t = self._now(t_msg)
+                self._take(seq.on_estimate(est, t))
+                self.log.samples.append(Sample(t, seq.phase.value, est.z_ned_m, est.vz_ned_m_s, seq.z_sp,
                                                seq.thrust, seq.alt.hover))
         elif isinstance(m, LocalPosition):
             self._lp = m
             if self.ekf is not None:
                 self.ekf.altimeter(m.t_us, m.z_ned_m, m.z_reset_counter)
-            self._take(seq.on_local_position(m, t))
+            self._take(seq.on_local_position(m, self._now(t_msg)))
         elif isinstance(m, Px4Attitude):
             self._att = m
-            self._take(seq.on_px4_yaw(m.yaw_rad, t))
+            self._take(seq.on_px4_yaw(m.yaw_rad, self._now(t_msg)))
         elif isinstance(m, VehicleStatus):
             self._raw_status = m
             st = self._status(m)
+            t = self._now(t_msg)
             if self.log.status_armed_offboard_t is None and st.armed and st.nav_state_name == "OFFBOARD":
                 self.log.status_armed_offboard_t = t
             self._take(seq.on_status(st, t))
         elif isinstance(m, StatusText):
+            t = self._now(t_msg)
             self.log.texts.append((t, m.text))
             self._take(seq.on_text(m.text, t))
         elif isinstance(m, GroundTruth):
@@ -277,7 +300,7 @@ class BatchFlight:
             self._handle(m)
         self._service_queues()
         if self.sim.core.steps % 20 == 0:
-            self._take(self.seq.tick(self.t))
+            self._take(self.seq.tick(self._now()))
         for h in self.hooks:
             h(self)
 

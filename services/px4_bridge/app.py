@@ -279,6 +279,7 @@ class Bridge:
         self._enc = mav.MAVLink(None, conf.source_system, conf.source_component)
         self._tx_lock = threading.Lock()
         self._status_lock = threading.Lock()
+        self._ts_lock = threading.Lock()
         self._sp_lock = threading.Lock()
         self._tx_cond = threading.Condition()
         self._active: set[commands.Transaction] = set()
@@ -436,6 +437,7 @@ class Bridge:
                     self.handle_datagram(data, kns)
             except Exception as exc:  # a bug must not stop the bridge: count, log (rate-limited), go on
                 self._loop_error("mavlink-rx", exc)
+                self.svc.wait(0.01)  # no busy loop should it repeat
 
     def _loop_error(self, where: str, exc: BaseException) -> None:
         self.stats["loop_errors"] += 1
@@ -660,7 +662,8 @@ class Bridge:
             self._transmit(s)
 
     def _on_timesync(self, m, rx_us: int, now: float) -> None:
-        reply = self.timesync.on_timesync(m.tc1, m.ts1, time.time_ns())
+        with self._ts_lock:  # the tick thread adds requests to the same estimator
+            reply = self.timesync.on_timesync(m.tc1, m.ts1, time.time_ns())
         if reply is not None:
             self._send_msg(mav.mavlink.MAVLink_timesync_message(*reply))
 
@@ -701,8 +704,10 @@ class Bridge:
             c["setpoint_clock_resets"] = self.gate.clock_resets
         c["tx_sent"] = self.transport.sent
         c["tx_errors"] = self.transport.send_errors
-        if self.timesync.rtt_ns is not None:
-            c["timesync_rtt_us"] = self.timesync.rtt_ns // 1000
+        rtt = self.timesync.rtt_ns
+        if rtt is not None:
+            c["timesync_rtt_us"] = rtt // 1000
+        c["timesync_steps"] = self.timesync.steps
 
     def _tick_loop(self) -> None:
         t = mono_s()
@@ -721,7 +726,8 @@ class Bridge:
             self._send_heartbeat()
         if conf.timesync_period_s > 0 and self.link.up and now >= self._next_ts:
             self._next_ts = now + conf.timesync_period_s
-            tc1, ts1 = self.timesync.request(time.time_ns())
+            with self._ts_lock:
+                tc1, ts1 = self.timesync.request(time.time_ns())
             self._send_msg(mav.mavlink.MAVLink_timesync_message(tc1, ts1))
         if self.link.check(now) == "lost":
             age = self.link.heartbeat_age(now)
@@ -795,6 +801,7 @@ class Bridge:
                     self._from_gcs(parser, data)
             except Exception as exc:
                 self._loop_error("gcs-forward", exc)
+                self.svc.wait(0.01)
 
     def _from_gcs(self, parser, data: bytes) -> None:
         try:
@@ -901,7 +908,7 @@ class Bridge:
 
     def _busy(self, spec: commands.CommandSpec, key: object, waited_s: float) -> commands.Outcome:
         other = self._cmd_holders.get(key, "another command")
-        return commands.Outcome(ok=False, result_name="BUSY",
+        return commands.Outcome(ok=False, result_name="BUSY", elapsed_s=round(waited_s, 4),
                                 message=f"busy: another command is in progress ({other}); {spec.what} not sent "
                                         f"(waited {waited_s:.1f} s of its {spec.timeout_s:g} s timeout)")
 
