@@ -212,3 +212,29 @@ def test_position_hold_closed_loop_returns_to_the_setpoint():
         x += vx * dt
         y += vy * dt
     assert abs(x) < 0.05 and abs(y) < 0.05
+
+
+def test_position_hold_does_not_wind_up_against_the_combined_tilt_limit():
+    # 30 s held 10 m off the setpoint in x and y (a tether, a wall of wind): each axis' PID stays
+    # inside its own limit, but the combined tilt clamp is active; the integrators must not grow
+    h = HorizontalHold()
+    h.reset(0.0, 0.0)
+    for _ in range(1500):
+        roll, pitch = h.update(-10.0, -10.0, 0.0, 0.0, 0.0, 0.02)
+    assert h.tilt_clamped
+    assert math.hypot(roll, pitch) == pytest.approx(h.gains.tilt_max_rad)
+    assert max(abs(i) for i in h.integrals) < 1.0  # the clamp would allow 2.5 m/s^2
+    # back over the setpoint: the tilt goes away instead of staying at the limit
+    roll, pitch = h.update(0.0, 0.0, 0.0, 0.0, 0.0, 0.02)
+    assert math.hypot(roll, pitch) < 0.5 * h.gains.tilt_max_rad
+    assert not h.tilt_clamped
+
+
+def test_position_hold_integrates_freely_below_the_tilt_limit():
+    # a small steady push: the integrators take it over (the clamp anti-windup does not hold them)
+    h = HorizontalHold()
+    h.reset(0.0, 0.0)
+    for _ in range(500):
+        h.update(-0.2, 0.0, 0.0, 0.0, 0.0, 0.02)
+    assert not h.tilt_clamped
+    assert h.integrals[0] == pytest.approx(0.3 * 0.9 * 0.2 * 10.0, rel=1e-6)  # ki * vx_sp * 10 s

@@ -45,8 +45,25 @@ def test_flies_takeoff_hover_land_and_px4_agrees():
     assert set(flying) == {"OFFBOARD"}
 
 
-def test_cold_start_waits_for_px4_to_boot_and_arms_first_time():
+def test_cold_start_waits_for_px4s_prearm_report_and_arms_first_time():
+    # the sim reports SYS_STATUS' pre-arm bit (VehicleStatus.prearm_ok): the stream starts once it
+    # turns True (PX4's estimator ready at boot_arming_delay_s), not on the uptime guess
     f = BatchFlight(mission(), seed=3)  # controller starts with PX4's boot
+    ready_t = f.sim.autopilot.p.boot_arming_delay_s
+    assert f.fly(timeout_s=120.0)
+    assert f.seq.success
+    assert [c[1] for c in f.log.commands].count("arm") == 1
+    assert not any(c[3] != 0 for c in f.log.commands)  # nothing refused
+    # at most one heartbeat period later (the stream is timed to PX4's heartbeat)
+    assert ready_t <= f.log.first_setpoint_t < ready_t + 1.05
+    reasons = [r for _, _, r in f.seq.timeline]
+    assert "waiting for PX4's pre-arm checks to pass (SYS_STATUS: not ready to arm)" in reasons
+    assert not any("finish booting" in r for r in reasons)
+
+
+def test_cold_start_without_prearm_report_waits_for_the_uptime_guess():
+    # an autopilot that does not report its pre-arm checks: the uptime guess (min_px4_uptime_s)
+    f = BatchFlight(mission(), seed=3, report_prearm=False)
     assert f.fly(timeout_s=120.0)
     assert f.seq.success
     assert [c[1] for c in f.log.commands].count("arm") == 1
@@ -55,13 +72,42 @@ def test_cold_start_waits_for_px4_to_boot_and_arms_first_time():
 
 
 def test_cold_start_arming_refused_then_retried_with_px4s_reason():
-    # without the boot wait PX4 refuses arming for its first 5 s; the controller retries
-    f = BatchFlight(mission(), SequencerConfig(min_px4_uptime_s=0.0), seed=3)
+    # no pre-arm report and no uptime wait: PX4 refuses arming its first 5 s; the controller retries
+    f = BatchFlight(mission(), SequencerConfig(min_px4_uptime_s=0.0), seed=3, report_prearm=False)
     assert f.fly(timeout_s=120.0)
     assert f.seq.success
     reasons = [r for _, _, r in f.seq.timeline]
     assert "PX4 refused arming: Preflight Fail: heading estimate not stable; retry 1/8 in 0.5 s" in reasons
     assert any("retry 2/8 in 1 s" in r for r in reasons)
+    assert f.log.first_setpoint_t < 1.0
+
+
+def test_the_sequencers_clock_never_goes_back():
+    # batches of 20 physics steps hold 5 IMU samples (each at its own time) and the status, local
+    # position, ... of the batch: `now` follows the message times and never steps back
+    f = ready_flight(mission())
+    f.clock_log = []
+    end = f.t + 120.0
+    while not f.seq.done and f.t < end:
+        f.step(20)
+    assert f.seq.success
+    assert len(f.clock_log) > 2000
+    back = [(a, b) for a, b in zip(f.clock_log, f.clock_log[1:], strict=False) if b < a]
+    assert back == []
+
+
+def test_stop_in_flight_px4_lands_by_itself():
+    f = ready_flight(mission(hold_s=60.0))
+    assert f.run_until(lambda fl: fl.seq.phase is Phase.MISSION and fl.truth_height() > 1.5, 60.0)
+    f._take(f.seq.stop(f.t, "SIGTERM"))
+    assert f.seq.phase is Phase.FAILSAFE and not f.seq.done
+    assert f.run_until(lambda fl: fl.seq.done, 5.0)
+    assert f.seq.reason == ("controller stopping (SIGTERM) while armed; PX4 accepted LAND and lands by itself "
+                            "(mode AUTO_LAND)")
+    assert f.sim.nav_state_name == "AUTO_LAND"
+    assert f.run_until(lambda fl: not fl.sim.armed, 60.0)
+    assert f.log.truth[-1].on_ground
+    assert [c[1] for c in f.log.commands] == ["set_mode", "arm", "land"]
 
 
 def test_estimator_dies_in_flight_px4_lands_by_itself():

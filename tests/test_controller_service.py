@@ -36,7 +36,7 @@ UPTIME0_S = 60.0  # the scripted PX4 booted a minute ago (no boot wait in the co
 class FakeVehicle:
     """Bridge + PX4 + estimator, scripted, on a real Zenoh session."""
 
-    def __init__(self, base: int, arm_refusals: int = 0) -> None:
+    def __init__(self, base: int, arm_refusals: int = 0, land_refusals: int = 0) -> None:
         self.svc = client(base, name="fakestack")
         self.lock = threading.Lock()
         self.nav = "AUTO_LOITER"
@@ -47,8 +47,10 @@ class FakeVehicle:
         self.thrust = 0.0
         self.last_sp = -math.inf
         self.arm_refusals = arm_refusals
+        self.land_refusals = land_refusals
         self.commands: list[tuple[float, str, str | None]] = []
         self.setpoint_times: list[float] = []
+        self.bad_setpoints: list = []  # checked in the test body (a subscriber callback cannot fail a test)
         self.estimates_on = True
         self.stop = threading.Event()
         self.statuses = Collector()
@@ -76,9 +78,19 @@ class FakeVehicle:
         with self.lock:
             self.setpoint_times.append(time.monotonic())
             self.last_sp = time.monotonic()
-            assert sp.thrust is not None and 0.0 <= sp.thrust <= 0.8
+            good = (sp.thrust is not None and math.isfinite(sp.thrust) and 0.0 <= sp.thrust <= 0.8
+                    and all(math.isfinite(q) for q in sp.q_wxyz)
+                    and abs(math.fsum(q * q for q in sp.q_wxyz) - 1.0) < 1e-6)
+            if not good:
+                self.bad_setpoints.append(sp)
+                return
             if self.nav == "OFFBOARD":
                 self.thrust = sp.thrust
+
+    def assert_setpoints_valid(self) -> None:
+        with self.lock:
+            assert self.setpoint_times, "no setpoint received"
+            assert self.bad_setpoints == []
 
     def _on_command(self, req) -> VehicleCommandResult:
         with self.lock:
@@ -102,7 +114,11 @@ class FakeVehicle:
             elif req.command == "disarm":
                 self.armed = False
             elif req.command == "land":
-                self.nav = "AUTO_LAND"
+                if self.land_refusals > 0:
+                    self.land_refusals -= 1
+                    ok, result, texts = False, 1, ["Landing denied: busy"]
+                else:
+                    self.nav = "AUTO_LAND"
             else:
                 ok, result = False, 3
         for t in texts:
