@@ -13,9 +13,11 @@ project's EKF core (see ``services.controller.simflight``), and measures against
 - time from the first streamed setpoint to PX4 armed in OFFBOARD (target <= 2.5 s), with
   PX4's 1 Hz heartbeat modelled (the status shows mode and armed bit only on a heartbeat).
 
-Two "cold start" flights start the controller together with PX4's boot: as configured (it
-waits until PX4 has been up 5.5 s) and with that wait off, so PX4 refuses arming for its first
-seconds ("Preflight Fail: heading estimate not stable") and the retries and their reasons show.
+Three "cold start" flights start the controller together with PX4's boot: as configured (it
+streams once PX4 reports its pre-arm checks passing, SYS_STATUS PREARM_CHECK), with that report
+hidden (an autopilot that does not send it: the controller waits until PX4 has been up 5.5 s),
+and with the report hidden and that wait off, so PX4 refuses arming for its first seconds
+("Preflight Fail: heading estimate not stable") and the retries and their reasons show.
 Prints the JSON document; writes report.json and report.png.
 """
 
@@ -173,7 +175,7 @@ def plot(flight: BatchFlight, cold: BatchFlight | None, path: Path) -> None:
         retries = [r for _, _p, r in cold.seq.timeline if "retry" in r]
         armed = cold.log.armed_offboard_t
         first = retries[0].split(";")[0] if retries else "no refusal"
-        ax[3].set_title(f"cold start without boot wait: {len(retries)} refusal(s), "
+        ax[3].set_title(f"cold start without pre-arm report or boot wait: {len(retries)} refusal(s), "
                         f"'{first}', armed in OFFBOARD at {armed if armed is None else round(armed, 2)} s",
                         fontsize=9)
     fig.savefig(path, dpi=110)
@@ -207,13 +209,17 @@ def main(argv: list[str] | None = None) -> int:
     cold_doc = {}
     if not args.quick:
         short = mission_from_dict({"name": "cold", "steps": [{"takeoff": 2.0}, {"hold": 3.0}, {"land": True}]})
-        # the controller started together with PX4: as configured (waits for PX4's boot), and
-        # with that wait off (PX4 refuses arming until its heading estimate is stable)
-        for name, seqc in (("default", SequencerConfig()), ("no_boot_wait", SequencerConfig(min_px4_uptime_s=0.0))):
-            f = fly(1, short, boot_wait_s=0.0, noise=args.noise, sequencer=seqc)
+        # the controller started together with PX4: as configured (waits for PX4's pre-arm
+        # report), without that report (the uptime guess), and without either (PX4 refuses
+        # arming until its heading estimate is stable)
+        variants = (("default", SequencerConfig(), True),
+                    ("no_prearm_report", SequencerConfig(), False),
+                    ("no_prearm_report_no_boot_wait", SequencerConfig(min_px4_uptime_s=0.0), False))
+        for name, seqc, report in variants:
+            f = fly(1, short, boot_wait_s=0.0, noise=args.noise, sequencer=seqc, report_prearm=report)
             a = analyse(f, hover_window)
             cold_doc[name] = {k: a[k] for k in ("mission", "timeline", "commands", "arming") if k in a}
-            if name == "no_boot_wait":
+            if name == "no_prearm_report_no_boot_wait":
                 cold = f
 
     def worst(key: str, sub: str, fn=max):

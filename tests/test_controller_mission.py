@@ -106,6 +106,14 @@ def test_cli_mission_file_and_config_errors(tmp_path):
         config_from_args(build_parser().parse_args(["--idle-thrust", "0.6"]))
 
 
+def test_stop_timeout_fits_a_grace_period_and_is_checked():
+    assert config_from_args(build_parser().parse_args([])).stop_timeout_s == 8.0
+    assert config_from_args(build_parser().parse_args(["--stop-timeout-s", "5"])).stop_timeout_s == 5.0
+    for bad in ("0", "-1", "nan", "100"):
+        with pytest.raises(ConfigError, match=r"--stop-timeout-s .* must be within \(0, 60\]"):
+            config_from_args(build_parser().parse_args(["--stop-timeout-s", bad]))
+
+
 def test_parameter_file_overrides_and_rejects_unknown(tmp_path):
     conf = config_from_args(build_parser().parse_args([]))
     f = tmp_path / "p.toml"
@@ -128,7 +136,7 @@ def test_parameter_file_rejects_floats_and_bools_for_integer_settings(tmp_path):
                                           r"without a decimal point\)"):
         load_parameters(f, conf)
     f.write_text("[sequencer]\nmin_stream_setpoints = 20.0\n")  # integral, but a float: still refused
-    with pytest.raises(ConfigError, match="min_stream_setpoints: expected an integer, got 20.0"):
+    with pytest.raises(ConfigError, match=r"min_stream_setpoints: expected an integer, got 20\.0"):
         load_parameters(f, conf)
     f.write_text("[sequencer]\nmax_retries = true\n")
     with pytest.raises(ConfigError, match="max_retries: expected an integer, got True"):

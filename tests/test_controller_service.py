@@ -228,6 +228,7 @@ def test_flies_the_mission_through_refusals_and_exits_zero():
         before = [t for t in fv.setpoint_times if t < t_mode]
         assert len(before) >= 20 and t_mode - before[0] >= 1.0
         assert "PX4 refused arming" in ctl.output()
+        fv.assert_setpoints_valid()
 
 
 @pytest.mark.timeout(120)
@@ -250,6 +251,7 @@ def test_estimator_lost_in_flight_commands_land_and_exits_nonzero():
             late = [t for t in fv.setpoint_times if t > t_off + 0.3]
         assert late == []
         assert fv.nav == "AUTO_LAND"
+        fv.assert_setpoints_valid()
 
 
 @pytest.mark.timeout(120)
@@ -271,19 +273,71 @@ def test_leaving_offboard_stops_commanding_and_never_reenters():
         last = fv.last_status()
         assert "vehicle left OFFBOARD by itself: now AUTO_LOITER" in last.reason
         assert ctl.stop() == 3
+        fv.assert_setpoints_valid()
+
+
+def _in_flight(fv: FakeVehicle) -> None:
+    wait_until(lambda: (s := fv.last_status()) is not None and s.phase == "MISSION" and -fv.z > 1.0, 60,
+               "the vehicle in flight")
 
 
 @pytest.mark.timeout(120)
 def test_sigterm_in_flight_commands_land():
     base = free_port_base()
     with FakeVehicle(base) as fv, controller(base, "--takeoff-alt", "2", "--hold", "60") as ctl:
-        wait_until(lambda: (s := fv.last_status()) is not None and s.phase == "MISSION" and -fv.z > 1.0, 60,
-                   "the vehicle in flight")
+        _in_flight(fv)
         ctl.signal(signal.SIGTERM)
+        t_sig = time.monotonic()
         wait_until(lambda: not ctl.alive(), 20, "the controller to exit")
+        assert time.monotonic() - t_sig < 10.0
         assert ctl.proc.returncode == 3
         assert [c for _, c, _ in fv.commands][-1] == "land"
-        assert "controller stopping (SIGTERM) while armed" in fv.last_status().reason
+        assert fv.last_status().reason == ("controller stopping (SIGTERM) while armed; PX4 accepted LAND and lands "
+                                           "by itself (mode AUTO_LAND)")
+        assert fv.nav == "AUTO_LAND"
+        fv.assert_setpoints_valid()
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_in_flight_retries_a_refused_land_until_px4_takes_it():
+    # PX4 refuses LAND twice: the controller keeps running after SIGTERM, retries with backoff,
+    # waits until the status shows AUTO_LAND, then exits (well within a 10 s grace period)
+    base = free_port_base()
+    with FakeVehicle(base, land_refusals=2) as fv, controller(base, "--takeoff-alt", "2", "--hold", "60") as ctl:
+        _in_flight(fv)
+        ctl.signal(signal.SIGTERM)
+        t_sig = time.monotonic()
+        wait_until(lambda: not ctl.alive(), 20, "the controller to exit")
+        assert time.monotonic() - t_sig < 10.0
+        assert ctl.proc.returncode == 3, ctl.output()
+        lands = [c for _, c, _ in fv.commands if c == "land"]
+        assert len(lands) == 3, ctl.output()
+        assert fv.nav == "AUTO_LAND"
+        assert fv.last_status().reason.endswith("PX4 accepted LAND and lands by itself (mode AUTO_LAND)")
+        assert "PX4 refused landing: Landing denied: busy; retry 2/8 in 1 s" in ctl.output()
+
+
+@pytest.mark.timeout(120)
+def test_sigterm_in_failsafe_between_land_retries_still_lands():
+    # the estimator dies (FAILSAFE), PX4 refuses the first LAND, SIGTERM comes while the controller
+    # waits to retry: it must still retry and see PX4 take LAND before it exits
+    base = free_port_base()
+    with FakeVehicle(base, land_refusals=1) as fv, \
+            controller(base, "--takeoff-alt", "2", "--hold", "60", "--backoff-s", "2") as ctl:
+        _in_flight(fv)
+        fv.estimates_on = False
+        wait_until(lambda: any(c == "land" for _, c, _ in fv.commands), 10, "the first LAND")
+        wait_until(lambda: (s := fv.last_status()) is not None and s.retry == 1, 10, "the LAND refusal")
+        ctl.signal(signal.SIGTERM)
+        t_sig = time.monotonic()
+        wait_until(lambda: not ctl.alive(), 20, "the controller to exit")
+        assert time.monotonic() - t_sig < 10.0
+        assert ctl.proc.returncode == 3
+        assert [c for _, c, _ in fv.commands].count("land") == 2, ctl.output()
+        assert fv.nav == "AUTO_LAND"
+        last = fv.last_status()
+        assert last.phase == "FAILSAFE" and last.reason.startswith("estimate stale")
+        assert last.reason.endswith("PX4 accepted LAND and lands by itself (mode AUTO_LAND)")
 
 
 @pytest.mark.timeout(60)
@@ -325,3 +379,4 @@ def test_python_api_run_mission_returns_the_result():
         assert [p for _, p, _ in res.timeline][-1] == "DONE"
         assert seen and seen[-1].done
         assert [c[1] for c in fv.commands][:2] == ["set_mode", "arm"]
+        fv.assert_setpoints_valid()

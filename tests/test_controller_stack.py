@@ -164,3 +164,23 @@ def test_vehicle_put_in_hold_controller_stops_and_does_not_reenter():
         assert s.last().nav_state_name == "AUTO_LOITER"
         res = s.client.query(keys.VEHICLE_COMMAND, VehicleCommandRequest(command="land"), 10.0)
         assert res.ok
+
+
+@pytest.mark.timeout(240)
+def test_sigterm_in_flight_px4_lands_and_the_controller_exits_within_10_s():
+    with Stack("--takeoff-alt", "2", "--hold", "120") as s:
+        s.in_flight()
+        s.controller.signal(signal.SIGTERM)
+        t_sig = time.monotonic()
+        wait_until(lambda: not s.controller.alive(), 20, "the controller to exit", period_s=0.1)
+        assert time.monotonic() - t_sig < 10.0, s.logs()
+        assert s.controller.proc.returncode == 3, s.logs()
+        last = s.status.snapshot()[-1]
+        assert last.phase == "FAILSAFE" and last.done, s.logs()
+        assert last.reason == ("controller stopping (SIGTERM) while armed; PX4 accepted LAND and lands by itself "
+                               "(mode AUTO_LAND)"), s.logs()
+        # the judge is the sim: PX4 in AUTO_LAND straight from OFFBOARD, then on the ground, disarmed
+        wait_until(lambda: s.last().nav_state_name == "AUTO_LAND", 10, "PX4 in AUTO_LAND (ground truth)")
+        wait_until(lambda: s.last().on_ground and not s.last().armed, 60, "PX4 to land and disarm", period_s=0.2)
+        armed_modes = {t.nav_state_name for t in s.truth.snapshot() if t.armed}
+        assert armed_modes == {"OFFBOARD", "AUTO_LAND"}, armed_modes

@@ -436,7 +436,9 @@ class Sequencer:
         if self.done:
             return actions
         p = self.phase
-        if p in FLIGHT:
+        if self._closing:
+            pass  # already making sure the vehicle is left disarmed
+        elif p in FLIGHT:
             self._enter_failsafe(now, f"controller stopping ({reason}) while armed")
             self._run_failsafe(now, actions)
         elif p is Phase.DISARM:
@@ -869,7 +871,10 @@ class Sequencer:
                 self._finish(now, False, f"{fs}; PX4 disarmed the vehicle (mode {mode_name(s)})")
                 return
             if is_landing(s):
-                how = "PX4 accepted LAND and lands by itself" if self._land_accepted else "PX4 is landing by itself"
+                # our LAND accepted, or in flight and the status already shows it taken (the
+                # heartbeat can come before the bridge's answer)
+                ours = self._land_accepted or (self._pending is not None and self._pending[1] == "land")
+                how = "PX4 accepted LAND and lands by itself" if ours else "PX4 is landing by itself"
                 self._finish(now, False, f"{fs}; {how} (mode {mode_name(s)})")
                 return
             if not is_offboard(s):
