@@ -294,6 +294,14 @@ def test_waits_for_px4_prearm_checks_when_px4_reports_them():
     assert px4.seq.success
 
 
+def test_prearm_failing_for_long_tries_anyway_to_get_px4s_reason():
+    # PX4 keeps reporting its checks failing: after prearm_wait_max_s the controller streams
+    # and asks anyway, so the refusal (and its reason text) tells the user what is wrong.
+    px4 = make(px4={"prearm_after_s": 1e9}, prearm_wait_max_s=3.0)
+    px4.run(20.0, until=lambda p: p.seq.phase is Phase.ARM)
+    assert 3.0 <= px4.setpoints[0][0] < 4.5
+
+
 def test_prearm_report_replaces_the_uptime_guess():
     # PX4 just booted but reports its checks passing at 1 s: no 5.5 s uptime wait.
     px4 = make(px4={"uptime0_s": 0.0, "prearm_after_s": 1.0})

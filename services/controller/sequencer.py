@@ -120,6 +120,9 @@ class SequencerConfig:
     # prearm_ok). An autopilot that does not report them: once its uptime (the estimate's t_us is
     # PX4's boot clock) reaches this, as PX4 refuses arming its first ~5 s (0: no wait)
     min_px4_uptime_s: float = 5.5
+    # PX4 still reporting failed pre-arm checks after this long: try anyway, so that PX4's
+    # refusal says why (its reason text) instead of the controller waiting silently
+    prearm_wait_max_s: float = 10.0
     # start the stream so that OFFBOARD is requested this long before PX4's next heartbeat (the
     # bridge confirms modes on heartbeats, 1 Hz): saves up to a second of waiting (0: off)
     heartbeat_lead_s: float = 0.25
@@ -262,6 +265,7 @@ class Sequencer:
         self.px4_yaw: float | None = None
         self.texts: deque[tuple[float, str]] = deque(maxlen=32)
         self._hb_t: float | None = None  # when PX4's last heartbeat reached the bridge (our clock)
+        self._prearm_wait_t: float | None = None  # since when PX4 has reported pre-arm checks failing
         self._wait_kind = ""
         # commands
         self._token = 0
@@ -827,7 +831,12 @@ class Sequencer:
         if prearm is False and self.status.nav_state_name != "OFFBOARD":
             # SYS_STATUS' MAV_SYS_STATUS_PREARM_CHECK: PX4 would refuse to arm now. (In OFFBOARD
             # it is False until our stream gives the offboard signal, so it cannot gate that.)
-            return "prearm", "waiting for PX4's pre-arm checks to pass (SYS_STATUS: not ready to arm)"
+            if self._prearm_wait_t is None:
+                self._prearm_wait_t = now
+            if now - self._prearm_wait_t < cfg.prearm_wait_max_s:
+                return "prearm", "waiting for PX4's pre-arm checks to pass (SYS_STATUS: not ready to arm)"
+        else:
+            self._prearm_wait_t = None
         uptime = self.est.t_us * 1e-6 + (now - self.est_t)  # estimate t_us is PX4's boot clock
         if prearm is None and cfg.min_px4_uptime_s > 0 and uptime < cfg.min_px4_uptime_s:
             return "boot", (f"waiting for PX4 to finish booting (up {uptime:.1f} s; PX4 refuses arming for about "
