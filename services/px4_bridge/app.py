@@ -830,20 +830,27 @@ class Bridge:
     def _time_boot_ms(self) -> int:
         return (self._px4_now_us() // 1000) & 0xFFFFFFFF
 
-    def _on_attitude_setpoint(self, key: str, payload: bytes, _rx_us: int) -> None:
+    def _checked_setpoint(self, key: str, payload: bytes, schema: type, check, kind: str):
+        """Decode and gate one setpoint (call with ``_sp_lock`` held, so checking and sending are
+        one step): the command to send, or None when rejected (counted by reason)."""
         try:
-            sp = decode(AttitudeSetpoint, payload)
+            sp = decode(schema, payload)
         except DecodeError as exc:
-            with self._sp_lock:
-                self.gate.reject("malformed")
+            self.gate.reject("malformed")
             self.svc.count_rejection(key, str(exc))
-            return
+            return None
+        v = check(sp, now_us(), link_up=self._link_ok())
+        if not v.ok:
+            self._rejection_log.warning(v.reason, "%s setpoint rejected: %s (%s)", kind, v.reason, v.detail)
+            return None
+        return v.command
+
+    def _on_attitude_setpoint(self, key: str, payload: bytes, _rx_us: int) -> None:
         with self._sp_lock:
-            v = self.gate.check_attitude(sp, now_us(), link_up=self._link_ok())
-            if not v.ok:
-                self._rejection_log.warning(v.reason, "attitude setpoint rejected: %s (%s)", v.reason, v.detail)
+            command = self._checked_setpoint(key, payload, AttitudeSetpoint, self.gate.check_attitude, "attitude")
+            if command is None:
                 return
-            f = attitude_target_fields(v.command)
+            f = attitude_target_fields(command)
             ts, tc = self._tgt()
             tbm = self._time_boot_ms()
             ok = self._send_packed(lambda enc: mav.pack_set_attitude_target(
@@ -852,19 +859,11 @@ class Bridge:
                 self.stats["setpoint_send_errors"] += 1
 
     def _on_position_setpoint(self, key: str, payload: bytes, _rx_us: int) -> None:
-        try:
-            sp = decode(PositionSetpoint, payload)
-        except DecodeError as exc:
-            with self._sp_lock:
-                self.gate.reject("malformed")
-            self.svc.count_rejection(key, str(exc))
-            return
         with self._sp_lock:
-            v = self.gate.check_position(sp, now_us(), link_up=self._link_ok())
-            if not v.ok:
-                self._rejection_log.warning(v.reason, "position setpoint rejected: %s (%s)", v.reason, v.detail)
+            command = self._checked_setpoint(key, payload, PositionSetpoint, self.gate.check_position, "position")
+            if command is None:
                 return
-            f = position_target_fields(v.command)
+            f = position_target_fields(command)
             ts, tc = self._tgt()
             (x, y, z), (vx, vy, vz) = f["position"], f["velocity"]
             msg = mav.mavlink.MAVLink_set_position_target_local_ned_message(
