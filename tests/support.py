@@ -32,11 +32,20 @@ def _port_free(port: int, kind: int) -> bool:
     return True
 
 
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_port_base() -> int:
-    """A base whose next 10 TCP ports are free (the loopback mesh uses base+1..base+9)."""
+    """A base whose next 10 TCP ports are free (the loopback mesh uses base+1..base+9), below the
+    kernel's ephemeral range: outgoing connections (Zenoh's own) never take a port we will listen on."""
     rng = random.Random(os.getpid() ^ time.monotonic_ns())
+    top = max(12000, _ephemeral_low() - 20)
     for _ in range(200):
-        base = rng.randrange(20000, 60000, 10)
+        base = rng.randrange(10000, top, 10)
         if all(_port_free(base + i, socket.SOCK_STREAM) for i in range(10)):
             return base
     raise RuntimeError("no free port range")
