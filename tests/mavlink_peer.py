@@ -253,13 +253,15 @@ class Px4Peer:
     def _send(self, msg, name: str | None = None) -> None:
         if self.paused:
             return
+        # Pack and send under one lock: MAVLink sequence numbers must leave in order, or the
+        # bridge rightly counts a gap (PX4 sends each link's stream from one thread).
         with self.lock:
             buf = msg.pack(self.mav)
             self.mav.seq = (self.mav.seq + 1) & 0xFF
-        try:
-            self.io.send(buf)
-        except OSError:
-            return
+            try:
+                self.io.send(buf)
+            except OSError:
+                return
         n = name or msg.get_type()
         self.sent_counts[n] = self.sent_counts.get(n, 0) + 1
 
@@ -417,8 +419,8 @@ class Px4Peer:
         with self.lock:
             buf = msg._pack(self.mav, mavlink.MAVLink_param_value_message.crc_extra, payload)
             self.mav.seq = (self.mav.seq + 1) & 0xFF
-        if not self.paused:
-            self.io.send(buf)
+            if not self.paused:
+                self.io.send(buf)
 
     def _on_command(self, m, src: tuple[int, int]) -> None:
         cmd = m.command
