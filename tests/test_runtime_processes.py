@@ -144,5 +144,5 @@ def test_client_mode_through_a_python_router_by_config_alone():
                 pub.put(_imu(i))
             wait_until(lambda: len(got) >= 20, 10, "echoes through the router")
     finally:
-        assert echo.stop() == 0
-        assert router.stop() == 0
+        codes = (echo.stop(), router.stop())  # stop both before asserting: nothing left running
+    assert codes == (0, 0)
