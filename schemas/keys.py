@@ -43,6 +43,7 @@ LOCAL_POSITION = Topic(
     "estimator, controller, recorder", "50 Hz",
 )
 BARO = Topic("baro", "sensors/baro", m.BaroAltitude, "px4_bridge", "estimator, recorder", "50 Hz")
+GPS = Topic("gps", "sensors/gps", m.GpsSample, "px4_bridge", "estimator, recorder", "10 Hz")
 ATTITUDE = Topic("attitude", "px4/attitude", m.Px4Attitude, "px4_bridge", "recorder", "50 Hz")
 VEHICLE_STATUS = Topic(
     "vehicle_status", "px4/status", m.VehicleStatus, "px4_bridge", "controller, recorder",
@@ -75,6 +76,11 @@ CONTROLLER_STATUS = Topic(
 GROUND_TRUTH = Topic(
     "ground_truth", "sim/ground_truth", m.GroundTruth, "sim", "recorder, reports", "100 Hz"
 )
+PX4_GROUND_TRUTH = Topic(
+    "px4_ground_truth", "px4/ground_truth", m.GroundTruth, "px4_bridge (PX4 SIH only)", "recorder, reports", "50 Hz"
+)
+# where a simulator's ground truth comes from, in order of preference (reports, plots; never the loop)
+TRUTH_TOPICS = (GROUND_TRUTH, PX4_GROUND_TRUTH)
 SERVICE_STATUS = Topic(
     "service_status", "health/*", m.ServiceStatus, "every service", "recorder, CLI", "1 Hz"
 )
@@ -83,6 +89,7 @@ TOPICS: tuple[Topic, ...] = (
     IMU,
     LOCAL_POSITION,
     BARO,
+    GPS,
     ATTITUDE,
     VEHICLE_STATUS,
     STATUSTEXT,
@@ -93,6 +100,7 @@ TOPICS: tuple[Topic, ...] = (
     ESTIMATOR_STATE,
     CONTROLLER_STATUS,
     GROUND_TRUTH,
+    PX4_GROUND_TRUTH,
     SERVICE_STATUS,
 )
 

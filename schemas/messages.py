@@ -88,6 +88,22 @@ class BaroAltitude(Message):
     reset_counter: int = 0
 
 
+class GpsSample(Message):
+    """The GPS receiver's own fix (MAVLink GPS_RAW_INT), not PX4's fused estimate. ``t_us`` is PX4's
+    boot clock at reception when the message carries no time of its own (PX4 SITL sends 0)."""
+
+    fix_type: int  # GPS_FIX_TYPE: 0-1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed
+    lat_deg: float
+    lon_deg: float
+    alt_msl_m: float
+    ground_speed_m_s: float
+    course_rad: float  # course over ground, from north, clockwise; NaN when unknown
+    h_acc_m: float = float("nan")
+    v_acc_m: float = float("nan")
+    vel_acc_m_s: float = float("nan")
+    satellites: int = 0
+
+
 class Px4Attitude(Message):
     """PX4's own attitude estimate (ATTITUDE + ATTITUDE_QUATERNION)."""
 
@@ -218,6 +234,9 @@ class AttitudeSetpoint(Message):
     q_wxyz: Quat
     thrust: float | None = None
     thrust_body: Vec3 | None = None
+    # PX4 time (us) of the IMU sample whose estimate this setpoint answers; 0 when it answers none
+    # (the idle stream). The estimator's thrust model places the command on PX4's clock with it.
+    sample_t_us: int = 0
     # Optional body rates feed-forward (rad/s); None means "ignore".
     body_rates_frd_rad_s: Vec3 | None = None
 
@@ -285,7 +304,10 @@ class ControllerStatus(Message):
 
 
 class GroundTruth(Message):
-    """The sim's true state (for evaluation and plots only; never used in the loop)."""
+    """The simulator's true state (for evaluation and plots only; never used in the loop): the
+    project's sim (``sim/ground_truth``) or PX4 SIH's HIL_STATE_QUATERNION (``px4/ground_truth``),
+    NED relative to the simulator's ground origin (z = 0 on the ground). A quantity the simulator
+    does not report is NaN."""
 
     position_ned_m: Vec3
     velocity_ned_m_s: Vec3
@@ -316,6 +338,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ImuSample,
     LocalPosition,
     BaroAltitude,
+    GpsSample,
     Px4Attitude,
     VehicleStatus,
     StatusText,

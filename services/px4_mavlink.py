@@ -39,6 +39,8 @@ MSG_STATUSTEXT = mavlink.MAVLINK_MSG_ID_STATUSTEXT
 MSG_COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
 MSG_COMMAND_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
 MSG_ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
+MSG_GPS_RAW_INT = mavlink.MAVLINK_MSG_ID_GPS_RAW_INT
+MSG_HIL_STATE_QUATERNION = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 MSG_SET_ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 MSG_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 MSG_SET_POSITION_TARGET_GLOBAL_INT = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT
@@ -142,6 +144,17 @@ def pack_set_attitude_target(
         target_system, target_component, type_mask, thrust_body[0], thrust_body[1], thrust_body[2],
     )
     return msg._pack(mav, _SAT_CRC_EXTRA, payload)
+
+
+def raw_header(buf: bytes | bytearray) -> tuple[int, int, int] | None:
+    """(seq, sysid, compid) from a packed message's own bytes: for messages pymavlink could not
+    decode (not in its dialect), whose ``_header`` it leaves empty but whose sequence number the
+    sender spent all the same. None when ``buf`` is no MAVLink frame."""
+    if len(buf) >= 10 and buf[0] == 0xFD:
+        return buf[4], buf[5], buf[6]
+    if len(buf) >= 6 and buf[0] == 0xFE:
+        return buf[2], buf[3], buf[4]
+    return None
 
 
 def payload_of(msg: mavlink.MAVLink_message) -> bytes:

@@ -182,7 +182,8 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
             log_transitions()
             for a in actions:
                 if isinstance(a, SendSetpoint):
-                    sp_pub.put(AttitudeSetpoint(t_us=now_us(), q_wxyz=a.q_wxyz, thrust=a.thrust))
+                    sp_pub.put(AttitudeSetpoint(t_us=now_us(), q_wxyz=a.q_wxyz, thrust=a.thrust,
+                                                sample_t_us=a.sample_t_us))
                     counters["setpoints"] += 1
                 elif isinstance(a, SendCommand):
                     counters["commands"] += 1
@@ -324,9 +325,12 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--stay", action="store_true",
                    help="keep running after the mission ends (until SIGTERM) instead of exiting")
     s = p.add_argument_group("sequencing")
-    s.add_argument("--estimate-timeout-ms", type=float, default=100.0,
-                   help="estimate older than this (local receive time) is stale: failsafe LAND in flight (100)")
-    s.add_argument("--stream-s", type=float, default=1.0, help="idle setpoints before asking for OFFBOARD, s (1.0)")
+    s.add_argument("--estimate-timeout-ms", type=float, default=SequencerConfig.estimate_timeout_s * 1000,
+                   help="estimate older than this (local receive time) is stale: failsafe LAND in flight; above "
+                        "the longest hole PX4 SITL's stream shows, below PX4's COM_OF_LOSS_T (1 s) "
+                        f"({SequencerConfig.estimate_timeout_s * 1000:g})")
+    s.add_argument("--stream-s", type=float, default=SequencerConfig.stream_s,
+                   help=f"idle setpoints before asking for OFFBOARD, s ({SequencerConfig.stream_s:g})")
     s.add_argument("--max-retries", type=int, default=8, help="retries per step (mode, arm, disarm, land) (8)")
     s.add_argument("--backoff-s", type=float, default=0.5, help="first retry delay, doubling, s (0.5)")
     s.add_argument("--backoff-max-s", type=float, default=2.0, help="longest retry delay, s (2.0)")
@@ -338,9 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start streaming once PX4's pre-arm checks pass (SYS_STATUS); if the autopilot does "
                         "not report them, once it has been up this long (PX4 refuses arming its first ~5 s); "
                         "0: no wait (5.5)")
-    s.add_argument("--heartbeat-lead-s", type=float, default=0.25,
-                   help="time the stream so OFFBOARD is requested this long before PX4's 1 Hz heartbeat "
-                        "(which confirms it); 0: off (0.25)")
+    s.add_argument("--heartbeat-lead-s", type=float, default=SequencerConfig.heartbeat_lead_s,
+                   help="time the stream so OFFBOARD is requested this long before PX4's 1 Hz heartbeat, for a "
+                        "bridge that confirms modes only on those; 0: off (0)")
     s.add_argument("--start-timeout-s", type=float, default=60.0,
                    help="abort if link and estimate are not ready within this, s; 0 waits forever (60)")
     s.add_argument("--stop-timeout-s", type=float, default=8.0,
@@ -348,7 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "disarming for at most this long before exiting, s (8: fits a 10 s grace period)")
     c = p.add_argument_group("control")
     c.add_argument("--hover-thrust", type=float, default=0.5, help="initial hover-thrust estimate, 0..1 (0.5)")
-    c.add_argument("--idle-thrust", type=float, default=0.1, help="thrust streamed on the ground, 0..1 (0.1)")
+    c.add_argument("--idle-thrust", type=float, default=SequencerConfig.idle_thrust,
+                   help=f"thrust streamed on the ground before take-off, 0..1 ({SequencerConfig.idle_thrust:g})")
     c.add_argument("--land-speed", type=float, default=0.7, help="descent speed, m/s (0.7)")
     c.add_argument("--touchdown-speed", type=float, default=0.3, help="descent speed below 1.5 m, m/s (0.3)")
     c.add_argument("--yaw-deg", type=float, default=None,

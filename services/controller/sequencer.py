@@ -59,7 +59,7 @@ from services.controller.altitude import (
 )
 from services.controller.mission import Mission, MissionResult, Step
 from services.frames import euler_to_quat
-from services.px4_mavlink import LANDED_STATE_NAMES, MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_UNDEFINED
+from services.px4_mavlink import MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_UNDEFINED
 from services.px4_modes import NAV_AUTO_LAND, NAV_AUTO_PRECLAND, NAV_DESCEND, NAV_OFFBOARD, NAV_STATE_NAMES
 
 # the modes in which PX4 lands by itself (RTL's landing phase is not visible in nav_state)
@@ -92,6 +92,7 @@ FLIGHT = (Phase.MISSION, Phase.LAND)
 class SendSetpoint:
     q_wxyz: tuple[float, float, float, float]
     thrust: float
+    sample_t_us: int = 0  # PX4 time of the IMU sample of the estimate it answers (0: idle stream)
 
 
 @dataclass(frozen=True)
@@ -112,10 +113,14 @@ Action = SendSetpoint | SendCommand | PublishStatus
 class SequencerConfig:
     """Timing and limits of the sequence (units in the names)."""
 
-    estimate_timeout_s: float = 0.10  # estimate older than this (local receive time) is stale
+    estimate_timeout_s: float = 0.7  # estimate older than this (local receive time) is stale
     status_timeout_s: float = 3.0  # VehicleStatus older than this: link to the bridge lost
     start_timeout_s: float = 60.0  # WAIT_LINK + WAIT_ESTIMATE longer than this: abort (0 = wait forever)
-    stream_s: float = 1.0  # idle setpoints before asking for OFFBOARD
+    # idle setpoints before asking for OFFBOARD. PX4 accepts OFFBOARD while disarmed whatever the
+    # stream (UserModeIntention.cpp) and arms in OFFBOARD once a setpoint has refreshed its offboard
+    # signal (offboardCheck.cpp): measured on PX4 SITL, arming succeeds with no lead at all, so a
+    # tenth of a second is margin, not need
+    stream_s: float = 0.1
     # The stream starts once PX4's pre-arm checks pass (SYS_STATUS PREARM_CHECK, VehicleStatus.
     # prearm_ok). An autopilot that does not report them: once its uptime (the estimate's t_us is
     # PX4's boot clock) reaches this, as PX4 refuses arming its first ~5 s (0: no wait)
@@ -123,12 +128,15 @@ class SequencerConfig:
     # PX4 still reporting failed pre-arm checks after this long: try anyway, so that PX4's
     # refusal says why (its reason text) instead of the controller waiting silently
     prearm_wait_max_s: float = 10.0
-    # start the stream so that OFFBOARD is requested this long before PX4's next heartbeat (the
-    # bridge confirms modes on heartbeats, 1 Hz): saves up to a second of waiting (0: off)
-    heartbeat_lead_s: float = 0.25
+    # start the stream so that OFFBOARD is requested this long before PX4's next heartbeat (for a
+    # bridge that confirms modes on PX4's 1 Hz heartbeats only; ours asks PX4 for a heartbeat
+    # right after the command, so this is off by default)
+    heartbeat_lead_s: float = 0.0
     heartbeat_period_s: float = 1.0
-    min_stream_setpoints: int = 20
-    idle_thrust: float = 0.1  # thrust while streaming on the ground
+    min_stream_setpoints: int = 5
+    # thrust while streaming on the ground before arming: at most 0.09, so that PX4's land detector
+    # keeps the armed vehicle landed (and a disarm is accepted) until the take-off
+    idle_thrust: float = 0.05
     idle_period_s: float = 0.02  # idle setpoints on a fixed grid of this period (50 Hz)
     confirm_timeout_s: float = 2.5  # an accepted command must show in the status by then
     command_timeout_s: float = 3.0  # the bridge's own timeout for one command (request.timeout_s)
@@ -145,11 +153,21 @@ class SequencerConfig:
     touchdown_speed_m_s: float = 0.3  # descent speed below it
     slow_height_m: float = 1.5
     touchdown_vz_m_s: float = 0.5  # PX4 says landed and |vz| below this: touchdown
-    still_vz_m_s: float = 0.15  # or: below slow_height, descending commanded, |vz| below this ...
-    still_s: float = 1.0  # ... for this long
-    # no vertical motion but PX4 still reports the vehicle in the air: keep the slow descent up to
-    # this much longer (waiting for PX4's land detector) before idle thrust
-    touchdown_confirm_s: float = 3.0
+    # Ground contact, from what the vehicle does: below slow_height_m, descending commanded, no
+    # vertical motion (|vz| below still_vz_m_s) although the cascade has taken the thrust at least
+    # contact_thrust_margin below the hover thrust, for still_s. In free air that thrust would
+    # accelerate the vehicle down at ~2 m/s^2; on the ground it does nothing.
+    still_vz_m_s: float = 0.12
+    still_s: float = 0.3
+    contact_thrust_margin: float = 0.05
+    # then the thrust goes down to landed_thrust within thrust_cut_s: PX4's land detector
+    # (MulticopterLandDetector.cpp) needs thrust <= MPC_MANTHR_MIN + 0.01 (0.09) for "maybe landed"
+    # and refuses to disarm before it concludes. Should the vehicle fall (descending faster than
+    # fall_vz_m_s) the contact was false: the descent resumes under control
+    landed_thrust: float = 0.0
+    thrust_cut_s: float = 0.3
+    fall_vz_m_s: float = 0.5
+    touchdown_confirm_s: float = 3.0  # unused (kept for parameter files)
     land_timeout_s: float = 120.0  # LAND longer than this: failsafe (PX4 lands)
     land_detect_wait_s: float = 3.0  # after touchdown, wait this long for PX4 to say landed before disarming
     position_timeout_s: float = 0.5  # local position older than this: no horizontal hold
@@ -160,7 +178,7 @@ class SequencerConfig:
                "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
                "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
                "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s",
-               "arm_answer_wait_s", "touchdown_confirm_s")
+               "arm_answer_wait_s", "touchdown_confirm_s", "thrust_cut_s", "fall_vz_m_s")
         for name in pos:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -175,6 +193,11 @@ class SequencerConfig:
             raise ValueError(f"sequencer start_timeout_s must be >= 0, got {self.start_timeout_s!r}")
         if not 0.0 <= self.idle_thrust <= 0.3:
             raise ValueError(f"idle_thrust {self.idle_thrust} must be within [0, 0.3] (it must not lift off)")
+        if not 0.0 <= self.landed_thrust <= 0.09:
+            raise ValueError(f"landed_thrust {self.landed_thrust} must be within [0, 0.09] (PX4's land detector "
+                             "needs thrust <= MPC_MANTHR_MIN + 0.01)")
+        if not (math.isfinite(self.contact_thrust_margin) and 0.0 <= self.contact_thrust_margin <= 0.3):
+            raise ValueError(f"contact_thrust_margin must be within [0, 0.3], got {self.contact_thrust_margin!r}")
         if self.max_retries < 0 or self.min_stream_setpoints < 1:
             raise ValueError("max_retries must be >= 0 and min_stream_setpoints >= 1")
         if self.yaw_rad is not None and not math.isfinite(self.yaw_rad):
@@ -294,6 +317,7 @@ class Sequencer:
         self.mission_failure = ""
         self.steps_completed = 0
         self._still_since: float | None = None
+        self._cut = (0.0, 0.0)  # thrust cut after ground contact: (started at, from thrust)
         self._land_vz: deque[tuple[float, float]] = deque(maxlen=2500)  # 10 s at 250 Hz
         self.touchdown_vz: float | None = None  # peak estimated descent speed in the last second before touchdown
         self._stream_stopped = False
@@ -561,7 +585,9 @@ class Sequencer:
         cfg = self.cfg
         s = self.status
         if not self._stream_stopped and (s is None or is_offboard(s)):
-            self._idle_setpoint(now, actions)  # keeps PX4's offboard signal (no failsafe) until disarmed
+            # keeps PX4's offboard signal (no failsafe) until disarmed, at a thrust PX4's land
+            # detector takes for landed (else it refuses the disarm)
+            self._idle_setpoint(now, actions, cfg.landed_thrust)
         if not self.armed_by_us and self._arm_in_flight(now):
             self._set_reason(now, f"{self._closing}: waiting up to {cfg.arm_answer_wait_s:g} s for the answer to "
                                   "the arm command in flight (disarming if PX4 armed)")
@@ -657,25 +683,35 @@ class Sequencer:
             return self.status.landed_state == MAV_LANDED_STATE_ON_GROUND
         return self._height() < 0.1
 
-    def _idle_setpoint(self, now: float, actions: list[Action]) -> bool:
-        """An idle setpoint when the next slot of a fixed grid (``idle_period_s``) is due: the
-        rate is the grid's whatever the jitter of the events that call this. After a gap longer
-        than a period the grid restarts at ``now`` (no burst to catch up)."""
+    def _idle_setpoint(self, now: float, actions: list[Action], thrust: float | None = None) -> bool:
+        """An idle setpoint (level, ``thrust``, default the idle thrust) when the next slot of a
+        fixed grid (``idle_period_s``) is due: the rate is the grid's whatever the jitter of the
+        events that call this. After a gap longer than a period the grid restarts at ``now`` (no
+        burst to catch up)."""
         period = self.cfg.idle_period_s
         if now < self._idle_next - 1e-3 * period:
             return False
         nxt = self._idle_next + period
         self._idle_next = nxt if nxt > now else now + period
-        self.thrust = self.cfg.idle_thrust
+        self.thrust = self.cfg.idle_thrust if thrust is None else thrust
         self.z_sp = self.vz_sp = math.nan
-        self._emit_setpoint(now, actions, 0.0, 0.0, self.cfg.idle_thrust)
+        self._emit_setpoint(now, actions, 0.0, 0.0, self.thrust)
         return True
 
-    def _emit_setpoint(self, now: float, actions: list[Action], roll: float, pitch: float, thrust: float) -> None:
+    def _landed_setpoint(self, now: float, actions: list[Action]) -> None:
+        """After ground contact: level, the thrust ramped from where the cascade left it down to
+        ``landed_thrust`` over ``thrust_cut_s``, then held there (on the idle grid)."""
+        cfg = self.cfg
+        t0, th0 = self._cut
+        frac = min(1.0, max(0.0, (now - t0) / cfg.thrust_cut_s))
+        self._idle_setpoint(now, actions, th0 + (cfg.landed_thrust - th0) * frac)
+
+    def _emit_setpoint(self, now: float, actions: list[Action], roll: float, pitch: float, thrust: float,
+                       sample_t_us: int = 0) -> None:
         self.setpoints_sent += 1
         if self.first_setpoint_t is None and self.phase is Phase.STREAM:
             self.first_setpoint_t = now
-        actions.append(SendSetpoint(euler_to_quat(roll, pitch, self.yaw_sp), thrust))
+        actions.append(SendSetpoint(euler_to_quat(roll, pitch, self.yaw_sp), thrust, sample_t_us))
 
     def _publish(self, now: float, actions: list[Action], force: bool = False) -> None:
         key = (self.phase, self.reason, self.retry, self.step_index, self.done)
@@ -804,8 +840,20 @@ class Sequencer:
         elif p is Phase.LAND:
             self._touchdown_check(now)
         elif p is Phase.DISARM:
+            if (not self._stream_stopped and self.est is not None and not est and self.touchdown_t is not None
+                    and self.est.vz_ned_m_s > cfg.fall_vz_m_s and not (s is not None and not s.armed)):
+                # falling: the contact was not the ground; fly the descent again
+                self.touchdown_t = None
+                self.alt.reset(self.est.vz_ned_m_s)
+                self._still_since = None
+                self._set_phase(now, Phase.LAND, f"descending at {self.est.vz_ned_m_s:.2f} m/s after the thrust cut: "
+                                                 "that was no touchdown; landing again under control")
+                return
             if not self._stream_stopped:
-                self._idle_setpoint(now, actions)
+                if self.touchdown_t is not None:
+                    self._landed_setpoint(now, actions)
+                else:
+                    self._idle_setpoint(now, actions, self.cfg.landed_thrust)
             if s is not None and not s.armed and not link:
                 self._set_phase(now, Phase.DONE, self._done_reason())
                 self._finish(now, not self.mission_failure, self._done_reason())
@@ -968,6 +1016,10 @@ class Sequencer:
                 self._enter_step(now, self.step_index + 1)
 
     def _touchdown_check(self, now: float) -> None:
+        """Ground contact from what the vehicle does (not from the height estimate alone, which
+        may be off by the estimator's error or an uneven ground): descending commanded, no
+        vertical motion although the thrust is well below hover, for ``still_s``; or PX4 says
+        landed. Then DISARM: the thrust goes down so that PX4's land detector concludes."""
         if self.est is None:
             return
         vz = self.est.vz_ned_m_s
@@ -977,9 +1029,8 @@ class Sequencer:
         s = self.status
         landed_state = s.landed_state if s is not None else MAV_LANDED_STATE_UNDEFINED
         px4_landed = landed_state == MAV_LANDED_STATE_ON_GROUND and abs(vz) < cfg.touchdown_vz_m_s
-        # PX4 reports a landed state and it is not "on the ground" (in air, taking off, landing)
-        px4_in_air = landed_state not in (MAV_LANDED_STATE_UNDEFINED, MAV_LANDED_STATE_ON_GROUND)
-        if h < cfg.slow_height_m and abs(vz) < cfg.still_vz_m_s:
+        pushing = math.isfinite(self.thrust) and self.thrust <= self.alt.hover - cfg.contact_thrust_margin
+        if h < cfg.slow_height_m and abs(vz) < cfg.still_vz_m_s and pushing:
             self._still_since = self._still_since if self._still_since is not None else now
         else:
             self._still_since = None
@@ -988,22 +1039,15 @@ class Sequencer:
         if px4_landed:
             how = "PX4 reports landed"
         elif still_for >= cfg.still_s:
-            if not px4_in_air:
-                how = f"no vertical motion for {cfg.still_s:g} s"
-            elif still_for >= cfg.still_s + cfg.touchdown_confirm_s:
-                how = (f"no vertical motion for {still_for:.1f} s; PX4 still reports "
-                       f"{LANDED_STATE_NAMES.get(landed_state, str(landed_state))}")
-            else:
-                # the estimate says we stopped, PX4 says we fly: do not drop to idle thrust on the
-                # estimate's word; keep the slow descent and give PX4's land detector time
-                self._set_reason(now, f"landing: no vertical motion, but PX4 still reports "
-                                      f"{LANDED_STATE_NAMES.get(landed_state, str(landed_state))}: descending "
-                                      f"slowly for up to {cfg.touchdown_confirm_s:g} s more")
+            how = (f"no vertical motion for {cfg.still_s:g} s at thrust {self.thrust:.2f}, below hover "
+                   f"{self.alt.hover:.2f}")
         if how:
             self.touchdown_t = now
             contact = self._still_since if self._still_since is not None else now
             self.touchdown_vz = max((v for (t, v) in self._land_vz if t >= contact - 1.0), default=vz)
-            self._set_phase(now, Phase.DISARM, f"touchdown ({how}); disarming")
+            self._cut = (now, self.thrust if math.isfinite(self.thrust) else cfg.landed_thrust)
+            self._set_phase(now, Phase.DISARM, f"touchdown ({how}); thrust down to {cfg.landed_thrust:g} for PX4's "
+                                               "land detector, then disarming")
 
     def _fly(self, est: EstimatorState, dt: float, now: float, actions: list[Action]) -> None:
         assert self.z_ground is not None
@@ -1024,4 +1068,4 @@ class Sequencer:
         lp_fresh = self.lp is not None and now - self.lp_t <= self.cfg.position_timeout_s
         if not (self.mission.position_hold and lp_fresh and not landed):
             self.roll_sp = self.pitch_sp = 0.0
-        self._emit_setpoint(now, actions, self.roll_sp, self.pitch_sp, out.thrust)
+        self._emit_setpoint(now, actions, self.roll_sp, self.pitch_sp, out.thrust, est.t_us)

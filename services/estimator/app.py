@@ -1,8 +1,11 @@
 """The estimator service: IMU + altimeter in, EstimatorState out on every IMU sample.
 
-Subscribes ``uav/<v>/sensors/imu`` (ImuSample) and the altimeter, ``sensors/local_position``
-(LocalPosition.z_ned_m, z_reset_counter; the default) or ``sensors/baro`` (BaroAltitude,
-``--altimeter baro``), and publishes ``uav/<v>/estimator/state`` (EstimatorState) with the
+Subscribes ``uav/<v>/sensors/imu`` (ImuSample) and the altimeter, ``sensors/baro`` (BaroAltitude:
+the raw barometer PX4 streams; the default) or ``sensors/local_position`` (LocalPosition.z_ned_m,
+PX4's EKF2 height, ``--altimeter local_position``), and for the default model also
+``sensors/gps`` (altitude, north/east velocity), ``px4/attitude`` (heading, to rotate the GPS
+velocity), ``px4/status`` (on the ground / armed) and ``cmd/attitude_setpoint`` (the commanded
+thrust of the thrust model). Publishes ``uav/<v>/estimator/state`` (EstimatorState) with the
 state, covariance, innovations, NIS and health, for every IMU sample the filter uses (initialising
 included, with ``health.initialised`` false; a rejected or non-propagated sample publishes
 nothing new); its ``t_us`` is that IMU sample's.
@@ -25,7 +28,15 @@ import threading
 import zenoh
 
 from schemas import keys
-from schemas.messages import BaroAltitude, ImuSample, LocalPosition
+from schemas.messages import (
+    AttitudeSetpoint,
+    BaroAltitude,
+    GpsSample,
+    ImuSample,
+    LocalPosition,
+    Px4Attitude,
+    VehicleStatus,
+)
 from services.estimator.config import (
     ALTIMETERS,
     EstimatorConfig,
@@ -35,7 +46,17 @@ from services.estimator.config import (
     load_file,
     parse_param_assignments,
 )
-from services.estimator.convert import estimator_state, feed_baro, feed_imu, feed_local_position
+from services.estimator.convert import (
+    Px4Clock,
+    estimator_state,
+    feed_attitude,
+    feed_baro,
+    feed_gps,
+    feed_imu,
+    feed_local_position,
+    feed_setpoint,
+    feed_status,
+)
 from services.estimator.ekf import EkfBase, make_ekf
 from services.estimator.models import DT_INVALID, MODELS, REJECTED, flag_names
 from services.runtime import ConfigError, Service, add_runtime_args, build_config, mono_s
@@ -54,8 +75,10 @@ class EstimatorNode:
         self.alt_topic = keys.LOCAL_POSITION if conf.altimeter == "local_position" else keys.BARO
         self.alt_key = svc.key(self.alt_topic)
         self.last_imu_mono: float | None = None
+        self.clock = Px4Clock()
         self.n = {"imu_received": 0, "imu_rejected": 0, "imu_not_propagated": 0, "published": 0,
-                  "alt_received": 0, "alt_rejected": 0, "alt_invalid": 0}
+                  "alt_received": 0, "alt_rejected": 0, "alt_invalid": 0, "gps_received": 0,
+                  "setpoints_received": 0}
 
     def start(self) -> None:
         self.svc.subscribe(keys.IMU, self.on_imu)
@@ -63,6 +86,11 @@ class EstimatorNode:
             self.svc.subscribe(keys.LOCAL_POSITION, self.on_local_position)
         else:
             self.svc.subscribe(keys.BARO, self.on_baro)
+        if self.conf.model == "default":
+            self.svc.subscribe(keys.GPS, self.on_gps)
+            self.svc.subscribe(keys.ATTITUDE, self.on_attitude)
+            self.svc.subscribe(keys.VEHICLE_STATUS, self.on_status)
+            self.svc.subscribe(keys.ATTITUDE_SETPOINT, self.on_setpoint)
         self.svc.spawn(self.watchdog, name="watchdog")
         self.svc.set_state("degraded", "initialising: waiting for IMU and altimeter")
         self.svc.log.info("estimating", extra={"fields": {"model": self.conf.model, "altimeter": self.conf.altimeter,
@@ -74,6 +102,7 @@ class EstimatorNode:
         with self.lock:
             self.n["imu_received"] += 1
             self.last_imu_mono = mono_s()
+            self.clock.on_imu(m)
             flags = feed_imu(self.ekf, m)
             if flags & (REJECTED | DT_INVALID):
                 if flags & REJECTED:
@@ -101,6 +130,24 @@ class EstimatorNode:
     def on_baro(self, m: BaroAltitude) -> None:
         with self.lock:
             self._alt(feed_baro(self.ekf, m))
+
+    def on_gps(self, m: GpsSample) -> None:
+        with self.lock:
+            self.n["gps_received"] += 1
+            feed_gps(self.ekf, m)
+
+    def on_attitude(self, m: Px4Attitude) -> None:
+        with self.lock:
+            feed_attitude(self.ekf, m)
+
+    def on_status(self, m: VehicleStatus) -> None:
+        with self.lock:
+            feed_status(self.ekf, m)
+
+    def on_setpoint(self, m: AttitudeSetpoint) -> None:
+        with self.lock:
+            self.n["setpoints_received"] += 1
+            feed_setpoint(self.ekf, m, self.clock)
 
     # --- watchdog ---------------------------------------------------------------------------
 
@@ -139,7 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "Subscribes uav/<v>/sensors/imu and the altimeter (sensors/local_position or sensors/baro), "
                     "publishes uav/<v>/estimator/state.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="models:\n  default  drag-model attitude, gyro/accel-z biases, Joseph form, chi-square gates, resets\n"
+        epilog="models:\n  default  drag-model attitude with GPS velocity, thrust-model vertical channel with baro\n"
+               "           and GPS altitude, biases, Joseph form, chi-square gates, resets\n"
                "  seed     the seed report's EKF, eqs. (1)-(12), as the reference\n\n"
                "examples:\n  flightstack estimator\n  flightstack estimator --model seed --altimeter baro\n"
                "  flightstack estimator --config est.toml --param accel_meas_m_s2=0.2\n"
@@ -147,7 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     g = p.add_argument_group("estimator")
     g.add_argument("--model", choices=MODELS, help="filter model (default: default)")
-    g.add_argument("--altimeter", choices=ALTIMETERS, help="altimeter source (default: local_position)")
+    g.add_argument("--altimeter", choices=ALTIMETERS,
+                   help="altimeter: baro (the raw barometer, HIGHRES_IMU.pressure_alt; default) or local_position "
+                        "(PX4's EKF2 height, which wanders ~0.5 m on PX4 SIH)")
     g.add_argument("--config", metavar="FILE", help="TOML or JSON file: model, altimeter, [params], [params.<model>]")
     g.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="override one filter parameter (repeatable); see --print-config for the names")

@@ -7,14 +7,14 @@ JSON file (``--config``), then flags (``--model``, ``--altimeter``, ``--param NA
 File format (TOML shown; JSON with the same structure works too)::
 
     model = "default"             # or "seed"
-    altimeter = "local_position"  # or "baro"
+    altimeter = "baro"            # or "local_position" (PX4's EKF2 height)
     [params]                      # any EkfParams field, for every model
     accel_meas_m_s2 = 0.1
     [params.seed]                 # only when the model is "seed"
     accel_meas_m_s2 = 0.5
 
 With ``altimeter = "baro"`` and no explicit ``alt_meas_m``, the barometer's noise
-(``BARO_ALT_MEAS_M``) replaces the local-position default.
+(``BARO_ALT_MEAS_M``) replaces the model's default.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from typing import Any
 
 from services.estimator.models import MODELS, EkfParams, default_params
 
-ALTIMETERS = ("local_position", "baro")
-BARO_ALT_MEAS_M = 0.15  # barometer: ~0.1 m noise plus drift
+ALTIMETERS = ("baro", "local_position")
+BARO_ALT_MEAS_M = 0.065  # barometer: PX4 SIH 1 Pa white noise, as PX4 streams it (pressure_alt)
 
 
 class EstimatorConfigError(ValueError):
@@ -40,7 +40,7 @@ class EstimatorConfigError(ValueError):
 @dataclass
 class EstimatorConfig:
     model: str = "default"
-    altimeter: str = "local_position"
+    altimeter: str = "baro"
     params: EkfParams = field(default_factory=lambda: default_params("default"))
     # health: the service reports "degraded" when no IMU sample arrived for this long (host time)
     imu_timeout_s: float = 0.5
@@ -118,7 +118,7 @@ def build_estimator_config(file_data: dict[str, Any] | None = None, model: str |
     model = model or data.get("model") or "default"
     if model not in MODELS:
         raise EstimatorConfigError(f"estimator model {model!r} is not one of {', '.join(MODELS)}")
-    altimeter = altimeter or data.get("altimeter") or "local_position"
+    altimeter = altimeter or data.get("altimeter") or "baro"
     if altimeter not in ALTIMETERS:
         raise EstimatorConfigError(f"altimeter {altimeter!r} is not one of {', '.join(ALTIMETERS)}")
     over: dict[str, Any] = {}

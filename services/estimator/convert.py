@@ -3,8 +3,21 @@ the EstimatorState it publishes."""
 
 from __future__ import annotations
 
-from schemas.messages import BaroAltitude, EstimatorHealth, EstimatorState, ImuSample, LocalPosition
+import math
+
+from schemas.messages import (
+    AttitudeSetpoint,
+    BaroAltitude,
+    EstimatorHealth,
+    EstimatorState,
+    GpsSample,
+    ImuSample,
+    LocalPosition,
+    Px4Attitude,
+    VehicleStatus,
+)
 from services.estimator.ekf import EkfBase
+from services.px4_mavlink import MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_UNDEFINED
 
 # EstimatorHealth fields the filter's health() fills
 _HEALTH_FIELDS = frozenset(EstimatorHealth.__struct_fields__)
@@ -26,6 +39,63 @@ def feed_local_position(ekf: EkfBase, m: LocalPosition) -> int | None:
 
 def feed_baro(ekf: EkfBase, m: BaroAltitude) -> int:
     return ekf.altimeter(m.t_us, m.z_ned_m, m.reset_counter)
+
+
+class Px4Clock:
+    """Host wall clock -> PX4's boot clock, from the newest IMU sample (its PX4 ``t_us`` and the
+    host time ``rx_us`` the bridge received it). PX4 SITL's clock runs a few percent slow and
+    pauses when it stalls, so only a recent pair maps well."""
+
+    def __init__(self) -> None:
+        self.t_us = 0
+        self.rx_us = 0
+
+    def on_imu(self, m: ImuSample) -> None:
+        if m.rx_us > 0:
+            self.t_us, self.rx_us = m.t_us, m.rx_us
+
+    def px4_us(self, wall_us: int) -> int | None:
+        if self.rx_us <= 0:
+            return None
+        return self.t_us + max(0, wall_us - self.rx_us)
+
+
+def setpoint_thrust(m: AttitudeSetpoint) -> float:
+    if m.thrust is not None:
+        return m.thrust
+    if m.thrust_body is not None:
+        return -m.thrust_body[2]
+    return math.nan
+
+
+def feed_setpoint(ekf: EkfBase, m: AttitudeSetpoint, clock: Px4Clock) -> None:
+    """The commanded thrust for the thrust model, on PX4's clock: the IMU sample it answers, or
+    (idle stream) its host time mapped through the newest IMU sample."""
+    t = m.sample_t_us if m.sample_t_us > 0 else clock.px4_us(m.t_us)
+    thrust = setpoint_thrust(m)
+    if t is not None and thrust == thrust:
+        ekf.thrust(t, thrust)
+
+
+def feed_gps(ekf: EkfBase, m: GpsSample) -> int:
+    v, c = m.ground_speed_m_s, m.course_rad
+    vn = v * math.cos(c) if v == v and c == c else math.nan
+    ve = v * math.sin(c) if v == v and c == c else math.nan
+    if v == v and v < 0.005:  # at rest the course is meaningless
+        vn = ve = 0.0
+    return ekf.gps(m.t_us, m.alt_msl_m, vn, ve)
+
+
+def feed_attitude(ekf: EkfBase, m: Px4Attitude) -> None:
+    ekf.heading(m.yaw_rad)
+
+
+def feed_status(ekf: EkfBase, m: VehicleStatus) -> None:
+    if not m.link_up:
+        return
+    ls = m.landed_state
+    on_ground = None if ls == MAV_LANDED_STATE_UNDEFINED else ls == MAV_LANDED_STATE_ON_GROUND
+    ekf.vehicle_state(m.armed, on_ground)
 
 
 def estimator_state(ekf: EkfBase, t_us: int, with_covariance: bool = True, alt_source: str = "") -> EstimatorState:

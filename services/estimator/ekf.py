@@ -55,7 +55,9 @@ from services.estimator.models import (
     YAW_GATED,
     EkfParams,
     default_params,
+    vertical_params,
 )
+from services.estimator.vertical import VerticalFilter
 
 _NEVER = -(1 << 62)
 _SPANS = 1 << 30  # internal: the sample's dt spans an IMU gap
@@ -395,6 +397,19 @@ class EkfBase:
     def _on_gap(self, gap_s: float) -> None:
         pass
 
+    # inputs only the default model uses (the seed model ignores them)
+    def thrust(self, t_us: int, thrust: float) -> None:
+        pass
+
+    def heading(self, yaw_rad: float) -> None:
+        pass
+
+    def vehicle_state(self, armed: bool, on_ground: bool | None) -> None:
+        pass
+
+    def gps(self, t_us: int, alt_msl_m: float, vn_m_s: float, ve_m_s: float) -> int:
+        return OK
+
     def state(self) -> list[float]:
         raise NotImplementedError
 
@@ -522,41 +537,88 @@ class DefaultEkf(EkfBase):
         p = self.params
         self._k = (
             p.gravity_m_s2, p.gyro_noise_rad_s_rt_hz ** 2, p.yaw_rate_rw_rad_s2_rt_hz ** 2,
-            p.accel_noise_m_s2_rt_hz ** 2, p.z_noise_m_rt_hz ** 2, p.accel_bias_rw_m_s3_rt_hz ** 2,
-            p.gyro_bias_rw_rad_s2_rt_hz ** 2, p.attitude_consider_tau_s, p.clip_accel_noise_m_s2_rt_hz ** 2,
+            p.gyro_noise_y_rad_s_rt_hz ** 2, p.accel_meas_y_m_s2 ** 2, p.accel_bias_rw_m_s3_rt_hz ** 2,
+            p.gyro_bias_rw_rad_s2_rt_hz ** 2, p.attitude_consider_tau_s, 0.0,
             p.accel_meas_m_s2 ** 2, p.gyro_z_meas_rad_s ** 2, 1.0 / p.accel_norm_deweight_m_s2 ** 2,
             p.accel_norm_skip_m_s2, p.gate_chi2_1dof, p.drag_coeff_1_s, p.body_vel_noise_m_s2_rt_hz ** 2,
         )
-        self._ralt = p.alt_meas_m ** 2
+        self.vparams = vertical_params(p)
+        self.vert = VerticalFilter(self.vparams)
         self._to_acc_us = p.gate_timeout_accel_s * 1e6
         self._to_yaw_us = p.gate_timeout_yaw_s * 1e6
-        self._to_alt_us = p.gate_timeout_alt_s * 1e6
         self._lat_max = p.alt_max_latency_s if p.alt_latency_comp else 0.0
-        self._vz0 = p.init_vz_sigma_m_s ** 2
-        self._ba0 = p.init_accel_bias_sigma_m_s2 ** 2
-        self._alt_w = 1.0 / p.alt_noise_adapt_tau_s if p.alt_noise_adapt_tau_s > 0 else 0.0
-        self._alt_scale_max = max(1.0, p.alt_noise_scale_max)
-        self._alt_m = 1.0  # running mean of (y^2 - H P H^T) / R
-        self._t_alt_fused = _NEVER
-        self.alt_noise_scale = 1.0  # altimeter variance used / configured (>= 1)
         self._gap_q = (p.gap_rate_sigma_rad_s ** 2, p.gap_accel_sigma_m_s2 ** 2)
-        # state, covariance blocks in one tuple (one allocation per step, little GC pressure):
-        #   [0:12]  the 12 states (DEFAULT_STATES order)
-        #   [12:48] attitude block [roll, pitch, gyro bias x, gyro bias y, body vel x, body vel y,
+        self._rgps_v = p.gps_vel_meas_m_s ** 2
+        # attitude state and covariance in one tuple (one allocation per step, little GC pressure):
+        #   [0:9]   roll, pitch, yaw rate, gyro bias x, gyro bias y, body vel x, body vel y,
+        #           accel bias x, accel bias y
+        #   [9:45]  attitude block [roll, pitch, gyro bias x, gyro bias y, body vel x, body vel y,
         #           accel bias x, accel bias y], upper triangle row-major
-        #   [48:54] vertical block [z, vz, accel bias z], upper triangle
-        #   [54]    yaw-rate variance
-        self._s = (0.0,) * 55
-        self._alt_off = 0.0  # added to the altimeter; re-referenced at each reset
+        #   [45]    yaw-rate variance
+        # the vertical channel is its own filter (vertical.py)
+        self._s = (0.0,) * 46
         self._gate_t0_ax: int | None = None
         self._gate_t0_ay: int | None = None
         self._gate_t0_yaw: int | None = None
-        self._gate_t0_alt: int | None = None
+        self.heading_rad: float | None = None  # PX4's heading (for GPS velocity), an input
+        self.gps_vel_updates = 0
+        self.gps_vel_gated = 0
+        self.inn_gps_vel = (_NAN, _NAN)
+
+    # --- extra inputs of the default model ------------------------------------------------
+
+    def thrust(self, t_us: int, thrust: float) -> None:
+        """A collective thrust command (0..1) in effect from PX4 time ``t_us`` (the thrust model)."""
+        self.vert.add_thrust(t_us, thrust)
+
+    def heading(self, yaw_rad: float) -> None:
+        if yaw_rad - yaw_rad == 0.0:
+            self.heading_rad = yaw_rad
+
+    def vehicle_state(self, armed: bool, on_ground: bool | None) -> None:
+        """What PX4 says: held on the take-off ground (z = 0) until the first take-off; disarmed on
+        the ground: at rest (vz = 0). ``on_ground`` None: PX4 does not say."""
+        v = self.vert
+        v.at_rest = (not armed) and on_ground is not False
+        if v.ground_lock and armed and (on_ground is False or v.thrust_lag >= self.vparams.thrust_min_model):
+            v.ground_lock = False
+
+    def gps(self, t_us: int, alt_msl_m: float, vn_m_s: float, ve_m_s: float) -> int:
+        """One GPS fix: altitude (AMSL, m) to the vertical channel, north/east velocity (m/s, NaN:
+        unknown) to the body velocity of the attitude block (rotated by :meth:`heading`)."""
+        if not self.initialised:
+            return NOT_INITIALISED
+        out = OK
+        if alt_msl_m - alt_msl_m == 0.0 and self.vert.gps_altitude(alt_msl_m, 0.0):
+            out |= ALT_FUSED
+        if self.heading_rad is not None and (vn_m_s + ve_m_s) - (vn_m_s + ve_m_s) == 0.0:
+            self._gps_velocity(vn_m_s, ve_m_s)
+        return out
+
+    def _gps_velocity(self, vn: float, ve: float) -> None:
+        s = list(self._s)
+        ph, th = s[0], s[1]
+        u, v = s[5], s[6]
+        psi = self.heading_rad
+        sph, cph, sth, cth, sps, cps = sin(ph), cos(ph), sin(th), cos(th), sin(psi), cos(psi)
+        w = (self.vert.x[1] + sth * u - sph * cth * v) / (cph * cth)
+        # ground velocity = R(roll, pitch, yaw) (u, v, w) (no wind); H on u, v
+        r00, r01, r02 = cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps
+        r10, r11, r12 = cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps
+        gate = self.params.gate_chi2_1dof
+        inn = []
+        for meas, h4, h5, hw in ((vn, r00, r01, r02), (ve, r10, r11, r12)):
+            y = meas - (h4 * s[5] + h5 * s[6] + hw * w)
+            if not _upd8(s, 9, {4: h4, 5: h5}, y, self._rgps_v, gate):
+                self.gps_vel_gated += 1
+            inn.append(y)
+        self.inn_gps_vel = (inn[0], inn[1])
+        self.gps_vel_updates += 1
+        self._s = tuple(s)
 
     def _initialise(self, roll, pitch, yaw_rate, z, alt_age_s):
         p = self.params
         g = p.gravity_m_s2
-        self._alt_off = 0.0
         sa = p.init_att_sigma_rad ** 2
         sb = p.init_gyro_bias_sigma_rad_s ** 2
         su = p.init_body_vel_sigma_m_s ** 2
@@ -570,10 +632,15 @@ class DefaultEkf(EkfBase):
         A[_UP[6, 6]] = A[_UP[7, 7]] = sab
         A[_UP[0, 7]] = sab / g
         A[_UP[1, 6]] = -sab / g
-        V = (p.alt_meas_m ** 2, 0.0, 0.0, p.init_vz_sigma_m_s ** 2, 0.0, p.init_accel_bias_sigma_m_s2 ** 2)
-        self._s = (roll, pitch, yaw_rate, z) + (0.0,) * 8 + tuple(A) + V + (p.init_yaw_rate_sigma_rad_s ** 2,)
-        self._gate_t0_ax = self._gate_t0_ay = self._gate_t0_yaw = self._gate_t0_alt = None
-        self._t_alt_fused = _NEVER
+        self._s = (roll, pitch, yaw_rate) + (0.0,) * 6 + tuple(A) + (p.init_yaw_rate_sigma_rad_s ** 2,)
+        self._gate_t0_ax = self._gate_t0_ay = self._gate_t0_yaw = None
+        # the vertical channel: on the take-off ground (height 0, the altimeter's reading its
+        # offset) unless PX4 says the vehicle flies; then the altimeter's origin is the ground
+        v = self.vert
+        lock, rest = v.ground_lock, v.at_rest
+        v.reset(0.0 if lock else z)
+        v.ground_lock, v.at_rest = lock, rest
+        v.altimeter(0, z, 0.0)
 
     def _on_gap(self, gap_s):
         # samples were lost: predict over the missing time without them. z moves with vz, the rest
@@ -581,31 +648,26 @@ class DefaultEkf(EkfBase):
         # samples would have shown (unknown body rates / accelerations held over the gap)
         if gap_s <= 0.0:
             return
-        _g, qg, qr, qa, qz, qba, qbg = self._k[:7]
+        _g, qg, qr, qgy, _ra_y, qba, qbg = self._k[:7]
         quv = self._k[15]
         qw, qacc = self._gap_q
         T = gap_s
-        T2 = T * T
         s = list(self._s)
-        for i, q in ((0, qg + qw * T), (1, qg + qw * T), (2, qbg), (3, qbg), (4, quv + qacc * T),
+        for i, q in ((0, qg + qw * T), (1, qgy + qw * T), (2, qbg), (3, qbg), (4, quv + qacc * T),
                      (5, quv + qacc * T), (6, qba), (7, qba)):
-            s[12 + _UP[i, i]] += q * T
-        s[3] += s[4] * T
-        V00, V01, V02, V11, V12, V22 = s[48:54]
-        # F = [[1, T, 0], [0, 1, 0], [0, 0, 1]]; Q from the densities plus a constant unknown
-        # acceleration sigma over T: [[T^4/4, T^3/2], [T^3/2, T^2]] * sigma^2
-        s[48:54] = (V00 + 2.0 * T * V01 + T2 * V11 + qz * T + qacc * T2 * T2 * 0.25,
-                    V01 + T * V11 + qacc * T2 * T * 0.5, V02 + T * V12,
-                    V11 + qa * T + qacc * T2, V12, V22 + qba * T)
-        s[54] += qr * T
+            s[9 + _UP[i, i]] += q * T
+        s[45] += qr * T
         self._s = tuple(s)
+        self.vert.coast(gap_s)
 
     def _step(self, t_us, ax, ay, az, p, q, r, ad, gd, aclip, gclip, a2):
-        (ph, th, yr, z, vz, ba, bx, by, u, v, bax, bay,
+        (ph, th, yr, bx, by, u, v, bax, bay,
          A00, A01, A02, A03, A04, A05, A06, A07, A11, A12, A13, A14, A15, A16, A17, A22, A23, A24,
          A25, A26, A27, A33, A34, A35, A36, A37, A44, A45, A46, A47, A55, A56, A57, A66, A67, A77,
-         V00, V01, V02, V11, V12, V22, Prr) = self._s
-        g, qg, qr, qa, qz, qba, qbg, tauc, qclip, racc, rr, dw2, skip, gate1, c, quv = self._k
+         Prr) = self._s
+        g, qg, qr, qgy, racc_y, qba, qbg, tauc, _unused, racc, rr, dw2, skip, gate1, c, quv = self._k
+        vert = self.vert
+        vz = vert.x[1]
         flags = 0
 
         # --- attitude block prediction ---
@@ -705,9 +767,8 @@ class DefaultEkf(EkfBase):
         A55 = g50 * R50 + g51 * R51 + g52 * R52 + g54 * R54 + g55 * R55
         A56 = R56
         A57 = R57
-        qgd = qg * gd
-        A00 += qgd
-        A11 += qgd
+        A00 += qg * gd
+        A11 += qgy * gd
         qbd = qbg * gd
         A22 += qbd
         A33 += qbd
@@ -719,35 +780,21 @@ class DefaultEkf(EkfBase):
         A77 += qad
         Prr += qr * gd
 
-        # --- vertical prediction: specific force rotated by the predicted roll and pitch ---
+        # --- vertical channel: thrust model or specific force rotated by the predicted roll and
+        # pitch (vertical.py); roll/pitch uncertainty enters as vertical-acceleration noise ---
         sph = sin(ph)
         cph = cos(ph)
         sth = sin(th)
         cth = cos(th)
         c33 = cph * cth
-        fz = az - ba
-        aD = sph * cth * ay - sth * ax + c33 * fz + g
-        z += vz * ad
-        vz += aD * ad
-        kk = c33 * ad  # -dvz/dba
-        t0 = V01 + ad * V11
-        t2 = V02 + ad * V12
-        u2 = V12 - kk * V22
-        qv = qa + qclip if aclip else qa
+        fz = az - vert.x[2]
+        att_q = 0.0
         if tauc > 0.0:
             jp = cph * cth * ay - sph * cth * fz  # d(aD)/d(roll)
             jt = -cth * ax - sph * sth * ay - cph * sth * fz  # d(aD)/d(pitch)
-            qv += tauc * (jp * jp * A00 + 2.0 * jp * jt * A01 + jt * jt * A11)
-        V00 += ad * V01 + ad * t0 + qz * ad
-        V01 = t0 - kk * t2
-        V02 = t2
-        V11 = V11 - kk * V12 - kk * u2 + qv * ad
-        V12 = u2
-        V22 += qba * ad
-        if aclip:
-            # the clipped sample lost an unknown part of its velocity change (at a hard touchdown
-            # up to the whole vertical speed): open vz up, the altimeter pulls the estimate back
-            V11 += vz * vz
+            att_q = jp * jp * A00 + 2.0 * jp * jt * A01 + jt * jt * A11
+        wb = (vz + sth * u - sph * cth * v) / c33
+        vert.predict(t_us, ad, ax, ay, az, sph, cph, sth, cth, wb, att_q, bool(aclip))
 
         # --- accelerometer update: body drag plus bias, f_x = -c u + b_ax, f_y = -c v + b_ay
         # (linear: sequential scalar updates are exactly the joint one), Joseph form, per-axis
@@ -758,7 +805,7 @@ class DefaultEkf(EkfBase):
             flags |= ACCEL_SKIPPED
             self.accel_skipped += 1
         else:
-            re = racc * (1.0 + dev * dev * dw2)
+            dwf = 1.0 + dev * dev * dw2
             for axis in (0, 1):
                 if axis == 0:
                     h0 = A06 - c * A04
@@ -769,7 +816,7 @@ class DefaultEkf(EkfBase):
                     h5 = A56 - c * A45
                     h6 = A66 - c * A46
                     h7 = A67 - c * A47
-                    s = re + h6 - c * h4
+                    s = racc * dwf + h6 - c * h4
                     y = ax + c * u - bax
                     y1 = y
                     nis1 = nis = y * y / s
@@ -782,7 +829,7 @@ class DefaultEkf(EkfBase):
                     h5 = A57 - c * A55
                     h6 = A67 - c * A56
                     h7 = A77 - c * A57
-                    s = re + h7 - c * h5
+                    s = racc_y * dwf + h7 - c * h5
                     y = ay + c * v - bay
                     y2 = y
                     nis2 = nis = y * y / s
@@ -889,14 +936,14 @@ class DefaultEkf(EkfBase):
                 yr += kr * yg
                 Prr = (1.0 - kr) * (1.0 - kr) * Prr + kr * kr * rr  # Joseph, scalar
 
-        chk = (ph + th + yr + z + vz + ba + bx + by + u + v + bax + bay + A00 + A11 + A22 + A33 + A44 + A55
-               + A66 + A77 + Prr + V00 + V11 + V22)
-        if chk - chk != 0.0:
+        chk = (ph + th + yr + bx + by + u + v + bax + bay + A00 + A11 + A22 + A33 + A44 + A55
+               + A66 + A77 + Prr)
+        if chk - chk != 0.0 or not vert.finite():
             return self._diverged()
-        self._s = (ph, th, yr, z, vz, ba, bx, by, u, v, bax, bay,
+        self._s = (ph, th, yr, bx, by, u, v, bax, bay,
                    A00, A01, A02, A03, A04, A05, A06, A07, A11, A12, A13, A14, A15, A16, A17, A22, A23, A24,
                    A25, A26, A27, A33, A34, A35, A36, A37, A44, A45, A46, A47, A55, A56, A57, A66, A67, A77,
-                   V00, V01, V02, V11, V12, V22, Prr)
+                   Prr)
         self._io = (y1, y2, yg, nis1 + nis2 if nis1 <= gate1 and nis2 <= gate1 else _NAN, nis_g)
         return flags
 
@@ -915,97 +962,71 @@ class DefaultEkf(EkfBase):
         return ACCEL_GATED
 
     def _alt_update(self, t_us, t_alt, z_meas, reset):
-        st = self._s
-        z, vz, ba = st[3:6]
-        V00, V01, V02, V11, V12, V22 = st[48:54]
-        # the sample is older than the estimate by lat: predict it there with vz
-        lat = (t_us - t_alt) * 1e-6
+        v = self.vert
+        lat = (t_us - t_alt) * 1e-6 if self._lat_max > 0.0 else 0.0
         lat = 0.0 if lat < 0.0 else self._lat_max if lat > self._lat_max else lat
-        hz = z - vz * lat  # H = [1, -lat, 0]
         if reset:
-            # the altimeter's origin moved: re-reference it so this sample agrees, no jump
-            self._alt_off = hz - z_meas
+            # the altimeter's origin moved (PX4 reset its local position): re-reference, no jump
+            v.alt_initialised = False
+            v.altimeter(t_us, z_meas, lat)
             self.inn_alt = 0.0
             return ALT_RESET
-        y = z_meas + self._alt_off - hz
-        p0 = V00 - lat * V01  # h = P H^T
-        p1 = V01 - lat * V11
-        p2 = V02 - lat * V12
-        hph = p0 - lat * p1
-        ralt = self._ralt * self.alt_noise_scale
-        s = hph + ralt
-        nis = y * y / s
-        self.inn_alt = y
-        self.nis_alt = nis
-        out = ALT_FUSED
-        if nis > self.params.gate_chi2_1dof:
-            self.alt_gated += 1
-            t0g = self._gate_t0_alt
-            if t0g is None:
-                self._gate_t0_alt = t_us
-                return ALT_GATED
-            if t_us - t0g <= self._to_alt_us:
-                return ALT_GATED
-            # gated for gate_timeout_alt_s in a row: the vertical estimate, not the altimeter, is
-            # wrong (a drifted vz or bias makes every innovation fail). Widening z alone would let z
-            # jump and drift off again with the same vz; so the whole vertical block is reopened: z
-            # by the innovation y, vz and the bias at least to their initial uncertainty and to what
-            # the drift over the gated time T says (a vz error y/T, or a bias 2y/T^2), their
-            # correlations dropped; then this sample is fused (counted, flagged).
-            T = (t_us - t0g) * 1e-6
-            self._gate_t0_alt = None
-            self.forced["alt"] += 1
-            yy = y * y
-            V00 += yy
-            V11 = max(V11, self._vz0, yy / (T * T))
-            V22 = max(V22, self._ba0, 4.0 * yy / (T * T * T * T))
-            V01 = V02 = V12 = 0.0
-            p0, p1, p2 = V00, -lat * V11, 0.0
-            hph = p0 - lat * p1
-            s = hph + ralt
-            out = ALT_FUSED | ALT_GATED | FORCED
-        else:
-            self._gate_t0_alt = None
-            w = self._alt_w
-            if w > 0.0:
-                # innovation-based noise scale: exponential average of (y^2 - H P H^T) / R over the
-                # accepted samples (R is at least the configured one; capped)
-                a = (t_alt - self._t_alt_fused) * 1e-6 * w
-                a = 0.05 if a > 0.05 else a if a > 0.0 else 0.0
-                m = self._alt_m + a * ((y * y - hph) / self._ralt - self._alt_m)
-                self._alt_m = m
-                self.alt_noise_scale = 1.0 if m < 1.0 else self._alt_scale_max if m > self._alt_scale_max else m
-        self._t_alt_fused = t_alt
-        k0 = p0 / s
-        k1 = p1 / s
-        k2 = p2 / s
-        z += k0 * y
-        vz += k1 * y
-        ba += k2 * y
-        # Joseph (expanded): P - K h^T - h K^T + s K K^T
-        V00 += s * k0 * k0 - 2.0 * k0 * p0
-        V01 += s * k0 * k1 - k0 * p1 - p0 * k1
-        V02 += s * k0 * k2 - k0 * p2 - p0 * k2
-        V11 += s * k1 * k1 - 2.0 * k1 * p1
-        V12 += s * k1 * k2 - k1 * p2 - p1 * k2
-        V22 += s * k2 * k2 - 2.0 * k2 * p2
-        if (z + vz + ba + V00 + V11 + V22) - (z + vz + ba + V00 + V11 + V22) != 0.0:
+        fused, gated = v.altimeter(t_us, z_meas, lat)
+        self.inn_alt = v.inn_alt
+        self.nis_alt = v.nis_alt
+        if not v.finite():
             return self._diverged()
-        self._s = (*st[:3], z, vz, ba, *st[6:48], V00, V01, V02, V11, V12, V22, *st[54:])
-        self.alt_updates += 1
-        return out
+        if gated:
+            self.alt_gated += 1
+        if fused:
+            self.alt_updates += 1
+            return ALT_FUSED | (ALT_GATED | FORCED if gated else 0)
+        return ALT_GATED
 
     def state(self):
-        return list(self._s[:12])
+        s = self._s
+        vx = self.vert.x
+        return [s[0], s[1], s[2], vx[0], vx[1], vx[2], *s[3:9], vx[3], vx[4], vx[5]]
 
     def _load(self, x, blocks):
         A, (prr,), V = blocks
-        self._s = tuple(x) + tuple(A) + tuple(V) + (prr,)
-        self._alt_off = 0.0
+        self._s = (x[0], x[1], x[2], *x[6:12], *A, prr)
+        self.vert.load([x[3], x[4], x[5], x[12], x[13], x[14]], V)
+        self.vert.alt_initialised = self.vert.gps_initialised = True
 
     def covariance_blocks(self):
         s = self._s
-        return [((0, 1, 6, 7, 8, 9, 10, 11), s[12:48]), ((2,), s[54:55]), ((3, 4, 5), s[48:54])]
+        return [((0, 1, 6, 7, 8, 9, 10, 11), s[9:45]), ((2,), s[45:46]),
+                ((3, 4, 5, 12, 13, 14), self.vert.covariance_upper())]
+
+    def health(self):
+        h = super().health()
+        v = self.vert
+        h.update(thrust_model=v.mode == "thrust", gps_updates=v.gps_updates, gps_vel_updates=self.gps_vel_updates,
+                 alt_jumps=v.alt_jumps, ground_lock=v.ground_lock)
+        h["gated"]["gps"] = v.gps_gated
+        h["gated"]["gps_vel"] = self.gps_vel_gated
+        return h
+
+
+def _upd8(s: list[float], off: int, H: dict[int, float], y: float, r: float, gate: float) -> bool:
+    """Scalar update of the 8-state attitude block held in ``s`` (states at s[0:2] and s[3:9] in
+    block order, upper triangle at s[off:off+36]); sparse H over block indices. Joseph form.
+    False (nothing changed) when the innovation fails the chi-square gate."""
+    idx = (0, 1, 3, 4, 5, 6, 7, 8)  # block index -> position of the state in s
+    n = 8
+    P = [[s[off + _UP[i, j]] for j in range(n)] for i in range(n)]
+    ph = [sum(P[i][j] * h for j, h in H.items()) for i in range(n)]
+    sv = sum(ph[j] * h for j, h in H.items()) + r
+    if y * y / sv > gate:
+        return False
+    K = [v / sv for v in ph]
+    for i in range(n):
+        s[idx[i]] += K[i] * y
+    for i in range(n):
+        for j in range(i, n):
+            s[off + _UP[i, j]] = P[i][j] - K[i] * ph[j] - ph[i] * K[j] + sv * K[i] * K[j]
+    return True
 
 
 # index of (i, j) in the 8x8 attitude block's upper triangle (row-major)

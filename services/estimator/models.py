@@ -54,11 +54,14 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from services.estimator.vertical import VerticalParams
+
 MODELS = ("seed", "default")
 
 SEED_STATES = ("roll_rad", "pitch_rad", "yaw_rate_rad_s", "z_ned_m", "vz_ned_m_s")
 DEFAULT_STATES = (*SEED_STATES, "accel_bias_z_m_s2", "gyro_bias_x_rad_s", "gyro_bias_y_rad_s",
-                  "body_vel_x_m_s", "body_vel_y_m_s", "accel_bias_x_m_s2", "accel_bias_y_m_s2")
+                  "body_vel_x_m_s", "body_vel_y_m_s", "accel_bias_x_m_s2", "accel_bias_y_m_s2",
+                  "thrust_gain_m_s2", "alt_offset_m", "gps_offset_m")
 
 # --- status flags returned by Ekf.imu() / Ekf.altimeter() (bit mask) -------------------------
 OK = 0
@@ -126,6 +129,24 @@ class EkfParams:
     accel_meas_m_s2: float = 0.1
     gyro_z_meas_rad_s: float = 0.004  # yaw-rate update
     alt_meas_m: float = 0.01  # altimeter z (PX4 local position; use ~0.1 for the barometer)
+    # default model, per axis: the y (roll) axis where it differs from x (PX4 SIH's IMU noise is
+    # per axis: gyro (0.14, 0.07, 0.03) rad/s, accel (0.5, 1.7, 1.4) m/s^2 per sample armed)
+    gyro_noise_y_rad_s_rt_hz: float = 2.5e-4
+    accel_meas_y_m_s2: float = 0.1
+    # default model: GPS (GPS_RAW_INT) altitude and north/east velocity noise
+    gps_alt_meas_m: float = 0.5
+    gps_vel_meas_m_s: float = 0.05
+    # default model, vertical channel (vertical.py): the thrust model. The controller's collective
+    # thrust command, delayed and lagged like the motors, times a learnt gain drives vz while it
+    # explains the accelerometer
+    thrust_model: bool = True
+    thrust_gain_init_m_s2: float = 19.6  # initial gain: g / hover thrust 0.5
+    thrust_tau_s: float = 0.05  # motor time constant (PX4 SIH: SIH_T_TAU)
+    thrust_delay_s: float = 0.015
+    thrust_model_noise_m_s2_rt_hz: float = 0.01
+    thrust_gain_rw_m_s3_rt_hz: float = 0.01
+    accel_z_meas_m_s2: float = 1.0  # accelerometer z as a measurement of the thrust model (per sample)
+    alt_offset_rw_m_rt_hz: float = 0.0005  # altimeter offset random walk in flight (baro drift)
     # --- initialisation ---
     init_samples: int = 25  # IMU samples averaged for the initial roll/pitch/yaw rate
     init_att_sigma_rad: float = math.radians(3.0)
@@ -177,6 +198,7 @@ class EkfParams:
                 if v < 0:
                     raise ValueError(f"estimator parameter {f.name} must be >= 0, got {v!r}")
         for name in ("gravity_m_s2", "accel_meas_m_s2", "gyro_z_meas_rad_s", "alt_meas_m", "max_dt_s",
+                     "accel_meas_y_m_s2", "gps_alt_meas_m", "gps_vel_meas_m_s", "thrust_tau_s", "accel_z_meas_m_s2",
                      "init_att_sigma_rad", "init_vz_sigma_m_s", "accel_norm_deweight_m_s2", "drag_coeff_1_s",
                      "init_body_vel_sigma_m_s", "max_gap_s", "clock_reset_s", "alt_noise_scale_max"):
             if getattr(self, name) <= 0:
@@ -196,10 +218,34 @@ class EkfParams:
 # were tuned on the report's flights (seeds 1-5) and checked on held-out seeds 6-10.
 # (seed: swept on the report's flights, seeds 1-5; its Q must also cover the unmodelled gyro bias
 # and its R the manoeuvre accelerations, the best RMSE it gets.)
+# The default model's values are PX4 SIH's sensors as PX4 streams them (HIGHRES_IMU in flight:
+# accel std (0.35, 1.2, 1.0) m/s^2, gyro (0.11, 0.05, 0.02) rad/s at ~230 Hz; barometer 6.5 cm
+# white at 10 Hz; GPS 0.5 m vertical, 0.05-0.08 m/s velocity at 8 Hz), tuned on recorded real-PX4
+# flights against SIH's ground truth (bench/report_estimator.py --recording).
 MODEL_DEFAULTS: dict[str, dict[str, float]] = {
     "seed": {"accel_meas_m_s2": 1.2, "accel_noise_m_s2_rt_hz": 0.05, "gyro_noise_rad_s_rt_hz": 2e-3},
-    "default": {},
+    "default": {
+        "gyro_noise_rad_s_rt_hz": 0.0071, "gyro_noise_y_rad_s_rt_hz": 0.0036,
+        "accel_meas_m_s2": 0.4, "accel_meas_y_m_s2": 1.3, "accel_noise_m_s2_rt_hz": 0.09,
+        "gyro_z_meas_rad_s": 0.03, "body_vel_noise_m_s2_rt_hz": 0.02, "accel_bias_rw_m_s3_rt_hz": 0.02,
+        "init_accel_bias_xy_sigma_m_s2": 0.3, "alt_meas_m": 0.065, "init_vz_sigma_m_s": 0.1,
+    },
 }
+
+
+def vertical_params(p: EkfParams) -> VerticalParams:
+    """The vertical channel's parameters from the filter's (the rest keep VerticalParams' defaults)."""
+    return VerticalParams(
+        gravity_m_s2=p.gravity_m_s2, accel_noise_m_s2_rt_hz=p.accel_noise_m_s2_rt_hz, z_noise_m_rt_hz=p.z_noise_m_rt_hz,
+        accel_bias_rw_m_s3_rt_hz=min(p.accel_bias_rw_m_s3_rt_hz, 0.002), drag_coeff_1_s=p.drag_coeff_1_s,
+        attitude_consider_tau_s=p.attitude_consider_tau_s, clip_accel_noise_m_s2_rt_hz=p.clip_accel_noise_m_s2_rt_hz,
+        thrust_model=p.thrust_model, thrust_gain_init_m_s2=p.thrust_gain_init_m_s2, thrust_tau_s=p.thrust_tau_s,
+        thrust_delay_s=p.thrust_delay_s, thrust_model_noise_m_s2_rt_hz=p.thrust_model_noise_m_s2_rt_hz,
+        thrust_gain_rw_m_s3_rt_hz=p.thrust_gain_rw_m_s3_rt_hz, accel_z_meas_m_s2=p.accel_z_meas_m_s2,
+        alt_meas_m=p.alt_meas_m, alt_offset_rw_m_rt_hz=p.alt_offset_rw_m_rt_hz, gps_alt_meas_m=p.gps_alt_meas_m,
+        init_vz_sigma_m_s=p.init_vz_sigma_m_s, init_accel_bias_sigma_m_s2=p.init_accel_bias_sigma_m_s2,
+        gap_accel_sigma_m_s2=p.gap_accel_sigma_m_s2, max_latency_s=p.alt_max_latency_s,
+    )
 
 
 def default_params(model: str, **overrides: object) -> EkfParams:

@@ -84,12 +84,16 @@ class BridgeConfig:
     confirm_heartbeat: bool = True
     gcs_forward: Endpoint | None = None
     baro_source: str = "auto"  # "auto", "highres_imu" or "altitude"
+    # PX4 SIH's ground truth (HIL_STATE_QUATERNION) is requested at this rate and published on
+    # px4/ground_truth, for reports only; a PX4 without SIH does not send it (0: not requested)
+    ground_truth_hz: float = 50.0
     imu_id: int = 0
     instrument_path: Path | None = None
 
 
 def default_streams(imu_hz: float = 250.0, local_position_hz: float = 50.0, attitude_hz: float = 50.0,
-                    sys_status_hz: float = 5.0, altitude_hz: float = 20.0) -> list[tuple[int, str, float]]:
+                    sys_status_hz: float = 5.0, altitude_hz: float = 20.0, gps_hz: float = 10.0,
+                    ground_truth_hz: float = 50.0) -> list[tuple[int, str, float]]:
     return [
         (mav.MSG_HIGHRES_IMU, "HIGHRES_IMU", imu_hz),
         (mav.MSG_LOCAL_POSITION_NED, "LOCAL_POSITION_NED", local_position_hz),
@@ -98,6 +102,8 @@ def default_streams(imu_hz: float = 250.0, local_position_hz: float = 50.0, atti
         (mav.MSG_EXTENDED_SYS_STATE, "EXTENDED_SYS_STATE", sys_status_hz),
         (mav.MSG_SYS_STATUS, "SYS_STATUS", sys_status_hz),
         (mav.MSG_ALTITUDE, "ALTITUDE", altitude_hz),
+        (mav.MSG_GPS_RAW_INT, "GPS_RAW_INT", gps_hz),
+        (mav.MSG_HIL_STATE_QUATERNION, "HIL_STATE_QUATERNION", ground_truth_hz),
     ]
 
 
@@ -151,6 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
     streams.add_argument("--attitude-rate-hz", type=float, default=50.0, help="ATTITUDE and ATTITUDE_QUATERNION")
     streams.add_argument("--sys-status-rate-hz", type=float, default=5.0, help="EXTENDED_SYS_STATE and SYS_STATUS")
     streams.add_argument("--altitude-rate-hz", type=float, default=20.0, help="ALTITUDE (baro fallback)")
+    streams.add_argument("--gps-rate-hz", type=float, default=10.0, help="GPS_RAW_INT (the receiver's fix)")
+    streams.add_argument("--ground-truth-rate-hz", type=float, default=50.0,
+                         help="HIL_STATE_QUATERNION, PX4 SIH's ground truth, published on px4/ground_truth for "
+                              "reports only (0: not requested)")
     streams.add_argument("--no-stream-requests", action="store_true", help="leave PX4's stream rates alone")
     data = p.add_argument_group("vehicle data")
     data.add_argument("--baro-source", choices=("auto", "highres_imu", "altitude"), default="auto",
@@ -193,7 +203,7 @@ def config_from_args(args: argparse.Namespace, env: dict[str, str] | None = None
     if gcs is not None and gcs.kind == "serial":
         raise ConfigError("--gcs-forward must be a UDP or TCP endpoint")
     for name in ("imu_rate_hz", "local_position_rate_hz", "attitude_rate_hz", "sys_status_rate_hz",
-                 "altitude_rate_hz"):
+                 "altitude_rate_hz", "gps_rate_hz", "ground_truth_rate_hz"):
         v = getattr(args, name)
         if not (math.isfinite(v) and 0 <= v <= 2000):
             raise ConfigError(f"--{name.replace('_', '-')} {v} must be within 0..2000 Hz")
@@ -224,14 +234,15 @@ def config_from_args(args: argparse.Namespace, env: dict[str, str] | None = None
         source_component=comp, target_system=args.target_system, target_component=args.target_component,
         link_timeout_s=args.link_timeout_s,
         streams=default_streams(args.imu_rate_hz, args.local_position_rate_hz, args.attitude_rate_hz,
-                                args.sys_status_rate_hz, args.altitude_rate_hz),
+                                args.sys_status_rate_hz, args.altitude_rate_hz, args.gps_rate_hz,
+                                args.ground_truth_rate_hz),
         request_streams=not args.no_stream_requests, timesync_period_s=args.timesync_period_s,
         status_rate_hz=args.status_rate_hz,
         gate=GateConfig(deadline_s=args.setpoint_deadline_ms / 1000, future_skew_s=args.setpoint_future_skew_ms / 1000,
                         quaternion_tolerance=args.quaternion_tolerance, max_body_rate_rad_s=args.max_body_rate_rad_s,
                         max_speed_m_s=args.max_speed_m_s),
         command_attempts=args.command_attempts, confirm_heartbeat=not args.no_confirm_heartbeat, gcs_forward=gcs,
-        baro_source=args.baro_source, imu_id=args.imu_id,
+        baro_source=args.baro_source, imu_id=args.imu_id, ground_truth_hz=args.ground_truth_rate_hz,
         instrument_path=Path(args.instrument_latency) if args.instrument_latency else None,
     )
 
@@ -300,6 +311,7 @@ class Bridge:
         imu_hz = next((hz for mid, _n, hz in conf.streams if mid == mav.MSG_HIGHRES_IMU), 0.0) or 250.0
         self.imu = convert.ImuConverter(nominal_dt_s=1.0 / imu_hz, imu_id=conf.imu_id)
         self.baro = convert.BaroConverter()
+        self.truth = convert.TruthConverter()
         self.param_types: dict[str, int] = {}
         self.instrument = _Instrument(conf.instrument_path) if conf.instrument_path else None
 
@@ -307,6 +319,8 @@ class Bridge:
         self.pub_baro = svc.publisher(keys.BARO)
         self.pub_local = svc.publisher(keys.LOCAL_POSITION)
         self.pub_att = svc.publisher(keys.ATTITUDE)
+        self.pub_gps = svc.publisher(keys.GPS)
+        self.pub_truth = svc.publisher(keys.PX4_GROUND_TRUTH)
         self.pub_status = svc.publisher(keys.VEHICLE_STATUS)
         self.pub_text = svc.publisher(keys.STATUSTEXT)
         self.pub_ack = svc.publisher(keys.COMMAND_ACK)
@@ -316,7 +330,7 @@ class Bridge:
             "other_components": 0, "gcs_forwarded_out": 0, "gcs_forwarded_in": 0, "gcs_setpoints_dropped": 0,
             "gcs_parse_errors": 0, "stream_requests_ok": 0, "stream_requests_failed": 0, "setpoint_send_errors": 0,
             "commands": 0, "commands_ok": 0, "commands_busy": 0, "commands_expired": 0, "handler_errors": 0,
-            "loop_errors": 0,
+            "loop_errors": 0, "undecoded_messages": 0, "truth_published": 0, "gps_published": 0,
         }  # every key created here: other threads iterate this dict, so no thread may add one later
         self._last_hb_rx_us = 0
         self._last_px4_us = 0
@@ -344,6 +358,8 @@ class Bridge:
             mav.MSG_PARAM_VALUE: self._on_param_value,
             mav.MSG_TIMESYNC: self._on_timesync,
             mav.MSG_ODOMETRY: self._on_odometry,
+            mav.MSG_GPS_RAW_INT: self._on_gps_raw_int,
+            mav.MSG_HIL_STATE_QUATERNION: self._on_hil_state_quaternion,
         }
 
     # --- lifecycle ----------------------------------------------------------------------
@@ -418,6 +434,9 @@ class Bridge:
             self._send_msg(m.MAVLink_param_request_read_message(ts, tc, mav.param_id_bytes(s.param_name), -1))
         elif s.kind == "param_set":
             self._send_packed(lambda enc: mav.pack_param_set(enc, ts, tc, s.param_name, s.param_raw, s.param_type))
+        elif s.kind == "request_heartbeat":
+            self._send_msg(m.MAVLink_command_long_message(ts, tc, mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                          float(mav.MSG_HEARTBEAT), 0, 0, 0, 0, 0, 0))
 
     def _send_heartbeat(self) -> None:
         t = mav.MAV_TYPE_GCS if self.conf.heartbeat_type == "gcs" else mav.MAV_TYPE_ONBOARD_CONTROLLER
@@ -488,8 +507,14 @@ class Bridge:
         if mid < 0:
             if mid == mav.mavlink.MAVLINK_MSG_ID_BAD_DATA:
                 stats["parse_errors"] += 1
-            else:
-                stats["unknown_messages"] += 1
+                return
+            stats["unknown_messages"] += 1
+            # a message of PX4's dialect that common.xml lacks: it still spent a sequence number,
+            # and skipping it would count a false gap for every one (about 2.5/s from PX4 SITL)
+            raw = mav.raw_header(m.get_msgbuf())
+            if raw is not None and raw[1] == self.target_system:
+                stats["undecoded_messages"] += 1
+                self.seq.update((raw[1], raw[2]), raw[0])
             return
         sysid = hdr.srcSystem
         ts = self.target_system
@@ -589,6 +614,19 @@ class Bridge:
         self.pub_local.put(convert.local_position(m, rx_us, self._odom_reset_counter))
         if self.instrument is not None:
             self._record("LOCAL_POSITION_NED")
+
+    def _on_gps_raw_int(self, m, rx_us: int, now: float) -> None:
+        g = convert.gps_sample(m, self._px4_now_us(), rx_us)
+        if g is not None:
+            self.pub_gps.put(g)
+            self.stats["gps_published"] += 1
+
+    def _on_hil_state_quaternion(self, m, rx_us: int, now: float) -> None:
+        # PX4 leaves time_usec 0: stamp it with PX4's clock as we see it now (< 1 ms off on loopback)
+        g = self.truth.convert(m, self._px4_now_us(), rx_us)
+        if g is not None:
+            self.pub_truth.put(g)
+            self.stats["truth_published"] += 1
 
     def _on_odometry(self, m, rx_us: int, now: float) -> None:
         self._odom_reset_counter = getattr(m, "reset_counter", 0)
@@ -762,12 +800,37 @@ class Bridge:
     def _stream_loop(self) -> None:
         while not self.svc.stopping:
             if not self._stream_event.wait(0.25):
+                if self.truth.origin is None and self.truth.last is not None and self.link.up:
+                    try:
+                        self._fetch_truth_origin()
+                    except Exception as exc:
+                        self._loop_error("streams", exc)
                 continue
             self._stream_event.clear()
             try:
                 self._request_streams()
             except Exception as exc:
                 self._loop_error("streams", exc)
+
+    SIH_ORIGIN_PARAMS = ("SIH_LOC_LAT0", "SIH_LOC_LON0", "SIH_LOC_H0")
+
+    def _fetch_truth_origin(self) -> None:
+        """Ground truth is flowing (PX4 SIH): read SIH's ground origin once; if PX4 cannot tell,
+        the first sample's position is the origin (the vehicle on the ground at boot)."""
+        values = []
+        for name in self.SIH_ORIGIN_PARAMS:
+            plan = commands.plan_request("get_param", param_name=name, timeout_s=2.0,
+                                         attempts=self.conf.command_attempts, param_types=self.param_types)
+            out = self.run_transaction(plan.spec) if plan.spec is not None else None
+            if out is None or not out.ok or out.param_value is None or not math.isfinite(out.param_value):
+                break
+            values.append(out.param_value)
+        if len(values) == 3:
+            self.truth.set_origin(*values, source="SIH_LOC_LAT0/LON0/H0")
+        else:
+            self.truth.fallback_origin()
+        self.log.info("ground truth (HIL_STATE_QUATERNION) origin", extra={"fields": {
+            "origin": self.truth.origin, "from": self.truth.origin_source}})
 
     def _request_streams(self) -> None:
         ok, failed = 0, []

@@ -60,13 +60,17 @@ class CommandSpec:
     verdict_window_s: float = 1.0
     text_grace_s: float = 0.3
     confirm_timeout_s: float = 2.5
+    # while a heartbeat confirmation is awaited, ask for one (MAV_CMD_REQUEST_MESSAGE HEARTBEAT)
+    # this often: PX4 streams HEARTBEAT at 1 Hz and refuses a faster interval, but answers the
+    # request at once, so an arm or mode change is confirmed in ~20 ms instead of up to 1 s (0: off)
+    heartbeat_request_s: float = 0.05
 
 
 @dataclass
 class Send:
     """Something to transmit now."""
 
-    kind: str  # "command_long", "param_request_read", "param_set"
+    kind: str  # "command_long", "param_request_read", "param_set", "request_heartbeat"
     command: int = 0
     params: tuple[float, ...] = ()
     confirmation: int = 0
@@ -114,6 +118,7 @@ class Transaction:
         self._param_value: float | None = None
         self._param_type: int | None = spec.param_type
         self._set_raw = b""
+        self._hb_request_next = now
 
     @property
     def done(self) -> bool:
@@ -169,18 +174,29 @@ class Transaction:
             if now >= self._phase_deadline:
                 # only the receiver's ACCEPTED came: take it as final and confirm by heartbeat
                 self._final(mav.MAV_RESULT_ACCEPTED, now)
-            return None
+            return self._heartbeat_request(now)
         if st == "in_progress":
             if now >= self.deadline:
                 self._finish(False, mav.MAV_RESULT_IN_PROGRESS, now=now,
                              message=f"PX4 is still executing {self.spec.what} (IN_PROGRESS) after "
                                      f"{now - self.t0:.1f} s")
             return None
-        if st == "confirm" and now >= self._phase_deadline:
-            self._finish_confirm(now)
-        elif st == "grace" and now >= self._phase_deadline:
+        if st == "confirm":
+            if now >= self._phase_deadline:
+                self._finish_confirm(now)
+                return None
+            return self._heartbeat_request(now)
+        if st == "grace" and now >= self._phase_deadline:
             self._finish_refused(now)
         return None
+
+    def _heartbeat_request(self, now: float) -> Send | None:
+        """Ask PX4 for a heartbeat now (not counted as an attempt of the command)."""
+        period = self.spec.heartbeat_request_s
+        if self.spec.confirm is None or period <= 0 or now < self._hb_request_next:
+            return None
+        self._hb_request_next = now + period
+        return Send("request_heartbeat")
 
     def _resend(self, now: float) -> Send:
         s = self.spec

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from schemas.messages import BaroAltitude, ImuSample, LocalPosition, Px4Attitude, VehicleStatus
+from schemas.messages import BaroAltitude, GpsSample, GroundTruth, ImuSample, LocalPosition, Px4Attitude, VehicleStatus
 from services import px4_mavlink as mav
 from services import px4_modes as modes
 from services.frames import euler_to_quat, quat_to_euler
@@ -96,6 +96,80 @@ class BaroConverter:
         return BaroAltitude(t_us=t_us, rx_us=rx_us, pressure_alt_amsl_m=alt_amsl_m,
                             z_ned_m=-(alt_amsl_m - self.ref_alt_m))
 
+
+
+# --- GPS and ground truth -------------------------------------------------------------------
+
+EARTH_RADIUS_M = 6371000.0  # PX4's CONSTANTS_RADIUS_OF_EARTH (lib/geo), its flat-earth projection
+
+
+def gps_sample(m, t_us: int, rx_us: int) -> GpsSample | None:
+    """GPS_RAW_INT -> GpsSample (None without a 3D fix: nothing to fuse). UINT16_MAX / 0 mark
+    unknown values in the message; they become NaN."""
+    if m.fix_type < 3:
+        return None
+    course = math.radians(m.cog / 100.0) if m.cog != 65535 else _nan
+    speed = m.vel / 100.0 if m.vel != 65535 else _nan
+
+    def acc(v: int, scale: float) -> float:
+        return v * scale if v > 0 else _nan
+
+    return GpsSample(
+        t_us=m.time_usec or t_us, rx_us=rx_us, fix_type=m.fix_type, lat_deg=m.lat * 1e-7, lon_deg=m.lon * 1e-7,
+        alt_msl_m=m.alt * 1e-3, ground_speed_m_s=speed, course_rad=course,
+        h_acc_m=acc(getattr(m, "h_acc", 0), 1e-3), v_acc_m=acc(getattr(m, "v_acc", 0), 1e-3),
+        vel_acc_m_s=acc(getattr(m, "vel_acc", 0), 1e-3), satellites=m.satellites_visible,
+    )
+
+
+class TruthConverter:
+    """PX4 SIH's ground truth, HIL_STATE_QUATERNION (src/modules/mavlink/streams/HIL_STATE_QUATERNION.hpp:
+    the true attitude, body rates, lat/lon, ``alt`` mm AMSL, NED velocity cm/s; it leaves
+    ``time_usec`` 0 and its ``xacc`` is the NED acceleration cut to whole m/s^2, so neither is used)
+    -> GroundTruth, NED relative to SIH's ground origin (parameters SIH_LOC_LAT0, SIH_LOC_LON0,
+    SIH_LOC_H0: the flat ground SIH lands on is at H0, so z = 0 on the ground).
+
+    Until the origin is known (:meth:`set_origin`), nothing is converted; ``fallback_origin``
+    takes the first sample's position instead (the vehicle on the ground at boot), for a SIH whose
+    parameters cannot be read."""
+
+    def __init__(self) -> None:
+        self.origin: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m AMSL
+        self.origin_source = ""
+        self._cos_lat0 = 1.0
+        self.last: tuple[float, float, float] | None = None
+
+    def set_origin(self, lat_deg: float, lon_deg: float, alt_m: float, source: str) -> None:
+        self.origin = (lat_deg, lon_deg, alt_m)
+        self.origin_source = source
+        self._cos_lat0 = math.cos(math.radians(lat_deg))
+
+    def fallback_origin(self) -> bool:
+        if self.origin is None and self.last is not None:
+            self.set_origin(*self.last, source="first ground-truth sample")
+        return self.origin is not None
+
+    def convert(self, m, t_us: int, rx_us: int) -> GroundTruth | None:
+        lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3
+        self.last = (lat, lon, alt)
+        if self.origin is None:
+            return None
+        lat0, lon0, alt0 = self.origin
+        north = math.radians(lat - lat0) * EARTH_RADIUS_M
+        east = math.radians(lon - lon0) * EARTH_RADIUS_M * self._cos_lat0
+        z = -(alt - alt0)
+        w, x, y, qz = m.attitude_quaternion
+        if w < 0:  # the same rotation; keep w >= 0 like the rest of the stack
+            w, x, y, qz = -w, -x, -y, -qz
+        roll, pitch, yaw = quat_to_euler(w, x, y, qz)
+        vel = (m.vx / 100.0, m.vy / 100.0, m.vz / 100.0)
+        return GroundTruth(
+            t_us=t_us, rx_us=rx_us, position_ned_m=(north, east, z), velocity_ned_m_s=vel,
+            q_wxyz=(w, x, y, qz), roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
+            angular_velocity_frd_rad_s=(m.rollspeed, m.pitchspeed, m.yawspeed),
+            specific_force_frd_m_s2=(_nan, _nan, _nan), motor_thrust_n=(_nan, _nan, _nan, _nan),
+            on_ground=z > -0.01,
+        )
 
 
 # --- position and attitude ------------------------------------------------------------------

@@ -135,8 +135,10 @@ class SimParams:
     imu_temperature_c: float = 25.0
     # --- barometer ---
     home_alt_amsl_m: float = 489.4
-    baro_noise_m: float = 0.1
-    baro_drift_m_sqrt_s: float = 0.01  # random walk of the baro offset, m/sqrt(s)
+    # PX4 SIH's sensor_baro_sim: 1 Pa white noise, no drift; as PX4 streams it (pressure_alt in
+    # HIGHRES_IMU) 6.5 cm
+    baro_noise_m: float = 0.065
+    baro_drift_m_sqrt_s: float = 0.0  # random walk of the baro offset, m/sqrt(s)
     # --- PX4's estimate (LOCAL_POSITION_NED, ATTITUDE) ---
     pos_noise_m: float = 0.01
     vel_noise_m_s: float = 0.01

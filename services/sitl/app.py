@@ -19,6 +19,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import signal
 import sys
 import threading
@@ -35,7 +36,7 @@ from schemas.messages import (
     Px4Attitude,
     VehicleStatus,
 )
-from services import __version__, launcher
+from services import __version__, launcher, px4_sitl
 from services.recorder.mcap_sink import read_mcap
 from services.runtime import ConfigError, Service, build_config
 from services.sitl.analysis import Flight, Goals, analyse
@@ -51,12 +52,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--output", type=Path, help="flight folder (default flights/<UTC time>)")
     p.add_argument("--compose", type=Path, default=launcher.DEFAULT_COMPOSE)
-    p.add_argument("--profile", action="append", default=None, help="compose profile (default sim)")
+    p.add_argument("--profile", action="append", default=None,
+                   help="compose profile: sim (the project's plant, default) or px4 (real PX4 SITL)")
+    p.add_argument("--px4-sitl", metavar="PATH", default=None,
+                   help=f"real PX4 SITL to start for this flight (implies --profile px4): a PX4 SITL build folder "
+                        f"(bin/px4, etc/) or a px4-sitl launcher (start/stop -i N); default ${px4_sitl.ENV_VAR}. "
+                        "PX4 is started on a free instance (>= 1, or --instance) and stopped after the flight. "
+                        "Without it, --profile px4 flies a PX4 already running on --instance")
     p.add_argument("--timeout", type=float, default=240.0, help="give up after this many seconds (240)")
     p.add_argument("--port-base", type=int, help="Zenoh loopback mesh base port (default 7450)")
     p.add_argument("--vehicle", default="1", help="vehicle id (default 1)")
-    p.add_argument("--instance", type=int, default=0,
-                   help="PX4 SITL instance i: the sim binds 14580+i and sends to 14540+i (default 0)")
+    p.add_argument("--instance", type=int, default=None,
+                   help="PX4 SITL instance i: the autopilot binds 14580+i and sends to 14540+i (default 0; with "
+                        "--px4-sitl the first free instance from 1)")
     p.add_argument("--seed", type=int, default=1, help="sim random seed (default 1)")
     p.add_argument("--verbose", action="store_true", help="print every service's log lines too")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
@@ -150,8 +158,13 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
     """The flight from its recording, and what the reference ("truth") is."""
     rec = read_mcap(path)
     status = rec.get(keys.VEHICLE_STATUS.key(vehicle), [])
-    truth = rec.get(keys.GROUND_TRUTH.key(vehicle), [])
-    source = "sim ground truth"
+    truth, source = [], ""
+    for topic, name in ((keys.GROUND_TRUTH, "sim ground truth"),
+                        (keys.PX4_GROUND_TRUTH, "PX4 SIH ground truth (HIL_STATE_QUATERNION)")):
+        truth = rec.get(topic.key(vehicle), [])
+        if truth:
+            source = name
+            break
     if not truth:
         truth = px4_as_reference(rec.get(keys.LOCAL_POSITION.key(vehicle), []),
                                  rec.get(keys.ATTITUDE.key(vehicle), []))
@@ -210,19 +223,46 @@ def _print_summary(s: dict, out) -> None:
     )
 
 
+def _resolve_px4(args) -> tuple[px4_sitl.Px4Install | None, int]:
+    """Which PX4 flies: (an install to start, instance) or (None, instance of a running PX4).
+    Raises Px4SitlError / ConfigError with the reason."""
+    install = px4_sitl.find_install(args.px4_sitl)
+    if install is not None:
+        return install, args.instance if args.instance is not None else px4_sitl.pick_instance()
+    instance = args.instance if args.instance is not None else 0
+    if not px4_sitl.px4_running(instance):
+        raise px4_sitl.Px4SitlError(
+            f"no PX4 SITL runs on instance {instance} (nothing bound to UDP {px4_sitl.api_port_px4(instance)}) and "
+            f"none is given to start: pass --px4-sitl PATH or set {px4_sitl.ENV_VAR} (a PX4 SITL build folder or a "
+            "px4-sitl launcher), or start PX4 yourself (make px4_sitl sihsim_quadx in PX4-Autopilot)")
+    return None, instance
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    out = sys.stdout
+    profiles = args.profile
+    if args.px4_sitl and profiles is None:
+        profiles = ["px4"]
+    try:
+        if "px4" in (profiles or []):
+            install, instance = _resolve_px4(args)
+        else:
+            install, instance = None, args.instance or 0
+    except px4_sitl.Px4SitlError as exc:
+        print(f"flightstack sitl: {exc}", file=sys.stderr)
+        return 2
     flight_dir = args.output or Path("flights") / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     flight_dir = flight_dir.resolve()
     flight_dir.mkdir(parents=True, exist_ok=True)
     try:
         env = launcher.parse_env_pairs(args.env)
         env.update(FLIGHTSTACK_FLIGHT_DIR=str(flight_dir), FLIGHTSTACK_VEHICLE=args.vehicle,
-                   FLIGHTSTACK_INSTANCE=str(args.instance), FLIGHTSTACK_MAVLINK_API_PORT=str(14540 + args.instance),
+                   FLIGHTSTACK_INSTANCE=str(instance), FLIGHTSTACK_MAVLINK_API_PORT=str(14540 + instance),
                    FLIGHTSTACK_SEED=str(args.seed))
         if args.port_base:
             env["FLIGHTSTACK_ZENOH_PORT_BASE"] = str(args.port_base)
-        services = launcher.select(launcher.load_compose(args.compose), args.profile, None)
+        services = launcher.select(launcher.load_compose(args.compose), profiles, None)
         conf = build_config("flightstack-sitl", env={**os.environ, **env, "FLIGHTSTACK_LOG_LEVEL": "WARNING"})
     except (launcher.ComposeError, ConfigError) as exc:
         print(f"flightstack sitl: {exc}", file=sys.stderr)
@@ -232,8 +272,31 @@ def main(argv: list[str] | None = None) -> int:
         print("flightstack sitl: the selected profile has no controller to fly the mission", file=sys.stderr)
         return 2
 
-    out = sys.stdout
-    out.write(f"flight folder {flight_dir}\nstarting {', '.join(names)} from {args.compose.name}\n")
+    out.write(f"flight folder {flight_dir}\n")
+    px4 = None
+    if install is not None:
+        out.write(f"starting PX4 SITL instance {instance} from {install}\n")
+        out.flush()
+        try:
+            px4 = px4_sitl.start(install, instance)
+        except px4_sitl.Px4SitlError as exc:
+            print(f"flightstack sitl: {exc}", file=sys.stderr)
+            return 1
+        out.write(f"PX4 SITL instance {instance} up in {px4.boot_s:.1f} s (pid {px4.pid}, log {px4.log_path})\n")
+    try:
+        return _fly(args, services, env, conf, flight_dir, out)
+    finally:
+        if px4 is not None:
+            px4.stop()
+            try:
+                shutil.copyfile(px4.log_path, flight_dir / "px4.log")
+            except OSError:
+                pass
+
+
+def _fly(args, services, env, conf, flight_dir: Path, out) -> int:
+    names = [s.name for s in services]
+    out.write(f"starting {', '.join(names)} from {args.compose.name}\n")
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -245,7 +308,8 @@ def main(argv: list[str] | None = None) -> int:
             svc.subscribe(keys.VEHICLE_STATUS, progress.on("vehicle"))
             svc.subscribe(keys.CONTROLLER_STATUS, progress.on("controller"))
             svc.subscribe(keys.ESTIMATOR_STATE, progress.on("estimate"))
-            svc.subscribe(keys.GROUND_TRUTH, progress.on("truth"))
+            for topic in keys.TRUTH_TOPICS:
+                svc.subscribe(topic, progress.on("truth"))
             svc.subscribe(keys.STATUSTEXT, progress.on("text"))
             try:
                 stack.start()

@@ -1,0 +1,377 @@
+"""The default model's vertical channel (pure: no I/O, no clock).
+
+State ``[z, vz, b_az, k_T, b_alt, b_gps]`` (NED, down positive):
+
+- ``z``, ``vz``: height and vertical speed of the vehicle relative to the take-off ground;
+- ``b_az``: accelerometer z bias, m/s^2;
+- ``k_T``: thrust gain, m/s^2 of specific force per unit of commanded collective thrust (PX4
+  SIH: 4 rotors x 5 N on 1 kg = 20);
+- ``b_alt``: altimeter offset, m: an altimeter sample (barometric height, or PX4's local z) is
+  ``z + b_alt``; learnt on the ground (where ``z = 0``), so the altimeter's own origin and PX4's
+  boot-time barometer calibration step do not become height errors;
+- ``b_gps``: the GPS altitude's offset: ``-alt_msl = z + b_gps``.
+
+Two process models, chosen on every IMU step:
+
+``accel``
+    The accelerometer is the input: ``dvz/dt = (R f)_D + g`` with ``f`` the bias-corrected
+    specific force (the classic strapdown vertical channel). Its white noise (PX4 SIH: ~1 m/s^2
+    per sample at 250 Hz when armed) integrates into vz and, with a barometer of ~6 cm, limits
+    height to ~4 cm RMS.
+``thrust``
+    The collective thrust the controller commanded drives the vehicle: ``dvz/dt = g - cos(roll)
+    cos(pitch) k_T T_lag - c vz`` with ``T_lag`` the command delayed (``thrust_delay_s``) and
+    lagged like the motors (``thrust_tau_s``) and ``c`` the linear drag / mass. The accelerometer
+    becomes a measurement of that model, ``f_z = -k_T T_lag - c w + b_az`` (``w`` body z
+    velocity), which keeps ``k_T`` and ``vz`` honest. On PX4 SIH this model explains the measured
+    specific force to ~0.05 m/s^2, so vz is ~3x and z ~1.5x better than in ``accel`` mode.
+
+The thrust model is used only while it explains the accelerometer: commanded thrust fresh and
+above ``thrust_min_model`` (airborne, our commands driving the motors), the low-passed residual
+of the accelerometer against the model within ``thrust_gate_m_s2`` for ``thrust_settle_s``, and
+the vehicle not held on the ground. A touchdown, a PX4 failsafe flying the vehicle, saturated
+motors or a wrong ``k_T`` all show as a residual and fall back to ``accel`` at once.
+
+On the ground before the first take-off (``ground_lock``) the height is pinned to 0 and the
+vertical speed to 0, so the altimeter and GPS offsets are learnt; disarmed on the ground
+afterwards (``at_rest``), only the speed is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+NAMES = ("z_ned_m", "vz_ned_m_s", "accel_bias_z_m_s2", "thrust_gain_m_s2", "alt_offset_m", "gps_offset_m")
+Z, VZ, BA, KT, BB, BG = range(6)
+N = 6
+
+
+@dataclass(frozen=True)
+class VerticalParams:
+    """Noise and model constants (units in the names; ``rt_hz`` = per sqrt(Hz))."""
+
+    gravity_m_s2: float = 9.80665
+    accel_noise_m_s2_rt_hz: float = 0.09  # accel mode: vz random walk from the accelerometer's white noise
+    z_noise_m_rt_hz: float = 0.0005
+    accel_bias_rw_m_s3_rt_hz: float = 0.002
+    drag_coeff_1_s: float = 1.0  # linear drag / mass (PX4 SIH: SIH_KDV 1 N/(m/s) on 1 kg)
+    attitude_consider_tau_s: float = 1.0
+    clip_accel_noise_m_s2_rt_hz: float = 2.0
+    # thrust model
+    thrust_model: bool = True
+    thrust_gain_init_m_s2: float = 19.6  # g / 0.5 hover thrust
+    thrust_gain_sigma_m_s2: float = 4.0
+    thrust_gain_rw_m_s3_rt_hz: float = 0.01
+    thrust_model_noise_m_s2_rt_hz: float = 0.01  # thrust mode: vz random walk (model error)
+    thrust_tau_s: float = 0.05  # motor time constant (PX4 SIH: SIH_T_TAU)
+    thrust_delay_s: float = 0.015  # command -> motors (PX4's rate loop, mixer, transport)
+    thrust_min_model: float = 0.2  # below this commanded thrust the model is not used (ground, idle)
+    thrust_gate_m_s2: float = 1.0  # |low-passed accel residual| above this: model not valid
+    thrust_residual_tau_s: float = 0.1
+    thrust_settle_s: float = 0.2  # residual within the gate this long before the model is used
+    thrust_stale_s: float = 0.1  # no thrust command this long (PX4 time): model not used
+    accel_z_meas_m_s2: float = 1.0  # accelerometer z noise per sample as a measurement of the model
+    # altimeter (barometer, or PX4 local z) and GPS
+    alt_meas_m: float = 0.065
+    alt_offset_rw_m_rt_hz: float = 0.0005  # in flight (barometer drift)
+    alt_offset_rw_ground_m_rt_hz: float = 0.05  # held on the ground: follows PX4's boot-time baro calibration
+    gps_alt_meas_m: float = 0.5
+    gps_offset_rw_m_rt_hz: float = 0.002
+    gate_sigma: float = 5.0  # altimeter / GPS innovations beyond this many sigma are not fused
+    alt_jump_s: float = 1.0  # the altimeter gated this long: it jumped (re-referenced: b_alt takes the step)
+    ground_z_meas_m: float = 0.005
+    ground_vz_meas_m_s: float = 0.01
+    init_vz_sigma_m_s: float = 0.1
+    init_accel_bias_sigma_m_s2: float = 0.1
+    gap_accel_sigma_m_s2: float = 2.0  # lost IMU samples in accel mode: unknown acceleration
+    # ... in thrust mode: PX4 keeps flying the last command, which the model knows
+    gap_model_sigma_m_s2: float = 0.2
+    max_latency_s: float = 0.1  # altimeter latency compensation bound
+
+
+def _sym_update(P: list[list[float]], x: list[float], H: dict[int, float], y: float, r: float) -> float:
+    """Scalar Kalman update (Joseph form) with a sparse H; returns the innovation variance."""
+    ph = [sum(P[i][j] * h for j, h in H.items()) for i in range(N)]  # P H^T
+    s = sum(ph[j] * h for j, h in H.items()) + r
+    inv = 1.0 / s
+    K = [v * inv for v in ph]
+    for i in range(N):
+        x[i] += K[i] * y
+    # P - K h^T - h K^T + s K K^T  (h = P H^T)
+    for i in range(N):
+        Ki = K[i]
+        phi = ph[i]
+        row = P[i]
+        for j in range(i, N):
+            v = row[j] - Ki * ph[j] - phi * K[j] + s * Ki * K[j]
+            row[j] = v
+            P[j][i] = v
+    return s
+
+
+class VerticalFilter:
+    def __init__(self, params: VerticalParams | None = None) -> None:
+        self.p = params or VerticalParams()
+        self.x = [0.0] * N
+        self.P = [[0.0] * N for _ in range(N)]
+        self.mode = "accel"
+        self.alt_initialised = False
+        self.gps_initialised = False
+        self.ground_lock = True  # pinned to z = 0 until the first take-off
+        self.at_rest = False  # disarmed on the ground: vz = 0
+        # thrust commands: (PX4 time us, thrust), oldest first; the lagged thrust state
+        self._thrust: list[tuple[int, float]] = []
+        self.thrust_lag = 0.0
+        self._resid_lp = 0.0
+        self._model_ok_since: int | None = None
+        self._alt_gated_since: int | None = None
+        self.alt_jumps = 0
+        self.inn_alt = math.nan
+        self.nis_alt = math.nan
+        self.inn_gps = math.nan
+        self.gps_updates = 0
+        self.gps_gated = 0
+        self.alt_gated = 0
+        self.model_steps = 0
+        self.reset(0.0)
+
+    def reset(self, z: float) -> None:
+        p = self.p
+        self.x = [z, 0.0, 0.0, p.thrust_gain_init_m_s2, 0.0, 0.0]
+        P = [[0.0] * N for _ in range(N)]
+        P[Z][Z] = p.alt_meas_m ** 2
+        P[VZ][VZ] = p.init_vz_sigma_m_s ** 2
+        P[BA][BA] = p.init_accel_bias_sigma_m_s2 ** 2
+        P[KT][KT] = p.thrust_gain_sigma_m_s2 ** 2
+        P[BB][BB] = 1.0
+        P[BG][BG] = 1.0
+        self.P = P
+        self.alt_initialised = False
+        self.gps_initialised = False
+        self.mode = "accel"
+        self._model_ok_since = None
+        self._resid_lp = 0.0
+        self._alt_gated_since = None
+
+    # --- inputs ---------------------------------------------------------------------------
+
+    def add_thrust(self, t_us: int, thrust: float) -> None:
+        """A collective thrust command (0..1) in effect from PX4 time ``t_us``."""
+        if not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
+            return
+        buf = self._thrust
+        if buf and t_us < buf[-1][0]:
+            return
+        buf.append((t_us, thrust))
+        if len(buf) > 256:
+            del buf[:128]
+
+    def _thrust_at(self, t_us: int) -> float | None:
+        """The command in effect at ``t_us`` (None: none recent enough)."""
+        buf = self._thrust
+        for i in range(len(buf) - 1, -1, -1):
+            tc, th = buf[i]
+            if tc <= t_us:
+                if t_us - tc > self.p.thrust_stale_s * 1e6:
+                    return None
+                return th
+        return None
+
+    # --- propagation ----------------------------------------------------------------------
+
+    def predict(self, t_us: int, dt: float, ax: float, ay: float, az: float, sph: float, cph: float,
+                sth: float, cth: float, w_body: float, att_var_vz: float, clipped: bool) -> None:
+        """One IMU step. ``ax, ay, az`` body specific force, ``sph..cth`` the roll/pitch sines and
+        cosines after the attitude step, ``w_body`` the body z velocity, ``att_var_vz`` the
+        attitude uncertainty seen as vertical-acceleration variance density."""
+        p = self.p
+        x = self.x
+        P = self.P
+        g = p.gravity_m_s2
+        c = p.drag_coeff_1_s
+        c33 = cph * cth
+        # the lagged thrust (motors), from the command in effect thrust_delay_s ago
+        cmd = self._thrust_at(t_us - int(p.thrust_delay_s * 1e6)) if p.thrust_model else None
+        if cmd is not None:
+            a = dt / p.thrust_tau_s
+            self.thrust_lag += (a if a < 1.0 else 1.0) * (cmd - self.thrust_lag)
+        resid = az - x[BA] + x[KT] * self.thrust_lag + c * w_body  # accelerometer minus thrust model
+        lp = dt / p.thrust_residual_tau_s
+        self._resid_lp += (lp if lp < 1.0 else 1.0) * (resid - self._resid_lp)
+        model = (cmd is not None and not clipped and not self.ground_lock and not self.at_rest
+                 and self.thrust_lag >= p.thrust_min_model and abs(self._resid_lp) < p.thrust_gate_m_s2)
+        if model:
+            if self._model_ok_since is None:
+                self._model_ok_since = t_us
+            model = t_us - self._model_ok_since >= p.thrust_settle_s * 1e6
+        else:
+            self._model_ok_since = None
+        self.mode = "thrust" if model else "accel"
+
+        # F: z' = z + vz dt; vz' = vz + a dt (a: thrust model or measured specific force)
+        if model:
+            self.model_steps += 1
+            acc = g - c33 * x[KT] * self.thrust_lag - c * x[VZ]
+            f11 = 1.0 - c * dt
+            f_k = -c33 * self.thrust_lag * dt  # d vz / d k_T
+            f_b = 0.0
+            q_vz = p.thrust_model_noise_m_s2_rt_hz ** 2 * dt
+        else:
+            acc = sph * cth * ay - sth * ax + c33 * (az - x[BA]) + g
+            f11 = 1.0
+            f_k = 0.0
+            f_b = -c33 * dt  # d vz / d b_az
+            q_vz = (p.accel_noise_m_s2_rt_hz ** 2 + (p.clip_accel_noise_m_s2_rt_hz ** 2 if clipped else 0.0)
+                    + p.attitude_consider_tau_s * att_var_vz) * dt
+            if clipped:  # a clipped sample lost part of its velocity change (a hard touchdown)
+                q_vz += x[VZ] * x[VZ]
+        x[Z] += x[VZ] * dt
+        x[VZ] += acc * dt
+        # P = F P F^T + Q with F = I except row Z: [1, dt, ...], row VZ: [0, f11, f_b, f_k, 0, 0]
+        rz = [P[Z][j] + dt * P[VZ][j] for j in range(N)]
+        rv = [f11 * P[VZ][j] + f_b * P[BA][j] + f_k * P[KT][j] for j in range(N)]
+        for j in range(N):
+            P[Z][j] = P[j][Z] = rz[j]
+            P[VZ][j] = P[j][VZ] = rv[j]
+        pzz = rz[Z] + dt * rz[VZ]
+        pzv = f11 * rz[VZ] + f_b * rz[BA] + f_k * rz[KT]
+        pvv = f11 * rv[VZ] + f_b * rv[BA] + f_k * rv[KT]
+        P[Z][Z] = pzz
+        P[Z][VZ] = P[VZ][Z] = pzv
+        P[VZ][VZ] = pvv
+        P[Z][Z] += p.z_noise_m_rt_hz ** 2 * dt
+        P[VZ][VZ] += q_vz
+        P[BA][BA] += p.accel_bias_rw_m_s3_rt_hz ** 2 * dt
+        if model:
+            P[KT][KT] += p.thrust_gain_rw_m_s3_rt_hz ** 2 * dt
+        rw_alt = p.alt_offset_rw_ground_m_rt_hz if self.ground_lock else p.alt_offset_rw_m_rt_hz
+        P[BB][BB] += rw_alt ** 2 * dt
+        P[BG][BG] += p.gps_offset_rw_m_rt_hz ** 2 * dt
+
+        if model:  # the accelerometer as a measurement of the thrust model
+            h = {VZ: -c / c33 if c33 > 0.3 else -c, BA: 1.0, KT: -self.thrust_lag}
+            _sym_update(P, x, h, resid, p.accel_z_meas_m_s2 ** 2)
+        if self.ground_lock:
+            _sym_update(P, x, {Z: 1.0}, -x[Z], p.ground_z_meas_m ** 2)
+        if self.ground_lock or self.at_rest:
+            _sym_update(P, x, {VZ: 1.0}, -x[VZ], p.ground_vz_meas_m_s ** 2)
+
+    def coast(self, gap_s: float) -> None:
+        """Lost IMU samples: predict over the missing time. In thrust mode the model carries the
+        vehicle (the last command is what PX4 flew meanwhile); in accel mode the acceleration of
+        the lost samples is unknown."""
+        if gap_s <= 0.0:
+            return
+        p = self.p
+        x, P = self.x, self.P
+        T = gap_s
+        if self.mode == "thrust":
+            acc = p.gravity_m_s2 - x[KT] * self.thrust_lag - p.drag_coeff_1_s * x[VZ]
+            sigma_a = p.gap_model_sigma_m_s2
+        else:
+            acc = 0.0
+            sigma_a = p.gap_accel_sigma_m_s2
+        qa = sigma_a ** 2 * T  # a constant unknown acceleration of sigma_a over the gap
+        x[Z] += x[VZ] * T + 0.5 * acc * T * T
+        x[VZ] += acc * T
+        rz = [P[Z][j] + T * P[VZ][j] for j in range(N)]
+        for j in range(N):
+            P[Z][j] = P[j][Z] = rz[j]
+        P[Z][Z] = rz[Z] + T * rz[VZ]
+        P[Z][Z] += qa * T ** 3 / 4.0
+        P[Z][VZ] = P[VZ][Z] = P[Z][VZ] + qa * T * T / 2.0
+        P[VZ][VZ] += qa * T + p.accel_noise_m_s2_rt_hz ** 2 * T
+
+    # --- measurements ---------------------------------------------------------------------
+
+    def altimeter(self, t_us: int, z_meas: float, latency_s: float) -> tuple[bool, bool]:
+        """One altimeter sample (down, m, in the altimeter's own origin). Returns (fused, gated)."""
+        p = self.p
+        x, P = self.x, self.P
+        lat = min(max(latency_s, 0.0), p.max_latency_s)
+        if not self.alt_initialised:
+            x[BB] = z_meas - (x[Z] - x[VZ] * lat)
+            P[BB][BB] = p.alt_meas_m ** 2 + P[Z][Z]
+            for j in range(N):
+                if j != BB:
+                    P[BB][j] = P[j][BB] = 0.0
+            self.alt_initialised = True
+            return True, False
+        h = {Z: 1.0, VZ: -lat, BB: 1.0}
+        y = z_meas - (x[Z] - lat * x[VZ] + x[BB])
+        s = P[Z][Z] - 2 * lat * P[Z][VZ] + lat * lat * P[VZ][VZ] + 2 * P[Z][BB] - 2 * lat * P[VZ][BB] + P[BB][BB]
+        s += p.alt_meas_m ** 2
+        self.inn_alt = y
+        self.nis_alt = y * y / s
+        if self.nis_alt > p.gate_sigma ** 2:
+            self.alt_gated += 1
+            if self._alt_gated_since is None:
+                self._alt_gated_since = t_us
+            elif t_us - self._alt_gated_since > p.alt_jump_s * 1e6:
+                self._alt_gated_since = None
+                self.alt_jumps += 1
+                if self.mode == "thrust" or self.ground_lock:
+                    # the thrust model and the accelerometer agree (or the vehicle sits on the
+                    # ground): the altimeter's origin moved (a recalibration), not the vehicle:
+                    # b_alt takes the step
+                    x[BB] += y
+                    P[BB][BB] += y * y
+                    return False, True
+                # accel mode: a drifted vz or bias is the likelier culprit: reopen the height and
+                # speed (correlations dropped) and fuse this sample
+                T = p.alt_jump_s
+                P[Z][Z] += y * y
+                P[VZ][VZ] = max(P[VZ][VZ], p.init_vz_sigma_m_s ** 2, y * y / (T * T))
+                for j in range(N):
+                    for i in (Z, VZ):
+                        if j != i:
+                            P[i][j] = P[j][i] = 0.0
+                _sym_update(P, x, h, y, p.alt_meas_m ** 2)
+                return True, True
+            return False, True
+        self._alt_gated_since = None
+        _sym_update(P, x, h, y, p.alt_meas_m ** 2)
+        return True, False
+
+    def gps_altitude(self, alt_msl_m: float, v_acc_m: float) -> bool:
+        """One GPS altitude (AMSL, m). Returns whether it was fused."""
+        p = self.p
+        x, P = self.x, self.P
+        z_meas = -alt_msl_m
+        if not self.gps_initialised:
+            x[BG] = z_meas - x[Z]
+            P[BG][BG] = p.gps_alt_meas_m ** 2 + P[Z][Z]
+            for j in range(N):
+                if j != BG:
+                    P[BG][j] = P[j][BG] = 0.0
+            self.gps_initialised = True
+            return True
+        r = p.gps_alt_meas_m ** 2
+        y = z_meas - (x[Z] + x[BG])
+        s = P[Z][Z] + 2 * P[Z][BG] + P[BG][BG] + r
+        self.inn_gps = y
+        if y * y / s > p.gate_sigma ** 2:
+            self.gps_gated += 1
+            return False
+        _sym_update(P, x, {Z: 1.0, BG: 1.0}, y, r)
+        self.gps_updates += 1
+        return True
+
+    def finite(self) -> bool:
+        s = sum(self.x) + sum(self.P[i][i] for i in range(N))
+        return s - s == 0.0
+
+    def covariance_upper(self) -> tuple[float, ...]:
+        P = self.P
+        return tuple(P[i][j] for i in range(N) for j in range(i, N))
+
+    def load(self, x: list[float], upper: list[float] | tuple[float, ...]) -> None:
+        self.x = [float(v) for v in x]
+        P = [[0.0] * N for _ in range(N)]
+        k = 0
+        for i in range(N):
+            for j in range(i, N):
+                P[i][j] = P[j][i] = float(upper[k])
+                k += 1
+        self.P = P
