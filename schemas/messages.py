@@ -201,6 +201,10 @@ class EstimatorHealth(msgspec.Struct, kw_only=True):
     clock_resets: int = 0
     gap_reinits: int = 0
     alt_noise_scale: float = 1.0
+    # default model: the vertical channel runs on the thrust model (else on the accelerometer),
+    # and is held on the take-off ground (before the first take-off)
+    thrust_model: bool = False
+    ground_lock: bool = False
 
 
 class EstimatorState(Message):
@@ -293,10 +297,14 @@ class ControllerStatus(Message):
     max_retries: int = 0
     mission_step: int = -1
     mission_step_name: str = ""
-    z_setpoint_ned_m: float = float("nan")
+    z_setpoint_ned_m: float = float("nan")  # in the frame of whoever flies (our estimate, or PX4's)
     vz_setpoint_ned_m_s: float = float("nan")
     thrust: float = float("nan")
     hover_thrust: float = float("nan")
+    # the mission step's altitude above the take-off point (m, up), whatever frame flies it
+    altitude_setpoint_m: float = float("nan")
+    # who flies: "attitude" (our cascade) or "position" (PX4's own position controller)
+    setpoint_kind: str = "attitude"
     nav_state_name: str = "UNKNOWN"
     armed: bool = False
     done: bool = False

@@ -18,6 +18,7 @@ Commands starting with ``flightstack`` run as ``<this python> -m services.cli ..
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import re
 import selectors
@@ -358,6 +359,13 @@ def select(doc: dict[str, Any], profiles: list[str] | None, only: list[str] | No
     if not services:
         raise ComposeError("no service to run (check --profile and --only)")
     return services
+
+
+def with_extra_args(services: list[LocalService], name: str, extra: list[str]) -> list[LocalService]:
+    """A copy of ``services`` where service ``name``'s command has ``extra`` appended."""
+    if name not in {s.name for s in services}:
+        raise ComposeError(f"no service {name!r} among {', '.join(s.name for s in services)}")
+    return [dataclasses.replace(s, command=[*s.command, *extra]) if s.name == name else s for s in services]
 
 
 def main(argv: list[str] | None = None) -> int:

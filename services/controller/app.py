@@ -27,7 +27,7 @@ from typing import Any
 import yaml
 
 from schemas import keys
-from schemas.messages import AttitudeSetpoint, ControllerStatus, VehicleCommandResult
+from schemas.messages import AttitudeSetpoint, ControllerStatus, PositionSetpoint, VehicleCommandResult
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import (
     MAX_ALTITUDE_M,
@@ -38,9 +38,11 @@ from services.controller.mission import (
     simple_mission,
 )
 from services.controller.sequencer import (
+    SETPOINT_KINDS,
     Action,
     PublishStatus,
     SendCommand,
+    SendPositionSetpoint,
     SendSetpoint,
     Sequencer,
     SequencerConfig,
@@ -169,6 +171,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
     with Service("controller", conf.runtime, install_signal_handlers=install) as svc:
         lock = threading.Lock()
         sp_pub = svc.publisher(keys.ATTITUDE_SETPOINT)
+        pos_pub = svc.publisher(keys.POSITION_SETPOINT)
         st_pub = svc.publisher(keys.CONTROLLER_STATUS)
         commands: queue.Queue[SendCommand] = queue.Queue()
         logged = [0]
@@ -184,6 +187,10 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
                 if isinstance(a, SendSetpoint):
                     sp_pub.put(AttitudeSetpoint(t_us=now_us(), q_wxyz=a.q_wxyz, thrust=a.thrust,
                                                 sample_t_us=a.sample_t_us))
+                    counters["setpoints"] += 1
+                elif isinstance(a, SendPositionSetpoint):
+                    pos_pub.put(PositionSetpoint(t_us=now_us(), x_ned_m=a.x_ned_m, y_ned_m=a.y_ned_m,
+                                                 z_ned_m=a.z_ned_m, yaw_rad=a.yaw_rad))
                     counters["setpoints"] += 1
                 elif isinstance(a, SendCommand):
                     counters["commands"] += 1
@@ -325,6 +332,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--stay", action="store_true",
                    help="keep running after the mission ends (until SIGTERM) instead of exiting")
     s = p.add_argument_group("sequencing")
+    s.add_argument("--setpoints", choices=SETPOINT_KINDS, default=SequencerConfig.setpoint_kind,
+                   help="attitude: our altitude cascade flies (SET_ATTITUDE_TARGET); position: PX4's own position "
+                        "controller flies the same mission on its local position (SET_POSITION_TARGET_LOCAL_NED) "
+                        "and PX4's LAND mode lands: the baseline to compare with (attitude)")
     s.add_argument("--estimate-timeout-ms", type=float, default=SequencerConfig.estimate_timeout_s * 1000,
                    help="estimate older than this (local receive time) is stale: failsafe LAND in flight; above "
                         "the longest hole PX4 SITL's stream shows, below PX4's COM_OF_LOSS_T (1 s) "
@@ -384,7 +395,8 @@ def config_from_args(args: argparse.Namespace) -> ControllerConfig:
     except MissionError as exc:
         raise ConfigError(str(exc)) from None
     seqc = SequencerConfig(
-        estimate_timeout_s=args.estimate_timeout_ms / 1000.0, stream_s=args.stream_s, max_retries=args.max_retries,
+        setpoint_kind=args.setpoints, estimate_timeout_s=args.estimate_timeout_ms / 1000.0, stream_s=args.stream_s,
+        max_retries=args.max_retries,
         backoff_s=args.backoff_s, backoff_max_s=args.backoff_max_s, command_timeout_s=args.command_timeout_s,
         confirm_timeout_s=args.confirm_timeout_s, start_timeout_s=args.start_timeout_s, idle_thrust=args.idle_thrust,
         min_px4_uptime_s=args.min_px4_uptime_s, heartbeat_lead_s=args.heartbeat_lead_s,

@@ -96,6 +96,16 @@ class SendSetpoint:
 
 
 @dataclass(frozen=True)
+class SendPositionSetpoint:
+    """PX4's own position controller flies (``setpoint_kind = "position"``): hold this NED point."""
+
+    x_ned_m: float
+    y_ned_m: float
+    z_ned_m: float
+    yaw_rad: float
+
+
+@dataclass(frozen=True)
 class SendCommand:
     token: int
     request: VehicleCommandRequest
@@ -106,13 +116,19 @@ class PublishStatus:
     status: ControllerStatus
 
 
-Action = SendSetpoint | SendCommand | PublishStatus
+Action = SendSetpoint | SendPositionSetpoint | SendCommand | PublishStatus
+
+SETPOINT_KINDS = ("attitude", "position")
 
 
 @dataclass
 class SequencerConfig:
     """Timing and limits of the sequence (units in the names)."""
 
+    # "attitude": our cascade flies (SET_ATTITUDE_TARGET); "position": PX4's own position
+    # controller flies the same mission from SET_POSITION_TARGET_LOCAL_NED on PX4's local position
+    # (its EKF2), and PX4's LAND mode lands it: the baseline our controller is measured against
+    setpoint_kind: str = "attitude"
     estimate_timeout_s: float = 0.7  # estimate older than this (local receive time) is stale
     status_timeout_s: float = 3.0  # VehicleStatus older than this: link to the bridge lost
     start_timeout_s: float = 60.0  # WAIT_LINK + WAIT_ESTIMATE longer than this: abort (0 = wait forever)
@@ -191,6 +207,8 @@ class SequencerConfig:
             raise ValueError(f"sequencer heartbeat_period_s must be within [0.1, 10], got {self.heartbeat_period_s!r}")
         if not (math.isfinite(self.start_timeout_s) and self.start_timeout_s >= 0):
             raise ValueError(f"sequencer start_timeout_s must be >= 0, got {self.start_timeout_s!r}")
+        if self.setpoint_kind not in SETPOINT_KINDS:
+            raise ValueError(f"setpoint_kind {self.setpoint_kind!r} is not one of {', '.join(SETPOINT_KINDS)}")
         if not 0.0 <= self.idle_thrust <= 0.3:
             raise ValueError(f"idle_thrust {self.idle_thrust} must be within [0, 0.3] (it must not lift off)")
         if not 0.0 <= self.landed_thrust <= 0.09:
@@ -365,6 +383,8 @@ class Sequencer:
     def on_local_position(self, lp: LocalPosition, now: float) -> list[Action]:
         self._begin(now)
         vals = (lp.x_ned_m, lp.y_ned_m, lp.vx_ned_m_s, lp.vy_ned_m_s)
+        if self.px4_flies:
+            vals += (lp.z_ned_m, lp.vz_ned_m_s)
         if not (lp.xy_valid and lp.v_xy_valid and all(math.isfinite(v) for v in vals)):
             self.lp = None
             return []
@@ -374,6 +394,11 @@ class Sequencer:
         dt = self._dt(lp.t_us, self._lp_prev_t_us, now - self.lp_t)
         self._lp_prev_t_us = lp.t_us
         self.lp, self.lp_t = lp, now
+        if self.px4_flies:
+            actions: list[Action] = []
+            if self.phase is Phase.MISSION and not self._estimate_problem(now) and not self._link_problem(now):
+                self._fly_position(now, actions)
+            return self._advance(now, actions)
         if self.mission.position_hold and self.phase in FLIGHT and not self._landed():
             self.roll_sp, self.pitch_sp = self.hold.update(
                 lp.x_ned_m, lp.y_ned_m, lp.vx_ned_m_s, lp.vy_ned_m_s, self.yaw_sp, dt)
@@ -407,7 +432,7 @@ class Sequencer:
         self.est, self.est_t = est, now
         actions: list[Action] = []
         self._advance(now, actions)
-        if not self.est_problem and self.phase in FLIGHT:
+        if not self.est_problem and self.phase in FLIGHT and not self.px4_flies:
             self._fly(est, dt, now, actions)
             self._advance(now, actions)
         return actions
@@ -440,7 +465,7 @@ class Sequencer:
         _, command, sent_t = self._pending
         self._pending = None
         phase_command = {Phase.REQUEST_OFFBOARD: "set_mode", Phase.ARM: "arm", Phase.DISARM: "disarm",
-                         Phase.FAILSAFE: "land"}.get(self.phase)
+                         Phase.FAILSAFE: "land", Phase.LAND: "land" if self.px4_flies else None}.get(self.phase)
         if command == phase_command and not self.done and not (self._closing and command != "disarm"):
             if ok:
                 self._accepted_t = now
@@ -506,11 +531,15 @@ class Sequencer:
     def status_message(self, now_t_us: int = 0) -> ControllerStatus:
         step = self.mission.steps[self.step_index] if 0 <= self.step_index < len(self.mission.steps) else None
         s = self.status
+        alt_sp = math.nan
+        if math.isfinite(self.z_sp) and self.z_ground is not None:
+            alt_sp = self.z_ground - self.z_sp
         return ControllerStatus(
             t_us=now_t_us, phase=self.phase.value, reason=self.reason, retry=self.retry,
             max_retries=self.cfg.max_retries, mission_step=self.step_index,
             mission_step_name=step.name if step else "", z_setpoint_ned_m=self.z_sp,
             vz_setpoint_ned_m_s=self.vz_sp, thrust=self.thrust, hover_thrust=self.alt.hover,
+            altitude_setpoint_m=alt_sp, setpoint_kind=self.cfg.setpoint_kind,
             nav_state_name=mode_name(s), armed=bool(s and s.armed), done=self.done, success=self.success,
         )
 
@@ -673,10 +702,22 @@ class Sequencer:
                     f"(limit {self.cfg.estimate_timeout_s * 1000:.0f} ms)")
         return self.est_problem
 
+    @property
+    def px4_flies(self) -> bool:
+        return self.cfg.setpoint_kind == "position"
+
+    def _z_vz(self) -> tuple[float, float] | None:
+        """Height and vertical speed (NED) of whoever flies: our estimate, or PX4's local position
+        when PX4's own controller flies (it holds its own estimate, not ours)."""
+        if self.px4_flies:
+            return None if self.lp is None else (self.lp.z_ned_m, self.lp.vz_ned_m_s)
+        return None if self.est is None else (self.est.z_ned_m, self.est.vz_ned_m_s)
+
     def _height(self) -> float:
-        if self.est is None or self.z_ground is None:
+        zv = self._z_vz()
+        if zv is None or self.z_ground is None:
             return 0.0
-        return self.z_ground - self.est.z_ned_m
+        return self.z_ground - zv[0]
 
     def _landed(self) -> bool:
         if self.status is not None and self.status.landed_state != 0:
@@ -751,7 +792,7 @@ class Sequencer:
                     self._abort(now, f"PX4 disarmed the vehicle {where} (mode {mode_name(s)}); "
                                      "stopped commanding, will not re-arm")
                 return
-            if not is_offboard(s):
+            if not is_offboard(s) and not (self.px4_flies and self.phase is Phase.LAND and is_landing(s)):
                 fs = " (PX4 failsafe)" if s.failsafe else ""
                 if self.phase is Phase.DISARM:
                     if not self._stream_stopped:
@@ -838,7 +879,10 @@ class Sequencer:
         elif p is Phase.MISSION:
             self._mission_progress(now)
         elif p is Phase.LAND:
-            self._touchdown_check(now)
+            if self.px4_flies:
+                self._px4_lands(now, actions)
+            else:
+                self._touchdown_check(now)
         elif p is Phase.DISARM:
             if (not self._stream_stopped and self.est is not None and not est and self.touchdown_t is not None
                     and self.est.vz_ned_m_s > cfg.fall_vz_m_s and not (s is not None and not s.armed)):
@@ -955,7 +999,11 @@ class Sequencer:
 
     def _start_mission(self, now: float) -> None:
         assert self.est is not None
-        self.z_ground = self.est.z_ned_m
+        zv = self._z_vz()
+        if zv is None:  # PX4 flies but its local position is not valid: nothing to hold
+            self._abort(now, "PX4's local position is not valid: PX4's position controller cannot fly the mission")
+            return
+        self.z_ground = zv[0]
         self.takeoff_t = now
         self.alt.reset(self.est.vz_ned_m_s)
         self.hold.reset(self.lp.x_ned_m if self.lp else None, self.lp.y_ned_m if self.lp else None)
@@ -978,7 +1026,10 @@ class Sequencer:
         else:
             self.z_sp = self.z_ground - target
         if step.kind == "land":
-            self._set_phase(now, Phase.LAND, f"landing: descending at {self.cfg.land_speed_m_s:g} m/s")
+            if self.px4_flies:
+                self._set_phase(now, Phase.LAND, "landing: PX4's LAND mode lands the vehicle")
+            else:
+                self._set_phase(now, Phase.LAND, f"landing: descending at {self.cfg.land_speed_m_s:g} m/s")
             self._still_since = None
             return
         self._set_reason(now, f"step {index + 1}/{len(self.mission.steps)}: {step.name}")
@@ -992,13 +1043,14 @@ class Sequencer:
         return None
 
     def _mission_progress(self, now: float) -> None:
-        if self.est is None or self.step_index < 0:
+        zv = self._z_vz()
+        if zv is None or self.step_index < 0:
             return
         step: Step = self.mission.steps[self.step_index]
         if step.kind in ("takeoff", "altitude"):
             assert step.altitude_m is not None
             h = self._height()
-            if abs(h - step.altitude_m) <= step.tolerance_m and abs(self.est.vz_ned_m_s) <= step.settle_speed_m_s:
+            if abs(h - step.altitude_m) <= step.tolerance_m and abs(zv[1]) <= step.settle_speed_m_s:
                 self._settle_since = self._settle_since if self._settle_since is not None else now
                 if now - self._settle_since >= self.cfg.settle_s:
                     self._enter_step(now, self.step_index + 1)
@@ -1048,6 +1100,34 @@ class Sequencer:
             self._cut = (now, self.thrust if math.isfinite(self.thrust) else cfg.landed_thrust)
             self._set_phase(now, Phase.DISARM, f"touchdown ({how}); thrust down to {cfg.landed_thrust:g} for PX4's "
                                                "land detector, then disarming")
+
+    def _fly_position(self, now: float, actions: list[Action]) -> None:
+        """PX4 flies: the step's altitude on PX4's own local position, x/y held where it armed."""
+        assert self.z_ground is not None and self.lp is not None
+        target = self._step_target()
+        if target is None:
+            return
+        self.z_sp = self.z_ground - target
+        self.vz_sp = self.thrust = math.nan
+        x0, y0 = self.hold.x_sp, self.hold.y_sp
+        if x0 is None or y0 is None:
+            x0, y0 = self.lp.x_ned_m, self.lp.y_ned_m
+            self.hold.x_sp, self.hold.y_sp = x0, y0
+        self.setpoints_sent += 1
+        actions.append(SendPositionSetpoint(x0, y0, self.z_sp, self.yaw_sp))
+
+    def _px4_lands(self, now: float, actions: list[Action]) -> None:
+        """PX4 flies and lands: command LAND until PX4 is landing; it disarms by itself on the ground
+        (the disarm is seen in the status: DONE)."""
+        s = self.status
+        if s is not None and is_landing(s):
+            self._set_reason(now, f"PX4 is landing (mode {mode_name(s)}); waiting for it to disarm")
+            if self.touchdown_t is None and s.landed_state == MAV_LANDED_STATE_ON_GROUND:
+                self.touchdown_t = now
+            return
+        self._command_step(now, actions, "land", None,
+                           lambda: f"PX4 accepted LAND but the status still shows {mode_name(s)} after "
+                                   f"{self.cfg.confirm_timeout_s:g} s")
 
     def _fly(self, est: EstimatorState, dt: float, now: float, actions: list[Action]) -> None:
         assert self.z_ground is not None

@@ -572,7 +572,10 @@ class DefaultEkf(EkfBase):
         self.vert.add_thrust(t_us, thrust)
 
     def heading(self, yaw_rad: float) -> None:
-        if yaw_rad - yaw_rad == 0.0:
+        """PX4's heading (EKF2's yaw), taken only while held on the take-off ground: in flight PX4
+        SIH's EKF2 yaw wanders by up to ~25 deg, so the heading is then integrated from the body
+        rates (yaw-rate noise ~0.001 rad/sqrt(s): < 1 deg a minute)."""
+        if yaw_rad - yaw_rad == 0.0 and (self.vert.ground_lock or self.heading_rad is None):
             self.heading_rad = yaw_rad
 
     def vehicle_state(self, armed: bool, on_ground: bool | None) -> None:
@@ -683,6 +686,8 @@ class DefaultEkf(EkfBase):
         tth = sth / cth
         e1 = qc * sph + r * cph
         e2 = qc * cph - r * sph
+        if self.heading_rad is not None:
+            self.heading_rad += e1 / cth * gd
         wb = (vz + sth * u - sph * cth * v) / (cph * cth)
         gcth = g * cth
         ph_n = ph + (pc + e1 * tth) * gd

@@ -75,7 +75,7 @@ class VerticalParams:
     # altimeter (barometer, or PX4 local z) and GPS
     alt_meas_m: float = 0.065
     alt_offset_rw_m_rt_hz: float = 0.0005  # in flight (barometer drift)
-    alt_offset_rw_ground_m_rt_hz: float = 0.05  # held on the ground: follows PX4's boot-time baro calibration
+    alt_offset_rw_ground_m_rt_hz: float = 0.02  # held on the ground: follows PX4's boot-time baro calibration
     gps_alt_meas_m: float = 0.5
     gps_offset_rw_m_rt_hz: float = 0.002
     gate_sigma: float = 5.0  # altimeter / GPS innovations beyond this many sigma are not fused

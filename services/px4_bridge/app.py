@@ -551,6 +551,15 @@ class Bridge:
         self._last_px4_us = t_us
         self._last_px4_mono = now
 
+    def _px4_sample_us(self, now: float) -> int:
+        """PX4's clock for a message that carries no time of its own (HIL_STATE_QUATERNION,
+        GPS_RAW_INT on SITL): the newest HIGHRES_IMU sample time plus the little time since it
+        arrived (PX4 sends them in the same loop). Not the timesync estimate: PX4 SITL's clock runs
+        slow and pauses when PX4 stalls, which a wall-clock extrapolation cannot follow."""
+        if not self._last_px4_us:
+            return self._px4_now_us()
+        return self._last_px4_us + int(min(max(now - self._last_px4_mono, 0.0), 0.01) * 1e6)
+
     def _px4_now_us(self) -> int:
         est = self.timesync.px4_us(now_us())
         if est is not None:
@@ -616,14 +625,14 @@ class Bridge:
             self._record("LOCAL_POSITION_NED")
 
     def _on_gps_raw_int(self, m, rx_us: int, now: float) -> None:
-        g = convert.gps_sample(m, self._px4_now_us(), rx_us)
+        g = convert.gps_sample(m, self._px4_sample_us(now), rx_us)
         if g is not None:
             self.pub_gps.put(g)
             self.stats["gps_published"] += 1
 
     def _on_hil_state_quaternion(self, m, rx_us: int, now: float) -> None:
-        # PX4 leaves time_usec 0: stamp it with PX4's clock as we see it now (< 1 ms off on loopback)
-        g = self.truth.convert(m, self._px4_now_us(), rx_us)
+        # PX4 leaves time_usec 0: stamp it with the IMU's clock (sent in the same loop as HIGHRES_IMU)
+        g = self.truth.convert(m, self._px4_sample_us(now), rx_us)
         if g is not None:
             self.pub_truth.put(g)
             self.stats["truth_published"] += 1

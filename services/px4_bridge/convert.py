@@ -168,7 +168,10 @@ class TruthConverter:
             q_wxyz=(w, x, y, qz), roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
             angular_velocity_frd_rad_s=(m.rollspeed, m.pitchspeed, m.yawspeed),
             specific_force_frd_m_s2=(_nan, _nan, _nan), motor_thrust_n=(_nan, _nan, _nan, _nan),
-            on_ground=z > -0.01,
+            # SIH's ground stops the vehicle dead (its velocity becomes exactly 0); the ground is flat
+            # only to ~0.2 m around H0 (SIH computes the contact from a geodetic altitude), so the
+            # height alone cannot tell
+            on_ground=m.vx == 0 and m.vy == 0 and m.vz == 0 and z > -0.5,
         )
 
 

@@ -17,6 +17,8 @@ from schemas.messages import (
     ControllerStatus,
     EstimatorState,
     GroundTruth,
+    LocalPosition,
+    Px4Attitude,
     VehicleStatus,
 )
 
@@ -30,7 +32,7 @@ class Goals:
     settling_s: float = 5.0
     settling_band: float = 0.02
     touchdown_speed_m_s: float = 0.5
-    time_to_offboard_s: float = 2.5
+    time_to_offboard_s: float = 1.5
     hover_window_s: float = 20.0
 
 
@@ -43,6 +45,8 @@ class Flight:
     vehicle: list[VehicleStatus] = field(default_factory=list)
     controller: list[ControllerStatus] = field(default_factory=list)
     setpoints: list[AttitudeSetpoint] = field(default_factory=list)
+    px4_local: list[LocalPosition] = field(default_factory=list)  # PX4's own estimate (EKF2)
+    px4_attitude: list[Px4Attitude] = field(default_factory=list)
 
 
 def _rms(x: np.ndarray) -> float:
@@ -50,12 +54,14 @@ def _rms(x: np.ndarray) -> float:
 
 
 def setpoint_segments(ctrl: list[ControllerStatus]) -> list[tuple[int, int, float, str]]:
-    """Runs of constant altitude setpoint while flying the mission: (start_us, end_us, alt_m, step name)."""
+    """Runs of constant altitude setpoint while flying the mission: (start_us, end_us, alt_m, step name).
+    The altitude is above the take-off point (truth's ground): the status' own when it has one
+    (whoever flies, whatever their frame), else -z_setpoint (a controller whose z origin is that ground)."""
     segs: list[tuple[int, int, float, str]] = []
     for c in ctrl:
-        if c.phase != "MISSION" or not math.isfinite(c.z_setpoint_ned_m):
+        alt = c.altitude_setpoint_m if math.isfinite(c.altitude_setpoint_m) else -c.z_setpoint_ned_m
+        if c.phase != "MISSION" or not math.isfinite(alt):
             continue
-        alt = -c.z_setpoint_ned_m
         if segs and abs(segs[-1][2] - alt) < 1e-3 and segs[-1][3] == c.mission_step_name:
             segs[-1] = (segs[-1][0], c.pub_us, alt, c.mission_step_name)
         else:
@@ -90,13 +96,38 @@ def step_response(t_us: np.ndarray, alt: np.ndarray, t0_us: float, start_m: floa
     return overshoot, settling
 
 
-def estimator_rmse(truth: list[GroundTruth], est: list[EstimatorState], airborne_only: bool = True) -> dict:
-    """RMSE of roll, pitch (deg), z (m), vz (m/s) against truth interpolated at each estimate's t_us."""
-    if len(truth) < 2 or not est:
+def px4_estimate_rmse(truth: list[GroundTruth], local: list[LocalPosition], att: list[Px4Attitude]) -> dict:
+    """PX4's own estimate (EKF2: LOCAL_POSITION_NED z, vz; ATTITUDE roll, pitch) on the same truth,
+    the same way: RMSE while airborne, and the worst z error."""
+    if len(truth) < 2 or not local or not att:
         return {}
+    tt, cols, ground = _truth_columns(truth)
+    out: dict = {}
+    for items, fields in ((att, ("roll_deg", "pitch_deg")), (local, ("z_m", "vz_m_s"))):
+        te = np.array([m.t_us for m in items], dtype=float)
+        inside = (te >= tt[0]) & (te <= tt[-1]) & (np.interp(te, tt, ground) < 0.5)
+        chosen = [m for m, keep in zip(items, inside, strict=True) if keep]
+        te = te[inside]
+        if not te.size:
+            continue
+        for f in fields:
+            v = np.array([_value(m, f) for m in chosen])
+            e = v - np.interp(te, tt, cols[f])
+            out[f] = _rms(e)
+            if f == "z_m":
+                out["z_max_abs_m"] = float(np.max(np.abs(e)))
+                out["z_mean_m"] = float(np.mean(e))
+    return out
+
+
+def _value(m, f: str) -> float:
+    return {"roll_deg": lambda: math.degrees(m.roll_rad), "pitch_deg": lambda: math.degrees(m.pitch_rad),
+            "z_m": lambda: m.z_ned_m, "vz_m_s": lambda: m.vz_ned_m_s}[f]()
+
+
+def _truth_columns(truth: list[GroundTruth]) -> tuple[np.ndarray, dict, np.ndarray]:
     tt = np.array([g.t_us for g in truth], dtype=float)
     order = np.argsort(tt)
-    tt = tt[order]
     cols = {
         "roll_deg": np.degrees([truth[i].roll_rad for i in order]),
         "pitch_deg": np.degrees([truth[i].pitch_rad for i in order]),
@@ -104,6 +135,14 @@ def estimator_rmse(truth: list[GroundTruth], est: list[EstimatorState], airborne
         "vz_m_s": np.array([truth[i].velocity_ned_m_s[2] for i in order]),
     }
     ground = np.array([truth[i].on_ground for i in order], dtype=float)
+    return tt[order], cols, ground
+
+
+def estimator_rmse(truth: list[GroundTruth], est: list[EstimatorState], airborne_only: bool = True) -> dict:
+    """RMSE of roll, pitch (deg), z (m), vz (m/s) against truth interpolated at each estimate's t_us."""
+    if len(truth) < 2 or not est:
+        return {}
+    tt, cols, ground = _truth_columns(truth)
     te = np.array([e.t_us for e in est], dtype=float)
     inside = (te >= tt[0]) & (te <= tt[-1])
     if airborne_only:
@@ -193,6 +232,8 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
     out["controller_final_reason"] = final.reason if final else None
     out["mission_success"] = bool(final and final.done and final.success)
     out["estimator_rmse"] = estimator_rmse(f.truth, f.estimates)
+    if f.px4_local and f.px4_attitude:
+        out["px4_estimate_rmse"] = px4_estimate_rmse(f.truth, f.px4_local, f.px4_attitude)
 
     def ok(value, limit) -> bool:
         return bool(value is not None and math.isfinite(value) and value <= limit)

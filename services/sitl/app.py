@@ -67,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "--px4-sitl the first free instance from 1)")
     p.add_argument("--seed", type=int, default=1, help="sim random seed (default 1)")
     p.add_argument("--verbose", action="store_true", help="print every service's log lines too")
+    p.add_argument("--no-px4-hold", action="store_true",
+                   help="with real PX4, do not also fly PX4's own offboard position hold of the same mission "
+                        "(the baseline our hold must beat) after ours")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                    help="extra environment for every service (repeatable)")
     return p
@@ -165,9 +168,11 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
         if truth:
             source = name
             break
-    if not truth:
-        truth = px4_as_reference(rec.get(keys.LOCAL_POSITION.key(vehicle), []),
-                                 rec.get(keys.ATTITUDE.key(vehicle), []))
+    local = rec.get(keys.LOCAL_POSITION.key(vehicle), [])
+    attitude = rec.get(keys.ATTITUDE.key(vehicle), [])
+    reference_is_px4 = not truth
+    if reference_is_px4:
+        truth = px4_as_reference(local, attitude)
         source = "PX4 local position (no simulator ground truth in the recording)"
     flight = Flight(
         truth=truth,
@@ -175,6 +180,9 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
         vehicle=status,
         controller=rec.get(keys.CONTROLLER_STATUS.key(vehicle), []),
         setpoints=rec.get(keys.ATTITUDE_SETPOINT.key(vehicle), []),
+        # PX4's own estimate, judged on the truth beside ours (not when it is the reference itself)
+        px4_local=[] if reference_is_px4 else local,
+        px4_attitude=[] if reference_is_px4 else attitude,
     )
     return flight, {k: len(v) for k, v in sorted(rec.items())}, source
 
@@ -201,13 +209,13 @@ def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, go
     return summary
 
 
-def _print_summary(s: dict, out) -> None:
+def _print_summary(s: dict, out, who: str = "our stack") -> None:
     def fmt(v, unit="", digits=3):
         return "n/a" if v is None else (f"{v:.{digits}f}{unit}" if isinstance(v, float) else f"{v}{unit}")
 
     rm = s.get("estimator_rmse") or {}
     out.write(
-        "\nflight summary\n"
+        f"\nflight summary ({who})\n"
         f"  reached OFFBOARD      {s['reached_offboard']}  (first setpoint to armed in OFFBOARD: "
         f"{fmt(s['time_to_offboard_s'], ' s', 2)})\n"
         f"  hover RMS error       {fmt(s['hover_rms_m'], ' m')}\n"
@@ -271,30 +279,111 @@ def main(argv: list[str] | None = None) -> int:
     if "controller" not in names:
         print("flightstack sitl: the selected profile has no controller to fly the mission", file=sys.stderr)
         return 2
+    # real PX4: PX4's own offboard position hold flies the same mission after ours, for comparison
+    peer = "px4" in (profiles or []) and not args.no_px4_hold
 
     out.write(f"flight folder {flight_dir}\n")
-    px4 = None
-    if install is not None:
+    px4: px4_sitl.Px4Process | None = None
+
+    def boot(folder: Path) -> px4_sitl.Px4Process | None:
+        if install is None:
+            return None
         out.write(f"starting PX4 SITL instance {instance} from {install}\n")
         out.flush()
-        try:
-            px4 = px4_sitl.start(install, instance)
-        except px4_sitl.Px4SitlError as exc:
-            print(f"flightstack sitl: {exc}", file=sys.stderr)
-            return 1
-        out.write(f"PX4 SITL instance {instance} up in {px4.boot_s:.1f} s (pid {px4.pid}, log {px4.log_path})\n")
-    try:
-        return _fly(args, services, env, conf, flight_dir, out)
-    finally:
-        if px4 is not None:
-            px4.stop()
+        proc = px4_sitl.start(install, instance)
+        out.write(f"PX4 SITL instance {instance} up in {proc.boot_s:.1f} s (pid {proc.pid}, log {proc.log_path})\n")
+        return proc
+
+    def shutdown(proc: px4_sitl.Px4Process | None, folder: Path) -> None:
+        if proc is not None:
+            proc.stop()
             try:
-                shutil.copyfile(px4.log_path, flight_dir / "px4.log")
+                shutil.copyfile(proc.log_path, folder / "px4.log")
             except OSError:
                 pass
 
+    try:
+        px4 = boot(flight_dir)
+        code, summary = _fly(args, services, env, conf, flight_dir, out)
+        if not peer or summary is None:
+            return code
+        # a fresh boot for PX4's flight too (when we start PX4): EKF2 drifts on the ground, and both
+        # flights should start from the same state
+        peer_dir = flight_dir / "px4_hold"
+        peer_dir.mkdir(exist_ok=True)
+        if install is not None:
+            shutdown(px4, flight_dir)
+            px4 = None
+            px4 = boot(peer_dir)
+        out.write("\nnow PX4's own offboard position hold flies the same mission (the baseline)\n")
+        peer_env = {**env, "FLIGHTSTACK_FLIGHT_DIR": str(peer_dir)}
+        _, peer_summary = _fly(args, launcher.with_extra_args(services, "controller", ["--setpoints", "position"]),
+                               peer_env, conf, peer_dir, out, goals=Goals(), px4_flies=True)
+        summary = compare_with_px4(flight_dir, summary, peer_summary, args.vehicle)
+        _print_comparison(summary, out)
+        return 0 if summary["passed"] else 1
+    except px4_sitl.Px4SitlError as exc:
+        print(f"flightstack sitl: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        shutdown(px4, flight_dir if px4 is None or not (flight_dir / "px4_hold").exists() else flight_dir / "px4_hold")
 
-def _fly(args, services, env, conf, flight_dir: Path, out) -> int:
+
+def compare_with_px4(flight_dir: Path, ours: dict, theirs: dict | None, vehicle: str) -> dict:
+    """Put PX4's own flight beside ours in summary.json (and comparison.png): flight quality on the
+    same truth, and each estimator's error. The check ``hold_better_than_px4``: our hold RMS is lower."""
+    keep = ("hover_rms_m", "step_overshoot_pct", "settling_s", "touchdown_speed_m_s", "time_to_offboard_s",
+            "landed_disarmed", "mission_success", "px4_estimate_rmse", "controller_final_reason")
+    peer = {k: (theirs or {}).get(k) for k in keep}
+    peer["flew"] = theirs is not None
+    ours["px4_hold"] = peer
+    mine, px4 = ours.get("hover_rms_m"), peer.get("hover_rms_m")
+    better = mine is not None and px4 is not None and math.isfinite(mine) and math.isfinite(px4) and mine < px4
+    ours["checks"]["hold_better_than_px4"] = bool(better)
+    ours["passed"] = bool(ours["passed"] and better)
+    try:
+        ours["comparison_plot"] = str(plot_comparison(flight_dir, flight_dir / "px4_hold", vehicle))
+    except (OSError, ValueError) as exc:
+        ours["comparison_plot"] = f"not drawn: {exc}"
+    (flight_dir / "summary.json").write_text(json.dumps(ours, indent=2, default=str) + "\n")
+    return ours
+
+
+def plot_comparison(ours_dir: Path, px4_dir: Path, vehicle: str) -> Path:
+    from services.sitl.plot import plot_side_by_side
+
+    a, _, _ = load_flight(ours_dir / "recording.mcap", vehicle)
+    b, _, _ = load_flight(px4_dir / "recording.mcap", vehicle)
+    return plot_side_by_side(a, b, ours_dir / "comparison.png")
+
+
+def _print_comparison(s: dict, out) -> None:
+    p = s["px4_hold"]
+
+    def f(v, unit, digits=3):
+        return "n/a" if v is None else f"{v:.{digits}f}{unit}" if isinstance(v, float) else str(v)
+
+    ours_e, px4_e = s.get("estimator_rmse") or {}, p.get("px4_estimate_rmse") or {}
+    out.write(
+        "\nour stack against PX4's own position hold (same mission, judged on SIH's ground truth)\n"
+        f"  hold RMS              ours {f(s.get('hover_rms_m'), ' m')}   PX4 {f(p.get('hover_rms_m'), ' m')}\n"
+        f"  step overshoot        ours {f(s.get('step_overshoot_pct'), ' %', 1)}   "
+        f"PX4 {f(p.get('step_overshoot_pct'), ' %', 1)}\n"
+        f"  2% settling           ours {f(s.get('settling_s'), ' s', 2)}   PX4 {f(p.get('settling_s'), ' s', 2)}\n"
+        f"  touchdown speed       ours {f(s.get('touchdown_speed_m_s'), ' m/s', 2)}   "
+        f"PX4 {f(p.get('touchdown_speed_m_s'), ' m/s', 2)}\n"
+        f"  estimate z RMSE       ours {f(ours_e.get('z_m'), ' m')}   EKF2 {f(px4_e.get('z_m'), ' m')}\n"
+        f"  estimate roll/pitch   ours {f(ours_e.get('roll_deg'), '', 2)}/{f(ours_e.get('pitch_deg'), ' deg', 2)}   "
+        f"EKF2 {f(px4_e.get('roll_deg'), '', 2)}/{f(px4_e.get('pitch_deg'), ' deg', 2)}\n"
+        f"  result                {'PASSED' if s['passed'] else 'FAILED'} "
+        f"(hold better than PX4's: {s['checks'].get('hold_better_than_px4')})\n"
+        f"  comparison plot       {s.get('comparison_plot')}\n"
+    )
+
+
+def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None = None,
+         px4_flies: bool = False) -> tuple[int, dict | None]:
+    """One flight of the stack from compose.yaml; (exit code, summary or None)."""
     names = [s.name for s in services]
     out.write(f"starting {', '.join(names)} from {args.compose.name}\n")
     stop = threading.Event()
@@ -315,7 +404,7 @@ def _fly(args, services, env, conf, flight_dir: Path, out) -> int:
                 stack.start()
             except launcher.ComposeError as exc:
                 out.write(f"flightstack sitl: {exc}\n")
-                return 1
+                return 1, None
             result: dict[str, int] = {}
             waiter = threading.Thread(target=lambda: result.setdefault("code", stack.wait(stop)), daemon=True)
             waiter.start()
@@ -335,15 +424,18 @@ def _fly(args, services, env, conf, flight_dir: Path, out) -> int:
     controller_rc = stack.procs["controller"].returncode
     if not (flight_dir / "recording.mcap").exists():
         out.write("no recording was written (did the recorder start?)\n")
-        return 1
+        return 1, None
     try:
-        summary = write_report(flight_dir, args.vehicle, controller_rc, Goals(), stack_code=result.get("code"))
+        summary = write_report(flight_dir, args.vehicle, controller_rc, goals or Goals(),
+                               stack_code=result.get("code"))
     except Exception as exc:  # an unfinished or corrupt MCAP file, most likely
         out.write(f"the recording {flight_dir / 'recording.mcap'} cannot be read: {type(exc).__name__}: {exc}\n")
-        return 1
-    _print_summary(summary, out)
+        return 1, None
+    if stop.is_set() and not stack.stop_reason:
+        summary["passed"] = False  # interrupted (Ctrl-C)
+    _print_summary(summary, out, "PX4's own position hold" if px4_flies else "our stack")
     out.write(f"report: {flight_dir / 'summary.json'}  plot: {summary['plot']}\n")
-    return 0 if summary["passed"] else 1
+    return (0 if summary["passed"] else 1), summary
 
 
 class _Tee:

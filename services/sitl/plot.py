@@ -26,6 +26,68 @@ def _spans(times: list[float], labels: list[str]) -> list[tuple[float, float, st
     return spans
 
 
+def _altitude_setpoint(c) -> float:
+    """Above the take-off point (the truth's frame), whoever flies."""
+    return c.altitude_setpoint_m if np.isfinite(c.altitude_setpoint_m) else -c.z_setpoint_ned_m
+
+
+def _mission_start_us(f: Flight) -> float:
+    for c in f.controller:
+        if c.phase == "MISSION":
+            return float(c.pub_us)
+    raise ValueError("the flight never reached its mission")
+
+
+def plot_side_by_side(ours: Flight, px4: Flight, path: Path) -> Path:
+    """Our flight and PX4's own position hold of the same mission, on the simulator's truth, each
+    from its take-off: altitude, altitude error against the setpoint, and each estimator's height
+    error (ours against EKF2)."""
+    fig, (ax_alt, ax_err, ax_est) = plt.subplots(3, 1, figsize=(12, 10), sharex=True,
+                                                 gridspec_kw={"height_ratios": [3, 2, 2]})
+    for f, name, color in ((ours, "our stack", "tab:blue"), (px4, "PX4 position hold", "tab:orange")):
+        t0 = _mission_start_us(f)
+        tt = (np.array([g.pub_us for g in f.truth], dtype=float) - t0) / 1e6
+        alt = np.array([-g.position_ned_m[2] for g in f.truth])
+        ax_alt.plot(tt, alt, color=color, lw=1.4, label=f"{name}: truth")
+        mission = [c for c in f.controller if c.phase == "MISSION" and np.isfinite(_altitude_setpoint(c))]
+        if mission:
+            tc = (np.array([c.pub_us for c in mission], dtype=float) - t0) / 1e6
+            sp = np.array([_altitude_setpoint(c) for c in mission])
+            if f is ours:
+                ax_alt.step(tc, sp, where="post", color="tab:red", ls="--", lw=1.0, label="setpoint")
+            sel = (tt >= tc[0]) & (tt <= tc[-1])
+            idx = np.clip(np.searchsorted(tc, tt[sel], side="right") - 1, 0, len(sp) - 1)
+            ax_err.plot(tt[sel], alt[sel] - sp[idx], color=color, lw=1.0, label=name)
+        tr_t = np.array([g.t_us for g in f.truth], dtype=float)
+        tr_z = np.array([g.position_ned_m[2] for g in f.truth])
+        if f is ours and f.estimates:
+            te = np.array([e.t_us for e in f.estimates], dtype=float)
+            err = np.interp(te, tr_t, tr_z) - np.array([e.z_ned_m for e in f.estimates])
+            tp = (np.array([e.pub_us for e in f.estimates], dtype=float) - t0) / 1e6
+            ax_est.plot(tp, err, color="tab:blue", lw=0.8, label="our estimator: height error")
+        if f.px4_local:
+            tl = np.array([m.t_us for m in f.px4_local], dtype=float)
+            err = np.interp(tl, tr_t, tr_z) - np.array([m.z_ned_m for m in f.px4_local])
+            tp = (np.array([m.pub_us for m in f.px4_local], dtype=float) - t0) / 1e6
+            ax_est.plot(tp, err, color="tab:orange" if f is px4 else "tab:purple", lw=0.8,
+                        label=f"PX4 EKF2 height error ({name}'s flight)")
+    ax_alt.set_ylabel("altitude (m, up)")
+    ax_err.set_ylabel("truth - setpoint (m)")
+    ax_est.set_ylabel("estimate - truth (m, up)")
+    ax_est.set_xlabel("time since take-off (s)")
+    for ax in (ax_alt, ax_err, ax_est):
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    ax_err.axhline(0.0, color="k", lw=0.6)
+    ax_est.axhline(0.0, color="k", lw=0.6)
+    fig.suptitle("Our stack against PX4's own offboard position hold, same mission, on SIH's ground truth")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_flight(f: Flight, path: Path, title: str = "") -> Path:
     starts = [x[0].pub_us for x in (f.truth, f.estimates, f.vehicle, f.controller) if x]
     if not starts:
@@ -46,9 +108,12 @@ def plot_flight(f: Flight, path: Path, title: str = "") -> Path:
                     color="tab:blue")
         ax_vz.plot(ts(f.estimates), [-e.vz_ned_m_s for e in f.estimates], label="EKF estimate", lw=0.9,
                    color="tab:blue")
+    if f.px4_local:
+        ax_alt.plot(ts(f.px4_local), [-m.z_ned_m for m in f.px4_local], label="PX4 EKF2 estimate", lw=0.8,
+                    color="tab:purple", alpha=0.8)
     if f.controller:
         tc = ts(f.controller)
-        ax_alt.step(tc, [-c.z_setpoint_ned_m for c in f.controller], where="post", label="setpoint",
+        ax_alt.step(tc, [_altitude_setpoint(c) for c in f.controller], where="post", label="setpoint",
                     color="tab:red", ls="--")
         ax_vz.step(tc, [-c.vz_setpoint_ned_m_s for c in f.controller], where="post", label="setpoint",
                    color="tab:red", ls="--", lw=0.9)
