@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: sitl test lint bench setup clean
+.PHONY: sitl sitl-px4 test lint bench setup clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +17,13 @@ setup: $(STAMP)
 
 sitl: $(STAMP)
 	$(VENV)/bin/flightstack sitl $(ARGS)
+
+# The same flight on real PX4 SITL (SIH), then PX4's own position hold of the same mission, side
+# by side on SIH's ground truth. PX4 comes from FLIGHTSTACK_PX4_SITL (a PX4 SITL build folder with
+# bin/px4 and etc/, or a px4-sitl launcher), started on a free instance and stopped after.
+sitl-px4: $(STAMP)
+	@test -n "$$FLIGHTSTACK_PX4_SITL" || { echo "make sitl-px4: set FLIGHTSTACK_PX4_SITL to a PX4 SITL build folder (bin/px4, etc/) or a px4-sitl launcher" >&2; exit 2; }
+	$(VENV)/bin/flightstack sitl --profile px4 $(ARGS)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

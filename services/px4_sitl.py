@@ -11,8 +11,9 @@ variable, never by a path of ours.
 
 PX4 SITL instance ``N`` is MAVLink system ``N + 1`` and binds, all on 127.0.0.1
 (ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink): the API link 14580+N (sending to 14540+N,
-where the bridge listens), the GCS link 18570+N (-> 14550), and three more links 14280+N,
-13030+N and 19450+N. An instance is free when none of those ports (nor 14540+N) is bound.
+where the bridge listens; 14549 for every N above 9), the GCS link 18570+N (-> 14550), and three
+more links 14280+N, 13030+N and 19450+N. An instance is free when none of those ports (nor the
+API link's remote port) is bound; instances 1..9 have remote ports of their own.
 
 A build folder is started in a fresh working directory per instance (parameters, dataman, logs:
 ``<base>/<N>/rootfs``) with a ``bin/`` of its own: PX4's startup script calls its modules as
@@ -48,8 +49,10 @@ def api_port_px4(instance: int) -> int:
 
 
 def api_port_remote(instance: int) -> int:
-    """Where PX4 sends its API link (the bridge's ``udpin`` port)."""
-    return 14540 + instance
+    """Where PX4 sends its API link (the bridge's ``udpin`` port): 14540+N, but every instance
+    above 9 sends to 14549 (ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink), so at most one of
+    those can fly at a time."""
+    return 14540 + instance if instance <= 9 else 14549
 
 
 def gcs_port_px4(instance: int) -> int:
@@ -224,7 +227,7 @@ def instance_problem(instance: int) -> str:
     return ""
 
 
-def pick_instance(first: int = 1, last: int = 64, base: Path | None = None) -> int:
+def pick_instance(first: int = 1, last: int = 9, base: Path | None = None) -> int:
     """The first instance >= ``first`` whose ports are free and that nobody else is starting.
     Instance 0 is never picked by default: a user's own PX4 lives there."""
     base = base or default_base_dir()

@@ -185,6 +185,9 @@ class SequencerConfig:
     fall_vz_m_s: float = 0.5
     touchdown_confirm_s: float = 3.0  # unused (kept for parameter files)
     land_timeout_s: float = 120.0  # LAND longer than this: failsafe (PX4 lands)
+    # FAILSAFE, PX4 landing by itself: keep watching (commanding nothing) until it disarms, at most
+    # this long, so that the outcome (landed and disarmed, or not) is known (0: stop at once)
+    failsafe_watch_s: float = 60.0
     land_detect_wait_s: float = 3.0  # after touchdown, wait this long for PX4 to say landed before disarming
     position_timeout_s: float = 0.5  # local position older than this: no horizontal hold
     status_period_s: float = 0.1  # status published this often (and on change)
@@ -199,10 +202,10 @@ class SequencerConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"sequencer {name} must be > 0, got {v!r}")
-        for name in ("min_px4_uptime_s", "heartbeat_lead_s"):
+        for name in ("min_px4_uptime_s", "heartbeat_lead_s", "failsafe_watch_s"):
             v = getattr(self, name)
-            if not (math.isfinite(v) and 0 <= v <= 60):
-                raise ValueError(f"sequencer {name} must be within [0, 60], got {v!r}")
+            if not (math.isfinite(v) and 0 <= v <= 600):
+                raise ValueError(f"sequencer {name} must be within [0, 600], got {v!r}")
         if not (math.isfinite(self.heartbeat_period_s) and 0.1 <= self.heartbeat_period_s <= 10):
             raise ValueError(f"sequencer heartbeat_period_s must be within [0.1, 10], got {self.heartbeat_period_s!r}")
         if not (math.isfinite(self.start_timeout_s) and self.start_timeout_s >= 0):
@@ -264,9 +267,9 @@ def describe_refusal(command: str, result: VehicleCommandResult | None, error: s
     if result.result < 0:
         msg = result.message or "timeout"
         return f"no acknowledgement from PX4 for {what}: {msg}"
-    detail = f" ({result.message})" if result.message else ""
-    return (f"PX4 refused {what}: {result.result_name}{detail}, no reason text "
-            "(PX4 sends reasons only to links whose heartbeat is typed GCS)")
+    return (f"PX4 refused {what}: {result.result_name}, with no reason text (PX4 sends texts only to links whose "
+            "heartbeat is typed GCS, and reports most arming-check failures as MAVLink events, which the bridge "
+            "does not decode)")
 
 
 class Sequencer:
@@ -341,6 +344,8 @@ class Sequencer:
         self._stream_stopped = False
         self._failsafe_reason = ""
         self._land_accepted = False
+        self._px4_landing_since: float | None = None  # FAILSAFE: PX4 seen landing by itself since
+        self._px4_landing_how = ""
         # stopping / aborting before the mission with an arm command in flight (or accepted): the
         # reason, and what became of that arm command
         self._closing = ""
@@ -472,6 +477,11 @@ class Sequencer:
                 self._land_accepted = self._land_accepted or command == "land"
             else:
                 texts = [t for (tt, t) in self.texts if tt >= sent_t - 0.2]
+                if command == "arm":
+                    # PX4 names the failing check once, when it starts failing ("Preflight Fail: ..."),
+                    # and at the refusal only says "Resolve system health failures first"
+                    texts = [t for (tt, t) in self.texts
+                             if sent_t - 30.0 <= tt < sent_t - 0.2 and "preflight fail" in t.lower()][-1:] + texts
                 self._attempt_failed(now, describe_refusal(command, result, error, texts))
         return self._advance(now, actions)
 
@@ -969,14 +979,26 @@ class Sequencer:
         fs = self._failsafe_reason
         if s is not None and s.link_up and now - self.status_t <= cfg.status_timeout_s:
             if self._seen_armed and not s.armed:
-                self._finish(now, False, f"{fs}; PX4 disarmed the vehicle (mode {mode_name(s)})")
+                if self._px4_landing_since is not None:
+                    self._finish(now, False, f"{fs}; {self._px4_landing_how}; landed and disarmed")
+                else:
+                    self._finish(now, False, f"{fs}; PX4 disarmed the vehicle (mode {mode_name(s)})")
                 return
             if is_landing(s):
                 # our LAND accepted, or in flight and the status already shows it taken (the
-                # heartbeat can come before the bridge's answer)
-                ours = self._land_accepted or (self._pending is not None and self._pending[1] == "land")
-                how = "PX4 accepted LAND and lands by itself" if ours else "PX4 is landing by itself"
-                self._finish(now, False, f"{fs}; {how} (mode {mode_name(s)})")
+                # heartbeat can come before the bridge's answer). Nothing more to command: watch
+                # PX4 land (up to failsafe_watch_s) so that the outcome is known and reported
+                if self._px4_landing_since is None:
+                    ours = self._land_accepted or (self._pending is not None and self._pending[1] == "land")
+                    how = "PX4 accepted LAND and lands by itself" if ours else "PX4 is landing by itself"
+                    self._px4_landing_since = now
+                    self._px4_landing_how = f"{how} (mode {mode_name(s)})"
+                    self._pending = None
+                if cfg.failsafe_watch_s <= 0 or now - self._px4_landing_since > cfg.failsafe_watch_s:
+                    tail = "" if cfg.failsafe_watch_s <= 0 else f"; still armed after {cfg.failsafe_watch_s:g} s"
+                    self._finish(now, False, f"{fs}; {self._px4_landing_how}{tail}")
+                else:
+                    self._set_reason(now, f"{fs}; {self._px4_landing_how}; watching until it disarms")
                 return
             if not is_offboard(s):
                 self._finish(now, False, f"{fs}; PX4/pilot has control (mode {mode_name(s)}): stopped commanding")

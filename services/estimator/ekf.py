@@ -561,6 +561,7 @@ class DefaultEkf(EkfBase):
         self._gate_t0_ay: int | None = None
         self._gate_t0_yaw: int | None = None
         self.heading_rad: float | None = None  # PX4's heading (for GPS velocity), an input
+        self._ever_armed = False
         self.gps_vel_updates = 0
         self.gps_vel_gated = 0
         self.inn_gps_vel = (_NAN, _NAN)
@@ -579,11 +580,26 @@ class DefaultEkf(EkfBase):
             self.heading_rad = yaw_rad
 
     def vehicle_state(self, armed: bool, on_ground: bool | None) -> None:
-        """What PX4 says: held on the take-off ground (z = 0) until the first take-off; disarmed on
-        the ground: at rest (vz = 0). ``on_ground`` None: PX4 does not say."""
+        """What PX4 says. Disarmed on the ground before the first arming: held on the take-off
+        ground (z = 0), until the take-off (PX4 says airborne, or the commanded thrust lifts: the
+        vertical filter checks that on every step); disarmed on the ground: at rest (vz = 0).
+        ``on_ground`` None: PX4 does not say. A filter that first hears of the vehicle armed or in
+        the air (started in flight) is never held."""
         v = self.vert
-        v.at_rest = (not armed) and on_ground is not False
-        if v.ground_lock and armed and (on_ground is False or v.thrust_lag >= self.vparams.thrust_min_model):
+        v.at_rest = (not armed) and on_ground is True
+        v.armed = armed
+        if armed:
+            self._ever_armed = True
+        if not armed and on_ground is True and not self._ever_armed and not v.ground_lock:
+            v.ground_lock = True
+            if self.initialised:
+                # initialised before PX4 said so: the height is 0 here, what the filter had taken
+                # for height is the altimeter's (and the GPS') offset
+                x = v.x
+                x[4] += x[0]
+                x[5] += x[0]
+                x[0] = 0.0
+        if v.ground_lock and armed and on_ground is False:
             v.ground_lock = False
 
     def gps(self, t_us: int, alt_msl_m: float, vn_m_s: float, ve_m_s: float) -> int:
@@ -985,7 +1001,10 @@ class DefaultEkf(EkfBase):
             self.alt_gated += 1
         if fused:
             self.alt_updates += 1
-            return ALT_FUSED | (ALT_GATED | FORCED if gated else 0)
+            if gated:  # gated for long and then re-accepted (the vertical block reopened)
+                self.forced["alt"] += 1
+                return ALT_FUSED | ALT_GATED | FORCED
+            return ALT_FUSED
         return ALT_GATED
 
     def state(self):

@@ -185,7 +185,9 @@ class EkfParams:
     alt_latency_comp: bool = True  # predict the altimeter at its own t_us with vz
     alt_max_latency_s: float = 0.1
     # --- health ---
-    alt_timeout_s: float = 0.5  # no altimeter this long (IMU time): unhealthy
+    # no altimeter this long (IMU time): unhealthy. Above the holes PX4 SITL's stream shows (0.5 s
+    # must be ridden through; the thrust model and the accelerometer carry the height meanwhile)
+    alt_timeout_s: float = 1.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -118,8 +118,12 @@ class VerticalFilter:
         self.mode = "accel"
         self.alt_initialised = False
         self.gps_initialised = False
-        self.ground_lock = True  # pinned to z = 0 until the first take-off
+        # pinned to z = 0 on the take-off ground: set once PX4 says disarmed on the ground before the
+        # first arming (never for a filter started in flight), released at the take-off
+        self.ground_lock = False
         self.at_rest = False  # disarmed on the ground: vz = 0
+        self.armed = False
+        self._c33 = 1.0  # cos(roll) cos(pitch) of the last step (for coasting)
         # thrust commands: (PX4 time us, thrust), oldest first; the lagged thrust state
         self._thrust: list[tuple[int, float]] = []
         self.thrust_lag = 0.0
@@ -153,6 +157,8 @@ class VerticalFilter:
         self._model_ok_since = None
         self._resid_lp = 0.0
         self._alt_gated_since = None
+        self._thrust.clear() if hasattr(self, "_thrust") else None
+        self.thrust_lag = 0.0
 
     # --- inputs ---------------------------------------------------------------------------
 
@@ -162,7 +168,9 @@ class VerticalFilter:
             return
         buf = self._thrust
         if buf and t_us < buf[-1][0]:
-            return
+            if t_us > buf[-1][0] - 1_000_000:
+                return  # out of order
+            buf.clear()  # PX4's clock restarted (a reboot): the old commands are on the old clock
         buf.append((t_us, thrust))
         if len(buf) > 256:
             del buf[:128]
@@ -191,11 +199,14 @@ class VerticalFilter:
         g = p.gravity_m_s2
         c = p.drag_coeff_1_s
         c33 = cph * cth
+        self._c33 = c33
         # the lagged thrust (motors), from the command in effect thrust_delay_s ago
         cmd = self._thrust_at(t_us - int(p.thrust_delay_s * 1e6)) if p.thrust_model else None
         if cmd is not None:
             a = dt / p.thrust_tau_s
             self.thrust_lag += (a if a < 1.0 else 1.0) * (cmd - self.thrust_lag)
+        if self.ground_lock and self.armed and self.thrust_lag >= p.thrust_min_model:
+            self.ground_lock = False  # taking off: checked on every step, not only when PX4's status comes
         resid = az - x[BA] + x[KT] * self.thrust_lag + c * w_body  # accelerometer minus thrust model
         lp = dt / p.thrust_residual_tau_s
         self._resid_lp += (lp if lp < 1.0 else 1.0) * (resid - self._resid_lp)
@@ -245,7 +256,8 @@ class VerticalFilter:
         P[BA][BA] += p.accel_bias_rw_m_s3_rt_hz ** 2 * dt
         if model:
             P[KT][KT] += p.thrust_gain_rw_m_s3_rt_hz ** 2 * dt
-        rw_alt = p.alt_offset_rw_ground_m_rt_hz if self.ground_lock else p.alt_offset_rw_m_rt_hz
+        # the altimeter's offset may follow PX4's boot-time calibration only while held disarmed on the ground
+        rw_alt = p.alt_offset_rw_ground_m_rt_hz if self.ground_lock and not self.armed else p.alt_offset_rw_m_rt_hz
         P[BB][BB] += rw_alt ** 2 * dt
         P[BG][BG] += p.gps_offset_rw_m_rt_hz ** 2 * dt
 
@@ -267,7 +279,7 @@ class VerticalFilter:
         x, P = self.x, self.P
         T = gap_s
         if self.mode == "thrust":
-            acc = p.gravity_m_s2 - x[KT] * self.thrust_lag - p.drag_coeff_1_s * x[VZ]
+            acc = p.gravity_m_s2 - self._c33 * x[KT] * self.thrust_lag - p.drag_coeff_1_s * x[VZ]
             sigma_a = p.gap_model_sigma_m_s2
         else:
             acc = 0.0
@@ -282,6 +294,14 @@ class VerticalFilter:
         P[Z][Z] += qa * T ** 3 / 4.0
         P[Z][VZ] = P[VZ][Z] = P[Z][VZ] + qa * T * T / 2.0
         P[VZ][VZ] += qa * T + p.accel_noise_m_s2_rt_hz ** 2 * T
+        # the random walks of the lost time, as predict() adds them
+        P[Z][Z] += p.z_noise_m_rt_hz ** 2 * T
+        P[BA][BA] += p.accel_bias_rw_m_s3_rt_hz ** 2 * T
+        if self.mode == "thrust":
+            P[KT][KT] += p.thrust_gain_rw_m_s3_rt_hz ** 2 * T
+        rw_alt = p.alt_offset_rw_ground_m_rt_hz if self.ground_lock and not self.armed else p.alt_offset_rw_m_rt_hz
+        P[BB][BB] += rw_alt ** 2 * T
+        P[BG][BG] += p.gps_offset_rw_m_rt_hz ** 2 * T
 
     # --- measurements ---------------------------------------------------------------------
 

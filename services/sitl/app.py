@@ -266,7 +266,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         env = launcher.parse_env_pairs(args.env)
         env.update(FLIGHTSTACK_FLIGHT_DIR=str(flight_dir), FLIGHTSTACK_VEHICLE=args.vehicle,
-                   FLIGHTSTACK_INSTANCE=str(instance), FLIGHTSTACK_MAVLINK_API_PORT=str(14540 + instance),
+                   FLIGHTSTACK_INSTANCE=str(instance),
+                   FLIGHTSTACK_MAVLINK_API_PORT=str(px4_sitl.api_port_remote(instance)),
                    FLIGHTSTACK_SEED=str(args.seed))
         if args.port_base:
             env["FLIGHTSTACK_ZENOH_PORT_BASE"] = str(args.port_base)
