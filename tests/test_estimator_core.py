@@ -1,8 +1,14 @@
 """The estimator's pure EKF core: equations, convergence, tilt tracking, resets, bad inputs.
 
 ``tests.estimator_reference`` holds dense references written from the equations (generic
-numpy matrices, complex-step Jacobians, the literal Joseph product, joint 2-D updates),
-independent of the sparse scalar kernels they check.
+numpy matrices, complex-step Jacobians, the literal Joseph product, joint multi-dimensional
+updates, the vertical model choice written out from its documented rules), independent of the
+sparse scalar kernels they check.
+
+The default model is held on the take-off ground (z = 0, the altimeter's reading its offset) only
+once PX4 says it is disarmed on the ground before any arming (:func:`on_the_ground`), until the
+take-off; without any status there is no hold (z is the altimeter's reading, its origin taken as
+the ground). Tests of airborne behaviour call :func:`airborne` first.
 """
 
 from __future__ import annotations
@@ -16,10 +22,11 @@ import pytest
 from services.estimator import models as M
 from services.estimator.ekf import DefaultEkf, SeedEkf, make_ekf
 from services.estimator.models import EkfParams, default_params
-from tests.estimator_reference import ref_default_step, ref_seed_step
+from tests.estimator_reference import IA, IV, RefAux, ref_default_gps, ref_default_step, ref_seed_step
 
 G = 9.80665
 DT = 0.004
+Z, VZ, BAZ, KT, BALT, BGPS = 3, 4, 5, 12, 13, 14  # default-model state indices
 
 
 def random_spd(rng: np.random.Generator, n: int, scale: float) -> np.ndarray:
@@ -35,14 +42,33 @@ def seed_start(rng):
     return x, P
 
 
-def default_start(rng):
-    x = np.array([0.12, -0.07, 0.2, -2.0, 0.5, 0.03, 0.002, -0.003, -0.25, 0.35, 0.02, -0.01])
-    P = np.zeros((12, 12))
-    ia = [0, 1, 6, 7, 8, 9, 10, 11]
-    P[np.ix_(ia, ia)] = random_spd(rng, 8, 0.05)
+def default_start(rng, z=-2.0, vz=0.5):
+    x = np.array([0.12, -0.07, 0.2, z, vz, 0.03, 0.002, -0.003, -0.25, 0.35, 0.02, -0.01, 19.0, 0.4, -480.0])
+    P = np.zeros((15, 15))
+    P[np.ix_(IA, IA)] = random_spd(rng, 8, 0.05)
     P[2, 2] = 0.03
-    P[3:6, 3:6] = random_spd(rng, 3, 0.1)
+    P[np.ix_(IV, IV)] = random_spd(rng, 6, 0.1)
     return x, P
+
+
+def per_axis_params(**kw):
+    """Default-model parameters with clearly different x and y noise, so a swapped axis shows."""
+    base = {"gyro_noise_rad_s_rt_hz": 0.004, "gyro_noise_y_rad_s_rt_hz": 0.0015, "accel_meas_m_s2": 0.3,
+            "accel_meas_y_m_s2": 0.9}
+    base.update(kw)
+    return default_params("default", **base)
+
+
+def airborne(e):
+    """PX4 says: armed, in the air (the default model is not held on the ground, and never will be)."""
+    e.vehicle_state(True, False)
+    return e
+
+
+def on_the_ground(e):
+    """PX4 says: disarmed, on the ground, before any arming (the default model holds z = 0)."""
+    e.vehicle_state(False, True)
+    return e
 
 
 IMU_SAMPLE = (0.3, -0.4, -9.7, 0.2, -0.1, 0.25, 0.004, 0.0041)  # ax ay az p q r accel_dt gyro_dt
@@ -99,50 +125,151 @@ def test_seed_step_matches_dense_equations(with_alt):
     np.testing.assert_allclose(matrix(e), Pr, rtol=1e-10, atol=1e-15)
 
 
+# the default model's discrete situations for one step: the statuses (armed, on_ground) PX4 told
+# after the filter initialised (the first hold moves the height so far into the offsets), the
+# accelerometer clip flag, and the resulting (ground_lock, at_rest)
+SITUATIONS = {
+    "no_status": ((), 0, (False, False)),
+    "ground_locked": (((False, True),), 0, (True, True)),
+    "ground_locked_armed": (((False, True), (True, True)), 0, (True, False)),  # b_alt: the flight random walk
+    "airborne": (((True, False),), 0, (False, False)),
+    "at_rest_after_flight": (((False, True), (True, False), (False, True)), 0, (False, True)),
+    "airborne_clipped": (((True, False),), 4, (False, False)),
+}
+
+
 @pytest.mark.parametrize("with_alt", [False, True])
-def test_default_step_matches_dense_equations(with_alt):
+@pytest.mark.parametrize("situation", list(SITUATIONS))
+def test_default_step_matches_dense_equations(situation, with_alt):
     rng = np.random.default_rng(4)
-    prm = default_params("default")
-    x, P = default_start(rng)
+    prm = per_axis_params()
+    told, clip, (lock, rest) = SITUATIONS[situation]
+    # on the ground vz starts near 0 (the pseudo-measurements pin it; the altimeter agrees); a
+    # height of 3 cm before the hold: moved into the offsets
+    flying = situation.startswith("airborne") or situation == "no_status"
+    x, P = default_start(rng, *((-2.0, 0.5) if flying else (0.03, 0.02)))
     e = DefaultEkf(prm)
     e.set_state(x.tolist(), P.tolist(), t_us=1000)
+    ref = RefAux()
+    for armed, on_ground in told:
+        e.vehicle_state(armed, on_ground)
+        ref.vehicle_state(armed, on_ground, x)
+    assert (ref.ground_lock, ref.at_rest) == (lock, rest)
+    if lock:
+        assert x[Z] == 0.0 and x[BALT] == pytest.approx(0.43) and x[BGPS] == pytest.approx(-479.97)
+        np.testing.assert_array_equal(e.state(), x)
+    alt = x[Z] + x[BALT] + 0.03 if with_alt else None
     if with_alt:
-        e.altimeter(3000, -1.9)  # 2 ms older than the IMU sample: latency-compensated
-    flags = e.imu(5000, *IMU_SAMPLE)
-    assert not flags & (M.ACCEL_GATED | M.ACCEL_SKIPPED | M.YAW_GATED | M.ALT_GATED)
-    xr, Pr = ref_default_step(x, P, IMU_SAMPLE, prm, alt=-1.9 if with_alt else None, alt_lat_s=0.002)
+        e.altimeter(3000, alt)  # 2 ms older than the IMU sample: latency-compensated
+    flags = e.imu(5000, *IMU_SAMPLE, accel_clip=clip)
+    assert not flags & (M.ACCEL_GATED | M.YAW_GATED | M.ALT_GATED)
+    assert bool(flags & M.ACCEL_SKIPPED) == bool(clip)
+    assert (e.vert.ground_lock, e.vert.at_rest) == (lock, rest)
+    xr, Pr = ref_default_step(x, P, IMU_SAMPLE, prm, alt=alt, alt_lat_s=0.002, t_us=5000, aux=ref,
+                              clipped=bool(clip))
+    assert e.vert.mode == ref.mode == "accel"
     np.testing.assert_allclose(e.state(), xr, rtol=1e-11, atol=1e-14)
     np.testing.assert_allclose(matrix(e), Pr, rtol=1e-9, atol=1e-14)
 
 
 def test_default_many_steps_match_dense_equations():
+    """400 steps through every situation of the vertical channel: disarmed on the ground (at rest,
+    ground-locked from the first status, the 3 cm of height seen before it moved into the offsets),
+    armed at idle thrust (locked, the flight random walk of b_alt), the command above
+    thrust_min_model (the lock ends on that very step, PX4 still saying on the ground), accel mode,
+    the thrust model once its residual settled (tilted, so cos(roll) cos(pitch) matters), the
+    command going stale (accel mode again); with the altimeter every 5th sample and GPS altitude
+    and velocity every 25th. The model choice, the lagged thrust, the state and the
+    covariance must equal the dense reference's at every step."""
     rng = np.random.default_rng(5)
-    # the reference has no gates and no altimeter noise adaptation
-    prm = default_params("default", gate_chi2_1dof=1e12, alt_noise_adapt_tau_s=0.0)
-    x, P = default_start(rng)
+    # the reference has no gates: the accelerometer and yaw gates off, the data inside the
+    # altimeter's and GPS's (innovations of a few cm against sigmas of 6.5 cm and 0.5 m)
+    prm = per_axis_params(gate_chi2_1dof=1e12)
+    x, P = default_start(rng, z=0.03, vz=0.0)
+    x[0], x[1] = 0.35, -0.2
     e = DefaultEkf(prm)
     e.set_state(x.tolist(), P.tolist(), t_us=0)
+    vp = e.vparams
+    ref = RefAux()
     r = random.Random(5)
-    for k in range(1, 301):
-        imu = (r.gauss(0.2, 0.3), r.gauss(-0.3, 0.3), r.gauss(-9.8, 0.3), r.gauss(0, 0.2), r.gauss(0, 0.2),
+    modes = []
+    released = None  # (step, lagged thrust before, after) when the lock ended
+    for k in range(1, 401):
+        t = k * 4000
+        if k <= 40:
+            armed, on_ground, cmd = False, True, None
+        elif k <= 80:
+            armed, on_ground, cmd = True, True, 0.1
+        elif k <= 300:
+            armed, on_ground, cmd = True, k < 200, 0.5
+        else:
+            armed, on_ground, cmd = True, False, None
+        e.vehicle_state(armed, on_ground)
+        ref.vehicle_state(armed, on_ground, x)
+        if k == 1:
+            assert e.vert.ground_lock and x[Z] == 0.0 and e.state()[Z] == 0.0
+        if cmd is not None:
+            e.thrust(t - 2000, cmd)
+            ref.add_thrust(t - 2000, cmd)
+        # specific force z: what the thrust model says once the motors spin up (so its residual
+        # settles), the ground's -g before
+        az = -x[KT] * ref.lag * math.cos(x[0]) * math.cos(x[1]) if ref.lag > 0.3 else -G
+        imu = (r.gauss(0.2, 0.3), r.gauss(-0.3, 0.3), az + r.gauss(0, 0.3), r.gauss(0, 0.2), r.gauss(0, 0.2),
                r.gauss(0.1, 0.05), 0.004, 0.004)
-        alt = -2.0 + r.gauss(0, 0.01) if k % 5 == 0 else None
+        alt = x[Z] + x[BALT] + r.gauss(0, 0.02) if k % 5 == 0 else None
         if alt is not None:
-            e.altimeter(k * 4000, alt)
-        e.imu(k * 4000, *imu)
-        x, P = ref_default_step(x, P, imu, prm, alt=alt, alt_lat_s=0.0)
-    np.testing.assert_allclose(e.state(), x, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(matrix(e), P, rtol=1e-7, atol=1e-13)
+            e.altimeter(t - 2000, alt)
+        lag0, locked = e.vert.thrust_lag, e.vert.ground_lock
+        e.imu(t, *imu)
+        if locked and not e.vert.ground_lock:
+            released = (k, lag0, e.vert.thrust_lag)
+        x, P = ref_default_step(x, P, imu, prm, alt=alt, alt_lat_s=0.002, t_us=t, aux=ref)
+        assert (e.vert.mode, e.vert.ground_lock, e.vert.at_rest) == (ref.mode, ref.ground_lock, ref.at_rest), k
+        assert e.vert.thrust_lag == pytest.approx(ref.lag, abs=1e-15)
+        modes.append(ref.mode)
+        if k % 25 == 0:
+            # PX4's heading: taken on the ground, ignored in flight (integrated from the body rates)
+            psi = 0.3 + 0.01 * k
+            e.heading(psi)
+            ref.heading(psi)
+            assert e.heading_rad == pytest.approx(ref.heading_rad, abs=1e-12)
+            gps_alt, vn, ve = -(x[Z] + x[BGPS]) + r.gauss(0, 0.3), r.gauss(0.1, 0.1), r.gauss(-0.2, 0.1)
+            assert e.gps(t + 100, gps_alt, vn, ve) & M.ALT_FUSED
+            x, P = ref_default_gps(x, P, prm, gps_alt, vn, ve, ref.heading_rad)
+        if k % 50 == 0 or k == 400:
+            np.testing.assert_allclose(e.state(), x, rtol=1e-9, atol=1e-12, err_msg=f"step {k}")
+            np.testing.assert_allclose(matrix(e), P, rtol=1e-9, atol=1e-13, err_msg=f"step {k}")
+    # every situation was visited; the lock ended in an IMU step, on the ground, as the lagged
+    # thrust crossed thrust_min_model
+    assert released is not None and 80 < released[0] < 200
+    assert released[1] < vp.thrust_min_model <= released[2]
+    assert modes[:100].count("thrust") == 0 and modes.count("thrust") > 50 and modes[-1] == "accel"
+    assert e.gps_vel_updates == 16 and e.vert.gps_updates == 16
+    assert e.heading_rad != 0.3 + 0.01 * 400  # in flight PX4's heading was not taken
     assert np.all(np.linalg.eigvalsh(matrix(e)) > 0)
 
 
 def test_covariance_is_symmetric_and_blocks_uncoupled():
     e = make_ekf("default")
     feed_static(e, 2.0)
+    airborne(e)
+    e.heading(0.5)
+    t, _ = feed_static(e, 1.0, t0_us=e.t_us)
+    e.gps(t + 1, 480.0, 0.0, 0.0)
     P = matrix(e)
     np.testing.assert_array_equal(P, P.T)
-    assert P[0, 3] == 0.0 and P[2, 8] == 0.0  # attitude / vertical / yaw-rate blocks
-    assert len(e.state()) == len(M.DEFAULT_STATES) == 12
+    assert len(e.state()) == len(M.DEFAULT_STATES) == len(e.state_names) == 15
+    assert P.shape == (15, 15)
+    # attitude (8), yaw rate, vertical (6): every entry between two blocks exactly 0
+    blocks = [set(IA), {2}, set(IV)]
+    assert set().union(*blocks) == set(range(15))
+    for i in range(15):
+        for j in range(15):
+            if not any(i in b and j in b for b in blocks):
+                assert P[i, j] == 0.0, (i, j)
+    for b in blocks:
+        idx = sorted(b)
+        assert np.all(np.linalg.eigvalsh(P[np.ix_(idx, idx)]) > 0)
 
 
 # --- behaviour on synthetic data -------------------------------------------------------------
@@ -166,7 +293,7 @@ def feed_static(e, seconds, roll=0.0, pitch=0.0, t0_us=0, seed=1, z=-1.0, noise=
 
 @pytest.mark.parametrize("model", M.MODELS)
 def test_initialised_from_first_samples_only(model):
-    e = make_ekf(model)
+    e = on_the_ground(make_ekf(model))
     for k in range(40):  # no altimeter yet: never runs
         f = e.imu((k + 1) * 4000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
         assert f & M.NOT_INITIALISED
@@ -176,9 +303,78 @@ def test_initialised_from_first_samples_only(model):
     f = e.imu(204_000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
     assert f & M.INITIALISED_NOW and e.initialised
     x = e.state()
-    assert x[3] == -3.0 and x[4] == 0.0
+    if model == "seed":
+        assert x[Z] == -3.0 and x[VZ] == 0.0
+    else:  # on the take-off ground: height 0, the altimeter's first reading is its offset
+        assert x[Z] == 0.0 and x[VZ] == 0.0 and x[BALT] == -3.0
+        assert e.vert.ground_lock and e.vert.at_rest
     assert abs(x[0]) < 1e-12 and abs(x[1]) < 1e-12
 
+
+def test_default_without_any_status_is_not_held_and_takes_the_altimeter_as_height():
+    """No VehicleStatus at all (PX4's status not published): nothing says the vehicle is on the
+    ground, so it is neither held nor at rest; the altimeter's origin is taken as the ground."""
+    e = make_ekf("default")
+    e.altimeter(1, -3.0)
+    _, flags = feed_static(e, e.params.init_samples * DT, noise=0.0, z=-3.0)
+    assert flags & M.INITIALISED_NOW
+    x = e.state()
+    assert x[Z] == -3.0 and x[BALT] == 0.0
+    assert not e.vert.ground_lock and not e.vert.at_rest
+    feed_static(e, 2.0, t0_us=e.t_us, z=-3.0)
+    assert e.state()[Z] == pytest.approx(-3.0, abs=0.02) and not e.vert.ground_lock
+    e.heading(0.3)
+    e.heading(0.4)
+    assert e.heading_rad == 0.3  # not held: only the first heading is PX4's
+
+
+def test_default_status_after_initialisation_moves_the_height_into_the_offsets():
+    """The filter initialised before PX4's first status (it took the altimeter's -3 m, and the GPS,
+    as height); then PX4 says disarmed on the ground: the height so far is the altimeter's and the
+    GPS' offset, z = 0, with no jump in the predicted altimeter or GPS altitude, so the next samples
+    are not gated and z stays at 0."""
+    e = make_ekf("default")
+    e.altimeter(1, -3.0)
+    t, _ = feed_static(e, 1.0, z=-3.0)
+    e.gps(t + 1, 480.0, math.nan, math.nan)
+    t, _ = feed_static(e, 1.0, t0_us=t, z=-3.0, seed=2)
+    assert not e.vert.ground_lock
+    x0 = e.state()
+    assert x0[Z] == pytest.approx(-3.0, abs=0.02)
+    on_the_ground(e)
+    x = e.state()
+    assert e.vert.ground_lock and e.vert.at_rest
+    assert x[Z] == 0.0
+    assert x[BALT] == x0[BALT] + x0[Z] and x[BGPS] == x0[BGPS] + x0[Z]
+    assert x[Z] + x[BALT] == pytest.approx(x0[Z] + x0[BALT], abs=1e-12)  # the predicted altimeter
+    assert x[Z] + x[BGPS] == pytest.approx(x0[Z] + x0[BGPS], abs=1e-12)  # the predicted GPS altitude
+    assert x[:Z] == x0[:Z] and x[VZ:BALT] == x0[VZ:BALT]  # nothing else moved
+    gated = e.alt_gated
+    inn = []
+    for k in range(250):
+        t += 4000
+        if k % 5 == 0:
+            e.altimeter(t, -3.0 + 0.01 * math.sin(k))
+        if e.imu(t, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT) & M.ALT_FUSED:
+            inn.append(e.inn_alt)
+    assert e.alt_gated == gated and max(abs(v) for v in inn) < 0.05
+    assert abs(e.state()[Z]) < 0.01 and e.state()[BALT] == pytest.approx(-3.0, abs=0.02)
+    assert e.gps(t + 1, 480.0, math.nan, math.nan) & M.ALT_FUSED and abs(e.vert.inn_gps) < 0.1
+    # a second "disarmed on the ground" changes nothing
+    x1 = e.state()
+    on_the_ground(e)
+    assert e.state() == x1
+
+
+def test_default_initialised_in_flight_takes_the_altimeter_as_height():
+    """PX4 says it flies before the filter initialises (an estimator restart in the air): the
+    altimeter's origin is taken as the ground, no offset."""
+    e = airborne(make_ekf("default"))
+    e.altimeter(1, -3.0)
+    _, flags = feed_static(e, e.params.init_samples * DT, noise=0.0, z=-3.0)
+    assert flags & M.INITIALISED_NOW
+    x = e.state()
+    assert x[Z] == -3.0 and x[BALT] == 0.0 and not e.vert.ground_lock
 
 @pytest.mark.parametrize("model", M.MODELS)
 def test_initial_attitude_from_gravity(model):
@@ -193,7 +389,7 @@ def test_initial_attitude_from_gravity(model):
 
 @pytest.mark.parametrize("model", M.MODELS)
 def test_static_imu_converges_to_level_and_holds(model):
-    e = make_ekf(model)
+    e = on_the_ground(make_ekf(model))
     e.altimeter(1, -1.0)
     feed_static(e, 0.2)
     # knock the estimate off level, with an honest covariance, then watch it come back
@@ -210,9 +406,13 @@ def test_static_imu_converges_to_level_and_holds(model):
         t, _ = feed_static(e, 15.0, t0_us=t, seed=10 + k)
         worst = max(worst, abs(e.state()[0]), abs(e.state()[1]))
     assert math.degrees(worst) < 0.3
-    assert abs(e.state()[3] + 1.0) < 0.02 and abs(e.state()[4]) < 0.02
+    x = e.state()
+    if model == "seed":
+        assert abs(x[Z] + 1.0) < 0.02
+    else:  # never flown: on the take-off ground, the altimeter's -1 m is its offset
+        assert abs(x[Z]) < 0.02 and abs(x[BALT] + 1.0) < 0.02
+    assert abs(x[VZ]) < 0.02
     assert e.health()["healthy"]
-
 
 def test_default_learns_gyro_bias_at_rest():
     e = make_ekf("default")
@@ -326,11 +526,13 @@ def test_each_altimeter_sample_is_consumed_once(model):
     assert e.alt_updates == n0 + 2
 
 
-def test_default_altimeter_reset_causes_no_jump():
-    e = make_ekf("default")
+@pytest.mark.parametrize("flying", [True, False])
+def test_default_altimeter_reset_causes_no_jump(flying):
+    e = airborne(make_ekf("default")) if flying else on_the_ground(make_ekf("default"))
     e.altimeter(1, -2.0)
     t, _ = feed_static(e, 5.0, z=-2.0)
-    z_before = e.state()[3]
+    z_before = e.state()[Z]
+    assert z_before == pytest.approx(-2.0 if flying else 0.0, abs=0.02)
     r = random.Random(9)
     zs = []
     for k in range(500):  # PX4 re-references its z by +1.5 m: counter 0 -> 1
@@ -339,17 +541,19 @@ def test_default_altimeter_reset_causes_no_jump():
             e.altimeter(t, -2.0 + 1.5 + r.gauss(0, 0.01), 1)
         f = e.imu(t, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
         assert not f & M.ALT_GATED
-        zs.append(e.state()[3])
+        zs.append(e.state()[Z])
     assert e.alt_resets == 1
     assert max(abs(z - z_before) for z in zs) < 0.02
+    assert e.state()[BALT] == pytest.approx(-0.5 - z_before, abs=0.02)  # the offset took the new origin
+    if not flying:
+        return
     # and the new reference is tracked: climb 1 m in the new frame, the estimate follows 1 m
     for k in range(1000):
         t += 4000
         if k % 5 == 0:
             e.altimeter(t, -0.5 - min(1.0, k / 500) + r.gauss(0, 0.01), 1)
         e.imu(t, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
-    assert e.state()[3] == pytest.approx(z_before - 1.0, abs=0.05)
-
+    assert e.state()[Z] == pytest.approx(z_before - 1.0, abs=0.05)
 
 def test_seed_ignores_resets_and_jumps():
     e = make_ekf("seed")
@@ -365,46 +569,53 @@ def test_seed_ignores_resets_and_jumps():
 
 
 def test_default_gates_an_altimeter_spike_and_recovers_from_a_persistent_step():
-    e = make_ekf("default")
+    """In accel mode (no thrust model) a persistent disagreement is taken as the vehicle's height
+    having drifted: after alt_jump_s gated, z and vz are reopened and the altimeter fused again
+    (counted as an altimeter jump, flagged FORCED); the offset does not take the step."""
+    e = airborne(make_ekf("default"))
     e.altimeter(1, -2.0)
     t, _ = feed_static(e, 5.0, z=-2.0)
-    z0 = e.state()[3]
+    z0 = e.state()[Z]
+    b0 = e.state()[BALT]
     e.altimeter(t + 1, 3.0)  # spike
     f = e.imu(t + 4000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
     assert f & M.ALT_GATED and e.alt_gated == 1
-    assert e.state()[3] == pytest.approx(z0, abs=1e-3)
+    assert e.state()[Z] == pytest.approx(z0, abs=1e-3)
     # a persistent 1 m step without a reset: gated at first, then forced back in (counted)
     t += 4000
+    forced = 0
     for k in range(1500):
         t += 4000
         if k % 5 == 0:
             e.altimeter(t, -3.0)
-        e.imu(t, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
-    assert e.forced["alt"] >= 1
-    assert e.state()[3] == pytest.approx(-3.0, abs=0.05)
-
+        f = e.imu(t, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
+        forced += bool(f & M.FORCED)
+    assert e.vert.mode == "accel"
+    assert e.health()["alt_jumps"] == forced >= 1
+    assert e.forced["alt"] == forced and e.health()["gated"]["alt_forced"] == forced
+    assert e.state()[Z] == pytest.approx(-3.0, abs=0.05)
+    assert e.state()[BALT] == pytest.approx(b0, abs=0.05)
 
 def test_altimeter_latency_is_compensated():
     prm = default_params("default")
     for comp, expect in ((True, True), (False, False)):
-        e = DefaultEkf(prm.replace(alt_latency_comp=comp))
-        e.set_state([0, 0, 0, -2.0, -1.0] + [0] * 7, np.diag([1e-4] * 3 + [0.01, 1e-4] + [1e-4] * 7).tolist(),
-                    t_us=100_000)
+        e = airborne(DefaultEkf(prm.replace(alt_latency_comp=comp)))
+        x = [0.0] * 15
+        x[Z], x[VZ], x[KT] = -2.0, -1.0, 19.6
+        e.set_state(x, np.diag([1e-4] * 3 + [0.01, 1e-4] + [1e-4] * 10).tolist(), t_us=100_000)
         # climbing at 1 m/s; the altimeter saw z = -2.0 + 1.0 * 0.05 s ago... i.e. the same truth
         e.altimeter(100_000 - 50_000 + 4000, -2.0 + 1.0 * 0.05)
         e.imu(104_000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
         assert (abs(e.inn_alt) < 0.005) == expect
 
-
 # --- bad, out-of-order and missing inputs -------------------------------------------------------
 
 
-def initialised(model):
-    e = make_ekf(model)
+def initialised(model, params=None):
+    e = make_ekf(model, params)
     e.altimeter(1, -1.0)
     t, _ = feed_static(e, 1.0, noise=0.0)
     return e, t
-
 
 @pytest.mark.parametrize("model", M.MODELS)
 @pytest.mark.parametrize(("field", "value", "flag", "counter"), [
@@ -447,8 +658,11 @@ def test_missing_imu_samples_flagged_as_gap(model):
     assert f & M.GAP and e.imu_gaps == 1 and e.health()["imu_gaps"] == 1
     assert ref.imu(t + 4000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT) == M.OK
     assert e.imu_steps == ref.imu_steps
-    if model == "default":  # the lost time is in the covariance
-        assert all(a > b for a, b in zip(np.diag(matrix(e)), np.diag(matrix(ref)), strict=True))
+    if model == "default":  # the lost time is in the covariance: attitude block, yaw rate, z, vz (the
+        # vertical random walks over a gap: test_estimator_vertical.py)
+        grown = [0, 1, 2, Z, VZ, 6, 7, 8, 9, 10, 11]
+        assert all(matrix(e)[i, i] > matrix(ref)[i, i] for i in grown), \
+            [(i, matrix(e)[i, i], matrix(ref)[i, i]) for i in grown]
 
 
 @pytest.mark.parametrize("model", M.MODELS)
@@ -467,11 +681,15 @@ def test_bad_altimeter_samples_rejected(model):
 def test_missing_altimeter_makes_unhealthy(model):
     e, t = initialised(model)
     assert e.health()["healthy"]
-    for k in range(200):  # 0.8 s of IMU, no altimeter
+    timeout = e.params.alt_timeout_s
+    n = round((timeout + 0.3) / DT)  # IMU for 0.3 s beyond the timeout, no altimeter
+    for k in range(n):
         e.imu(t + (k + 1) * 4000, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
+        if k == round(timeout / DT) - 10:
+            assert e.health()["healthy"]  # a hole shorter than the timeout is ridden through
     h = e.health()
     assert not h["healthy"] and "altimeter" in h["reason"]
-    assert 0.8 <= h["time_since_alt_s"] < 0.83
+    assert timeout + 0.3 <= h["time_since_alt_s"] < timeout + 0.33
 
 
 def test_default_skips_accel_update_when_far_from_g_or_clipping():
@@ -498,13 +716,18 @@ def test_default_deweights_accel_as_specific_force_leaves_g():
 
 
 def test_default_gates_accel_spike():
-    e, t = initialised("default")
+    # both axes at 0.1 m/s^2 noise: a 4 m/s^2 sideways innovation fails both gates
+    e, t = initialised("default", default_params("default", accel_meas_m_s2=0.1, accel_meas_y_m_s2=0.1))
     x0 = e.state()
     f = e.imu(t + 4000, 4.0, -4.0, -G, 0.0, 0.0, 0.0, DT, DT)  # |f| ok, but 4 m/s^2 sideways
     assert f & M.ACCEL_GATED
     assert e.accel_gated == 2  # both axes
     assert abs(e.state()[0] - x0[0]) < 1e-4
-
+    # per-axis noise: with the y axis at 2 m/s^2, the same sample fails the x gate only
+    e, t = initialised("default", default_params("default", accel_meas_m_s2=0.1, accel_meas_y_m_s2=2.0))
+    f = e.imu(t + 4000, 4.0, -4.0, -G, 0.0, 0.0, 0.0, DT, DT)
+    assert f & M.ACCEL_GATED and e.accel_gated == 1
+    assert math.isfinite(e.innovations()["accel_y"]) and e.nis()["accel"] != e.nis()["accel"]  # NaN: one gated
 
 def test_gyro_clipping_skips_yaw_update():
     e, t = initialised("default")
@@ -534,3 +757,4 @@ def test_params_validated():
         P = np.eye(5)
         P[0, 3] = P[3, 0] = 0.1
         SeedEkf().set_state([0.0] * 5, P.tolist())
+

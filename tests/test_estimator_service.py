@@ -1,5 +1,6 @@
-"""The estimator as a real process on a real Zenoh mesh: sim data in, estimates out, garbage
-counted while good data still flows; and its configuration layer."""
+"""The estimator as a real process on a real Zenoh mesh: sim data in (IMU, barometer or PX4's local
+z, and for the default model GPS, PX4's attitude and status and the commanded thrust), estimates
+out, garbage counted while good data still flows; and its configuration layer."""
 
 from __future__ import annotations
 
@@ -10,31 +11,54 @@ import time
 import pytest
 
 from schemas import keys
-from schemas.messages import BaroAltitude, GroundTruth, ImuSample, LocalPosition
-from services.estimator.config import EstimatorConfigError, build_estimator_config, load_file
+from schemas.messages import (
+    AttitudeSetpoint,
+    BaroAltitude,
+    GpsSample,
+    GroundTruth,
+    ImuSample,
+    LocalPosition,
+    Px4Attitude,
+    VehicleStatus,
+)
+from services.estimator.config import BARO_ALT_MEAS_M, EstimatorConfigError, build_estimator_config, load_file
 from services.estimator.models import default_params
 from tests.support import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 
+TOPIC_OF = {ImuSample: keys.IMU, LocalPosition: keys.LOCAL_POSITION, BaroAltitude: keys.BARO, GpsSample: keys.GPS,
+            Px4Attitude: keys.ATTITUDE, VehicleStatus: keys.VEHICLE_STATUS, AttitudeSetpoint: keys.ATTITUDE_SETPOINT}
+
 
 def sim_messages(seconds: float = 4.0, seed: int = 2):
-    """A short recorded sim flight: armed, climbing off the ground with a small roll."""
+    """A short recorded sim flight: armed, climbing off the ground with a small roll; with PX4's
+    attitude and status, the commanded thrust (as the controller publishes it, answering the sim's
+    current sample) and a GPS fix from the truth at 10 Hz (the sim has no GPS receiver)."""
     from services.sim.batch import BatchSim
 
-    sim = BatchSim(seed=seed, boot_arming_delay_s=0.3, outputs={"imu", "local_position", "baro", "truth"})
+    sim = BatchSim(seed=seed, boot_arming_delay_s=0.3,
+                   outputs={"imu", "local_position", "baro", "truth", "attitude", "status"})
     msgs = sim.run_for(0.5)
     sim.set_attitude_target((1.0, 0.0, 0.0, 0.0), thrust=0.0)
     sim.command("set_mode", mode="OFFBOARD")
     sim.command("arm")
     q = (math.cos(math.radians(3) / 2), math.sin(math.radians(3) / 2), 0.0, 0.0)
+    home = sim.params.home_alt_amsl_m
     while sim.time_s < seconds:
         sim.set_attitude_target(q, thrust=0.55)
-        msgs += sim.step(10)
+        msgs.append(AttitudeSetpoint(t_us=sim.time_us, q_wxyz=q, thrust=0.55, sample_t_us=sim.time_us))
+        step = sim.step(10)
+        msgs += step
+        if sim.core.steps % 100 == 0:
+            tr = sim.truth
+            vn, ve, _ = tr.velocity_ned_m_s
+            msgs.append(GpsSample(t_us=tr.t_us, fix_type=3, lat_deg=47.4, lon_deg=8.5,
+                                  alt_msl_m=home - tr.position_ned_m[2], ground_speed_m_s=math.hypot(vn, ve),
+                                  course_rad=math.atan2(ve, vn)))
     return msgs
 
 
-def publish(c, msgs, pace_s: float = 0.0005, on=(ImuSample, LocalPosition, BaroAltitude)):
-    pubs = {ImuSample: c.publisher(keys.IMU), LocalPosition: c.publisher(keys.LOCAL_POSITION),
-            BaroAltitude: c.publisher(keys.BARO)}
+def publish(c, msgs, pace_s: float = 0.0005, on=tuple(TOPIC_OF)):
+    pubs = {t: c.publisher(TOPIC_OF[t]) for t in on}
     n = 0
     for m in msgs:
         if type(m) in on:
@@ -58,7 +82,7 @@ def connected(c, proc):
 
 @pytest.mark.integration
 @pytest.mark.timeout(150)
-def test_service_estimates_from_imu_and_local_position_and_counts_garbage():
+def test_service_estimates_from_imu_and_baro_and_counts_garbage():
     msgs = sim_messages()
     imu_t = {m.t_us for m in msgs if isinstance(m, ImuSample)}
     truth = {m.t_us: m for m in msgs if isinstance(m, GroundTruth)}
@@ -90,6 +114,11 @@ def test_service_estimates_from_imu_and_local_position_and_counts_garbage():
         st = status.snapshot()[-1]
         assert st.service == "estimator"
         assert st.counters["imu_rejected"] >= 1  # the NaN one (the undecodable one never reaches the filter)
+        # the default model's extra inputs reached it
+        n_gps = sum(isinstance(m, GpsSample) for m in msgs)
+        n_sp = sum(isinstance(m, AttitudeSetpoint) for m in msgs)
+        assert 0.5 * n_gps <= st.counters["gps_received"] <= n_gps
+        assert 0.5 * n_sp <= st.counters["setpoints_received"] <= n_sp
 
         est = got.snapshot()
         assert len(est) >= 0.5 * (n1 + n2)
@@ -98,10 +127,10 @@ def test_service_estimates_from_imu_and_local_position_and_counts_garbage():
         assert [e.t_us for e in est] == sorted(e.t_us for e in est)
         last = est[-1]
         assert last.model == "default" and last.health.initialised and last.health.healthy
-        assert last.health.alt_updates > 0 and last.health.alt_source == "local_position"
+        assert last.health.alt_updates > 0 and last.health.alt_source == "baro"  # the default altimeter
         assert last.health.rejected_imu["non_finite"] == 1
-        assert len(last.state) == len(last.state_names) == 12
-        assert len(last.covariance) == 144 and all(math.isfinite(v) for v in last.covariance)
+        assert len(last.state) == len(last.state_names) == 15
+        assert len(last.covariance) == 225 and all(math.isfinite(v) for v in last.covariance)
         assert set(last.innovations) == {"accel_x", "accel_y", "gyro_z", "alt"}
         # and the estimates are right: against the sim's truth at the same instants
         errs = [(abs(e.roll_rad - truth[e.t_us].roll_rad), abs(e.z_ned_m - truth[e.t_us].position_ned_m[2]))
@@ -114,18 +143,26 @@ def test_service_estimates_from_imu_and_local_position_and_counts_garbage():
 
 @pytest.mark.integration
 @pytest.mark.timeout(150)
-def test_service_seed_model_on_the_barometer():
+def test_service_seed_model_on_local_position():
+    """The seed model on PX4's local z (the other altimeter); it takes none of the default model's
+    extra inputs (it does not subscribe to them: published anyway, they change nothing)."""
     msgs = sim_messages(seconds=2.5, seed=3)
     base = free_port_base()
-    with start_estimator(base, "--model", "seed", "--altimeter", "baro") as proc, client(base) as c:
+    with start_estimator(base, "--model", "seed", "--altimeter", "local_position") as proc, client(base) as c:
         got = Collector()
+        status = Collector()
         c.subscribe(keys.ESTIMATOR_STATE, got)
+        c.subscribe(keys.SERVICE_STATUS, status, key=keys.health_key("1", "estimator"))
         connected(c, proc)
-        publish(c, msgs, on=(ImuSample, BaroAltitude, LocalPosition))
-        wait_until(lambda: any(e.health.alt_updates > 20 for e in got.snapshot()), 30.0, "baro-fused estimates")
+        publish(c, msgs)
+        wait_until(lambda: any(e.health.alt_updates > 20 for e in got.snapshot()), 30.0, "local-z-fused estimates")
+        wait_until(lambda: status.snapshot() and status.snapshot()[-1].counters.get("alt_received", 0) > 20, 10.0,
+                   "the counters in the estimator's health")
         last = got.snapshot()[-1]
         assert last.model == "seed" and len(last.state) == 5 and len(last.covariance) == 25
-        assert last.health.alt_source == "baro"
+        assert last.health.alt_source == "local_position"
+        counters = status.snapshot()[-1].counters
+        assert counters["gps_received"] == 0 and counters["setpoints_received"] == 0
         assert proc.stop() == 0
 
 
@@ -146,11 +183,21 @@ def test_config_layers(tmp_path):
     conf = build_estimator_config(load_file(f))
     assert conf.model == "seed" and conf.altimeter == "baro"
     assert conf.params.accel_meas_m_s2 == 0.9 and conf.params.gyro_z_meas_rad_s == 0.01
-    assert conf.params.alt_meas_m == 0.15  # the barometer's noise when not given
+    assert conf.params.alt_meas_m == BARO_ALT_MEAS_M  # the barometer's noise when not given
     conf = build_estimator_config(load_file(f), model="default", altimeter="local_position",
                                   params={"gyro_z_meas_rad_s": 0.02})
     assert conf.params.accel_meas_m_s2 == 0.2 and conf.params.gyro_z_meas_rad_s == 0.02
     assert conf.params.alt_meas_m == default_params("default").alt_meas_m
+    # the barometer is the default altimeter; an explicit alt_meas_m wins over its noise
+    conf = build_estimator_config()
+    assert conf.model == "default" and conf.altimeter == "baro" and conf.params.alt_meas_m == BARO_ALT_MEAS_M
+    conf = build_estimator_config(params={"alt_meas_m": 0.2})
+    assert conf.altimeter == "baro" and conf.params.alt_meas_m == 0.2
+    # the default model's new parameters go through the same layers
+    conf = build_estimator_config({"params": {"default": {"thrust_model": False, "gps_vel_meas_m_s": 0.1}}},
+                                  params={"thrust_tau_s": 0.04})
+    assert conf.params.thrust_model is False and conf.params.gps_vel_meas_m_s == 0.1
+    assert conf.params.thrust_tau_s == 0.04
     j = tmp_path / "est.json"
     j.write_text(json.dumps({"model": "default", "params": {"alt_latency_comp": False, "init_samples": 10}}))
     conf = build_estimator_config(load_file(j))

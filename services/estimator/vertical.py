@@ -80,6 +80,11 @@ class VerticalParams:
     gps_offset_rw_m_rt_hz: float = 0.002
     gate_sigma: float = 5.0  # altimeter / GPS innovations beyond this many sigma are not fused
     alt_jump_s: float = 1.0  # the altimeter gated this long: it jumped (re-referenced: b_alt takes the step)
+    alt_jump_ground_s: float = 0.3  # ... the same held on the ground, where the height is known to be 0
+    # after an altimeter reset (its origin moved: PX4 recalibrated its barometer) a sample this
+    # soon that disagrees beyond the gate re-references again: PX4 announces the new calibration a
+    # sample or two before its pressure altitude shows it
+    alt_reset_window_s: float = 0.5
     ground_z_meas_m: float = 0.005
     ground_vz_meas_m_s: float = 0.01
     init_vz_sigma_m_s: float = 0.1
@@ -117,6 +122,7 @@ class VerticalFilter:
         self.P = [[0.0] * N for _ in range(N)]
         self.mode = "accel"
         self.alt_initialised = False
+        self._alt_seen = False
         self.gps_initialised = False
         # pinned to z = 0 on the take-off ground: set once PX4 says disarmed on the ground before the
         # first arming (never for a filter started in flight), released at the take-off
@@ -130,6 +136,7 @@ class VerticalFilter:
         self._resid_lp = 0.0
         self._model_ok_since: int | None = None
         self._alt_gated_since: int | None = None
+        self._reref_until_us = -(1 << 62)
         self.alt_jumps = 0
         self.inn_alt = math.nan
         self.nis_alt = math.nan
@@ -152,12 +159,13 @@ class VerticalFilter:
         P[BG][BG] = 1.0
         self.P = P
         self.alt_initialised = False
+        self._alt_seen = False
         self.gps_initialised = False
         self.mode = "accel"
         self._model_ok_since = None
         self._resid_lp = 0.0
         self._alt_gated_since = None
-        self._thrust.clear() if hasattr(self, "_thrust") else None
+        self._thrust.clear()
         self.thrust_lag = 0.0
 
     # --- inputs ---------------------------------------------------------------------------
@@ -200,8 +208,9 @@ class VerticalFilter:
         c = p.drag_coeff_1_s
         c33 = cph * cth
         self._c33 = c33
-        # the lagged thrust (motors), from the command in effect thrust_delay_s ago
-        cmd = self._thrust_at(t_us - int(p.thrust_delay_s * 1e6)) if p.thrust_model else None
+        # the lagged thrust (motors), from the command in effect thrust_delay_s ago (kept also with
+        # the model off: it tells the take-off)
+        cmd = self._thrust_at(t_us - int(p.thrust_delay_s * 1e6))
         if cmd is not None:
             a = dt / p.thrust_tau_s
             self.thrust_lag += (a if a < 1.0 else 1.0) * (cmd - self.thrust_lag)
@@ -210,7 +219,7 @@ class VerticalFilter:
         resid = az - x[BA] + x[KT] * self.thrust_lag + c * w_body  # accelerometer minus thrust model
         lp = dt / p.thrust_residual_tau_s
         self._resid_lp += (lp if lp < 1.0 else 1.0) * (resid - self._resid_lp)
-        model = (cmd is not None and not clipped and not self.ground_lock and not self.at_rest
+        model = (p.thrust_model and cmd is not None and not clipped and not self.ground_lock and not self.at_rest
                  and self.thrust_lag >= p.thrust_min_model and abs(self._resid_lp) < p.thrust_gate_m_s2)
         if model:
             if self._model_ok_since is None:
@@ -311,6 +320,9 @@ class VerticalFilter:
         x, P = self.x, self.P
         lat = min(max(latency_s, 0.0), p.max_latency_s)
         if not self.alt_initialised:
+            if self._alt_seen:  # a reset (re-reference), not the first sample
+                self._reref_until_us = t_us + int(p.alt_reset_window_s * 1e6)
+            self._alt_seen = True
             x[BB] = z_meas - (x[Z] - x[VZ] * lat)
             P[BB][BB] = p.alt_meas_m ** 2 + P[Z][Z]
             for j in range(N):
@@ -324,11 +336,15 @@ class VerticalFilter:
         s += p.alt_meas_m ** 2
         self.inn_alt = y
         self.nis_alt = y * y / s
+        if self.nis_alt > p.gate_sigma ** 2 and t_us <= self._reref_until_us:
+            x[BB] += y  # the origin's step shows now, just after the reset: re-reference again
+            P[BB][BB] += y * y
+            return False, True
         if self.nis_alt > p.gate_sigma ** 2:
             self.alt_gated += 1
             if self._alt_gated_since is None:
                 self._alt_gated_since = t_us
-            elif t_us - self._alt_gated_since > p.alt_jump_s * 1e6:
+            elif t_us - self._alt_gated_since > (p.alt_jump_ground_s if self.ground_lock else p.alt_jump_s) * 1e6:
                 self._alt_gated_since = None
                 self.alt_jumps += 1
                 if self.mode == "thrust" or self.ground_lock:

@@ -331,6 +331,7 @@ class Bridge:
             "gcs_parse_errors": 0, "stream_requests_ok": 0, "stream_requests_failed": 0, "setpoint_send_errors": 0,
             "commands": 0, "commands_ok": 0, "commands_busy": 0, "commands_expired": 0, "handler_errors": 0,
             "loop_errors": 0, "undecoded_messages": 0, "truth_published": 0, "gps_published": 0,
+            "baro_recalibrations": 0,
         }  # every key created here: other threads iterate this dict, so no thread may add one later
         self._last_hb_rx_us = 0
         self._last_px4_us = 0
@@ -693,6 +694,12 @@ class Bridge:
         name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode("ascii", "replace")
         name = name.split("\x00", 1)[0]
         self.param_types[name] = m.param_type
+        if name.startswith("CAL_BARO") and name.endswith("_OFF"):
+            # PX4 broadcasts a parameter it changes: its barometer offset calibration (its
+            # auto-calibration against GPS moves pressure_alt ~0.5 m a few seconds after boot)
+            self.baro.recalibrated()
+            self.stats["baro_recalibrations"] += 1
+            self.log.info("PX4 recalibrated its barometer (%s): altimeter reset %d", name, self.baro.reset_counter)
         if self._active:
             raw = mav.param_value_raw(m)
             self._feed(lambda tx: tx.on_param_value(name, raw, m.param_type, now))

@@ -81,11 +81,19 @@ class ImuConverter:
 
 class BaroConverter:
     """Barometric altitude (AMSL, m) -> BaroAltitude with z_ned_m down-positive relative to the
-    first accepted sample. Non-finite altitudes are dropped (counted)."""
+    first accepted sample. Non-finite altitudes are dropped (counted).
+
+    :meth:`recalibrated` marks a step of the barometer's own origin (PX4 changed its offset
+    calibration): the following samples carry a new ``reset_counter``, so that a consumer
+    re-references instead of taking the step for a change of height."""
 
     def __init__(self) -> None:
         self.ref_alt_m: float | None = None
         self.rejected = 0
+        self.reset_counter = 0
+
+    def recalibrated(self) -> None:
+        self.reset_counter = (self.reset_counter + 1) & 0xFF
 
     def convert(self, t_us: int, alt_amsl_m: float, rx_us: int) -> BaroAltitude | None:
         if not math.isfinite(alt_amsl_m):
@@ -94,7 +102,7 @@ class BaroConverter:
         if self.ref_alt_m is None:
             self.ref_alt_m = alt_amsl_m
         return BaroAltitude(t_us=t_us, rx_us=rx_us, pressure_alt_amsl_m=alt_amsl_m,
-                            z_ned_m=-(alt_amsl_m - self.ref_alt_m))
+                            z_ned_m=-(alt_amsl_m - self.ref_alt_m), reset_counter=self.reset_counter)
 
 
 
