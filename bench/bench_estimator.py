@@ -248,7 +248,7 @@ def compare_seed_with_filterpy(data, n_equal: int, n_time: int):
 
 def compare_default_with_dense(data, n: int):
     # the dense reference has no gates and no altimeter noise adaptation
-    prm = default_params("default", gate_chi2_1dof=1e12, alt_noise_adapt_tau_s=0.0)
+    prm = default_params("default", gate_chi2_1dof=1e12)
     ours = DefaultEkf(prm)
     e0 = start("default", data)
     x = np.array(e0.state())

@@ -245,8 +245,7 @@ def main(argv: list[str] | None = None) -> int:
             series[model].append(ser)
             h = e.health()
             health[model].append({k: h[k] for k in ("imu_steps", "accel_updates", "accel_skipped", "gated",
-                                                    "alt_updates", "alt_resets", "rejected_imu", "diverged",
-                                                    "alt_noise_scale")})
+                                                    "alt_updates", "alt_resets", "rejected_imu", "diverged")})
     # pooled RMSE over all seeds, and the Monte-Carlo NEES test
     report: dict = {"report": "estimator", "altimeter": a.altimeter, "noise": a.noise, "seeds": seeds,
                     "profile": [list(p) for p in profile], "flights": flights, "goals_default": GOALS,

@@ -200,7 +200,7 @@ class EstimatorHealth(msgspec.Struct, kw_only=True):
     # altimeter noise scale in use (variance used / configured, >= 1)
     clock_resets: int = 0
     gap_reinits: int = 0
-    alt_noise_scale: float = 1.0
+    alt_noise_scale: float = 1.0  # unused since the default model's vertical channel (kept for old readers)
     # default model: the vertical channel runs on the thrust model (else on the accelerometer),
     # and is held on the take-off ground (before the first take-off)
     thrust_model: bool = False

@@ -164,7 +164,7 @@ class EstimatorNode:
                       "accel_skipped": float(h["accel_skipped"]), "alt_updates": float(h["alt_updates"]),
                       "alt_resets": float(h["alt_resets"]), "imu_gaps": float(h["imu_gaps"]),
                       "gap_reinits": float(h["gap_reinits"]), "clock_resets": float(h["clock_resets"]),
-                      "alt_noise_scale": float(h["alt_noise_scale"]), "diverged": float(h["diverged"])})
+                      "diverged": float(h["diverged"])})
             for k, v in h["gated"].items():
                 c[f"gated_{k}"] = float(v)
             self.svc.counters = c

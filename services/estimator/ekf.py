@@ -379,7 +379,6 @@ class EkfBase:
             "rejected_alt": dict(self.rejected_alt),
             "flags": self.last_flags,
             "diverged": self.diverged,
-            "alt_noise_scale": getattr(self, "alt_noise_scale", 1.0),
         }
 
     # --- model interface ---------------------------------------------------------------------

@@ -174,12 +174,9 @@ class EkfParams:
     gate_chi2_1dof: float = 10.83  # 99.9 %
     gate_timeout_accel_s: float = 5.0  # gated this long in a row: inflate P and accept (counted)
     gate_timeout_yaw_s: float = 0.5
+    # the altimeter gated this long in a row: its origin stepped (thrust mode: re-referenced) or the
+    # vertical estimate drifted (accel mode: z and vz reopened)
     gate_timeout_alt_s: float = 1.0
-    # altimeter noise adaptation: the altimeter variance used is alt_meas_m^2 times a scale >= 1,
-    # estimated from the accepted innovations (exponential average over this time constant, s;
-    # 0 disables), capped; keeps the gate relative to the noise actually seen
-    alt_noise_adapt_tau_s: float = 5.0
-    alt_noise_scale_max: float = 100.0
     accel_norm_deweight_m_s2: float = 2.0  # R_acc *= 1 + ((|f| - g) / this)^2
     accel_norm_skip_m_s2: float = 5.0  # | |f| - g | above this: no attitude update
     alt_latency_comp: bool = True  # predict the altimeter at its own t_us with vz
@@ -202,7 +199,7 @@ class EkfParams:
         for name in ("gravity_m_s2", "accel_meas_m_s2", "gyro_z_meas_rad_s", "alt_meas_m", "max_dt_s",
                      "accel_meas_y_m_s2", "gps_alt_meas_m", "gps_vel_meas_m_s", "thrust_tau_s", "accel_z_meas_m_s2",
                      "init_att_sigma_rad", "init_vz_sigma_m_s", "accel_norm_deweight_m_s2", "drag_coeff_1_s",
-                     "init_body_vel_sigma_m_s", "max_gap_s", "clock_reset_s", "alt_noise_scale_max"):
+                     "init_body_vel_sigma_m_s", "max_gap_s", "clock_reset_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimator parameter {name} must be > 0")
         if int(self.init_samples) != self.init_samples or self.init_samples < 1:
@@ -248,6 +245,7 @@ def vertical_params(p: EkfParams) -> VerticalParams:
         alt_meas_m=p.alt_meas_m, alt_offset_rw_m_rt_hz=p.alt_offset_rw_m_rt_hz, gps_alt_meas_m=p.gps_alt_meas_m,
         init_vz_sigma_m_s=p.init_vz_sigma_m_s, init_accel_bias_sigma_m_s2=p.init_accel_bias_sigma_m_s2,
         gap_accel_sigma_m_s2=p.gap_accel_sigma_m_s2, max_latency_s=p.alt_max_latency_s,
+        alt_jump_s=p.gate_timeout_alt_s,
     )
 
 

@@ -2,7 +2,8 @@
 (acks, parameter values, status texts, heartbeats) with the monotonic time, sends what the
 machine asks it to send, and polls it; the machine decides when the answer is final.
 
-What PX4 does that this handles (see ../shared/px4-reference.md):
+What PX4 does that this handles (src/modules/mavlink/mavlink_receiver.cpp, src/modules/commander/
+Commander.cpp; seen on PX4 SITL):
 
 - COMMAND_LONG is answered by COMMAND_ACK. When none comes, the command is sent again (with
   ``confirmation`` counting up) up to ``attempts`` times within ``timeout_s``; then the reply

@@ -3,9 +3,10 @@ auto-disarm), a small navigator (Hold, Takeoff, Land, Return), the position cont
 inner loops (attitude P on the quaternion error -> rate setpoint, rate PID -> torque, mixer ->
 motors). Pure: no I/O, no clock; every entry point takes the sim time ``t_us``.
 
-The rules follow ../shared/px4-reference.md and the PX4 sources it names (v1.17 development
-line). Mode numbers, names and custom_mode packing come from ``services.px4_modes``, MAVLink
-constants from ``services.px4_mavlink``: no PX4 table is redefined here. Both the batch API and
+The rules follow PX4's sources (v1.17 development line; the files are named where each rule is)
+and what real PX4 SITL does at the MAVLink link. Mode numbers, names and custom_mode packing come
+from ``services.px4_modes``, MAVLink constants from ``services.px4_mavlink``: no PX4 table is
+redefined here. Both the batch API and
 the MAVLink shell drive this same object.
 
 Commander rules (src/modules/commander: Commander.cpp, UserModeIntention.cpp,

@@ -37,7 +37,7 @@ STATUSTEXT_MAX_AGE_US = 5_000_000  # STATUSTEXT.hpp: "don't send stale messages"
 STATUSTEXT_MAX_LEN = 126  # mavlink_log.text is char[127]
 STATUSTEXT_CHUNK = 50  # STATUSTEXT.text
 
-# message id -> (name, default rate Hz); measured on PX4 SITL's API link (px4-reference.md)
+# message id -> (name, default rate Hz); measured on PX4 SITL's API link
 STREAMS: dict[int, tuple[str, float]] = {
     mav.MSG_HEARTBEAT: ("HEARTBEAT", 1.0),
     mav.MSG_SYS_STATUS: ("SYS_STATUS", 5.0),
