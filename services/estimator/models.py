@@ -226,7 +226,7 @@ MODEL_DEFAULTS: dict[str, dict[str, float]] = {
     "default": {
         "gyro_noise_rad_s_rt_hz": 0.0071, "gyro_noise_y_rad_s_rt_hz": 0.0036,
         "accel_meas_m_s2": 0.4, "accel_meas_y_m_s2": 1.3, "accel_noise_m_s2_rt_hz": 0.09,
-        "gyro_z_meas_rad_s": 0.03, "body_vel_noise_m_s2_rt_hz": 0.02, "accel_bias_rw_m_s3_rt_hz": 0.02,
+        "gyro_z_meas_rad_s": 0.03, "body_vel_noise_m_s2_rt_hz": 0.02, "accel_bias_rw_m_s3_rt_hz": 0.04,
         "init_accel_bias_xy_sigma_m_s2": 0.3, "alt_meas_m": 0.065, "init_vz_sigma_m_s": 0.1,
         "gps_vel_meas_m_s": 0.07,
     },
