@@ -230,6 +230,8 @@ def instance_problem(instance: int) -> str:
 def pick_instance(first: int = 1, last: int = 9, base: Path | None = None) -> int:
     """The first instance >= ``first`` whose ports are free and that nobody else is starting.
     Instance 0 is never picked by default: a user's own PX4 lives there."""
+    if not 0 <= first <= last:
+        raise Px4SitlError(f"no PX4 SITL instance to pick in {first}..{last} (first must be >= 0 and <= last)")
     base = base or default_base_dir()
     for i in range(first, last + 1):
         if instance_problem(i):

@@ -5,8 +5,11 @@ It behaves like PX4 SITL's API link where the bridge can tell (px4-reference.md)
 with MAV_CMD_SET_MESSAGE_INTERVAL, two acks for DO_SET_MODE, arming refused in OFFBOARD without
 the offboard signal ("Arming denied: Resolve system health failures first"), STATUSTEXT only
 after a GCS-typed heartbeat and in PX4's 50-character chunks, parameters with byte-wise integer
-encoding, TIMESYNC answers. Everything the bridge sends is recorded raw and parsed, so tests
-assert on the MAVLink bytes that arrived.
+encoding, TIMESYNC answers, MAV_CMD_REQUEST_MESSAGE (a HEARTBEAT at once, as PX4 does). Optional:
+PX4 SIH's ground truth (HIL_STATE_QUATERNION, ``sih=True``, with its SIH_LOC_* origin parameters),
+GPS_RAW_INT, and frames of PX4's dialect that common.xml lacks (``undecoded_hz``: EVENT,
+CURRENT_MODE), which spend sequence numbers like any other. Everything the bridge sends is
+recorded raw and parsed, so tests assert on the MAVLink bytes that arrived.
 
 Use in-process (``Px4Peer(...).start()``) or as a process:
 ``python tests/mavlink_peer.py --bridge-port 14540 --imu-hz 250``.
@@ -47,9 +50,15 @@ NAMES = {
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: "SYS_STATUS",
     mavlink.MAVLINK_MSG_ID_ALTITUDE: "ALTITUDE",
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: "GPS_RAW_INT",
+    mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: "HIL_STATE_QUATERNION",
 }
 DEFAULT_RATES = {"HIGHRES_IMU": 50.0, "LOCAL_POSITION_NED": 28.0, "ATTITUDE_QUATERNION": 41.0, "ATTITUDE": 0.0,
-                 "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0, "ALTITUDE": 10.0}
+                 "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0, "ALTITUDE": 10.0, "GPS_RAW_INT": 0.0,
+                 "HIL_STATE_QUATERNION": 0.0}
+# PX4 messages that pymavlink's common.xml lacks (PX4's development dialect): id, payload length
+UNDECODED = ((410, 12), (436, 9))  # EVENT, CURRENT_MODE
+SIH_ORIGIN = (47.397742, 8.545594, 488.0)  # SIH_LOC_LAT0 / LON0 (deg) / H0 (m), PX4's defaults
 
 
 @dataclass
@@ -176,7 +185,8 @@ class Px4Peer:
     another ``io``: PtyIO for serial, TcpServerIO for TCP)."""
 
     def __init__(self, bridge_port: int = 0, port: int = 0, sysid: int = 1, rates: dict[str, float] | None = None,
-                 boot_delay_s: float = 0.0, heartbeat_hz: float = 1.0, verbose: bool = False, io=None) -> None:
+                 boot_delay_s: float = 0.0, heartbeat_hz: float = 1.0, verbose: bool = False, io=None,
+                 sih: bool = False, undecoded_hz: float = 0.0) -> None:
         self.io = io if io is not None else UdpIO(bridge_port, port)
         self.port = getattr(self.io, "port", 0)
         self.sysid = sysid
@@ -193,6 +203,7 @@ class Px4Peer:
         self.lock = threading.RLock()
         self.received: list[Received] = []
         self.sent_counts: dict[str, int] = {}
+        self.heartbeats_sent: list[tuple[float, str]] = []  # (monotonic time, "periodic" or "requested")
         self.sent_log: dict[str, list[tuple[int, int]]] = {}  # name -> [(sample time, wall ns sent)]
         self.log_sends = False
         # vehicle state
@@ -210,6 +221,16 @@ class Px4Peer:
             "SYS_AUTOSTART": (10040.0, mav.MAV_PARAM_TYPE_INT32),
             "TEST_NEG_INT": (-1.0, mav.MAV_PARAM_TYPE_INT32),
         }
+        # PX4 SIH: ground truth on request, SIH's origin as parameters; the truth is this far from it
+        self.sih = sih
+        self.truth_ned = (12.0, -7.0, -3.5)  # m
+        self.truth_q = (-0.8, 0.0, 0.0, 0.6)  # w < 0 (a sign SIH may send); yaw = 2 * atan2(0.6, -0.8)
+        if sih:
+            for name, v in zip(("SIH_LOC_LAT0", "SIH_LOC_LON0", "SIH_LOC_H0"), SIH_ORIGIN, strict=True):
+                self.params[name] = (v, mav.MAV_PARAM_TYPE_REAL32)
+        self.gps_fix_type = 3
+        self.undecoded_hz = undecoded_hz
+        self.undecoded_sent = 0
         # scripting knobs
         self.drop_commands = 0  # ignore this many COMMAND_LONGs (no ack) before answering
         self.silent_commands: set[int] = set()  # never answer these command ids
@@ -249,6 +270,30 @@ class Px4Peer:
 
     def boot_us(self) -> int:
         return self._imu_t0 + int((time.monotonic() - self.boot) * 1e6)
+
+    def send_heartbeat(self, why: str = "periodic") -> None:
+        self._send(self.mav.heartbeat_encode(2, mav.MAV_AUTOPILOT_PX4, self.base_mode(), self.custom_mode,
+                                             mav.MAV_STATE_ACTIVE if self.armed else 3))
+        self.heartbeats_sent.append((time.monotonic(), why))
+
+    def send_undecoded(self, msg_id: int, length: int) -> None:
+        """A MAVLink 2 frame pymavlink cannot decode (its CRC_EXTRA unknown): spends a sequence
+        number like any other message."""
+        if self.paused:
+            return
+        with self.lock:
+            seq = self.mav.seq
+            header = struct.pack("<BBBBBBBHB", 0xFD, length, 0, 0, seq, self.sysid, 1, msg_id & 0xFFFF, msg_id >> 16)
+            body = header + bytes(range(1, length + 1))
+            crc = mavlink.x25crc(body[1:])
+            crc.accumulate(bytes([0]))
+            buf = body + struct.pack("<H", crc.crc)
+            self.mav.seq = (self.mav.seq + 1) & 0xFF
+            try:
+                self.io.send(buf)
+            except OSError:
+                return
+        self.undecoded_sent += 1
 
     def _send(self, msg, name: str | None = None) -> None:
         if self.paused:
@@ -323,22 +368,42 @@ class Px4Peer:
                                        0, 0)
         if name == "ALTITUDE":
             return m.altitude_encode(t_us, self.baro_alt, self.baro_alt, 0.0, 0.0, float("nan"), float("nan"))
+        if name == "GPS_RAW_INT":  # PX4 SITL leaves time_usec 0
+            lat, lon, h0 = SIH_ORIGIN
+            return m.gps_raw_int_encode(0, self.gps_fix_type, round(lat * 1e7), round(lon * 1e7), round(h0 * 1e3),
+                                        80, 120, 15, 9000, 14, 0, 500, 800, 200, 0, 0)
+        if name == "HIL_STATE_QUATERNION":  # as PX4 SIH: time_usec 0, alt in mm AMSL, velocity in cm/s
+            # SIH's origin is its float32 parameters' value (47.397742 is 47.3977432... as a float32)
+            lat0, lon0, h0 = (struct.unpack("<f", struct.pack("<f", v))[0] for v in SIH_ORIGIN)
+            n, e, d = self.truth_ned
+            lat = lat0 + math.degrees(n / 6371000.0)
+            lon = lon0 + math.degrees(e / (6371000.0 * math.cos(math.radians(lat0))))
+            return m.hil_state_quaternion_encode(0, self.truth_q, 0.01, -0.02, 0.03, round(lat * 1e7), round(lon * 1e7),
+                                                 round((h0 - d) * 1e3), 50, -20, -10, 0, 0, 0, 0, -9)
         raise KeyError(name)
 
     def _stream_loop(self) -> None:
         next_t: dict[str, float] = {}
         next_hb = time.monotonic()
+        next_undecoded = time.monotonic()
+        k_undecoded = 0
         while not self._stop.is_set():
             now = time.monotonic()
             if self.heartbeat_hz > 0 and now >= next_hb:
-                self._send(self.mav.heartbeat_encode(2, mav.MAV_AUTOPILOT_PX4, self.base_mode(), self.custom_mode,
-                                                     mav.MAV_STATE_ACTIVE if self.armed else 3))
+                self.send_heartbeat("periodic")
                 next_hb += 1.0 / self.heartbeat_hz
                 if next_hb < now:
                     next_hb = now + 1.0 / self.heartbeat_hz
             soonest = next_hb
+            if self.undecoded_hz > 0:
+                if now >= next_undecoded:
+                    msg_id, length = UNDECODED[k_undecoded % len(UNDECODED)]
+                    k_undecoded += 1
+                    self.send_undecoded(msg_id, length)
+                    next_undecoded = max(next_undecoded + 1.0 / self.undecoded_hz, now - 0.05)
+                soonest = min(soonest, next_undecoded)
             for name, hz in list(self.rates.items()):
-                if hz <= 0:
+                if hz <= 0 or (name == "HIL_STATE_QUATERNION" and not self.sih):  # ground truth: SIH only
                     continue
                 nt = next_t.setdefault(name, now)
                 if now >= nt:
@@ -476,6 +541,17 @@ class Px4Peer:
         elif cmd == mav.MAV_CMD_NAV_LAND:
             self.custom_mode = pack_custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
             self._ack(cmd, A, src)
+        elif cmd == mav.MAV_CMD_REQUEST_MESSAGE:
+            # PX4 answers at once: the ack, then the message (HEARTBEAT included, at any rate)
+            msg_id = int(m.param1)
+            if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                self._ack(cmd, A, src)
+                self.send_heartbeat("requested")
+            elif msg_id in NAMES and (NAMES[msg_id] != "HIL_STATE_QUATERNION" or self.sih):
+                self._ack(cmd, A, src)
+                self._send(self._stream_msg(NAMES[msg_id], self.boot_us()), NAMES[msg_id])
+            else:
+                self._ack(cmd, DEN, src)
         else:
             self._ack(cmd, mav.MAV_RESULT_UNSUPPORTED, src)
 

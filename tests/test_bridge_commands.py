@@ -3,6 +3,7 @@ resends, timeouts, reason texts, heartbeat confirmation, parameters."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 
@@ -322,3 +323,84 @@ def test_a_request_older_than_its_own_timeout_is_expired():
     assert request_expired(now + 500_000, 3.0, now) == ""  # sender's clock a little ahead
     why = request_expired(now - 3_100_000, 3.0, now)
     assert why.startswith("expired before it could be sent: the request is 3.1 s old, its timeout_s is 3 s")
+
+
+# --- asking PX4 for the confirming heartbeat ---------------------------------------------------
+
+
+def _requests(sends) -> list[float]:
+    return [t for t, s in sends if s.kind == "request_heartbeat"]
+
+
+def test_an_accepted_arm_asks_for_a_heartbeat_every_period_until_one_confirms():
+    s = spec("arm")
+    tx = Transaction(s, 0.0)
+    tx.start(0.0)
+    assert _requests(run(tx, 0.5)) == []  # no ack yet: nothing to confirm, no request
+    tx.on_ack(400, A, 0.5)
+    sends = run(tx, 0.775, t0=0.5)  # polled every 10 ms
+    times = _requests(sends)
+    assert len(sends) == len(times)  # nothing else sent meanwhile (no resend of the command)
+    assert times[0] == pytest.approx(0.5)  # at once after the ack
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    assert all(s.heartbeat_request_s - 1e-6 <= g <= s.heartbeat_request_s + 0.01 + 1e-6 for g in gaps), gaps
+    assert len(times) == 6  # 0.5 .. 0.75 s every 50 ms
+    tx.on_heartbeat(ARMED, HOLD, 0.81)  # PX4's answer to a request
+    assert tx.done and tx.outcome.ok and "heartbeat confirms armed" in tx.outcome.message
+    assert tx.outcome.attempts == 1  # the requests are not attempts of the command
+    assert tx.poll(0.9) is None
+
+
+def test_set_mode_asks_for_a_heartbeat_while_awaiting_the_verdict_and_while_confirming():
+    tx = Transaction(spec("set_mode", mode="OFFBOARD"), 0.0)
+    tx.start(0.0)
+    tx.on_ack(176, A, 0.01)  # the receiver's ACCEPTED: "await_verdict"
+    assert tx.state == "await_verdict"
+    early = _requests(run(tx, 0.2, t0=0.01))
+    assert early and early[0] == pytest.approx(0.01)
+    tx.on_ack(176, A, 0.21)  # the commander's verdict: "confirm"
+    assert tx.state == "confirm"
+    later = _requests(run(tx, 0.4, t0=0.21))
+    assert later and all(t >= 0.21 for t in later)
+    tx.on_heartbeat(DISARMED, OFFBOARD, 0.41)
+    assert tx.outcome.ok and tx.outcome.acks == [A, A] and tx.outcome.attempts == 1
+
+
+def test_a_heartbeat_that_contradicts_keeps_the_requests_going_until_the_confirm_timeout():
+    tx = Transaction(spec("arm", timeout_s=3.0), 0.0)
+    tx.start(0.0)
+    tx.on_ack(400, A, 0.0)
+    tx.on_heartbeat(DISARMED, HOLD, 0.05)  # an answer, but still disarmed
+    sends = run(tx, 3.5, t0=0.05)
+    times = _requests(sends)
+    assert times and times[-1] < tx.spec.confirm_timeout_s + 1e-9
+    assert len(times) == pytest.approx(tx.spec.confirm_timeout_s / tx.spec.heartbeat_request_s, abs=2)
+    assert not tx.outcome.ok and "its heartbeat still reports disarmed" in tx.outcome.message
+
+
+@pytest.mark.parametrize("case", ["no_confirmation", "requests_off", "refused", "param", "in_progress"])
+def test_no_heartbeat_requests_when_nothing_is_to_be_confirmed(case):
+    if case == "no_confirmation":
+        tx = Transaction(spec("set_mode", mode="HOLD", confirm=False), 0.0)
+        tx.start(0.0)
+        tx.on_ack(176, A, 0.01)  # await_verdict, but no heartbeat confirmation wanted
+    elif case == "requests_off":
+        s = spec("arm")
+        s.heartbeat_request_s = 0.0
+        tx = Transaction(s, 0.0)
+        tx.start(0.0)
+        tx.on_ack(400, A, 0.01)
+    elif case == "refused":
+        tx = Transaction(spec("arm"), 0.0)
+        tx.start(0.0)
+        tx.on_ack(400, TR, 0.01)  # waiting for the reason text ("grace")
+    elif case == "param":
+        tx = Transaction(spec("get_param", param_name="NOPE", timeout_s=1.0), 0.0)
+        tx.start(0.0)
+    else:
+        tx = Transaction(spec("land", timeout_s=1.0), 0.0)
+        tx.start(0.0)
+        tx.on_ack(21, IN_PROGRESS, 0.01)
+    sends = run(tx, 3.5, t0=0.01)
+    assert _requests(sends) == []
+    assert tx.done

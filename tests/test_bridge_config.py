@@ -24,6 +24,14 @@ def test_defaults_are_the_px4_sitl_api_link_as_a_gcs():
     assert rates["ATTITUDE_QUATERNION"] == 50.0 and rates["EXTENDED_SYS_STATE"] == 5.0 and rates["SYS_STATUS"] == 5.0
     assert c.gate.deadline_s == pytest.approx(0.1) and c.gate.quaternion_tolerance == 1e-3
     assert c.confirm_heartbeat and c.request_streams and c.gcs_forward is None
+    assert rates["GPS_RAW_INT"] == 10.0 and rates["HIL_STATE_QUATERNION"] == 50.0  # PX4 SIH's ground truth
+
+
+def test_gps_and_ground_truth_rates():
+    c = conf("--gps-rate-hz", "5", "--ground-truth-rate-hz", "0")
+    rates = {name: hz for _id, name, hz in c.streams}
+    assert rates["GPS_RAW_INT"] == 5.0 and rates["HIL_STATE_QUATERNION"] == 0.0  # 0: not requested
+    assert c.ground_truth_hz == 0.0
 
 
 def test_serial_tcp_and_onboard_flags():
@@ -41,6 +49,8 @@ def test_serial_tcp_and_onboard_flags():
     (["--mavlink", "carrier-pigeon:x"], "unknown link type"),
     (["--gcs-forward", "/dev/ttyUSB0"], "UDP or TCP"),
     (["--imu-rate-hz", "nan"], "--imu-rate-hz"),
+    (["--gps-rate-hz", "-1"], "--gps-rate-hz"),
+    (["--ground-truth-rate-hz", "5000"], "--ground-truth-rate-hz"),
     (["--setpoint-deadline-ms", "0"], "--setpoint-deadline-ms"),
     (["--link-timeout-s", "0.1"], "--link-timeout-s"),
     (["--target-system", "0"], "--target-system"),

@@ -252,3 +252,83 @@ def test_serial_connection_strings():
 def test_bad_connection_strings_raise_value_error(bad):
     with pytest.raises(ValueError):
         parse_connection(bad)
+
+
+# --- GPS and PX4 SIH's ground truth ------------------------------------------------------------
+
+LAT0, LON0, H0 = 47.397742, 8.545594, 488.0  # SIH_LOC_LAT0 / LON0 / H0 (PX4's defaults)
+
+
+def gps_raw(fix=3, t_us=0, lat=LAT0, lon=LON0, alt_m=H0 + 1.5, vel=123, cog=9000, sats=12, h_acc=800, v_acc=1200,
+            vel_acc=300):
+    return roundtrip(enc.gps_raw_int_encode(t_us, fix, round(lat * 1e7), round(lon * 1e7), round(alt_m * 1e3),
+                                            90, 120, vel, cog, sats, 0, h_acc, v_acc, vel_acc, 0, 0))
+
+
+@pytest.mark.parametrize("fix", [0, 1, 2])
+def test_gps_without_a_3d_fix_is_not_published(fix):
+    assert convert.gps_sample(gps_raw(fix=fix), 5_000_000, 42) is None
+
+
+def test_gps_fix_in_degrees_metres_and_radians():
+    g = convert.gps_sample(gps_raw(), 5_000_000, 42)
+    assert g.fix_type == 3 and g.satellites == 12
+    assert g.t_us == 5_000_000 and g.rx_us == 42  # PX4 SITL sends time_usec 0: PX4's clock at reception
+    assert g.lat_deg == pytest.approx(LAT0, abs=1e-7) and g.lon_deg == pytest.approx(LON0, abs=1e-7)
+    assert g.alt_msl_m == pytest.approx(H0 + 1.5, abs=1e-3)
+    assert g.ground_speed_m_s == pytest.approx(1.23) and g.course_rad == pytest.approx(math.pi / 2)
+    assert (g.h_acc_m, g.v_acc_m, g.vel_acc_m_s) == pytest.approx((0.8, 1.2, 0.3))
+    # a receiver that stamps its fix: its own time
+    assert convert.gps_sample(gps_raw(fix=6, t_us=7_000_123), 5_000_000, 42).t_us == 7_000_123
+
+
+def test_gps_unknown_values_are_nan():
+    g = convert.gps_sample(gps_raw(vel=65535, cog=65535, h_acc=0, v_acc=0, vel_acc=0), 1, 2)
+    assert g is not None
+    for v in (g.ground_speed_m_s, g.course_rad, g.h_acc_m, g.v_acc_m, g.vel_acc_m_s):
+        assert math.isnan(v)
+    assert g.lat_deg == pytest.approx(LAT0, abs=1e-7)  # the fix itself is still there
+
+
+def hil_state(north_m=0.0, east_m=0.0, up_m=0.0, q=(1.0, 0.0, 0.0, 0.0), v_cm_s=(0, 0, 0), rates=(0.0, 0.0, 0.0)):
+    lat = LAT0 + math.degrees(north_m / convert.EARTH_RADIUS_M)
+    lon = LON0 + math.degrees(east_m / (convert.EARTH_RADIUS_M * math.cos(math.radians(LAT0))))
+    return roundtrip(enc.hil_state_quaternion_encode(0, q, *rates, round(lat * 1e7), round(lon * 1e7),
+                                                     round((H0 + up_m) * 1e3), *v_cm_s, 0, 0, 0, 0, -9))
+
+
+def test_ground_truth_waits_for_the_origin_and_falls_back_to_the_first_sample():
+    c = convert.TruthConverter()
+    assert c.convert(hil_state(north_m=3.0, up_m=0.2), 1_000, 1) is None  # origin unknown: nothing yet
+    assert c.last is not None and c.origin is None
+    assert c.fallback_origin() and c.origin_source == "first ground-truth sample"
+    g = c.convert(hil_state(north_m=3.0, up_m=1.2), 2_000, 2)
+    assert g.position_ned_m == pytest.approx((0.0, 0.0, -1.0), abs=0.02)  # relative to that first sample
+    assert not convert.TruthConverter().fallback_origin()  # no sample yet: no origin either
+
+
+def test_ground_truth_ned_relative_to_sihs_origin():
+    c = convert.TruthConverter()
+    c.set_origin(LAT0, LON0, H0, source="SIH_LOC_LAT0/LON0/H0")
+    g = c.convert(hil_state(north_m=100.0, east_m=-50.0, up_m=7.5, v_cm_s=(120, -45, -80), rates=(0.1, -0.2, 0.3)),
+                  t_us=12_345_678, rx_us=99)
+    assert g.t_us == 12_345_678 and g.rx_us == 99  # HIL_STATE_QUATERNION's own time_usec is 0
+    assert g.position_ned_m == pytest.approx((100.0, -50.0, -7.5), abs=0.02)  # 1e-7 deg is ~1 cm
+    assert g.velocity_ned_m_s == pytest.approx((1.2, -0.45, -0.8))
+    assert g.angular_velocity_frd_rad_s == pytest.approx((0.1, -0.2, 0.3))
+    assert all(math.isnan(v) for v in (*g.specific_force_frd_m_s2, *g.motor_thrust_n))  # SIH does not say
+    assert not g.on_ground
+    rest = c.convert(hil_state(), 1, 1)
+    assert rest.position_ned_m == pytest.approx((0.0, 0.0, 0.0), abs=0.02) and rest.on_ground
+
+
+def test_ground_truth_quaternion_sign_is_normalised_to_w_positive():
+    c = convert.TruthConverter()
+    c.set_origin(LAT0, LON0, H0, source="test")
+    yaw = 2.0
+    q = euler_to_quat(0.1, -0.05, yaw)
+    pos = c.convert(hil_state(q=q), 1, 1)
+    neg = c.convert(hil_state(q=tuple(-v for v in q)), 2, 2)  # the same rotation, w < 0
+    assert neg.q_wxyz[0] >= 0.0
+    assert neg.q_wxyz == pytest.approx(pos.q_wxyz, abs=1e-6)
+    assert (neg.roll_rad, neg.pitch_rad, neg.yaw_rad) == pytest.approx((0.1, -0.05, yaw), abs=1e-5)

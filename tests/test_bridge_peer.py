@@ -1,6 +1,7 @@
 """The bridge as a real process against a scripted PX4 peer over real UDP (tests/mavlink_peer.py),
-seen through a real Zenoh session: streams, commands, the setpoint gate asserted on the MAVLink
-bytes the peer received, setpoint publisher death, link loss and reconnect, GCS forwarding."""
+seen through a real Zenoh session: streams, commands (confirmed by heartbeats the bridge asks PX4
+for), the setpoint gate asserted on the MAVLink bytes the peer received, setpoint publisher death,
+link loss and reconnect, GCS forwarding, PX4 SIH's ground truth, messages pymavlink cannot decode."""
 
 from __future__ import annotations
 
@@ -17,6 +18,8 @@ from schemas.messages import (
     AttitudeSetpoint,
     BaroAltitude,
     CommandAck,
+    GpsSample,
+    GroundTruth,
     ImuSample,
     LocalPosition,
     PositionSetpoint,
@@ -29,7 +32,7 @@ from schemas.messages import (
 )
 from services import px4_mavlink as mav
 from services.runtime import now_us
-from tests.mavlink_peer import Px4Peer
+from tests.mavlink_peer import SIH_ORIGIN, Px4Peer
 from tests.support import Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
 
 pytestmark = pytest.mark.integration
@@ -53,7 +56,7 @@ class Rig:
             raise
         self.got: dict[str, Collector] = {}
         for t in (keys.IMU, keys.BARO, keys.LOCAL_POSITION, keys.ATTITUDE, keys.VEHICLE_STATUS, keys.STATUSTEXT,
-                  keys.COMMAND_ACK):
+                  keys.COMMAND_ACK, keys.GPS, keys.PX4_GROUND_TRUTH):
             self.got[t.name] = Collector()
             self.c.subscribe(t, self.got[t.name])
         self.health = Collector()
@@ -112,6 +115,7 @@ def test_every_stream_arrives_typed_on_its_key():
         assert intervals[mav.MSG_LOCAL_POSITION_NED] == 20000.0
         assert intervals[mav.MSG_ATTITUDE_QUATERNION] == 20000.0
         assert intervals[mav.MSG_EXTENDED_SYS_STATE] == 200000.0 and intervals[mav.MSG_SYS_STATUS] == 200000.0
+        assert intervals[mav.MSG_GPS_RAW_INT] == 100000.0 and intervals[mav.MSG_HIL_STATE_QUATERNION] == 20000.0
         hbs = p.records("HEARTBEAT")
         assert hbs and all(r.msg.type == 6 and r.msg.autopilot == 8 for r in hbs)
         assert all(r.msg._header.srcSystem == 245 and r.msg._header.srcComponent == 190 for r in hbs)
@@ -138,6 +142,9 @@ def test_every_stream_arrives_typed_on_its_key():
         assert isinstance(lp, LocalPosition) and lp.z_ned_m == pytest.approx(-0.05, abs=1e-6) and lp.t_us % 1000 == 0
         att = wait_until(lambda: g["attitude"].snapshot(), 5, "attitude")[-1]
         assert isinstance(att, Px4Attitude) and att.q_wxyz == (1.0, 0.0, 0.0, 0.0)
+        gps = wait_until(lambda: g["gps"].snapshot(), 5, "GPS")[-1]
+        assert isinstance(gps, GpsSample) and gps.fix_type == 3 and gps.lat_deg == pytest.approx(SIH_ORIGIN[0])
+        assert g["px4_ground_truth"].snapshot() == []  # no SIH: PX4 sends no HIL_STATE_QUATERNION
         assert att.rollspeed_rad_s == pytest.approx(0.01, abs=1e-6)
 
         st = rig.status()
@@ -198,7 +205,11 @@ def test_arm_mode_land_round_trips_through_the_queryable():
             time.sleep(max(0.0, t_next - time.monotonic()))
         assert armed is not None and armed.ok, armed.message if armed else "no setpoints reached the peer"
         assert rig.status().prearm_ok is True
-        assert "heartbeat confirms armed" in armed.message and "Armed by external command" in armed.status_texts
+        assert "heartbeat confirms armed" in armed.message
+        # confirmed by the heartbeat the bridge asked for, within milliseconds: PX4's "Armed by
+        # external command" may trail the answer; it is published as a status text all the same
+        wait_until(lambda: any(t.text == "Armed by external command" for t in rig.got["statustext"].snapshot()), 5,
+                   "PX4's arming text")
         assert p.armed
         wait_until(lambda: rig.status().armed, 5, "armed in the VehicleStatus")
         r = rig.cmd("land")
@@ -247,6 +258,10 @@ def test_px4s_late_verdict_decides_and_expired_requests_are_never_sent():
         rig.wait_link(True)
         p = rig.peer
         assert rig.cmd("arm").ok and p.armed  # rule 3: armed in Hold
+        # (confirmed within milliseconds: let PX4's trailing "Armed by external command" arrive first,
+        # or it counts among the texts of the next command)
+        wait_until(lambda: any(t.text == "Armed by external command" for t in rig.got["statustext"].snapshot()), 5,
+                   "PX4's arming text")
         # rule 4, with the commander's verdict 1.5 s after the receiver's ACCEPTED (beyond the 1 s window)
         p.mode_verdict_delay_s = 1.5
         r = rig.cmd("set_mode", mode="OFFBOARD", timeout_s=4.0)
@@ -442,3 +457,89 @@ def test_gcs_forwarding_both_ways_without_setpoints():
             assert health[-1].counters["gcs_forwarded_out"] > 0
     finally:
         gcs.close()
+
+
+def _nearest_imu(imu: list[ImuSample], rx_us: int) -> ImuSample:
+    return min(imu, key=lambda s: abs(s.rx_us - rx_us))
+
+
+def test_sih_ground_truth_relative_to_sihs_origin_and_gps_on_pxs_clock():
+    with Rig(sih=True) as rig:
+        rig.wait_link(True)
+        g = rig.got
+        truth = wait_until(lambda: len(g["px4_ground_truth"]) > 20 and g["px4_ground_truth"].snapshot(), 15,
+                           "ground truth on px4/ground_truth")
+        # the origin came from SIH's parameters, read once
+        reads = [r.msg.param_id for r in rig.peer.records("PARAM_REQUEST_READ")]
+        reads = [x if isinstance(x, str) else x.decode() for x in reads]
+        assert {"SIH_LOC_LAT0", "SIH_LOC_LON0", "SIH_LOC_H0"} <= set(reads)
+        assert reads.count("SIH_LOC_LAT0") == 1
+        t = truth[-1]
+        assert isinstance(t, GroundTruth)
+        assert t.position_ned_m == pytest.approx(rig.peer.truth_ned, abs=0.03)
+        assert t.velocity_ned_m_s == pytest.approx((0.5, -0.2, -0.1))
+        assert t.q_wxyz == pytest.approx((0.8, 0.0, 0.0, -0.6))  # sent with w < 0: the same rotation, w >= 0
+        assert not t.on_ground
+        # PX4 leaves time_usec 0: stamped with PX4's clock at reception
+        imu = g["imu"].snapshot()
+        for m in (t, g["gps"].snapshot()[-1]):
+            near = _nearest_imu(imu, m.rx_us)
+            assert m.t_us > 0 and abs((m.t_us - near.t_us) - (m.rx_us - near.rx_us)) < 50_000, (m, near)
+        health = wait_until(lambda: [h for h in rig.health.snapshot() if h.counters.get("truth_published", 0) > 0
+                                     and h.counters.get("gps_published", 0) > 0], 5, "counters")
+        assert health[-1].counters["truth_published"] > 0
+
+
+def test_commands_are_confirmed_by_a_requested_heartbeat_before_the_next_periodic_one():
+    with Rig() as rig:
+        rig.wait_link(True)
+        p = rig.peer
+        time.sleep(1.0)  # let the stream requests finish
+
+        def after_a_periodic_heartbeat() -> float:
+            n = len([h for h in p.heartbeats_sent if h[1] == "periodic"])
+            wait_until(lambda: len([h for h in p.heartbeats_sent if h[1] == "periodic"]) > n, 3,
+                       "a periodic heartbeat")
+            return [t for t, why in p.heartbeats_sent if why == "periodic"][-1]
+
+        for command, kw in (("set_mode", {"mode": "OFFBOARD"}), ("set_mode", {"mode": "HOLD"}), ("arm", {}),
+                            ("disarm", {})):
+            t_hb = after_a_periodic_heartbeat()
+            p.clear()
+            r = rig.cmd(command, **kw)
+            t_done = time.monotonic()
+            assert r.ok and "heartbeat confirms" in r.message, r.message
+            assert r.attempts == 1
+            t_next = t_hb + 1.0  # the peer's next periodic heartbeat
+            assert t_done < t_next, (command, t_done - t_hb)
+            # the bridge asked for it: MAV_CMD_REQUEST_MESSAGE(HEARTBEAT), answered by a heartbeat
+            requests = [x for x in p.records("COMMAND_LONG") if x.msg.command == mav.MAV_CMD_REQUEST_MESSAGE]
+            assert requests and all(int(x.msg.param1) == mav.MSG_HEARTBEAT for x in requests)
+            assert all((x.msg.target_system, x.msg.target_component) == (1, 1) for x in requests)
+            assert any(why == "requested" and t < t_done for t, why in p.heartbeats_sent)
+            sent = len(requests)
+            time.sleep(0.3)
+            assert len([x for x in p.records("COMMAND_LONG") if x.msg.command == mav.MAV_CMD_REQUEST_MESSAGE]) == sent
+        assert not p.armed
+        # an autopilot that ignores the requests: the command waits for the periodic heartbeat
+        p.silent_commands = {mav.MAV_CMD_REQUEST_MESSAGE}
+        t_hb = after_a_periodic_heartbeat()
+        r = rig.cmd("arm")
+        assert r.ok and "heartbeat confirms armed" in r.message, r.message
+        assert time.monotonic() >= t_hb + 1.0 - 0.05
+
+
+def test_px4_messages_pymavlink_cannot_decode_count_no_false_sequence_gaps():
+    # PX4 sends messages of its development dialect (EVENT, CURRENT_MODE, ...) that common.xml lacks:
+    # they spend sequence numbers, so skipping them would count a gap for each
+    with Rig(undecoded_hz=25.0) as rig:
+        rig.wait_link(True)
+        p = rig.peer
+        wait_until(lambda: p.undecoded_sent >= 75, 15, "undecoded frames sent")
+        health = wait_until(lambda: [h for h in rig.health.snapshot() if h.counters.get("undecoded_messages", 0) >= 50],
+                            10, "undecoded messages counted")
+        st = rig.status()
+        assert st.link.seq_gaps == 0, st.link
+        assert health[-1].counters["seq_gaps"] == 0
+        assert health[-1].counters["unknown_messages"] >= health[-1].counters["undecoded_messages"] >= 50
+        assert st.link.received > p.undecoded_sent  # the decoded ones and the undecoded

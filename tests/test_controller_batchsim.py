@@ -40,6 +40,9 @@ def test_flies_takeoff_hover_land_and_px4_agrees():
     texts = [t for _, t in f.log.texts]
     assert "Armed by external command" in texts and "Takeoff detected" in texts
     assert "Failsafe activated" not in texts
+    # landed the way PX4 accepts: one disarm, taken at once, after PX4's own land detection
+    assert "Disarming denied: not landed" not in texts
+    assert [c[1] for c in f.log.commands].count("disarm") == 1
     # PX4 was in OFFBOARD the whole flight (no failsafe mode in between)
     flying = [s.nav for s in f.log.truth if s.armed]
     assert set(flying) == {"OFFBOARD"}
@@ -54,8 +57,8 @@ def test_cold_start_waits_for_px4s_prearm_report_and_arms_first_time():
     assert f.seq.success
     assert [c[1] for c in f.log.commands].count("arm") == 1
     assert not any(c[3] != 0 for c in f.log.commands)  # nothing refused
-    # at most one heartbeat period later (the stream is timed to PX4's heartbeat)
-    assert ready_t <= f.log.first_setpoint_t < ready_t + 1.05
+    # on the first status that shows it (5 Hz): no heartbeat alignment by default (heartbeat_lead_s 0)
+    assert ready_t <= f.log.first_setpoint_t < ready_t + 0.25
     reasons = [r for _, _, r in f.seq.timeline]
     assert "waiting for PX4's pre-arm checks to pass (SYS_STATUS: not ready to arm)" in reasons
     assert not any("finish booting" in r for r in reasons)
@@ -96,17 +99,24 @@ def test_the_sequencers_clock_never_goes_back():
     assert back == []
 
 
+def _px4_lands(f: BatchFlight) -> bool:
+    """The FAILSAFE saw PX4 take LAND (it commands nothing more; it may watch PX4 land until it disarms)."""
+    return "PX4 accepted LAND and lands by itself (mode AUTO_LAND)" in f.seq.reason
+
+
 def test_stop_in_flight_px4_lands_by_itself():
     f = ready_flight(mission(hold_s=60.0))
     assert f.run_until(lambda fl: fl.seq.phase is Phase.MISSION and fl.truth_height() > 1.5, 60.0)
     f._take(f.seq.stop(f.t, "SIGTERM"))
     assert f.seq.phase is Phase.FAILSAFE and not f.seq.done
-    assert f.run_until(lambda fl: fl.seq.done, 5.0)
-    assert f.seq.reason == ("controller stopping (SIGTERM) while armed; PX4 accepted LAND and lands by itself "
-                            "(mode AUTO_LAND)")
+    assert f.run_until(_px4_lands, 5.0)
+    assert f.seq.reason.startswith("controller stopping (SIGTERM) while armed; PX4 accepted LAND and lands by itself "
+                                   "(mode AUTO_LAND)")
     assert f.sim.nav_state_name == "AUTO_LAND"
     assert f.run_until(lambda fl: not fl.sim.armed, 60.0)
     assert f.log.truth[-1].on_ground
+    assert f.seq.done or f.run_until(lambda fl: fl.seq.done, 70.0)  # (it may watch PX4 land until it disarms)
+    assert f.seq.phase is Phase.FAILSAFE and not f.seq.success
     assert [c[1] for c in f.log.commands] == ["set_mode", "arm", "land"]
 
 
@@ -114,14 +124,15 @@ def test_estimator_dies_in_flight_px4_lands_by_itself():
     f = ready_flight(mission(hold_s=60.0))
     assert f.run_until(lambda fl: fl.seq.phase is Phase.MISSION and fl.truth_height() > 1.5, 60.0)
     f.estimates_on = False
-    assert f.run_until(lambda fl: fl.seq.done, 5.0)
+    assert f.run_until(_px4_lands, 5.0)
     assert f.seq.phase is Phase.FAILSAFE
-    assert "estimate stale" in f.seq.reason and "PX4 accepted LAND" in f.seq.reason
+    assert f.seq.reason.startswith("estimate stale")
     assert f.sim.nav_state_name == "AUTO_LAND"
     n_sp = len(f.log.setpoints)
     # PX4 lands and disarms by itself; the controller sends nothing more
     assert f.run_until(lambda fl: not fl.sim.armed, 60.0)
     assert f.log.truth[-1].on_ground
+    assert f.seq.done or f.run_until(lambda fl: fl.seq.done, 70.0)  # (it may watch PX4 land until it disarms)
     assert len(f.log.setpoints) == n_sp
     assert [c[1] for c in f.log.commands] == ["set_mode", "arm", "land"]
 

@@ -4,6 +4,13 @@
 armed bit changing only on PX4's 1 Hz heartbeat, answers command requests after a delay with
 scripted results and status texts, and moves a point mass with the thrust the sequencer sends
 while armed in OFFBOARD. The estimator is a scripted stream of EstimatorState at 250 Hz.
+
+Its land detector is PX4's on the point that matters for landing (MulticopterLandDetector.cpp):
+the vehicle is "landed" only on the ground, without vertical motion AND with the thrust PX4
+applies at most ``LAND_THRUST_MAX`` (MPC_MANTHR_MIN + 0.01), for ``land_detect_s``; disarmed it is
+landed (wherever it is) after the landed hysteresis. A disarm is refused ("Disarming denied: not
+landed") unless landed, and PX4 disarms by itself ``auto_disarm_s`` after it concluded landed,
+once it has taken off (COM_DISARM_LAND).
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
-from services.controller.altitude import G
+from services.controller.altitude import AltitudeGains, G
 from services.controller.mission import Mission, simple_mission
 from services.controller.sequencer import (
     Phase,
@@ -37,6 +44,9 @@ from services.controller.sequencer import (
 )
 
 NAV = {"OFFBOARD": 14, "AUTO_LOITER": 4, "AUTO_LAND": 18, "AUTO_RTL": 5, "POSCTL": 2}
+LAND_THRUST_MAX = 0.09  # PX4's land detector: "maybe landed" needs thrust <= MPC_MANTHR_MIN (0.08) + 0.01
+DISARMED_LANDED_S = 0.33  # disarmed is landed, after the landed hysteresis (LNDMC_TRIG_TIME / 3)
+ON_GROUND, IN_AIR = 1, 2
 
 
 @dataclass
@@ -59,29 +69,37 @@ class ScriptedPX4:
         self.replies = {k: list(v) for k, v in (replies or {}).items()}
         self.heartbeat_s = heartbeat_s
         self.hover = hover
-        self.auto_disarm_s = auto_disarm_s
+        self.auto_disarm_s = auto_disarm_s  # COM_DISARM_LAND: disarm this long after landed (None: never)
         # PX4's real state and what the last heartbeat said
         self.nav = "AUTO_LOITER"
         self.armed = False
         self.hb_nav, self.hb_armed = self.nav, self.armed
         self.hb_t = 0.0
         self.uptime0 = uptime0_s  # PX4 was booted this long before the test's t = 0
+        self.clock_paused_s = 0.0  # PX4's clock stood still this long in total (PX4 SITL stalls)
         self.prearm_after_s = prearm_after_s  # SYS_STATUS pre-arm bit: None = not reported
         self.heartbeat_age = heartbeat_age  # report LinkStats.last_heartbeat_age_s as the bridge does
-        self.land_detect_s = land_detect_s  # PX4's land detector: on the ground this long before "landed"
-        self._ground_since: float | None = 0.0
+        self.land_detect_s = land_detect_s  # PX4's land detector: conditions met this long before "landed"
+        self._maybe_landed_since: float | None = None
+        self.landed = True  # PX4's land detector's verdict
+        self.taken_off = False  # since arming (PX4's _have_taken_off_since_arming)
         self.link_up = True
         self.status_enabled = True
         self.estimator_alive = True
         self.estimate_healthy = True
+        # (z, vz) the estimator reports instead of the truth (an estimator error); None: the truth
+        self.estimate_override: Callable[[ScriptedPX4], tuple[float, float] | None] | None = None
         self.failsafe = False
         self.z = 0.0
         self.vz = 0.0
-        self.thrust = 0.0
+        self.thrust = 0.0  # the last setpoint's thrust PX4 took (in OFFBOARD)
+        self.applied_thrust = 0.0  # the thrust PX4 applies now (what its land detector sees)
         self.last_sp_t = -math.inf
         self.landed_since: float | None = None
         self.pending: list[tuple[float, SendCommand, Reply]] = []
         self.setpoints: list[tuple[float, SendSetpoint]] = []
+        self.setpoint_phases: list[Phase] = []  # the sequencer's phase when each setpoint was sent
+        self.estimate_t_us: list[tuple[float, int]] = []  # (t, t_us) of every estimate given
         self.commands: list[tuple[float, str, str | None]] = []
         self.statuses = []
         self.heartbeats: list[float] = []
@@ -94,6 +112,7 @@ class ScriptedPX4:
         for a in actions:
             if isinstance(a, SendSetpoint):
                 self.setpoints.append((self.t, a))
+                self.setpoint_phases.append(self.seq.phase)
                 self.last_sp_t = self.t
                 if self.nav == "OFFBOARD":
                     self.thrust = a.thrust
@@ -112,15 +131,15 @@ class ScriptedPX4:
         if r.none:
             self._take(self.seq.on_command_result(a.token, None, "no reply within 5.0 s", self.t))
             return
-        if req.command == "disarm" and self.landed_state() != 1 and r.ok:
+        if req.command == "disarm" and self.landed_state() != ON_GROUND and r.ok:
             r = Reply(ok=False, result=1, texts=["Disarming denied: not landed"])
         if r.ok and r.apply:
             if req.command == "set_mode":
                 self.nav = req.mode
             elif req.command == "arm":
-                self.armed = True
+                self._arm(True)
             elif req.command == "disarm":
-                self.armed = False
+                self._arm(False)
             elif req.command == "land":
                 self.nav = "AUTO_LAND"
         res = VehicleCommandResult(command=req.command, ok=r.ok, result=r.result,
@@ -131,14 +150,36 @@ class ScriptedPX4:
             self._take(self.seq.on_text(text, self.t))
         self._take(self.seq.on_command_result(a.token, res, "", self.t))
 
+    def _arm(self, armed: bool) -> None:
+        if armed and not self.armed:
+            self.taken_off = False
+        self.armed = armed
+
     def landed_state(self) -> int:
-        on_ground = self.z >= 0.0 and abs(self.vz) < 0.05
-        if not on_ground:
-            self._ground_since = None
-            return 2
-        if self._ground_since is None:
-            self._ground_since = self.t
-        return 1 if self.t - self._ground_since >= self.land_detect_s else 2
+        return ON_GROUND if self.landed else IN_AIR
+
+    def _land_detector(self) -> None:
+        """PX4's verdict: disarmed is landed; armed, landed once on the ground without vertical
+        motion at low thrust for ``land_detect_s``; any of them failing is "in air" at once."""
+        if not self.armed:
+            if not self.landed:
+                self._maybe_landed_since = self._maybe_landed_since if self._maybe_landed_since is not None else self.t
+                self.landed = self.t - self._maybe_landed_since >= DISARMED_LANDED_S
+            if self.landed:
+                self._maybe_landed_since = None
+            return
+        maybe = self.z >= 0.0 and abs(self.vz) < 0.05 and self.applied_thrust <= LAND_THRUST_MAX
+        if not maybe:
+            self.landed, self._maybe_landed_since = False, None
+            self.taken_off = True
+            return
+        if self._maybe_landed_since is None:
+            self._maybe_landed_since = self.t
+        if self.t - self._maybe_landed_since >= self.land_detect_s:
+            self.landed = True
+
+    def px4_us(self) -> int:
+        return round((self.t + self.uptime0 - self.clock_paused_s) * 1e6)
 
     def status(self) -> VehicleStatus:
         link = LinkStats(last_heartbeat_age_s=self.t - self.hb_t if self.heartbeat_age else math.inf)
@@ -148,8 +189,10 @@ class ScriptedPX4:
                              prearm_ok=None if self.prearm_after_s is None else self.t >= self.prearm_after_s)
 
     def estimate(self) -> EstimatorState:
-        return EstimatorState(t_us=round((self.t + self.uptime0) * 1e6), model="default", roll_rad=0.0, pitch_rad=0.0,
-                              yaw_rate_rad_s=0.0, z_ned_m=self.z, vz_ned_m_s=self.vz,
+        zv = self.estimate_override(self) if self.estimate_override is not None else None
+        z, vz = zv if zv is not None else (self.z, self.vz)
+        return EstimatorState(t_us=self.px4_us(), model="default", roll_rad=0.0, pitch_rad=0.0,
+                              yaw_rate_rad_s=0.0, z_ned_m=z, vz_ned_m_s=vz,
                               health=EstimatorHealth(initialised=True, healthy=self.estimate_healthy,
                                                      reason="" if self.estimate_healthy else "alt timeout"))
 
@@ -159,30 +202,30 @@ class ScriptedPX4:
         elif self.nav == "OFFBOARD":
             f = self.thrust if self.t - self.last_sp_t < 1.0 else 0.0
         else:  # PX4 flying itself (Land, Hold, RTL): descend at 0.7 m/s
-            f = self.hover * (1 + 0.5 * (0.7 - self.vz)) if self.z < 0 else 0.0
+            # (more thrust when descending faster than 0.7 m/s, less when slower)
+            f = self.hover * (1 + 0.5 * (self.vz - 0.7)) if self.z < 0 else 0.0
+        self.applied_thrust = f
         acc = G - G * f / self.hover
         self.vz += acc * dt
         self.z += self.vz * dt
         if self.z >= 0.0:
             self.z, self.vz = 0.0, min(0.0, self.vz)
-        if self.armed and self.z >= 0.0 and f < self.hover and self.auto_disarm_s is not None:
+        self._land_detector()
+        # PX4's auto-disarm (COM_DISARM_LAND): landed this long after having taken off
+        if self.armed and self.landed and self.taken_off and self.auto_disarm_s is not None:
             self.landed_since = self.landed_since if self.landed_since is not None else self.t
-            if self.t - self.landed_since > self.auto_disarm_s and self.t > 3.0 + self._armed_at:
-                self.armed = False
+            if self.t - self.landed_since >= self.auto_disarm_s:
+                self._arm(False)
+                self._land_detector()
         else:
             self.landed_since = None
-
-    _armed_at = math.inf
 
     def run(self, seconds: float, until: Callable[[ScriptedPX4], bool] | None = None, dt: float = 0.004) -> None:
         end = self.t + seconds
         while self.t < end - 1e-9:
             self.t = round(self.t + dt, 9)
             self._k += 1
-            was_armed = self.armed
             self._physics(dt)
-            if self.armed and not was_armed:
-                self._armed_at = self.t
             if self._k % round(self.heartbeat_s / dt) == 0:
                 self.hb_nav, self.hb_armed = self.nav, self.armed
                 self.hb_t = self.t
@@ -191,13 +234,13 @@ class ScriptedPX4:
                 if due <= self.t:
                     self.pending.remove((due, a, r))
                     self._answer(a, r)
-                    if self.armed and self._armed_at == math.inf:
-                        self._armed_at = self.t
             if self.estimator_alive:
-                self._take(self.seq.on_estimate(self.estimate(), self.t))
+                est = self.estimate()
+                self.estimate_t_us.append((self.t, est.t_us))
+                self._take(self.seq.on_estimate(est, self.t))
             if self._k % 10 == 0:
                 self._take(self.seq.on_local_position(
-                    LocalPosition(t_us=round((self.t + self.uptime0) * 1e6), x_ned_m=0.0, y_ned_m=0.0, z_ned_m=self.z,
+                    LocalPosition(t_us=self.px4_us(), x_ned_m=0.0, y_ned_m=0.0, z_ned_m=self.z,
                                   vx_ned_m_s=0.0, vy_ned_m_s=0.0, vz_ned_m_s=self.vz), self.t))
             if self._k % 50 == 0 and self.status_enabled:
                 self._take(self.seq.on_status(self.status(), self.t))
@@ -222,13 +265,23 @@ class ScriptedPX4:
     def reasons(self) -> list[str]:
         return [r for (_t, _p, r) in self.seq.timeline]
 
+    def phase_entries(self, phase: Phase) -> list[float]:
+        """When the sequencer entered ``phase`` (every time)."""
+        out, prev = [], None
+        for t, p, _r in self.seq.timeline:
+            if p == phase.value and prev != p:
+                out.append(t)
+            prev = p
+        return out
+
 
 def quick_mission(**kw) -> Mission:
     return simple_mission(takeoff_m=kw.pop("takeoff_m", 2.0), hold_s=kw.pop("hold_s", 2.0), **kw)
 
 
-def make(replies=None, mission=None, px4: dict | None = None, **cfg) -> ScriptedPX4:
-    seq = Sequencer(mission or quick_mission(), SequencerConfig(**cfg))
+def make(replies=None, mission=None, px4: dict | None = None, gains: AltitudeGains | None = None,
+         **cfg) -> ScriptedPX4:
+    seq = Sequencer(mission or quick_mission(), SequencerConfig(**cfg), gains)
     return ScriptedPX4(seq, replies, **(px4 or {}))
 
 
@@ -249,25 +302,32 @@ def test_happy_path_visits_every_phase_in_order_and_lands():
     assert px4.z == 0.0 and not px4.armed
 
 
-def test_px4_disarming_by_itself_after_touchdown_needs_no_disarm_command():
-    # PX4's land detector is slow (3 s) but it disarms 0.5 s after ground contact: the controller
-    # sees the vehicle disarmed on the ground while still landing and is done without a disarm
-    px4 = make(px4={"land_detect_s": 3.0, "auto_disarm_s": 0.5})
+def test_px4_disarming_by_itself_after_touchdown_completes_the_landing():
+    # our disarm request gets no answer (the bridge's query is lost), but PX4's auto-disarm
+    # (COM_DISARM_LAND, 2 s after its land detector concluded) disarms the vehicle: the status
+    # shows it disarmed on the ground and the landing is complete without a disarm answer
+    px4 = make(replies={"disarm": [Reply(ok=True, delay_s=1e9)]}, px4={"land_detect_s": 1.0, "auto_disarm_s": 2.0})
     px4.run(80.0)
     assert px4.seq.success, px4.reasons()
-    assert [c[1] for c in px4.commands] == ["set_mode", "arm"]
     assert px4.seq.phase is Phase.DONE and not px4.armed
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm", "disarm"]
+    assert px4.pending  # the disarm was never answered
+    assert px4.seq.reason.endswith("complete: landed and disarmed")
 
 
-def test_offboard_requested_only_after_streaming_for_the_configured_time():
-    px4 = make(stream_s=1.0, min_stream_setpoints=20)
+@pytest.mark.parametrize("cfg", [{}, {"stream_s": 1.0, "min_stream_setpoints": 20}], ids=["defaults", "1s-20"])
+def test_offboard_requested_only_after_streaming_for_the_configured_time(cfg):
+    px4 = make(**cfg)
+    c = px4.seq.cfg
     px4.run(20.0, until=lambda p: any(c[1] == "set_mode" for c in p.commands))
     t_mode = px4.commands[0][0]
     before = [t for t, _ in px4.setpoints if t <= t_mode]
-    assert len(before) >= 20
-    assert t_mode - before[0] >= 1.0
-    # all of those were idle: level, idle thrust, and they kept coming at >= 50 Hz
-    assert all(sp.thrust == pytest.approx(0.1) and sp.q_wxyz == pytest.approx((1, 0, 0, 0))
+    assert len(before) >= c.min_stream_setpoints
+    assert t_mode - before[0] >= c.stream_s - 1e-9
+    # all of those were idle: level, idle thrust (low enough for PX4's land detector to keep the
+    # vehicle landed once armed), and they kept coming at >= 50 Hz
+    assert c.idle_thrust <= LAND_THRUST_MAX
+    assert all(sp.thrust == pytest.approx(c.idle_thrust) and sp.q_wxyz == pytest.approx((1, 0, 0, 0))
                for t, sp in px4.setpoints)
     gaps = [b - a for a, b in itertools.pairwise(before)]
     assert max(gaps) <= 0.02 + 1e-6
@@ -311,16 +371,19 @@ def test_prearm_report_replaces_the_uptime_guess():
 
 
 def test_stream_timed_so_offboard_is_requested_just_before_a_heartbeat():
+    # for a bridge that confirms modes on PX4's 1 Hz heartbeats only (off by default: ours asks
+    # PX4 for a heartbeat after each command)
     px4 = make(px4={"heartbeat_age": True}, heartbeat_lead_s=0.25)
+    stream_s = px4.seq.cfg.stream_s
     px4.run(30.0, until=lambda p: p.seq.phase is Phase.MISSION)
     t_mode = next(t for t, c, _ in px4.commands if c == "set_mode")
     next_hb = min(h for h in px4.heartbeats if h > t_mode)
     assert next_hb - t_mode == pytest.approx(0.25, abs=0.025)
     t_first = px4.setpoints[0][0]
-    assert t_mode - t_first == pytest.approx(1.0, abs=0.025)
-    # armed (status, i.e. heartbeat) 1 s after that heartbeat: first setpoint -> armed seen ~2.25 s
+    assert t_mode - t_first == pytest.approx(stream_s, abs=0.025)
+    # armed (status, i.e. heartbeat) 1 s after that heartbeat
     armed_seen = next(t for t, st in px4.statuses if st.armed)
-    assert armed_seen - t_first < 2.5
+    assert armed_seen - t_first < stream_s + 0.25 + 1.0 + 0.25
     assert any("timing the stream" in r for r in px4.reasons())
 
 
@@ -372,45 +435,193 @@ def _ground_contact_and_landed_times(px4: ScriptedPX4) -> dict:
     return seen
 
 
-def test_no_vertical_motion_while_px4_says_in_air_keeps_descending_until_px4_says_landed():
-    # PX4's land detector needs 2 s on the ground; the estimate shows no vertical motion after 1 s.
-    # Idle thrust then would drop a vehicle that is in fact still flying (estimate off): the
-    # controller keeps the slow descent until PX4 says landed.
-    px4 = make(px4={"land_detect_s": 2.0, "auto_disarm_s": None})
+def test_ground_contact_cuts_the_thrust_so_that_px4_says_landed_then_one_disarm():
+    # PX4's land detector needs 1 s on the ground at thrust <= 0.09: with the descent thrust still
+    # on it never concludes (and refuses to disarm). The controller detects the contact itself (no
+    # vertical motion although the thrust is well below hover), ramps the thrust down to 0, and
+    # disarms once PX4 says landed: once, never refused.
+    px4 = make(px4={"land_detect_s": 1.0, "auto_disarm_s": None})
     seen = _ground_contact_and_landed_times(px4)
     px4.run(80.0)
+    cfg = px4.seq.cfg
     assert px4.seq.success, px4.reasons()
-    assert seen["phase_at_landed"] is Phase.LAND  # still descending (not idle) when PX4 concluded
-    entry = next((t, r) for t, p, r in px4.seq.timeline if p == "DISARM")
-    assert entry[1] == "touchdown (PX4 reports landed); disarming"
-    assert entry[0] >= seen["landed"]
-    assert ("landing: no vertical motion, but PX4 still reports IN_AIR: descending slowly for up to 3 s more"
-            in px4.reasons())
-    # until then the cascade commanded thrust, not the idle setpoint
-    descent = [sp.thrust for t, sp in px4.setpoints if seen["contact"] + 1.2 <= t < seen["landed"]]
-    assert descent and min(descent) > 0.1 + 0.05
+    t_cut, reason = next((t, r) for t, p, r in px4.seq.timeline if p == "DISARM")
+    assert reason.startswith(f"touchdown (no vertical motion for {cfg.still_s:g} s at thrust 0.")
+    assert reason.endswith("); thrust down to 0 for PX4's land detector, then disarming")
+    assert seen["contact"] + cfg.still_s <= t_cut < seen["landed"]
+    assert seen["phase_at_landed"] is Phase.DISARM  # the cascade's descent thrust never let PX4 conclude
+    # the thrust ramps down from the cascade's over thrust_cut_s, then stays at landed_thrust
+    cut = [(t, sp.thrust) for (t, sp), ph in zip(px4.setpoints, px4.setpoint_phases, strict=True)
+           if ph is Phase.DISARM]
+    thrusts = [th for _, th in cut]
+    assert thrusts[0] > 0.2 and thrusts == sorted(thrusts, reverse=True)
+    assert all(th == cfg.landed_thrust for t, th in cut if t >= t_cut + cfg.thrust_cut_s)
+    t_low = next(t for t, th in cut if th <= LAND_THRUST_MAX)
+    assert t_low <= t_cut + cfg.thrust_cut_s
+    assert seen["landed"] >= t_low + 1.0  # PX4 concluded only on the low thrust
+    disarms = [t for t, c, _ in px4.commands if c == "disarm"]
+    assert len(disarms) == 1 and disarms[0] >= seen["landed"]
+    assert any("waiting up to 3 s for PX4's land detector" in r for r in px4.reasons())
+    assert not any("Disarming denied" in r for r in px4.reasons())
+    res = px4.seq.result()
+    assert res.touchdown_vz_m_s is not None and 0.1 < res.touchdown_vz_m_s < 0.6  # the slow final descent
+
+
+def test_a_false_contact_in_the_air_goes_back_to_land_and_still_lands():
+    # the estimate shows the vehicle stopped at 1 m (an estimator error) while it still descends:
+    # the controller takes that for ground contact and cuts the thrust; the estimate comes back
+    # right after, showing the vehicle falling: it flies the descent again and lands
+    px4 = make(px4={"land_detect_s": 0.5, "auto_disarm_s": None})
+    frozen: dict = {}
+
+    def stuck(p: ScriptedPX4):
+        if p.seq.phase is Phase.LAND and -p.z < 1.0 and "until" not in frozen:
+            frozen.setdefault("z", p.z)
+        if "z" in frozen and "until" not in frozen and p.seq.phase is Phase.DISARM:
+            frozen["cut_z"] = p.z
+            frozen["until"] = p.t + 0.1  # the estimator recovers 0.1 s after the cut
+        if "z" in frozen and p.t < frozen.get("until", math.inf):
+            return frozen["z"], 0.0
+        return None
+
+    px4.estimate_override = stuck
+    px4.run(80.0)
+    assert px4.seq.success, px4.reasons()
+    assert px4.phase_path()[-6:] == [Phase.MISSION, Phase.LAND, Phase.DISARM, Phase.LAND, Phase.DISARM, Phase.DONE]
+    assert frozen["cut_z"] < -0.5  # the first cut happened in the air
+    back = [r for r in px4.reasons() if "that was no touchdown" in r]
+    assert len(back) == 1 and back[0].endswith("after the thrust cut: that was no touchdown; landing again under "
+                                                "control")
+    t_back, t_second = px4.phase_entries(Phase.LAND)[1], px4.phase_entries(Phase.DISARM)[1]
+    flown = [sp.thrust for t, sp in px4.setpoints if t_back <= t < t_second]
+    assert max(flown) > 0.4  # the cascade caught the fall
+    assert px4.z == 0.0 and not px4.armed
     assert [c[1] for c in px4.commands].count("disarm") == 1
     assert not any("Disarming denied" in r for r in px4.reasons())
 
 
-def test_px4_never_saying_landed_ends_the_descent_after_a_bounded_time():
-    # PX4's land detector is far slower than touchdown_confirm_s: the controller goes to idle
-    # after still_s + touchdown_confirm_s, then the DISARM phase waits for PX4 before disarming
-    px4 = make(px4={"land_detect_s": 9.0, "auto_disarm_s": None}, touchdown_confirm_s=2.0)
-    seen = _ground_contact_and_landed_times(px4)
+def test_px4_never_saying_landed_gets_a_bounded_number_of_disarm_attempts():
+    # PX4's land detector never concludes: after land_detect_wait_s the controller tries to
+    # disarm anyway, PX4 refuses each time, and after max_retries it gives up (still at the cut thrust)
+    px4 = make(px4={"land_detect_s": 1e9, "auto_disarm_s": None}, max_retries=3)
     px4.run(80.0)
-    assert px4.seq.success, px4.reasons()
-    t_disarm, reason = next((t, r) for t, p, r in px4.seq.timeline if p == "DISARM")
-    assert reason.startswith("touchdown (no vertical motion for 3.0 s; PX4 still reports IN_AIR)")
-    assert t_disarm < seen["landed"]
-    assert any("waiting up to 3 s for PX4's land detector" in r for r in px4.reasons())
+    cfg = px4.seq.cfg
+    assert px4.seq.done and not px4.seq.success
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason == ("gave up disarming after 3 retries: PX4 refused disarming: Disarming denied: "
+                              "not landed")
+    t_cut = px4.phase_entries(Phase.DISARM)[0]
+    disarms = [t for t, c, _ in px4.commands if c == "disarm"]
+    assert len(disarms) == cfg.max_retries + 1
+    assert disarms[0] >= t_cut + cfg.land_detect_wait_s
+    gaps = [round(b - a, 2) for a, b in itertools.pairwise(disarms)]
+    assert gaps == pytest.approx([0.5 + 0.05, 1.0 + 0.05, 2.0 + 0.05], abs=0.03)  # backoff + PX4's answer
+    assert any(f"waiting up to {cfg.land_detect_wait_s:g} s for PX4's land detector" in r for r in px4.reasons())
+    # meanwhile nothing lifted the vehicle: the thrust stayed cut
+    assert all(sp.thrust <= LAND_THRUST_MAX for (t, sp) in px4.setpoints if t >= t_cut + cfg.thrust_cut_s)
+    assert px4.z == 0.0
 
 
 def test_disarm_refused_while_px4_thinks_it_flies_is_retried():
-    px4 = make(px4={"land_detect_s": 4.0, "auto_disarm_s": None}, land_detect_wait_s=1.0, touchdown_confirm_s=0.5)
+    # PX4's land detector needs 4 s; the controller waits only 1 s, then disarms: refused until PX4
+    # concludes, retried with backoff, the thrust kept cut meanwhile
+    px4 = make(px4={"land_detect_s": 4.0, "auto_disarm_s": None}, land_detect_wait_s=1.0)
+    seen = _ground_contact_and_landed_times(px4)
+    px4.run(80.0)
+    assert px4.seq.success, px4.reasons()
+    assert any(r.startswith("PX4 refused disarming: Disarming denied: not landed; retry 1/8") for r in px4.reasons())
+    disarms = [t for t, c, _ in px4.commands if c == "disarm"]
+    assert len(disarms) >= 2
+    assert all(t < seen["landed"] for t in disarms[:-1]) and disarms[-1] >= seen["landed"]
+    t_cut = px4.phase_entries(Phase.DISARM)[0]
+    assert all(sp.thrust <= LAND_THRUST_MAX for (t, sp) in px4.setpoints if t >= t_cut + px4.seq.cfg.thrust_cut_s)
+
+
+def test_px4_reporting_landed_during_the_descent_is_a_touchdown_too():
+    # a cascade allowed down to 0.05 thrust: on the ground its thrust sinks below 0.09 and PX4's
+    # land detector concludes before the contact detection (made slow here) does
+    px4 = make(px4={"land_detect_s": 0.5, "auto_disarm_s": None}, gains=AltitudeGains(thrust_min=0.05), still_s=30.0)
+    px4.run(120.0)
+    assert px4.seq.success, px4.reasons()
+    reason = next(r for t, p, r in px4.seq.timeline if p == "DISARM")
+    assert reason.startswith("touchdown (PX4 reports landed); thrust down to 0")
+    assert [c[1] for c in px4.commands].count("disarm") == 1
+
+
+def test_touchdown_confirm_s_is_ignored():
+    # kept for old parameter files only: the landing is the same whatever its value
+    timelines = []
+    for v in (0.01, 50.0):
+        px4 = make(px4={"land_detect_s": 1.0, "auto_disarm_s": None}, touchdown_confirm_s=v)
+        px4.run(80.0)
+        assert px4.seq.success
+        timelines.append(px4.seq.timeline)
+    assert timelines[0] == timelines[1]
+
+
+def test_flight_setpoints_carry_the_px4_time_of_the_estimate_they_answer():
+    px4 = make()
     px4.run(80.0)
     assert px4.seq.success
-    assert any(r.startswith("PX4 refused disarming: Disarming denied: not landed; retry 1/8") for r in px4.reasons())
+    est_t_us = dict(px4.estimate_t_us)  # our time -> the t_us of the estimate given then
+    t_mission = px4.phase_entries(Phase.MISSION)[0]
+    t_cut = px4.phase_entries(Phase.DISARM)[0]
+    sent = list(zip(px4.setpoints, px4.setpoint_phases, strict=True))
+    flight = [(t, sp) for (t, sp), _ in sent if t_mission < t < t_cut]
+    assert len(flight) > 1000
+    assert all(sp.sample_t_us == est_t_us[t] > 0 for t, sp in flight)
+    idle = [sp for (t, sp), ph in sent if ph in (Phase.STREAM, Phase.REQUEST_OFFBOARD) or t > t_cut]
+    assert len(idle) > 20 and all(sp.sample_t_us == 0 for sp in idle)
+
+
+def test_stop_with_an_arm_in_flight_streams_landed_thrust_so_that_px4_accepts_the_disarm():
+    # a user's idle thrust above 0.09 would keep PX4's land detector from concluding: once stopping,
+    # the stream goes to landed_thrust, and the disarm of the arm that PX4 accepted meanwhile is taken
+    px4 = make(replies={"arm": [Reply(ok=True, delay_s=1.0)]}, px4={"auto_disarm_s": None}, idle_thrust=0.2)
+    stopped: list[float] = []
+
+    def stop(p: ScriptedPX4) -> None:
+        stopped.append(p.t)
+        p._take(p.seq.stop(p.t, "SIGTERM"))
+
+    px4.hooks.append((lambda p: any(c[1] == "arm" for c in p.commands), stop))
+    px4.run(20.0)
+    assert px4.seq.phase is Phase.ABORTED
+    assert px4.seq.reason.endswith("PX4 accepted the arm command that was in flight: disarmed it again")
+    before = [sp.thrust for t, sp in px4.setpoints if t < stopped[0]]
+    after = [sp.thrust for t, sp in px4.setpoints if t > stopped[0]]
+    assert before and set(before) == {0.2}
+    assert after and set(after) == {px4.seq.cfg.landed_thrust}
+    assert [c[1] for c in px4.commands] == ["set_mode", "arm", "disarm"]
+    assert not any("Disarming denied" in r for r in px4.reasons())
+    assert not px4.armed
+
+
+def test_defaults_fit_what_px4_needs():
+    c = SequencerConfig()
+    assert c.idle_thrust <= LAND_THRUST_MAX and c.landed_thrust <= LAND_THRUST_MAX  # the land detector
+    # above PX4 SITL's longest stream hole (0.23 s), below PX4's own offboard loss timeout (1 s)
+    assert 0.23 < c.estimate_timeout_s < 1.0
+    assert c.heartbeat_lead_s == 0.0  # the bridge asks PX4 for the confirming heartbeat itself
+    # PX4 arms in OFFBOARD with no stream lead at all: a short one, of a few setpoints
+    assert c.stream_s <= 0.5 and c.min_stream_setpoints * c.idle_period_s <= c.stream_s + 1e-9
+
+
+@pytest.mark.parametrize(("kw", "needle"), [
+    ({"landed_thrust": 0.1}, "landed_thrust 0.1 must be within [0, 0.09]"),
+    ({"landed_thrust": -0.01}, "landed_thrust"),
+    ({"contact_thrust_margin": 0.5}, "contact_thrust_margin must be within [0, 0.3]"),
+    ({"contact_thrust_margin": float("nan")}, "contact_thrust_margin"),
+    ({"thrust_cut_s": 0.0}, "thrust_cut_s must be > 0"),
+    ({"fall_vz_m_s": -1.0}, "fall_vz_m_s must be > 0"),
+    ({"still_s": float("inf")}, "still_s must be > 0"),
+    ({"estimate_timeout_s": 0.0}, "estimate_timeout_s must be > 0"),
+    ({"idle_thrust": 0.5}, "idle_thrust 0.5 must be within [0, 0.3]"),
+])
+def test_bad_landing_settings_are_clear_errors(kw, needle):
+    with pytest.raises(ValueError) as e:
+        SequencerConfig(**kw).validate()
+    assert needle in str(e.value)
 
 
 def test_mission_steps_are_flown_and_reported():
@@ -563,14 +774,14 @@ def test_start_timeout_aborts_with_what_was_missing():
 
 
 def test_estimate_lost_before_arming_stops_streaming_and_waits_again():
-    px4 = make()
+    px4 = make(stream_s=5.0)  # a long stream: the estimate goes stale while streaming
     px4.run(20.0, until=lambda p: p.seq.phase is Phase.STREAM)
     px4.estimator_alive = False
-    px4.run(0.5, until=lambda p: False)
+    px4.run(px4.seq.cfg.estimate_timeout_s + 0.1, until=lambda p: False)
     assert px4.seq.phase is Phase.WAIT_ESTIMATE
     back = [(p, r) for _t, p, r in px4.seq.timeline if r.endswith("; stopped streaming before arming")]
     assert len(back) == 1
-    assert back[0][0] == "WAIT_ESTIMATE" and back[0][1].startswith("estimate stale: last one 1")
+    assert back[0][0] == "WAIT_ESTIMATE" and back[0][1].startswith("estimate stale: last one 7")
     assert not [c for c in px4.commands if c[1] in ("set_mode", "arm")]
     n = len(px4.setpoints)
     px4.run(0.5, until=lambda p: False)
@@ -597,8 +808,15 @@ def _in_flight(px4: ScriptedPX4) -> None:
     assert px4.seq.phase is Phase.MISSION
 
 
+def _px4_landing_seen(px4: ScriptedPX4, how: str = "PX4 accepted LAND and lands by itself (mode AUTO_LAND)"):
+    """When the FAILSAFE saw PX4 landing by itself (after which it commands nothing more; it may
+    watch PX4 land until it disarms before it is done), or None."""
+    return next((t for t, p, r in px4.seq.timeline if p == "FAILSAFE" and how in r), None)
+
+
 def test_estimate_stale_in_flight_commands_land_and_stops_setpoints():
     px4 = make(mission=quick_mission(hold_s=30.0))
+    timeout = px4.seq.cfg.estimate_timeout_s
     _in_flight(px4)
     t_kill = px4.t
     px4.estimator_alive = False
@@ -606,16 +824,77 @@ def test_estimate_stale_in_flight_commands_land_and_stops_setpoints():
     assert px4.seq.phase is Phase.FAILSAFE
     lands = [t for t, c, _ in px4.commands if c == "land"]
     assert len(lands) == 1
-    assert 0.1 <= lands[0] - t_kill <= 0.14  # 100 ms stale + one tick
+    assert timeout <= lands[0] - t_kill <= timeout + 0.04  # stale + one tick
     assert all(t <= t_kill + 0.01 for t, _ in px4.setpoints)  # no setpoint after the estimate stopped
-    assert px4.seq.done and not px4.seq.success
-    assert px4.seq.reason.startswith("estimate stale: last one 10")
-    assert "PX4 accepted LAND and lands by itself" in px4.seq.reason
-    assert px4.nav == "AUTO_LAND"
+    assert _px4_landing_seen(px4) is not None and px4.nav == "AUTO_LAND"
+    px4.run(90.0)
+    assert px4.seq.done and not px4.seq.success and px4.seq.phase is Phase.FAILSAFE
+    assert px4.seq.reason.startswith(f"estimate stale: last one {round(timeout * 100)}")
+    assert "PX4 accepted LAND and lands by itself (mode AUTO_LAND)" in px4.seq.reason
     # nothing more: no re-arm, no OFFBOARD
     px4.run(20.0, until=lambda p: False)
+    assert [c[1] for c in px4.commands].count("land") == 1
     assert [c[1] for c in px4.commands].count("set_mode") == 1
     assert [c[1] for c in px4.commands].count("arm") == 1
+
+
+@pytest.mark.parametrize("px4_clock", ["paused", "running"])
+def test_a_half_second_hole_in_the_estimates_does_not_end_the_flight(px4_clock):
+    # PX4 SITL's stream has holes of 100-230 ms (PX4's own clock paused meanwhile); 0.5 s is well
+    # within the estimate timeout (and PX4's COM_OF_LOSS_T of 1 s): the mission goes on
+    px4 = make(mission=quick_mission(hold_s=4.0))
+    _in_flight(px4)
+    px4.estimator_alive = False
+    px4.run(0.5, until=lambda p: False)
+    if px4_clock == "paused":
+        px4.clock_paused_s += 0.5
+    px4.estimator_alive = True
+    px4.run(80.0)
+    assert px4.seq.success, px4.reasons()
+    assert Phase.FAILSAFE not in px4.phase_path()
+    assert "land" not in [c[1] for c in px4.commands]
+    assert not any("estimate stale" in r for r in px4.reasons())
+
+
+def test_a_one_and_a_half_second_hole_in_the_estimates_ends_in_failsafe_land():
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    _in_flight(px4)
+    t_kill = px4.t
+    px4.estimator_alive = False
+    px4.run(1.5, until=lambda p: False)
+    px4.estimator_alive = True  # too late: PX4 lands
+    px4.run(90.0)
+    assert px4.seq.phase is Phase.FAILSAFE and px4.seq.done and not px4.seq.success
+    assert px4.seq.reason.startswith("estimate stale: last one 7")
+    assert "PX4 accepted LAND and lands by itself (mode AUTO_LAND)" in px4.seq.reason
+    assert [c[1] for c in px4.commands].count("land") == 1
+    assert px4.nav == "AUTO_LAND"
+    assert all(t <= t_kill + 0.01 for t, _ in px4.setpoints)  # nothing after the estimate came back
+
+
+def test_failsafe_watches_px4_land_until_it_disarms_commanding_nothing():
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    _in_flight(px4)
+    px4.estimator_alive = False
+    px4.run(90.0)
+    assert px4.seq.done and not px4.seq.success and px4.seq.phase is Phase.FAILSAFE
+    assert px4.seq.reason.endswith("; PX4 accepted LAND and lands by itself (mode AUTO_LAND); landed and disarmed")
+    assert px4.z == 0.0 and not px4.armed  # PX4 landed and disarmed by itself (auto-disarm)
+    t_seen = _px4_landing_seen(px4)
+    assert any(r.endswith("; watching until it disarms") for r in px4.reasons())
+    assert all(t <= t_seen for t, _c, _m in px4.commands) and all(t <= t_seen for t, _ in px4.setpoints)
+
+
+def test_failsafe_watch_is_bounded_when_px4_never_disarms():
+    px4 = make(mission=quick_mission(hold_s=30.0), px4={"auto_disarm_s": None}, failsafe_watch_s=5.0)
+    _in_flight(px4)
+    px4.estimator_alive = False
+    px4.run(90.0)
+    assert px4.seq.done and not px4.seq.success
+    assert px4.seq.reason.endswith("PX4 accepted LAND and lands by itself (mode AUTO_LAND); still armed after 5 s")
+    assert px4.armed and px4.z == 0.0  # on the ground, PX4's business now
+    t_done = px4.seq.timeline[-1][0]
+    assert 5.0 < t_done - _px4_landing_seen(px4) <= 5.0 + 0.05
 
 
 def test_unhealthy_estimate_in_flight_commands_land():
@@ -668,10 +947,26 @@ def test_disarmed_in_flight_is_reported_and_not_rearmed():
     assert [c[1] for c in px4.commands].count("arm") == 1
 
 
+def test_disarmed_high_up_during_the_descent_is_no_landing():
+    # PX4's land detector says "landed" whenever the vehicle is disarmed (MulticopterLandDetector::
+    # _get_landed_state), so its landed state after a disarm says nothing about where the vehicle is
+    px4 = make(mission=quick_mission(takeoff_m=20.0, hold_s=1.0), px4={"auto_disarm_s": None})
+    px4.run(80.0, until=lambda p: p.seq.phase is Phase.LAND and -p.z < 15.0)
+    px4._arm(False)  # the pilot's kill switch, or a PX4 failsafe
+    px4.run(3.0, until=lambda p: p.seq.done)
+    assert px4.seq.done and -px4.z > 5.0  # seen while the vehicle still falls
+    assert px4.seq.phase is Phase.ABORTED and not px4.seq.success
+    assert px4.seq.reason.startswith("PX4 disarmed the vehicle in flight")
+
+
 def test_disarmed_on_the_ground_during_takeoff_says_so():
-    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=1.0))
-    px4.hover = 0.85  # cannot lift off; PX4 disarms it after a while on the ground
+    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=1.0), px4={"auto_disarm_s": None})
+    px4.hover = 0.85  # cannot lift off
+    # PX4 (or the pilot's kill switch) disarms it after a few seconds on the ground
+    px4.hooks.append((lambda p: p.seq.phase is Phase.MISSION and p.t - p.phase_entries(Phase.MISSION)[0] > 3.0,
+                      lambda p: p._arm(False)))
     px4.run(60.0)
+    assert px4.z == 0.0
     assert px4.seq.phase is Phase.ABORTED
     assert px4.seq.reason.startswith("PX4 disarmed the vehicle on the ground (mode OFFBOARD)")
 
@@ -815,14 +1110,14 @@ def test_failsafe_land_accepted_is_confirmed_in_the_status_and_retried_if_not():
     px4.run(1.5, until=lambda p: False)
     assert [c[1] for c in px4.commands].count("land") == 1
     assert px4.seq.phase is Phase.FAILSAFE and not px4.seq.done  # the ack alone does not finish it
-    px4.run(10.0)
+    px4.run(90.0)
     assert px4.seq.done
     assert "PX4 accepted LAND but the status still shows OFFBOARD after 2.5 s; retry 1/8 in 0.5 s" in px4.reasons()
     assert [c[1] for c in px4.commands].count("land") == 2
-    assert px4.seq.reason.endswith("; PX4 accepted LAND and lands by itself (mode AUTO_LAND)")
-    t_done = px4.seq.timeline[-1][0]
+    assert "; PX4 accepted LAND and lands by itself (mode AUTO_LAND)" in px4.seq.reason
+    t_seen = _px4_landing_seen(px4)
     t_hb = min(h for h in px4.heartbeats if h >= max(t for t, c, _ in px4.commands if c == "land"))
-    assert t_done >= t_hb  # done only once a heartbeat (the status) showed AUTO_LAND
+    assert t_seen >= t_hb  # only once a heartbeat (the status) showed AUTO_LAND
 
 
 # --- stopping and aborting -------------------------------------------------------------------------
@@ -891,9 +1186,9 @@ def test_stop_in_failsafe_between_land_retries_still_retries_land():
     _in_flight(px4)
     px4.estimator_alive = False
     _stop_when(px4, lambda p: p.seq.retry == 1)  # SIGTERM while waiting for the first retry
-    px4.run(10.0)
+    px4.run(90.0)
     assert [c[1] for c in px4.commands].count("land") == 3
-    assert px4.seq.reason.endswith("PX4 accepted LAND and lands by itself (mode AUTO_LAND)")
+    assert "PX4 accepted LAND and lands by itself (mode AUTO_LAND)" in px4.seq.reason
 
 
 def test_stop_after_touchdown_finishes_disarming():

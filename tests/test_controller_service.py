@@ -3,7 +3,10 @@
 The test process plays bridge and estimator on a real Zenoh session: it serves the command
 queryable (scripted PX4 answers, including refusals with reason texts), publishes VehicleStatus
 (mode and armed bit on a 1 Hz "heartbeat", as PX4), StatusText, and EstimatorState at 250 Hz
-from a point mass driven by the thrust the controller publishes while "armed in OFFBOARD".
+from a point mass driven by the thrust the controller publishes while "armed in OFFBOARD". Its
+land detector is PX4's where landing depends on it: landed only on the ground at thrust <= 0.09
+(for LAND_DETECT_S), a disarm is refused before ("Disarming denied: not landed"), and PX4
+disarms by itself AUTO_DISARM_S after it concluded landed (COM_DISARM_LAND), once it took off.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
+from services.controller.sequencer import SequencerConfig
 from tests.support import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 
 pytestmark = pytest.mark.integration
@@ -31,6 +35,9 @@ pytestmark = pytest.mark.integration
 G = 9.80665
 NAV = {"OFFBOARD": 14, "AUTO_LOITER": 4, "AUTO_LAND": 18}
 UPTIME0_S = 60.0  # the scripted PX4 booted a minute ago (no boot wait in the controller)
+LAND_THRUST_MAX = 0.09  # PX4's land detector: MPC_MANTHR_MIN + 0.01
+LAND_DETECT_S = 0.5
+AUTO_DISARM_S = 2.0
 
 
 class FakeVehicle:
@@ -50,6 +57,13 @@ class FakeVehicle:
         self.land_refusals = land_refusals
         self.commands: list[tuple[float, str, str | None]] = []
         self.setpoint_times: list[float] = []
+        self.sample_times: list[tuple[int, bool]] = []  # (sample_t_us, armed in OFFBOARD) of each setpoint
+        self.estimate_t_us: set[int] = set()  # every estimate published
+        self.landed = True
+        self._maybe_landed_since: float | None = None
+        self.taken_off = False
+        self._landed_since: float | None = None
+        self.disarm_refusals: list[str] = []
         self.bad_setpoints: list = []  # checked in the test body (a subscriber callback cannot fail a test)
         self.estimates_on = True
         self.stop = threading.Event()
@@ -84,6 +98,7 @@ class FakeVehicle:
             if not good:
                 self.bad_setpoints.append(sp)
                 return
+            self.sample_times.append((sp.sample_t_us, self.armed and self.nav == "OFFBOARD"))
             if self.nav == "OFFBOARD":
                 self.thrust = sp.thrust
 
@@ -109,10 +124,14 @@ class FakeVehicle:
                 elif self.nav == "OFFBOARD" and time.monotonic() - self.last_sp > 0.5:
                     ok, result, texts = False, 1, ["Arming denied: Resolve system health failures first"]
                 else:
-                    self.armed = True
+                    self.armed, self.taken_off = True, False
                     texts = ["Armed by external command"]
             elif req.command == "disarm":
-                self.armed = False
+                if self.landed:
+                    self.armed = False
+                else:
+                    ok, result, texts = False, 1, ["Disarming denied: not landed"]
+                    self.disarm_refusals.append(texts[0])
             elif req.command == "land":
                 if self.land_refusals > 0:
                     self.land_refusals -= 1
@@ -128,7 +147,24 @@ class FakeVehicle:
                                     status_texts=texts, acks=[result])
 
     def landed_state(self) -> int:
-        return 1 if self.z >= 0.0 and abs(self.vz) < 0.05 else 2
+        return 1 if self.landed else 2
+
+    def _land_detector(self, f: float, now: float) -> None:
+        if not self.armed:
+            self.landed, self._maybe_landed_since, self._landed_since = True, None, None
+            return
+        if not (self.z >= 0.0 and abs(self.vz) < 0.05 and f <= LAND_THRUST_MAX):
+            self.landed, self._maybe_landed_since, self._landed_since = False, None, None
+            self.taken_off = True
+            return
+        if self._maybe_landed_since is None:
+            self._maybe_landed_since = now
+        if now - self._maybe_landed_since >= LAND_DETECT_S:
+            self.landed = True
+        if self.landed and self.taken_off:  # PX4's auto-disarm after landing
+            self._landed_since = self._landed_since if self._landed_since is not None else now
+            if now - self._landed_since >= AUTO_DISARM_S:
+                self.armed = False
 
     def _loop(self) -> None:
         dt = 0.004
@@ -146,11 +182,12 @@ class FakeVehicle:
                 elif self.nav == "OFFBOARD":
                     f = self.thrust if now - self.last_sp < 1.0 else 0.0
                 else:  # PX4 landing by itself
-                    f = 0.49 * (1 + 0.5 * (0.7 - self.vz)) if self.z < 0 else 0.0
+                    f = 0.49 * (1 + 0.5 * (self.vz - 0.7)) if self.z < 0 else 0.0  # descend at 0.7 m/s
                 self.vz += (G - G * f / 0.49) * dt
                 self.z += self.vz * dt
                 if self.z >= 0.0:
                     self.z, self.vz = 0.0, min(0.0, self.vz)
+                self._land_detector(f, now)
                 if k % 250 == 0:
                     self.hb_nav, self.hb_armed = self.nav, self.armed
                     hb_t = now
@@ -161,6 +198,8 @@ class FakeVehicle:
                                        landed_state=self.landed_state(),
                                        link=LinkStats(last_heartbeat_age_s=now - hb_t))
             if self.estimates_on:
+                with self.lock:
+                    self.estimate_t_us.add(t_us)
                 self.est_pub.put(EstimatorState(
                     t_us=t_us, model="default", roll_rad=0.0, pitch_rad=0.0, yaw_rate_rad_s=0.0,
                     z_ned_m=z, vz_ned_m_s=vz, health=EstimatorHealth(initialised=True, healthy=True)))
@@ -204,6 +243,18 @@ def test_help_and_bad_config_exit_codes():
     assert "takeoff" in bad.stderr and "outside" in bad.stderr
 
 
+def test_command_line_defaults_are_the_sequencers():
+    from services.controller.app import build_parser, config_from_args
+
+    seq = config_from_args(build_parser().parse_args([])).sequencer
+    ref = SequencerConfig()
+    for name in ("estimate_timeout_s", "stream_s", "heartbeat_lead_s", "idle_thrust"):
+        assert getattr(seq, name) == pytest.approx(getattr(ref, name)), name
+    seq = config_from_args(build_parser().parse_args(["--estimate-timeout-ms", "250", "--stream-s", "1",
+                                                      "--heartbeat-lead-s", "0.25", "--idle-thrust", "0.08"])).sequencer
+    assert (seq.estimate_timeout_s, seq.stream_s, seq.heartbeat_lead_s, seq.idle_thrust) == (0.25, 1.0, 0.25, 0.08)
+
+
 @pytest.mark.timeout(120)
 def test_flies_the_mission_through_refusals_and_exits_zero():
     base = free_port_base()
@@ -223,12 +274,22 @@ def test_flies_the_mission_through_refusals_and_exits_zero():
         assert last.done and last.success and last.phase == "DONE"
         cmds = [c[1] for c in fv.commands]
         assert cmds[:4] == ["set_mode", "arm", "arm", "arm"]
-        # setpoints streamed before OFFBOARD was asked for, and kept coming through the flight
+        # setpoints streamed before OFFBOARD was asked for (stream_s, min_stream_setpoints; less a
+        # margin for delivery jitter), and kept coming through the flight
+        cfg = SequencerConfig()
         t_mode = fv.commands[0][0]
         before = [t for t in fv.setpoint_times if t < t_mode]
-        assert len(before) >= 20 and t_mode - before[0] >= 1.0
+        assert len(before) >= cfg.min_stream_setpoints and t_mode - before[0] >= cfg.stream_s - 0.05
         assert "PX4 refused arming" in ctl.output()
         fv.assert_setpoints_valid()
+        # landed the way PX4 accepts: one disarm, taken at once (the thrust was cut on the ground)
+        assert cmds[4:] == ["disarm"] and fv.disarm_refusals == []
+        # flight setpoints carry the PX4 time of the estimate they answer; the idle stream 0
+        with fv.lock:
+            samples, published = list(fv.sample_times), set(fv.estimate_t_us)
+        flight = [t for t, flying in samples if flying and t]
+        assert len(flight) > 500 and set(flight) <= published
+        assert samples[0][0] == 0 and all(t == 0 for t, flying in samples if not flying)
 
 
 @pytest.mark.timeout(120)
@@ -292,8 +353,8 @@ def test_sigterm_in_flight_commands_land():
         assert time.monotonic() - t_sig < 10.0
         assert ctl.proc.returncode == 3
         assert [c for _, c, _ in fv.commands][-1] == "land"
-        assert fv.last_status().reason == ("controller stopping (SIGTERM) while armed; PX4 accepted LAND and lands "
-                                           "by itself (mode AUTO_LAND)")
+        assert fv.last_status().reason.startswith("controller stopping (SIGTERM) while armed; PX4 accepted LAND and "
+                                                  "lands by itself (mode AUTO_LAND)")
         assert fv.nav == "AUTO_LAND"
         fv.assert_setpoints_valid()
 
@@ -313,7 +374,7 @@ def test_sigterm_in_flight_retries_a_refused_land_until_px4_takes_it():
         lands = [c for _, c, _ in fv.commands if c == "land"]
         assert len(lands) == 3, ctl.output()
         assert fv.nav == "AUTO_LAND"
-        assert fv.last_status().reason.endswith("PX4 accepted LAND and lands by itself (mode AUTO_LAND)")
+        assert "PX4 accepted LAND and lands by itself (mode AUTO_LAND)" in fv.last_status().reason
         assert "PX4 refused landing: Landing denied: busy; retry 2/8 in 1 s" in ctl.output()
 
 
@@ -337,7 +398,7 @@ def test_sigterm_in_failsafe_between_land_retries_still_lands():
         assert fv.nav == "AUTO_LAND"
         last = fv.last_status()
         assert last.phase == "FAILSAFE" and last.reason.startswith("estimate stale")
-        assert last.reason.endswith("PX4 accepted LAND and lands by itself (mode AUTO_LAND)")
+        assert "PX4 accepted LAND and lands by itself (mode AUTO_LAND)" in last.reason
 
 
 @pytest.mark.timeout(60)
@@ -356,7 +417,6 @@ def test_no_bridge_waits_for_link_then_times_out_with_the_reason():
 def test_python_api_run_mission_returns_the_result():
     from services.controller.app import run_mission
     from services.controller.mission import simple_mission
-    from services.controller.sequencer import SequencerConfig
     from services.runtime import build_config
 
     base = free_port_base()
@@ -375,7 +435,8 @@ def test_python_api_run_mission_returns_the_result():
         assert not t.is_alive()
         res = out["result"]
         assert res.success and res.phase == "DONE" and res.steps_completed == res.steps_total == 3
-        assert res.first_setpoint_to_armed_s is not None and res.first_setpoint_to_armed_s > 1.0
+        # the stream (stream_s) came first, then OFFBOARD and arming, confirmed on the fake's 1 Hz heartbeat
+        assert res.first_setpoint_to_armed_s is not None and res.first_setpoint_to_armed_s >= SequencerConfig().stream_s
         assert [p for _, p, _ in res.timeline][-1] == "DONE"
         assert seen and seen[-1].done
         assert [c[1] for c in fv.commands][:2] == ["set_mode", "arm"]

@@ -138,7 +138,9 @@ def test_estimator_killed_in_flight_px4_lands():
         # no setpoint computed after the estimate stopped (allow the in-flight ones)
         late = [t for t, _ in s.setpoints.snapshot() if t > t_kill + 0.5]
         assert late == []
-        wait_until(lambda: s.last().nav_state_name == "AUTO_LAND", 10, "PX4 in AUTO_LAND")
+        # (the controller may have watched PX4 land and disarm before it exited: AUTO_LAND seen while armed)
+        wait_until(lambda: any(t.armed and t.nav_state_name == "AUTO_LAND" for t in s.truth.snapshot()), 10,
+                   "PX4 in AUTO_LAND")
         wait_until(lambda: s.last().on_ground and not s.last().armed, 60, "PX4 to land and disarm", period_s=0.2)
 
 
@@ -177,10 +179,11 @@ def test_sigterm_in_flight_px4_lands_and_the_controller_exits_within_10_s():
         assert s.controller.proc.returncode == 3, s.logs()
         last = s.status.snapshot()[-1]
         assert last.phase == "FAILSAFE" and last.done, s.logs()
-        assert last.reason == ("controller stopping (SIGTERM) while armed; PX4 accepted LAND and lands by itself "
-                               "(mode AUTO_LAND)"), s.logs()
+        assert last.reason.startswith("controller stopping (SIGTERM) while armed; PX4 accepted LAND and lands by "
+                                      "itself (mode AUTO_LAND)"), s.logs()
         # the judge is the sim: PX4 in AUTO_LAND straight from OFFBOARD, then on the ground, disarmed
-        wait_until(lambda: s.last().nav_state_name == "AUTO_LAND", 10, "PX4 in AUTO_LAND (ground truth)")
+        wait_until(lambda: any(t.armed and t.nav_state_name == "AUTO_LAND" for t in s.truth.snapshot()), 10,
+                   "PX4 in AUTO_LAND (ground truth)")
         wait_until(lambda: s.last().on_ground and not s.last().armed, 60, "PX4 to land and disarm", period_s=0.2)
         armed_modes = {t.nav_state_name for t in s.truth.snapshot() if t.armed}
         assert armed_modes == {"OFFBOARD", "AUTO_LAND"}, armed_modes

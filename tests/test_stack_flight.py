@@ -20,8 +20,12 @@ from services.sitl.app import write_report
 pytestmark = pytest.mark.integration
 
 # Keys every flight must have recorded (position setpoints are not used by this mission and
-# vehicle commands are queries, not samples).
-EXPECTED = [t for t in keys.TOPICS if t not in (keys.POSITION_SETPOINT, keys.VEHICLE_COMMAND, keys.SERVICE_STATUS)]
+# vehicle commands are queries, not samples). The project's sim sends no GPS_RAW_INT yet (no
+# sensors/gps) and no HIL_STATE_QUATERNION (px4/ground_truth is PX4 SIH's; the sim's truth is
+# sim/ground_truth).
+NOT_FROM_THE_SIM = (keys.GPS, keys.PX4_GROUND_TRUTH)
+EXPECTED = [t for t in keys.TOPICS
+            if t not in (keys.POSITION_SETPOINT, keys.VEHICLE_COMMAND, keys.SERVICE_STATUS, *NOT_FROM_THE_SIM)]
 SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
 
 

@@ -344,6 +344,7 @@ class Sequencer:
         self._stream_stopped = False
         self._failsafe_reason = ""
         self._land_accepted = False
+        self._landed_armed_since: float | None = None  # statuses while armed say "on the ground" since
         self._px4_landing_since: float | None = None  # FAILSAFE: PX4 seen landing by itself since
         self._px4_landing_how = ""
         # stopping / aborting before the mission with an arm command in flight (or accepted): the
@@ -373,6 +374,11 @@ class Sequencer:
             self._hb_t = now - age
         if status.armed and self.armed_by_us:
             self._seen_armed = True
+        if status.armed:
+            if status.landed_state != MAV_LANDED_STATE_ON_GROUND:
+                self._landed_armed_since = None
+            elif self._landed_armed_since is None:
+                self._landed_armed_since = now
         return self._advance(now, [])
 
     def on_text(self, text: str, now: float) -> list[Action]:
@@ -729,6 +735,14 @@ class Sequencer:
             return 0.0
         return self.z_ground - zv[0]
 
+    def _landed_while_armed(self, now: float) -> bool:
+        """PX4 said "on the ground" while the vehicle was still armed, for longer than a heartbeat
+        period: the armed bit travels in the 1 Hz HEARTBEAT, the landed state in the 5 Hz
+        EXTENDED_SYS_STATE, so right after a disarm in the air a status can still say armed and
+        already say landed (PX4 reports landed whenever disarmed)."""
+        t = self._landed_armed_since
+        return t is not None and self.status_t - t > 1.2 * self.cfg.heartbeat_period_s
+
     def _landed(self) -> bool:
         if self.status is not None and self.status.landed_state != 0:
             return self.status.landed_state == MAV_LANDED_STATE_ON_GROUND
@@ -792,13 +806,16 @@ class Sequencer:
         flying = self.phase in FLIGHT or (self.phase in PRE_ARM and self.armed_by_us)
         if (flying or self.phase is Phase.DISARM) and s is not None and not link:
             if self._seen_armed and not s.armed:
+                # PX4 reports "on the ground" whenever it is disarmed: only what it said while still
+                # armed (or our own height) tells a landing from a disarm in the air
                 if self.phase in (Phase.LAND, Phase.DISARM) and (self.phase is Phase.DISARM or self._height() < 1.0
-                                                                  or s.landed_state == MAV_LANDED_STATE_ON_GROUND):
+                                                                  or self._landed_while_armed(now)):
                     self.touchdown_t = self.touchdown_t or now
                     self._set_phase(now, Phase.DONE, self._done_reason())
                     self._finish(now, not self.mission_failure, self._done_reason())
                 else:
-                    where = "on the ground" if s.landed_state == MAV_LANDED_STATE_ON_GROUND else "in flight"
+                    on_ground = self._landed_while_armed(now) or (self.z_ground is not None and self._height() < 0.3)
+                    where = "on the ground" if on_ground or self.z_ground is None else "in flight"
                     self._abort(now, f"PX4 disarmed the vehicle {where} (mode {mode_name(s)}); "
                                      "stopped commanding, will not re-arm")
                 return
@@ -979,7 +996,7 @@ class Sequencer:
         fs = self._failsafe_reason
         if s is not None and s.link_up and now - self.status_t <= cfg.status_timeout_s:
             if self._seen_armed and not s.armed:
-                if self._px4_landing_since is not None:
+                if self._px4_landing_since is not None and (self._landed_while_armed(now) or self._height() < 1.0):
                     self._finish(now, False, f"{fs}; {self._px4_landing_how}; landed and disarmed")
                 else:
                     self._finish(now, False, f"{fs}; PX4 disarmed the vehicle (mode {mode_name(s)})")

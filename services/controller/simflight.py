@@ -46,6 +46,7 @@ from schemas.messages import (
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import Mission
 from services.controller.sequencer import PublishStatus, SendCommand, SendSetpoint, Sequencer, SequencerConfig
+from services.estimator.convert import feed_status
 from services.px4_mavlink import RESULT_NAMES
 
 
@@ -163,6 +164,8 @@ class BatchFlight:
         for a in actions:
             if isinstance(a, SendSetpoint):
                 self._sp_queue.append((self.sim.core.steps + self.setpoint_delay_steps, a))
+                if self.ekf is not None:  # the estimator service's thrust model hears every setpoint
+                    self.ekf.thrust(a.sample_t_us or self.sim.core.t_us, a.thrust)
                 t_sp = self._clock if math.isfinite(self._clock) else self.t  # when it was computed
                 self.log.setpoints.append((t_sp, a.thrust))
                 if self.log.first_setpoint_t is None:
@@ -277,6 +280,8 @@ class BatchFlight:
             self._raw_status = m
             st = self._status(m)
             t = self._now(t_msg)
+            if self.ekf is not None:
+                feed_status(self.ekf, st)  # as the estimator service does
             if self.log.status_armed_offboard_t is None and st.armed and st.nav_state_name == "OFFBOARD":
                 self.log.status_armed_offboard_t = t
             self._take(seq.on_status(st, t))
