@@ -68,7 +68,7 @@ def test_headline_flight_meets_every_goal_on_truth_and_beats_px4s_own_hold(tmp_p
     texts = [m.text for m in read_mcap(out / "recording.mcap").get(keys.STATUSTEXT.key("1"), [])]
     assert not any("Disarming denied" in t for t in texts), texts
     assert not any("Failsafe" in t for t in texts), texts
-    assert any("Landing detected" in t for t in texts), texts
+    assert any(t.startswith("Disarmed by") for t in texts), texts  # disarmed on the ground, PX4 agreeing
     # and PX4 was ours: started on the instance asked for, stopped after (its log kept)
     assert (out / "px4.log").is_file() or (out / "px4_hold" / "px4.log").is_file()
     assert not px4_sitl.px4_running(instance)

@@ -84,11 +84,14 @@ class BridgeConfig:
     confirm_heartbeat: bool = True
     gcs_forward: Endpoint | None = None
     baro_source: str = "auto"  # "auto", "highres_imu" or "altitude"
-    # PX4 SIH's ground truth (HIL_STATE_QUATERNION) is requested at this rate and published on
-    # px4/ground_truth, for reports only; a PX4 without SIH does not send it (0: not requested)
-    ground_truth_hz: float = 50.0
     imu_id: int = 0
     instrument_path: Path | None = None
+
+    @property
+    def ground_truth_hz(self) -> float:
+        """PX4 SIH's ground truth (HIL_STATE_QUATERNION) is requested at this rate and published on
+        px4/ground_truth, for reports only; a PX4 without SIH does not send it (0: not requested)."""
+        return next((hz for mid, _n, hz in self.streams if mid == mav.MSG_HIL_STATE_QUATERNION), 0.0)
 
 
 def default_streams(imu_hz: float = 250.0, local_position_hz: float = 50.0, attitude_hz: float = 50.0,
@@ -242,7 +245,7 @@ def config_from_args(args: argparse.Namespace, env: dict[str, str] | None = None
                         quaternion_tolerance=args.quaternion_tolerance, max_body_rate_rad_s=args.max_body_rate_rad_s,
                         max_speed_m_s=args.max_speed_m_s),
         command_attempts=args.command_attempts, confirm_heartbeat=not args.no_confirm_heartbeat, gcs_forward=gcs,
-        baro_source=args.baro_source, imu_id=args.imu_id, ground_truth_hz=args.ground_truth_rate_hz,
+        baro_source=args.baro_source, imu_id=args.imu_id,
         instrument_path=Path(args.instrument_latency) if args.instrument_latency else None,
     )
 
