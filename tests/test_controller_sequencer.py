@@ -548,17 +548,6 @@ def test_px4_reporting_landed_during_the_descent_is_a_touchdown_too():
     assert [c[1] for c in px4.commands].count("disarm") == 1
 
 
-def test_touchdown_confirm_s_is_ignored():
-    # kept for old parameter files only: the landing is the same whatever its value
-    timelines = []
-    for v in (0.01, 50.0):
-        px4 = make(px4={"land_detect_s": 1.0, "auto_disarm_s": None}, touchdown_confirm_s=v)
-        px4.run(80.0)
-        assert px4.seq.success
-        timelines.append(px4.seq.timeline)
-    assert timelines[0] == timelines[1]
-
-
 def test_flight_setpoints_carry_the_px4_time_of_the_estimate_they_answer():
     px4 = make()
     px4.run(80.0)

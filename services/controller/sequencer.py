@@ -183,7 +183,6 @@ class SequencerConfig:
     landed_thrust: float = 0.0
     thrust_cut_s: float = 0.3
     fall_vz_m_s: float = 0.5
-    touchdown_confirm_s: float = 3.0  # unused (kept for parameter files)
     land_timeout_s: float = 120.0  # LAND longer than this: failsafe (PX4 lands)
     # FAILSAFE, PX4 landing by itself: keep watching (commanding nothing) until it disarms, at most
     # this long, so that the outcome (landed and disarmed, or not) is known (0: stop at once)
@@ -197,7 +196,7 @@ class SequencerConfig:
                "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
                "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
                "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s",
-               "arm_answer_wait_s", "touchdown_confirm_s", "thrust_cut_s", "fall_vz_m_s")
+               "arm_answer_wait_s", "thrust_cut_s", "fall_vz_m_s")
         for name in pos:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
