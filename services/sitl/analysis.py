@@ -224,9 +224,11 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
             out["touchdown_speed_m_s"] = float(max(abs(vz[i - 1]), abs(vz[i])))
             break
 
+    # disarmed at the end, on the ground: the simulator's truth says where the vehicle is (PX4 may
+    # accept a disarm on "maybe landed", before its landed state follows); without truth PX4's word
     last = f.vehicle[-1] if f.vehicle else None
-    out["landed_disarmed"] = bool(last and not last.armed and last.landed_state == 1
-                                  and any(v.armed for v in f.vehicle))
+    on_ground = f.truth[-1].on_ground if f.truth else bool(last and last.landed_state == 1)
+    out["landed_disarmed"] = bool(last and not last.armed and on_ground and any(v.armed for v in f.vehicle))
     final = f.controller[-1] if f.controller else None
     out["controller_final_phase"] = final.phase if final else None
     out["controller_final_reason"] = final.reason if final else None
