@@ -364,7 +364,8 @@ def _print_comparison(s: dict, out) -> None:
     def f(v, unit, digits=3):
         return "n/a" if v is None else f"{v:.{digits}f}{unit}" if isinstance(v, float) else str(v)
 
-    ours_e, px4_e = s.get("estimator_rmse") or {}, p.get("px4_estimate_rmse") or {}
+    # each estimator on the same flight (ours): our EKF against PX4's EKF2
+    ours_e, px4_e = s.get("estimator_rmse") or {}, s.get("px4_estimate_rmse") or {}
     out.write(
         "\nour stack against PX4's own position hold (same mission, judged on SIH's ground truth)\n"
         f"  hold RMS              ours {f(s.get('hover_rms_m'), ' m')}   PX4 {f(p.get('hover_rms_m'), ' m')}\n"
