@@ -266,8 +266,9 @@ def start(install: Px4Install, instance: int | None = None, *, base: Path | None
           speed_factor: float = 1.0, params: dict[str, float] | None = None) -> Px4Process:
     """Boot a fresh PX4 SITL SIH quadrotor on ``instance`` (default: the first free one from 1) and
     wait until its startup script has finished. Raises Px4SitlError with PX4's last log lines when
-    it cannot start. ``params``: PX4 parameters set at boot (``param set`` before the airframe runs
-    is not possible here; they are applied through the environment ``PX4_PARAM_<NAME>``)."""
+    it cannot start. ``params``: PX4 parameters set at boot, through the environment
+    (``PX4_PARAM_<NAME>``, which PX4's init.d-posix/rcS applies after the airframe's defaults);
+    build folders only."""
     base = (base or default_base_dir()).resolve()
     if instance is None:
         instance = pick_instance(base=base)

@@ -233,7 +233,7 @@ def _print_summary(s: dict, out, who: str = "our stack") -> None:
 
 def _resolve_px4(args) -> tuple[px4_sitl.Px4Install | None, int]:
     """Which PX4 flies: (an install to start, instance) or (None, instance of a running PX4).
-    Raises Px4SitlError / ConfigError with the reason."""
+    Raises Px4SitlError with the reason."""
     install = px4_sitl.find_install(args.px4_sitl)
     if install is not None:
         return install, args.instance if args.instance is not None else px4_sitl.pick_instance()
@@ -286,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     out.write(f"flight folder {flight_dir}\n")
     px4: px4_sitl.Px4Process | None = None
 
-    def boot(folder: Path) -> px4_sitl.Px4Process | None:
+    def boot() -> px4_sitl.Px4Process | None:
         if install is None:
             return None
         out.write(f"starting PX4 SITL instance {instance} from {install}\n")
@@ -304,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
                 pass
 
     try:
-        px4 = boot(flight_dir)
+        px4 = boot()
         code, summary = _fly(args, services, env, conf, flight_dir, out)
         if not peer or summary is None:
             return code
@@ -315,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         if install is not None:
             shutdown(px4, flight_dir)
             px4 = None
-            px4 = boot(peer_dir)
+            px4 = boot()
         out.write("\nnow PX4's own offboard position hold flies the same mission (the baseline)\n")
         peer_env = {**env, "FLIGHTSTACK_FLIGHT_DIR": str(peer_dir)}
         _, peer_summary = _fly(args, launcher.with_extra_args(services, "controller", ["--setpoints", "position"]),
@@ -327,7 +327,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"flightstack sitl: {exc}", file=sys.stderr)
         return 1
     finally:
-        shutdown(px4, flight_dir if px4 is None or not (flight_dir / "px4_hold").exists() else flight_dir / "px4_hold")
+        # the PX4 still running flew the last flight: its log goes with that flight's folder
+        shutdown(px4, flight_dir / "px4_hold" if (flight_dir / "px4_hold").exists() else flight_dir)
 
 
 def compare_with_px4(flight_dir: Path, ours: dict, theirs: dict | None, vehicle: str) -> dict:
