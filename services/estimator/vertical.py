@@ -96,20 +96,28 @@ class VerticalParams:
 
 
 def _sym_update(P: list[list[float]], x: list[float], H: dict[int, float], y: float, r: float) -> float:
-    """Scalar Kalman update (Joseph form) with a sparse H; returns the innovation variance."""
-    ph = [sum(P[i][j] * h for j, h in H.items()) for i in range(N)]  # P H^T
-    s = sum(ph[j] * h for j, h in H.items()) + r
+    """Scalar Kalman update with a sparse H; returns the innovation variance. With the optimal gain
+    the Joseph form equals ``P - h h^T / s`` (``h = P H^T``), computed here on the upper triangle
+    and mirrored (symmetric by construction)."""
+    items = tuple(H.items())
+    ph = [0.0] * N
+    for i in range(N):
+        row = P[i]
+        acc = 0.0
+        for j, h in items:
+            acc += row[j] * h
+        ph[i] = acc
+    s = r
+    for j, h in items:
+        s += ph[j] * h
     inv = 1.0 / s
-    K = [v * inv for v in ph]
+    gy = y * inv
     for i in range(N):
-        x[i] += K[i] * y
-    # P - K h^T - h K^T + s K K^T  (h = P H^T)
-    for i in range(N):
-        Ki = K[i]
-        phi = ph[i]
+        x[i] += ph[i] * gy
+        a = ph[i] * inv
         row = P[i]
         for j in range(i, N):
-            v = row[j] - Ki * ph[j] - phi * K[j] + s * Ki * K[j]
+            v = row[j] - a * ph[j]
             row[j] = v
             P[j][i] = v
     return s
@@ -249,11 +257,18 @@ class VerticalFilter:
         x[Z] += x[VZ] * dt
         x[VZ] += acc * dt
         # P = F P F^T + Q with F = I except row Z: [1, dt, ...], row VZ: [0, f11, f_b, f_k, 0, 0]
-        rz = [P[Z][j] + dt * P[VZ][j] for j in range(N)]
-        rv = [f11 * P[VZ][j] + f_b * P[BA][j] + f_k * P[KT][j] for j in range(N)]
-        for j in range(N):
-            P[Z][j] = P[j][Z] = rz[j]
-            P[VZ][j] = P[j][VZ] = rv[j]
+        pz, pv = P[Z], P[VZ]
+        rz = [a + dt * b for a, b in zip(pz, pv, strict=True)]
+        if model:  # f_b = 0
+            rv = [f11 * b + f_k * k for b, k in zip(pv, P[KT], strict=True)]
+        else:  # f11 = 1, f_k = 0
+            rv = [b + f_b * a for b, a in zip(pv, P[BA], strict=True)]
+        P[Z] = rz
+        P[VZ] = rv
+        for j in range(2, N):
+            row = P[j]
+            row[Z] = rz[j]
+            row[VZ] = rv[j]
         pzz = rz[Z] + dt * rz[VZ]
         pzv = f11 * rz[VZ] + f_b * rz[BA] + f_k * rz[KT]
         pvv = f11 * rv[VZ] + f_b * rv[BA] + f_k * rv[KT]
@@ -395,7 +410,9 @@ class VerticalFilter:
         return True
 
     def finite(self) -> bool:
-        s = sum(self.x) + sum(self.P[i][i] for i in range(N))
+        x, P = self.x, self.P
+        s = (x[0] + x[1] + x[2] + x[3] + x[4] + x[5] + P[0][0] + P[1][1] + P[2][2] + P[3][3] + P[4][4]
+             + P[5][5])
         return s - s == 0.0
 
     def covariance_upper(self) -> tuple[float, ...]:
