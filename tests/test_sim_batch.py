@@ -10,6 +10,7 @@ from schemas.messages import (
     AttitudeSetpoint,
     BaroAltitude,
     CommandAck,
+    GpsSample,
     GroundTruth,
     ImuSample,
     LocalPosition,
@@ -51,16 +52,18 @@ def test_output_rates_and_clock():
     for m in msgs:
         count[type(m)] = count.get(type(m), 0) + 1
     assert count[ImuSample] == 250
-    assert count[LocalPosition] == count[BaroAltitude] == count[Px4Attitude] == 50
+    assert count[LocalPosition] == count[Px4Attitude] == 50
+    assert count[BaroAltitude] == 10  # as PX4 streams SIH's baro
+    assert count[GpsSample] == 8  # SIH's GPS
     assert count[GroundTruth] == 100
     assert 5 <= count[VehicleStatus] <= 7
     assert sim.time_us == 1_000_000
     imu = [m for m in msgs if isinstance(m, ImuSample)]
     assert [m.t_us for m in imu[:3]] == [4000, 8000, 12000]
     assert [m.seq for m in imu[:3]] == [1, 2, 3]
-    # baro rides on every 5th IMU sample (50 Hz), as HIGHRES_IMU's fields_updated does
+    # baro rides on every 25th IMU sample (10 Hz), as HIGHRES_IMU's fields_updated does
     with_baro = [m for m in imu if m.pressure_alt_m == m.pressure_alt_m]
-    assert len(with_baro) == 50
+    assert len(with_baro) == 10
     truth = [m for m in msgs if isinstance(m, GroundTruth)]
     assert truth[-1].t_us == 1_000_000 and truth[-1].on_ground
     baro = [m for m in msgs if isinstance(m, BaroAltitude)]
@@ -406,7 +409,7 @@ def test_position_target_fields_as_mavlink_receiver_reads_them():
 
 
 def test_acceleration_only_setpoint_accelerates():
-    sim = ready_sim()
+    sim = ready_sim(noise=0.0)  # the control law on a perfect estimate
     sim.set_position_target(0.0, 0.0, -3.0)
     offboard_armed(sim)
     for _ in range(150):
@@ -424,7 +427,7 @@ def test_acceleration_only_setpoint_accelerates():
 
 
 def test_position_setpoint_flies_there():
-    sim = ready_sim()
+    sim = ready_sim(noise=0.0)  # the control law on a perfect estimate
     sim.set_position_target(1.0, -1.0, -4.0, yaw_rad=0.5)
     offboard_armed(sim)
     for _ in range(160):

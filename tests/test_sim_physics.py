@@ -225,7 +225,7 @@ def test_imu_noise_does_not_depend_on_other_outputs_or_their_rates():
         t = 4000 * (k + 1)
         seq_a.append(a.imu(pl, t, 0.004))
         for _ in range(3):  # b's other outputs read 3x as often
-            b.local_position(pl)
+            b.local_position(pl, t)
             b.attitude(pl, t)
             b.baro(pl, 0.02)
         seq_b.append(b.imu(pl, t, 0.004))
@@ -270,7 +270,7 @@ def test_params_file_overrides(tmp_path):
     ({"mass_kg": 0}, "mass_kg must be > 0"),
     ({"max_thrust_n": -5.0}, "max_thrust_n must be > 0"),
     ({"drag_n_per_m_s": -1.0}, "drag_n_per_m_s must be >= 0"),
-    ({"accel_noise_m_s2": float("inf")}, "accel_noise_m_s2 must be finite"),
+    ({"accel_noise_m_s2": (0.5, float("inf"), 1.4)}, "accel_noise_m_s2 must be finite"),
     ({"imu_hz": True}, "imu_hz must be a number"),
     ({"home_alt_amsl_m": None}, "home_alt_amsl_m must be a number"),
     ({"wind_ned_m_s": "abc"}, "wind_ned_m_s must be 3 numbers"),

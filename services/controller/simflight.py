@@ -7,7 +7,8 @@ on the emulated PX4. Used by ``bench/report_controller.py`` and by tests.
 What it models of the real stack (all configurable):
 
 - the estimate: the project's EKF core (``services.estimator.ekf``, model ``default``) fed with
-  the sim's IMU and PX4's local position z as the altimeter, as the estimator service does; if
+  the sim's IMU, baro, GPS, PX4's heading and status and the commanded thrust, as the estimator
+  service does by default; if
   that core is not importable, PX4's LocalPosition z / vz is used as the estimate (``estimate_source``
   says which);
 - setpoint latency: a setpoint computed on IMU sample k reaches PX4 after ``setpoint_delay_steps``
@@ -33,8 +34,10 @@ from typing import Any
 import msgspec
 
 from schemas.messages import (
+    BaroAltitude,
     EstimatorHealth,
     EstimatorState,
+    GpsSample,
     GroundTruth,
     ImuSample,
     LocalPosition,
@@ -46,7 +49,7 @@ from schemas.messages import (
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import Mission
 from services.controller.sequencer import PublishStatus, SendCommand, SendSetpoint, Sequencer, SequencerConfig
-from services.estimator.convert import feed_status
+from services.estimator.convert import feed_attitude, feed_baro, feed_gps, feed_status
 from services.px4_mavlink import RESULT_NAMES
 
 
@@ -118,7 +121,7 @@ class BatchFlight:
                 from services.estimator.ekf import make_ekf
 
                 self.ekf = make_ekf("default")
-                self.estimate_source = "ekf (services.estimator, model default; altimeter: PX4 local position z)"
+                self.estimate_source = "ekf (services.estimator, model default; altimeter: baro, GPS)"
             except ImportError:
                 if estimate_source == "ekf":
                     raise
@@ -270,11 +273,14 @@ class BatchFlight:
                                                seq.thrust, seq.alt.hover))
         elif isinstance(m, LocalPosition):
             self._lp = m
-            if self.ekf is not None:
-                self.ekf.altimeter(m.t_us, m.z_ned_m, m.z_reset_counter)
             self._take(seq.on_local_position(m, self._now(t_msg)))
+        elif isinstance(m, BaroAltitude | GpsSample):
+            if self.ekf is not None:  # the estimator service's default inputs
+                feed_baro(self.ekf, m) if isinstance(m, BaroAltitude) else feed_gps(self.ekf, m)
         elif isinstance(m, Px4Attitude):
             self._att = m
+            if self.ekf is not None:
+                feed_attitude(self.ekf, m)
             self._take(seq.on_px4_yaw(m.yaw_rad, self._now(t_msg)))
         elif isinstance(m, VehicleStatus):
             self._raw_status = m
@@ -347,8 +353,19 @@ def wait_boot(flight: BatchFlight, seconds: float) -> None:
                 flight._estimate_from_ekf(m)
             elif isinstance(m, LocalPosition):
                 flight._lp = m
-                if flight.ekf is not None:
-                    flight.ekf.altimeter(m.t_us, m.z_ned_m, m.z_reset_counter)
+            elif isinstance(m, BaroAltitude | GpsSample | Px4Attitude | VehicleStatus) and flight.ekf is not None:
+                _feed(flight.ekf, m)
+
+
+def _feed(ekf, m) -> None:
+    if isinstance(m, BaroAltitude):
+        feed_baro(ekf, m)
+    elif isinstance(m, GpsSample):
+        feed_gps(ekf, m)
+    elif isinstance(m, VehicleStatus):
+        feed_status(ekf, m)
+    else:
+        feed_attitude(ekf, m)
 
 
 def rms(values: list[float]) -> float:

@@ -34,6 +34,7 @@ from services.sim.dynamics import Plant
 from services.sim.params import SimParams
 
 NAN = float("nan")
+DESCENT_TRAJECTORY_VZ_THRESHOLD = 0.6  # m/s, MulticopterLandDetector.h
 
 # nav_states used by the controllers below (numbers from services.px4_modes)
 AUTO_MISSION, AUTO_LOITER, AUTO_RTL = pm.NAV_AUTO_MISSION, pm.NAV_AUTO_LOITER, pm.NAV_AUTO_RTL
@@ -122,7 +123,22 @@ class Autopilot:
         self.taken_off_since_arming = False
         self.armed_since_us = 0
         self.landed_since_us: int | None = None
-        self.contact_since_us: int | None = None
+        # MulticopterLandDetector: three stages, each held for LNDMC_TRIG_TIME / 3 before it is
+        # true, false at once (src/modules/land_detector/MulticopterLandDetector.cpp)
+        self.ground_contact = True
+        self.maybe_landed = True
+        self._contact_since_us: int | None = None
+        self._maybe_since_us: int | None = None
+        self._landed_since_cond_us: int | None = None
+        self._vz_sp = NAN  # the position controller's vertical velocity setpoint (in_descend)
+        self._hte_valid_since_us: int | None = None  # hover thrust estimate valid (position control in air)
+        # PX4's estimate (EKF2): what its controllers and land detector act on (set_estimate)
+        self.ex, self.ey, self.ez = plant.x, plant.y, plant.z
+        self.evx = self.evy = self.evz = 0.0
+        self.eq = (plant.qw, plant.qx, plant.qy, plant.qz)
+        # gyro as the rate controller sees it: low-passed at IMU_GYRO_CUTOFF, its derivative at IMU_DGYRO_CUTOFF
+        self._gyro_f = [0.0, 0.0, 0.0]
+        self._dgyro_f = [0.0, 0.0, 0.0]
         self.last_signal_us: int | None = None  # last setpoint that refreshed the offboard signal
         self.offboard_attitude = False  # the last offboard_control_mode runs the attitude controller
         self.setpoint: OffboardSetpoint | None = None
@@ -138,7 +154,6 @@ class Autopilot:
         self._yaw_ff = NAN
         self._rates_direct: tuple[float, float, float] | None = None  # offboard body-rate setpoint
         self._rate_int = [0.0, 0.0, 0.0]
-        self._prev_rates = (0.0, 0.0, 0.0)
         self._vel_int = [0.0, 0.0, 0.0]
         self._hold_pos: tuple[float, float, float] | None = None
         self._hold_yaw = 0.0
@@ -148,6 +163,17 @@ class Autopilot:
         self._land_xy: tuple[float, float] | None = None
         self.torque_sp = (0.0, 0.0, 0.0)
         self.rate_sp = (0.0, 0.0, 0.0)
+
+    # --- PX4's estimate -----------------------------------------------------------------
+
+    def set_estimate(self, local_position, q_wxyz) -> None:
+        """The estimate PX4's controllers use: local position (x, y, z, vx, vy, vz NED) and attitude."""
+        self.ex, self.ey, self.ez, self.evx, self.evy, self.evz = local_position
+        self.eq = q_wxyz
+
+    def _est_yaw(self) -> float:
+        qw, qx, qy, qz = self.eq
+        return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
     # --- small helpers ------------------------------------------------------------------
 
@@ -164,16 +190,14 @@ class Autopilot:
             self._enter_mode(nav, t_us)
 
     def _enter_mode(self, nav: int, t_us: int) -> None:
-        pl = self.plant
-        yaw = pl.euler()[2]
-        self._hold_pos = (pl.x, pl.y, pl.z)
-        self._hold_yaw = yaw
-        self._land_xy = (pl.x, pl.y)
+        self._hold_pos = (self.ex, self.ey, self.ez)
+        self._hold_yaw = self._est_yaw()
+        self._land_xy = (self.ex, self.ey)
         if nav == AUTO_RTL:
             self._rtl_phase = "climb"
             self._rtl_phase_since = t_us
-            h = self.home[2] - pl.z
-            d = math.hypot(pl.x - self.home[0], pl.y - self.home[1])
+            h = self.home[2] - self.ez
+            d = math.hypot(self.ex - self.home[0], self.ey - self.home[1])
             ret = self.params["RTL_RETURN_ALT"]
             cone = self.params["RTL_CONE_ANG"]
             if 0.0 < cone < 90.0:
@@ -324,8 +348,10 @@ class Autopilot:
         self.taken_off_since_arming = False
         self.in_air = not self.plant.on_ground
         self.landed_since_us = t_us
-        self.contact_since_us = None
-        self.home = (self.plant.x, self.plant.y, self.plant.z if self.plant.on_ground else self.home[2])
+        self.ground_contact = self.maybe_landed = not self.in_air
+        self._contact_since_us = self._maybe_since_us = self._landed_since_cond_us = t_us
+        # PX4's home: the estimate where it armed
+        self.home = (self.ex, self.ey, self.ez if self.plant.on_ground else self.home[2])
         self._reset_controllers()
         self._enter_mode(self.nav_state, t_us)
         self.status_changes += 1
@@ -335,7 +361,8 @@ class Autopilot:
     def disarm(self, t_us: int, force: bool = False, reason: str = "external command") -> int:
         if not self.armed:
             return mav.MAV_RESULT_ACCEPTED
-        if self.in_air and not force:
+        # Commander: disarm needs the land detector's landed or maybe_landed
+        if self.in_air and not self.maybe_landed and not force:
             self._text(t_us, mav.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
             return mav.MAV_RESULT_TEMPORARILY_REJECTED
         self._do_disarm(t_us, reason)
@@ -344,6 +371,7 @@ class Autopilot:
     def _do_disarm(self, t_us: int, reason: str) -> None:
         self.armed = False
         self.in_air = False
+        self.ground_contact = self.maybe_landed = True
         self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
         self.status_changes += 1
         self._text(t_us, mav.MAV_SEVERITY_INFO, f"Disarmed by {reason}")
@@ -470,7 +498,6 @@ class Autopilot:
     # --- commander tick (position_hz) ---------------------------------------------------
 
     def update_commander(self, t_us: int) -> None:
-        pl = self.plant
         prm = self.params
         # offboard loss failsafe
         if self.armed and self.nav_state == OFFBOARD and not self.failsafe and not self.signal_ok(t_us):
@@ -480,34 +507,7 @@ class Autopilot:
             self._failsafe_action(t_us)
         # land detector (only meaningful when armed)
         if self.armed:
-            height = self.home[2] - pl.z
-            if not self.in_air:
-                if not pl.on_ground and height > self.p.takeoff_height_m:
-                    self.in_air = True
-                    self.taken_off_since_arming = True
-                    self.landed_since_us = None
-                    self.contact_since_us = None
-                    self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
-                    self.status_changes += 1
-                    self._text(t_us, mav.MAV_SEVERITY_INFO, "Takeoff detected")
-            else:
-                if pl.on_ground:
-                    if self.contact_since_us is None:
-                        self.contact_since_us = t_us
-                    elif t_us - self.contact_since_us >= self.p.land_detect_s * 1e6:
-                        self.in_air = False
-                        self.landed_since_us = t_us
-                        self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
-                        self.status_changes += 1
-                        self._text(t_us, mav.MAV_SEVERITY_INFO, "Landing detected")
-                else:
-                    self.contact_since_us = None
-                    landing = self.nav_state in (AUTO_LAND, AUTO_PRECLAND, DESCEND) or (
-                        self.nav_state == AUTO_RTL and self._rtl_phase == "land")
-                    ls = mav.MAV_LANDED_STATE_LANDING if landing else mav.MAV_LANDED_STATE_IN_AIR
-                    if ls != self.landed_state:
-                        self.landed_state = ls
-                        self.status_changes += 1
+            self._land_detector(t_us)
             # auto-disarm
             if not self.in_air and self.landed_since_us is not None:
                 if self.taken_off_since_arming:
@@ -520,8 +520,71 @@ class Autopilot:
                         self._do_disarm(t_us, "auto preflight disarming")
         # navigator transitions: a finished takeoff switches to Hold
         if (self.armed and self.nav_state == AUTO_TAKEOFF
-                and self.home[2] - pl.z >= prm["MIS_TAKEOFF_ALT"] - 0.1):
+                and self.home[2] - self.ez >= prm["MIS_TAKEOFF_ALT"] - 0.1):
             self._user_mode(t_us, AUTO_LOITER)
+
+    def _land_detector(self, t_us: int) -> None:
+        """PX4's MulticopterLandDetector on PX4's own estimate and thrust setpoint: ground contact
+        (low thrust, no vertical / horizontal movement, commanded descent in position control)
+        -> maybe landed (minimal thrust, no rotation) -> landed, each stage held LNDMC_TRIG_TIME/3.
+        Not landed means in air ("Takeoff detected"); landed means on ground ("Landing detected")."""
+        prm = self.params
+        stage_us = prm["LNDMC_TRIG_TIME"] * 1e6 / 3.0
+        thrust = _clip(self._thrust_sp, 0.0, 1.0)
+        climb_rate_control = self.climb_rate_control
+        hover = self.hover_thrust
+        thr_min = prm["MPC_THR_MIN"]
+        hte_valid = (prm["MPC_USE_HTE"] >= 1 and self._hte_valid_since_us is not None
+                     and t_us - self._hte_valid_since_us >= 1_000_000)
+        low_throttle = thrust <= thr_min + (hover - thr_min) * (0.6 if hte_valid else 0.3)
+        vz_max = prm["LNDMC_Z_VEL_MAX"] * (2.5 if self.maybe_landed else 1.0)
+        vertical_movement = abs(self.evz) > vz_max
+        horizontal_movement = math.hypot(self.evx, self.evy) > prm["LNDMC_XY_VEL_MAX"]
+        contact = low_throttle and not vertical_movement and not horizontal_movement
+        if climb_rate_control and not self.maybe_landed and self.in_air:
+            # ground contact requires commanded descent until landed (DESCENT_TRAJECTORY_VZ_THRESHOLD)
+            contact = contact and self._vz_sp == self._vz_sp and self._vz_sp > DESCENT_TRAJECTORY_VZ_THRESHOLD
+        # maybe landed: minimal thrust and no rotation
+        sys_min = thr_min + (hover - thr_min) * 0.1 if climb_rate_control else prm["MPC_MANTHR_MIN"] + 0.01
+        rot_max = math.radians(prm["LNDMC_ROT_MAX"]) * (2.5 if self.maybe_landed else 1.0)
+        gf = self._gyro_f
+        rotating = math.hypot(gf[0], gf[1]) > rot_max
+        self.ground_contact, self._contact_since_us = _hysteresis(contact, self.ground_contact, self._contact_since_us,
+                                                                  t_us, stage_us)
+        maybe = thrust <= sys_min and not rotating and self.ground_contact
+        self.maybe_landed, self._maybe_since_us = _hysteresis(maybe, self.maybe_landed, self._maybe_since_us, t_us,
+                                                              stage_us)
+        landed, self._landed_since_cond_us = _hysteresis(self.maybe_landed, not self.in_air,
+                                                         self._landed_since_cond_us, t_us, stage_us)
+        if self.in_air and landed:
+            self.in_air = False
+            self.landed_since_us = t_us
+            self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
+            self.status_changes += 1
+            self._text(t_us, mav.MAV_SEVERITY_INFO, "Landing detected")
+        elif not self.in_air and not landed:
+            self.in_air = True
+            self.taken_off_since_arming = True
+            self.landed_since_us = None
+            self.landed_state = mav.MAV_LANDED_STATE_IN_AIR
+            self.status_changes += 1
+            self._text(t_us, mav.MAV_SEVERITY_INFO, "Takeoff detected")
+        if self.in_air:
+            landing = self.nav_state in (AUTO_LAND, AUTO_PRECLAND, DESCEND) or (
+                self.nav_state == AUTO_RTL and self._rtl_phase == "land")
+            ls = mav.MAV_LANDED_STATE_LANDING if landing else mav.MAV_LANDED_STATE_IN_AIR
+            if ls != self.landed_state:
+                self.landed_state = ls
+                self.status_changes += 1
+
+    @property
+    def climb_rate_control(self) -> bool:
+        """vehicle_control_mode.flag_control_climb_rate_enabled: PX4's position controller runs
+        (every mode but offboard attitude / rates and Termination)."""
+        if self.nav_state == TERMINATION:
+            return False
+        sp = self.setpoint
+        return not (self.nav_state == OFFBOARD and sp is not None and sp.kind in ("attitude", "rates"))
 
     def _failsafe_action(self, t_us: int) -> None:
         """COM_OBL_RC_ACT (0 Position, 1 Altitude, 2 Stabilized need RC: there is none, so
@@ -547,13 +610,14 @@ class Autopilot:
 
     def update_position(self, t_us: int, dt: float) -> None:
         """Navigator + position controller: sets the attitude and thrust setpoints."""
-        pl = self.plant
         prm = self.params
         self._rates_direct = None
         self._yaw_ff = NAN
+        self._vz_sp = NAN
         if not self.armed or self.nav_state == TERMINATION:
-            self._att_sp = (pl.qw, 0.0, 0.0, pl.qz)
+            self._att_sp = _level(self.eq)
             self._thrust_sp = 0.0
+            self._hte_valid_since_us = None
             return
         nav = self.nav_state
         sp = self.setpoint
@@ -562,14 +626,16 @@ class Autopilot:
             self._thrust_sp = sp.thrust
             self._yaw_ff = sp.yaw_ff
             self._vel_int = [0.0, 0.0, 0.0]
+            self._hte_valid_since_us = None
             return
         if nav == OFFBOARD and sp is not None and sp.kind == "rates":
-            self._att_sp = (pl.qw, pl.qx, pl.qy, pl.qz)  # the attitude loop is off; resume from here
+            self._att_sp = self.eq  # the attitude loop is off; resume from here
             self._rates_direct = sp.rates
             self._thrust_sp = sp.thrust
             self._vel_int = [0.0, 0.0, 0.0]
+            self._hte_valid_since_us = None
             return
-        hp = self._hold_pos or (pl.x, pl.y, pl.z)
+        hp = self._hold_pos or (self.ex, self.ey, self.ez)
         pos = [hp[0], hp[1], hp[2]]
         vel_ff = [0.0, 0.0, 0.0]
         acc_ff = [0.0, 0.0, 0.0]
@@ -600,44 +666,50 @@ class Autopilot:
         elif nav == AUTO_TAKEOFF:
             pos = [hp[0], hp[1], self.home[2] - prm["MIS_TAKEOFF_ALT"]]
         elif nav in (AUTO_LAND, AUTO_PRECLAND, DESCEND):
-            lx, ly = self._land_xy or (pl.x, pl.y)
+            lx, ly = self._land_xy or (self.ex, self.ey)
             pos = [lx, ly, NAN]
             vel_ff[2] = self._land_speed()
             idle = not self.in_air
         elif nav == AUTO_RTL:
             pos, vel_ff, idle = self._rtl(t_us, pos, vel_ff)
-        if idle:
-            self._att_sp = (pl.qw, 0.0, 0.0, pl.qz)
+        # on the ground PX4's position controller idles; so it does once the land detector says
+        # maybe landed ("if we have maybe_landed, the mc_pos_control goes into idle")
+        if idle or (self.in_air and self.maybe_landed):
+            self._att_sp = _level(self.eq)
             self._thrust_sp = 0.0
             self._vel_int = [0.0, 0.0, 0.0]
+            self._hte_valid_since_us = None
             return
+        if self.in_air and self._hte_valid_since_us is None:
+            self._hte_valid_since_us = t_us
+        elif not self.in_air:
+            self._hte_valid_since_us = None
         self._position_control(pos, vel_ff, yaw, dt, vmax_xy, vmax_up, vmax_dn, acc_ff, vel_ctrl)
 
     def _land_speed(self) -> float:
         prm = self.params
-        h = self.home[2] - self.plant.z
+        h = self.home[2] - self.ez
         return prm["MPC_LAND_SPEED"] if h < prm["MPC_LAND_ALT1"] else prm["MPC_Z_VEL_MAX_DN"]
 
     def _rtl(self, t_us: int, pos: list, vel_ff: list) -> tuple[list, list, bool]:
-        pl = self.plant
         prm = self.params
         hx, hy, hz = self.home
         ph = self._rtl_phase
         if ph == "climb":
             pos = [pos[0], pos[1], hz - self._rtl_alt]
-            if hz - pl.z >= self._rtl_alt - 0.3:
+            if hz - self.ez >= self._rtl_alt - 0.3:
                 ph = "return"
         elif ph == "return":
             pos = [hx, hy, hz - self._rtl_alt]
-            if math.hypot(pl.x - hx, pl.y - hy) < 0.5:
+            if math.hypot(self.ex - hx, self.ey - hy) < 0.5:
                 ph = "descend"
         elif ph == "descend":
             target = min(self._rtl_alt, prm["RTL_DESCEND_ALT"])
             pos = [hx, hy, hz - target]
-            if hz - pl.z <= target + 0.3:
+            if hz - self.ez <= target + 0.3:
                 ph = "loiter"
         elif ph == "loiter":
-            pos = [hx, hy, pl.z if self._hold_pos is None else pos[2]]
+            pos = [hx, hy, self.ez if self._hold_pos is None else pos[2]]
             if t_us - self._rtl_phase_since >= prm["RTL_LAND_DELAY"] * 1e6:
                 ph = "land"
         if ph == "land":
@@ -646,7 +718,7 @@ class Autopilot:
         if ph != self._rtl_phase:
             self._rtl_phase = ph
             self._rtl_phase_since = t_us
-            self._hold_pos = (pl.x, pl.y, pl.z)
+            self._hold_pos = (self.ex, self.ey, self.ez)
             if ph == "land":
                 self.status_changes += 1
         return pos, vel_ff, ph == "land" and not self.in_air
@@ -659,7 +731,7 @@ class Autopilot:
         pl = self.plant
         prm = self.params
         g = self.p.gravity_m_s2
-        cur = (pl.x, pl.y, pl.z)
+        cur = (self.ex, self.ey, self.ez)
         kp = (prm["MPC_XY_P"], prm["MPC_XY_P"], prm["MPC_Z_P"])
         vsp = [0.0, 0.0, 0.0]
         for i in range(3):
@@ -669,8 +741,9 @@ class Autopilot:
             vsp[0] *= vmax_xy / nxy
             vsp[1] *= vmax_xy / nxy
         vsp[2] = _clip(vsp[2], -vmax_up, vmax_dn)
-        vel = (pl.vx, pl.vy, pl.vz)
-        acc = (pl.ax, pl.ay, pl.az)
+        self._vz_sp = vsp[2]
+        vel = (self.evx, self.evy, self.evz)
+        acc = (pl.ax, pl.ay, pl.az)  # PX4: the estimator's acceleration (only the xy D term uses it)
         kvp = (prm["MPC_XY_VEL_P_ACC"], prm["MPC_XY_VEL_P_ACC"], prm["MPC_Z_VEL_P_ACC"])
         kvi = (prm["MPC_XY_VEL_I_ACC"], prm["MPC_XY_VEL_I_ACC"], prm["MPC_Z_VEL_I_ACC"])
         kvd = (prm["MPC_XY_VEL_D_ACC"], prm["MPC_XY_VEL_D_ACC"], prm["MPC_Z_VEL_D_ACC"])
@@ -713,14 +786,28 @@ class Autopilot:
 
     # --- attitude + rate control + mixer (control_hz) -----------------------------------
 
-    def update_attitude(self, dt: float) -> None:
+    def update_attitude(self, dt: float, gyro_rad_s=None, q_wxyz=None) -> None:
+        """Attitude P + rate PID + mixer on what PX4 measures: the gyro sample (low-passed at
+        IMU_GYRO_CUTOFF, its derivative at IMU_DGYRO_CUTOFF, as PX4's sensors module and
+        RateControl do) and the attitude estimate. Without them (tests), the truth."""
         pl = self.plant
+        prm = self.params
+        if gyro_rad_s is None:
+            gyro_rad_s = (pl.wx, pl.wy, pl.wz)
+        if q_wxyz is None:
+            q_wxyz = (pl.qw, pl.qx, pl.qy, pl.qz)
+        gf, df = self._gyro_f, self._dgyro_f
+        a = _lowpass_alpha(prm["IMU_GYRO_CUTOFF"], dt)
+        ad = _lowpass_alpha(prm["IMU_DGYRO_CUTOFF"], dt)
+        for i in range(3):
+            prev = gf[i]
+            gf[i] += a * (gyro_rad_s[i] - prev)
+            df[i] += ad * ((gf[i] - prev) / dt - df[i])
         if not self.armed or self.nav_state == TERMINATION:  # Termination: outputs off
             pl.set_motors(0.0, 0.0, 0.0, 0.0)
             self._rate_int[0] = self._rate_int[1] = self._rate_int[2] = 0.0
             return
-        prm = self.params
-        qw, qx, qy, qz = pl.qw, pl.qx, pl.qy, pl.qz
+        qw, qx, qy, qz = q_wxyz
         direct = self._rates_direct
         if direct is not None:  # offboard body rates: the attitude loop is bypassed
             rr, rp, ry = direct
@@ -748,13 +835,11 @@ class Autopilot:
             ry = _clip(ry, -ly, ly)
         self.rate_sp = (rr, rp, ry)
         # rate PID (PX4 RateControl): P on error, I with limit, D on measured angular acceleration
-        wx, wy, wz = pl.wx, pl.wy, pl.wz
-        pwx, pwy, _pwz = self._prev_rates
-        self._prev_rates = (wx, wy, wz)
+        wx, wy, wz = gf
         e0, e1, e2 = rr - wx, rp - wy, ry - wz
         ri = self._rate_int
-        tr = prm["MC_ROLLRATE_P"] * e0 + ri[0] - prm["MC_ROLLRATE_D"] * (wx - pwx) / dt
-        tp = prm["MC_PITCHRATE_P"] * e1 + ri[1] - prm["MC_PITCHRATE_D"] * (wy - pwy) / dt
+        tr = prm["MC_ROLLRATE_P"] * e0 + ri[0] - prm["MC_ROLLRATE_D"] * df[0]
+        tp = prm["MC_PITCHRATE_P"] * e1 + ri[1] - prm["MC_PITCHRATE_D"] * df[1]
         ty = prm["MC_YAWRATE_P"] * e2 + ri[2]
         thrust = _clip(self._thrust_sp, 0.0, 1.0)
         if self.in_air:
@@ -770,6 +855,33 @@ class Autopilot:
 # MIX_Y (yaw), as PX4's control allocation normalisation does
 MIX_RP = 0.707
 MIX_Y = 1.0
+
+
+def _lowpass_alpha(cutoff_hz: float, dt: float) -> float:
+    """First-order low-pass gain for one step of ``dt`` (1 when the cutoff is off or above Nyquist)."""
+    if cutoff_hz <= 0.0 or cutoff_hz * dt >= 0.5:
+        return 1.0
+    return dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz))
+
+
+def _hysteresis(condition: bool, state: bool, since_us: int | None, t_us: int,
+                hold_us: float) -> tuple[bool, int | None]:
+    """PX4's systemlib::Hysteresis delaying only the way to true: (state, since). A true state
+    stays true while the condition holds; false at once when it does not."""
+    if not condition:
+        return False, None
+    if state:
+        return True, since_us
+    if since_us is None:
+        since_us = t_us
+    return t_us - since_us >= hold_us, since_us
+
+
+def _level(q_wxyz) -> tuple[float, float, float, float]:
+    """The attitude with roll and pitch removed (same yaw)."""
+    qw, _qx, _qy, qz = q_wxyz
+    n = math.hypot(qw, qz) or 1.0
+    return (qw / n, 0.0, 0.0, qz / n)
 
 
 def mix(thrust: float, roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:

@@ -27,6 +27,7 @@ from schemas.messages import (
     AttitudeSetpoint,
     BaroAltitude,
     CommandAck,
+    GpsSample,
     GroundTruth,
     ImuSample,
     LinkStats,
@@ -50,7 +51,7 @@ TRUTH_HZ = 100.0
 ESTIMATE_HZ = 50.0  # LocalPosition, BaroAltitude, Px4Attitude
 STATUS_HZ = 5.0
 
-ALL_OUTPUTS = frozenset({"imu", "local_position", "baro", "attitude", "status", "statustext", "command_ack",
+ALL_OUTPUTS = frozenset({"imu", "local_position", "baro", "gps", "attitude", "status", "statustext", "command_ack",
                          "truth"})
 
 
@@ -86,7 +87,7 @@ class BatchSim:
         unknown = self.outputs - ALL_OUTPUTS
         if unknown:
             raise ValueError(f"unknown outputs {sorted(unknown)}; known: {sorted(ALL_OUTPUTS)}")
-        self.core.collect = bool(self.outputs & {"imu", "baro"})
+        self.core.collect = bool(self.outputs & {"imu", "baro", "gps"})
         self.sysid = sysid
         hz = p.physics_hz
         self._truth_div = max(1, round(hz / TRUTH_HZ))
@@ -295,6 +296,8 @@ class BatchSim:
             temp = self.params.imu_temperature_c
             for s in core.imu_out:
                 t = s[0]
+                if core.gps_out:
+                    self._drain_gps(out, t)
                 while bi < nb and baro[bi][0] < t:
                     if want_baro:
                         out.append(self._baro_msg(baro[bi]))
@@ -314,6 +317,7 @@ class BatchSim:
                     out.append(self._baro_msg(baro[j]))
             core.imu_out.clear()
             baro.clear()
+        self._drain_gps(out, None)
         ap = core.ap
         t = core.t_us
         k = core.steps
@@ -330,7 +334,7 @@ class BatchSim:
             ap.texts.clear()
         if k % self._est_div == 0:
             if "local_position" in outs:
-                x, y, z, vx, vy, vz = core.sensors.local_position(core.plant)
+                x, y, z, vx, vy, vz = core.sensors.local_position(core.plant, t)
                 out.append(stamp(LocalPosition(t_us=t, x_ned_m=x, y_ned_m=y, z_ned_m=z, vx_ned_m_s=vx,
                                                vy_ned_m_s=vy, vz_ned_m_s=vz,
                                                z_reset_counter=core.sensors.z_reset_counter)))
@@ -345,6 +349,22 @@ class BatchSim:
                 out.append(stamp(self._status_msg(t)))
         if k % self._truth_div == 0 and "truth" in outs:
             out.append(stamp(self._truth_msg(t)))
+
+    def _drain_gps(self, out: list[Message], before_us: int | None) -> None:
+        """GPS fixes older than ``before_us`` (all when None) as GpsSample, in time order."""
+        gps = self.core.gps_out
+        n = 0
+        want = "gps" in self.outputs
+        for tg, lat, lon, alt, vn, ve, _vd in gps:
+            if before_us is not None and tg >= before_us:
+                break
+            n += 1
+            if want:
+                out.append(self._stamp(GpsSample(
+                    t_us=tg, fix_type=3, lat_deg=lat, lon_deg=lon, alt_msl_m=alt,
+                    ground_speed_m_s=math.hypot(vn, ve), course_rad=math.atan2(ve, vn) % (2 * math.pi),
+                    h_acc_m=0.9, v_acc_m=1.78, vel_acc_m_s=0.4, satellites=10)))
+        del gps[:n]
 
     def _baro_msg(self, b: tuple) -> BaroAltitude:
         t, alt, _hpa, _temp = b

@@ -1,9 +1,9 @@
 """One simulated vehicle: plant + sensors + emulated PX4 on one fixed-step clock.
 
 ``SimCore.advance(n)`` runs ``n`` physics steps; on the step grid it samples the IMU
-(imu_hz) and the barometer (50 Hz), runs the attitude/rate controllers and the mixer
+(imu_hz), the barometer (baro_hz) and the GPS (gps_hz), runs the attitude/rate controllers and the mixer
 (control_hz) and the commander + position controller (position_hz). Samples are appended to
-``imu_out`` / ``baro_out`` for whichever shell drives the core (batch API or MAVLink).
+``imu_out`` / ``baro_out`` / ``gps_out`` for whichever shell drives the core (batch API or MAVLink).
 The sim boot clock is ``t_us = steps * 1e6 / physics_hz``: every timestamp comes from it.
 """
 
@@ -15,8 +15,6 @@ from services.sim.autopilot import Autopilot
 from services.sim.dynamics import Plant, Wind
 from services.sim.params import SimParams
 from services.sim.sensors import Sensors
-
-BARO_HZ = 50.0
 
 
 def _div(physics_hz: float, hz: float) -> int:
@@ -37,8 +35,10 @@ class SimCore:
         self.imu_div = _div(p.physics_hz, p.imu_hz)
         self.ctrl_div = _div(p.physics_hz, p.control_hz)
         self.pos_div = _div(p.physics_hz, p.position_hz)
-        self.baro_div = _div(p.physics_hz, BARO_HZ)
-        self.base_div = math.gcd(math.gcd(self.imu_div, self.ctrl_div), math.gcd(self.pos_div, self.baro_div))
+        self.baro_div = _div(p.physics_hz, p.baro_hz)
+        self.gps_div = _div(p.physics_hz, p.gps_hz)
+        self.base_div = math.gcd(math.gcd(math.gcd(self.imu_div, self.ctrl_div), math.gcd(self.pos_div, self.baro_div)),
+                                 self.gps_div)
         self.imu_dt = self.imu_div / p.physics_hz
         self.ctrl_dt = self.ctrl_div / p.physics_hz
         self.pos_dt = self.pos_div / p.physics_hz
@@ -46,6 +46,7 @@ class SimCore:
         self._us_per_step = 1e6 / p.physics_hz
         self.imu_out: list[tuple] = []
         self.baro_out: list[tuple[int, float, float, float]] = []  # (t_us, alt_amsl_m, hpa, temp_c)
+        self.gps_out: list[tuple] = []  # (t_us, lat_deg, lon_deg, alt_msl_m, vn, ve, vd)
         self.collect = True
 
     @property
@@ -70,14 +71,20 @@ class SimCore:
     def _events(self, k: int) -> None:
         t_us = round(k * self._us_per_step)
         ap = self.ap
-        if k % self.imu_div == 0 and self.collect:
-            self.imu_out.append(self.sensors.imu(self.plant, t_us, self.imu_dt))
+        if k % self.imu_div == 0:  # always sampled: the emulated PX4's rate controller reads the gyro
+            sample = self.sensors.imu(self.plant, t_us, self.imu_dt)
+            if self.collect:
+                self.imu_out.append(sample)
         if k % self.baro_div == 0 and self.collect:
             alt, hpa, temp = self.sensors.baro(self.plant, self.baro_dt)
             self.baro_out.append((t_us, alt, hpa, temp))
+        if k % self.gps_div == 0 and self.collect:
+            self.gps_out.append((t_us, *self.sensors.gps(self.plant)))
         if k % self.pos_div == 0:
             self.plant.update_wind(self.pos_dt)
+            # PX4's controllers and land detector act on its estimate, not on the truth
+            ap.set_estimate(self.sensors.local_position(self.plant, t_us), self.sensors.attitude(self.plant, t_us)[0])
             ap.update_commander(t_us)
             ap.update_position(t_us, self.pos_dt)
         if k % self.ctrl_div == 0:
-            ap.update_attitude(self.ctrl_dt)
+            ap.update_attitude(self.ctrl_dt, self.sensors.last_gyro, self.sensors.attitude(self.plant, t_us)[0])

@@ -30,6 +30,7 @@ from services import px4_mavlink as mav
 from services.px4_mavlink import unpack_set_attitude_target
 from services.sim.core import SimCore
 from services.sim.params import PX4_PARAM_SPECS
+from services.sim.sensors import ned_to_geodetic
 
 GCS_TIMEOUT_S = 3.0
 STATUSTEXT_QUEUE_LEN = 8  # uORB mavlink_log ORB_QUEUE_LENGTH
@@ -48,12 +49,23 @@ STREAMS: dict[int, tuple[str, float]] = {
     mav.MSG_TIMESYNC: ("TIMESYNC", 10.0),
     mav.MSG_ALTITUDE: ("ALTITUDE", 10.0),
     mav.MSG_EXTENDED_SYS_STATE: ("EXTENDED_SYS_STATE", 5.0),
+    # PX4's onboard mode (src/modules/mavlink/mavlink_main.cpp, MAVLINK_MODE_ONBOARD): GPS_RAW_INT
+    # on every new fix, the EKF2 global position, home
+    mav.MSG_GPS_RAW_INT: ("GPS_RAW_INT", 8.0),
+    mav.MSG_GLOBAL_POSITION_INT: ("GLOBAL_POSITION_INT", 50.0),
+    mav.MSG_HOME_POSITION: ("HOME_POSITION", 0.5),
+    # SIH's ground truth: off on this link, on request (px4-rc.mavlink streams it to SIH's display port)
+    mav.MSG_HIL_STATE_QUATERNION: ("HIL_STATE_QUATERNION", 0.0),
 }
 STREAM_IDS = {v[0]: k for k, v in STREAMS.items()}
 MAX_STREAM_HZ = 250.0
 # sent after the IMU in this order on every tick
 _TICK_STREAMS = (mav.MSG_ATTITUDE, mav.MSG_ATTITUDE_QUATERNION, mav.MSG_LOCAL_POSITION_NED, mav.MSG_ALTITUDE,
-                 mav.MSG_EXTENDED_SYS_STATE, mav.MSG_SYS_STATUS, mav.MSG_HEARTBEAT, mav.MSG_TIMESYNC)
+                 mav.MSG_GLOBAL_POSITION_INT, mav.MSG_HIL_STATE_QUATERNION, mav.MSG_EXTENDED_SYS_STATE,
+                 mav.MSG_SYS_STATUS, mav.MSG_HOME_POSITION, mav.MSG_HEARTBEAT, mav.MSG_TIMESYNC)
+GPS_SATELLITES = 10  # SIM_GPS_USED
+# sensor_gps_sim's fix quality: eph 0.9 m, epv 1.78 m, s_variance 0.4 m/s, hdop 0.7, vdop 1.1
+GPS_H_ACC_MM, GPS_V_ACC_MM, GPS_VEL_ACC_MM_S, GPS_HDOP_CM, GPS_VDOP_CM = 900, 1780, 400, 70, 110
 
 _m = mav.mavlink
 # SYS_STATUS sensor bits: gyro, accel, mag, abs pressure, rate/attitude/z-xy/motor control, AHRS
@@ -106,6 +118,7 @@ class MavlinkLink:
         self.text_queue: deque[tuple[int, int, str]] = deque(maxlen=STATUSTEXT_QUEUE_LEN)  # (t_us, severity, text)
         self.baro_since_imu = False
         self.last_baro: tuple | None = None
+        self.last_gps: tuple | None = None
         self.on_truth = on_truth
         self.truth_div = max(1, round(core.p.physics_hz / truth_hz)) if truth_hz > 0 else 0
         self.mono_s = 0.0
@@ -301,6 +314,8 @@ class MavlinkLink:
         if mid == mav.MSG_AUTOPILOT_VERSION:
             return self.mav.autopilot_version_encode(AUTOPILOT_CAPABILITIES, 0x01110000 | 0xFF, 0, 0, 0, [0] * 8,
                                                      [0] * 8, [0] * 8, 0, 0, 0x5151_0000 + self.sysid)
+        if mid == mav.MSG_GPS_RAW_INT:
+            return self._gps_msg(self.last_gps) if self.last_gps is not None else None
         if mid in STREAMS and mid not in (mav.MSG_HIGHRES_IMU, mav.MSG_TIMESYNC):
             return self._build(mid)
         return None
@@ -315,6 +330,12 @@ class MavlinkLink:
             self.last_baro = core.baro_out[-1]
             self.baro_since_imu = True
             core.baro_out.clear()
+        if core.gps_out:
+            g = core.gps_out[-1]
+            core.gps_out.clear()
+            self.last_gps = g
+            if self._due(mav.MSG_GPS_RAW_INT, g[0]):
+                self._send_gps(g)
         if core.imu_out:
             s = core.imu_out[-1]
             core.imu_out.clear()
@@ -358,6 +379,21 @@ class MavlinkLink:
         self.send(self.mav.highres_imu_encode(s[0], s[1], s[2], s[3], s[4], s[5], s[6], 0.0, 0.0, 0.0,
                                               hpa, 0.0, alt, temp, fields, 0))
 
+    def _gps_msg(self, g):
+        t_us, lat, lon, alt, vn, ve, _vd = g  # GPS_RAW_INT carries no vertical speed
+        speed = math.hypot(vn, ve)
+        cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000
+        return self.mav.gps_raw_int_encode(t_us, 3, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                                           GPS_HDOP_CM, GPS_VDOP_CM, round(speed * 100), cog, GPS_SATELLITES,
+                                           round(alt * 1000), GPS_H_ACC_MM, GPS_V_ACC_MM, GPS_VEL_ACC_MM_S, 0, 0)
+
+    def _send_gps(self, g) -> None:
+        self.send(self._gps_msg(g))
+
+    def _geodetic(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        prm = self.core.ap.params
+        return ned_to_geodetic(prm["SIH_LOC_LAT0"], prm["SIH_LOC_LON0"], self.core.p.home_alt_amsl_m, x, y, z)
+
     def _build(self, mid: int):
         core = self.core
         ap = core.ap
@@ -374,14 +410,36 @@ class MavlinkLink:
             q, _e, (wx, wy, wz) = core.sensors.attitude(core.plant, now)
             return enc.attitude_quaternion_encode(ms, q[0], q[1], q[2], q[3], wx, wy, wz, (0.0, 0.0, 0.0, 0.0))
         if mid == mav.MSG_LOCAL_POSITION_NED:
-            x, y, z, vx, vy, vz = core.sensors.local_position(core.plant)
+            x, y, z, vx, vy, vz = core.sensors.local_position(core.plant, now)
             return enc.local_position_ned_encode(ms, x, y, z, vx, vy, vz)
         if mid == mav.MSG_ALTITUDE:
             b = self.last_baro
             amsl = b[1] if b is not None else core.p.home_alt_amsl_m
-            x, y, z, vx, vy, vz = core.sensors.local_position(core.plant)
+            x, y, z, vx, vy, vz = core.sensors.local_position(core.plant, now)
             home_amsl = core.p.home_alt_amsl_m
             return enc.altitude_encode(now, amsl, home_amsl - z, -z, -(z - ap.home[2]), math.nan, math.nan)
+        if mid == mav.MSG_GLOBAL_POSITION_INT:
+            x, y, z, vx, vy, vz = core.sensors.local_position(core.plant, now)
+            lat, lon, alt = self._geodetic(x, y, z)
+            hdg = round(math.degrees(core.sensors.attitude(core.plant, now)[1][2]) % 360.0 * 100) % 36000
+            return enc.global_position_int_encode(ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                                                  round((ap.home[2] - z) * 1000), round(vx * 100), round(vy * 100),
+                                                  round(vz * 100), hdg)
+        if mid == mav.MSG_HOME_POSITION:
+            hx, hy, hz = ap.home
+            lat, lon, alt = self._geodetic(hx, hy, hz)
+            return enc.home_position_encode(round(lat * 1e7), round(lon * 1e7), round(alt * 1000), hx, hy, hz,
+                                            (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, now)
+        if mid == mav.MSG_HIL_STATE_QUATERNION:
+            pl = core.plant
+            lat, lon, alt = self._geodetic(pl.x, pl.y, pl.z)
+            mg = 1000.0 / core.p.gravity_m_s2
+            # like PX4: time_usec 0, accelerations in whole m/s^2 (as mG)
+            return enc.hil_state_quaternion_encode(0, (pl.qw, pl.qx, pl.qy, pl.qz), pl.wx, pl.wy, pl.wz,
+                                                   round(lat * 1e7), round(lon * 1e7), round(alt * 1000),
+                                                   round(pl.vx * 100), round(pl.vy * 100), round(pl.vz * 100),
+                                                   0, 0, round(int(pl.ax) * mg), round(int(pl.ay) * mg),
+                                                   round(int(pl.az) * mg))
         if mid == mav.MSG_EXTENDED_SYS_STATE:
             return enc.extended_sys_state_encode(0, ap.landed_state)
         if mid == mav.MSG_SYS_STATUS:

@@ -51,6 +51,14 @@ PX4_PARAM_SPECS: dict[str, tuple[float, int, str]] = {
     "MPC_TILTMAX_AIR": (45.0, 9, "max tilt in position control, deg"),
     "MPC_THR_MIN": (0.12, 9, "min collective thrust in position control, normalised"),
     "MPC_THR_MAX": (1.0, 9, "max collective thrust in position control, normalised"),
+    "MPC_MANTHR_MIN": (0.08, 9, "min collective thrust in manual / attitude control, normalised"),
+    "MPC_USE_HTE": (1, 6, "use the hover thrust estimate (land detector, position control)"),
+    "LNDMC_TRIG_TIME": (1.0, 9, "land detector trigger time, s (each of its three stages takes a third)"),
+    "LNDMC_Z_VEL_MAX": (0.25, 9, "land detector: max vertical speed on the ground, m/s (x2.5 once maybe landed)"),
+    "LNDMC_XY_VEL_MAX": (1.5, 9, "land detector: max horizontal speed on the ground, m/s"),
+    "LNDMC_ROT_MAX": (20.0, 9, "land detector: max roll/pitch rate on the ground, deg/s (x2.5 once maybe landed)"),
+    "IMU_GYRO_CUTOFF": (40.0, 9, "gyro low-pass cutoff for the rate controller, Hz"),
+    "IMU_DGYRO_CUTOFF": (30.0, 9, "angular acceleration (rate D term) low-pass cutoff, Hz"),
     "MPC_LAND_SPEED": (0.7, 9, "landing descent rate, m/s"),
     "MPC_LAND_ALT1": (10.0, 9, "below this height (m) Land descends at MPC_LAND_SPEED"),
     "MIS_TAKEOFF_ALT": (2.5, 9, "takeoff height, m"),
@@ -73,6 +81,9 @@ PX4_PARAM_SPECS: dict[str, tuple[float, int, str]] = {
     "MC_PITCHRATE_MAX": (220.0, 9, "max pitch rate setpoint, deg/s"),
     "MC_YAWRATE_MAX": (200.0, 9, "max yaw rate setpoint, deg/s"),
     "SYS_AUTOSTART": (10040, 6, "airframe (10040: SIH quadrotor X)"),
+    "SIH_LOC_LAT0": (47.397742, 9, "ground origin latitude, deg (GPS and ground truth)"),
+    "SIH_LOC_LON0": (8.545594, 9, "ground origin longitude, deg"),
+    "SIH_LOC_H0": (489.4, 9, "ground origin altitude AMSL, m (follows home_alt_amsl_m)"),
 }
 
 
@@ -81,11 +92,17 @@ MAV_PARAM_TYPE_INT32 = 6
 # physical quantities that must be > 0 / >= 0 (the rest only finite)
 _POSITIVE = ("mass_kg", "ixx_kg_m2", "iyy_kg_m2", "izz_kg_m2", "arm_roll_m", "arm_pitch_m", "max_thrust_n",
              "max_yaw_torque_nm", "motor_tau_s", "gravity_m_s2", "gust_tau_s", "accel_range_m_s2", "gyro_range_rad_s",
-             "takeoff_height_m")
-_NON_NEGATIVE = ("drag_n_per_m_s", "angular_damping_nm_per_rad_s", "gust_std_m_s", "accel_noise_m_s2",
-                 "gyro_noise_rad_s", "accel_bias_rw_m_s2_sqrt_s", "gyro_bias_rw_rad_s_sqrt_s", "accel_bias_init_m_s2",
-                 "gyro_bias_init_rad_s", "baro_noise_m", "baro_drift_m_sqrt_s", "pos_noise_m", "vel_noise_m_s",
-                 "att_noise_rad", "boot_arming_delay_s", "land_detect_s")
+             "baro_hz", "gps_hz")
+_NON_NEGATIVE = ("drag_n_per_m_s", "angular_damping_nm_per_rad_s", "gust_std_m_s", "accel_noise_idle_m_s2",
+                 "gyro_noise_idle_rad_s", "accel_bias_rw_m_s2_sqrt_s", "gyro_bias_rw_rad_s_sqrt_s",
+                 "accel_bias_init_m_s2", "gyro_bias_init_rad_s", "baro_noise_m", "baro_drift_m_sqrt_s",
+                 "baro_wander_std_m", "boot_arming_delay_s")
+# per-axis triples (body FRD or NED, as named) whose components must be >= 0
+_VEC3 = ("wind_ned_m_s", "pos_err_mean_m", "att_err_mean_rad")  # any sign
+_VEC3_NON_NEGATIVE = ("accel_noise_m_s2", "gyro_noise_rad_s", "gps_pos_noise_m", "gps_vel_noise_m_s",
+                       "pos_err_std_m", "pos_err_slow_std_m", "vel_err_std_m_s",
+                      "att_err_std_rad")
+_POSITIVE_TIMES = ("baro_wander_tau_s", "pos_err_tau_s", "pos_err_slow_tau_s", "vel_err_tau_s", "att_err_tau_s")
 
 
 def _number(name: str, v: Any) -> float:
@@ -96,6 +113,13 @@ def _number(name: str, v: Any) -> float:
     if not math.isfinite(fv):
         raise ValueError(f"{name} must be finite, got {v!r}")
     return fv
+
+
+def _vec3(name: str, v: Any) -> tuple[float, float, float]:
+    """``v`` as 3 finite floats, or ValueError naming the parameter."""
+    if isinstance(v, str | bytes) or not hasattr(v, "__len__") or len(v) != 3:
+        raise ValueError(f"{name} must be 3 numbers, got {v!r}")
+    return tuple(_number(name, x) for x in v)  # type: ignore[return-value]
 
 
 def default_px4_params() -> dict[str, float]:
@@ -123,34 +147,56 @@ class SimParams:
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gust_std_m_s: float = 0.0
     gust_tau_s: float = 2.0
-    # --- IMU (body FRD) ---
-    accel_noise_m_s2: float = 0.05  # white noise std per sample
-    gyro_noise_rad_s: float = 0.004
-    accel_bias_rw_m_s2_sqrt_s: float = 0.002  # bias random walk, (m/s^2)/sqrt(s)
-    gyro_bias_rw_rad_s_sqrt_s: float = 0.0002
-    accel_bias_init_m_s2: float = 0.03  # std of the initial bias per axis
-    gyro_bias_init_rad_s: float = 0.003
+    # --- IMU (body FRD). PX4 SIH (src/modules/simulation/simulator_sih/sih.cpp,
+    # reconstruct_sensors_signals): white noise per axis, one level while the rotors produce thrust
+    # and a lower one while they do not, no bias. PX4's IMU integrator (src/lib/sensor/... vehicle_imu,
+    # trapezoidal) averages each sample with the one before, so what PX4 streams (HIGHRES_IMU) has
+    # 1/sqrt(2) of that noise, correlated between neighbours: the sim does the same. ---
+    accel_noise_m_s2: tuple[float, float, float] = (0.5, 1.7, 1.4)  # per axis, rotors thrusting
+    gyro_noise_rad_s: tuple[float, float, float] = (0.14, 0.07, 0.03)
+    accel_noise_idle_m_s2: float = 0.1  # rotors off (disarmed)
+    gyro_noise_idle_rad_s: float = 0.01
+    accel_bias_rw_m_s2_sqrt_s: float = 0.0  # bias random walk, (m/s^2)/sqrt(s) (SIH: none)
+    gyro_bias_rw_rad_s_sqrt_s: float = 0.0
+    accel_bias_init_m_s2: float = 0.0  # std of the initial bias per axis (SIH: none)
+    gyro_bias_init_rad_s: float = 0.0
     accel_range_m_s2: float = 16 * G  # clipping limit
     gyro_range_rad_s: float = math.radians(2000.0)
     imu_temperature_c: float = 25.0
-    # --- barometer ---
-    home_alt_amsl_m: float = 489.4
-    # PX4 SIH's sensor_baro_sim: 1 Pa white noise, no drift; as PX4 streams it (pressure_alt in
-    # HIGHRES_IMU) 6.5 cm
-    baro_noise_m: float = 0.065
+    # --- barometer: SIH's sensor_baro_sim (1 Pa white noise, no drift, 20 Hz) as PX4 streams it:
+    # pressure_alt in HIGHRES_IMU updated at 10 Hz with 6.6 cm of noise (measured on PX4 v1.17) ---
+    home_alt_amsl_m: float = 489.4  # SIH_LOC_H0
+    baro_hz: float = 10.0
+    baro_noise_m: float = 0.066
     baro_drift_m_sqrt_s: float = 0.0  # random walk of the baro offset, m/sqrt(s)
-    # --- PX4's estimate (LOCAL_POSITION_NED, ATTITUDE) ---
-    pos_noise_m: float = 0.01
-    vel_noise_m_s: float = 0.01
-    att_noise_rad: float = 0.002
+    # ... plus an optional slow wander, first-order Gauss-Markov (off: PX4 SIH's baro error is
+    # white to within 7-11 % of its variance, which did not change the flights measurably)
+    baro_wander_std_m: float = 0.0
+    baro_wander_tau_s: float = 5.0
+    # --- GPS: PX4 SIH's sensor_gps_sim at 8 Hz, 3D fix, eph 0.9 m, epv 1.78 m. Its noise as measured
+    # on PX4 v1.17 SIH against HIL_STATE_QUATERNION: white (no correlation from fix to fix), per NED axis ---
+    gps_hz: float = 8.0
+    gps_pos_noise_m: tuple[float, float, float] = (0.2, 0.2, 0.5)
+    gps_vel_noise_m_s: tuple[float, float, float] = (0.06, 0.077, 0.158)
+    # --- PX4's estimate (LOCAL_POSITION_NED, ATTITUDE): EKF2 on SIH errs by a slowly wandering
+    # amount. Modelled per axis as Gauss-Markov processes whose numbers come from real PX4 v1.17
+    # SIH flights judged on HIL_STATE_QUATERNION (bench/report_fidelity.py compares them). ---
+    pos_err_mean_m: tuple[float, float, float] = (-0.32, 0.15, -0.36)  # EKF2 on SIH: the same sign flight after flight
+    pos_err_std_m: tuple[float, float, float] = (0.1, 0.19, 0.28)  # fast part, per NED axis
+    pos_err_tau_s: float = 4.5
+    pos_err_slow_std_m: tuple[float, float, float] = (0.15, 0.06, 0.22)  # slow part (varies the flight's mean)
+    pos_err_slow_tau_s: float = 60.0
+    vel_err_std_m_s: tuple[float, float, float] = (0.13, 0.28, 0.18)
+    vel_err_tau_s: float = 3.5
+    att_err_mean_rad: tuple[float, float, float] = (0.0, 0.018, 0.0)  # roll, pitch, yaw
+    att_err_std_rad: tuple[float, float, float] = (0.024, 0.022, 0.1)  # 1.4, 1.3, 6 deg
+    att_err_tau_s: float = 5.0
     # --- timing ---
     physics_hz: float = 1000.0
     imu_hz: float = 250.0
     control_hz: float = 250.0  # attitude + rate controller + mixer (PX4 SIH: 250 Hz)
     position_hz: float = 50.0  # position controller and commander
     boot_arming_delay_s: float = 5.0  # "Preflight Fail: heading estimate not stable" window
-    land_detect_s: float = 1.0  # time on the ground with low thrust before "Landing detected"
-    takeoff_height_m: float = 0.2  # height above ground at which "Takeoff detected"
     # PX4 parameters by name (see PX4_PARAM_SPECS); missing names take PX4's default
     px4: dict[str, float] = field(default_factory=default_px4_params)
 
@@ -167,16 +213,21 @@ class SimParams:
                 raise ValueError(f"PX4 parameter {k} is an integer, got {v!r}")
             merged[k] = fv
         self.px4 = merged
-        try:
-            wind = tuple(self.wind_ned_m_s)
-        except TypeError:
-            raise ValueError(f"wind_ned_m_s must be 3 numbers (NED m/s), got {self.wind_ned_m_s!r}") from None
-        if len(wind) != 3 or isinstance(self.wind_ned_m_s, str | bytes):
-            raise ValueError(f"wind_ned_m_s must be 3 numbers (NED m/s), got {self.wind_ned_m_s!r}")
-        self.wind_ned_m_s = tuple(_number("wind_ned_m_s", x) for x in wind)  # type: ignore[assignment]
+        for name in (*_VEC3, *_VEC3_NON_NEGATIVE):
+            setattr(self, name, _vec3(name, getattr(self, name)))
         for f in dataclasses.fields(self):
-            if f.name not in ("px4", "wind_ned_m_s"):
+            if f.name not in ("px4", *_VEC3, *_VEC3_NON_NEGATIVE):
                 setattr(self, f.name, _number(f.name, getattr(self, f.name)))
+        for name in _VEC3_NON_NEGATIVE:
+            if not all(x >= 0 for x in getattr(self, name)):
+                raise ValueError(f"{name} must be 3 numbers >= 0, got {getattr(self, name)!r}")
+        for name in _POSITIVE_TIMES:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0 s, got {getattr(self, name)!r}")
+        if not -90.0 <= self.px4["SIH_LOC_LAT0"] <= 90.0 or not -180.0 <= self.px4["SIH_LOC_LON0"] <= 180.0:
+            raise ValueError(f"SIH_LOC_LAT0/SIH_LOC_LON0 out of range: {self.px4['SIH_LOC_LAT0']}, "
+                             f"{self.px4['SIH_LOC_LON0']}")
+        self.px4["SIH_LOC_H0"] = self.home_alt_amsl_m  # one home altitude: home_alt_amsl_m
         for name in _POSITIVE:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")

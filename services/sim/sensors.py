@@ -1,6 +1,9 @@
-"""Sensor models on the plant's true state: IMU (specific force + gyro in body FRD, white noise,
-bias random walk, range clipping), barometer (noise + slow drift) and PX4's estimator outputs
-(local position, attitude) with small noise. Pure and deterministic for a given seed.
+"""Sensor models on the plant's true state, with PX4 SIH's models and numbers (see params.py):
+IMU (specific force + gyro in body FRD, white noise per axis at SIH's two levels, averaged with
+the previous sample as PX4's integrator does, range clipping), barometer (white noise at the rate
+PX4 streams it), GPS (SIH's white noise at 8 Hz, geodetic) and PX4's estimator outputs
+(local position and attitude errors that wander like EKF2's on SIH). Pure and deterministic for
+a given seed.
 
 Each output has its own random generator, derived from the seed and the output's name, so the
 IMU noise sequence does not depend on which other outputs are read or how often (stream rates,
@@ -16,7 +19,8 @@ from services.sim.dynamics import Plant
 from services.sim.params import SimParams
 
 SEA_LEVEL_PA = 101325.0
-ATT_ERR_TAU_S = 4.0  # correlation time of the attitude estimate error
+ACTIVITY_TAU_S = 1.0  # how fast EKF2's errors grow after the rotors start (and shrink after)
+EARTH_RADIUS_M = 6371000.0  # PX4 CONSTANTS_RADIUS_OF_EARTH (map projection)
 
 
 def alt_to_pressure_pa(alt_amsl_m: float) -> float:
@@ -33,6 +37,49 @@ def sensor_rng(seed: int, name: str) -> random.Random:
     return random.Random(f"services.sim.sensors/{int(seed)}/{name}")
 
 
+def ned_to_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float, x_n: float, y_e: float,
+                    z_d: float) -> tuple[float, float, float]:
+    """Local NED (m) around (lat0, lon0, alt0) to (lat_deg, lon_deg, alt_m): PX4's azimuthal
+    equidistant map projection (src/lib/geo/geo.cpp, MapProjection::reproject)."""
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    xr, yr = x_n / EARTH_RADIUS_M, y_e / EARTH_RADIUS_M
+    c = math.hypot(xr, yr)
+    if c == 0.0:
+        return lat0_deg, lon0_deg, alt0_m - z_d
+    sin_c, cos_c = math.sin(c), math.cos(c)
+    sin_lat0, cos_lat0 = math.sin(lat0), math.cos(lat0)
+    lat = math.asin(cos_c * sin_lat0 + xr * sin_c * cos_lat0 / c)
+    lon = lon0 + math.atan2(yr * sin_c, c * cos_lat0 * cos_c - xr * sin_lat0 * sin_c)
+    return math.degrees(lat), math.degrees(lon), alt0_m - z_d
+
+
+class GaussMarkov:
+    """First-order Gauss-Markov processes (one per axis) on the sim clock: stationary std ``std``,
+    time constant ``tau_s``. Stepped by elapsed time, so the statistics do not depend on how often
+    it is read; two reads at the same time agree."""
+
+    def __init__(self, rng: random.Random, std, tau_s: float, start_random: bool = True) -> None:
+        self.rng = rng
+        self.std = tuple(std)
+        self.tau_s = tau_s
+        self.x = [rng.gauss(0.0, s) if start_random else 0.0 for s in self.std]
+        self.t_us: int | None = None
+
+    def at(self, t_us: int) -> list[float]:
+        last = self.t_us
+        if last is None or t_us > last:
+            dt = 0.0 if last is None else (t_us - last) * 1e-6
+            self.t_us = t_us
+            if dt > 0.0:
+                a = math.exp(-dt / self.tau_s)
+                b = math.sqrt(1.0 - a * a)
+                g = self.rng.gauss
+                x = self.x
+                for i, s in enumerate(self.std):
+                    x[i] = a * x[i] + b * s * g(0.0, 1.0)
+        return self.x
+
+
 class Sensors:
     def __init__(self, p: SimParams, seed: int = 0, noise: float = 1.0) -> None:
         if not (math.isfinite(noise) and noise >= 0.0):
@@ -41,26 +88,43 @@ class Sensors:
         self.noise = noise
         self.rng_imu = sensor_rng(seed, "imu")
         self.rng_baro = sensor_rng(seed, "baro")
-        self.rng_local_position = sensor_rng(seed, "local_position")
-        self.rng_attitude = sensor_rng(seed, "attitude")
-        g = self.rng_imu.gauss
+        self.rng_gps = sensor_rng(seed, "gps")
         n = noise
+        g = self.rng_imu.gauss
         self.accel_bias = [g(0.0, p.accel_bias_init_m_s2 * n) for _ in range(3)]
         self.gyro_bias = [g(0.0, p.gyro_bias_init_rad_s * n) for _ in range(3)]
+        self._prev_noise = [0.0] * 6  # last raw IMU noise draw (accel xyz, gyro xyz)
         self.baro_offset_m = 0.0
-        ga = self.rng_attitude.gauss
-        self.att_err = [ga(0.0, p.att_noise_rad * n) for _ in range(3)]  # slowly varying estimate error
+        self.baro_wander_m = 0.0
+        # EKF2-like estimate errors: a fast and a slow position part, velocity, attitude
+        def scale(v):
+            return tuple(x * n for x in v)
+
+        self.pos_err = GaussMarkov(sensor_rng(seed, "local_position"), scale(p.pos_err_std_m), p.pos_err_tau_s)
+        self.pos_err_slow = GaussMarkov(sensor_rng(seed, "local_position_slow"), scale(p.pos_err_slow_std_m),
+                                        p.pos_err_slow_tau_s, start_random=False)
+        self.vel_err = GaussMarkov(sensor_rng(seed, "local_velocity"), scale(p.vel_err_std_m_s), p.vel_err_tau_s)
+        self.att_err = GaussMarkov(sensor_rng(seed, "attitude"), scale(p.att_err_std_rad), p.att_err_tau_s)
+        # how hard EKF2 is being shaken: 1 in flight, 0.6 on the ground with the rotors thrusting
+        # (SIH's big IMU noise), 0.08 with them off (real SIH flights: vz error 0.18, 0.1-0.14 and
+        # 0.015 m/s RMS); low-passed, it scales the fast errors
+        self.activity = 0.08
+        self._activity_t_us: int | None = None
+        self.gps_pos_noise = [0.0, 0.0, 0.0]
+        self.gps_vel_noise = [0.0, 0.0, 0.0]
         self.last_imu_t_us: int | None = None
         self._v_at_last_imu: tuple[float, float, float] | None = None
         self.z_reset_counter = 0
-        self._att_t_us: int | None = None
+        self.last_gyro = (0.0, 0.0, 0.0)  # the newest gyro sample (what PX4's rate controller reads)
 
     def imu(self, plant: Plant, t_us: int, dt_s: float) -> tuple:
         """One IMU sample: (t_us, ax, ay, az, gx, gy, gz, accel_clip, gyro_clip, dt_s).
 
         The accelerometer reads the mean specific force over the sample interval (the velocity
         change over it, as a real IMU's delta-velocity does), so short events such as the
-        touchdown impulse are in the data even though the physics runs faster than the IMU."""
+        touchdown impulse are in the data even though the physics runs faster than the IMU.
+        The noise is SIH's: its level depends on whether the rotors produce thrust, and each
+        output averages the new draw with the previous one (PX4's trapezoidal integration)."""
         p = self.p
         v_now = (plant.vx, plant.vy, plant.vz)
         v_then = self._v_at_last_imu
@@ -72,28 +136,36 @@ class Sensors:
             sf = plant.specific_force_from_accel_ned((v_now[0] - v_then[0]) * inv, (v_now[1] - v_then[1]) * inv,
                                                      (v_now[2] - v_then[2]) * inv)
         n = self.noise
-        gauss = self.rng_imu.gauss
         ba, bg = self.accel_bias, self.gyro_bias
         if n > 0.0:
-            sa = p.accel_bias_rw_m_s2_sqrt_s * n * math.sqrt(dt_s)
-            sg = p.gyro_bias_rw_rad_s_sqrt_s * n * math.sqrt(dt_s)
-            ba[0] += gauss(0.0, sa)
-            ba[1] += gauss(0.0, sa)
-            ba[2] += gauss(0.0, sa)
-            bg[0] += gauss(0.0, sg)
-            bg[1] += gauss(0.0, sg)
-            bg[2] += gauss(0.0, sg)
-            na, ng = p.accel_noise_m_s2 * n, p.gyro_noise_rad_s * n
+            gauss = self.rng_imu.gauss
+            if p.accel_bias_rw_m_s2_sqrt_s > 0.0 or p.gyro_bias_rw_rad_s_sqrt_s > 0.0:
+                sa = p.accel_bias_rw_m_s2_sqrt_s * n * math.sqrt(dt_s)
+                sg = p.gyro_bias_rw_rad_s_sqrt_s * n * math.sqrt(dt_s)
+                for i in range(3):
+                    ba[i] += gauss(0.0, sa)
+                    bg[i] += gauss(0.0, sg)
+            if plant.t0 + plant.t1 + plant.t2 + plant.t3 > 1e-6:  # SIH: _T_B longer than FLT_EPSILON
+                na0, na1, na2 = p.accel_noise_m_s2
+                ng0, ng1, ng2 = p.gyro_noise_rad_s
+            else:
+                na0 = na1 = na2 = p.accel_noise_idle_m_s2
+                ng0 = ng1 = ng2 = p.gyro_noise_idle_rad_s
+            raw = (gauss(0.0, na0 * n), gauss(0.0, na1 * n), gauss(0.0, na2 * n),
+                   gauss(0.0, ng0 * n), gauss(0.0, ng1 * n), gauss(0.0, ng2 * n))
+            pr = self._prev_noise
+            self._prev_noise = raw
             fx, fy, fz = sf
-            ax = fx + ba[0] + gauss(0.0, na)
-            ay = fy + ba[1] + gauss(0.0, na)
-            az = fz + ba[2] + gauss(0.0, na)
-            gx = plant.wx + bg[0] + gauss(0.0, ng)
-            gy = plant.wy + bg[1] + gauss(0.0, ng)
-            gz = plant.wz + bg[2] + gauss(0.0, ng)
+            ax = fx + ba[0] + 0.5 * (raw[0] + pr[0])
+            ay = fy + ba[1] + 0.5 * (raw[1] + pr[1])
+            az = fz + ba[2] + 0.5 * (raw[2] + pr[2])
+            gx = plant.wx + bg[0] + 0.5 * (raw[3] + pr[3])
+            gy = plant.wy + bg[1] + 0.5 * (raw[4] + pr[4])
+            gz = plant.wz + bg[2] + 0.5 * (raw[5] + pr[5])
         else:
             ax, ay, az = sf
             gx, gy, gz = plant.wx, plant.wy, plant.wz
+        self.last_gyro = (gx, gy, gz)
         ra, rg = p.accel_range_m_s2, p.gyro_range_rad_s
         ca = cg = 0
         if ax > ra or ax < -ra:
@@ -122,42 +194,59 @@ class Sensors:
         n = self.noise
         if n > 0.0:
             g = self.rng_baro.gauss
-            self.baro_offset_m += g(0.0, p.baro_drift_m_sqrt_s * n * math.sqrt(dt_s))
-            alt = p.home_alt_amsl_m - plant.z + self.baro_offset_m + g(0.0, p.baro_noise_m * n)
+            if p.baro_drift_m_sqrt_s > 0.0:
+                self.baro_offset_m += g(0.0, p.baro_drift_m_sqrt_s * n * math.sqrt(dt_s))
+            a = math.exp(-dt_s / p.baro_wander_tau_s)
+            self.baro_wander_m = a * self.baro_wander_m + p.baro_wander_std_m * n * math.sqrt(1.0 - a * a) * g(0.0, 1.0)
+            alt = (p.home_alt_amsl_m - plant.z + self.baro_offset_m + self.baro_wander_m
+                   + g(0.0, p.baro_noise_m * n))
         else:
             alt = p.home_alt_amsl_m - plant.z
         return alt, alt_to_pressure_pa(alt) / 100.0, p.imu_temperature_c
 
-    def local_position(self, plant: Plant) -> tuple[float, float, float, float, float, float]:
-        """PX4's estimate of NED position and velocity (truth + small noise)."""
+    def gps(self, plant: Plant) -> tuple[float, float, float, float, float, float]:
+        """One GPS fix, SIH's sensor_gps_sim: (lat_deg, lon_deg, alt_msl_m, vn, ve, vd m/s)."""
+        p = self.p
         n = self.noise
+        pn, vn = self.gps_pos_noise, self.gps_vel_noise
         if n > 0.0:
-            g = self.rng_local_position.gauss
-            sp, sv = self.p.pos_noise_m * n, self.p.vel_noise_m_s * n
-            return (plant.x + g(0.0, sp), plant.y + g(0.0, sp), plant.z + g(0.0, sp),
-                    plant.vx + g(0.0, sv), plant.vy + g(0.0, sv), plant.vz + g(0.0, sv))
-        return plant.x, plant.y, plant.z, plant.vx, plant.vy, plant.vz
+            g = self.rng_gps.gauss
+            for i in range(3):
+                pn[i] = g(0.0, p.gps_pos_noise_m[i] * n)
+                vn[i] = g(0.0, p.gps_vel_noise_m_s[i] * n)
+        lat, lon, alt = ned_to_geodetic(p.px4["SIH_LOC_LAT0"], p.px4["SIH_LOC_LON0"], p.home_alt_amsl_m,
+                                        plant.x + pn[0], plant.y + pn[1], plant.z + pn[2])
+        return lat, lon, alt, plant.vx + vn[0], plant.vy + vn[1], plant.vz + vn[2]
+
+    def local_position(self, plant: Plant, t_us: int) -> tuple[float, float, float, float, float, float]:
+        """PX4's estimate of NED position and velocity at sim time ``t_us``: truth plus EKF2-like
+        wandering errors (a mean offset, a fast and a slow Gauss-Markov part)."""
+        if self.noise <= 0.0:
+            return plant.x, plant.y, plant.z, plant.vx, plant.vy, plant.vz
+        last = self._activity_t_us
+        if last is None or t_us > last:
+            dt = 0.0 if last is None else (t_us - last) * 1e-6
+            self._activity_t_us = t_us
+            thrusting = plant.t0 + plant.t1 + plant.t2 + plant.t3 > 1e-6
+            target = 1.0 if not plant.on_ground else 0.6 if thrusting else 0.08
+            self.activity += (target - self.activity) * (1.0 - math.exp(-dt / ACTIVITY_TAU_S))
+        kf = self.activity  # the fast parts
+        km = 0.5 + 0.5 * kf  # the mean: about half of it at boot
+        ef, es, ev = self.pos_err.at(t_us), self.pos_err_slow.at(t_us), self.vel_err.at(t_us)
+        m, n = self.p.pos_err_mean_m, self.noise
+        return (plant.x + km * m[0] * n + kf * ef[0] + es[0], plant.y + km * m[1] * n + kf * ef[1] + es[1],
+                plant.z + km * m[2] * n + kf * ef[2] + es[2],
+                plant.vx + kf * ev[0], plant.vy + kf * ev[1], plant.vz + kf * ev[2])
 
     def attitude(self, plant: Plant, t_us: int) -> tuple[tuple[float, float, float, float],
                                                        tuple[float, float, float], tuple[float, float, float]]:
         """PX4's attitude estimate at sim time ``t_us``: (q_wxyz, (roll, pitch, yaw), (p, q, r)
-        bias-corrected rates). The estimate error is a Gauss-Markov process on the sim clock
-        (time constant ATT_ERR_TAU_S), so its statistics do not depend on how often it is read;
-        two reads at the same time agree."""
+        bias-corrected rates). The estimate error is a Gauss-Markov process per axis on the sim
+        clock (EKF2 on SIH: about 1.4 deg roll, 1.5 deg pitch, several deg yaw)."""
         r, pt, y = quat_to_euler(plant.qw, plant.qx, plant.qy, plant.qz)
-        n = self.noise
-        if n > 0.0:
-            e = self.att_err
-            last = self._att_t_us
-            if last is None or t_us > last:
-                dt = 0.02 if last is None else (t_us - last) * 1e-6
-                self._att_t_us = t_us
-                a = math.exp(-dt / ATT_ERR_TAU_S)
-                b = self.p.att_noise_rad * n * math.sqrt(1.0 - a * a)
-                g = self.rng_attitude.gauss
-                for i in range(3):
-                    e[i] = a * e[i] + b * g(0.0, 1.0)
-            r, pt, y = r + e[0], pt + e[1], y + e[2]
+        if self.noise > 0.0:
+            e, m, n = self.att_err.at(t_us), self.p.att_err_mean_rad, self.noise
+            r, pt, y = r + m[0] * n + e[0], pt + m[1] * n + e[1], y + m[2] * n + e[2]
             y = (y + math.pi) % (2 * math.pi) - math.pi
             q = euler_to_quat(r, pt, y)
         else:
