@@ -12,7 +12,7 @@ compared, and how close the sim must be (``tolerances`` in the JSON):
 - PX4's local position (EKF2 on PX4, its emulation in the sim) against truth: mean, RMS and worst
   per axis while armed, shown for both flights; the sim's model, averaged over 30 boots of the same
   flight's timing, must be within 30 % of EKF2's over the 7 real-PX4 flights it was fitted to
-  (``EKF2_REFERENCE``; one flight alone varies more than that);
+  (``services.sim.ekf2_model``; one flight alone varies more than that);
 - hover thrust (mean command in the hold): within 0.03;
 - hold RMS and step overshoot: within a factor 1.5, or within 1 cm / 1 % of the step, whichever is
   looser (below that both are inside the baro's own 6.6 cm noise and the ratio is noise itself);
@@ -40,15 +40,8 @@ sys.path.insert(0, str(ROOT))
 from schemas import keys  # noqa: E402
 from services import px4_sitl  # noqa: E402
 from services.recorder.mcap_sink import read_mcap  # noqa: E402
+from services.sim.ekf2_model import EKF2_SIH_REFERENCE, local_position_error_stats  # noqa: E402
 
-# EKF2 on PX4 v1.17 SIH, our mission, 7 real flights (recorded with HIL_STATE_QUATERNION):
-# per NED axis, the average over flights of |mean|, RMS and worst error while armed
-EKF2_REFERENCE = {
-    "flights": 7,
-    "abs_mean_m": (0.31, 0.16, 0.35),
-    "rms_m": (0.33, 0.26, 0.47),
-    "worst_m": (0.56, 0.62, 0.88),
-}
 NOISE_TOL = 0.25
 LOCAL_POSITION_TOL = 0.30
 HOVER_THRUST_TOL = 0.03
@@ -155,34 +148,6 @@ def measure(folder: Path, vehicle: str = "1") -> dict:
     }
 
 
-def emulated_ekf2_error(armed_s: float, airborne: tuple[float, float], seeds: int = 30) -> dict:
-    """The sim's emulated EKF2 error statistics over ``seeds`` boots, for a flight armed for
-    ``armed_s`` and airborne from ``airborne[0]`` to ``airborne[1]`` s after arming (the error model
-    depends only on that, not on the trajectory): per NED axis, the average of |mean|, RMS, worst."""
-    from services.sim.core import SimCore
-    from services.sim.params import SimParams
-
-    p = SimParams()
-    stats = []
-    boot_s = 5.0
-    for seed in range(1, seeds + 1):
-        core = SimCore(p, seed=seed)
-        pl = core.plant
-        errs = []
-        for k in range(int((boot_s + armed_s) * 50)):
-            t = k / 50.0
-            thrust = 1.0 if t >= boot_s else 0.0  # rotors turning from arming on
-            pl.t0 = pl.t1 = pl.t2 = pl.t3 = thrust
-            pl.on_ground = not (boot_s + airborne[0] <= t < boot_s + airborne[1])
-            e = core.sensors.local_position(pl, int(t * 1e6))
-            if t >= boot_s:
-                errs.append(e[:3])
-        a = np.array(errs)
-        stats.append((np.abs(a.mean(0)), np.sqrt((a * a).mean(0)), np.abs(a).max(0)))
-    m = np.array(stats).mean(0)
-    return {"seeds": seeds, "abs_mean_m": m[0].tolist(), "rms_m": m[1].tolist(), "worst_m": m[2].tolist()}
-
-
 def _within_factor(a, b, factor: float, floor: float) -> bool:
     if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)):
         return False
@@ -194,7 +159,7 @@ def compare(sim: dict, px4: dict, model: dict) -> dict:
     for key in ("imu_accel_std_m_s2", "imu_gyro_std_rad_s"):
         for axis, a, b in zip("xyz", sim[key], px4[key], strict=True):
             checks[f"{key}_{axis}"] = abs(a - b) <= NOISE_TOL * b
-    ref = EKF2_REFERENCE
+    ref = EKF2_SIH_REFERENCE
     for stat in ("abs_mean_m", "rms_m", "worst_m"):
         for axis, a, b in zip("xyz", model[stat], ref[stat], strict=True):
             checks[f"local_position_{stat}_{axis}"] = abs(a - b) <= LOCAL_POSITION_TOL * b
@@ -266,13 +231,13 @@ def main(argv: list[str] | None = None) -> int:
         px4_flight = fly(out / "px4", args.seed, str(install.path), args.port_base)
     sim_flight = args.sim_flight or fly(out / "sim", args.seed, None, args.port_base)  # one after the other
     sim, px4 = measure(sim_flight), measure(px4_flight)
-    model = emulated_ekf2_error(sim["armed_s"], sim["airborne_s"])
+    model = local_position_error_stats(sim["armed_s"], sim["airborne_s"])
     checks = compare(sim, px4, model)
     plot(sim, px4, out / "fidelity.png")
     report = {
         "sim": {k: v for k, v in sim.items() if not k.startswith("_")},
         "px4": {k: v for k, v in px4.items() if not k.startswith("_")},
-        "ekf2_reference": EKF2_REFERENCE,
+        "ekf2_reference": EKF2_SIH_REFERENCE,
         "sim_ekf2_model_over_seeds": model,
         "tolerances": {"imu_noise_std_rel": NOISE_TOL, "local_position_rel_to_reference": LOCAL_POSITION_TOL,
                        "hover_thrust_abs": HOVER_THRUST_TOL, "hold_rms_and_overshoot_factor": QUALITY_FACTOR,

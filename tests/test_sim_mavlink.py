@@ -370,3 +370,27 @@ def test_prearm_bit_and_thrust_body_setpoints(sim_factory):
     finally:
         stop.set()
         streamer.join(2)
+
+
+def test_position_streams_and_ground_truth_on_request_as_px4_sih(sim_factory):
+    """What MAVSDK and QGroundControl read from PX4 SITL's onboard link: GPS_RAW_INT (SIH's 3D
+    fix), GLOBAL_POSITION_INT (EKF2's global position), HOME_POSITION; HIL_STATE_QUATERNION (SIH's
+    truth) only once asked for, with SIH's origin readable as parameters."""
+    _proc, mc, _ = sim_factory()
+    gps = mc.wait("GPS_RAW_INT")
+    assert gps.fix_type == 3 and gps.satellites_visible == 10
+    assert gps.lat == pytest.approx(47.397742e7, abs=2e2) and gps.lon == pytest.approx(8.545594e7, abs=3e2)
+    assert gps.alt == pytest.approx(489400, abs=2500) and (gps.h_acc, gps.v_acc) == (900, 1780)
+    gp = mc.wait("GLOBAL_POSITION_INT")
+    assert gp.lat == pytest.approx(47.397742e7, abs=2e2) and abs(gp.relative_alt) < 1500
+    home = mc.wait("HOME_POSITION", timeout_s=5)
+    assert home.latitude == pytest.approx(47.397742e7, abs=2e2)
+    time.sleep(0.3)
+    assert not mc.of("HIL_STATE_QUATERNION")  # off on this link until requested
+    assert mc.command(511, 115, 20000) == [ACCEPTED]  # MAV_CMD_SET_MESSAGE_INTERVAL, 50 Hz
+    truth = mc.wait("HIL_STATE_QUATERNION")
+    assert truth.time_usec == 0 and truth.attitude_quaternion[0] == pytest.approx(1.0, abs=1e-3)
+    assert truth.lat == round(47.397742e7) and truth.alt == 489400 and truth.vz == 0
+    mc.send(mc.mav.param_request_read_encode(1, 1, b"SIH_LOC_LAT0", -1))
+    p = mc.wait("PARAM_VALUE", pred=lambda m: m.param_id == "SIH_LOC_LAT0")
+    assert p.param_value == pytest.approx(47.397742, abs=1e-5)
