@@ -117,7 +117,9 @@ def test_a_half_second_hole_in_px4s_stream_does_not_end_the_flight(tmp_path):
     run, s = _hole_during_hold(tmp_path / "flight", instance, 0.5, px4)
     assert run.proc.returncode == 0, run.output()[-4000:]
     assert s["mission_success"] and s["landed_disarmed"], s["controller_final_reason"]
-    assert 0.4 <= _imu_hole_s(tmp_path / "flight") <= 1.0  # the hole happened (in PX4's sample time)
+    # the hole happened, in PX4's sample time: SIH's lockstep clock slips while the host stalls
+    # (sih.cpp never catches up), so 0.5 s of wall time measured 0.38-0.5 s there
+    assert 0.3 <= _imu_hole_s(tmp_path / "flight") <= 1.0
 
 
 @pytest.mark.timeout(300)

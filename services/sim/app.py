@@ -45,7 +45,10 @@ class SimConfig:
     noise: float = 1.0
     truth_hz: float = 100.0
     highres_imu_hz: float = 50.0  # default HIGHRES_IMU stream rate before SET_MESSAGE_INTERVAL
-    max_catchup_s: float = 0.2  # beyond this lag the sim clock slips instead of bursting
+    # beyond this lag the sim clock slips instead of bursting: PX4 SITL's SIH never catches up
+    # after a stall (sih.cpp lockstep_loop: sleep_time = max(0, ...)), its clock falls behind, so
+    # a stalled host shows PX4 a pause, not 100 ms of physics with nobody answering
+    max_catchup_s: float = 0.004
     params: SimParams = field(default_factory=SimParams)
     runtime: RuntimeConfig | None = None
 

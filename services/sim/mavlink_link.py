@@ -68,9 +68,10 @@ GPS_SATELLITES = 10  # SIM_GPS_USED
 GPS_H_ACC_MM, GPS_V_ACC_MM, GPS_VEL_ACC_MM_S, GPS_HDOP_CM, GPS_VDOP_CM = 900, 1780, 400, 70, 110
 
 _m = mav.mavlink
-# SYS_STATUS sensor bits: gyro, accel, mag, abs pressure, rate/attitude/z-xy/motor control, AHRS
+# SYS_STATUS sensor bits: gyro, accel, mag, abs pressure, GPS, rate/attitude/z-xy/motor control, AHRS
 SENSORS_PRESENT = (_m.MAV_SYS_STATUS_SENSOR_3D_GYRO | _m.MAV_SYS_STATUS_SENSOR_3D_ACCEL
                    | _m.MAV_SYS_STATUS_SENSOR_3D_MAG | _m.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                   | _m.MAV_SYS_STATUS_SENSOR_GPS
                    | _m.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | _m.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                    | _m.MAV_SYS_STATUS_SENSOR_YAW_POSITION | _m.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                    | _m.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _m.MAV_SYS_STATUS_AHRS)

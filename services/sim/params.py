@@ -163,14 +163,17 @@ class SimParams:
     accel_range_m_s2: float = 16 * G  # clipping limit
     gyro_range_rad_s: float = math.radians(2000.0)
     imu_temperature_c: float = 25.0
-    # --- barometer: SIH's sensor_baro_sim (1 Pa white noise, no drift, 20 Hz) as PX4 streams it:
-    # pressure_alt in HIGHRES_IMU updated at 10 Hz with 6.6 cm of noise (measured on PX4 v1.17) ---
+    # --- barometer: SIH's sensor_baro_sim (1 Pa white noise, no drift, 20 Hz) as PX4 streams it
+    # (measured on PX4 v1.17 SIH, hovering, against HIL_STATE_QUATERNION): pressure_alt in
+    # HIGHRES_IMU updated at 10 Hz, white, 5.8 cm, and reading 0.47 % more height change than there
+    # is (+2.4 cm at 5 m above the take-off point, the same in every flight) ---
     home_alt_amsl_m: float = 489.4  # SIH_LOC_H0
     baro_hz: float = 10.0
-    baro_noise_m: float = 0.066
+    baro_noise_m: float = 0.058
+    baro_scale_error: float = 0.0047  # pressure altitude change / true height change - 1
     baro_drift_m_sqrt_s: float = 0.0  # random walk of the baro offset, m/sqrt(s)
-    # ... plus an optional slow wander, first-order Gauss-Markov (off: PX4 SIH's baro error is
-    # white to within 7-11 % of its variance, which did not change the flights measurably)
+    # ... plus an optional slow wander, first-order Gauss-Markov (off: in the hover PX4 SIH's baro
+    # error is white, its 1-s means scatter as white noise's do)
     baro_wander_std_m: float = 0.0
     baro_wander_tau_s: float = 5.0
     # --- GPS: PX4 SIH's sensor_gps_sim at 8 Hz, 3D fix, eph 0.9 m, epv 1.78 m. Its noise as measured

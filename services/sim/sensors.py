@@ -198,8 +198,8 @@ class Sensors:
                 self.baro_offset_m += g(0.0, p.baro_drift_m_sqrt_s * n * math.sqrt(dt_s))
             a = math.exp(-dt_s / p.baro_wander_tau_s)
             self.baro_wander_m = a * self.baro_wander_m + p.baro_wander_std_m * n * math.sqrt(1.0 - a * a) * g(0.0, 1.0)
-            alt = (p.home_alt_amsl_m - plant.z + self.baro_offset_m + self.baro_wander_m
-                   + g(0.0, p.baro_noise_m * n))
+            alt = (p.home_alt_amsl_m - plant.z * (1.0 + p.baro_scale_error) + self.baro_offset_m
+                   + self.baro_wander_m + g(0.0, p.baro_noise_m * n))
         else:
             alt = p.home_alt_amsl_m - plant.z
         return alt, alt_to_pressure_pa(alt) / 100.0, p.imu_temperature_c
