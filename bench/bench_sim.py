@@ -150,6 +150,9 @@ def main() -> int:
             "realtime_highres_imu_ge_225_hz": {"value": rt["highres_imu_received_hz"], "target": 225.0,
                                                "pass": rt["highres_imu_received_hz"] >= 225.0},
             "batch_rtf_ge_50": {"value": batch["rtf"], "target": 50.0, "pass": batch["rtf"] >= 50.0},
+            # the trajectory alone (what a batch study reads), every noise source and PX4's loops on
+            "batch_rtf_truth_only_ge_150": {"value": batch["rtf_truth_only_outputs"], "target": 150.0,
+                                            "pass": batch["rtf_truth_only_outputs"] >= 150.0},
         },
     }
     out["pass"] = all(t["pass"] for t in out["targets"].values())

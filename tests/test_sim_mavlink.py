@@ -248,7 +248,8 @@ def test_stream_mode_arm_climbs_failsafe_return_land_disarm(sim_factory):
         imu_t = mc.of("HIGHRES_IMU")[-1].time_usec
         assert abs(gt.t_us - imu_t) < 500_000
         assert gt.position_ned_m[2] < -2.0 and gt.armed and gt.nav_state_name == "OFFBOARD"
-        span = mc.of("HIGHRES_IMU")[-1].time_usec - mc.of("HIGHRES_IMU")[-50].time_usec
+        imu = mc.of("HIGHRES_IMU")  # one snapshot: the receiver thread keeps appending
+        span = imu[-1].time_usec - imu[-50].time_usec
         assert 49 * 4000 <= span <= 60 * 4000  # 250 Hz on the sim clock (a lost datagram widens it)
         # stop the stream: failsafe after COM_OF_LOSS_T (1 s), then Return
         mc.stream = None

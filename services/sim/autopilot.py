@@ -139,6 +139,8 @@ class Autopilot:
         # gyro as the rate controller sees it: low-passed at IMU_GYRO_CUTOFF, its derivative at IMU_DGYRO_CUTOFF
         self._gyro_f = [0.0, 0.0, 0.0]
         self._dgyro_f = [0.0, 0.0, 0.0]
+        self._lp_key: tuple | None = None
+        self._lp = (1.0, 1.0, 250.0)
         self.last_signal_us: int | None = None  # last setpoint that refreshed the offboard signal
         self.offboard_attitude = False  # the last offboard_control_mode runs the attitude controller
         self.setpoint: OffboardSetpoint | None = None
@@ -797,12 +799,19 @@ class Autopilot:
         if q_wxyz is None:
             q_wxyz = (pl.qw, pl.qx, pl.qy, pl.qz)
         gf, df = self._gyro_f, self._dgyro_f
-        a = _lowpass_alpha(prm["IMU_GYRO_CUTOFF"], dt)
-        ad = _lowpass_alpha(prm["IMU_DGYRO_CUTOFF"], dt)
-        for i in range(3):
-            prev = gf[i]
-            gf[i] += a * (gyro_rad_s[i] - prev)
-            df[i] += ad * ((gf[i] - prev) / dt - df[i])
+        key = (prm["IMU_GYRO_CUTOFF"], prm["IMU_DGYRO_CUTOFF"], dt)
+        if key != self._lp_key:  # the gains change only with the parameters
+            self._lp_key = key
+            self._lp = (_lowpass_alpha(key[0], dt), _lowpass_alpha(key[1], dt), 1.0 / dt)
+        a, ad, inv_dt = self._lp
+        g0, g1, g2 = gf
+        f0 = g0 + a * (gyro_rad_s[0] - g0)
+        f1 = g1 + a * (gyro_rad_s[1] - g1)
+        f2 = g2 + a * (gyro_rad_s[2] - g2)
+        gf[0], gf[1], gf[2] = f0, f1, f2
+        df[0] += ad * ((f0 - g0) * inv_dt - df[0])
+        df[1] += ad * ((f1 - g1) * inv_dt - df[1])
+        df[2] += ad * ((f2 - g2) * inv_dt - df[2])
         if not self.armed or self.nav_state == TERMINATION:  # Termination: outputs off
             pl.set_motors(0.0, 0.0, 0.0, 0.0)
             self._rate_int[0] = self._rate_int[1] = self._rate_int[2] = 0.0

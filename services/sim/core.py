@@ -35,8 +35,10 @@ class SimCore:
         self.imu_div = _div(p.physics_hz, p.imu_hz)
         self.ctrl_div = _div(p.physics_hz, p.control_hz)
         self.pos_div = _div(p.physics_hz, p.position_hz)
-        self.baro_div = _div(p.physics_hz, p.baro_hz)
-        self.gps_div = _div(p.physics_hz, p.gps_hz)
+        # baro and GPS on the IMU's grid: SIH's loop runs at the IMU rate and every sensor is
+        # sampled on one of its steps (8 Hz GPS: every 31st 4-ms step, 124 ms)
+        self.baro_div = self.imu_div * max(1, round(p.physics_hz / p.baro_hz / self.imu_div))
+        self.gps_div = self.imu_div * max(1, round(p.physics_hz / p.gps_hz / self.imu_div))
         self.base_div = math.gcd(math.gcd(math.gcd(self.imu_div, self.ctrl_div), math.gcd(self.pos_div, self.baro_div)),
                                  self.gps_div)
         self.imu_dt = self.imu_div / p.physics_hz
@@ -72,8 +74,8 @@ class SimCore:
         t_us = round(k * self._us_per_step)
         ap = self.ap
         if k % self.imu_div == 0:  # always sampled: the emulated PX4's rate controller reads the gyro
-            sample = self.sensors.imu(self.plant, t_us, self.imu_dt)
-            if self.collect:
+            sample = self.sensors.imu(self.plant, t_us, self.imu_dt, accel=self.collect)
+            if sample is not None:
                 self.imu_out.append(sample)
         if k % self.baro_div == 0 and self.collect:
             alt, hpa, temp = self.sensors.baro(self.plant, self.baro_dt)
@@ -83,8 +85,8 @@ class SimCore:
         if k % self.pos_div == 0:
             self.plant.update_wind(self.pos_dt)
             # PX4's controllers and land detector act on its estimate, not on the truth
-            ap.set_estimate(self.sensors.local_position(self.plant, t_us), self.sensors.attitude(self.plant, t_us)[0])
+            ap.set_estimate(self.sensors.local_position(self.plant, t_us), self.sensors.attitude_q(self.plant, t_us))
             ap.update_commander(t_us)
             ap.update_position(t_us, self.pos_dt)
         if k % self.ctrl_div == 0:
-            ap.update_attitude(self.ctrl_dt, self.sensors.last_gyro, self.sensors.attitude(self.plant, t_us)[0])
+            ap.update_attitude(self.ctrl_dt, self.sensors.last_gyro, self.sensors.attitude_q(self.plant, t_us))

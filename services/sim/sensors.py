@@ -11,8 +11,11 @@ batch outputs)."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 import random
+
+import numpy as np
 
 from services.frames import euler_to_quat, quat_to_euler
 from services.sim.dynamics import Plant
@@ -37,6 +40,24 @@ def sensor_rng(seed: int, name: str) -> random.Random:
     return random.Random(f"services.sim.sensors/{int(seed)}/{name}")
 
 
+class NormalBlocks:
+    """Standard normal draws for the IMU, made in blocks by numpy (a tenth of the cost of one
+    ``random.gauss`` each) from a generator seeded like :func:`sensor_rng`."""
+
+    BLOCK = 6 * 1024
+
+    def __init__(self, seed: int, name: str) -> None:
+        digest = hashlib.sha256(f"services.sim.sensors/{int(seed)}/{name}".encode()).digest()
+        self._gen = np.random.Generator(np.random.PCG64(int.from_bytes(digest[:16], "little")))
+        self.buf: list[float] = []
+        self.i = 0
+
+    def refill(self) -> list[float]:
+        self.buf = self._gen.standard_normal(self.BLOCK).tolist()
+        self.i = 0
+        return self.buf
+
+
 def ned_to_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float, x_n: float, y_e: float,
                     z_d: float) -> tuple[float, float, float]:
     """Local NED (m) around (lat0, lon0, alt0) to (lat_deg, lon_deg, alt_m): PX4's azimuthal
@@ -55,28 +76,40 @@ def ned_to_geodetic(lat0_deg: float, lon0_deg: float, alt0_m: float, x_n: float,
 
 class GaussMarkov:
     """First-order Gauss-Markov processes (one per axis) on the sim clock: stationary std ``std``,
-    time constant ``tau_s``. Stepped by elapsed time, so the statistics do not depend on how often
-    it is read; two reads at the same time agree."""
+    time constant ``tau_s``. Stepped by elapsed time in steps of at least ``step_us`` (held in
+    between: these errors change over seconds), so the statistics do not depend on how often it
+    is read; two reads at the same time agree."""
 
-    def __init__(self, rng: random.Random, std, tau_s: float, start_random: bool = True) -> None:
+    def __init__(self, rng: random.Random, std, tau_s: float, start_random: bool = True,
+                 step_us: int = 20_000) -> None:
         self.rng = rng
         self.std = tuple(std)
         self.tau_s = tau_s
+        self.step_us = step_us
         self.x = [rng.gauss(0.0, s) if start_random else 0.0 for s in self.std]
         self.t_us: int | None = None
+        self._coef: dict[int, tuple[float, float]] = {}  # elapsed us -> (a, sqrt(1 - a^2))
+        self.version = 0  # increments on every step (lets readers cache what they derive from x)
 
     def at(self, t_us: int) -> list[float]:
         last = self.t_us
-        if last is None or t_us > last:
-            dt = 0.0 if last is None else (t_us - last) * 1e-6
+        if last is None:
             self.t_us = t_us
-            if dt > 0.0:
-                a = math.exp(-dt / self.tau_s)
-                b = math.sqrt(1.0 - a * a)
-                g = self.rng.gauss
-                x = self.x
-                for i, s in enumerate(self.std):
-                    x[i] = a * x[i] + b * s * g(0.0, 1.0)
+        elif t_us - last >= self.step_us:
+            self.t_us = t_us
+            d = t_us - last
+            c = self._coef.get(d)
+            if c is None:
+                a = math.exp(-d * 1e-6 / self.tau_s)
+                c = self._coef[d] = (a, math.sqrt(1.0 - a * a))
+                if len(self._coef) > 64:
+                    self._coef.clear()
+            a, b = c
+            g = self.rng.gauss
+            x = self.x
+            for i, s in enumerate(self.std):
+                x[i] = a * x[i] + b * s * g(0.0, 1.0)
+            self.version += 1
         return self.x
 
 
@@ -93,7 +126,8 @@ class Sensors:
         g = self.rng_imu.gauss
         self.accel_bias = [g(0.0, p.accel_bias_init_m_s2 * n) for _ in range(3)]
         self.gyro_bias = [g(0.0, p.gyro_bias_init_rad_s * n) for _ in range(3)]
-        self._prev_noise = [0.0] * 6  # last raw IMU noise draw (accel xyz, gyro xyz)
+        self._prev_noise = (0.0,) * 6  # last raw IMU noise draw (accel xyz, gyro xyz)
+        self._normals = NormalBlocks(seed, "imu_noise")
         self.baro_offset_m = 0.0
         self.baro_wander_m = 0.0
         # EKF2-like estimate errors: a fast and a slow position part, velocity, attitude
@@ -105,6 +139,8 @@ class Sensors:
                                         p.pos_err_slow_tau_s, start_random=False)
         self.vel_err = GaussMarkov(sensor_rng(seed, "local_velocity"), scale(p.vel_err_std_m_s), p.vel_err_tau_s)
         self.att_err = GaussMarkov(sensor_rng(seed, "attitude"), scale(p.att_err_std_rad), p.att_err_tau_s)
+        self._q_err: tuple[float, float, float, float] | None = None
+        self._q_err_version = -1
         # how hard EKF2 is being shaken: 1 in flight, 0.6 on the ground with the rotors thrusting
         # (SIH's big IMU noise), 0.08 with them off (real SIH flights: vz error 0.18, 0.1-0.14 and
         # 0.015 m/s RMS); low-passed, it scales the fast errors
@@ -117,8 +153,10 @@ class Sensors:
         self.z_reset_counter = 0
         self.last_gyro = (0.0, 0.0, 0.0)  # the newest gyro sample (what PX4's rate controller reads)
 
-    def imu(self, plant: Plant, t_us: int, dt_s: float) -> tuple:
-        """One IMU sample: (t_us, ax, ay, az, gx, gy, gz, accel_clip, gyro_clip, dt_s).
+    def imu(self, plant: Plant, t_us: int, dt_s: float, accel: bool = True) -> tuple | None:
+        """One IMU sample: (t_us, ax, ay, az, gx, gy, gz, accel_clip, gyro_clip, dt_s); with
+        ``accel`` False only the gyro for PX4's rate loop (``last_gyro``) and None (the same random
+        draws either way, so what is read never changes the flight).
 
         The accelerometer reads the mean specific force over the sample interval (the velocity
         change over it, as a real IMU's delta-velocity does), so short events such as the
@@ -129,7 +167,9 @@ class Sensors:
         v_now = (plant.vx, plant.vy, plant.vz)
         v_then = self._v_at_last_imu
         self._v_at_last_imu = v_now
-        if v_then is None:
+        if not accel:
+            sf = (0.0, 0.0, 0.0)
+        elif v_then is None:
             sf = plant.specific_force_frd()
         else:
             inv = 1.0 / dt_s
@@ -151,8 +191,13 @@ class Sensors:
             else:
                 na0 = na1 = na2 = p.accel_noise_idle_m_s2
                 ng0 = ng1 = ng2 = p.gyro_noise_idle_rad_s
-            raw = (gauss(0.0, na0 * n), gauss(0.0, na1 * n), gauss(0.0, na2 * n),
-                   gauss(0.0, ng0 * n), gauss(0.0, ng1 * n), gauss(0.0, ng2 * n))
+            nb = self._normals
+            i = nb.i
+            buf = nb.buf if i + 6 <= len(nb.buf) else nb.refill()
+            i = nb.i
+            w0, w1, w2, w3, w4, w5 = buf[i:i + 6]
+            nb.i = i + 6
+            raw = (w0 * na0 * n, w1 * na1 * n, w2 * na2 * n, w3 * ng0 * n, w4 * ng1 * n, w5 * ng2 * n)
             pr = self._prev_noise
             self._prev_noise = raw
             fx, fy, fz = sf
@@ -166,6 +211,8 @@ class Sensors:
             ax, ay, az = sf
             gx, gy, gz = plant.wx, plant.wy, plant.wz
         self.last_gyro = (gx, gy, gz)
+        if not accel:
+            return None
         ra, rg = p.accel_range_m_s2, p.gyro_range_rad_s
         ca = cg = 0
         if ax > ra or ax < -ra:
@@ -242,13 +289,22 @@ class Sensors:
                                                        tuple[float, float, float], tuple[float, float, float]]:
         """PX4's attitude estimate at sim time ``t_us``: (q_wxyz, (roll, pitch, yaw), (p, q, r)
         bias-corrected rates). The estimate error is a Gauss-Markov process per axis on the sim
-        clock (EKF2 on SIH: about 1.4 deg roll, 1.5 deg pitch, several deg yaw)."""
-        r, pt, y = quat_to_euler(plant.qw, plant.qx, plant.qy, plant.qz)
-        if self.noise > 0.0:
-            e, m, n = self.att_err.at(t_us), self.p.att_err_mean_rad, self.noise
-            r, pt, y = r + m[0] * n + e[0], pt + m[1] * n + e[1], y + m[2] * n + e[2]
-            y = (y + math.pi) % (2 * math.pi) - math.pi
-            q = euler_to_quat(r, pt, y)
-        else:
-            q = (plant.qw, plant.qx, plant.qy, plant.qz)
-        return q, (r, pt, y), (plant.wx, plant.wy, plant.wz)
+        clock, stepped at 50 Hz (EKF2 on SIH: about 1.4 deg roll, 1.3 deg pitch, several deg yaw)."""
+        q = self.attitude_q(plant, t_us)
+        return q, quat_to_euler(*q), (plant.wx, plant.wy, plant.wz)
+
+    def attitude_q(self, plant: Plant, t_us: int) -> tuple[float, float, float, float]:
+        """Only the quaternion of :meth:`attitude` (what PX4's attitude controller reads): the true
+        attitude turned by the error (roll, pitch, yaw angles about the body axes)."""
+        if self.noise <= 0.0:
+            return (plant.qw, plant.qx, plant.qy, plant.qz)
+        att = self.att_err
+        e = att.at(t_us)
+        if self._q_err_version != att.version or self._q_err is None:
+            m, n = self.p.att_err_mean_rad, self.noise
+            self._q_err = euler_to_quat(m[0] * n + e[0], m[1] * n + e[1], m[2] * n + e[2])
+            self._q_err_version = att.version
+        aw, ax, ay, az = plant.qw, plant.qx, plant.qy, plant.qz
+        bw, bx, by, bz = self._q_err
+        return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
