@@ -1,9 +1,11 @@
 """The sim against real PX4 SITL (SIH): the same mission and the same stack flown on both, judged
 on each simulator's ground truth, side by side in JSON (stdout and ``fidelity.json``) and one plot
-(``fidelity.png``).
+(``fidelity.png``). Each side flies ``--flights`` times (3; each PX4 a fresh boot, each sim flight
+its own seed) and is judged on the means: one flight of real PX4 to the next varies more than the
+tolerances (hold RMS 1.3-2.9 cm, overshoot 0.3-1.5 % measured), so one pair proves nothing.
 
-    python bench/report_fidelity.py --px4-sitl PATH [--output DIR] [--seed N]
-    python bench/report_fidelity.py --sim-flight DIR --px4-flight DIR   # judge two existing flights
+    python bench/report_fidelity.py --px4-sitl PATH [--output DIR] [--seed N] [--flights 3]
+    python bench/report_fidelity.py --sim-flight DIR... --px4-flight DIR...   # judge existing flights
 
 PX4 comes from ``--px4-sitl`` or ``FLIGHTSTACK_PX4_SITL`` (see ``flightstack sitl --help``). What is
 compared, and how close the sim must be (``tolerances`` in the JSON):
@@ -148,6 +150,35 @@ def measure(folder: Path, vehicle: str = "1") -> dict:
     }
 
 
+SCALARS = ("hover_thrust", "hover_rms_m", "step_overshoot_pct", "settling_s", "time_to_offboard_s",
+           "touchdown_to_landed_s", "touchdown_to_disarm_s")
+
+
+def combine(flights: list[dict]) -> dict:
+    """Several flights of one side as one: the mean of every number (the flights vary more than
+    the tolerances from one to the next, on real PX4 as in the sim), landed only if all landed."""
+
+    def mean(vals):
+        vals = [v for v in vals if v is not None and math.isfinite(v)]
+        return float(np.mean(vals)) if vals else None
+
+    out = {k: flights[0][k] for k in ("truth_source", "_plot")}
+    out["flights"] = [f["folder"] for f in flights]
+    for k in SCALARS:
+        out[k] = mean([f[k] for f in flights])
+    for k in ("imu_accel_std_m_s2", "imu_gyro_std_rad_s"):
+        out[k] = np.mean([f[k] for f in flights], axis=0).tolist()
+    out["local_position_error"] = {
+        stat: np.mean([f["local_position_error"][stat] for f in flights], axis=0).tolist()
+        for stat in flights[0]["local_position_error"]}
+    out["armed_s"] = mean([f["armed_s"] for f in flights])
+    out["airborne_s"] = tuple(np.mean([f["airborne_s"] for f in flights], axis=0).tolist())
+    out["landed_disarmed"] = all(f["landed_disarmed"] for f in flights)
+    out["passed_goals"] = all(f["passed_goals"] for f in flights)
+    out["per_flight"] = [{k: f[k] for k in (*SCALARS, "landed_disarmed", "folder")} for f in flights]
+    return out
+
+
 def _within_factor(a, b, factor: float, floor: float) -> bool:
     if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)):
         return False
@@ -214,23 +245,30 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--px4-sitl", default=None, help=f"PX4 SITL to start (default ${px4_sitl.ENV_VAR})")
     ap.add_argument("--output", type=Path, default=None, help="report folder (default flights/fidelity-<pid>)")
-    ap.add_argument("--seed", type=int, default=1, help="sim seed (default 1)")
+    ap.add_argument("--seed", type=int, default=1, help="first sim seed (default 1; flight k flies seed + k)")
+    ap.add_argument("--flights", type=int, default=3, help="flights per side, compared on their means (default 3)")
     ap.add_argument("--port-base", type=int, default=7650, help="Zenoh loopback port base for the flights")
-    ap.add_argument("--sim-flight", type=Path, help="judge this existing sim flight folder instead of flying one")
-    ap.add_argument("--px4-flight", type=Path, help="judge this existing real-PX4 flight folder instead of flying one")
+    ap.add_argument("--sim-flight", type=Path, nargs="+", help="judge these existing sim flight folders instead")
+    ap.add_argument("--px4-flight", type=Path, nargs="+", help="judge these existing real-PX4 flight folders instead")
     args = ap.parse_args(argv)
+    if args.flights < 1:
+        ap.error("--flights must be >= 1")
     out = (args.output or ROOT / "flights" / f"fidelity-{os.getpid()}").resolve()
     out.mkdir(parents=True, exist_ok=True)
-    px4_flight = args.px4_flight
-    if px4_flight is None:
+    px4_flights = args.px4_flight
+    if px4_flights is None:
         install = px4_sitl.find_install(args.px4_sitl)
         if install is None:
             print(f"report_fidelity: no PX4 SITL: pass --px4-sitl PATH or set {px4_sitl.ENV_VAR} "
                   "(or --px4-flight DIR of a real-PX4 flight)", file=sys.stderr)
             return 2
-        px4_flight = fly(out / "px4", args.seed, str(install.path), args.port_base)
-    sim_flight = args.sim_flight or fly(out / "sim", args.seed, None, args.port_base)  # one after the other
-    sim, px4 = measure(sim_flight), measure(px4_flight)
+        # one flight after the other (each PX4 a fresh boot), so one port base serves them all
+        px4_flights = [fly(out / f"px4-{k + 1}", args.seed + k, str(install.path), args.port_base)
+                       for k in range(args.flights)]
+    sim_flights = args.sim_flight or [fly(out / f"sim-{k + 1}", args.seed + k, None, args.port_base)
+                                      for k in range(args.flights)]
+    sim = combine([measure(f) for f in sim_flights])
+    px4 = combine([measure(f) for f in px4_flights])
     model = local_position_error_stats(sim["armed_s"], sim["airborne_s"])
     checks = compare(sim, px4, model)
     plot(sim, px4, out / "fidelity.png")
