@@ -16,8 +16,10 @@ compared, and how close the sim must be (``tolerances`` in the JSON):
   flight's timing, must be within 30 % of EKF2's over the 7 real-PX4 flights it was fitted to
   (``services.sim.ekf2_model``; one flight alone varies more than that);
 - hover thrust (mean command in the hold): within 0.03;
-- hold RMS and step overshoot: within a factor 1.5, or within 1 cm / 1 % of the step, whichever is
-  looser (below that both are inside the baro's own 6.6 cm noise and the ratio is noise itself);
+- hold RMS and step overshoot (means): within a factor 1.5, or within 1.5 cm / 1.5 % of the step,
+  whichever is looser: real PX4 alone spans 1.2-2.9 cm and 0.3-1.6 % from one flight to the next
+  (9 flights measured), both inside the baro's own 5.8 cm noise, so a ratio of such small numbers
+  is mostly noise;
 - settling, time to OFFBOARD, touchdown -> PX4's landed, touchdown -> disarm: shown;
 - the landing: the same outcome (landed and disarmed by itself, or not).
 
@@ -48,8 +50,10 @@ NOISE_TOL = 0.25
 LOCAL_POSITION_TOL = 0.30
 HOVER_THRUST_TOL = 0.03
 QUALITY_FACTOR = 1.5
-HOLD_FLOOR_M = 0.01
-OVERSHOOT_FLOOR_PCT = 1.0
+# PX4 itself, 9 flights of this mission on this machine: hold RMS 1.2-2.9 cm, overshoot 0.3-1.6 %.
+# Below these floors the sim is inside PX4's own flight-to-flight spread, whatever the ratio.
+HOLD_FLOOR_M = 0.015
+OVERSHOOT_FLOOR_PCT = 1.5
 
 
 def fly(out: Path, seed: int, px4: str | None, port_base: int) -> Path:
