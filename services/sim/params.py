@@ -166,7 +166,7 @@ class SimParams:
     # --- barometer: SIH's sensor_baro_sim (1 Pa white noise, no drift, 20 Hz) as PX4 streams it
     # (measured on PX4 v1.17 SIH, hovering, against HIL_STATE_QUATERNION): pressure_alt in
     # HIGHRES_IMU updated at 10 Hz, white, 5.8 cm, and reading 0.47 % more height change than there
-    # is (+2.4 cm at 5 m above the take-off point, the same in every flight) ---
+    # is (+1.7 to +2.5 cm from 2 m to 5 m, or ground to 5 m, in 6 real flights) ---
     home_alt_amsl_m: float = 489.4  # SIH_LOC_H0
     baro_hz: float = 10.0
     baro_noise_m: float = 0.058
