@@ -29,31 +29,23 @@ TOPIC_OF = {ImuSample: keys.IMU, LocalPosition: keys.LOCAL_POSITION, BaroAltitud
             Px4Attitude: keys.ATTITUDE, VehicleStatus: keys.VEHICLE_STATUS, AttitudeSetpoint: keys.ATTITUDE_SETPOINT}
 
 
-def sim_messages(seconds: float = 4.0, seed: int = 2):
+def sim_messages(seconds: float = 8.0, seed: int = 2):
     """A short recorded sim flight: armed, climbing off the ground with a small roll; with PX4's
-    attitude and status, the commanded thrust (as the controller publishes it, answering the sim's
-    current sample) and a GPS fix from the truth at 10 Hz (the sim has no GPS receiver)."""
+    attitude, status and GPS, and the commanded thrust (as the controller publishes it, answering
+    the sim's current sample)."""
     from services.sim.batch import BatchSim
 
     sim = BatchSim(seed=seed, boot_arming_delay_s=0.3,
-                   outputs={"imu", "local_position", "baro", "truth", "attitude", "status"})
+                   outputs={"imu", "local_position", "baro", "gps", "truth", "attitude", "status"})
     msgs = sim.run_for(0.5)
     sim.set_attitude_target((1.0, 0.0, 0.0, 0.0), thrust=0.0)
     sim.command("set_mode", mode="OFFBOARD")
     sim.command("arm")
     q = (math.cos(math.radians(3) / 2), math.sin(math.radians(3) / 2), 0.0, 0.0)
-    home = sim.params.home_alt_amsl_m
     while sim.time_s < seconds:
         sim.set_attitude_target(q, thrust=0.55)
         msgs.append(AttitudeSetpoint(t_us=sim.time_us, q_wxyz=q, thrust=0.55, sample_t_us=sim.time_us))
-        step = sim.step(10)
-        msgs += step
-        if sim.core.steps % 100 == 0:
-            tr = sim.truth
-            vn, ve, _ = tr.velocity_ned_m_s
-            msgs.append(GpsSample(t_us=tr.t_us, fix_type=3, lat_deg=47.4, lon_deg=8.5,
-                                  alt_msl_m=home - tr.position_ned_m[2], ground_speed_m_s=math.hypot(vn, ve),
-                                  course_rad=math.atan2(ve, vn)))
+        msgs += sim.step(10)
     return msgs
 
 
@@ -136,8 +128,13 @@ def test_service_estimates_from_imu_and_baro_and_counts_garbage():
         errs = [(abs(e.roll_rad - truth[e.t_us].roll_rad), abs(e.z_ned_m - truth[e.t_us].position_ned_m[2]))
                 for e in est if e.t_us in truth and e.health.initialised]
         assert errs
-        assert max(math.degrees(a) for a, _ in errs[len(errs) // 2:]) < 1.0
-        assert max(b for _, b in errs[len(errs) // 2:]) < 0.1
+        # the sim has SIH's IMU noise (gyro 0.1 rad/s, accel up to 1.2 m/s^2 per sample) and this
+        # flight accelerates sideways at 3 deg of roll all along (measured: 0.64 deg RMS; a whole
+        # mission's hover is held to 0.6 deg in the flight tests)
+        late = errs[len(errs) // 2:]
+        assert math.degrees(math.sqrt(sum(a * a for a, _ in late) / len(late))) < 1.0
+        assert max(math.degrees(a) for a, _ in late) < 2.5
+        assert math.sqrt(sum(b * b for _, b in late) / len(late)) < 0.05 and max(b for _, b in late) < 0.15
         assert proc.stop() == 0
 
 
