@@ -98,17 +98,21 @@ def test_service_estimates_from_imu_and_baro_and_counts_garbage():
         n2 = publish(c, msgs[half:])  # good data still flows after the garbage
         wait_until(lambda: len(got) > before + 0.5 * n2, 30.0, "estimates after the garbage")
 
-        def rejected():
-            s = status.snapshot()
-            return s and s[-1].rejected.get(keys.IMU.key("1"), 0) >= 2 and s[-1].counters.get("published", 0) > 0
+        n_gps = sum(isinstance(m, GpsSample) for m in msgs)
+        n_sp = sum(isinstance(m, AttitudeSetpoint) for m in msgs)
 
-        wait_until(rejected, 10.0, "the garbage and the NaN sample counted in the estimator's health")
+        def rejected():  # the health key is 1 Hz and its counters a 0.2 s copy: wait for one that has it all
+            s = status.snapshot()
+            return (s and s[-1].rejected.get(keys.IMU.key("1"), 0) >= 2 and s[-1].counters.get("published", 0) > 0
+                    and s[-1].counters.get("imu_rejected", 0) >= 1
+                    and s[-1].counters.get("gps_received", 0) >= 0.5 * n_gps
+                    and s[-1].counters.get("setpoints_received", 0) >= 0.5 * n_sp)
+
+        wait_until(rejected, 20.0, "the garbage and the NaN sample counted in the estimator's health")
         st = status.snapshot()[-1]
         assert st.service == "estimator"
         assert st.counters["imu_rejected"] >= 1  # the NaN one (the undecodable one never reaches the filter)
         # the default model's extra inputs reached it
-        n_gps = sum(isinstance(m, GpsSample) for m in msgs)
-        n_sp = sum(isinstance(m, AttitudeSetpoint) for m in msgs)
         assert 0.5 * n_gps <= st.counters["gps_received"] <= n_gps
         assert 0.5 * n_sp <= st.counters["setpoints_received"] <= n_sp
 
