@@ -115,8 +115,14 @@ def test_a_half_second_hole_in_px4s_stream_does_not_end_the_flight(tmp_path):
     px4 = install()
     (instance,) = free_instances(1)
     run, s = _hole_during_hold(tmp_path / "flight", instance, 0.5, px4)
-    assert run.proc.returncode == 0, run.output()[-4000:]
+    # The hole lands inside the judged hold, so it may cost the step-response goals (settling,
+    # hover RMS) and with them exit code 0; what must hold is the flight itself.
+    assert run.proc.returncode in (0, 1), run.output()[-4000:]
     assert s["mission_success"] and s["landed_disarmed"], s["controller_final_reason"]
+    safety = ("reached_offboard", "time_to_offboard", "touchdown_speed", "landed_disarmed")
+    assert all(s["checks"][c] for c in safety), s["checks"]
+    failed = {c for c, ok in s["checks"].items() if not ok}
+    assert failed <= {"hover_rms", "settling", "step_overshoot"}, failed
     # the hole happened, in PX4's sample time: SIH's lockstep clock slips while the host stalls
     # (sih.cpp never catches up), so 0.5 s of wall time measured 0.38-0.5 s there
     assert 0.3 <= _imu_hole_s(tmp_path / "flight") <= 1.0
