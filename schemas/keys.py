@@ -65,6 +65,10 @@ VEHICLE_COMMAND = Topic(
     "vehicle_command", "cmd/vehicle_command", m.VehicleCommandRequest, "px4_bridge (queryable)",
     "controller, CLI", "on demand", kind="query", reply=m.VehicleCommandResult,
 )
+OPERATOR_COMMAND = Topic(
+    "operator_command", "cmd/operator_command", m.VehicleCommandRequest, "px4_bridge (queryable)",
+    "an operator (flightstack cmd)", "on demand", kind="query", reply=m.VehicleCommandResult,
+)
 ESTIMATOR_STATE = Topic(
     "estimator_state", "estimator/state", m.EstimatorState, "estimator", "controller, recorder",
     "IMU rate (250 Hz)",
@@ -97,6 +101,7 @@ TOPICS: tuple[Topic, ...] = (
     ATTITUDE_SETPOINT,
     POSITION_SETPOINT,
     VEHICLE_COMMAND,
+    OPERATOR_COMMAND,
     ESTIMATOR_STATE,
     CONTROLLER_STATUS,
     GROUND_TRUTH,

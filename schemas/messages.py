@@ -267,6 +267,11 @@ class VehicleCommandRequest(Message):
     command: str
     mode: str | None = None
     force: bool = False
+    # a forced disarm while PX4 is not landed drops the vehicle: refused unless an operator asks
+    # (on the operator command key) with this set
+    in_air: bool = False
+    # who asks, as the asker names itself (logged; the key asked on is what is authenticated)
+    requester: str = ""
     param_name: str | None = None
     param_value: float | None = None
     timeout_s: float = 3.0
@@ -337,6 +342,8 @@ class ServiceStatus(Message):
     service: str
     state: str  # "starting", "running", "degraded", "stopping"
     detail: str = ""
+    # the identity it authenticated as on the mesh; "" on an open mesh (no credentials)
+    identity: str = ""
     # Decoding rejections by key and reason; service-specific counters.
     rejected: dict[str, int] = {}
     counters: dict[str, float] = {}

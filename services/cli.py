@@ -26,6 +26,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "keys": ("services.tools", "print the Zenoh key table (markdown)"),
     "schemas": ("services.tools", "write the JSON Schema of every message to a folder"),
     "router": ("services.tools", "run a Zenoh router (Python; no zenohd needed) for client-mode services"),
+    "credentials": ("services.tools", "make a deployment's Zenoh credentials (one identity per service)"),
 }
 ALIASES = {"bridge": "px4_bridge"}
 

@@ -1,8 +1,10 @@
-"""Small tools of the ``flightstack`` CLI: keys, schemas, status, cmd."""
+"""Small tools of the ``flightstack`` CLI: keys, schemas, status, cmd, router, credentials."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -10,7 +12,7 @@ from pathlib import Path
 from schemas import keys
 from schemas.jsonschema import write_all
 from schemas.messages import VehicleCommandRequest
-from services.runtime import ConfigError, QueryError, Service, add_runtime_args, build_config
+from services.runtime import ConfigError, QueryError, Service, add_runtime_args, build_config, security
 
 
 def _keys(argv: list[str]) -> int:
@@ -66,11 +68,20 @@ def _status(argv: list[str]) -> int:
                   file=sys.stderr)
             return 1
         latest: dict[str, object] = {}
+        health: dict[str, object] = {}
+        svc.subscribe(keys.SERVICE_STATUS, lambda m: health.__setitem__(m.service, m))
         svc.subscribe(keys.VEHICLE_STATUS, lambda m: latest.__setitem__("vehicle", m))
         svc.subscribe(keys.CONTROLLER_STATUS, lambda m: latest.__setitem__("controller", m))
         time.sleep(min(args.timeout, 1.5))
         alive = sorted(svc.alive_services())
         print(f"vehicle {svc.vehicle}: alive services: {', '.join(alive) if alive else 'none'}")
+        me = svc.config.identity
+        print(f"  mesh: {'authenticated as ' + me if me else 'OPEN (no credentials)'}")
+        for name in alive:
+            h = health.get(name)
+            if h is not None:
+                print(f"  {name}: {h.state} identity={h.identity or 'none (open mesh)'}"
+                      + (f" rejected={sum(h.rejected.values())}" if h.rejected else ""))
         v = latest.get("vehicle")
         if v is not None:
             print(f"  vehicle: link_up={v.link_up} armed={v.armed} mode={v.nav_state_name} "
@@ -86,14 +97,17 @@ def _cmd(argv: list[str]) -> int:
         p.add_argument("command", choices=["arm", "disarm", "set_mode", "land", "get_param", "set_param"])
         p.add_argument("value", nargs="*", help="mode name for set_mode; NAME [VALUE] for params")
         p.add_argument("--force", action="store_true", help="force arm/disarm (PX4's 21196)")
-        p.add_argument("--timeout", type=float, default=5.0)
+        p.add_argument("--in-air", action="store_true",
+                       help="allow a forced disarm while PX4 is not landed (the vehicle falls); operator only")
+        p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for PX4's verdict (default 5)")
 
     try:
         args, svc = _session("flightstack cmd", argv, "Send one vehicle command through the bridge.", extra)
     except ConfigError as exc:
         print(f"flightstack cmd: {exc}", file=sys.stderr)
         return 2
-    req = VehicleCommandRequest(command=args.command, force=args.force, timeout_s=args.timeout)
+    req = VehicleCommandRequest(command=args.command, force=args.force, in_air=args.in_air, timeout_s=args.timeout,
+                                requester=f"flightstack cmd (pid {os.getpid()})")
     if args.command == "set_mode":
         if len(args.value) != 1:
             print("flightstack cmd: set_mode needs one mode name, e.g. OFFBOARD", file=sys.stderr)
@@ -112,7 +126,7 @@ def _cmd(argv: list[str]) -> int:
                 return 2
     with svc:
         try:
-            res = svc.query(keys.VEHICLE_COMMAND, req, timeout_s=args.timeout + 2.0)
+            res = svc.query(keys.OPERATOR_COMMAND, req, timeout_s=args.timeout + 2.0)
         except QueryError as exc:
             print(f"no answer from the bridge: {exc}", file=sys.stderr)
             return 1
@@ -135,10 +149,14 @@ def _router(argv: list[str]) -> int:
     p.add_argument("--listen", action="append", metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable; default tcp/0.0.0.0:7447)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to connect to")
+    p.add_argument("--credentials", metavar="DIR",
+                   help="the deployment's credentials: mutual TLS, and the router enforces the access control "
+                   "(default: FLIGHTSTACK_CREDENTIALS, else an open router)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     args = p.parse_args(argv)
-    env = {"FLIGHTSTACK_ZENOH_MODE": "router", "FLIGHTSTACK_ZENOH_LISTEN": ",".join(args.listen or
-                                                                                   ["tcp/0.0.0.0:7447"]),
+    credentials = args.credentials or os.environ.get("FLIGHTSTACK_CREDENTIALS", "")
+    env = {"FLIGHTSTACK_CREDENTIALS": credentials, "FLIGHTSTACK_ZENOH_MODE": "router",
+           "FLIGHTSTACK_ZENOH_LISTEN": ",".join(args.listen or ["tcp/0.0.0.0:7447"]),
            "FLIGHTSTACK_ZENOH_CONNECT": ",".join(args.connect or []), "FLIGHTSTACK_LOG_LEVEL": args.log_level}
     try:
         conf = build_config("router", env=env)
@@ -150,6 +168,32 @@ def _router(argv: list[str]) -> int:
     return 0
 
 
+def _credentials(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="flightstack credentials",
+        description="Make a deployment's Zenoh credentials: a certificate authority and one certificate per "
+        f"identity ({', '.join(security.IDENTITIES)}), for mutual TLS on every mesh link. Give the folder to every "
+        "service (--credentials DIR or FLIGHTSTACK_CREDENTIALS); a host needs ca.pem and its own .pem/.key only, "
+        "and ca.key stays off the vehicle.")
+    p.add_argument("folder", type=Path, help="folder to create (its files are readable by you only)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing credentials (every node must restart)")
+    p.add_argument("--print-acl", action="store_true",
+                   help="print the access-control policy (json) to give a Zenoh router of the deployment")
+    args = p.parse_args(argv)
+    if args.print_acl:
+        print(json.dumps(security.access_control(), indent=2))
+        return 0
+    try:
+        security.create(args.folder, overwrite=args.overwrite)
+    except (security.CredentialsError, OSError) as exc:
+        print(f"flightstack credentials: {exc}", file=sys.stderr)
+        return 2
+    print(f"credentials for {', '.join(security.IDENTITIES)} in {args.folder}")
+    print(f"use: export FLIGHTSTACK_CREDENTIALS={args.folder.resolve()}")
+    return 0
+
+
 def main(tool: str, argv: list[str]) -> int:
-    tools = {"keys": _keys, "schemas": _schemas, "status": _status, "cmd": _cmd, "router": _router}
+    tools = {"keys": _keys, "schemas": _schemas, "status": _status, "cmd": _cmd, "router": _router,
+             "credentials": _credentials}
     return tools[tool](argv)

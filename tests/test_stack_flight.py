@@ -14,6 +14,7 @@ from support import ServiceProcess, free_port_base, stack_env
 
 from schemas import keys
 from services.recorder.mcap_sink import read_mcap
+from services.runtime import security
 from services.sitl.analysis import Goals
 from services.sitl.app import write_report
 
@@ -25,14 +26,17 @@ pytestmark = pytest.mark.integration
 # sim/ground_truth).
 NOT_FROM_THE_SIM = (keys.GPS, keys.PX4_GROUND_TRUTH)
 EXPECTED = [t for t in keys.TOPICS
-            if t not in (keys.POSITION_SETPOINT, keys.VEHICLE_COMMAND, keys.SERVICE_STATUS, *NOT_FROM_THE_SIM)]
+            if t not in (keys.POSITION_SETPOINT, keys.VEHICLE_COMMAND, keys.OPERATOR_COMMAND, keys.SERVICE_STATUS,
+                         *NOT_FROM_THE_SIM)]
 SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
 
 
 def _sitl(out: Path, base: int, vehicle: str = "1", instance: int = 0,
-          service_env: dict | None = None) -> ServiceProcess:
+          service_env: dict | None = None, credentials: Path | None = None) -> ServiceProcess:
     """`flightstack sitl`; ``service_env`` reaches every service through --env (it overrides compose)."""
     env_args = [f"--env={k}={v}" for k, v in (service_env or {}).items()]
+    if credentials is not None:
+        env_args += ["--credentials", str(credentials)]
     return ServiceProcess(
         [sys.executable, "-m", "services.cli", "sitl", "--output", str(out), "--port-base", str(base),
          "--vehicle", vehicle, "--instance", str(instance), "--timeout", "200", *env_args],
@@ -49,7 +53,10 @@ def _check_flight(summary: dict, mcap: Path, vehicle: str) -> None:
     for t in EXPECTED:
         assert rec.get(t.key(vehicle)), f"{t.key(vehicle)} missing from the recording"
     for svc in SERVICES:
-        assert rec.get(keys.health_key(vehicle, svc)), f"health of {svc} missing from the recording"
+        health = rec.get(keys.health_key(vehicle, svc))
+        assert health, f"health of {svc} missing from the recording"
+        # flightstack sitl always runs an authenticated mesh: each service as its own identity
+        assert health[-1].identity == svc, (svc, health[-1].identity)
     # Only this vehicle's keys: vehicles are separated by their key prefix.
     assert all(k.startswith(f"uav/{vehicle}/") for k in rec)
     # Estimates are checked against truth (summary from the recording).
@@ -76,16 +83,19 @@ def test_make_sitl_flight_meets_its_checks(tmp_path):
 @pytest.mark.timeout(360)
 def test_two_vehicles_fly_at_once_through_one_router(tmp_path):
     base = free_port_base()
+    # one deployment: the router and both vehicles' services share a CA (the router enforces the
+    # access control, its clients' links are mutual TLS)
+    creds = security.create(tmp_path / "credentials")
     router_ep = f"tcp/127.0.0.1:{base + 8}"
-    router = ServiceProcess([sys.executable, "-m", "services.cli", "router", "--listen", router_ep],
-                            stack_env(base), "router")
+    router = ServiceProcess([sys.executable, "-m", "services.cli", "router", "--listen", router_ep,
+                             "--credentials", str(creds)], stack_env(base), "router")
     client = {"FLIGHTSTACK_ZENOH_MODE": "client", "FLIGHTSTACK_ZENOH_CONNECT": router_ep,
               "FLIGHTSTACK_ZENOH_LISTEN": "none"}
     flights = []
     try:
         for vehicle, instance in (("1", 0), ("2", 1)):
             out = tmp_path / f"uav{vehicle}"
-            flights.append((vehicle, out, _sitl(out, base, vehicle, instance, client)))
+            flights.append((vehicle, out, _sitl(out, base, vehicle, instance, client, creds)))
         for vehicle, out, p in flights:
             p.proc.wait(330)
             assert p.proc.returncode in (0, 1), p.output()[-3000:]
@@ -106,12 +116,14 @@ def test_flight_split_over_vehicle_companion_and_ground_hosts(tmp_path):
     placement = {"vehicle": ["sim", "px4_bridge"], "companion": ["estimator", "controller"], "ground": ["recorder"]}
     out = tmp_path / "flight"
     out.mkdir()
+    creds = security.create(tmp_path / "credentials")  # cross-host links: mutual TLS
     with Hosts(list(placement)) as hosts:
         procs = {}
         for host, services in placement.items():
             peers = ",".join(a for h, a in hosts.addresses.items() if h != host)
             env = stack_env(7450, "1", FLIGHTSTACK_ZENOH_MESH_HOST=hosts.addresses[host],
-                            FLIGHTSTACK_ZENOH_MESH_PEERS=peers, FLIGHTSTACK_FLIGHT_DIR=str(out))
+                            FLIGHTSTACK_ZENOH_MESH_PEERS=peers, FLIGHTSTACK_FLIGHT_DIR=str(out),
+                            FLIGHTSTACK_CREDENTIALS=str(creds))
             argv = [*hosts.prefix(host), sys.executable, "-m", "services.cli", "up"]
             for s in services:
                 argv += ["--only", s]
@@ -127,7 +139,7 @@ def test_flight_split_over_vehicle_companion_and_ground_hosts(tmp_path):
         assert codes["vehicle"] == 0 and codes["ground"] == 0, codes
         # Each host ran only its own services, on its own address.
         assert "px4_bridge" in logs["vehicle"] and "estimator" not in logs["vehicle"]
-        assert f"listen=tcp/{hosts.addresses['companion']}:7454" in logs["companion"]
+        assert f"listen=tls/{hosts.addresses['companion']}:7454" in logs["companion"]
     summary = write_report(out, "1", codes["companion"], Goals())
     _check_flight(summary, out / "recording.mcap", "1")
 

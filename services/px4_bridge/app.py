@@ -332,7 +332,8 @@ class Bridge:
             "rx_datagrams": 0, "rx_messages": 0, "parse_errors": 0, "unknown_messages": 0, "other_systems": 0,
             "other_components": 0, "gcs_forwarded_out": 0, "gcs_forwarded_in": 0, "gcs_setpoints_dropped": 0,
             "gcs_parse_errors": 0, "stream_requests_ok": 0, "stream_requests_failed": 0, "setpoint_send_errors": 0,
-            "commands": 0, "commands_ok": 0, "commands_busy": 0, "commands_expired": 0, "handler_errors": 0,
+            "commands": 0, "commands_ok": 0, "commands_busy": 0, "commands_expired": 0, "commands_unauthorised": 0,
+            "handler_errors": 0,
             "loop_errors": 0, "undecoded_messages": 0, "truth_published": 0, "gps_published": 0,
             "baro_recalibrations": 0,
         }  # every key created here: other threads iterate this dict, so no thread may add one later
@@ -373,7 +374,8 @@ class Bridge:
         svc.set_state("degraded", f"waiting for a PX4 heartbeat on {self.conf.mavlink}")
         svc.subscribe_raw(svc.key(keys.ATTITUDE_SETPOINT), self._on_attitude_setpoint)
         svc.subscribe_raw(svc.key(keys.POSITION_SETPOINT), self._on_position_setpoint)
-        svc.queryable(keys.VEHICLE_COMMAND, self.handle_command, workers=2)
+        svc.queryable(keys.VEHICLE_COMMAND, lambda r: self.handle_command(r, commands.CONTROLLER_KEY), workers=2)
+        svc.queryable(keys.OPERATOR_COMMAND, lambda r: self.handle_command(r, commands.OPERATOR_KEY))
         self._threads = [svc.spawn(self._rx_loop, "mavlink-rx"), svc.spawn(self._tick_loop, "tick"),
                          svc.spawn(self._stream_loop, "streams")]
         if self.gcs is not None:
@@ -1019,9 +1021,21 @@ class Bridge:
                 self._tx_cond.notify_all()
         return tx.outcome
 
-    def handle_command(self, req: VehicleCommandRequest) -> VehicleCommandResult:
+    def handle_command(self, req: VehicleCommandRequest,
+                       asked_on: str = commands.CONTROLLER_KEY) -> VehicleCommandResult:
         t0 = mono_s()
         self.stats["commands"] += 1
+        # who asked: the key is what the mesh authenticates (only the controller and an operator may
+        # query the controller key, only an operator the operator key); the requester is its own word
+        asker = {"asked_on": asked_on, "requester": req.requester or "?",
+                 "mesh": "authenticated" if self.svc.config.identity else "open"}
+        refusal = commands.authorise(req.command, force=req.force, in_air=req.in_air, asked_on=asked_on,
+                                     armed=self.vehicle.armed, landed_state=self.vehicle.landed_state)
+        if refusal:
+            self.stats["commands_unauthorised"] += 1
+            self.log.warning("command %s refused: %s", req.command, refusal, extra={"fields": asker})
+            return VehicleCommandResult(t_us=now_us(), command=str(req.command), ok=False, result_name="UNAUTHORISED",
+                                        message=refusal)
         plan = commands.plan_request(
             req.command, mode=req.mode, force=req.force, param_name=req.param_name, param_value=req.param_value,
             timeout_s=req.timeout_s, attempts=self.conf.command_attempts, confirm=self.conf.confirm_heartbeat,
@@ -1052,7 +1066,7 @@ class Bridge:
             self.param_types[spec.param_name] = out.param_type
         self.log.info("command %s: %s", req.command, out.message,
                       extra={"fields": {"ok": out.ok, "result": out.result_name, "attempts": out.attempts,
-                                        "elapsed_s": round(mono_s() - t0, 3)}})
+                                        "elapsed_s": round(mono_s() - t0, 3), **asker}})
         return VehicleCommandResult(
             t_us=now_us(), command=req.command, ok=out.ok, result=out.result, result_name=out.result_name,
             message=out.message, acks=out.acks, status_texts=out.status_texts, attempts=out.attempts,

@@ -432,6 +432,31 @@ def request_expired(pub_us: int, timeout_s: float, now_us: int) -> str:
     return ""
 
 
+CONTROLLER_KEY = "vehicle_command"
+OPERATOR_KEY = "operator_command"
+
+
+def authorise(command: str, *, force: bool, in_air: bool, asked_on: str, armed: bool, landed_state: int) -> str:
+    """Who may ask what: a refusal reason, or "" when the request may go to PX4.
+
+    A forced disarm skips PX4's own "not landed" check (commander: ARM_FORCE_MAGIC), so while
+    PX4 does not say ON_GROUND (an unknown landed state counts as airborne) the vehicle would fall:
+    only an operator asks that, on the operator key (the mesh's access control lets only the
+    operator identity query it), with ``in_air`` set as the explicit "I know it falls"."""
+    if in_air and asked_on != OPERATOR_KEY:
+        return "in_air is an operator's flag: ask on the operator command key (flightstack cmd)"
+    disarm = isinstance(command, str) and command.strip().lower() == "disarm"
+    airborne = landed_state != mav.MAV_LANDED_STATE_ON_GROUND
+    if disarm and force and armed and airborne:
+        if asked_on != OPERATOR_KEY:
+            return "a forced disarm while PX4 is not landed drops the vehicle: only an operator may ask (refused)"
+        if not in_air:
+            landed = mav.LANDED_STATE_NAMES.get(landed_state, str(landed_state))
+            return (f"a forced disarm while PX4 is not landed ({landed}) drops the vehicle: "
+                    "repeat with --in-air if that is what you want")
+    return ""
+
+
 @dataclass
 class Plan:
     spec: CommandSpec | None = None

@@ -19,6 +19,11 @@ Environment variables (all optional):
                                (default 127.0.0.1)
 ``FLIGHTSTACK_ZENOH_MESH_PEERS`` comma-separated other hosts running mesh services (default none):
                                the default mesh spans hosts with these two alone
+``FLIGHTSTACK_CREDENTIALS``    folder made by ``flightstack credentials``: authenticate as an
+                               identity and enforce the mesh's access control (default: none,
+                               an open mesh, warned about at start)
+``FLIGHTSTACK_IDENTITY``       identity to run as (default: the service's own name; tools run
+                               as ``operator``)
 ``FLIGHTSTACK_LOG_LEVEL``      DEBUG, INFO, WARNING, ERROR
 ``FLIGHTSTACK_LOG_FORMAT``     ``text`` (default) or ``json``
 =============================  ==========================================================
@@ -35,6 +40,8 @@ from pathlib import Path
 from typing import Any
 
 import json5
+
+from services.runtime import security
 
 ENV_PREFIX = "FLIGHTSTACK_"
 DEFAULT_PORT_BASE = 7450
@@ -66,6 +73,9 @@ class RuntimeConfig:
     log_level: str = "INFO"
     log_format: str = "text"
     health_period_s: float = 1.0
+    # the authenticated identity; "" on an open mesh (no credentials)
+    identity: str = ""
+    credentials: str | None = None
 
     def zenoh_json(self) -> str:
         return json.dumps(self.zenoh)
@@ -139,6 +149,9 @@ def add_runtime_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--mesh-host", help="address our services listen on in the default mesh (127.0.0.1)")
     g.add_argument("--mesh-peer", action="append", metavar="HOST",
                    help="another host running mesh services (repeatable, comma-separated)")
+    g.add_argument("--credentials", metavar="DIR",
+                   help="credentials folder (flightstack credentials DIR): authenticate and enforce access control")
+    g.add_argument("--identity", help="identity to run as (default: the service's name; tools: operator)")
     g.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     g.add_argument("--log-format", choices=("text", "json"))
 
@@ -200,6 +213,21 @@ def build_config(
         listen = _split_endpoints(listen_raw)
         zconf.setdefault("listen", {})["endpoints"] = [e for e in listen if e != "none"]
 
+    identity, credentials = "", pick("credentials", "CREDENTIALS") or None
+    if credentials:
+        identity = pick("identity", "IDENTITY") or security.identity_for(service)
+        try:
+            zconf.setdefault("transport", {}).setdefault("link", {})["tls"] = security.zenoh_tls(
+                Path(credentials), identity)
+        except security.CredentialsError as exc:
+            raise ConfigError(str(exc)) from None
+        for part in ("listen", "connect"):
+            if part in zconf:
+                zconf[part]["endpoints"] = security.tls_endpoints(zconf[part].get("endpoints", []))
+        # a client hears everything through its router, so only the router can tell authors apart
+        if zconf.get("mode", "peer") != "client":
+            zconf["access_control"] = security.access_control()
+
     vehicle = str(pick("vehicle", "VEHICLE") or "1")
     from schemas.keys import vehicle_prefix
 
@@ -213,4 +241,5 @@ def build_config(
     fmt = pick("log_format", "LOG_FORMAT") or "text"
     if fmt not in ("text", "json"):
         raise ConfigError(f"log format {fmt!r} is not text or json")
-    return RuntimeConfig(service=service, vehicle=vehicle, zenoh=zconf, log_level=level, log_format=fmt)
+    return RuntimeConfig(service=service, vehicle=vehicle, zenoh=zconf, log_level=level, log_format=fmt,
+                         identity=identity, credentials=credentials)

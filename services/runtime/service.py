@@ -107,6 +107,12 @@ class Service:
         if self._install_signals and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self._on_signal)
             signal.signal(signal.SIGINT, self._on_signal)
+        if self.config.identity:
+            # Zenoh's own word on every link it refuses (no certificate, one of another CA, not TLS)
+            zenoh.init_log_from_env_or("zenoh_link_tls::unicast=warn")
+        else:
+            self.log.warning("open mesh: no credentials, so any Zenoh session that reaches this one can publish "
+                             "and command; give --credentials DIR (flightstack credentials DIR)")
         self.session = self._open_session()
         self._token = self.session.liveliness().declare_token(keys.liveliness_key(self.vehicle, self.name))
         self._health_pub = self.publisher(keys.SERVICE_STATUS, key=keys.health_key(self.vehicle, self.name))
@@ -114,6 +120,7 @@ class Service:
         self.log.info(
             "started",
             extra={"fields": {"vehicle": self.vehicle, "pid": os.getpid(),
+                              "identity": self.config.identity or "none (open mesh)",
                               "mode": self.config.zenoh.get("mode"),
                               "listen": ",".join(self.config.zenoh.get("listen", {}).get("endpoints", [])),
                               "connect": ",".join(self.config.zenoh.get("connect", {}).get("endpoints", []))}},
@@ -225,6 +232,7 @@ class Service:
             rejected = dict(self.rejected)
         self._health_pub.put(
             ServiceStatus(t_us=now_us(), service=self.name, state=self.state, detail=self.detail,
+                          identity=self.config.identity,
                           rejected=rejected, counters=dict(self.counters))
         )
 

@@ -38,7 +38,7 @@ from schemas.messages import (
 )
 from services import __version__, launcher, px4_sitl
 from services.recorder.mcap_sink import read_mcap
-from services.runtime import ConfigError, Service, build_config
+from services.runtime import ConfigError, Service, build_config, security
 from services.sitl.analysis import Flight, Goals, analyse
 from services.sitl.plot import plot_flight
 
@@ -66,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="PX4 SITL instance i: the autopilot binds 14580+i and sends to 14540+i (default 0; with "
                         "--px4-sitl the first free instance from 1)")
     p.add_argument("--seed", type=int, default=1, help="sim random seed (default 1)")
+    p.add_argument("--credentials", type=Path, metavar="DIR",
+                   help="the deployment's credentials (flightstack credentials DIR); default: fresh ones in the "
+                   "flight folder, so every service authenticates and the mesh's access control holds")
     p.add_argument("--verbose", action="store_true", help="print every service's log lines too")
     p.add_argument("--no-px4-hold", action="store_true",
                    help="with real PX4, do not also fly PX4's own offboard position hold of the same mission "
@@ -246,6 +249,17 @@ def _resolve_px4(args) -> tuple[px4_sitl.Px4Install | None, int]:
     return None, instance
 
 
+def _credentials(given: Path | None, flight_dir: Path) -> Path:
+    """The given credentials folder (checked), or fresh ones for this flight alone."""
+    if given is not None:
+        security.identity_files(given.resolve(), security.OPERATOR)  # raises with the file named
+        return given.resolve()
+    folder = flight_dir / "credentials"
+    if not (folder / security.CA_CERT).exists():
+        security.create(folder)
+    return folder
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = sys.stdout
@@ -271,9 +285,10 @@ def main(argv: list[str] | None = None) -> int:
                    FLIGHTSTACK_SEED=str(args.seed))
         if args.port_base:
             env["FLIGHTSTACK_ZENOH_PORT_BASE"] = str(args.port_base)
+        env["FLIGHTSTACK_CREDENTIALS"] = str(_credentials(args.credentials, flight_dir))
         services = launcher.select(launcher.load_compose(args.compose), profiles, None)
         conf = build_config("flightstack-sitl", env={**os.environ, **env, "FLIGHTSTACK_LOG_LEVEL": "WARNING"})
-    except (launcher.ComposeError, ConfigError) as exc:
+    except (launcher.ComposeError, ConfigError, security.CredentialsError) as exc:
         print(f"flightstack sitl: {exc}", file=sys.stderr)
         return 2
     names = [s.name for s in services]

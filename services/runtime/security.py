@@ -1,0 +1,228 @@
+"""Who may say what on the mesh: one certificate per service and the access-control policy.
+
+A deployment's credentials live in one folder, made by ``flightstack credentials DIR``:
+
+* ``ca.pem``: the deployment's certificate authority; every node trusts it and nothing else.
+  ``ca.key`` signs new certificates: keep it off the vehicle (a node never needs it).
+* ``<identity>.pem`` / ``<identity>.key``: one identity's certificate (subject CN = the identity)
+  and private key. A host needs ``ca.pem`` and its own pair(s) only.
+
+Every link of an authenticated mesh is Zenoh mutual TLS: both ends present a certificate signed
+by the CA, so a session without one never gets a link, and each end knows the other's identity
+(its certificate's common name). Links are encrypted too, which cross-host links need.
+
+Identities are the services (``sim``, ``px4_bridge``, ``estimator``, ``controller``,
+``recorder``), ``operator`` (a person: ``flightstack cmd``, ``flightstack sitl``),
+``observer`` (read-only tools) and ``router`` (``flightstack router``).
+
+Every node carries the same access-control policy (Zenoh ``access_control``, subjects by
+``cert_common_names``), built here from the key table in ``schemas.keys``: a key with an owner
+accepts publications (or, for a query key, queryables and replies) only from its owner; the
+command queryables accept queries only from the identities in ``COMMAND_ASKERS``; a service's
+health and liveliness keys only from that service. Zenoh peers do not forward other peers'
+messages in the default peer mesh, so each node sees the true author of every message on the
+link it came in on, and enforces the policy on ingress. With a Zenoh router in between, the router
+is the author of what it forwards: give the router the policy (``flightstack credentials DIR
+--print-acl``) and its clients none.
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+from schemas import keys
+
+SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
+OPERATOR = "operator"
+OBSERVER = "observer"
+ROUTER = "router"
+IDENTITIES = (*SERVICES, OPERATOR, OBSERVER, ROUTER)
+CA_CERT = "ca.pem"
+CA_KEY = "ca.key"
+VALID_DAYS = 365
+_NAME_RE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+
+# Which identity owns each key (may publish on it; for a query key: may answer it).
+OWNERS: dict[str, tuple[str, ...]] = {
+    keys.IMU.name: ("px4_bridge",),
+    keys.LOCAL_POSITION.name: ("px4_bridge",),
+    keys.BARO.name: ("px4_bridge",),
+    keys.GPS.name: ("px4_bridge",),
+    keys.ATTITUDE.name: ("px4_bridge",),
+    keys.VEHICLE_STATUS.name: ("px4_bridge",),
+    keys.STATUSTEXT.name: ("px4_bridge",),
+    keys.COMMAND_ACK.name: ("px4_bridge",),
+    keys.PX4_GROUND_TRUTH.name: ("px4_bridge",),
+    keys.ATTITUDE_SETPOINT.name: ("controller",),
+    keys.POSITION_SETPOINT.name: ("controller",),
+    keys.VEHICLE_COMMAND.name: ("px4_bridge",),
+    keys.OPERATOR_COMMAND.name: ("px4_bridge",),
+    keys.ESTIMATOR_STATE.name: ("estimator",),
+    keys.CONTROLLER_STATUS.name: ("controller",),
+    keys.GROUND_TRUTH.name: ("sim",),
+}
+# Who may ask each command queryable. Only the operator key can carry a dangerous command
+# (a forced disarm in the air), so the bridge knows an operator asked.
+COMMAND_ASKERS: dict[str, tuple[str, ...]] = {
+    keys.VEHICLE_COMMAND.name: ("controller", OPERATOR),
+    keys.OPERATOR_COMMAND.name: (OPERATOR,),
+}
+
+
+class CredentialsError(ValueError):
+    """A credentials folder that is missing, incomplete or unreadable, with the file named."""
+
+
+def create(folder: Path, identities: tuple[str, ...] = IDENTITIES, overwrite: bool = False) -> Path:
+    """A new CA and one certificate + key per identity (keys readable by the owner only)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    for name in identities:
+        if not _NAME_RE.match(name):
+            raise CredentialsError(f"identity {name!r} must match {_NAME_RE.pattern}")
+    if (folder / CA_CERT).exists() and not overwrite:
+        raise CredentialsError(f"{folder / CA_CERT} exists: these credentials are in use (overwrite to replace them)")
+    folder.mkdir(parents=True, exist_ok=True)
+    os.chmod(folder, 0o700)
+    now = datetime.datetime.now(datetime.UTC)
+    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=VALID_DAYS)
+
+    def subject(cn: str) -> x509.Name:
+        return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca = (x509.CertificateBuilder().subject_name(subject("flightstack CA")).issuer_name(subject("flightstack CA"))
+          .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
+          .not_valid_before(start).not_valid_after(end)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                       content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                       key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+          .sign(ca_key, hashes.SHA256()))
+    _write_private(folder / CA_KEY, _key_pem(ca_key))
+    (folder / CA_CERT).write_bytes(_cert_pem(ca))
+    for name in identities:
+        key = ec.generate_private_key(ec.SECP256R1())
+        # both ends of a mesh link present one: server and client use
+        cert = (x509.CertificateBuilder().subject_name(subject(name)).issuer_name(ca.subject)
+                .public_key(key.public_key()).serial_number(x509.random_serial_number())
+                .not_valid_before(start).not_valid_after(end)
+                .add_extension(x509.SubjectAlternativeName([
+                    x509.DNSName(name), x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+                    critical=False)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                      ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        _write_private(folder / f"{name}.key", _key_pem(key))
+        (folder / f"{name}.pem").write_bytes(_cert_pem(cert))
+    return folder
+
+
+def _key_pem(key: Any) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
+    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                             serialization.NoEncryption())
+
+
+def _cert_pem(cert: Any) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
+    return cert.public_bytes(serialization.Encoding.PEM)
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+
+
+def identity_files(folder: Path, identity: str) -> tuple[Path, Path, Path]:
+    """(CA certificate, the identity's certificate, its key), each checked to exist."""
+    ca = folder / CA_CERT
+    if not ca.is_file():
+        raise CredentialsError(f"{folder} holds no {CA_CERT}: make credentials with `flightstack credentials DIR`")
+    cert, key = folder / f"{identity}.pem", folder / f"{identity}.key"
+    if not (cert.is_file() and key.is_file()):
+        have = sorted(p.stem for p in folder.glob("*.pem") if p.name != CA_CERT)
+        raise CredentialsError(
+            f"no certificate for identity {identity!r} in {folder} (it has: {', '.join(have)})")
+    if not os.access(key, os.R_OK):
+        raise CredentialsError(f"{key} is not readable by this user")
+    return ca.resolve(), cert.resolve(), key.resolve()
+
+
+def identity_for(service: str) -> str:
+    """The identity a process of this name runs as by default: a stack service as itself, any
+    other tool as the operator (``--identity`` overrides)."""
+    return service if service in (*SERVICES, ROUTER) else OPERATOR
+
+
+def zenoh_tls(folder: Path, identity: str) -> dict[str, Any]:
+    """The ``transport.link.tls`` part of a node's Zenoh config: mutual TLS with our CA. Names
+    are not checked against addresses (a mesh runs on loopback or on addresses chosen at
+    deployment); the identity is the certificate's CN, which the access control checks."""
+    ca, cert, key = identity_files(folder, identity)
+    return {"root_ca_certificate": str(ca), "enable_mtls": True, "verify_name_on_connect": False,
+            "listen_certificate": str(cert), "listen_private_key": str(key),
+            "connect_certificate": str(cert), "connect_private_key": str(key)}
+
+
+def tls_endpoints(endpoints: list[str]) -> list[str]:
+    """An authenticated mesh has no plain links: tcp/ endpoints become tls/ (same address)."""
+    return ["tls/" + e[4:] if e.startswith("tcp/") else e for e in endpoints]
+
+
+def _rule(rule_id: str, permission: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
+    return {"id": rule_id, "permission": permission, "flows": ["ingress"], "messages": messages,
+            "key_exprs": key_exprs}
+
+
+def access_control(vehicle_pattern: str = "*") -> dict[str, Any]:
+    """Zenoh's ``access_control`` section: owned keys deny everyone and allow their owner
+    (Zenoh lets an allow for a subject win over a deny for everyone); everything else is open to
+    authenticated sessions (others never get a link)."""
+    prefix = f"{keys.ROOT}/{vehicle_pattern}"
+    by_name = {t.name: t for t in keys.TOPICS}
+    rules: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    subjects = [{"id": "everyone"}] + [{"id": name, "cert_common_names": [name]} for name in IDENTITIES]
+    for name, owners in OWNERS.items():
+        topic = by_name[name]
+        key = f"{prefix}/{topic.suffix}"
+        msgs = ["declare_queryable", "reply"] if topic.kind == "query" else ["put", "delete"]
+        rules += [_rule(f"deny {name}", "deny", msgs, [key]), _rule(f"own {name}", "allow", msgs, [key])]
+        policies += [{"rules": [f"deny {name}"], "subjects": ["everyone"]},
+                     {"rules": [f"own {name}"], "subjects": list(owners)}]
+    for name, askers in COMMAND_ASKERS.items():
+        key = f"{prefix}/{by_name[name].suffix}"
+        rules += [_rule(f"deny ask {name}", "deny", ["query"], [key]),
+                  _rule(f"ask {name}", "allow", ["query"], [key])]
+        policies += [{"rules": [f"deny ask {name}"], "subjects": ["everyone"]},
+                     {"rules": [f"ask {name}"], "subjects": list(askers)}]
+    # a service's health and liveliness speak for it: only it may publish them
+    for name in SERVICES:
+        health = f"{prefix}/health/{name}"
+        alive = f"{prefix}/alive/{name}"
+        rules += [_rule(f"deny speak {name}", "deny", ["put", "delete"], [health]),
+                  _rule(f"deny alive {name}", "deny", ["liveliness_token"], [alive]),
+                  _rule(f"speak {name}", "allow", ["put", "delete"], [health]),
+                  _rule(f"alive {name}", "allow", ["liveliness_token"], [alive])]
+        policies += [{"rules": [f"deny speak {name}", f"deny alive {name}"], "subjects": ["everyone"]},
+                     {"rules": [f"speak {name}", f"alive {name}"], "subjects": [name]}]
+    return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def may_publish(identity: str, topic_name: str) -> bool:
+    """What the policy above allows, for messages and tests."""
+    return identity in OWNERS.get(topic_name, ())
