@@ -13,6 +13,10 @@
 # MAVLink: the autopilot (sim or PX4) shares the bridge's network namespace
 # (network_mode: service:px4_bridge), so the PX4 SITL API link is on 127.0.0.1 exactly as on
 # one machine: the autopilot binds 14580 and sends to 14540, the bridge listens on 14540.
+#
+# Security: local runs (`flightstack sitl`) use per-service certificates and the access-control
+# policy of services/runtime/security.py. This Docker deployment does not yet: the zenohd router
+# would need TLS listeners and that policy (`flightstack credentials DIR --print-acl`).
 name: flightstack
 
 x-zenoh-client: &zenoh-client

@@ -218,3 +218,43 @@ def test_link_loss_and_reconnect_with_the_sim():
         rig.wait_status(lambda s: s.link.rates_hz.get("HIGHRES_IMU", 0) > 150, 15, "HIGHRES_IMU ~250 Hz again")
         r = rig.cmd("set_mode", mode="POSCTL")
         assert r.result >= 0, r.message  # an answer from the new autopilot (its verdict, whatever it is)
+
+
+@pytest.mark.timeout(120)
+def test_heartbeats_spoofing_the_autopilot_from_another_port_are_dropped_and_counted():
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    with SimRig(boot_delay_s=0.0) as rig:
+        bridge_health = Collector()
+        rig.c.subscribe(keys.SERVICE_STATUS, bridge_health, key=keys.health_key("1", "px4_bridge"))
+        rig.wait_status(lambda s: s.link_up, 30, "link up with the sim")
+        spoofer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        spoofer.bind(("127.0.0.1", 0))
+        spoofer.settimeout(0.01)
+        mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)  # the sim's (PX4's) own ids
+        heard = 0
+        for _ in range(100):
+            hb = mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0,
+                                      mavlink2.MAV_STATE_STANDBY)
+            spoofer.sendto(hb.pack(mav), ("127.0.0.1", rig.bridge_port))
+            try:
+                while spoofer.recv(65535):
+                    heard += 1
+            except TimeoutError:
+                pass
+            time.sleep(0.02)
+        # the bridge kept talking to the real autopilot: not one datagram went to the spoofer
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline:
+            try:
+                heard += bool(spoofer.recv(65535))
+            except TimeoutError:
+                pass
+        assert heard == 0
+        wait_until(lambda: (h := bridge_health.snapshot()) and h[-1].counters.get("foreign_datagrams", 0) >= 100,
+                   5, "the spoofed datagrams counted")
+        assert rig.status().link_up
+        assert "datagrams from ('127.0.0.1'" in rig.bridge.output()
+        rig.wait_status(lambda s: s.link.rates_hz.get("HIGHRES_IMU", 0) > 150, 5, "the sim's stream still in")

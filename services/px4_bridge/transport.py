@@ -105,7 +105,12 @@ class Transport:
         return None
 
     def lock_peer(self) -> None:
-        """Keep replying to the sender of the last datagram (UDP in only)."""
+        """Pin the autopilot: the sender of the last datagram (called on its heartbeat)."""
+
+    @property
+    def foreign(self) -> int:
+        """Datagrams dropped because they came from another address than the pinned autopilot."""
+        return 0
 
 
 class UdpTransport(Transport):
@@ -124,6 +129,11 @@ class UdpTransport(Transport):
             self.sock.bind(("0.0.0.0" if ep.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
             self._remote = (socket.gethostbyname(ep.host), ep.port)
         self._last_from: tuple[str, int] | None = None
+        # the autopilot's address, learnt once from its first heartbeat: anything else that sends
+        # to our port (a spoofer claiming PX4's ids) is dropped and counted, never parsed or answered
+        self._pinned_from: tuple[str, int] | None = None
+        self._foreign = 0
+        self.last_foreign_from: tuple[str, int] | None = None
         self._timeout: float | None = None
         self.kernel_timestamps = False
         if kernel_timestamps:
@@ -141,9 +151,19 @@ class UdpTransport(Transport):
     def peer(self) -> tuple[str, int] | None:
         return self._remote
 
+    @property
+    def pinned(self) -> tuple[str, int] | None:
+        return self._pinned_from
+
+    @property
+    def foreign(self) -> int:
+        return self._foreign
+
     def lock_peer(self) -> None:
-        if self.endpoint.kind == "udpin" and self._last_from is not None:
-            self._remote = self._last_from
+        if self._pinned_from is None and self._last_from is not None:
+            self._pinned_from = self._last_from
+            if self.endpoint.kind == "udpin":
+                self._remote = self._last_from
 
     def recv(self, timeout_s: float) -> tuple[bytes | None, int]:
         try:
@@ -163,6 +183,10 @@ class UdpTransport(Transport):
         except (TimeoutError, BlockingIOError, InterruptedError):
             return None, 0
         except OSError:
+            return None, 0
+        if self._pinned_from is not None and addr != self._pinned_from:
+            self._foreign += 1
+            self.last_foreign_from = addr
             return None, 0
         self._last_from = addr
         if self._remote is None:

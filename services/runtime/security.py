@@ -89,7 +89,8 @@ def create(folder: Path, identities: tuple[str, ...] = IDENTITIES, overwrite: bo
         if not _NAME_RE.match(name):
             raise CredentialsError(f"identity {name!r} must match {_NAME_RE.pattern}")
     if (folder / CA_CERT).exists() and not overwrite:
-        raise CredentialsError(f"{folder / CA_CERT} exists: these credentials are in use (overwrite to replace them)")
+        raise CredentialsError(f"{folder / CA_CERT} exists: these credentials are in use "
+                               "(--overwrite replaces them; every node then needs the new ones)")
     folder.mkdir(parents=True, exist_ok=True)
     os.chmod(folder, 0o700)
     now = datetime.datetime.now(datetime.UTC)
@@ -182,47 +183,40 @@ def tls_endpoints(endpoints: list[str]) -> list[str]:
     return ["tls/" + e[4:] if e.startswith("tcp/") else e for e in endpoints]
 
 
-def _rule(rule_id: str, permission: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
-    return {"id": rule_id, "permission": permission, "flows": ["ingress"], "messages": messages,
-            "key_exprs": key_exprs}
+def _deny(rule_id: str, messages: list[str], key: str) -> dict[str, Any]:
+    return {"id": rule_id, "permission": "deny", "flows": ["ingress"], "messages": messages, "key_exprs": [key]}
 
 
 def access_control(vehicle_pattern: str = "*") -> dict[str, Any]:
-    """Zenoh's ``access_control`` section: owned keys deny everyone and allow their owner
-    (Zenoh lets an allow for a subject win over a deny for everyone); everything else is open to
-    authenticated sessions (others never get a link)."""
+    """Zenoh's ``access_control`` section, written for how Zenoh decides: a link matches every
+    subject whose attributes it has (here "everyone" and its certificate's name); the message is
+    allowed as soon as one of those subjects has no deny rule matching it (with the default
+    "allow"). So each identity's subject carries a deny for every owned key it does not own, and
+    "everyone" (a certificate of our CA with any other name) carries them all. Keys without an
+    owner are open to authenticated sessions; others never get a link."""
     prefix = f"{keys.ROOT}/{vehicle_pattern}"
     by_name = {t.name: t for t in keys.TOPICS}
     rules: list[dict[str, Any]] = []
-    policies: list[dict[str, Any]] = []
-    subjects = [{"id": "everyone"}] + [{"id": name, "cert_common_names": [name]} for name in IDENTITIES]
+    allowed: dict[str, tuple[str, ...]] = {}  # rule id -> the identities it does not apply to
     for name, owners in OWNERS.items():
         topic = by_name[name]
-        key = f"{prefix}/{topic.suffix}"
         msgs = ["declare_queryable", "reply"] if topic.kind == "query" else ["put", "delete"]
-        rules += [_rule(f"deny {name}", "deny", msgs, [key]), _rule(f"own {name}", "allow", msgs, [key])]
-        policies += [{"rules": [f"deny {name}"], "subjects": ["everyone"]},
-                     {"rules": [f"own {name}"], "subjects": list(owners)}]
+        rules.append(_deny(f"publish {name}", msgs, f"{prefix}/{topic.suffix}"))
+        allowed[f"publish {name}"] = owners
     for name, askers in COMMAND_ASKERS.items():
-        key = f"{prefix}/{by_name[name].suffix}"
-        rules += [_rule(f"deny ask {name}", "deny", ["query"], [key]),
-                  _rule(f"ask {name}", "allow", ["query"], [key])]
-        policies += [{"rules": [f"deny ask {name}"], "subjects": ["everyone"]},
-                     {"rules": [f"ask {name}"], "subjects": list(askers)}]
+        rules.append(_deny(f"ask {name}", ["query"], f"{prefix}/{by_name[name].suffix}"))
+        allowed[f"ask {name}"] = askers
     # a service's health and liveliness speak for it: only it may publish them
     for name in SERVICES:
-        health = f"{prefix}/health/{name}"
-        alive = f"{prefix}/alive/{name}"
-        rules += [_rule(f"deny speak {name}", "deny", ["put", "delete"], [health]),
-                  _rule(f"deny alive {name}", "deny", ["liveliness_token"], [alive]),
-                  _rule(f"speak {name}", "allow", ["put", "delete"], [health]),
-                  _rule(f"alive {name}", "allow", ["liveliness_token"], [alive])]
-        policies += [{"rules": [f"deny speak {name}", f"deny alive {name}"], "subjects": ["everyone"]},
-                     {"rules": [f"speak {name}", f"alive {name}"], "subjects": [name]}]
+        rules.append(_deny(f"health of {name}", ["put", "delete"], f"{prefix}/health/{name}"))
+        rules.append(_deny(f"liveliness of {name}", ["liveliness_token"], f"{prefix}/alive/{name}"))
+        allowed[f"health of {name}"] = allowed[f"liveliness of {name}"] = (name,)
+    subjects = [{"id": "everyone"}] + [{"id": name, "cert_common_names": [name]} for name in IDENTITIES]
+    policies = [{"rules": [r["id"] for r in rules], "subjects": ["everyone"]}]
+    for name in IDENTITIES:
+        denied = [r["id"] for r in rules if name not in allowed[r["id"]]]
+        if denied:
+            policies.append({"rules": denied, "subjects": [name]})
     return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
             "policies": policies}
 
-
-def may_publish(identity: str, topic_name: str) -> bool:
-    """What the policy above allows, for messages and tests."""
-    return identity in OWNERS.get(topic_name, ())

@@ -1,0 +1,267 @@
+"""The mesh's security: credentials, the access-control policy, command authority, and a flight
+attacked the way the issue's attacker did it (real processes, real Zenoh, the sim).
+
+The attacker's sessions are plain Zenoh sessions of this test process; the stack is
+``flightstack sitl`` exactly as a user runs it, with credentials the test made so that an
+"insider" can hold a real certificate of the wrong identity.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from support import ServiceProcess, free_port_base, stack_env
+
+from schemas import keys
+from schemas.codec import decode, encode
+from schemas.messages import AttitudeSetpoint, VehicleCommandRequest, VehicleCommandResult
+from services import px4_mavlink as mav
+from services.px4_bridge import commands
+from services.recorder.mcap_sink import read_mcap
+from services.runtime import ConfigError, build_config, security
+from services.runtime.service import now_us
+
+# --- credentials and the policy (pure) -------------------------------------------------------
+
+
+def test_credentials_give_each_identity_its_own_certificate_and_private_key(tmp_path):
+    from cryptography import x509
+
+    folder = security.create(tmp_path / "c")
+    ca = x509.load_pem_x509_certificate((folder / "ca.pem").read_bytes())
+    for name in security.IDENTITIES:
+        cert = x509.load_pem_x509_certificate((folder / f"{name}.pem").read_bytes())
+        assert cert.subject.rfc4514_string() == f"CN={name}"
+        assert cert.issuer == ca.subject
+        cert.verify_directly_issued_by(ca)  # raises if not signed by the CA
+        assert stat.S_IMODE(os.stat(folder / f"{name}.key").st_mode) == 0o600
+    assert stat.S_IMODE(os.stat(folder / "ca.key").st_mode) == 0o600
+    with pytest.raises(security.CredentialsError, match="in use"):
+        security.create(folder)
+
+
+def test_every_key_of_the_table_has_an_owner_in_the_policy():
+    # a new key cannot join the table without saying who may publish it
+    owned = set(security.OWNERS) | {keys.SERVICE_STATUS.name}
+    assert owned == {t.name for t in keys.TOPICS}
+    for name, owners in security.OWNERS.items():
+        assert owners and set(owners) <= set(security.IDENTITIES), name
+    assert security.OWNERS[keys.ATTITUDE_SETPOINT.name] == ("controller",)
+    assert security.OWNERS[keys.IMU.name] == ("px4_bridge",)
+    assert security.OWNERS[keys.ESTIMATOR_STATE.name] == ("estimator",)
+    assert security.COMMAND_ASKERS[keys.OPERATOR_COMMAND.name] == ("operator",)
+
+
+def test_a_session_opens_with_the_policy_and_the_certificates(tmp_path):
+    folder = security.create(tmp_path / "c")
+    conf = build_config("controller", env={"FLIGHTSTACK_CREDENTIALS": str(folder),
+                                           "FLIGHTSTACK_ZENOH_PORT_BASE": str(free_port_base())})
+    assert conf.identity == "controller"
+    assert all(e.startswith("tls/") for e in conf.zenoh["listen"]["endpoints"] + conf.zenoh["connect"]["endpoints"])
+    assert conf.zenoh["access_control"]["enabled"]
+    zenoh.open(zenoh.Config.from_json5(conf.zenoh_json())).close()  # zenoh accepts all of it
+
+
+def test_credentials_errors_name_what_is_missing(tmp_path):
+    folder = security.create(tmp_path / "c", identities=("controller", "operator"))
+    with pytest.raises(ConfigError, match="no certificate for identity 'estimator'"):
+        build_config("estimator", env={"FLIGHTSTACK_CREDENTIALS": str(folder)})
+    with pytest.raises(ConfigError, match=r"holds no ca\.pem"):
+        build_config("controller", env={"FLIGHTSTACK_CREDENTIALS": str(tmp_path)})
+    # tools run as the operator unless told otherwise
+    assert build_config("flightstack-cmd", env={"FLIGHTSTACK_CREDENTIALS": str(folder)}).identity == "operator"
+    # a client hears everything through its router: the router enforces, the client cannot
+    client = build_config("controller", env={"FLIGHTSTACK_CREDENTIALS": str(folder),
+                                             "FLIGHTSTACK_ZENOH_MODE": "client"})
+    assert "access_control" not in client.zenoh
+
+
+def test_each_owned_key_is_heard_only_from_its_owner_over_real_zenoh_links(tmp_path):
+    """Real sessions on loopback with the deployment's certificates: every identity publishes on
+    every owned key and asks both command keys; a listener hears each key from its owner alone."""
+    folder = security.create(tmp_path / "c")
+    env = {"FLIGHTSTACK_CREDENTIALS": str(folder), "FLIGHTSTACK_ZENOH_PORT_BASE": str(free_port_base())}
+
+    def open_as(name: str, identity: str | None = None) -> zenoh.Session:
+        e = dict(env, **({"FLIGHTSTACK_IDENTITY": identity} if identity else {}))
+        return zenoh.open(zenoh.Config.from_json5(build_config(name, env=e).zenoh_json()))
+
+    owned = [t for t in keys.TOPICS if t.name in security.OWNERS and t.kind != "query"]
+    sessions = {name: open_as(name if name in security.SERVICES else "tool", name) for name in security.IDENTITIES}
+    listener = open_as("listener", "observer")
+    heard: dict[str, set[str]] = {t.name: set() for t in owned}
+    asked: dict[str, set[str]] = {keys.VEHICLE_COMMAND.name: set(), keys.OPERATOR_COMMAND.name: set()}
+    declared = []
+    try:
+        for t in owned:
+            declared.append(listener.declare_subscriber(
+                t.key("1"), lambda smp, n=t.name: heard[n].add(smp.payload.to_string())))
+        for t in (keys.VEHICLE_COMMAND, keys.OPERATOR_COMMAND):
+            declared.append(sessions["px4_bridge"].declare_queryable(
+                t.key("1"), lambda q, n=t.name: q.reply(q.key_expr, n)))
+        time.sleep(2.0)
+        for name, s in sessions.items():
+            for t in owned:
+                s.put(t.key("1"), name)
+            for t in (keys.VEHICLE_COMMAND, keys.OPERATOR_COMMAND):
+                if any(r.ok is not None for r in s.get(t.key("1"), timeout=1.0)):
+                    asked[t.name].add(name)
+        time.sleep(0.5)
+    finally:
+        for s in (*sessions.values(), listener):
+            s.close()
+    for t in owned:
+        assert heard[t.name] == set(security.OWNERS[t.name]), t.name
+    for name, askers in security.COMMAND_ASKERS.items():
+        # the bridge answers its own queries locally; every other asker is the policy's
+        assert asked[name] - {"px4_bridge"} == set(askers), name
+
+
+@pytest.mark.parametrize(("command", "force", "in_air", "key", "landed", "refused"), [
+    ("disarm", True, False, commands.CONTROLLER_KEY, mav.MAV_LANDED_STATE_IN_AIR, "only an operator"),
+    ("disarm", True, True, commands.CONTROLLER_KEY, mav.MAV_LANDED_STATE_IN_AIR, "operator's flag"),
+    ("disarm", True, False, commands.OPERATOR_KEY, mav.MAV_LANDED_STATE_IN_AIR, "--in-air"),
+    ("disarm", True, False, commands.OPERATOR_KEY, mav.MAV_LANDED_STATE_UNDEFINED, "--in-air"),
+    ("disarm", True, True, commands.OPERATOR_KEY, mav.MAV_LANDED_STATE_IN_AIR, ""),
+    ("disarm", True, False, commands.CONTROLLER_KEY, mav.MAV_LANDED_STATE_ON_GROUND, ""),
+    ("disarm", False, False, commands.CONTROLLER_KEY, mav.MAV_LANDED_STATE_IN_AIR, ""),  # PX4 judges it
+    ("set_mode", False, False, commands.CONTROLLER_KEY, mav.MAV_LANDED_STATE_IN_AIR, ""),
+])
+def test_a_forced_disarm_in_the_air_needs_an_operator_and_the_explicit_flag(command, force, in_air, key, landed,
+                                                                             refused):
+    why = commands.authorise(command, force=force, in_air=in_air, asked_on=key, armed=True, landed_state=landed)
+    assert (refused in why) if refused else why == "", why
+
+
+# --- an attacked flight ----------------------------------------------------------------------
+
+
+def _session(base: int, env_extra: dict[str, str]) -> zenoh.Session:
+    """A session of the test's mesh, as the environment says (credentials and identity or none)."""
+    env = stack_env(base, **env_extra)
+    return zenoh.open(zenoh.Config.from_json5(build_config("intruder", env=env).zenoh_json()))
+
+
+def _stranger(base: int, ca: Path) -> zenoh.Session:
+    """No certificate of ours: plain TCP to every mesh port, and TLS trusting our CA but with none."""
+    ports = [base + off for off in (1, 2, 3, 4, 5)]
+    conf = {"mode": "peer", "scouting": {"multicast": {"enabled": False}}, "listen": {"endpoints": []},
+            "connect": {"endpoints": [f"{proto}/127.0.0.1:{p}" for p in ports for proto in ("tcp", "tls")],
+                        "exit_on_failure": False},
+            "transport": {"link": {"tls": {"root_ca_certificate": str(ca), "verify_name_on_connect": False}}}}
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+
+
+def _flood(session: zenoh.Session, key: str, seconds: float, rate_hz: float, future_s: float = 0.0) -> int:
+    """Level, zero-thrust setpoints, freshly stamped: what would drop the vehicle."""
+    n, period, end = 0, 1.0 / rate_hz, time.monotonic() + seconds
+    while time.monotonic() < end:
+        n += 1
+        session.put(key, encode(AttitudeSetpoint(t_us=now_us() + int(future_s * 1e6), seq=n, pub_us=now_us(),
+                                                 q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.0)))
+        time.sleep(period)
+    return n
+
+
+def _ask(session: zenoh.Session, key: str, req: VehicleCommandRequest, timeout_s: float = 4.0
+         ) -> list[VehicleCommandResult]:
+    req.pub_us = now_us()
+    return [decode(VehicleCommandResult, r.ok.payload.to_bytes())
+            for r in session.get(key, payload=encode(req), timeout=timeout_s) if r.ok is not None]
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(300)
+def test_an_attacker_on_the_mesh_gets_nothing_through_to_the_vehicle(tmp_path):
+    creds = security.create(tmp_path / "credentials")
+    base = free_port_base()
+    out = tmp_path / "flight"
+    run = ServiceProcess([sys.executable, "-m", "services.cli", "sitl", "--output", str(out), "--port-base",
+                          str(base), "--credentials", str(creds), "--timeout", "200"], stack_env(base), "sitl")
+    vehicle = "1"
+    sp_key = keys.ATTITUDE_SETPOINT.key(vehicle)
+    disarm = VehicleCommandRequest(command="disarm", force=True, timeout_s=2.0, requester="intruder")
+    seen: dict = {}
+
+    def attack() -> None:
+        deadline = time.monotonic() + 150
+        while time.monotonic() < deadline and run.alive() and "phase MISSION / hold 22 s" not in run.output():
+            time.sleep(0.1)
+        if not run.alive():
+            return
+        time.sleep(2.0)
+        # 1. a stranger: no certificate of ours
+        with _stranger(base, creds / "ca.pem") as stranger:
+            time.sleep(1.0)
+            seen["stranger_peers"] = len(list(stranger.info.peers_zid()))
+            t0 = now_us()
+            seen["stranger_sent"] = _flood(stranger, sp_key, 1.0, 100)
+            seen["floods"] = [(t0, now_us())]
+            seen["stranger_replies"] = _ask(stranger, keys.VEHICLE_COMMAND.key(vehicle), disarm, 1.0)
+        # 2. an insider with a real certificate of the wrong identity (the estimator's), stamping
+        #    its setpoints 15 ms ahead as the issue's attacker did to lock the controller out
+        insider_env = {"FLIGHTSTACK_CREDENTIALS": str(creds), "FLIGHTSTACK_IDENTITY": "estimator"}
+        with _session(base, insider_env) as insider:
+            time.sleep(1.0)
+            seen["insider_peers"] = len(list(insider.info.peers_zid()))
+            t0 = now_us()
+            seen["insider_sent"] = _flood(insider, sp_key, 1.0, 250, future_s=0.015)
+            seen["floods"].append((t0, now_us()))
+            seen["insider_replies"] = (_ask(insider, keys.VEHICLE_COMMAND.key(vehicle), disarm, 1.0)
+                                       + _ask(insider, keys.OPERATOR_COMMAND.key(vehicle), disarm, 1.0))
+        # 3. the operator: a forced disarm in the air without --in-air, and on the controller's key
+        with _session(base, {"FLIGHTSTACK_CREDENTIALS": str(creds)}) as operator:
+            time.sleep(1.0)
+            seen["operator_replies"] = _ask(operator, keys.OPERATOR_COMMAND.key(vehicle), disarm)
+            seen["operator_on_controller_key"] = _ask(operator, keys.VEHICLE_COMMAND.key(vehicle), disarm)
+        seen["done"] = True
+
+    t = threading.Thread(target=attack, daemon=True)
+    t.start()
+    run.proc.wait(280)
+    t.join(10)
+    log = run.output()
+    assert seen.get("done"), "the attack never ran:\n" + log[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+
+    # the stranger never got a link; the insider got links but none of its messages counted
+    assert seen["stranger_peers"] == 0 and seen["stranger_replies"] == []
+    assert seen["stranger_sent"] > 50 and seen["insider_sent"] > 100
+    assert seen["insider_peers"] >= 3 and seen["insider_replies"] == [], seen["insider_replies"]
+    # the operator is heard, and told why not
+    (refusal,) = seen["operator_replies"]
+    assert not refusal.ok and refusal.result_name == "UNAUTHORISED" and "--in-air" in refusal.message
+    (refusal,) = seen["operator_on_controller_key"]
+    assert not refusal.ok and "only an operator" in refusal.message
+    # the denials are visible: each service's log has Zenoh's refusal of the stranger's links ...
+    stack_log = (out / "stack.log").read_text()
+    assert "peer sent no certificates" in stack_log and "InvalidContentType" in stack_log, "no TLS refusal logged"
+    # ... and the bridge counts the refused commands
+    rec = read_mcap(out / "recording.mcap")
+    bridge = rec[keys.health_key(vehicle, "px4_bridge")][-1]
+    assert bridge.counters["commands_unauthorised"] == 2
+    # through each flood the bridge forwarded no more setpoints than the controller published (the
+    # flood alone would have added 100 and 250); the recorder holds the controller's stream
+    statuses = rec[keys.VEHICLE_STATUS.key(vehicle)]
+    for t0, t1 in seen["floods"]:
+        before = max((m for m in statuses if m.pub_us <= t0), key=lambda m: m.pub_us)
+        after = min((m for m in statuses if m.pub_us >= t1 + 200_000), key=lambda m: m.pub_us)
+        published = sum(1 for sp in rec[sp_key] if before.pub_us <= sp.pub_us <= after.pub_us)
+        forwarded = after.setpoints_forwarded - before.setpoints_forwarded
+        assert forwarded <= published + 5, (forwarded, published)
+    for t0, t1 in seen["floods"]:  # none of the flood's zero-thrust setpoints was recorded either
+        assert all(sp.thrust is None or sp.thrust > 0.1 for sp in rec[sp_key] if t0 <= sp.pub_us <= t1)
+    # ... and the vehicle flew on undisturbed (truth) through each flood and the half second after
+    for t0, t1 in seen["floods"]:
+        alts = [-m.position_ned_m[2] for m in rec[keys.GROUND_TRUTH.key(vehicle)] if t0 <= m.pub_us <= t1 + 500_000]
+        assert len(alts) > 50 and max(alts) - min(alts) < 0.15, (min(alts), max(alts))
+    assert summary["mission_success"] and summary["landed_disarmed"], summary["controller_final_reason"]
+    assert summary["passed"], summary["checks"]
