@@ -26,6 +26,7 @@ from support import Collector, ServiceProcess, client, free_port_base, stack_env
 from schemas import keys
 from services import px4_sitl
 from services.recorder.mcap_sink import read_mcap
+from services.runtime import security
 
 pytestmark = pytest.mark.integration
 
@@ -212,9 +213,11 @@ def test_two_vehicles_on_two_px4_instances_fly_at_once_through_one_router(tmp_pa
     px4 = install()
     instances = free_instances(2)
     base = free_port_base()
+    # one deployment: the router and both stacks share a CA; the router enforces the access control
+    creds = security.create(tmp_path / "credentials")
     router_ep = f"tcp/127.0.0.1:{base + 8}"
-    router = ServiceProcess([sys.executable, "-m", "services.cli", "router", "--listen", router_ep],
-                            stack_env(base), "router")
+    router = ServiceProcess([sys.executable, "-m", "services.cli", "router", "--listen", router_ep,
+                             "--credentials", str(creds)], stack_env(base), "router")
     zenoh = {"FLIGHTSTACK_ZENOH_MODE": "client", "FLIGHTSTACK_ZENOH_CONNECT": router_ep,
              "FLIGHTSTACK_ZENOH_LISTEN": "none"}
     runs = []
@@ -224,6 +227,7 @@ def test_two_vehicles_on_two_px4_instances_fly_at_once_through_one_router(tmp_pa
             env_args = [f"--env={k}={v}" for k, v in zenoh.items()]
             runs.append((vehicle, out, sitl(out, base, "--px4-sitl", str(px4.path), "--instance", str(instance),
                                             "--vehicle", vehicle, "--no-px4-hold", "--timeout", "240", *env_args,
+                                            "--credentials", str(creds),
                                             env=zenoh)))
         for vehicle, out, run in runs:
             run.proc.wait(400)

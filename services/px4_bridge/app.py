@@ -795,6 +795,7 @@ class Bridge:
                 tc1, ts1 = self.timesync.request(time.time_ns())
             self._send_msg(mav.mavlink.MAVLink_timesync_message(tc1, ts1))
         if self.link.check(now) == "lost":
+            self.transport.unpin()  # a restarted autopilot may come back from another address
             age = self.link.heartbeat_age(now)
             self.log.warning("link lost: no heartbeat from PX4 for %.1f s", age,
                              extra={"fields": {"sysid": self.target_system}})

@@ -107,6 +107,9 @@ class Transport:
     def lock_peer(self) -> None:
         """Pin the autopilot: the sender of the last datagram (called on its heartbeat)."""
 
+    def unpin(self) -> None:
+        """Forget the pinned autopilot (its link was lost): the next heartbeat pins again."""
+
     @property
     def foreign(self) -> int:
         """Datagrams dropped because they came from another address than the pinned autopilot."""
@@ -129,8 +132,9 @@ class UdpTransport(Transport):
             self.sock.bind(("0.0.0.0" if ep.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
             self._remote = (socket.gethostbyname(ep.host), ep.port)
         self._last_from: tuple[str, int] | None = None
-        # the autopilot's address, learnt once from its first heartbeat: anything else that sends
-        # to our port (a spoofer claiming PX4's ids) is dropped and counted, never parsed or answered
+        # the autopilot's address, learnt from its first heartbeat and kept while its link is up:
+        # anything else that sends to our port (a spoofer claiming PX4's ids) is dropped and
+        # counted, never parsed or answered; a restarted autopilot is followed once the link is lost
         self._pinned_from: tuple[str, int] | None = None
         self._foreign = 0
         self.last_foreign_from: tuple[str, int] | None = None
@@ -164,6 +168,9 @@ class UdpTransport(Transport):
             self._pinned_from = self._last_from
             if self.endpoint.kind == "udpin":
                 self._remote = self._last_from
+
+    def unpin(self) -> None:
+        self._pinned_from = None
 
     def recv(self, timeout_s: float) -> tuple[bytes | None, int]:
         try:
