@@ -761,12 +761,12 @@ class Bridge:
             c["setpoints_forwarded"] = self.gate.forwarded
             c["setpoints_rejected"] = sum(self.gate.rejections.values())
             c["setpoint_clock_resets"] = self.gate.clock_resets
-        foreign = self.transport.foreign
-        if foreign > c.get("foreign_datagrams", 0):
+        tr = self.transport
+        new_foreign = tr.foreign - c.get("foreign_datagrams", 0)
+        if new_foreign > 0:
             self.log.warning("%d datagrams from %s dropped: the autopilot is pinned to %s (spoofed or stray traffic)",
-                             foreign - c.get("foreign_datagrams", 0), getattr(self.transport, "last_foreign_from", "?"),
-                             getattr(self.transport, "pinned", "?"))
-        c["foreign_datagrams"] = foreign
+                             new_foreign, tr.last_foreign_from, tr.pinned)
+        c["foreign_datagrams"] = tr.foreign
         c["tx_sent"] = self.transport.sent
         c["tx_errors"] = self.transport.send_errors
         rtt = self.timesync.rtt_ns

@@ -33,6 +33,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from schemas import keys
 from services import px4_mavlink as mav
 from services import px4_modes as modes
 
@@ -432,8 +433,9 @@ def request_expired(pub_us: int, timeout_s: float, now_us: int) -> str:
     return ""
 
 
-CONTROLLER_KEY = "vehicle_command"
-OPERATOR_KEY = "operator_command"
+# the two command keys a request can come on (the mesh's access control says who may ask each)
+CONTROLLER_KEY = keys.VEHICLE_COMMAND.name
+OPERATOR_KEY = keys.OPERATOR_COMMAND.name
 
 
 def authorise(command: str, *, force: bool, in_air: bool, asked_on: str, armed: bool, landed_state: int) -> str:

@@ -111,9 +111,17 @@ class Transport:
         """Forget the pinned autopilot (its link was lost): the next heartbeat pins again."""
 
     @property
+    def pinned(self) -> object:
+        """The autopilot's address once pinned (UDP); None otherwise."""
+        return None
+
+    @property
     def foreign(self) -> int:
         """Datagrams dropped because they came from another address than the pinned autopilot."""
         return 0
+
+    # the source of the last such datagram (UDP)
+    last_foreign_from: object = None
 
 
 class UdpTransport(Transport):
