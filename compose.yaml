@@ -14,22 +14,31 @@
 # (network_mode: service:px4_bridge), so the PX4 SITL API link is on 127.0.0.1 exactly as on
 # one machine: the autopilot binds 14580 and sends to 14540, the bridge listens on 14540.
 #
-# Security: local runs (`flightstack sitl`) use per-service certificates and the access-control
-# policy of services/runtime/security.py. This Docker deployment does not yet: the zenohd router
-# would need TLS listeners and that policy (`flightstack credentials DIR --print-acl`).
+# Security: every service authenticates with its own certificate (mutual TLS) and the router
+# enforces the access-control policy of services/runtime/security.py. Make the deployment's
+# credentials once, before the first `docker compose up`:
+#     flightstack credentials ./credentials     (FLIGHTSTACK_CREDENTIALS_DIR to put them elsewhere)
+# The router is `flightstack router` (the services' own eclipse-zenoh, as a router, with that
+# policy). Local runs take FLIGHTSTACK_CREDENTIALS from the environment (`flightstack sitl` makes
+# fresh ones per flight); without it they run an open mesh and say so.
 name: flightstack
 
 x-zenoh-client: &zenoh-client
   FLIGHTSTACK_ZENOH_MODE: client
-  FLIGHTSTACK_ZENOH_CONNECT: tcp/zenoh:7447
+  FLIGHTSTACK_ZENOH_CONNECT: tcp/zenoh:7447  # tls/ with credentials (services/runtime/security.py)
   FLIGHTSTACK_ZENOH_LISTEN: none
   FLIGHTSTACK_VEHICLE: "1"
+  FLIGHTSTACK_CREDENTIALS: /credentials
+
+x-credentials: &credentials
+  - "${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}:/credentials:ro"
 
 x-local-mesh: &local-mesh
   environment:
     FLIGHTSTACK_ZENOH_MODE: null
     FLIGHTSTACK_ZENOH_CONNECT: null
     FLIGHTSTACK_ZENOH_LISTEN: null
+    FLIGHTSTACK_CREDENTIALS: "${FLIGHTSTACK_CREDENTIALS:-}"  # the caller's, or none (open mesh)
 
 x-service: &service
   image: flightstack:latest
@@ -42,10 +51,11 @@ x-service: &service
 
 services:
   zenoh:
-    image: eclipse/zenoh:1.10.2
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    <<: *service
+    command: ["flightstack", "router", "--credentials", "/credentials", "--listen", "tcp/0.0.0.0:7447"]
     networks: [flightstack]
     ports: ["7447:7447"]
+    volumes: *credentials
     x-local:
       skip: true
 
@@ -55,6 +65,7 @@ services:
     command: ["flightstack", "px4_bridge", "--mavlink", "udpin:127.0.0.1:${FLIGHTSTACK_MAVLINK_API_PORT:-14540}"]
     environment:
       <<: *zenoh-client
+    volumes: *credentials
     depends_on: [zenoh]
     healthcheck: &alive-check
       test: ["CMD", "flightstack", "status", "--wait-alive", "px4_bridge", "--timeout", "5"]
@@ -70,6 +81,7 @@ services:
     command: ["flightstack", "sim", "--instance", "${FLIGHTSTACK_INSTANCE:-0}", "--seed", "${FLIGHTSTACK_SEED:-1}"]
     environment:
       <<: *zenoh-client
+    volumes: *credentials
     network_mode: "service:px4_bridge"
     depends_on: [px4_bridge]
     healthcheck:
@@ -97,6 +109,7 @@ services:
     command: ["flightstack", "estimator", "--model", "default"]
     environment:
       <<: *zenoh-client
+    volumes: *credentials
     depends_on: [px4_bridge]
     healthcheck:
       <<: *alive-check
@@ -109,6 +122,7 @@ services:
     command: ["flightstack", "controller", "--mission", "services/controller/missions/sitl.yaml"]
     environment:
       <<: *zenoh-client
+    volumes: *credentials
     depends_on: [px4_bridge, estimator]
     healthcheck:
       <<: *alive-check
@@ -121,7 +135,7 @@ services:
     command: ["flightstack", "recorder", "--output", "${FLIGHTSTACK_FLIGHT_DIR:-flights/latest}/recording.mcap"]
     environment:
       <<: *zenoh-client
-    volumes: ["./flights:/app/flights"]
+    volumes: ["./flights:/app/flights", "${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}:/credentials:ro"]
     depends_on: [zenoh]
     healthcheck:
       <<: *alive-check

@@ -1,6 +1,6 @@
 """Benchmark of services/px4_bridge: throughput, loss, CPU and added latency at PX4 SITL rates.
 
-A scripted PX4 peer (tests/mavlink_peer.py, real UDP) streams what the bridge asks for —
+A scripted PX4 peer (harness/px4_peer.py, real UDP) streams what the bridge asks for —
 HIGHRES_IMU at 250 Hz, LOCAL_POSITION_NED / ATTITUDE_QUATERNION / ATTITUDE at 50 Hz,
 ALTITUDE 20 Hz, EXTENDED_SYS_STATE and SYS_STATUS 5 Hz, HEARTBEAT 1 Hz — into a real bridge
 process; a real Zenoh subscriber in this process receives every key. Prints one JSON document.
@@ -33,13 +33,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
+from harness.processes import ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until  # noqa: E402
+from harness.px4_peer import Px4Peer  # noqa: E402
 from schemas import keys  # noqa: E402
 from services import px4_mavlink as mav  # noqa: E402
-from tests.mavlink_peer import Px4Peer  # noqa: E402
-from tests.support import ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until  # noqa: E402
 
 TARGETS = {"cpu_pct_max": 20.0, "latency_median_us_max": 150.0, "latency_p99_us_max": 500.0}
 
@@ -210,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         "LOCAL_POSITION_NED": summary_us(k.get("LOCAL_POSITION_NED", [])[100:]),
         "ATTITUDE_QUATERNION": summary_us(k.get("ATTITUDE_QUATERNION", [])[100:]),
         "HIGHRES_IMU_from_recv_return": summary_us(r.get("HIGHRES_IMU", [])[1000:]),
-        "bridge_parse_buffer_per_datagram": summary_us(lat.get("parse_buffer_ns", [])[1000:]),
+        "bridge_receive_path_per_datagram": summary_us(lat.get("receive_path_ns", [])[1000:]),
     }
     doc["baselines"] = {
         "pymavlink_parse_buffer_alone": parse_alone(),

@@ -25,17 +25,14 @@ import statistics
 import sys
 import time
 import tracemalloc
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
+from harness.estimator_reference import ref_default_step
 from schemas.codec import encode
 from services.estimator.convert import estimator_state
 from services.estimator.ekf import DefaultEkf, make_ekf
 from services.estimator.models import default_params
-from tests.estimator_reference import ref_default_step
 
 G = 9.80665
 TARGET_MEDIAN_US = 10.0
@@ -242,7 +239,7 @@ def compare_seed_with_filterpy(data, n_equal: int, n_time: int):
         "max_abs_cov_diff": worst_p,
         "max_rel_cov_diff": worst_rel,
         "note": "filterpy EKF: predict(u) with F, B, Q; update(accel, H_acc, h_acc); update(gyro z); "
-                "update(alt) at 50 Hz; filterpy uses the Joseph form, the seed eq. (12): equal within rounding",
+                "update(alt) at 50 Hz; filterpy uses the Joseph form, the seed P = (I - K H) P: equal within rounding",
     }
 
 

@@ -21,14 +21,13 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from pymavlink import mavutil  # noqa: E402
 
+from harness.processes import ServiceProcess, free_port_base, free_udp_port, stack_env  # noqa: E402
 from services.sim.batch import BatchSim  # noqa: E402
 from services.sim.dynamics import Plant  # noqa: E402
 from services.sim.params import SimParams  # noqa: E402
-from tests.support import ServiceProcess, free_port_base, free_udp_port, stack_env  # noqa: E402
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 

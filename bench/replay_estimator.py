@@ -20,8 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 from schemas import keys
 from services.estimator import convert
 from services.estimator.config import build_estimator_config, parse_param_assignments

@@ -5,13 +5,11 @@
 Flies ``services/controller/missions/quality.toml`` (take off to 5 m, hold 22 s, step to 2 m,
 hold, step 2 m -> 5 m, hold, land) with the controller's sequencer in the loop of the
 socket-free sim (``services.sim.batch.BatchSim``, default noise), the estimate from the
-project's EKF core (see ``services.controller.simflight``), and measures against ground truth:
-
-- hover at 5 m: altitude RMS error over 20 s (target <= 5 cm),
-- step 2 m -> 5 m: overshoot (target <= 5 %) and 2 % settling time (target <= 5 s),
-- touchdown vertical speed (target <= 0.5 m/s),
-- time from the first streamed setpoint to PX4 armed in OFFBOARD (target <= 2.5 s), with
-  PX4's 1 Hz heartbeat modelled (the status shows mode and armed bit only on a heartbeat).
+project's EKF core (see ``services.controller.simflight``), and judges it on ground truth by the
+same analysis and goals as every ``flightstack sitl`` flight (``services.sitl.analysis``): hover
+RMS over the last 20 s of the longest hold, overshoot and 2 % settling of every step (the worst
+counts), touchdown speed, first streamed setpoint to armed in OFFBOARD (PX4's 1 Hz heartbeat
+modelled: the status shows mode and armed bit only on a heartbeat).
 
 Three "cold start" flights start the controller together with PX4's boot: as configured (it
 streams once PX4 reports its pre-arm checks passing, SYS_STATUS PREARM_CHECK), with that report
@@ -30,89 +28,44 @@ import sys
 import time
 from pathlib import Path
 
+from services.controller.mission import load_mission, mission_from_dict
+from services.controller.sequencer import SequencerConfig
+from services.controller.simflight import BatchFlight, rms, wait_boot
+from services.sitl import analysis
+from services.sitl.analysis import Goals
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from services.controller.mission import load_mission, mission_from_dict  # noqa: E402
-from services.controller.sequencer import SequencerConfig  # noqa: E402
-from services.controller.simflight import BatchFlight, rms, wait_boot  # noqa: E402
-
-TARGETS = {"hover_rms_m": 0.05, "step_overshoot_pct": 5.0, "step_settling_s": 5.0, "touchdown_vz_m_s": 0.5,
-           "setpoint_to_armed_s": 2.5}
-
-
-def _step_index(flight: BatchFlight, name: str, nth: int = 0) -> tuple[float, float] | None:
-    """(start, end) sim time of the nth mission step with that name."""
-    tl = flight.seq.timeline
-    hits = []
-    for i, (t, _p, r) in enumerate(tl):
-        if r.endswith(f": {name}"):
-            end = next((tl[j][0] for j in range(i + 1, len(tl)) if tl[j][2] != r), flight.t)
-            hits.append((t, end))
-    return hits[nth] if len(hits) > nth else None
+GOALS = Goals()  # the flight quality goals, the same as every flightstack sitl flight's
 
 
 def analyse(flight: BatchFlight, hover_window_s: float) -> dict:
+    """The flight judged by services.sitl.analysis (as summary.json judges a recorded flight),
+    plus what only the batch flight knows: the sequencer's timeline, the commands and PX4's texts,
+    the thrust and the hover estimate."""
     log = flight.log
-    truth = log.truth
-    z0 = truth[0].z  # ground (truth) at the start
-    out: dict = {"estimate_source": flight.estimate_source}
     res = flight.seq.result()
+    summary = analysis.analyse(flight.record, Goals(hover_window_s=hover_window_s))
+    out: dict = {"estimate_source": flight.estimate_source}
     out["mission"] = {"success": res.success, "phase": res.phase, "reason": res.reason,
                       "steps_completed": res.steps_completed, "steps_total": res.steps_total}
+    out["summary"] = {k: v for k, v in summary.items() if k != "goals"}
     out["timeline"] = [{"t_s": round(t, 3), "phase": p, "reason": r} for (t, p, r) in flight.seq.timeline]
-
-    # hover at 5 m: the hold after the take-off, after 1 s of settling (or what there is)
-    hold = _step_index(flight, "hold 22 s") or _step_index(flight, f"hold {hover_window_s + 2:g} s")
-    if hold:
-        a = hold[0] + 1.0
-        b = min(hold[1], a + hover_window_s)
-        err_truth = [(z0 - s.z) - 5.0 for s in truth if a <= s.t <= b]
+    window = summary.get("hover_window_t_s")
+    if window:
+        a, b = window
+        truth0 = log.truth[0]
+        inside = [s for s in log.samples if a <= s.t <= b]
         zg = flight.seq.z_ground
-        err_est = [(zg - s.z_est) - 5.0 for s in log.samples if a <= s.t <= b]
-        out["hover"] = {"window_s": [round(a, 2), round(b, 2)], "rms_error_truth_m": rms(err_truth),
-                        "max_abs_error_truth_m": max(abs(e) for e in err_truth),
-                        "mean_error_truth_m": sum(err_truth) / len(err_truth),
-                        "rms_error_vs_estimate_m": rms(err_est),
-                        "hover_estimate_mean": sum(s.hover for s in log.samples if a <= s.t <= b)
-                        / max(1, sum(1 for s in log.samples if a <= s.t <= b)),
-                        "xy_drift_max_m": max(math.hypot(s.x - truth[0].x, s.y - truth[0].y)
-                                              for s in truth if a <= s.t <= b)}
-
-    # the step 2 m -> 5 m: second "altitude 5 m" step
-    step = _step_index(flight, "altitude 5 m")
-    if step:
-        t0 = step[0]
-        # until the vehicle is asked to do something else (the landing after the hold)
-        t_end = min([t0 + 15.0] + [t for (t, ph, _r) in flight.seq.timeline if t > t0 and ph != "MISSION"])
-        seg = [s for s in truth if t0 <= s.t <= t_end]
-        alt = [(s.t - t0, z0 - s.z) for s in seg]
-        start_alt = alt[0][1]
-        amp = 5.0 - start_alt
-        peak = max(a for _, a in alt)
-        band = 0.02 * 3.0
-        outside = [t for t, a in alt if abs(a - 5.0) > band]
-        settle = outside[-1] if outside else 0.0
-        rise = next((t for t, a in alt if a >= start_alt + 0.9 * amp), math.nan)
-        out["step"] = {"from_m": start_alt, "to_m": 5.0, "overshoot_pct": max(0.0, (peak - 5.0) / 3.0 * 100),
-                       "peak_m": peak, "settling_2pct_s": settle, "rise_10_90_s": rise,
-                       "band_m": band, "observed_s": alt[-1][0],
-                       "settled": not outside or outside[-1] < alt[-1][0] - 1.0}
-
-    # touchdown: truth vertical speed in the last 0.3 s before ground contact during LAND
-    land = next((t for (t, p, _r) in flight.seq.timeline if p == "LAND"), None)
-    if land is not None:
-        contact = next((s.t for s in truth if s.t > land and s.on_ground), None)
-        if contact is not None:
-            vz = max(s.vz for s in truth if contact - 0.3 <= s.t <= contact)
-            out["touchdown"] = {"t_s": contact, "vz_truth_m_s": vz, "vz_estimated_m_s": res.touchdown_vz_m_s}
-    # arming time
-    if log.first_setpoint_t is not None and log.armed_offboard_t is not None:
-        out["arming"] = {"first_setpoint_t_s": log.first_setpoint_t, "armed_in_offboard_t_s": log.armed_offboard_t,
-                         "setpoint_to_armed_s": log.armed_offboard_t - log.first_setpoint_t,
-                         "setpoint_to_armed_seen_in_status_s": (log.status_armed_offboard_t - log.first_setpoint_t
-                                                                if log.status_armed_offboard_t else None),
-                         "sequencer_setpoint_to_arm_accepted_s": res.first_setpoint_to_armed_s}
+        out["hover_extra"] = {
+            "rms_error_vs_estimate_m": rms([(zg - s.z_est) - summary["hover_altitude_m"] for s in inside]),
+            "hover_estimate_mean": sum(s.hover for s in inside) / max(1, len(inside)),
+            "xy_drift_max_m": max((math.hypot(s.x - truth0.x, s.y - truth0.y) for s in log.truth if a <= s.t <= b),
+                                  default=None)}
+    if log.first_setpoint_t is not None and log.status_armed_offboard_t is not None:
+        out["arming_seen_in_status_s"] = log.status_armed_offboard_t - log.first_setpoint_t
+    out["sequencer_setpoint_to_arm_accepted_s"] = res.first_setpoint_to_armed_s
+    out["touchdown_vz_estimated_m_s"] = res.touchdown_vz_m_s
     out["texts"] = [t for _, t in log.texts]
     out["commands"] = [{"t_s": round(t, 3), "command": c, "mode": m, "result": r, "texts": tx}
                        for (t, c, m, r, tx) in log.commands]
@@ -149,15 +102,18 @@ def plot(flight: BatchFlight, cold: BatchFlight | None, path: Path) -> None:
     ax[0].set_ylabel("m above take-off")
     ax[0].set_title(f"controller in the batch sim: {flight.seq.reason}")
     ax[0].legend(loc="upper right")
-    step = _step_index(flight, "altitude 5 m")
-    if step:
-        t0 = step[0]
+    steps = analysis.analyse(flight.record)["steps"]
+    if steps:  # the last step (quality.toml: 2 m -> 5 m), with the goals' band and limits
+        st = steps[-1]
+        t0, to_m, size = st["t0_s"], st["to_m"], abs(st["to_m"] - st["from_m"])
+        band, over = GOALS.settling_band * size, GOALS.step_overshoot_pct / 100 * size
         seg = [s for s in log.truth if t0 - 1 <= s.t <= t0 + 8]
         ax[1].plot([s.t - t0 for s in seg], [z0 - s.z for s in seg], label="truth")
-        ax[1].axhspan(5 - 0.06, 5 + 0.06, color="g", alpha=0.15, label="2 % band")
-        ax[1].axhline(5 + 0.15, color="r", lw=0.6, ls=":", label="5 % overshoot")
-        ax[1].axvline(5.0, color="r", lw=0.6, ls="--", label="5 s")
-        ax[1].set_xlabel("s after the 2 m -> 5 m step")
+        ax[1].axhspan(to_m - band, to_m + band, color="g", alpha=0.15, label=f"{GOALS.settling_band:.0%} band")
+        ax[1].axhline(to_m + over * (1 if to_m > st["from_m"] else -1), color="r", lw=0.6, ls=":",
+                      label=f"{GOALS.step_overshoot_pct:g} % overshoot")
+        ax[1].axvline(GOALS.settling_s, color="r", lw=0.6, ls="--", label=f"{GOALS.settling_s:g} s")
+        ax[1].set_xlabel(f"s after the {st['from_m']:g} m -> {to_m:g} m step")
         ax[1].set_ylabel("m")
         ax[1].legend(loc="lower right")
     ax[2].plot([s.t for s in log.samples], [s.thrust for s in log.samples], label="thrust", lw=0.8)
@@ -218,23 +174,23 @@ def main(argv: list[str] | None = None) -> int:
         for name, seqc, report in variants:
             f = fly(1, short, boot_wait_s=0.0, noise=args.noise, sequencer=seqc, report_prearm=report)
             a = analyse(f, hover_window)
-            cold_doc[name] = {k: a[k] for k in ("mission", "timeline", "commands", "arming") if k in a}
+            cold_doc[name] = {k: a[k] for k in ("mission", "timeline", "commands") if k in a}
+            cold_doc[name]["time_to_offboard_s"] = a["summary"]["time_to_offboard_s"]
             if name == "no_prearm_report_no_boot_wait":
                 cold = f
 
-    def worst(key: str, sub: str, fn=max):
-        vals = [a[key][sub] for _, _, a in flights if key in a]
-        return fn(vals) if len(vals) == len(flights) else None
+    def worst(key: str):
+        vals = [a["summary"].get(key) for _, _, a in flights]
+        if any(v is None or not math.isfinite(v) for v in vals):
+            return None
+        return max(vals)
 
-    measured = {
-        "hover_rms_m": worst("hover", "rms_error_truth_m"),
-        "step_overshoot_pct": worst("step", "overshoot_pct"),
-        "step_settling_s": worst("step", "settling_2pct_s"),
-        "touchdown_vz_m_s": worst("touchdown", "vz_truth_m_s"),
-        "setpoint_to_armed_s": worst("arming", "setpoint_to_armed_s"),
-    }
-    info = {"setpoint_to_armed_seen_in_status_s": worst("arming", "setpoint_to_armed_seen_in_status_s")}
-    passes = {k: (v is not None and v <= TARGETS[k]) for k, v in measured.items()}
+    measured = {k: worst(k) for k in ("hover_rms_m", "step_overshoot_pct", "settling_s", "touchdown_speed_m_s",
+                                      "time_to_offboard_s")}
+    info = {"arming_seen_in_status_s": max((a.get("arming_seen_in_status_s") or math.nan for _, _, a in flights),
+                                           default=None)}
+    passes = {name: all(a["summary"]["checks"][name] for _, _, a in flights)
+              for name in flights[0][2]["summary"]["checks"]}
     passes["missions_succeeded"] = all(a["mission"]["success"] for _, _, a in flights)
     doc = {
         "report": "controller flight quality (batch sim, ground truth)",
@@ -243,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         "estimate_source": flights[0][1].estimate_source,
         "mission": mission.describe(),
         "seeds": seeds,
-        "targets": TARGETS,
+        "goals": {k: v for k, v in GOALS.__dict__.items()} | {"hover_window_s": hover_window},
         "measured_worst_over_seeds": measured,
         "measured_info": info,
         "pass": passes,

@@ -33,8 +33,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 from schemas.messages import BaroAltitude, GroundTruth, ImuSample, LocalPosition
 from services.estimator.convert import feed_baro, feed_imu, feed_local_position
 from services.estimator.ekf import make_ekf

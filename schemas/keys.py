@@ -17,14 +17,20 @@ _VEHICLE_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 @dataclass(frozen=True)
 class Topic:
+    """One key of a vehicle. ``owners``: the identities that publish on it (a query key: that
+    answer it), the only ones Zenoh's access control lets do so; ``readers``: the services that
+    subscribe to it live (a query key: the identities allowed to ask). Both are checked against
+    the services' code by a test; the recorder records every pub/sub key besides."""
+
     name: str
     suffix: str
     schema: type[m.Message]
-    publisher: str
-    subscribers: str
+    owners: tuple[str, ...]
+    readers: tuple[str, ...]
     rate: str
     kind: str = "pub/sub"  # or "query" (request schema; reply schema in `reply`)
     reply: type[m.Message] | None = None
+    note: str = ""
 
     def key(self, vehicle: str) -> str:
         return f"{vehicle_prefix(vehicle)}/{self.suffix}"
@@ -37,57 +43,41 @@ def vehicle_prefix(vehicle: str) -> str:
     return f"{ROOT}/{vehicle}"
 
 
-IMU = Topic("imu", "sensors/imu", m.ImuSample, "px4_bridge", "estimator, recorder", "250 Hz")
-LOCAL_POSITION = Topic(
-    "local_position", "sensors/local_position", m.LocalPosition, "px4_bridge",
-    "estimator, controller, recorder", "50 Hz",
-)
-BARO = Topic("baro", "sensors/baro", m.BaroAltitude, "px4_bridge", "estimator, recorder", "50 Hz")
-GPS = Topic("gps", "sensors/gps", m.GpsSample, "px4_bridge", "estimator, recorder", "10 Hz")
-ATTITUDE = Topic("attitude", "px4/attitude", m.Px4Attitude, "px4_bridge", "recorder", "50 Hz")
-VEHICLE_STATUS = Topic(
-    "vehicle_status", "px4/status", m.VehicleStatus, "px4_bridge", "controller, recorder",
-    "5 Hz and on change",
-)
-STATUSTEXT = Topic(
-    "statustext", "px4/statustext", m.StatusText, "px4_bridge", "controller, recorder", "on event"
-)
-COMMAND_ACK = Topic("command_ack", "px4/command_ack", m.CommandAck, "px4_bridge", "recorder", "on event")
-ATTITUDE_SETPOINT = Topic(
-    "attitude_setpoint", "cmd/attitude_setpoint", m.AttitudeSetpoint, "controller",
-    "px4_bridge, recorder", "50-250 Hz",
-)
-POSITION_SETPOINT = Topic(
-    "position_setpoint", "cmd/position_setpoint", m.PositionSetpoint, "controller",
-    "px4_bridge, recorder", "50 Hz",
-)
-VEHICLE_COMMAND = Topic(
-    "vehicle_command", "cmd/vehicle_command", m.VehicleCommandRequest, "px4_bridge (queryable)",
-    "controller, CLI", "on demand", kind="query", reply=m.VehicleCommandResult,
-)
-OPERATOR_COMMAND = Topic(
-    "operator_command", "cmd/operator_command", m.VehicleCommandRequest, "px4_bridge (queryable)",
-    "an operator (flightstack cmd)", "on demand", kind="query", reply=m.VehicleCommandResult,
-)
-ESTIMATOR_STATE = Topic(
-    "estimator_state", "estimator/state", m.EstimatorState, "estimator", "controller, recorder",
-    "IMU rate (250 Hz)",
-)
-CONTROLLER_STATUS = Topic(
-    "controller_status", "controller/status", m.ControllerStatus, "controller", "recorder, CLI",
-    "10 Hz and on change",
-)
-GROUND_TRUTH = Topic(
-    "ground_truth", "sim/ground_truth", m.GroundTruth, "sim", "recorder, reports", "100 Hz"
-)
-PX4_GROUND_TRUTH = Topic(
-    "px4_ground_truth", "px4/ground_truth", m.GroundTruth, "px4_bridge (PX4 SIH only)", "recorder, reports", "50 Hz"
-)
+BRIDGE, ESTIMATOR, CONTROLLER, SIM = "px4_bridge", "estimator", "controller", "sim"
+OPERATOR, OBSERVER = "operator", "observer"  # `flightstack cmd`, `flightstack status`
+EVERY_SERVICE = "every service"
+
+IMU = Topic("imu", "sensors/imu", m.ImuSample, (BRIDGE,), (ESTIMATOR,), "250 Hz")
+LOCAL_POSITION = Topic("local_position", "sensors/local_position", m.LocalPosition, (BRIDGE,),
+                       (ESTIMATOR, CONTROLLER), "50 Hz")
+BARO = Topic("baro", "sensors/baro", m.BaroAltitude, (BRIDGE,), (ESTIMATOR,), "50 Hz")
+GPS = Topic("gps", "sensors/gps", m.GpsSample, (BRIDGE,), (ESTIMATOR,), "10 Hz")
+ATTITUDE = Topic("attitude", "px4/attitude", m.Px4Attitude, (BRIDGE,), (ESTIMATOR, CONTROLLER), "50 Hz")
+VEHICLE_STATUS = Topic("vehicle_status", "px4/status", m.VehicleStatus, (BRIDGE,),
+                       (ESTIMATOR, CONTROLLER, OBSERVER), "10 Hz and on change")
+STATUSTEXT = Topic("statustext", "px4/statustext", m.StatusText, (BRIDGE,), (CONTROLLER,), "on event")
+COMMAND_ACK = Topic("command_ack", "px4/command_ack", m.CommandAck, (BRIDGE,), (), "on event")
+ATTITUDE_SETPOINT = Topic("attitude_setpoint", "cmd/attitude_setpoint", m.AttitudeSetpoint, (CONTROLLER,),
+                          (BRIDGE, ESTIMATOR), "50-250 Hz")
+POSITION_SETPOINT = Topic("position_setpoint", "cmd/position_setpoint", m.PositionSetpoint, (CONTROLLER,),
+                          (BRIDGE,), "50 Hz")
+VEHICLE_COMMAND = Topic("vehicle_command", "cmd/vehicle_command", m.VehicleCommandRequest, (BRIDGE,),
+                        (CONTROLLER, OPERATOR), "on demand", kind="query", reply=m.VehicleCommandResult)
+OPERATOR_COMMAND = Topic("operator_command", "cmd/operator_command", m.VehicleCommandRequest, (BRIDGE,),
+                         (OPERATOR,), "on demand", kind="query", reply=m.VehicleCommandResult,
+                         note="the only way to a dangerous command (a forced disarm in the air)")
+ESTIMATOR_STATE = Topic("estimator_state", "estimator/state", m.EstimatorState, (ESTIMATOR,), (CONTROLLER,),
+                        "IMU rate (250 Hz)")
+CONTROLLER_STATUS = Topic("controller_status", "controller/status", m.ControllerStatus, (CONTROLLER,),
+                          (OBSERVER,), "10 Hz and on change")
+GROUND_TRUTH = Topic("ground_truth", "sim/ground_truth", m.GroundTruth, (SIM,), (), "100 Hz",
+                     note="for reports and plots, never the loop")
+PX4_GROUND_TRUTH = Topic("px4_ground_truth", "px4/ground_truth", m.GroundTruth, (BRIDGE,), (), "50 Hz",
+                         note="PX4 SIH only (HIL_STATE_QUATERNION)")
 # where a simulator's ground truth comes from, in order of preference (reports, plots; never the loop)
 TRUTH_TOPICS = (GROUND_TRUTH, PX4_GROUND_TRUTH)
-SERVICE_STATUS = Topic(
-    "service_status", "health/*", m.ServiceStatus, "every service", "recorder, CLI", "1 Hz"
-)
+SERVICE_STATUS = Topic("service_status", "health/*", m.ServiceStatus, (EVERY_SERVICE,), (OBSERVER,), "1 Hz",
+                       note="health/<service>: only that service may publish it")
 
 TOPICS: tuple[Topic, ...] = (
     IMU,
@@ -108,6 +98,7 @@ TOPICS: tuple[Topic, ...] = (
     PX4_GROUND_TRUTH,
     SERVICE_STATUS,
 )
+BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 
 
 def health_key(vehicle: str, service: str) -> str:
@@ -127,11 +118,24 @@ def all_keys(vehicle: str) -> str:
 
 
 def markdown_table(vehicle: str = "<vehicle>") -> str:
-    rows = ["| key | schema | publisher | subscribers | rate |", "|---|---|---|---|---|"]
+    """The key table of the README (``flightstack keys --markdown``)."""
+    rows = ["| key | schema | owners | readers | rate | note |", "|---|---|---|---|---|---|"]
     for t in TOPICS:
         schema = t.schema.__name__ + (f" -> {t.reply.__name__}" if t.reply else "")
-        key = f"{ROOT}/{vehicle}/{t.suffix}"
-        rows.append(f"| `{key}` | {schema} ({t.kind}) | {t.publisher} | {t.subscribers} | {t.rate} |")
-    alive = f"`{ROOT}/{vehicle}/alive/<service>`"
-    rows.append(f"| {alive} | liveliness token | every service | launcher, tests, CLI | while alive |")
-    return "\n".join(rows)
+        owners = ", ".join(t.owners) + (" (answers)" if t.kind == "query" else "")
+        readers = ", ".join(t.readers) + (" (ask)" if t.kind == "query" and t.readers else "")
+        rows.append(f"| `{ROOT}/{vehicle}/{t.suffix}` | {schema} ({t.kind}) | {owners} | {readers or '-'} | "
+                    f"{t.rate} | {t.note} |")
+    rows.append(f"| `{ROOT}/{vehicle}/alive/<service>` | liveliness token | every service | launcher, tests, CLI | "
+                f"while alive | |")
+    return "\n".join(rows) + "\n\nThe recorder records every pub/sub key besides.\n"
+
+
+def text_table(vehicle: str = "<vehicle>") -> str:
+    """The key table for a terminal (``flightstack keys``)."""
+    rows = [("key", "schema", "owners", "readers", "rate")]
+    for t in TOPICS:
+        rows.append((f"{ROOT}/{vehicle}/{t.suffix}", t.schema.__name__ + (f" -> {t.reply.__name__}" if t.reply else ""),
+                     ",".join(t.owners), ",".join(t.readers) or "-", t.rate))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows)

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import msgspec
 
+from schemas.enums import LandedState
+
 SCHEMA_VERSION = 1
 
 
@@ -46,7 +48,7 @@ Quat = tuple[float, float, float, float]
 
 
 class ImuSample(Message):
-    """One IMU sample in body FRD (the seed report's ``ImuData``).
+    """One IMU sample in body FRD .
 
     ``accel_m_s2`` is specific force (at rest level: about (0, 0, -9.81)), not acceleration.
     Clipping flags are bit masks, bit 0 = x, bit 1 = y, bit 2 = z.
@@ -130,19 +132,34 @@ class LinkStats(msgspec.Struct, kw_only=True):
     timesync_rtt_us: int = 0
 
 
+class SetpointSourceStats(msgspec.Struct, kw_only=True):
+    """What the bridge's setpoint gate did with one source's setpoints (counts since the bridge
+    started), and how late they arrive: ``arrival_age_ms`` is the median over the last setpoints of
+    (bridge receive time - the setpoint's ``t_us``), i.e. the link's latency plus the clock offset
+    between the two hosts. Skew is measured here, not trusted: the gate refuses a setpoint older
+    than its deadline or ahead of the bridge's clock by more than its future allowance."""
+
+    source: str
+    forwarded: int = 0
+    rejected: int = 0
+    last_rejection: str = ""  # reason of the latest refusal ("stale", "other_source", ...)
+    arrival_age_ms: float = float("nan")
+    last_rx_age_s: float = float("inf")  # since the bridge last heard this source
+
+
 class VehicleStatus(Message):
     """What the vehicle is doing, as reported by PX4 (HEARTBEAT, EXTENDED_SYS_STATE, SYS_STATUS)."""
 
     link_up: bool
     armed: bool = False
-    nav_state: int = -1
+    nav_state: int = -1  # PX4's nav_state (schemas.enums.NavState); -1 unknown
     nav_state_name: str = "UNKNOWN"
     main_mode: int = 0
     sub_mode: int = 0
     base_mode: int = 0
     custom_mode: int = 0
     system_status: int = 0
-    landed_state: int = 0  # MAV_LANDED_STATE: 0 undefined, 1 on ground, 2 in air, 3 takeoff, 4 landing
+    landed_state: LandedState = LandedState.UNDEFINED  # MAV_LANDED_STATE
     landed_state_name: str = "UNDEFINED"
     failsafe: bool = False
     # SYS_STATUS' MAV_SYS_STATUS_PREARM_CHECK health bit: PX4 would accept arming now.
@@ -154,6 +171,11 @@ class VehicleStatus(Message):
     setpoints_forwarded: int = 0
     # Setpoints the bridge refused to send, by reason ("non_finite", "stale", ...).
     setpoint_rejections: dict[str, int] = {}
+    # Per setpoint source (the ``source`` each setpoint names), what the gate did with its
+    # setpoints; None when the bridge does not report it. The source that holds the vehicle is
+    # ``setpoint_holder``.
+    setpoint_sources: list[SetpointSourceStats] | None = None
+    setpoint_holder: str = ""
 
 
 class StatusText(Message):
@@ -205,6 +227,11 @@ class EstimatorHealth(msgspec.Struct, kw_only=True):
     # and is held on the take-off ground (before the first take-off)
     thrust_model: bool = False
     ground_lock: bool = False
+    # the altimeter gated persistently (alt_jumps), and of those in thrust mode the ones whose
+    # innovation drifted: the model's speed was wrong (a touchdown the accelerometer did not show)
+    alt_jumps: int = 0
+    alt_speed_errors: int = 0
+    thrust_gain_relearns: int = 0  # the thrust model's gain replaced by the one the accelerometer shows
 
 
 class EstimatorState(Message):
@@ -243,6 +270,9 @@ class AttitudeSetpoint(Message):
     sample_t_us: int = 0
     # Optional body rates feed-forward (rad/s); None means "ignore".
     body_rates_frd_rad_s: Vec3 | None = None
+    # who computed it (the controller's identity and Zenoh session): the bridge's gate keeps each
+    # source's stream apart and lets one source at a time hold the vehicle
+    source: str = ""
 
 
 class PositionSetpoint(Message):
@@ -255,6 +285,7 @@ class PositionSetpoint(Message):
     vx_ned_m_s: float | None = None
     vy_ned_m_s: float | None = None
     vz_ned_m_s: float | None = None
+    source: str = ""  # as for AttitudeSetpoint
 
 
 class VehicleCommandRequest(Message):

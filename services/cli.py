@@ -23,7 +23,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "sitl": ("services.sitl", "fly a full SITL flight locally and write its report (make sitl)"),
     "status": ("services.tools", "show which services are alive and what the vehicle is doing"),
     "cmd": ("services.tools", "send one vehicle command through the bridge (arm, set_mode, ...)"),
-    "keys": ("services.tools", "print the Zenoh key table (markdown)"),
+    "keys": ("services.tools", "print the Zenoh key table (owners, readers, rates; --markdown)"),
     "schemas": ("services.tools", "write the JSON Schema of every message to a folder"),
     "router": ("services.tools", "run a Zenoh router (Python; no zenohd needed) for client-mode services"),
     "credentials": ("services.tools", "make a deployment's Zenoh credentials (one identity per service)"),

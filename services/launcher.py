@@ -22,6 +22,7 @@ import dataclasses
 import os
 import re
 import selectors
+import shlex
 import signal
 import subprocess
 import sys
@@ -335,8 +336,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exit-code-from", help="stop the stack when this service exits and return its code")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                    help="extra environment for every service (repeatable)")
+    p.add_argument("--service-args", action="append", default=[], metavar="SERVICE=ARGS",
+                   help="extra command-line arguments for one service, e.g. 'sim=--imu-hz 1000' (repeatable; "
+                        "appended, so they win over compose.yaml's)")
     p.add_argument("--list", action="store_true", help="print the services and commands, run nothing")
     return p
+
+
+def apply_service_args(services: list[LocalService], pairs: list[str]) -> list[LocalService]:
+    """``--service-args NAME=ARGS`` (shell-quoted ARGS) appended to service NAME's command."""
+    for pair in pairs:
+        name, sep, extra = pair.partition("=")
+        if not sep or not name:
+            raise ComposeError(f"--service-args {pair!r} is not SERVICE=ARGS")
+        services = with_extra_args(services, name, shlex.split(extra))
+    return services
 
 
 def parse_env_pairs(pairs: list[str]) -> dict[str, str]:
@@ -371,7 +385,7 @@ def with_extra_args(services: list[LocalService], name: str, extra: list[str]) -
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        services = select(load_compose(args.compose), args.profile, args.only)
+        services = apply_service_args(select(load_compose(args.compose), args.profile, args.only), args.service_args)
         env = parse_env_pairs(args.env)
     except ComposeError as exc:
         print(f"flightstack up: {exc}", file=sys.stderr)

@@ -21,6 +21,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from schemas.enums import LandedState
+
 MAVLink = mavlink.MAVLink
 MAVError = mavlink.MAVError
 
@@ -89,7 +91,7 @@ SEVERITY_NAMES: dict[int, str] = {
     0: "EMERGENCY", 1: "ALERT", 2: "CRITICAL", 3: "ERROR", 4: "WARNING", 5: "NOTICE", 6: "INFO",
     7: "DEBUG",
 }
-LANDED_STATE_NAMES: dict[int, str] = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
+LANDED_STATE_NAMES: dict[int, str] = {s.value: s.name for s in LandedState}
 COMMAND_NAMES: dict[int, str] = {
     MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE",
     MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM",
@@ -239,11 +241,12 @@ MAV_SEVERITY_NOTICE = mavlink.MAV_SEVERITY_NOTICE
 MAV_SEVERITY_INFO = mavlink.MAV_SEVERITY_INFO
 MAV_SEVERITY_DEBUG = mavlink.MAV_SEVERITY_DEBUG  # 7
 
-MAV_LANDED_STATE_UNDEFINED = mavlink.MAV_LANDED_STATE_UNDEFINED  # 0
-MAV_LANDED_STATE_ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
-MAV_LANDED_STATE_IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
-MAV_LANDED_STATE_TAKEOFF = mavlink.MAV_LANDED_STATE_TAKEOFF
-MAV_LANDED_STATE_LANDING = mavlink.MAV_LANDED_STATE_LANDING  # 4
+# the contract's enum (schemas.enums), equal to common.xml's (checked by a test)
+MAV_LANDED_STATE_UNDEFINED = LandedState.UNDEFINED
+MAV_LANDED_STATE_ON_GROUND = LandedState.ON_GROUND
+MAV_LANDED_STATE_IN_AIR = LandedState.IN_AIR
+MAV_LANDED_STATE_TAKEOFF = LandedState.TAKEOFF
+MAV_LANDED_STATE_LANDING = LandedState.LANDING
 
 # HEARTBEAT.base_mode bits
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # 1
@@ -269,3 +272,46 @@ def pack_param_value(mav: MAVLink, name: str, raw4: bytes, param_type: int, para
     msg = mavlink.MAVLink_param_value_message(param_id_bytes(name), 0.0, param_type, param_count, param_index)
     payload = _PARAM_VALUE.pack(raw4, param_count & 0xFFFF, param_index & 0xFFFF, param_id_bytes(name), param_type)
     return msg._pack(mav, _PARAM_VALUE_CRC_EXTRA, payload)
+
+
+# --- MAVLink 2 message signing ----------------------------------------------------------------
+
+SIGNING_EPOCH_S = 1420070400  # 1 Jan 2015 GMT: the signing timestamp counts 10 µs units from it
+
+
+class SigningKeyError(ValueError):
+    """A signing key file that cannot be used, with why."""
+
+
+def load_signing_key(path: str | os.PathLike) -> bytes:
+    """The 32-byte secret from ``path``: 64 hex digits, or a passphrase hashed with SHA-256 (as
+    MAVProxy's ``signing setup`` and QGroundControl derive it)."""
+    import hashlib
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read().strip()
+    except OSError as exc:
+        raise SigningKeyError(f"signing key {path}: {exc.strerror or exc}") from None
+    if not text:
+        raise SigningKeyError(f"signing key {path} is empty")
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text)
+        except ValueError:
+            pass
+    return hashlib.sha256(text.encode()).digest()
+
+
+def setup_signing(m: MAVLink, key: bytes, link_id: int = 0, now_s: float | None = None) -> None:
+    """Sign what ``m`` packs and accept only correctly signed messages in what it parses (an
+    unsigned or badly signed one is a parse error: ``m.signing.reject_count`` / ``badsig_count``)."""
+    import time
+
+    if len(key) != 32:
+        raise SigningKeyError(f"a MAVLink signing key has 32 bytes, not {len(key)}")
+    m.signing.secret_key = key
+    m.signing.sign_outgoing = True
+    m.signing.link_id = link_id & 0xFF
+    m.signing.timestamp = int(((time.time() if now_s is None else now_s) - SIGNING_EPOCH_S) * 100_000)
+    m.signing.allow_unsigned_callback = None

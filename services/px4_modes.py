@@ -12,30 +12,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from schemas.enums import NavState
+
 # --- nav_state ------------------------------------------------------------------------------
 
-NAV_STATE_NAMES: dict[int, str] = {
-    0: "MANUAL",
-    1: "ALTCTL",
-    2: "POSCTL",
-    3: "AUTO_MISSION",
-    4: "AUTO_LOITER",
-    5: "AUTO_RTL",
-    6: "POSITION_SLOW",
-    8: "ALTITUDE_CRUISE",
-    10: "ACRO",
-    12: "DESCEND",
-    13: "TERMINATION",
-    14: "OFFBOARD",
-    15: "STAB",
-    17: "AUTO_TAKEOFF",
-    18: "AUTO_LAND",
-    19: "AUTO_FOLLOW_TARGET",
-    20: "AUTO_PRECLAND",
-    21: "ORBIT",
-    22: "AUTO_VTOL_TAKEOFF",
-    **{23 + i: f"EXTERNAL{i + 1}" for i in range(8)},
-}
+NAV_STATE_NAMES: dict[int, str] = {s.value: s.name for s in NavState}
 
 # --- main / sub modes -----------------------------------------------------------------------
 

@@ -16,10 +16,16 @@ from services.runtime import ConfigError, QueryError, Service, add_runtime_args,
 
 
 def _keys(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="flightstack keys", description="Print the Zenoh key table.")
+    p = argparse.ArgumentParser(prog="flightstack keys",
+                                description="Print the Zenoh key table: each key's schema, owners (the only "
+                                "identities allowed to publish or answer on it), readers and rate.")
     p.add_argument("--vehicle", default="<vehicle>", help="vehicle id to fill in (default: a placeholder)")
+    p.add_argument("--markdown", action="store_true", help="as the README's markdown table")
     args = p.parse_args(argv)
-    print(keys.markdown_table(args.vehicle))
+    try:
+        print(keys.markdown_table(args.vehicle) if args.markdown else keys.text_table(args.vehicle))
+    except ValueError as exc:
+        p.error(str(exc))
     return 0
 
 
@@ -86,6 +92,14 @@ def _status(argv: list[str]) -> int:
         if v is not None:
             print(f"  vehicle: link_up={v.link_up} armed={v.armed} mode={v.nav_state_name} "
                   f"landed={v.landed_state_name} failsafe={v.failsafe}")
+            if v.setpoint_rejections:
+                print("  setpoints refused by the bridge: "
+                      + ", ".join(f"{k}={n}" for k, n in sorted(v.setpoint_rejections.items())))
+            for src in v.setpoint_sources or []:
+                held = " (holds the vehicle)" if src.source == v.setpoint_holder else ""
+                print(f"  setpoint source {src.source}{held}: forwarded={src.forwarded} rejected={src.rejected}"
+                      + (f" last_rejection={src.last_rejection}" if src.last_rejection else "")
+                      + f" arrival_age={src.arrival_age_ms:.1f} ms heard {src.last_rx_age_s:.1f} s ago")
         c = latest.get("controller")
         if c is not None:
             print(f"  controller: phase={c.phase} reason={c.reason!r}")

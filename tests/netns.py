@@ -77,3 +77,24 @@ class Hosts:
     def prefix(self, host: str) -> list[str]:
         """Command prefix that runs a program on ``host``."""
         return ["ip", "netns", "exec", self.namespaces[host]]
+
+
+def up_on_hosts(hosts: Hosts, placement: dict[str, list[str]], flight_dir, credentials,
+                extra: dict[str, list[str]] | None = None) -> dict:
+    """``flightstack up --only ...`` on each host of ``placement`` (host -> its services), every
+    host a mesh peer of the others over mutual TLS; ``extra``: more ``up`` arguments per host."""
+    import sys
+
+    from harness.processes import ServiceProcess, stack_env
+
+    procs = {}
+    for host, services in placement.items():
+        peers = ",".join(a for h, a in hosts.addresses.items() if h != host)
+        env = stack_env(7450, "1", FLIGHTSTACK_ZENOH_MESH_HOST=hosts.addresses[host],
+                        FLIGHTSTACK_ZENOH_MESH_PEERS=peers, FLIGHTSTACK_FLIGHT_DIR=str(flight_dir),
+                        FLIGHTSTACK_CREDENTIALS=str(credentials))
+        argv = [*hosts.prefix(host), sys.executable, "-m", "services.cli", "up"]
+        for s in services:
+            argv += ["--only", s]
+        procs[host] = ServiceProcess([*argv, *(extra or {}).get(host, [])], env, f"up-{host}")
+    return procs

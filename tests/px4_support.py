@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 
 import pytest
-from support import ROOT, ServiceProcess, stack_env
 
+from harness.processes import ROOT, ServiceProcess, stack_env
 from services import px4_mavlink as mav
 from services import px4_sitl
 

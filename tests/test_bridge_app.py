@@ -9,13 +9,14 @@ import time
 
 import pytest
 
+from harness.processes import free_port_base, free_udp_port, stack_env, wait_until
+from harness.px4_peer import Px4Peer
 from schemas.messages import VehicleCommandRequest
 from services import px4_mavlink as mav
-from services.px4_bridge.app import Bridge, build_parser, config_from_args
+from services.px4_bridge.app import Bridge
+from services.px4_bridge.config import build_parser, config_from_args
 from services.px4_bridge.transport import UdpTransport
 from services.runtime import Service, now_us
-from tests.mavlink_peer import Px4Peer
-from tests.support import free_port_base, free_udp_port, stack_env, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -49,7 +50,7 @@ def rig():
     r = _Rig()
     r.bridge.start()
     try:
-        wait_until(lambda: r.bridge.link.up and r.bridge.target_system == 1, 15, "link up")
+        wait_until(lambda: r.bridge.link.up and r.bridge.pin.system == 1, 15, "link up")
         yield r
     finally:
         r.close()
@@ -90,17 +91,20 @@ def test_a_command_that_waited_gets_only_the_time_left():
     try:
         wait_until(lambda: r.bridge.link.up, 15, "link up")
         r.peer.silent_commands = {mav.MAV_CMD_COMPONENT_ARM_DISARM}
-        lock = threading.Lock()
-        r.bridge._cmd_locks[mav.MAV_CMD_COMPONENT_ARM_DISARM] = lock
-        lock.acquire()  # another command holds the id for 1 s
-        threading.Timer(1.0, lock.release).start()
+        # another arming holds the id for its 1 s (PX4 stays silent)
+        first = threading.Thread(target=r.bridge.handle_command,
+                                 args=(VehicleCommandRequest(command="arm", timeout_s=1.0, pub_us=now_us()),))
+        first.start()
+        time.sleep(0.05)
         t0 = time.monotonic()
         res = r.bridge.handle_command(VehicleCommandRequest(command="arm", timeout_s=2.0, pub_us=now_us()))
         took = time.monotonic() - t0
         assert not res.ok and res.result_name == "TIMEOUT"
         assert took < 2.0 + 0.5, took  # 1 s waiting + the 1 s left, not 1 s + a fresh 2 s
+        assert "it first waited" in res.message, res.message
         sent = [x for x in r.peer.records("COMMAND_LONG") if x.msg.command == 400]
         assert sent and all(x.t - t0 <= 2.0 + 0.2 for x in sent)
+        first.join(1.0)
     finally:
         r.close()
 
@@ -124,18 +128,19 @@ def test_counters_have_a_fixed_set_of_keys_so_other_threads_can_iterate_them():
     r = _Rig(peer=False)
     try:
         b = r.bridge
-        keys_before = set(b.stats)
-        b.target_system = 1
+        keys_before = set(b.stats), set(b.rx.stats)
+        b.pin.system = 1
 
-        def broken_handler(m, rx_us, now):
+        def broken_handler(m, rx_us, now, wall_ns, events):
             raise ValueError("a bug in a handler")
 
-        b._handlers[mav.MSG_HEARTBEAT] = broken_handler
+        b.rx._handlers[mav.MSG_HEARTBEAT] = broken_handler
         enc = mav.MAVLink(None, 1, 1)
         b.handle_datagram(enc.heartbeat_encode(2, 12, 0x1D, 0, 3).pack(enc))
         b.handle_datagram(b"\xfd\x09garbage that is no MAVLink")
-        assert b.stats["handler_errors"] == 1
-        assert set(b.stats) == keys_before  # written, never added, while the tick thread reads them
+        assert b.rx.stats["handler_errors"] == 1
+        # written, never added, while the tick thread reads them
+        assert (set(b.stats), set(b.rx.stats)) == keys_before
         b._update_counters()
         assert r.svc.counters["handler_errors"] == 1
     finally:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.px4_bridge.app import build_parser, config_from_args
+from services.px4_bridge.config import build_parser, config_from_args
 from services.runtime import ConfigError
 
 ENV: dict[str, str] = {}

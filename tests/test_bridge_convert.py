@@ -132,6 +132,18 @@ def test_link_monitor_lost_after_timeout_and_reconnect_counted():
     assert lm.on_heartbeat(6.0) == "reconnected" and lm.reconnects == 1 and lm.losses == 1
 
 
+def test_link_monitor_stays_up_through_lost_heartbeats_while_the_autopilot_streams():
+    lm = LinkMonitor(timeout_s=3.0)
+    lm.on_message(0.0)
+    assert not lm.up  # only a heartbeat brings the link up
+    assert lm.on_heartbeat(0.0) == "up"
+    for k in range(1, 50):  # heartbeats lost for 5 s, the IMU stream on
+        lm.on_message(k * 0.1)
+        assert lm.check(k * 0.1) is None
+    assert lm.heartbeat_age(4.9) == pytest.approx(4.9)
+    assert lm.check(8.0) == "lost"  # then silence
+
+
 def test_seq_tracker_counts_missing_messages_per_sender_with_wrap():
     s = SeqTracker()
     for q in (250, 251, 252):
@@ -332,3 +344,59 @@ def test_ground_truth_quaternion_sign_is_normalised_to_w_positive():
     assert neg.q_wxyz[0] >= 0.0
     assert neg.q_wxyz == pytest.approx(pos.q_wxyz, abs=1e-6)
     assert (neg.roll_rad, neg.pitch_rad, neg.yaw_rad) == pytest.approx((0.1, -0.05, yaw), abs=1e-5)
+
+
+# --- which of two streams of one quantity is published (sources.py) ---------------------------
+
+
+def test_the_fallback_stream_only_after_the_preferred_one_fell_silent():
+    from services.px4_bridge.sources import PreferredSource
+
+    s = PreferredSource(fallback_after_s=1.0)
+    assert s.take_fallback(0.0)  # nothing preferred heard yet: the fallback flows
+    assert s.take_preferred(0.5)
+    assert not s.take_fallback(1.2)
+    assert s.take_fallback(1.6)  # silent for more than 1 s
+    assert s.take_preferred(1.7) and not s.take_fallback(1.8)
+
+
+@pytest.mark.parametrize(("mode", "preferred", "fallback"), [("preferred", True, False), ("fallback", False, True)])
+def test_a_forced_source_is_the_only_one(mode, preferred, fallback):
+    from services.px4_bridge.sources import PreferredSource
+
+    s = PreferredSource(fallback_after_s=1.0, mode=mode)
+    assert s.take_preferred(0.0) is preferred and s.preferred_wanted is preferred
+    assert s.take_fallback(10.0) is fallback
+
+
+def test_an_unknown_source_mode_is_refused():
+    from services.px4_bridge.sources import PreferredSource
+
+    with pytest.raises(ValueError, match="source mode 'both'"):
+        PreferredSource(1.0, mode="both")
+
+
+# --- the autopilot the bridge talks to (link.AutopilotPin) -------------------------------------
+
+
+def test_the_autopilot_is_learnt_from_its_first_heartbeat_and_others_are_dropped():
+    from services import px4_mavlink as mav
+    from services.px4_bridge.link import Admit, AutopilotPin
+
+    pin = AutopilotPin(None, component=1)
+    px4 = (mav.MAV_AUTOPILOT_PX4, mav.MAV_TYPE_QUADROTOR)
+    assert pin.admit(1, 1) is Admit.OTHER_SYSTEM  # not a heartbeat: nothing learnt
+    assert pin.admit(255, 190, (mav.MAV_AUTOPILOT_INVALID, mav.MAV_TYPE_GCS)) is Admit.OTHER_SYSTEM  # a GCS
+    assert pin.admit(1, 2, px4) is Admit.OTHER_SYSTEM  # another component (a camera, say)
+    assert pin.admit(1, 1, px4) is Admit.FOUND and pin.system == 1
+    assert pin.admit(1, 1, px4) is Admit.ACCEPT and pin.admit(1, 1) is Admit.ACCEPT
+    assert pin.admit(2, 1, px4) is Admit.OTHER_SYSTEM  # a second autopilot later never takes over
+
+
+def test_a_configured_autopilot_is_never_relearnt():
+    from services import px4_mavlink as mav
+    from services.px4_bridge.link import Admit, AutopilotPin
+
+    pin = AutopilotPin(3, component=1)
+    assert pin.admit(1, 1, (mav.MAV_AUTOPILOT_PX4, mav.MAV_TYPE_QUADROTOR)) is Admit.OTHER_SYSTEM
+    assert pin.admit(3, 1) is Admit.ACCEPT

@@ -206,3 +206,57 @@ def test_position_type_mask_uses_the_velocities_given():
     f = position_target_fields(g.check_position(pos(t_us=NOW - 100, vx_ned_m_s=1.0, vy_ned_m_s=2.0,
                                                     vz_ned_m_s=3.0), NOW).command)
     assert f["type_mask"] == 2552 & ~(8 | 16 | 32)
+
+
+# --- sources: one at a time holds the vehicle, none locks another out through its stamps ----
+
+
+def test_a_source_stamping_ahead_of_the_clock_never_makes_anothers_setpoints_duplicates():
+    # the attack: 250 Hz stamped 15 ms ahead, interleaved with the controller's own stream
+    g = SetpointGate(GateConfig(handover_s=0.0))  # no holder rule: judge only the stamps
+    ours = theirs = 0
+    for i in range(250):
+        now = NOW + i * 4000
+        theirs += g.check_attitude(att(t_us=now + 15_000, source="attacker"), now).ok
+        ours += g.check_attitude(att(t_us=now - 300, source="controller@1"), now + 10).ok
+    assert ours == 250 and theirs == 250
+    assert g.sources["controller@1"].rejected == 0
+
+
+def test_one_source_holds_the_vehicle_and_a_second_is_refused_until_it_falls_silent():
+    g = SetpointGate(GateConfig(handover_s=0.5))
+    assert g.check_attitude(att(t_us=NOW - 100, source="controller@a"), NOW).ok
+    v = g.check_attitude(att(t_us=NOW - 50, source="controller@b"), NOW + 10)
+    assert not v.ok and v.reason == "other_source" and "controller@a" in v.detail
+    assert g.holder == "controller@a"
+    # the holder keeps streaming: the other stays refused
+    for i in range(1, 50):
+        now = NOW + i * 20_000
+        assert g.check_attitude(att(t_us=now - 100, source="controller@a"), now).ok
+        assert g.check_attitude(att(t_us=now - 90, source="controller@b"), now + 5).reason == "other_source"
+    # the holder falls silent for longer than handover_s: the other one takes over, once
+    later = NOW + 49 * 20_000 + 510_000
+    assert g.check_attitude(att(t_us=later - 100, source="controller@b"), later).ok
+    assert g.holder == "controller@b" and g.handovers == 1
+    assert g.check_attitude(att(t_us=later + 900, source="controller@a"), later + 1000).reason == "other_source"
+
+
+def test_each_source_is_reported_with_its_counts_and_how_old_its_setpoints_arrive():
+    g = SetpointGate()
+    for i in range(40):
+        now = NOW + i * 4000
+        g.check_attitude(att(t_us=now - 400, source="controller@a"), now)
+        g.check_attitude(att(t_us=now - 180_000, source="skewed@b"), now)  # a host clock 180 ms behind
+    a, b = g.source_stats(NOW + 40 * 4000)
+    assert (a.source, a.forwarded, a.rejected, a.arrival_age_ms) == ("controller@a", 40, 0, 0.4)
+    assert (b.source, b.forwarded, b.rejected, b.last_rejection) == ("skewed@b", 0, 40, "stale")
+    assert b.arrival_age_ms == 180.0
+
+
+def test_sources_tracked_are_bounded_and_the_holder_is_never_forgotten():
+    g = SetpointGate()
+    assert g.check_attitude(att(source="controller@a"), NOW).ok
+    for i in range(200):
+        g.check_attitude(att(t_us=NOW - 4000, source=f"junk{i}" * 40), NOW + i)  # long names are cut too
+    assert len(g.sources) <= 16 and "controller@a" in g.sources
+    assert all(len(s) <= 80 for s in g.sources)

@@ -1,4 +1,5 @@
-"""PX4 mode tables: nav_state names, custom_mode packing, set_mode names (px4-reference.md)."""
+"""PX4 mode tables: nav_state names, custom_mode packing, set_mode names
+(PX4's src/modules/commander/px4_custom_mode.h)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ def test_nav_state_numbers_match_px4():
         assert modes.nav_state_name(nav) == name
     for unused in (7, 9, 11, 16):
         assert unused not in modes.NAV_STATE_NAMES
-    # the seed report's mistake: 14 is OFFBOARD, not POSCTL
+    # an easy mistake: 14 is OFFBOARD, not POSCTL
     assert modes.nav_state_name(14) == "OFFBOARD" and modes.nav_state_name(2) == "POSCTL"
 
 

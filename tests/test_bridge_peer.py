@@ -1,4 +1,4 @@
-"""The bridge as a real process against a scripted PX4 peer over real UDP (tests/mavlink_peer.py),
+"""The bridge as a real process against a scripted PX4 peer over real UDP (harness/px4_peer.py),
 seen through a real Zenoh session: streams, commands (confirmed by heartbeats the bridge asks PX4
 for), the setpoint gate asserted on the MAVLink bytes the peer received, setpoint publisher death,
 link loss and reconnect, GCS forwarding, PX4 SIH's ground truth, messages pymavlink cannot decode."""
@@ -12,6 +12,8 @@ import time
 
 import pytest
 
+from harness.processes import Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
+from harness.px4_peer import SIH_ORIGIN, Px4Peer
 from schemas import keys
 from schemas.codec import decode, encode
 from schemas.messages import (
@@ -32,8 +34,6 @@ from schemas.messages import (
 )
 from services import px4_mavlink as mav
 from services.runtime import now_us
-from tests.mavlink_peer import SIH_ORIGIN, Px4Peer
-from tests.support import Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -109,8 +109,15 @@ def test_every_stream_arrives_typed_on_its_key():
         rig.wait_link(True)
         p = rig.peer
         # the bridge asked for the stream rates it needs and announces itself as a GCS at 1 Hz
-        wait_until(lambda: p.rates["HIGHRES_IMU"] == 250.0, 10, "HIGHRES_IMU at 250 Hz requested")
-        intervals = {int(r.msg.param1): r.msg.param2 for r in p.records("COMMAND_LONG") if r.msg.command == 511}
+        wanted = (mav.MSG_HIGHRES_IMU, mav.MSG_LOCAL_POSITION_NED, mav.MSG_ATTITUDE_QUATERNION,
+                  mav.MSG_EXTENDED_SYS_STATE, mav.MSG_SYS_STATUS, mav.MSG_GPS_RAW_INT, mav.MSG_HIL_STATE_QUATERNION)
+
+        def all_requested() -> dict[int, float] | None:
+            got = {int(r.msg.param1): r.msg.param2 for r in p.records("COMMAND_LONG") if r.msg.command == 511}
+            return got if all(m in got for m in wanted) else None
+
+        # one command per stream, in turn: wait for the whole set, not the first
+        intervals = wait_until(all_requested, 10, "every stream's interval requested")
         assert intervals[mav.MSG_HIGHRES_IMU] == 4000.0
         assert intervals[mav.MSG_LOCAL_POSITION_NED] == 20000.0
         assert intervals[mav.MSG_ATTITUDE_QUATERNION] == 20000.0
@@ -414,10 +421,15 @@ def test_link_loss_and_reconnect_including_a_restarted_autopilot():
         assert st.link.reconnects == 1
         wait_until(lambda: p.rates["HIGHRES_IMU"] == 250.0, 10, "stream rates requested again")
         assert wait_until(lambda: rig.status().setpoint_rejections.get("link_down", 0) >= 1, 5, "link_down counted")
-        # the autopilot process restarts on a new source port: the bridge follows it
+        # the autopilot process restarts on a new source port: the bridge, pinned to the old
+        # address, follows it once the old one is lost (link timeout) and the new one's heartbeat
+        # comes (1 Hz)
         p.stop()
+        t_restart = time.monotonic()
         rig.peer = Px4Peer(rig.bridge_port).start()
-        time.sleep(0.5)
+        wait_until(lambda: (s := rig.status()) is not None and s.link_up and s.link.reconnects == 2, 10,
+                   "link back with the new autopilot")
+        assert time.monotonic() - t_restart <= 3.0 + 1.0 + 1.5
         r = rig.cmd("set_mode", mode="HOLD", timeout_s=5.0)
         assert r.ok, r.message
         assert rig.peer.records("COMMAND_LONG")

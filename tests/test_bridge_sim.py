@@ -10,6 +10,15 @@ import time
 
 import pytest
 
+from harness.processes import (
+    Collector,
+    ServiceProcess,
+    client,
+    free_port_base,
+    free_udp_port,
+    stack_env,
+    wait_until,
+)
 from schemas import keys
 from schemas.messages import (
     AttitudeSetpoint,
@@ -20,22 +29,20 @@ from schemas.messages import (
     VehicleCommandRequest,
 )
 from services.runtime import now_us
-from tests.support import ROOT, Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
 
-pytestmark = [
-    pytest.mark.integration,
-    pytest.mark.skipif(not (ROOT / "services" / "sim" / "app.py").exists(), reason="services/sim not there yet"),
-]
+pytestmark = pytest.mark.integration
 
 
 class SimRig:
-    def __init__(self, boot_delay_s: float = 0.0) -> None:
+    def __init__(self, boot_delay_s: float = 0.0, bridge_args: tuple[str, ...] = (),
+                 sim_args: tuple[str, ...] = ()) -> None:
         self.base = free_port_base()
         self.sim_port, self.bridge_port = free_udp_port(), free_udp_port()
         self.env = stack_env(self.base)
         self.boot_delay_s = boot_delay_s
+        self.sim_args = sim_args
         self.bridge = ServiceProcess.module("services.px4_bridge", "--mavlink", f"udpin:127.0.0.1:{self.bridge_port}",
-                                            env=self.env)
+                                            *bridge_args, env=self.env)
         try:
             self.sim = self.start_sim()
             self.c = client(self.base)
@@ -55,7 +62,7 @@ class SimRig:
         return ServiceProcess.module(
             "services.sim", "--mavlink-bind-host", "127.0.0.1", "--mavlink-bind-port", str(self.sim_port),
             "--mavlink-target-port", str(self.bridge_port), "--boot-arming-delay-s", str(self.boot_delay_s),
-            "--seed", "1", env=self.env)
+            "--seed", "1", *self.sim_args, env=self.env)
 
     def __enter__(self) -> SimRig:
         return self
@@ -217,7 +224,8 @@ def test_link_loss_and_reconnect_with_the_sim():
         rig.wait_status(lambda s: s.link_up and s.link.reconnects == 2, 30, "link back with the new sim")
         rig.wait_status(lambda s: s.link.rates_hz.get("HIGHRES_IMU", 0) > 150, 15, "HIGHRES_IMU ~250 Hz again")
         r = rig.cmd("set_mode", mode="POSCTL")
-        assert r.result >= 0, r.message  # an answer from the new autopilot (its verdict, whatever it is)
+        # the new autopilot answers (not a timeout of the old link): POSCTL is available on the ground
+        assert r.ok and r.result == 0, r
 
 
 @pytest.mark.timeout(120)
@@ -258,3 +266,40 @@ def test_heartbeats_spoofing_the_autopilot_from_another_port_are_dropped_and_cou
         assert rig.status().link_up
         assert "datagrams from ('127.0.0.1'" in rig.bridge.output()
         rig.wait_status(lambda s: s.link.rates_hz.get("HIGHRES_IMU", 0) > 150, 5, "the sim's stream still in")
+
+
+@pytest.mark.timeout(120)
+def test_mavlink_signing_signed_both_ends_and_nothing_unsigned_or_wrongly_signed_taken(tmp_path):
+    import socket
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    key, other = tmp_path / "key", tmp_path / "other"
+    key.write_text("correct horse battery staple\n")
+    other.write_text("a" * 64)  # 64 hex digits: the secret itself
+    signed = ("--mavlink-signing-key", str(key))
+    # 1. both ends sign: the link comes up, streams flow, a command gets PX4's answer
+    with SimRig(bridge_args=signed, sim_args=signed) as rig:
+        rig.wait_status(lambda s: s.link_up, 30, "link up, signed")
+        rig.wait_status(lambda s: s.link.rates_hz.get("HIGHRES_IMU", 0) > 150, 10, "the signed stream")
+        res = rig.cmd("get_param", param_name="COM_OF_LOSS_T")
+        assert res.ok and res.param_value == pytest.approx(1.0), res
+        # an unsigned arm command from anyone else on the network is dropped by the autopilot
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        m = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
+        for _ in range(20):
+            arm = m.command_long_encode(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0)
+            stranger.sendto(arm.pack(m), ("127.0.0.1", rig.sim_port))
+        stranger.close()
+        wait_until(lambda: rig.sim_counter("signature_rejected") >= 20, 5, "the unsigned commands dropped")
+        time.sleep(1.5)
+        assert not rig.status().armed
+    # 2. the bridge holds another secret: nothing of the autopilot's is taken, and it says why
+    with SimRig(bridge_args=("--mavlink-signing-key", str(other)), sim_args=signed) as rig:
+        bridge_health = Collector()
+        rig.c.subscribe(keys.SERVICE_STATUS, bridge_health, key=keys.health_key("1", "px4_bridge"))
+        wait_until(lambda: (h := bridge_health.snapshot()) and h[-1].counters.get("signature_rejected", 0) > 100,
+                   20, "the autopilot's messages refused")
+        assert rig.status() is None or not rig.status().link_up
+        assert rig.got["imu"].snapshot() == []
+        assert "missing or wrong signature dropped" in rig.bridge.output()

@@ -15,8 +15,8 @@ import time
 
 import pytest
 
+from harness.px4_peer import PtyIO
 from services.px4_bridge.transport import SerialTransport, TcpTransport, parse_connection
-from tests.mavlink_peer import PtyIO
 
 DURATION_S = 1.5
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import pytest
 
+from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
+from harness.px4_peer import PtyIO, Px4Peer, TcpServerIO
 from schemas import keys
 from schemas.messages import VehicleCommandRequest
-from tests.mavlink_peer import PtyIO, Px4Peer, TcpServerIO
-from tests.support import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 
 pytestmark = pytest.mark.integration
 

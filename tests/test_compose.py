@@ -18,13 +18,18 @@ DOC = yaml.safe_load((ROOT / "compose.yaml").read_text())
 STACK = ["px4_bridge", "sim", "estimator", "controller", "recorder"]
 
 
-def test_stack_services_exist_with_the_router_of_our_zenoh_version():
-    from importlib.metadata import version
-
+def test_stack_services_exist_with_our_own_authenticated_router():
     assert set(STACK) | {"zenoh", "px4-sitl"} <= set(DOC["services"])
-    # The router container runs the same Zenoh release line as the services' eclipse-zenoh.
-    tag = DOC["services"]["zenoh"]["image"].removeprefix("eclipse/zenoh:")
-    assert tag.split(".")[:2] == version("eclipse-zenoh").split(".")[:2], tag
+    # The router is `flightstack router` in the stack's image: the services' own eclipse-zenoh,
+    # with mutual TLS and the access-control policy from the mounted credentials.
+    router = DOC["services"]["zenoh"]
+    assert router["image"] == DOC["services"]["px4_bridge"]["image"]
+    cmd = router["command"]
+    assert cmd[:2] == ["flightstack", "router"] and cmd[cmd.index("--credentials") + 1] == "/credentials"
+    assert any(v.endswith(":/credentials:ro") for v in router["volumes"])
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "router", "--help"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and all(f in proc.stdout for f in cmd[2:] if f.startswith("--"))
 
 
 @pytest.mark.parametrize("name", STACK)
@@ -67,13 +72,23 @@ def test_depends_on_names_existing_services():
             assert dep in DOC["services"], f"{name} depends on unknown {dep}"
 
 
-def test_containers_use_the_router_and_local_runs_the_mesh():
+def test_containers_use_the_router_with_credentials_and_local_runs_the_mesh(monkeypatch):
     for name in STACK:
-        env = DOC["services"][name]["environment"]
+        spec = DOC["services"][name]
+        env = spec["environment"]
         assert env["FLIGHTSTACK_ZENOH_MODE"] == "client"
-        assert env["FLIGHTSTACK_ZENOH_CONNECT"] == "tcp/zenoh:7447"
-        local = DOC["services"][name]["x-local"]["environment"]
+        assert env["FLIGHTSTACK_ZENOH_CONNECT"] == "tcp/zenoh:7447"  # made tls/ by the credentials
+        assert env["FLIGHTSTACK_CREDENTIALS"] == "/credentials"
+        assert any(v.endswith(":/credentials:ro") for v in spec["volumes"]), name
+        local = spec["x-local"]["environment"]
         assert local["FLIGHTSTACK_ZENOH_MODE"] is None  # removed locally: default peer mesh
+    # locally the credentials are the caller's (or none): never the container's path
+    services = launcher.select(DOC, None, None)
+    monkeypatch.delenv("FLIGHTSTACK_CREDENTIALS", raising=False)
+    assert {launcher.Launcher(services, {})._env_for(s)["FLIGHTSTACK_CREDENTIALS"] for s in services} == {""}
+    monkeypatch.setenv("FLIGHTSTACK_CREDENTIALS", "/etc/fs/creds")
+    assert {launcher.Launcher(services, {})._env_for(s)["FLIGHTSTACK_CREDENTIALS"] for s in services} == {
+        "/etc/fs/creds"}
 
 
 def test_profiles_swap_sim_for_real_px4():

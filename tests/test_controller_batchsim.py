@@ -3,7 +3,8 @@
 No processes: the same pure core the service runs, driving ``services.sim.batch.BatchSim`` with
 the estimate from the estimator's EKF core (``services.controller.simflight``). PX4's rules are
 the sim's (offboard signal, refusals, failsafes, land detection, auto-disarm). Quality numbers
-are the report's job (bench/report_controller.py); these tests check behaviour.
+are the report's job (bench/report_controller.py, by the same analysis as every recorded flight);
+these tests check behaviour.
 """
 
 from __future__ import annotations
@@ -12,9 +13,8 @@ import pytest
 
 from services.controller.mission import mission_from_dict
 from services.controller.sequencer import Phase, SequencerConfig
-
-sim_batch = pytest.importorskip("services.sim.batch")
-from services.controller.simflight import BatchFlight, wait_boot  # noqa: E402
+from services.controller.simflight import BatchFlight, wait_boot
+from services.sitl.analysis import analyse
 
 
 def mission(hold_s: float = 3.0, alt: float = 2.0):
@@ -46,6 +46,21 @@ def test_flies_takeoff_hover_land_and_px4_agrees():
     # PX4 was in OFFBOARD the whole flight (no failsafe mode in between)
     flying = [s.nav for s in f.log.truth if s.armed]
     assert set(flying) == {"OFFBOARD"}
+
+
+def test_the_batch_flight_is_judged_by_the_same_analysis_as_a_recorded_one():
+    """The batch flight records what flightstack sitl would (truth, statuses, setpoints, estimates,
+    on the sim clock), and services.sitl.analysis judges it: the sitl mission (take off to 2 m,
+    step to 5 m, hold, land) meets every goal, its one step found from the statuses."""
+    m = mission_from_dict({"name": "sitl", "steps": [{"takeoff": 2.0}, {"hold": 4.0}, {"altitude": 5.0},
+                                                     {"hold": 22.0}, {"land": True}]})
+    f = ready_flight(m)
+    assert f.fly(timeout_s=200.0)
+    s = analyse(f.record)
+    assert [(st["from_m"], st["to_m"]) for st in s["steps"]] == [pytest.approx((2.0, 5.0))]
+    assert s["hover_altitude_m"] == pytest.approx(5.0) and s["hover_window_s"] == 20.0
+    assert s["passed"], s["checks"]
+    assert s["estimator_rmse"]["z_m"] < 0.1  # the EKF core's estimates are judged too
 
 
 def test_cold_start_waits_for_px4s_prearm_report_and_arms_first_time():
@@ -170,6 +185,7 @@ def test_local_position_as_estimate_fallback_flies_too():
     assert f.seq.success
 
 
+@pytest.mark.slow
 def test_position_hold_keeps_the_vehicle_over_its_start_point_in_wind():
     m = mission_from_dict({"name": "t", "position_hold": True,
                            "steps": [{"takeoff": 3.0}, {"hold": 15.0}, {"land": True}]})

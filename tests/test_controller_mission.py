@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from services.controller.app import build_parser, config_from_args, load_parameters
+from services.controller.config import build_parser, config_from_args, load_parameters
 from services.controller.mission import MissionError, Step, load_mission, mission_from_dict, simple_mission
 from services.runtime import ConfigError
 

@@ -28,6 +28,7 @@ from schemas.messages import (
     EstimatorState,
     LinkStats,
     LocalPosition,
+    SetpointSourceStats,
     VehicleCommandResult,
     VehicleStatus,
 )
@@ -106,6 +107,13 @@ class ScriptedPX4:
         self.phases: list[Phase] = [seq.phase]
         self.hooks: list[tuple[Callable[[ScriptedPX4], bool], Callable[[ScriptedPX4], None]]] = []
         self._k = 0
+        # the bridge's gate as the status reports it: None, no per-source report (an older bridge);
+        # else what becomes of the sequencer's setpoints: "forwarded", "refused" (for sp_reason)
+        # or "unheard" (the mesh does not deliver them), and who holds the vehicle
+        self.gate: str | None = None
+        self.sp_reason = "stale"
+        self.sp_holder: str | None = None  # None: whoever was forwarded last
+        self.sp_counts = [0, 0]  # forwarded, refused
 
     # the sequencer's actions
     def _take(self, actions):
@@ -113,6 +121,11 @@ class ScriptedPX4:
             if isinstance(a, SendSetpoint):
                 self.setpoints.append((self.t, a))
                 self.setpoint_phases.append(self.seq.phase)
+                if self.gate == "refused":
+                    self.sp_counts[1] += 1
+                if self.gate in ("refused", "unheard"):
+                    continue  # it never reaches PX4
+                self.sp_counts[0] += 1
                 self.last_sp_t = self.t
                 if self.nav == "OFFBOARD":
                     self.thrust = a.thrust
@@ -183,10 +196,18 @@ class ScriptedPX4:
 
     def status(self) -> VehicleStatus:
         link = LinkStats(last_heartbeat_age_s=self.t - self.hb_t if self.heartbeat_age else math.inf)
-        return VehicleStatus(link_up=self.link_up, armed=self.hb_armed, nav_state=NAV.get(self.hb_nav, 0),
-                             nav_state_name=self.hb_nav, landed_state=self.landed_state(), failsafe=self.failsafe,
-                             link=link,
-                             prearm_ok=None if self.prearm_after_s is None else self.t >= self.prearm_after_s)
+        st = VehicleStatus(link_up=self.link_up, armed=self.hb_armed, nav_state=NAV.get(self.hb_nav, 0),
+                           nav_state_name=self.hb_nav, landed_state=self.landed_state(), failsafe=self.failsafe,
+                           link=link,
+                           prearm_ok=None if self.prearm_after_s is None else self.t >= self.prearm_after_s)
+        if self.gate is not None:
+            fwd, rej = self.sp_counts
+            st.setpoint_sources = [] if fwd + rej == 0 else [SetpointSourceStats(
+                source=self.seq.source, forwarded=fwd, rejected=rej, arrival_age_ms=180.0 if rej else 0.4,
+                last_rejection=self.sp_reason if rej else "", last_rx_age_s=self.t - self.setpoints[-1][0])]
+            holder = self.sp_holder if self.sp_holder is not None else (self.seq.source if fwd else "")
+            st.setpoint_holder = holder
+        return st
 
     def estimate(self) -> EstimatorState:
         zv = self.estimate_override(self) if self.estimate_override is not None else None
@@ -281,7 +302,7 @@ def quick_mission(**kw) -> Mission:
 
 def make(replies=None, mission=None, px4: dict | None = None, gains: AltitudeGains | None = None,
          **cfg) -> ScriptedPX4:
-    seq = Sequencer(mission or quick_mission(), SequencerConfig(**cfg), gains)
+    seq = Sequencer(mission or quick_mission(), SequencerConfig(**cfg), gains, source="controller@test")
     return ScriptedPX4(seq, replies, **(px4 or {}))
 
 
@@ -770,7 +791,7 @@ def test_estimate_lost_before_arming_stops_streaming_and_waits_again():
     assert px4.seq.phase is Phase.WAIT_ESTIMATE
     back = [(p, r) for _t, p, r in px4.seq.timeline if r.endswith("; stopped streaming before arming")]
     assert len(back) == 1
-    assert back[0][0] == "WAIT_ESTIMATE" and back[0][1].startswith("estimate stale: last one 7")
+    assert back[0][0] == "WAIT_ESTIMATE" and back[0][1].startswith("estimate stale: last one 6")
     assert not [c for c in px4.commands if c[1] in ("set_mode", "arm")]
     n = len(px4.setpoints)
     px4.run(0.5, until=lambda p: False)
@@ -814,7 +835,15 @@ def test_estimate_stale_in_flight_commands_land_and_stops_setpoints():
     lands = [t for t, c, _ in px4.commands if c == "land"]
     assert len(lands) == 1
     assert timeout <= lands[0] - t_kill <= timeout + 0.04  # stale + one tick
-    assert all(t <= t_kill + 0.01 for t, _ in px4.setpoints)  # no setpoint after the estimate stopped
+    # after the estimate stopped: only the ride-through's level setpoints at the hover thrust, on
+    # the 50 Hz grid, until the LAND command; none after it
+    hole = [(t, sp) for t, sp in px4.setpoints if t > t_kill + 0.01]
+    assert all(t < lands[0] for t, _ in hole)
+    ride = px4.seq.alt.hover_estimate()
+    assert len(hole) >= 0.8 * (timeout - px4.seq.cfg.ride_through_after_s) / px4.seq.cfg.idle_period_s
+    assert all(abs(sp.q_wxyz[1]) < 1e-9 and abs(sp.q_wxyz[2]) < 1e-9 and abs(sp.thrust - ride) < 0.02
+               for _, sp in hole), hole[:3]
+    assert px4.seq.ride_throughs == 1
     assert _px4_landing_seen(px4) is not None and px4.nav == "AUTO_LAND"
     px4.run(90.0)
     assert px4.seq.done and not px4.seq.success and px4.seq.phase is Phase.FAILSAFE
@@ -854,11 +883,12 @@ def test_a_one_and_a_half_second_hole_in_the_estimates_ends_in_failsafe_land():
     px4.estimator_alive = True  # too late: PX4 lands
     px4.run(90.0)
     assert px4.seq.phase is Phase.FAILSAFE and px4.seq.done and not px4.seq.success
-    assert px4.seq.reason.startswith("estimate stale: last one 7")
+    assert px4.seq.reason.startswith("estimate stale: last one 6")
     assert "PX4 accepted LAND and lands by itself (mode AUTO_LAND)" in px4.seq.reason
     assert [c[1] for c in px4.commands].count("land") == 1
     assert px4.nav == "AUTO_LAND"
-    assert all(t <= t_kill + 0.01 for t, _ in px4.setpoints)  # nothing after the estimate came back
+    land_t = next(t for t, c, _ in px4.commands if c == "land")
+    assert all(t < land_t for t, _ in px4.setpoints if t > t_kill)  # nothing after the LAND, even once it came back
 
 
 def test_failsafe_watches_px4_land_until_it_disarms_commanding_nothing():
@@ -903,6 +933,7 @@ def test_land_refused_in_failsafe_is_retried():
     px4.estimator_alive = False
     px4.run(5.0, until=lambda p: False)
     assert [c[1] for c in px4.commands].count("land") == 2
+    px4.run(20.0, until=lambda p: p.seq.done)  # PX4 lands it from the take-off climb
     assert px4.seq.done and "PX4 accepted LAND" in px4.seq.reason
 
 
@@ -1198,3 +1229,107 @@ def test_expire_finishes_with_what_was_left_undone():
     px4.seq.expire(px4.t, "the controller exits 8 s after the stop request")
     assert px4.seq.done and not px4.seq.success
     assert px4.seq.reason.endswith("; unfinished: the controller exits 8 s after the stop request")
+
+
+# --- our setpoints as the bridge's gate saw them ---------------------------------------------
+
+
+def test_the_stream_waits_until_the_bridge_shows_our_setpoints_forwarded():
+    px4 = make()
+    px4.gate = "forwarded"
+    px4.run(80.0)
+    assert px4.seq.success, px4.reasons()
+    assert not any("streaming, but" in r for r in px4.reasons())
+    assert px4.seq.result().first_setpoint_to_armed_s < 1.5
+
+
+@pytest.mark.parametrize(("fate", "holder", "said"), [
+    ("refused", None, r"the bridge refuses our setpoints \(.* refused; last: stale: they arrive 180 ms old"),
+    ("unheard", None, "the bridge has heard none of our setpoints .*may this identity publish"),
+    ("unheard", "intruder@1", "the vehicle is held by another setpoint source: intruder@1"),
+])
+def test_a_stream_the_bridge_refuses_never_asks_for_offboard_and_says_why(fate, holder, said):
+    import re
+    px4 = make(start_timeout_s=5.0)
+    px4.gate, px4.sp_holder = fate, holder
+    if holder is not None:
+        px4.sp_counts = [0, 0]
+        px4.gate = "refused"
+        px4.sp_reason = "other_source"
+    px4.run(30.0)
+    assert px4.seq.done and not px4.seq.success
+    assert "set_mode" not in [c[1] for c in px4.commands] and "arm" not in [c[1] for c in px4.commands]
+    assert any(re.search(said, r) for r in px4.reasons()), px4.reasons()[-3:]
+
+
+@pytest.mark.parametrize(("fate", "reason", "said"), [
+    ("refused", "stale", "the bridge refused .* of our setpoints in 1.0 s, forwarded \\d+ \\(last: stale: they arrive "
+                         "180 ms old"),
+    ("refused", "other_source", "last: other_source: the vehicle is held by"),
+    ("unheard", "", "the bridge heard \\d+ of our .* setpoints in 1.0 s"),
+])
+def test_setpoints_refused_in_flight_end_in_failsafe_land(fate, reason, said):
+    import re
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    px4.gate = "forwarded"
+    _in_flight(px4)
+    t0 = px4.t
+    px4.gate, px4.sp_reason = fate, reason
+    px4.run(3.0, until=lambda p: p.seq.phase is Phase.FAILSAFE)
+    assert px4.seq.phase is Phase.FAILSAFE
+    assert 0.4 <= px4.t - t0 <= 1.5  # most of one watch window refused
+    assert re.search(said, px4.seq.reason), px4.seq.reason
+    assert [c[1] for c in px4.commands][-1] == "land"
+
+
+def test_a_few_refusals_in_flight_are_tolerated():
+    px4 = make(mission=quick_mission(hold_s=8.0))
+    px4.gate = "forwarded"
+    _in_flight(px4)
+    px4.sp_counts[1] += 3  # three stale ones (a scheduling hiccup)
+    px4.run(80.0)
+    assert px4.seq.success, px4.reasons()
+
+
+# --- holes and stalls -------------------------------------------------------------------------
+
+
+def test_a_hole_is_ridden_through_level_at_hover_thrust_and_the_mission_resumes():
+    px4 = make(mission=quick_mission(hold_s=6.0))
+    px4.run(60.0, until=lambda p: p.seq.step_index == 1 and p.t - p.seq._step_t > 2.0)
+    t_hole, z0 = px4.t, px4.z
+    px4.estimator_alive = False
+    px4.run(0.5, until=lambda p: False)
+    px4.estimator_alive = True
+    hole = [(t, sp) for t, sp in px4.setpoints if t_hole + 0.07 <= t <= t_hole + 0.5]
+    assert len(hole) >= 20  # fresh setpoints at 50 Hz throughout
+    assert all(abs(sp.q_wxyz[1]) < 1e-9 and abs(sp.q_wxyz[2]) < 1e-9 for _, sp in hole)
+    assert abs(px4.z - z0) < 0.05  # the hover thrust held it
+    px4.run(80.0)
+    assert px4.seq.success and px4.seq.ride_throughs == 1, px4.reasons()
+    assert 0.45 <= px4.seq.longest_hole_s <= 0.55
+    assert any("estimates back after a" in r for r in px4.reasons())
+
+
+def test_the_controllers_own_stall_is_not_taken_for_an_estimate_hole():
+    px4 = make(mission=quick_mission(hold_s=6.0))
+    _in_flight(px4)
+    seq = px4.seq
+    # the process was stopped 0.8 s: nothing came in, nothing went out; then it runs again
+    px4.t += 0.8
+    px4._take(seq.resumed_after_stall(px4.t, 0.8))
+    px4._take(seq.tick(px4.t))
+    assert seq.phase is Phase.MISSION and seq.own_stalls == 1 and seq.ride_throughs == 0
+    px4.run(80.0)
+    assert seq.success, px4.reasons()
+    # without the shell's word the same silence is an estimate gone stale
+    px4 = make(mission=quick_mission(hold_s=6.0))
+    _in_flight(px4)
+    px4.t += 0.8
+    px4._take(px4.seq.tick(px4.t))
+    assert px4.seq.phase is Phase.FAILSAFE and "estimate stale" in px4.seq.reason
+
+
+def test_ride_through_must_start_before_the_estimate_goes_stale():
+    with pytest.raises(ValueError, match="ride_through_after_s"):
+        SequencerConfig(ride_through_after_s=0.7, estimate_timeout_s=0.6).validate()

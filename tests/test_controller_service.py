@@ -18,6 +18,7 @@ import time
 
 import pytest
 
+from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 from schemas import keys
 from schemas.messages import (
     EstimatorHealth,
@@ -28,7 +29,6 @@ from schemas.messages import (
     VehicleStatus,
 )
 from services.controller.sequencer import SequencerConfig
-from tests.support import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -244,7 +244,7 @@ def test_help_and_bad_config_exit_codes():
 
 
 def test_command_line_defaults_are_the_sequencers():
-    from services.controller.app import build_parser, config_from_args
+    from services.controller.config import build_parser, config_from_args
 
     seq = config_from_args(build_parser().parse_args([])).sequencer
     ref = SequencerConfig()

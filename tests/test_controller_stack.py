@@ -13,9 +13,9 @@ import time
 
 import pytest
 
+from harness.processes import Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
 from schemas import keys
 from schemas.messages import VehicleCommandRequest
-from tests.support import Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
 
 pytestmark = pytest.mark.integration
 

@@ -1,6 +1,6 @@
 """The estimator's pure EKF core: equations, convergence, tilt tracking, resets, bad inputs.
 
-``tests.estimator_reference`` holds dense references written from the equations (generic
+``harness.estimator_reference`` holds dense references written from the equations (generic
 numpy matrices, complex-step Jacobians, the literal Joseph product, joint multi-dimensional
 updates, the vertical model choice written out from its documented rules), independent of the
 sparse scalar kernels they check.
@@ -19,10 +19,10 @@ import random
 import numpy as np
 import pytest
 
+from harness.estimator_reference import IA, IV, RefAux, ref_default_gps, ref_default_step, ref_seed_step
 from services.estimator import models as M
 from services.estimator.ekf import DefaultEkf, SeedEkf, make_ekf
 from services.estimator.models import EkfParams, default_params
-from tests.estimator_reference import IA, IV, RefAux, ref_default_gps, ref_default_step, ref_seed_step
 
 G = 9.80665
 DT = 0.004
@@ -82,7 +82,7 @@ def matrix(ekf):
 
 
 def test_seed_single_step_by_hand():
-    """One step of the roll channel and the vertical channel written out from (1)-(12)."""
+    """One step of the roll channel and the vertical channel written out from the equations."""
     prm = default_params("seed")
     e = SeedEkf(prm)
     e.set_state([0.1, -0.05, 0.2, -2.0, 0.5], np.diag([0.01, 0.02, 0.03, 0.04, 0.05]).tolist(), t_us=1000)
@@ -91,7 +91,7 @@ def test_seed_single_step_by_hand():
     assert flags == M.OK
     x = e.state()
     P = matrix(e)
-    # roll: (1), P- = P + Q, a_y = -g sin(phi) (7), H = -g cos(phi), K = P H / (H P H + R), (11), (12)
+    # roll: integrate, P- = P + Q, a_y = -g sin(phi), H = -g cos(phi), K = P H / (H P H + R), update
     phi_m = 0.1 + 0.2 * 0.0041
     p_m = 0.01 + prm.gyro_noise_rad_s_rt_hz ** 2 * 0.0041
     h = -G * math.cos(phi_m)
@@ -387,6 +387,7 @@ def test_initial_attitude_from_gravity(model):
     assert e.state()[1] == pytest.approx(pitch, abs=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", M.MODELS)
 def test_static_imu_converges_to_level_and_holds(model):
     e = on_the_ground(make_ekf(model))

@@ -1,4 +1,4 @@
-"""The estimator core against the failures found in review (issue 5): a PX4 reboot (its clock
+"""The estimator core against the failures found in review: a PX4 reboot (its clock
 restarts), IMU samples lost with the bridge's dt, sensors noisier than configured (altimeter gate
 lock-out), a drifted vertical estimate forced back, and a hard touchdown clipping the
 accelerometer. Pure: the filter, the bridge's HIGHRES_IMU converter and the batch sim, no I/O.

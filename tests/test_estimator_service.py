@@ -8,8 +8,10 @@ import json
 import math
 import time
 
+import msgspec
 import pytest
 
+from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 from schemas import keys
 from schemas.messages import (
     AttitudeSetpoint,
@@ -23,7 +25,6 @@ from schemas.messages import (
 )
 from services.estimator.config import BARO_ALT_MEAS_M, EstimatorConfigError, build_estimator_config, load_file
 from services.estimator.models import default_params
-from tests.support import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 
 TOPIC_OF = {ImuSample: keys.IMU, LocalPosition: keys.LOCAL_POSITION, BaroAltitude: keys.BARO, GpsSample: keys.GPS,
             Px4Attitude: keys.ATTITUDE, VehicleStatus: keys.VEHICLE_STATUS, AttitudeSetpoint: keys.ATTITUDE_SETPOINT}
@@ -54,6 +55,10 @@ def publish(c, msgs, pace_s: float = 0.0005, on=tuple(TOPIC_OF)):
     n = 0
     for m in msgs:
         if type(m) in on:
+            if type(m) is ImuSample:
+                # received now, as the bridge stamps it: the sim's own rx_us would make every
+                # sample after a pause in this replay look like a backlog (and be withheld)
+                m = msgspec.structs.replace(m, rx_us=time.time_ns() // 1000)
             pubs[type(m)].put(m)
             if type(m) is ImuSample:
                 n += 1

@@ -177,6 +177,39 @@ def test_thrust_model_is_chosen_and_learns_the_thrust_gain():
     assert vz_rms < 0.5 * vz_rms_acc and z_rms < 0.8 * z_rms_acc
 
 
+def test_a_thrust_gain_learnt_wrong_is_relearnt_from_the_accelerometer():
+    """k_T is learnt only while the model is in use, and a k_T far enough off puts every residual
+    out of the gate (the model is never used again: in a CI run a take-off transient over a 50 ms
+    link taught it 24 where PX4 SIH has 20, and the hover was flown on the accelerometer, twice as
+    rough). Hovering on our commands with the residual out of the gate for thrust_relearn_s, the
+    steady k_T the accelerometer implies replaces it, and the model is back."""
+    e, pl, hover = hovering_in_thrust_mode(accel_sigma=0.5)
+    e.vert.x[KT] = 24.0  # as if a transient had taught it
+    rows: list = []
+    hold(e, pl, -1.0, hover, 8.0, rows)
+    assert rows[50][5] == "accel"  # out of the gate at once
+    assert e.vert.thrust_gain_relearns == 1
+    assert e.state()[SKT] == pytest.approx(pl.kt, abs=0.3)
+    assert all(r[5] == "thrust" for r in rows if r[0] > rows[0][0] + 4.0)  # the model is back for good
+    assert e.health()["thrust_gain_relearns"] == 1
+
+
+def test_the_thrust_gain_is_not_relearnt_from_commands_that_do_not_drive_the_vehicle():
+    """PX4 flying the vehicle by itself (a failsafe) while our commands still arrive: the gain they
+    imply wanders with them, so it is never taken."""
+    e, pl, hover = hovering_in_thrust_mode(accel_sigma=0.5)
+    rows: list = []
+    for k in range(round(8.0 / DT)):
+        if pl.k % STATUS_EVERY == 0:
+            e.vehicle_state(True, pl.on_ground)
+        pl.command(pd_thrust(pl, -1.0, hover))  # what drives the vehicle ...
+        e.thrust(pl.t_us, 0.3 + 0.4 * (k * DT / 8.0))  # ... and what we command: not the same
+        pl.feed(e)
+        rows.append(e.vert.mode)
+    assert e.vert.thrust_gain_relearns == 0
+    assert e.state()[SKT] == pytest.approx(pl.kt, abs=0.5)  # untouched (learnt before, not since)
+
+
 def hovering_in_thrust_mode(seed=2, **plant_kw):
     kt = 19.6
     e = make_ekf("default", thrust_params(thrust_gain_init_m_s2=kt))
@@ -220,6 +253,66 @@ def test_touchdown_falls_back_to_accel_mode_at_once():
     assert all(r[5] == "accel" for r in on_ground if r[0] > t_accel)  # and stays out
     assert max(abs(r[2]) for r in on_ground if r[0] > t_contact + 300_000) < 0.1
     assert max(abs(r[1]) for r in on_ground if r[0] > t_contact + 300_000) < 0.1
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3])  # seeds whose contact the filter misses at first
+def test_a_touchdown_the_accelerometer_never_shows_is_found_by_the_altimeter(seed):
+    """A steady 0.3 m/s descent in thrust mode, the controller's cascade (its gains: 0.3 thrust per
+    m/s, 0.2 per m) holding the estimated speed, over a lossy link (20 % of the IMU and barometer
+    samples lost, the barometer at 10 Hz as PX4's). It meets the ground, and the IMU sample that
+    carries the stop is among the lost (PX4 SIH zeroes the speed without an impulse at all). On the
+    ground at the steady-descent command the accelerometer reads what the model expects of the
+    descent (zero acceleration both ways): only the altimeter knows. Its innovation then drifts,
+    which an origin step (a constant) does not, so once gated it must reopen the height and speed
+    and leave the model, not move the altimeter's offset. (It did move the offset: in a CI run the
+    estimate sank 1.5 m below the ground at 0.3 m/s for two minutes and the landing never ended.)
+    Then the cascade, seeing the vehicle still, takes the thrust down, as the touchdown detector
+    needs."""
+    kt = 19.6
+    e = make_ekf("default", thrust_params(thrust_gain_init_m_s2=kt))
+    pl = Plant(kt, seed=seed, accel_sigma=0.3)
+    hover = G / kt
+    take_off(e, pl, hover, z_sp=-3.0, seconds=8.0)
+    assert e.vert.mode == "thrust"
+    b0 = e.state()[SBALT]
+    lossy = random.Random(seed)
+    vz_sp, integral = 0.3, 0.0
+    rows: list = []
+    t_contact = None
+    for _ in range(round(30.0 / DT)):
+        if pl.k % STATUS_EVERY == 0:
+            e.vehicle_state(True, False)  # PX4's land detector has not noticed (the thrust is not low)
+        vz_err = e.state()[SVZ] - vz_sp
+        integral += vz_err * DT
+        cmd = min(max(hover + 0.3 * vz_err + 0.2 * integral, 0.0), 1.0)
+        pl.command(cmd)
+        e.thrust(pl.t_us, cmd)
+        was_on_ground = pl.on_ground
+        f = pl.advance()
+        pl.k += 1
+        if pl.k % 25 == 0 and lossy.random() > 0.2:
+            e.altimeter(pl.t_us, pl.z + pl.r.gauss(0, 0.065))
+        stop_sample = pl.on_ground and not was_on_ground
+        if not stop_sample and lossy.random() > 0.2:
+            g = pl.r.gauss
+            e.imu(pl.t_us, g(0, 0.05), g(0, 0.05), f + g(0, 0.3), g(0, 0.003), g(0, 0.003), g(0, 0.003), DT, DT)
+        if t_contact is None and pl.on_ground:
+            t_contact = pl.t_us
+        x = e.state()
+        rows.append((pl.t_us, x[SZ], x[SVZ], pl.z, cmd, e.vert.mode))
+        if t_contact is not None and pl.t_us > t_contact + 12_000_000:
+            break
+    assert t_contact is not None, "the plant never reached the ground"
+    before = [r for r in rows if t_contact - 2_000_000 < r[0] < t_contact]
+    assert all(r[5] == "thrust" for r in before)  # descending in thrust mode ...
+    assert sum(r[2] for r in before) / len(before) == pytest.approx(vz_sp, abs=0.03)  # ... steadily
+    assert e.vert.speed_errors == 1  # the drift was read as a speed error ...
+    assert abs(e.state()[SBALT] - b0) < 0.1  # ... not as the altimeter's origin moving
+    late = [r for r in rows if r[0] > t_contact + 10_000_000]
+    assert max(abs(r[1]) for r in late) < 0.15  # on the ground
+    assert max(abs(r[2]) for r in late) < 0.1  # and still
+    assert max(r[4] for r in late) < hover - 0.05  # the cascade took the thrust down (a touchdown shows)
+    assert max(r[1] for r in rows) < 1.2  # the estimate never sank far below the ground
 
 
 @pytest.mark.parametrize("condition", ["stale_command", "below_thrust_min", "clipped", "at_rest", "disabled"])

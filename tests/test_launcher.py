@@ -8,8 +8,8 @@ import time
 from pathlib import Path
 
 import pytest
-from support import ROOT, ServiceProcess, client, free_port_base, stack_env, wait_until
 
+from harness.processes import ROOT, ServiceProcess, client, free_port_base, stack_env, wait_until
 from services import launcher
 from services.cli import SERVICES
 

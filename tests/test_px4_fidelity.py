@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 from px4_support import install
-from support import free_port_base
+
+from harness.processes import free_port_base
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import pytest
 from px4_support import MavlinkWatch, dropped_udp, free_instances, install, nft_available, service_pid, sitl, up
-from support import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 
+from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 from schemas import keys
 from services import px4_sitl
 from services.recorder.mcap_sink import read_mcap
@@ -117,13 +117,13 @@ def test_a_half_second_hole_in_px4s_stream_does_not_end_the_flight(tmp_path):
     (instance,) = free_instances(1)
     run, s = _hole_during_hold(tmp_path / "flight", instance, 0.5, px4)
     # The hole lands inside the judged hold, so it may cost the step-response goals (settling,
-    # hover RMS) and with them exit code 0; what must hold is the flight itself.
-    assert run.proc.returncode in (0, 1), run.output()[-4000:]
+    # hover RMS), and then the exit code says so; what must hold is the flight itself.
     assert s["mission_success"] and s["landed_disarmed"], s["controller_final_reason"]
     safety = ("reached_offboard", "time_to_offboard", "touchdown_speed", "landed_disarmed")
     assert all(s["checks"][c] for c in safety), s["checks"]
     failed = {c for c, ok in s["checks"].items() if not ok}
     assert failed <= {"hover_rms", "settling", "step_overshoot"}, failed
+    assert run.proc.returncode == (1 if failed else 0), run.output()[-4000:]
     # the hole happened, in PX4's sample time: SIH's lockstep clock slips while the host stalls
     # (sih.cpp never catches up), so 0.5 s of wall time measured 0.38-0.5 s there
     assert 0.3 <= _imu_hole_s(tmp_path / "flight") <= 1.0
@@ -225,9 +225,14 @@ def test_two_vehicles_on_two_px4_instances_fly_at_once_through_one_router(tmp_pa
         for vehicle, instance in zip(("1", "2"), instances, strict=True):
             out = tmp_path / f"uav{vehicle}"
             env_args = [f"--env={k}={v}" for k, v in zenoh.items()]
+            # two PX4s and two whole stacks at PX4's 250 Hz IMU fill both cores of the CI machine (the
+            # estimators fall 100+ ms behind, the bridges refuse the late setpoints, the controllers
+            # hand over to PX4): what is tested here is two vehicles sharing one router, so the IMU
+            # streams at 125 Hz, about half the load
             runs.append((vehicle, out, sitl(out, base, "--px4-sitl", str(px4.path), "--instance", str(instance),
                                             "--vehicle", vehicle, "--no-px4-hold", "--timeout", "240", *env_args,
                                             "--credentials", str(creds),
+                                            "--service-args", "px4_bridge=--imu-rate-hz 125",
                                             env=zenoh)))
         for vehicle, out, run in runs:
             run.proc.wait(400)

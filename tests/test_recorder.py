@@ -7,11 +7,11 @@ import time
 
 import pytest
 from mcap.reader import make_reader
-from support import ServiceProcess, client, free_port_base, stack_env, wait_until
 
+from harness.processes import ServiceProcess, client, free_port_base, stack_env, wait_until
 from schemas import encode, keys
 from schemas.messages import GroundTruth, ImuSample
-from services.recorder.mcap_sink import McapSink, topic_for_key
+from services.recorder.mcap_sink import McapSink, read_mcap, topic_for_key
 
 
 def _imu(i: int) -> ImuSample:
@@ -57,6 +57,20 @@ def test_sink_writes_named_fields_with_schemas(tmp_path):
 
 
 @pytest.mark.integration
+def test_a_fast_key_is_read_back_decimated_and_counted_whole(tmp_path):
+    sink = McapSink(tmp_path / "r.mcap")
+    for i in range(100):  # 1 kHz for 0.1 s, receive times in µs
+        assert sink.write("uav/1/sensors/imu", encode(_imu(i)), 1_000_000 + 1000 * i)
+        if i % 10 == 0:
+            assert sink.write("uav/1/sim/ground_truth", encode(_truth(i)), 1_000_000 + 1000 * i)
+    sink.close()
+    counts: dict[str, int] = {}
+    rec = read_mcap(tmp_path / "r.mcap", counts=counts, max_rate_hz={"uav/1/sensors/imu": 100.0})
+    assert [m.t_us for m in rec["uav/1/sensors/imu"]] == list(range(0, 100, 10))  # every 10 ms
+    assert len(rec["uav/1/sim/ground_truth"]) == 10  # other keys whole
+    assert counts == {"uav/1/sensors/imu": 100, "uav/1/sim/ground_truth": 10}
+
+
 def test_recorder_process_keeps_every_message_through_sigterm(tmp_path):
     base = free_port_base()
     out = tmp_path / "flight.mcap"

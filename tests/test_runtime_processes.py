@@ -8,8 +8,8 @@ import sys
 import time
 
 import pytest
-from support import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 
+from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 from schemas import keys
 from schemas.messages import ImuSample, ServiceStatus
 from tests.echo_service import ECHO

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import ast
 import json
 import math
+from pathlib import Path
 
 import msgspec
 import pytest
 
 from schemas import ALL_MESSAGES, DecodeError, decode, encode, keys
+from schemas.enums import LandedState
 from schemas.jsonschema import json_schema, write_all
 from schemas.messages import AttitudeSetpoint, ImuSample, Message, VehicleStatus
 
@@ -105,3 +108,98 @@ def test_markdown_table_lists_every_topic():
     for t in keys.TOPICS:
         assert f"`uav/1/{t.suffix}`" in table
         assert t.schema.__name__ in table
+
+
+def test_the_readmes_key_table_is_the_generated_one():
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert keys.markdown_table() in readme, "regenerate it: flightstack keys --markdown"
+
+
+# The services that own or read keys, by the file that declares their publishers and subscribers.
+_SERVICE_FILES = {
+    "px4_bridge": "services/px4_bridge/app.py",
+    "estimator": "services/estimator/app.py",
+    "controller": "services/controller/app.py",
+    "sim": "services/sim/app.py",
+}
+_CLI_CALLS = {"observer": "_status", "operator": "_cmd"}  # the tools' functions, by their identity
+
+
+def _declared(tree: ast.AST) -> dict[str, set[str]]:
+    """``{"publisher"|"subscribe"|"queryable"|"query": {topic names}}`` from calls like
+    ``svc.publisher(keys.IMU)``, ``svc.subscribe_raw(svc.key(keys.X), ...)``."""
+    out: dict[str, set[str]] = {"publisher": set(), "subscribe": set(), "queryable": set(), "query": set()}
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.args):
+            continue
+        verb = "subscribe" if node.func.attr == "subscribe_raw" else node.func.attr
+        if verb not in out:
+            continue
+        arg = node.args[0]
+        if isinstance(arg, ast.Call) and isinstance(arg.func, ast.Attribute) and arg.func.attr == "key" and arg.args:
+            arg = arg.args[0]
+        if isinstance(arg, ast.Attribute) and isinstance(arg.value, ast.Name) and arg.value.id == "keys":
+            out[verb].add(getattr(keys, arg.attr).name)
+    return out
+
+
+def test_the_key_tables_owners_and_readers_are_what_the_services_declare():
+    root = Path(__file__).resolve().parents[1]
+    who: dict[str, dict[str, set[str]]] = {
+        name: _declared(ast.parse((root / path).read_text())) for name, path in _SERVICE_FILES.items()}
+    tools = ast.parse((root / "services/tools.py").read_text())
+    for identity, fn in _CLI_CALLS.items():
+        node = next(n for n in ast.walk(tools) if isinstance(n, ast.FunctionDef) and n.name == fn)
+        who[identity] = _declared(node)
+    for t in keys.TOPICS:
+        if t is keys.SERVICE_STATUS:
+            continue  # every service's runtime publishes its own health
+        pub, sub = ("queryable", "query") if t.kind == "query" else ("publisher", "subscribe")
+        owners = {n for n, d in who.items() if t.name in d[pub]}
+        readers = {n for n, d in who.items() if t.name in d[sub]}
+        assert owners == set(t.owners), (t.name, "owners", owners)
+        if t.kind == "query":
+            # who may ask: the code's askers, and the operator on any command key (by hand)
+            assert readers <= set(t.readers) <= readers | {keys.OPERATOR}, (t.name, "askers", readers)
+        else:
+            assert readers == set(t.readers), (t.name, "readers", readers)
+    assert keys.SERVICE_STATUS.name in who["observer"]["subscribe"]
+
+
+def test_the_access_control_owners_are_the_key_tables():
+    from services.runtime import security
+
+    for t in keys.TOPICS:
+        if t is not keys.SERVICE_STATUS:
+            assert security.OWNERS[t.name] == t.owners
+        if t.kind == "query":
+            assert security.COMMAND_ASKERS[t.name] == t.readers
+
+
+def test_the_contracts_enums_are_mavlinks_and_px4s_numbers():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from schemas.enums import LandedState, NavState
+    from services import px4_modes
+
+    for s in LandedState:
+        assert getattr(mavlink, f"MAV_LANDED_STATE_{s.name}") == s.value
+    assert px4_modes.NAV_STATE_NAMES[NavState.OFFBOARD] == "OFFBOARD" and NavState.OFFBOARD == 14
+    assert LandedState.of(7) is LandedState.UNDEFINED and LandedState.of(2) is LandedState.IN_AIR
+
+
+def test_a_landed_state_the_contract_does_not_know_is_refused_on_decode():
+    ok = encode(VehicleStatus(link_up=True, landed_state=LandedState.IN_AIR))
+    assert decode(VehicleStatus, ok).landed_state is LandedState.IN_AIR
+    bad = encode(VehicleStatus(link_up=True, landed_state=9))  # type: ignore[arg-type]
+    with pytest.raises(DecodeError, match="landed_state"):
+        decode(VehicleStatus, bad)
+
+
+def test_the_pure_sequencer_needs_no_mavlink():
+    import subprocess
+    import sys
+
+    code = "import sys, services.controller.sequencer; print('pymavlink' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

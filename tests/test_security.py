@@ -11,15 +11,17 @@ from __future__ import annotations
 import json
 import os
 import stat
+import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import zenoh
-from support import ServiceProcess, free_port_base, stack_env
 
+from harness.processes import ServiceProcess, free_port_base, stack_env
 from schemas import keys
 from schemas.codec import decode, encode
 from schemas.messages import AttitudeSetpoint, VehicleCommandRequest, VehicleCommandResult
@@ -84,6 +86,7 @@ def test_credentials_errors_name_what_is_missing(tmp_path):
     assert "access_control" not in client.zenoh
 
 
+@pytest.mark.integration
 def test_each_owned_key_is_heard_only_from_its_owner_over_real_zenoh_links(tmp_path):
     """Real sessions on loopback with the deployment's certificates: every identity publishes on
     every owned key and asks both command keys; a listener hears each key from its owner alone."""
@@ -178,26 +181,40 @@ def _ask(session: zenoh.Session, key: str, req: VehicleCommandRequest, timeout_s
             for r in session.get(key, payload=encode(req), timeout=timeout_s) if r.ok is not None]
 
 
-@pytest.mark.integration
-@pytest.mark.timeout(300)
-def test_an_attacker_on_the_mesh_gets_nothing_through_to_the_vehicle(tmp_path):
+def _attacked_flight(tmp_path: Path, attack: Callable[[int, Path, dict], None]) -> tuple[ServiceProcess, Path, dict]:
+    """`flightstack sitl` on an authenticated mesh; 2 s into the hover ``attack(port_base,
+    credentials, seen)`` runs on a thread beside it. Returns the finished run, its flight folder
+    and what the attack wrote in ``seen``."""
     creds = security.create(tmp_path / "credentials")
     base = free_port_base()
     out = tmp_path / "flight"
     run = ServiceProcess([sys.executable, "-m", "services.cli", "sitl", "--output", str(out), "--port-base",
                           str(base), "--credentials", str(creds), "--timeout", "200"], stack_env(base), "sitl")
-    vehicle = "1"
-    sp_key = keys.ATTITUDE_SETPOINT.key(vehicle)
-    disarm = VehicleCommandRequest(command="disarm", force=True, timeout_s=2.0, requester="intruder")
     seen: dict = {}
 
-    def attack() -> None:
+    def in_the_hover() -> None:
         deadline = time.monotonic() + 150
         while time.monotonic() < deadline and run.alive() and "phase MISSION / hold 22 s" not in run.output():
             time.sleep(0.1)
-        if not run.alive():
-            return
-        time.sleep(2.0)
+        if run.alive():
+            time.sleep(2.0)
+            attack(base, creds, seen)
+
+    t = threading.Thread(target=in_the_hover, daemon=True)
+    t.start()
+    run.proc.wait(280)
+    t.join(10)
+    return run, out, seen
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(300)
+def test_an_attacker_on_the_mesh_gets_nothing_through_to_the_vehicle(tmp_path):
+    vehicle = "1"
+    sp_key = keys.ATTITUDE_SETPOINT.key(vehicle)
+    disarm = VehicleCommandRequest(command="disarm", force=True, timeout_s=2.0, requester="intruder")
+
+    def attack(base: int, creds: Path, seen: dict) -> None:
         # 1. a stranger: no certificate of ours
         with _stranger(base, creds / "ca.pem") as stranger:
             time.sleep(1.0)
@@ -224,10 +241,7 @@ def test_an_attacker_on_the_mesh_gets_nothing_through_to_the_vehicle(tmp_path):
             seen["operator_on_controller_key"] = _ask(operator, keys.VEHICLE_COMMAND.key(vehicle), disarm)
         seen["done"] = True
 
-    t = threading.Thread(target=attack, daemon=True)
-    t.start()
-    run.proc.wait(280)
-    t.join(10)
+    run, out, seen = _attacked_flight(tmp_path, attack)
     log = run.output()
     assert seen.get("done"), "the attack never ran:\n" + log[-3000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -265,3 +279,40 @@ def test_an_attacker_on_the_mesh_gets_nothing_through_to_the_vehicle(tmp_path):
         assert len(alts) > 50 and max(alts) - min(alts) < 0.15, (min(alts), max(alts))
     assert summary["mission_success"] and summary["landed_disarmed"], summary["controller_final_reason"]
     assert summary["passed"], summary["checks"]
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(300)
+def test_a_second_setpoint_source_with_the_controllers_own_certificate_cannot_take_the_vehicle(tmp_path):
+    """The mesh lets the controller's identity publish setpoints; a second process holding that very
+    certificate (a stray second controller, a stolen key) streams zero thrust at 250 Hz. The gate
+    lets one source hold the vehicle: the intruder is refused as `other_source`, `flightstack
+    status` shows both, and the flight goes on undisturbed."""
+
+    def intrude(base: int, creds: Path, seen: dict) -> None:
+        env = stack_env(base, FLIGHTSTACK_CREDENTIALS=str(creds), FLIGHTSTACK_IDENTITY="controller")
+        seen["t0"] = now_us()
+        flood = ServiceProcess([sys.executable, "-m", "services.px4_bridge.setpoint_source", "--rate-hz", "250",
+                                "--thrust", "0.0", "--duration-s", "3", "--name", "intruder"], env, "intruder")
+        time.sleep(2.0)
+        status = subprocess.run([sys.executable, "-m", "services.cli", "status", "--timeout", "3"],
+                                env=stack_env(base, FLIGHTSTACK_CREDENTIALS=str(creds)), capture_output=True,
+                                text=True, timeout=30)
+        seen["status"] = status.stdout + status.stderr
+        flood.proc.wait(10)
+        seen["t1"] = now_us()
+        seen["flood"] = flood.output()
+
+    run, out, seen = _attacked_flight(tmp_path, intrude)
+    assert "t1" in seen, "the intruder never ran:\n" + run.output()[-3000:]
+    rec = read_mcap(out / "recording.mcap")
+    status = rec[keys.VEHICLE_STATUS.key("1")][-1]
+    intruders = [s for s in status.setpoint_sources if s.source.startswith("controller@") and s.forwarded == 0]
+    assert intruders and intruders[0].rejected >= 400 and intruders[0].last_rejection == "other_source", \
+        status.setpoint_sources
+    assert status.setpoint_rejections.get("other_source", 0) == intruders[0].rejected
+    assert "(holds the vehicle)" in seen["status"] and "last_rejection=other_source" in seen["status"], seen["status"]
+    alts = [-m.position_ned_m[2] for m in rec[keys.GROUND_TRUTH.key("1")] if seen["t0"] <= m.pub_us <= seen["t1"]]
+    assert len(alts) > 100 and max(alts) - min(alts) < 0.10, (min(alts), max(alts))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mission_success"] and summary["landed_disarmed"], summary["controller_final_reason"]

@@ -42,6 +42,7 @@ def _imu_stats(thrusting: bool, n: int = 20000) -> tuple[list[float], list[float
     return accel, gyro, lag1
 
 
+@pytest.mark.slow
 def test_imu_noise_is_sihs_per_axis_averaged_by_px4s_integrator():
     accel, gyro, lag1 = _imu_stats(thrusting=True)
     half = 1 / math.sqrt(2)  # the average of two independent draws
@@ -206,6 +207,7 @@ def test_plant_flies_like_sihs_equations_of_motion():
     assert worst_att < math.radians(0.2)
 
 
+@pytest.mark.slow
 def test_a_seed_gives_the_same_whole_flight():
     """Determinism with every noise source on (SIH's IMU, baro, GPS, the EKF2 emulation, the noisy
     gyro in PX4's rate loop): the same seed flies the same flight, another seed another one."""

@@ -10,8 +10,8 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from harness.processes import Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
 from schemas import keys
-from tests.support import Collector, ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
 
 pytestmark = pytest.mark.integration
 

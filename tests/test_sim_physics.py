@@ -8,9 +8,9 @@ import pytest
 
 from schemas.messages import ImuSample
 from services.frames import euler_to_quat, quat_to_euler
-from services.sim.autopilot import mix
 from services.sim.batch import BatchSim
 from services.sim.dynamics import Plant, Wind
+from services.sim.mixer import mix
 from services.sim.params import G, SimParams
 from services.sim.sensors import Sensors
 

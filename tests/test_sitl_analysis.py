@@ -164,3 +164,45 @@ def test_step_is_judged_through_the_hold_that_follows_it():
     assert s["step_from_m"] == 2.0 and s["step_to_m"] == 5.0
     assert s["step_overshoot_pct"] == pytest.approx(10.0, rel=0.02)  # 0.3 m of a 3 m step, after 11 s
     assert s["settling_s"] > 2.0  # the bump at 12 s counts; measured from the step's start at 10 s
+
+
+def test_every_step_is_judged_and_the_worst_one_counts():
+    """Two steps, 2 m -> 5 m (clean) then 5 m -> 3 m (overshooting 20 %, never settling in the
+    band): each is reported, and the checks take the worst, not the first."""
+    f = Flight()
+    for i in range(0, 400):  # 40 s of statuses at 10 Hz
+        t = i / 10
+        alt_sp, name = (2.0, "takeoff") if t < 10 else (5.0, "up") if t < 20 else (3.0, "down")
+        f.controller.append(_ctrl(t, "MISSION", alt_sp, name))
+    for i in range(0, 4000):
+        t = i / 100
+        if t < 10:
+            alt = 2.0
+        elif t < 20:
+            alt = 5.0 - 3.0 * math.exp(-(t - 10) * 3)
+        else:  # undershoots to 2.6 m and oscillates slowly about 3 m by +-0.2 m (outside the 2 % band)
+            alt = 3.0 - 0.4 * math.exp(-(t - 20) * 0.05) * math.sin(min((t - 20) * 2, math.pi / 2) + (t - 20) * 0.3)
+        f.truth.append(_truth(t, alt))
+    s = analyse(f)
+    assert [(st["from_m"], st["to_m"]) for st in s["steps"]] == [(2.0, 5.0), (5.0, 3.0)]
+    first, second = s["steps"]
+    assert first["overshoot_pct"] < 1.0 and first["settling_s"] < 2.0
+    assert second["overshoot_pct"] > 10.0 and second["settling_s"] == math.inf
+    assert s["step_overshoot_pct"] == second["overshoot_pct"] and s["settling_s"] == math.inf
+    assert s["step_from_m"] == 2.0 and s["step_to_m"] == 5.0  # the first step's, beside the worst numbers
+    assert not s["checks"]["step_overshoot"] and not s["checks"]["settling"]
+
+
+def test_settling_is_the_transient_not_a_later_hover_wobble():
+    """Settled once inside the band for the dwell (2 s): a hover excursion 10 s later is hover
+    quality (the hover RMS judges it), not an unsettled step; a response that leaves the band again
+    before the dwell is not settled yet."""
+    t = np.linspace(0, 20, 2001)
+    alt = 5.0 - 3.0 * np.exp(-t * 2.0)  # 2 m -> 5 m, inside the 6 cm band from ~1.96 s
+    alt[(t > 12.0) & (t < 12.3)] = 4.9  # a wobble out of the band during the hold
+    _, settling = step_response(t * S, alt, 0.0, 2.0, 5.0, 20 * S, 0.02)
+    entered = t[np.nonzero(np.abs(alt - 5.0) <= 0.06)[0][0]]
+    assert settling == pytest.approx(entered, abs=1e-6) and 1.9 < settling < 2.0
+    alt2 = alt.copy()
+    alt2[(t > 2.5) & (t < 2.8)] = 4.9  # out again 0.55 s after entering: the transient was not over
+    assert step_response(t * S, alt2, 0.0, 2.0, 5.0, 20 * S, 0.02)[1] == pytest.approx(2.8, abs=0.011)

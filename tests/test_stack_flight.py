@@ -9,9 +9,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from netns import Hosts, available
-from support import ServiceProcess, free_port_base, stack_env
+from netns import Hosts, available, up_on_hosts
+from px4_support import free_instances
 
+from harness.processes import ServiceProcess, free_port_base, stack_env
 from schemas import keys
 from services.recorder.mcap_sink import read_mcap
 from services.runtime import security
@@ -31,9 +32,12 @@ EXPECTED = [t for t in keys.TOPICS
 SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
 
 
-def _sitl(out: Path, base: int, vehicle: str = "1", instance: int = 0,
+def _sitl(out: Path, base: int, vehicle: str = "1", instance: int | None = None,
           service_env: dict | None = None, credentials: Path | None = None) -> ServiceProcess:
-    """`flightstack sitl`; ``service_env`` reaches every service through --env (it overrides compose)."""
+    """`flightstack sitl` on its own sim instance (never 0: a user's PX4 may use its ports);
+    ``service_env`` reaches every service through --env (it overrides compose)."""
+    if instance is None:
+        (instance,) = free_instances(1)
     env_args = [f"--env={k}={v}" for k, v in (service_env or {}).items()]
     if credentials is not None:
         env_args += ["--credentials", str(credentials)]
@@ -45,10 +49,10 @@ def _sitl(out: Path, base: int, vehicle: str = "1", instance: int = 0,
 
 
 def _check_flight(summary: dict, mcap: Path, vehicle: str) -> None:
-    assert summary["reached_offboard"], summary
-    assert summary["checks"]["hover_rms"], f"hover RMS {summary['hover_rms_m']} m"
-    assert summary["landed_disarmed"], summary
-    assert summary["mission_success"], summary
+    """Every goal of the flight (summary.json's checks) and the recording's completeness."""
+    failed = [c for c, ok in summary["checks"].items() if not ok]
+    assert summary["passed"] and not failed, (failed, {k: v for k, v in summary.items() if k != "checks"})
+    assert summary["reached_offboard"] and summary["landed_disarmed"] and summary["mission_success"], summary
     rec = read_mcap(mcap)
     for t in EXPECTED:
         assert rec.get(t.key(vehicle)), f"{t.key(vehicle)} missing from the recording"
@@ -73,7 +77,6 @@ def test_make_sitl_flight_meets_its_checks(tmp_path):
     log = proc.output()
     assert proc.proc.returncode == 0, log[-4000:]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["passed"] and all(summary["checks"].values()), summary["checks"]
     _check_flight(summary, out / "recording.mcap", "1")
     assert (out / "flight.png").stat().st_size > 20_000
     assert "phase MISSION" in log and "flight summary" in log and "PASSED" in log
@@ -93,12 +96,12 @@ def test_two_vehicles_fly_at_once_through_one_router(tmp_path):
               "FLIGHTSTACK_ZENOH_LISTEN": "none"}
     flights = []
     try:
-        for vehicle, instance in (("1", 0), ("2", 1)):
+        for vehicle, instance in zip(("1", "2"), free_instances(2), strict=True):
             out = tmp_path / f"uav{vehicle}"
             flights.append((vehicle, out, _sitl(out, base, vehicle, instance, client, creds)))
         for vehicle, out, p in flights:
             p.proc.wait(330)
-            assert p.proc.returncode in (0, 1), p.output()[-3000:]
+            assert p.proc.returncode == 0, p.output()[-3000:]
             summary = json.loads((out / "summary.json").read_text())
             _check_flight(summary, out / "recording.mcap", vehicle)
     finally:
@@ -118,18 +121,7 @@ def test_flight_split_over_vehicle_companion_and_ground_hosts(tmp_path):
     out.mkdir()
     creds = security.create(tmp_path / "credentials")  # cross-host links: mutual TLS
     with Hosts(list(placement)) as hosts:
-        procs = {}
-        for host, services in placement.items():
-            peers = ",".join(a for h, a in hosts.addresses.items() if h != host)
-            env = stack_env(7450, "1", FLIGHTSTACK_ZENOH_MESH_HOST=hosts.addresses[host],
-                            FLIGHTSTACK_ZENOH_MESH_PEERS=peers, FLIGHTSTACK_FLIGHT_DIR=str(out),
-                            FLIGHTSTACK_CREDENTIALS=str(creds))
-            argv = [*hosts.prefix(host), sys.executable, "-m", "services.cli", "up"]
-            for s in services:
-                argv += ["--only", s]
-            if "controller" in services:
-                argv += ["--exit-code-from", "controller"]
-            procs[host] = ServiceProcess(argv, env, f"up-{host}")
+        procs = up_on_hosts(hosts, placement, out, creds, extra={"companion": ["--exit-code-from", "controller"]})
         try:
             procs["companion"].proc.wait(300)
         finally:

@@ -1,6 +1,6 @@
 """The control law (pure: no I/O, no clock; ``dt`` comes in as an argument).
 
-Altitude: the seed's cascade (report sections 7-8). Outer P from the altitude error to a vertical
+Altitude: the original design's cascade. Outer P from the altitude error to a vertical
 velocity setpoint (limited), inner PID from the velocity error to thrust, ``thrust = hover +
 u``, clamped to [0.1, 0.8]. Added:
 
@@ -98,6 +98,12 @@ class AltitudeController:
         """Forget the PID history; the hover estimate is kept."""
         self.pid.reset(0.0, None if vz_ned_m_s is None else -vz_ned_m_s)
         self.last = None
+
+    def hover_estimate(self) -> float:
+        """The thrust that holds the vehicle level without climbing or sinking, as far as the loop
+        has learnt it: the hover estimate plus what the integrator still holds."""
+        g = self.gains
+        return min(g.hover_max, max(g.hover_min, self.hover + self.pid.integral))
 
     def vz_setpoint(self, z_sp_ned_m: float, z_ned_m: float, vz_ff_ned_m_s: float = 0.0) -> float:
         g = self.gains

@@ -43,6 +43,7 @@ from collections import deque
 from dataclasses import dataclass
 from enum import StrEnum
 
+from schemas.enums import LandedState
 from schemas.messages import (
     ControllerStatus,
     EstimatorState,
@@ -57,9 +58,11 @@ from services.controller.altitude import (
     HorizontalGains,
     HorizontalHold,
 )
+from services.controller.command_channel import CommandChannel
 from services.controller.mission import Mission, MissionResult, Step
+from services.controller.setpoint_watch import SetpointWatch
+from services.controller.touchdown import TouchdownDetector
 from services.frames import euler_to_quat
-from services.px4_mavlink import MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_UNDEFINED
 from services.px4_modes import NAV_AUTO_LAND, NAV_AUTO_PRECLAND, NAV_DESCEND, NAV_OFFBOARD, NAV_STATE_NAMES
 
 # the modes in which PX4 lands by itself (RTL's landing phase is not visible in nav_state)
@@ -129,7 +132,18 @@ class SequencerConfig:
     # controller flies the same mission from SET_POSITION_TARGET_LOCAL_NED on PX4's local position
     # (its EKF2), and PX4's LAND mode lands it: the baseline our controller is measured against
     setpoint_kind: str = "attitude"
-    estimate_timeout_s: float = 0.7  # estimate older than this (local receive time) is stale
+    # An estimate hole in flight (estimator stalled, IMU stream interrupted): from
+    # ride_through_after_s on, level attitude at the learnt hover thrust on fresh setpoints, the
+    # mission resuming when estimates return; older than estimate_timeout_s (local receive time)
+    # the estimate is stale: FAILSAFE (PX4 lands). Holes up to 0.5 s are ridden through (the 0.1 s
+    # over it absorb the scheduler's jitter: a 0.5 s SIGSTOP of the estimator measured 512 ms); a
+    # vehicle without estimates holds level that long within 2 cm (measured), not for long: PX4's
+    # own offboard-loss failsafe is at COM_OF_LOSS_T (1 s)
+    estimate_timeout_s: float = 0.6
+    ride_through_after_s: float = 0.06
+    # our setpoints as the bridge's gate saw them (VehicleStatus.setpoint_sources), judged over
+    # this window: most of them refused, or most of them never heard, while armed: FAILSAFE
+    setpoint_watch_s: float = 1.0
     status_timeout_s: float = 3.0  # VehicleStatus older than this: link to the bridge lost
     start_timeout_s: float = 60.0  # WAIT_LINK + WAIT_ESTIMATE longer than this: abort (0 = wait forever)
     # idle setpoints before asking for OFFBOARD. PX4 accepts OFFBOARD while disarmed whatever the
@@ -192,7 +206,8 @@ class SequencerConfig:
     status_period_s: float = 0.1  # status published this often (and on change)
 
     def validate(self) -> None:
-        pos = ("estimate_timeout_s", "status_timeout_s", "stream_s", "idle_period_s", "confirm_timeout_s",
+        pos = ("estimate_timeout_s", "ride_through_after_s", "setpoint_watch_s", "status_timeout_s", "stream_s",
+               "idle_period_s", "confirm_timeout_s",
                "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
                "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
                "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s",
@@ -222,6 +237,9 @@ class SequencerConfig:
             raise ValueError("max_retries must be >= 0 and min_stream_setpoints >= 1")
         if self.yaw_rad is not None and not math.isfinite(self.yaw_rad):
             raise ValueError(f"yaw_rad must be finite, got {self.yaw_rad!r}")
+        if self.ride_through_after_s >= self.estimate_timeout_s:
+            raise ValueError(f"ride_through_after_s {self.ride_through_after_s} must be below estimate_timeout_s "
+                             f"{self.estimate_timeout_s}")
 
 
 def nav_state_of(s: VehicleStatus) -> int:
@@ -280,15 +298,16 @@ class Sequencer:
         config: SequencerConfig | None = None,
         gains: AltitudeGains | None = None,
         horizontal: HorizontalGains | None = None,
+        source: str = "",
     ) -> None:
         self.cfg = config or SequencerConfig()
+        self.source = source  # the name our setpoints carry (AttitudeSetpoint.source)
         self.cfg.validate()
         self.mission = mission
         self.alt = AltitudeController(gains)
         self.hold = HorizontalHold(horizontal or HorizontalGains())
         self.phase = Phase.WAIT_LINK
         self.reason = "waiting for the bridge's vehicle status"
-        self.retry = 0
         self.done = False
         self.success = False
         self.t_start: float | None = None
@@ -310,13 +329,10 @@ class Sequencer:
         self._hb_t: float | None = None  # when PX4's last heartbeat reached the bridge (our clock)
         self._prearm_wait_t: float | None = None  # since when PX4 has reported pre-arm checks failing
         self._wait_kind = ""
-        # commands
-        self._token = 0
-        self._pending: tuple[int, str, float] | None = None  # token, command, sent at
-        self._arm_tokens: set[int] = set()  # every arm command sent
-        self._arms_out: dict[int, float] = {}  # arm commands without an answer yet: token -> sent at
-        self._accepted_t: float | None = None  # the current step's command accepted at
-        self._next_attempt = -math.inf
+        # commands (one in flight, retries with backoff, arm commands tracked until answered)
+        c = self.cfg
+        self.commands = CommandChannel(c.command_timeout_s, c.answer_grace_s, c.backoff_s, c.backoff_max_s,
+                                       c.max_retries)
         self._offboard_losses = 0
         # sequence
         self.yaw_sp = 0.0 if self.cfg.yaw_rad is None else self.cfg.yaw_rad
@@ -336,9 +352,10 @@ class Sequencer:
         self._settle_since: float | None = None
         self.mission_failure = ""
         self.steps_completed = 0
-        self._still_since: float | None = None
+        c = self.cfg
+        self.touchdown = TouchdownDetector(c.slow_height_m, c.still_vz_m_s, c.still_s, c.contact_thrust_margin,
+                                           c.touchdown_vz_m_s)
         self._cut = (0.0, 0.0)  # thrust cut after ground contact: (started at, from thrust)
-        self._land_vz: deque[tuple[float, float]] = deque(maxlen=2500)  # 10 s at 250 Hz
         self.touchdown_vz: float | None = None  # peak estimated descent speed in the last second before touchdown
         self._stream_stopped = False
         self._failsafe_reason = ""
@@ -351,6 +368,14 @@ class Sequencer:
         self._closing = ""
         self._closing_note = ""
         self.estimates_dropped = 0  # estimates not newer (t_us) than the previous one
+        # estimate holes ridden through (level at hover thrust), and the longest one (s)
+        self.ride_throughs = 0
+        self.longest_hole_s = 0.0
+        self._hole_since: float | None = None  # riding through a hole that began then (last estimate)
+        self.own_stalls = 0  # times this process did not run for a while (SIGSTOP, starvation)
+        self.longest_own_stall_s = 0.0
+        # (our time, our setpoints sent, the bridge's count of ours forwarded, refused) per status
+        self.setpoint_watch = SetpointWatch(source, self.cfg.setpoint_watch_s)
         self.positions_dropped = 0  # the same for PX4's local position
         # outputs
         self.z_sp: float = math.nan
@@ -373,8 +398,9 @@ class Sequencer:
             self._hb_t = now - age
         if status.armed and self.armed_by_us:
             self._seen_armed = True
+        self.setpoint_watch.on_status(now, status, self.setpoints_sent)
         if status.armed:
-            if status.landed_state != MAV_LANDED_STATE_ON_GROUND:
+            if status.landed_state != LandedState.ON_GROUND:
                 self._landed_armed_since = None
             elif self._landed_armed_since is None:
                 self._landed_armed_since = now
@@ -439,6 +465,12 @@ class Sequencer:
             self.est_problem = ""
         dt = self._dt(est.t_us, self._est_prev_t_us, now - self._est_prev_recv)
         self._est_prev_t_us, self._est_prev_recv = est.t_us, now
+        if self._hole_since is not None:
+            hole = now - self._hole_since
+            self.longest_hole_s = max(self.longest_hole_s, hole)
+            self._hole_since = None
+            if self.phase in FLIGHT:
+                self._set_reason(now, f"estimates back after a {hole * 1000:.0f} ms hole: flying on")
         self.est, self.est_t = est, now
         actions: list[Action] = []
         self._advance(now, actions)
@@ -452,8 +484,8 @@ class Sequencer:
         self._begin(now)
         ok = result is not None and result.ok
         actions: list[Action] = []
-        if token in self._arm_tokens:
-            self._arms_out.pop(token, None)
+        answered = self.commands.answered(token)
+        if self.commands.is_arm(token):
             if ok:
                 # the vehicle is armed whatever we wait for now: from here on, loss of the estimate
                 # or of the link is a failsafe
@@ -466,19 +498,18 @@ class Sequencer:
                     # nobody in control; disarm it (once; we are done)
                     self._set_reason(now, f"{self.reason}; PX4 accepted a late arm command: disarming")
                     self._send(now, actions, "disarm")
-                    self._pending = None
+                    self.commands.drop()
             elif self._closing and not self._closing_note:
                 self._closing_note = ("the arm command in flight got no answer" if result is None or result.result < 0
                                       else "PX4 refused the arm command in flight")
-        if self._pending is None or token != self._pending[0]:
+        if answered is None:
             return self._advance(now, actions)  # an answer to a command we no longer wait for
-        _, command, sent_t = self._pending
-        self._pending = None
+        command, sent_t = answered.command, answered.sent_t
         phase_command = {Phase.REQUEST_OFFBOARD: "set_mode", Phase.ARM: "arm", Phase.DISARM: "disarm",
                          Phase.FAILSAFE: "land", Phase.LAND: "land" if self.px4_flies else None}.get(self.phase)
         if command == phase_command and not self.done and not (self._closing and command != "disarm"):
             if ok:
-                self._accepted_t = now
+                self.commands.accepted(now)
                 self._land_accepted = self._land_accepted or command == "land"
             else:
                 texts = [t for (tt, t) in self.texts if tt >= sent_t - 0.2]
@@ -492,6 +523,27 @@ class Sequencer:
 
     def tick(self, now: float) -> list[Action]:
         self._begin(now)
+        return self._advance(now, [])
+
+    def resumed_after_stall(self, now: float, stalled_s: float) -> list[Action]:
+        """The shell saw that this process did not run for ``stalled_s`` (SIGSTOP, a starved CPU):
+        its inputs did not age while it was stopped, they simply could not be received. Their ages
+        are counted from before the stall again, so the stall of the controller is not taken for a
+        hole in the estimate; what the others really missed still shows. Nothing stale is sent:
+        setpoints are computed afresh from what arrives now (PX4's failsafe acts on a stall longer
+        than COM_OF_LOSS_T)."""
+        self._begin(now)
+        if stalled_s <= 0 or not math.isfinite(stalled_s):
+            return []
+        self.own_stalls += 1
+        self.longest_own_stall_s = max(self.longest_own_stall_s, stalled_s)
+        self.est_t += stalled_s
+        self.lp_t += stalled_s
+        self.status_t += stalled_s
+        if self._hole_since is not None:
+            self._hole_since += stalled_s
+        self.setpoint_watch.forget()  # setpoints queued before the stall may arrive late: judge afresh
+        # an event, not the phase's reason: the shell logs it, and a FAILSAFE keeps saying why
         return self._advance(now, [])
 
     def stop(self, now: float, reason: str = "stop requested") -> list[Action]:
@@ -525,7 +577,7 @@ class Sequencer:
     def expire(self, now: float, why: str) -> None:
         """The shell gives up waiting (its stop deadline): finish, saying what was left undone."""
         if not self.done:
-            self._pending = None
+            self.commands.drop()
             self._finish(now, False, f"{self.reason}; unfinished: {why}")
 
     def result(self) -> MissionResult:
@@ -580,9 +632,7 @@ class Sequencer:
         if phase is not self.phase:
             self.phase = phase
             self.phase_t = now
-            self.retry = 0
-            self._accepted_t = None
-            self._next_attempt = -math.inf
+            self.commands.new_round()
         self._set_reason(now, reason)
 
     def _set_reason(self, now: float, reason: str) -> None:
@@ -608,21 +658,19 @@ class Sequencer:
             if reason != self._closing:
                 parts.append(reason)
             reason = "; ".join(parts)
-        self._pending = None
+        self.commands.drop()
         self._set_phase(now, Phase.ABORTED, reason)
         self._finish(now, False, reason)
 
     def _arm_in_flight(self, now: float) -> bool:
         """An arm command sent and not answered yet (within ``arm_answer_wait_s``)."""
-        return any(now - t <= self.cfg.arm_answer_wait_s for t in self._arms_out.values())
+        return self.commands.arm_in_flight(now, self.cfg.arm_answer_wait_s)
 
     def _begin_closing(self, now: float, reason: str) -> None:
         self._closing = reason
         self._closing_note = "PX4 accepted the arm command" if self.armed_by_us else ""
-        self._pending = None
-        self._accepted_t = None
-        self.retry = 0
-        self._next_attempt = -math.inf
+        self.commands.drop()
+        self.commands.new_round()
 
     def _run_closing(self, now: float, actions: list[Action]) -> None:
         """Stopping / aborting before the mission: make sure we leave the vehicle disarmed."""
@@ -638,12 +686,12 @@ class Sequencer:
             return
         armed = self.armed_by_us or (s is not None and s.armed)
         if not armed:
-            if not self._closing_note and self._arms_out:
+            if not self._closing_note and self.commands.arm_unanswered():
                 self._closing_note = (f"no answer to the arm command in flight within {cfg.arm_answer_wait_s:g} s; "
                                       "the status shows the vehicle disarmed")
             self._abort(now, self._closing)
             return
-        if s is not None and s.landed_state not in (MAV_LANDED_STATE_UNDEFINED, MAV_LANDED_STATE_ON_GROUND):
+        if s is not None and s.landed_state not in (LandedState.UNDEFINED, LandedState.ON_GROUND):
             # off the ground (PX4 says): not ours to disarm; PX4 lands
             closing, self._closing = self._closing, ""
             self._enter_failsafe(now, f"{closing}; {self._closing_note or 'the vehicle is armed'}, in the air")
@@ -651,7 +699,7 @@ class Sequencer:
         if self.phase is not Phase.DISARM:
             self._set_phase(now, Phase.DISARM, f"{self._closing}; {self._closing_note or 'the vehicle is armed'}: "
                                                "disarming it again")
-        disarmed = s is not None and not s.armed and (self._accepted_t is not None or self._seen_armed)
+        disarmed = s is not None and not s.armed and (self.commands.accepted_t is not None or self._seen_armed)
         if disarmed:
             self._closing_note = (self._closing_note or "the vehicle was armed") + ": disarmed it again"
             self._abort(now, self._closing)
@@ -662,16 +710,16 @@ class Sequencer:
 
     def _enter_failsafe(self, now: float, reason: str) -> None:
         self._failsafe_reason = reason
-        self._pending = None  # whatever was in flight no longer matters; LAND goes out now
+        self.commands.drop()  # whatever was in flight no longer matters; LAND goes out now
         self._set_phase(now, Phase.FAILSAFE, f"{reason}: stopped offboard control, commanding PX4 to LAND")
 
-    def _backoff(self, n: int) -> float:
-        return min(self.cfg.backoff_max_s, self.cfg.backoff_s * 2 ** (n - 1))
+    @property
+    def retry(self) -> int:
+        return self.commands.retry
 
     def _attempt_failed(self, now: float, why: str) -> None:
-        self._accepted_t = None
-        self.retry += 1
-        if self.retry > self.cfg.max_retries:
+        delay = self.commands.failed(now)
+        if delay is None:
             if self.phase is Phase.FAILSAFE:
                 self._finish(now, False, f"{self._failsafe_reason}; gave up commanding LAND after "
                                          f"{self.cfg.max_retries} retries: {why}")
@@ -680,23 +728,12 @@ class Sequencer:
                         Phase.DISARM: "disarming"}.get(self.phase, self.phase.value)
                 self._abort(now, f"gave up {what} after {self.cfg.max_retries} retries: {why}")
             return
-        delay = self._backoff(self.retry)
-        self._next_attempt = now + delay
         self._set_reason(now, f"{why}; retry {self.retry}/{self.cfg.max_retries} in {delay:g} s")
 
     def _send(self, now: float, actions: list[Action], command: str, mode: str | None = None) -> None:
-        self._token += 1
-        self._pending = (self._token, command, now)
-        if command == "arm":
-            self._arm_tokens.add(self._token)
-            self._arms_out[self._token] = now
-        self._accepted_t = None
+        token = self.commands.send(now, command)
         req = VehicleCommandRequest(command=command, mode=mode, timeout_s=self.cfg.command_timeout_s)
-        actions.append(SendCommand(self._token, req))
-
-    def _pending_overdue(self, now: float) -> bool:
-        limit = self.cfg.command_timeout_s + self.cfg.answer_grace_s
-        return self._pending is not None and now - self._pending[2] > limit
+        actions.append(SendCommand(token, req))
 
     def _link_problem(self, now: float) -> str:
         if self.status is None:
@@ -716,6 +753,27 @@ class Sequencer:
             return (f"estimate stale: last one {age * 1000:.0f} ms ago "
                     f"(limit {self.cfg.estimate_timeout_s * 1000:.0f} ms)")
         return self.est_problem
+
+    def _setpoints_problem(self, now: float) -> str:
+        return self.setpoint_watch.problem(self.status)
+
+    def _stream_unconfirmed(self, now: float) -> str:
+        """Before asking for OFFBOARD: "" once the bridge's status shows our idle stream forwarded
+        and the vehicle held by us (always "" with a bridge that does not report sources)."""
+        assert self._stream_t is not None
+        return self.setpoint_watch.unconfirmed(now, self.status, now - self._stream_t, self.cfg.stream_s)
+
+    def _ride_through(self, now: float, actions: list[Action]) -> None:
+        """No estimate for a moment in flight: level, at the learnt hover thrust, on the idle grid
+        (fresh setpoints: PX4 keeps OFFBOARD), until estimates return or the estimate goes stale."""
+        if self._hole_since is None:
+            self._hole_since = self.est_t
+            self.ride_throughs += 1
+            self._set_reason(now, f"no estimate for {(now - self.est_t) * 1000:.0f} ms: holding level at hover thrust "
+                                  f"{self.alt.hover_estimate():.3f} (LAND after "
+                                  f"{self.cfg.estimate_timeout_s * 1000:.0f} ms)")
+        self.roll_sp = self.pitch_sp = 0.0
+        self._idle_setpoint(now, actions, self.alt.hover_estimate())
 
     @property
     def px4_flies(self) -> bool:
@@ -743,8 +801,8 @@ class Sequencer:
         return t is not None and self.status_t - t > 1.2 * self.cfg.heartbeat_period_s
 
     def _landed(self) -> bool:
-        if self.status is not None and self.status.landed_state != 0:
-            return self.status.landed_state == MAV_LANDED_STATE_ON_GROUND
+        if self.status is not None and self.status.landed_state != LandedState.UNDEFINED:
+            return self.status.landed_state == LandedState.ON_GROUND
         return self._height() < 0.1
 
     def _idle_setpoint(self, now: float, actions: list[Action], thrust: float | None = None) -> bool:
@@ -793,152 +851,199 @@ class Sequencer:
         return actions
 
     def _step(self, now: float, actions: list[Action]) -> None:
+        """One step: what the vehicle did by itself, the flight's failsafe triggers, then the
+        phase's own handler (``_PHASES``)."""
         if self._closing:
             self._run_closing(now, actions)
             return
-        cfg = self.cfg
         link = self._link_problem(now)
         est = self._estimate_problem(now)
-        s = self.status
-
-        # --- what the vehicle did by itself while we command it ---
+        if self._vehicle_acted(now, link):
+            return
         flying = self.phase in FLIGHT or (self.phase in PRE_ARM and self.armed_by_us)
-        if (flying or self.phase is Phase.DISARM) and s is not None and not link:
-            if self._seen_armed and not s.armed:
-                # PX4 reports "on the ground" whenever it is disarmed: only what it said while still
-                # armed (or our own height) tells a landing from a disarm in the air
-                if self.phase in (Phase.LAND, Phase.DISARM) and (self.phase is Phase.DISARM or self._height() < 1.0
-                                                                  or self._landed_while_armed(now)):
-                    self.touchdown_t = self.touchdown_t or now
-                    self._set_phase(now, Phase.DONE, self._done_reason())
-                    self._finish(now, not self.mission_failure, self._done_reason())
-                else:
-                    on_ground = self._landed_while_armed(now) or (self.z_ground is not None and self._height() < 0.3)
-                    where = "on the ground" if on_ground or self.z_ground is None else "in flight"
-                    self._abort(now, f"PX4 disarmed the vehicle {where} (mode {mode_name(s)}); "
-                                     "stopped commanding, will not re-arm")
-                return
-            if not is_offboard(s) and not (self.px4_flies and self.phase is Phase.LAND and is_landing(s)):
-                fs = " (PX4 failsafe)" if s.failsafe else ""
-                if self.phase is Phase.DISARM:
-                    if not self._stream_stopped:
-                        self._stream_stopped = True
-                        self._set_reason(now, f"on the ground; vehicle left OFFBOARD by itself (now {mode_name(s)}"
-                                              f"{fs}): waiting for it to disarm")
-                else:
-                    self._abort(now, f"vehicle left OFFBOARD by itself: now {mode_name(s)}{fs}; stopped commanding, "
-                                     "will not re-enter OFFBOARD or re-arm")
-                    return
         if flying:
-            if link:
-                self._enter_failsafe(now, f"link lost while armed ({link})")
-            elif est:
-                self._enter_failsafe(now, f"{est} while armed")
-            elif self.phase is Phase.LAND and now - self.phase_t > cfg.land_timeout_s:
-                self._enter_failsafe(now, f"landing took longer than {cfg.land_timeout_s:g} s")
-
-        p = self.phase
-        if p is Phase.WAIT_LINK:
-            if link:
-                self._set_reason(now, link)
-                self._check_start_timeout(now)
-            elif s is not None and s.armed:
-                self._abort(now, f"the vehicle is already armed (mode {mode_name(s)}); the controller only "
-                                 "starts from disarmed on the ground")
-            else:
-                self._set_phase(now, Phase.WAIT_ESTIMATE, "link up; waiting for a fresh, healthy estimate")
-                self._step(now, actions)
-        elif p is Phase.WAIT_ESTIMATE:
-            if link:
-                self._set_phase(now, Phase.WAIT_LINK, link)
-            elif est:
-                self._set_reason(now, f"waiting for the estimate: {est}")
-                self._check_start_timeout(now)
-            elif wait := self._not_ready(now):
-                if wait[0] != self._wait_kind:
-                    self._wait_kind = wait[0]
-                    self._set_reason(now, wait[1])
-                self._check_start_timeout(now)
-            else:
-                self._wait_kind = ""
-                self._stream_t = now
-                self._stream_count = 0
-                if cfg.yaw_rad is None and self.px4_yaw is not None:
-                    self.yaw_sp = self.px4_yaw
-                self._set_phase(now, Phase.STREAM, f"streaming idle setpoints for {cfg.stream_s:g} s before "
-                                                   "asking for OFFBOARD")
-                self._step(now, actions)
-        elif p in (Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM) and not self.armed_by_us and (link or est):
+            self._failsafe_triggers(now, actions, link, est)
+        if self.phase in (Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM) and not self.armed_by_us and (link or est):
             back = Phase.WAIT_LINK if link else Phase.WAIT_ESTIMATE
             self._set_phase(now, back, f"{link or est}; stopped streaming before arming")
-        elif p is Phase.STREAM:
-            if self._idle_setpoint(now, actions):
-                self._stream_count += 1
-            assert self._stream_t is not None
-            if now - self._stream_t >= cfg.stream_s and self._stream_count >= cfg.min_stream_setpoints:
-                self._set_phase(now, Phase.REQUEST_OFFBOARD, "asking PX4 for OFFBOARD")
-                self._step(now, actions)
-        elif p is Phase.REQUEST_OFFBOARD:
-            self._idle_setpoint(now, actions)
-            if is_offboard(s) and self._pending is None:
-                self._set_phase(now, Phase.ARM, "in OFFBOARD; arming")
-                self._step(now, actions)
-            else:
-                self._command_step(now, actions, "set_mode", "OFFBOARD",
-                                   lambda: f"PX4 accepted OFFBOARD but the status still shows {mode_name(s)} after "
-                                           f"{cfg.confirm_timeout_s:g} s")
-        elif p is Phase.ARM:
-            self._idle_setpoint(now, actions)
-            if not is_offboard(s) and not self.armed_by_us:
-                self._offboard_losses += 1
-                if self._offboard_losses > cfg.max_retries:
-                    self._abort(now, f"PX4 keeps leaving OFFBOARD before arming (now {mode_name(s)})")
-                else:
-                    self._set_phase(now, Phase.REQUEST_OFFBOARD,
-                                    f"PX4 left OFFBOARD before arming (now {mode_name(s)}); asking again")
-            elif s is not None and s.armed and is_offboard(s) and self.armed_by_us and self._pending is None:
-                self._start_mission(now)
-            else:
-                self._command_step(now, actions, "arm", None,
-                                   lambda: f"PX4 accepted arming but the status still shows disarmed after "
-                                           f"{cfg.confirm_timeout_s:g} s")
-        elif p is Phase.MISSION:
-            self._mission_progress(now)
-        elif p is Phase.LAND:
-            if self.px4_flies:
-                self._px4_lands(now, actions)
-            else:
-                self._touchdown_check(now)
-        elif p is Phase.DISARM:
-            if (not self._stream_stopped and self.est is not None and not est and self.touchdown_t is not None
-                    and self.est.vz_ned_m_s > cfg.fall_vz_m_s and not (s is not None and not s.armed)):
-                # falling: the contact was not the ground; fly the descent again
-                self.touchdown_t = None
-                self.alt.reset(self.est.vz_ned_m_s)
-                self._still_since = None
-                self._set_phase(now, Phase.LAND, f"descending at {self.est.vz_ned_m_s:.2f} m/s after the thrust cut: "
-                                                 "that was no touchdown; landing again under control")
-                return
-            if not self._stream_stopped:
-                if self.touchdown_t is not None:
-                    self._landed_setpoint(now, actions)
-                else:
-                    self._idle_setpoint(now, actions, self.cfg.landed_thrust)
-            if s is not None and not s.armed and not link:
+            return
+        handler = self._PHASES.get(self.phase)
+        if handler is not None:
+            handler(self, now, actions, link, est)
+
+    def _vehicle_acted(self, now: float, link: str) -> bool:
+        """What the vehicle did by itself while we command it: disarmed, or left OFFBOARD. True when
+        that ends this step."""
+        s = self.status
+        flying = self.phase in FLIGHT or (self.phase in PRE_ARM and self.armed_by_us)
+        if not ((flying or self.phase is Phase.DISARM) and s is not None and not link):
+            return False
+        if self._seen_armed and not s.armed:
+            # PX4 reports "on the ground" whenever it is disarmed: only what it said while still
+            # armed (or our own height) tells a landing from a disarm in the air
+            if self.phase in (Phase.LAND, Phase.DISARM) and (self.phase is Phase.DISARM or self._height() < 1.0
+                                                              or self._landed_while_armed(now)):
+                self.touchdown_t = self.touchdown_t or now
                 self._set_phase(now, Phase.DONE, self._done_reason())
                 self._finish(now, not self.mission_failure, self._done_reason())
-            elif (s is not None and s.landed_state not in (0, MAV_LANDED_STATE_ON_GROUND) and self.retry == 0
-                  and self._pending is None and now - self.phase_t < cfg.land_detect_wait_s):
-                # PX4 refuses to disarm until its own land detector agrees ("Disarming denied: not
-                # landed"); idle thrust on the ground lets it conclude within about a second
-                self._set_reason(now, f"touchdown; waiting up to {cfg.land_detect_wait_s:g} s for PX4's land "
-                                      "detector before disarming")
             else:
-                self._command_step(now, actions, "disarm", None,
-                                   lambda: f"PX4 accepted disarming but the status still shows armed after "
-                                           f"{cfg.confirm_timeout_s:g} s")
-        elif p is Phase.FAILSAFE:
-            self._run_failsafe(now, actions)
+                on_ground = self._landed_while_armed(now) or (self.z_ground is not None and self._height() < 0.3)
+                where = "on the ground" if on_ground or self.z_ground is None else "in flight"
+                self._abort(now, f"PX4 disarmed the vehicle {where} (mode {mode_name(s)}); "
+                                 "stopped commanding, will not re-arm")
+            return True
+        if not is_offboard(s) and not (self.px4_flies and self.phase is Phase.LAND and is_landing(s)):
+            fs = " (PX4 failsafe)" if s.failsafe else ""
+            if self.phase is not Phase.DISARM:
+                self._abort(now, f"vehicle left OFFBOARD by itself: now {mode_name(s)}{fs}; stopped commanding, "
+                                 "will not re-enter OFFBOARD or re-arm")
+                return True
+            if not self._stream_stopped:
+                self._stream_stopped = True
+                self._set_reason(now, f"on the ground; vehicle left OFFBOARD by itself (now {mode_name(s)}"
+                                      f"{fs}): waiting for it to disarm")
+        return False
+
+    def _failsafe_triggers(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        """Armed: what ends our control (FAILSAFE: PX4 lands), or a short estimate hole ridden through."""
+        cfg = self.cfg
+        if link:
+            self._enter_failsafe(now, f"link lost while armed ({link})")
+        elif est:
+            self._enter_failsafe(now, f"{est} while armed")
+        elif refused := self._setpoints_problem(now):
+            self._enter_failsafe(now, f"{refused} while armed")
+        elif self.phase is Phase.LAND and now - self.phase_t > cfg.land_timeout_s:
+            self._enter_failsafe(now, f"landing took longer than {cfg.land_timeout_s:g} s")
+        elif self.phase in FLIGHT and not self.px4_flies and now - self.est_t > cfg.ride_through_after_s:
+            self._ride_through(now, actions)
+
+    # --- the phase table: one handler per phase (now, actions, link problem, estimate problem) ---
+
+    def _on_wait_link(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        s = self.status
+        if link:
+            self._set_reason(now, link)
+            self._check_start_timeout(now)
+        elif s is not None and s.armed:
+            self._abort(now, f"the vehicle is already armed (mode {mode_name(s)}); the controller only "
+                             "starts from disarmed on the ground")
+        else:
+            self._set_phase(now, Phase.WAIT_ESTIMATE, "link up; waiting for a fresh, healthy estimate")
+            self._step(now, actions)
+
+    def _on_wait_estimate(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        cfg = self.cfg
+        if link:
+            self._set_phase(now, Phase.WAIT_LINK, link)
+        elif est:
+            self._set_reason(now, f"waiting for the estimate: {est}")
+            self._check_start_timeout(now)
+        elif wait := self._not_ready(now):
+            if wait[0] != self._wait_kind:
+                self._wait_kind = wait[0]
+                self._set_reason(now, wait[1])
+            self._check_start_timeout(now)
+        else:
+            self._wait_kind = ""
+            self._stream_t = now
+            self._stream_count = 0
+            if cfg.yaw_rad is None and self.px4_yaw is not None:
+                self.yaw_sp = self.px4_yaw
+            self._set_phase(now, Phase.STREAM, f"streaming idle setpoints for {cfg.stream_s:g} s before "
+                                               "asking for OFFBOARD")
+            self._step(now, actions)
+
+    def _on_stream(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        cfg = self.cfg
+        if self._idle_setpoint(now, actions):
+            self._stream_count += 1
+        assert self._stream_t is not None
+        if now - self._stream_t >= cfg.stream_s and self._stream_count >= cfg.min_stream_setpoints:
+            if unheard := self._stream_unconfirmed(now):
+                self._set_reason(now, unheard)
+                self._check_start_timeout(now)
+            else:
+                self._set_phase(now, Phase.REQUEST_OFFBOARD, "asking PX4 for OFFBOARD")
+                self._step(now, actions)
+
+    def _on_request_offboard(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        s = self.status
+        self._idle_setpoint(now, actions)
+        if is_offboard(s) and self.commands.pending is None:
+            self._set_phase(now, Phase.ARM, "in OFFBOARD; arming")
+            self._step(now, actions)
+        else:
+            self._command_step(now, actions, "set_mode", "OFFBOARD",
+                               lambda: f"PX4 accepted OFFBOARD but the status still shows {mode_name(s)} after "
+                                       f"{self.cfg.confirm_timeout_s:g} s")
+
+    def _on_arm(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        cfg = self.cfg
+        s = self.status
+        self._idle_setpoint(now, actions)
+        if not is_offboard(s) and not self.armed_by_us:
+            self._offboard_losses += 1
+            if self._offboard_losses > cfg.max_retries:
+                self._abort(now, f"PX4 keeps leaving OFFBOARD before arming (now {mode_name(s)})")
+            else:
+                self._set_phase(now, Phase.REQUEST_OFFBOARD,
+                                f"PX4 left OFFBOARD before arming (now {mode_name(s)}); asking again")
+        elif s is not None and s.armed and is_offboard(s) and self.armed_by_us and self.commands.pending is None:
+            self._start_mission(now)
+        else:
+            self._command_step(now, actions, "arm", None,
+                               lambda: f"PX4 accepted arming but the status still shows disarmed after "
+                                       f"{cfg.confirm_timeout_s:g} s")
+
+    def _on_mission(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        self._mission_progress(now)
+
+    def _on_land(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        if self.px4_flies:
+            self._px4_lands(now, actions)
+        else:
+            self._touchdown_check(now)
+
+    def _on_disarm(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        cfg = self.cfg
+        s = self.status
+        if (not self._stream_stopped and self.est is not None and not est and self.touchdown_t is not None
+                and self.est.vz_ned_m_s > cfg.fall_vz_m_s and not (s is not None and not s.armed)):
+            # falling: the contact was not the ground; fly the descent again
+            self.touchdown_t = None
+            self.alt.reset(self.est.vz_ned_m_s)
+            self.touchdown.reset()
+            self._set_phase(now, Phase.LAND, f"descending at {self.est.vz_ned_m_s:.2f} m/s after the thrust cut: "
+                                             "that was no touchdown; landing again under control")
+            return
+        if not self._stream_stopped:
+            if self.touchdown_t is not None:
+                self._landed_setpoint(now, actions)
+            else:
+                self._idle_setpoint(now, actions, cfg.landed_thrust)
+        if s is not None and not s.armed and not link:
+            self._set_phase(now, Phase.DONE, self._done_reason())
+            self._finish(now, not self.mission_failure, self._done_reason())
+        elif (s is not None and s.landed_state not in (LandedState.UNDEFINED, LandedState.ON_GROUND)
+              and self.retry == 0 and self.commands.pending is None and now - self.phase_t < cfg.land_detect_wait_s):
+            # PX4 refuses to disarm until its own land detector agrees ("Disarming denied: not
+            # landed"); idle thrust on the ground lets it conclude within about a second
+            self._set_reason(now, f"touchdown; waiting up to {cfg.land_detect_wait_s:g} s for PX4's land "
+                                  "detector before disarming")
+        else:
+            self._command_step(now, actions, "disarm", None,
+                               lambda: f"PX4 accepted disarming but the status still shows armed after "
+                                       f"{cfg.confirm_timeout_s:g} s")
+
+    def _on_failsafe(self, now: float, actions: list[Action], link: str, est: str) -> None:
+        self._run_failsafe(now, actions)
+
+    _PHASES = {
+        Phase.WAIT_LINK: _on_wait_link, Phase.WAIT_ESTIMATE: _on_wait_estimate, Phase.STREAM: _on_stream,
+        Phase.REQUEST_OFFBOARD: _on_request_offboard, Phase.ARM: _on_arm, Phase.MISSION: _on_mission,
+        Phase.LAND: _on_land, Phase.DISARM: _on_disarm, Phase.FAILSAFE: _on_failsafe,
+    }  # DONE and ABORTED: nothing to do
 
     def _not_ready(self, now: float) -> tuple[str, str] | None:
         """Reasons to hold the stream back a little: PX4's pre-arm checks not passing yet (or, when
@@ -974,17 +1079,18 @@ class Sequencer:
 
     def _command_step(self, now: float, actions: list[Action], command: str, mode: str | None, unconfirmed) -> None:
         """Send the phase's command when due; an accepted one must be confirmed in the status."""
-        if self._pending is not None:
-            if self._pending_overdue(now):
-                cmd = self._pending[1]
-                self._pending = None
+        ch = self.commands
+        if ch.pending is not None:
+            if ch.overdue(now):
+                cmd = ch.pending.command
+                ch.drop()
                 self._attempt_failed(now, describe_refusal(cmd, None, "no reply from the bridge's command query", []))
             return
-        if self._accepted_t is not None:
-            if now - self._accepted_t > self.cfg.confirm_timeout_s:
+        if ch.accepted_t is not None:
+            if ch.unconfirmed_for_too_long(now, self.cfg.confirm_timeout_s):
                 self._attempt_failed(now, unconfirmed())
             return
-        if now >= self._next_attempt:
+        if ch.due(now):
             self._send(now, actions, command, mode)
 
     def _run_failsafe(self, now: float, actions: list[Action]) -> None:
@@ -1005,11 +1111,12 @@ class Sequencer:
                 # heartbeat can come before the bridge's answer). Nothing more to command: watch
                 # PX4 land (up to failsafe_watch_s) so that the outcome is known and reported
                 if self._px4_landing_since is None:
-                    ours = self._land_accepted or (self._pending is not None and self._pending[1] == "land")
+                    pending = self.commands.pending
+                    ours = self._land_accepted or (pending is not None and pending.command == "land")
                     how = "PX4 accepted LAND and lands by itself" if ours else "PX4 is landing by itself"
                     self._px4_landing_since = now
                     self._px4_landing_how = f"{how} (mode {mode_name(s)})"
-                    self._pending = None
+                    self.commands.drop()
                 if cfg.failsafe_watch_s <= 0 or now - self._px4_landing_since > cfg.failsafe_watch_s:
                     tail = "" if cfg.failsafe_watch_s <= 0 else f"; still armed after {cfg.failsafe_watch_s:g} s"
                     self._finish(now, False, f"{fs}; {self._px4_landing_how}{tail}")
@@ -1019,7 +1126,7 @@ class Sequencer:
             if not is_offboard(s):
                 self._finish(now, False, f"{fs}; PX4/pilot has control (mode {mode_name(s)}): stopped commanding")
                 return
-        elif self._accepted_t is not None and now - self._accepted_t > cfg.confirm_timeout_s:
+        elif self.commands.unconfirmed_for_too_long(now, cfg.confirm_timeout_s):
             # no status to confirm it with: do not send LAND again blindly (the pilot may have taken over)
             self._finish(now, False, f"{fs}; PX4 accepted LAND, not confirmed: no vehicle status for "
                                      f"{now - self.status_t:.1f} s")
@@ -1068,7 +1175,7 @@ class Sequencer:
                 self._set_phase(now, Phase.LAND, "landing: PX4's LAND mode lands the vehicle")
             else:
                 self._set_phase(now, Phase.LAND, f"landing: descending at {self.cfg.land_speed_m_s:g} m/s")
-            self._still_since = None
+            self.touchdown.reset()
             return
         self._set_reason(now, f"step {index + 1}/{len(self.mission.steps)}: {step.name}")
 
@@ -1106,37 +1213,19 @@ class Sequencer:
                 self._enter_step(now, self.step_index + 1)
 
     def _touchdown_check(self, now: float) -> None:
-        """Ground contact from what the vehicle does (not from the height estimate alone, which
-        may be off by the estimator's error or an uneven ground): descending commanded, no
-        vertical motion although the thrust is well below hover, for ``still_s``; or PX4 says
-        landed. Then DISARM: the thrust goes down so that PX4's land detector concludes."""
+        """Ground contact (touchdown.py); then DISARM: the thrust goes down so that PX4's land
+        detector concludes."""
         if self.est is None:
             return
-        vz = self.est.vz_ned_m_s
-        self._land_vz.append((now, vz))
-        h = self._height()
         cfg = self.cfg
         s = self.status
-        landed_state = s.landed_state if s is not None else MAV_LANDED_STATE_UNDEFINED
-        px4_landed = landed_state == MAV_LANDED_STATE_ON_GROUND and abs(vz) < cfg.touchdown_vz_m_s
-        pushing = math.isfinite(self.thrust) and self.thrust <= self.alt.hover - cfg.contact_thrust_margin
-        if h < cfg.slow_height_m and abs(vz) < cfg.still_vz_m_s and pushing:
-            self._still_since = self._still_since if self._still_since is not None else now
-        else:
-            self._still_since = None
-        still_for = now - self._still_since if self._still_since is not None else -math.inf
-        how = ""
-        if px4_landed:
-            how = "PX4 reports landed"
-        elif still_for >= cfg.still_s:
-            how = (f"no vertical motion for {cfg.still_s:g} s at thrust {self.thrust:.2f}, below hover "
-                   f"{self.alt.hover:.2f}")
-        if how:
+        td = self.touchdown.update(now, self.est.vz_ned_m_s, self._height(), self.thrust, self.alt.hover,
+                                   px4_on_ground=s is not None and s.landed_state == LandedState.ON_GROUND)
+        if td is not None:
             self.touchdown_t = now
-            contact = self._still_since if self._still_since is not None else now
-            self.touchdown_vz = max((v for (t, v) in self._land_vz if t >= contact - 1.0), default=vz)
+            self.touchdown_vz = td.vz_ned_m_s
             self._cut = (now, self.thrust if math.isfinite(self.thrust) else cfg.landed_thrust)
-            self._set_phase(now, Phase.DISARM, f"touchdown ({how}); thrust down to {cfg.landed_thrust:g} for PX4's "
+            self._set_phase(now, Phase.DISARM, f"touchdown ({td.how}); thrust down to {cfg.landed_thrust:g} for PX4's "
                                                "land detector, then disarming")
 
     def _fly_position(self, now: float, actions: list[Action]) -> None:
@@ -1160,7 +1249,7 @@ class Sequencer:
         s = self.status
         if s is not None and is_landing(s):
             self._set_reason(now, f"PX4 is landing (mode {mode_name(s)}); waiting for it to disarm")
-            if self.touchdown_t is None and s.landed_state == MAV_LANDED_STATE_ON_GROUND:
+            if self.touchdown_t is None and s.landed_state == LandedState.ON_GROUND:
                 self.touchdown_t = now
             return
         self._command_step(now, actions, "land", None,

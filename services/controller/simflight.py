@@ -8,9 +8,8 @@ What it models of the real stack (all configurable):
 
 - the estimate: the project's EKF core (``services.estimator.ekf``, model ``default``) fed with
   the sim's IMU, baro, GPS, PX4's heading and status and the commanded thrust, as the estimator
-  service does by default; if
-  that core is not importable, PX4's LocalPosition z / vz is used as the estimate (``estimate_source``
-  says which);
+  service does by default; or, asked for (``estimate_source="local_position"``), PX4's
+  LocalPosition z / vz as the controller's fallback flies it (``estimate_source`` says which);
 - setpoint latency: a setpoint computed on IMU sample k reaches PX4 after ``setpoint_delay_steps``
   physics steps;
 - command round trip: a command reaches PX4 after ``command_delay_s / 2`` and its answer comes
@@ -34,6 +33,7 @@ from typing import Any
 import msgspec
 
 from schemas.messages import (
+    AttitudeSetpoint,
     BaroAltitude,
     EstimatorHealth,
     EstimatorState,
@@ -50,7 +50,12 @@ from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import Mission
 from services.controller.sequencer import PublishStatus, SendCommand, SendSetpoint, Sequencer, SequencerConfig
 from services.estimator.convert import feed_attitude, feed_baro, feed_gps, feed_status
+from services.estimator.ekf import make_ekf
 from services.px4_mavlink import RESULT_NAMES
+from services.sim.batch import BatchSim
+from services.sitl.analysis import Flight
+
+RECORD_ESTIMATE_HZ = 100.0  # estimates kept for the analysis (as flightstack sitl reads a recording)
 
 
 @dataclass
@@ -102,31 +107,26 @@ class BatchFlight:
         noise: float = 1.0,
         boot_arming_delay_s: float | None = None,
         sim_kwargs: dict[str, Any] | None = None,
-        estimate_source: str = "auto",  # "auto", "ekf", "local_position"
+        estimate_source: str = "ekf",  # or "local_position"
         setpoint_delay_steps: int = 2,
         command_delay_s: float = 0.02,
         heartbeat_hz: float = 1.0,
         heartbeat_phase_s: float = 0.37,
         report_prearm: bool = True,
     ) -> None:
-        from services.sim.batch import BatchSim
-
+        if estimate_source not in ("ekf", "local_position"):
+            raise ValueError(f"estimate_source {estimate_source!r} is not ekf or local_position")
         self.sim = BatchSim(seed=seed, noise=noise, imu_hz=250.0, boot_arming_delay_s=boot_arming_delay_s,
                             **(sim_kwargs or {}))
         self.seq = Sequencer(mission, sequencer, altitude, horizontal)
         self.log = FlightLog()
-        self.ekf = None
-        if estimate_source in ("auto", "ekf"):
-            try:
-                from services.estimator.ekf import make_ekf
-
-                self.ekf = make_ekf("default")
-                self.estimate_source = "ekf (services.estimator, model default; altimeter: baro, GPS)"
-            except ImportError:
-                if estimate_source == "ekf":
-                    raise
-        if self.ekf is None:
-            self.estimate_source = "PX4 LocalPosition z/vz (no estimator core available)"
+        # what flightstack sitl would record, on the sim clock (pub_us = sim time): judged by the
+        # same analysis (services.sitl.analysis) as every recorded flight
+        self.record = Flight()
+        self._last_recorded_est_t = -math.inf
+        self.ekf = make_ekf("default") if estimate_source == "ekf" else None
+        self.estimate_source = ("ekf (services.estimator, model default; altimeter: baro, GPS)" if self.ekf is not None
+                                else "PX4 LocalPosition z/vz (asked for)")
         self.setpoint_delay_steps = max(1, int(setpoint_delay_steps))
         self.command_delay_s = command_delay_s
         self.hb_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else 0.0
@@ -173,10 +173,14 @@ class BatchFlight:
                 self.log.setpoints.append((t_sp, a.thrust))
                 if self.log.first_setpoint_t is None:
                     self.log.first_setpoint_t = t_sp
+                t_us = round(t_sp * 1e6)
+                self.record.setpoints.append(AttitudeSetpoint(t_us=t_us, pub_us=t_us, q_wxyz=a.q_wxyz,
+                                                              thrust=a.thrust, sample_t_us=a.sample_t_us))
             elif isinstance(a, SendCommand):
                 self._cmd_queue.append((self.t + self.command_delay_s / 2, "send", a, None))
             elif isinstance(a, PublishStatus):
-                pass
+                t_us = round((self._clock if math.isfinite(self._clock) else self.t) * 1e6)
+                self.record.controller.append(msgspec.structs.replace(a.status, t_us=t_us, pub_us=t_us))
 
     def _run_command(self, a: SendCommand) -> VehicleCommandResult:
         req = a.request
@@ -271,14 +275,19 @@ class BatchFlight:
                 self._take(seq.on_estimate(est, t))
                 self.log.samples.append(Sample(t, seq.phase.value, est.z_ned_m, est.vz_ned_m_s, seq.z_sp,
                                                seq.thrust, seq.alt.hover))
+                if t - self._last_recorded_est_t >= 1.0 / RECORD_ESTIMATE_HZ:
+                    self._last_recorded_est_t = t
+                    self.record.estimates.append(est)
         elif isinstance(m, LocalPosition):
             self._lp = m
+            self.record.px4_local.append(m)
             self._take(seq.on_local_position(m, self._now(t_msg)))
         elif isinstance(m, BaroAltitude | GpsSample):
             if self.ekf is not None:  # the estimator service's default inputs
                 feed_baro(self.ekf, m) if isinstance(m, BaroAltitude) else feed_gps(self.ekf, m)
         elif isinstance(m, Px4Attitude):
             self._att = m
+            self.record.px4_attitude.append(m)
             if self.ekf is not None:
                 feed_attitude(self.ekf, m)
             self._take(seq.on_px4_yaw(m.yaw_rad, self._now(t_msg)))
@@ -290,6 +299,7 @@ class BatchFlight:
                 feed_status(self.ekf, st)  # as the estimator service does
             if self.log.status_armed_offboard_t is None and st.armed and st.nav_state_name == "OFFBOARD":
                 self.log.status_armed_offboard_t = t
+            self.record.vehicle.append(msgspec.structs.replace(st, pub_us=round(t * 1e6)))
             self._take(seq.on_status(st, t))
         elif isinstance(m, StatusText):
             t = self._now(t_msg)
@@ -301,6 +311,7 @@ class BatchFlight:
                                               m.armed, m.nav_state_name))
             if self.log.armed_offboard_t is None and m.armed and m.nav_state_name == "OFFBOARD":
                 self.log.armed_offboard_t = m.t_us * 1e-6
+            self.record.truth.append(msgspec.structs.replace(m, pub_us=m.t_us))
 
     # --- running ------------------------------------------------------------------------
 

@@ -37,6 +37,7 @@ from schemas.messages import (
     Px4Attitude,
     VehicleStatus,
 )
+from services.estimator.backlog import BacklogDetector
 from services.estimator.config import (
     ALTIMETERS,
     EstimatorConfig,
@@ -59,7 +60,7 @@ from services.estimator.convert import (
 )
 from services.estimator.ekf import EkfBase, make_ekf
 from services.estimator.models import DT_INVALID, MODELS, REJECTED, flag_names
-from services.runtime import ConfigError, Service, add_runtime_args, build_config, mono_s
+from services.runtime import ConfigError, Service, add_runtime_args, build_config, mono_s, now_us
 
 
 class EstimatorNode:
@@ -76,7 +77,11 @@ class EstimatorNode:
         self.alt_key = svc.key(self.alt_topic)
         self.last_imu_mono: float | None = None
         self.clock = Px4Clock()
+        self.backlog = BacklogDetector()
+        self._behind_since: float | None = None  # withholding estimates of a backlog since (our clock)
+        self.setpoint_holder = ""  # the source whose setpoints the bridge sends (VehicleStatus)
         self.n = {"imu_received": 0, "imu_rejected": 0, "imu_not_propagated": 0, "published": 0,
+                  "withheld_backlog": 0, "setpoints_not_flown": 0,
                   "alt_received": 0, "alt_rejected": 0, "alt_invalid": 0, "gps_received": 0,
                   "setpoints_received": 0}
 
@@ -111,6 +116,19 @@ class EstimatorNode:
                 else:
                     self.n["imu_not_propagated"] += 1
                 return  # this sample was not used: nothing new to publish
+            lag = self.backlog.lag_s(now_us(), m.rx_us)
+            if lag > self.conf.max_backlog_s:
+                # a sample queued while we were stalled: filter it, but an estimate this old must
+                # not drive a setpoint now (the controller rides through until we have caught up)
+                self.n["withheld_backlog"] += 1
+                if self._behind_since is None:
+                    self._behind_since = mono_s()
+                    self.svc.log.warning("behind real time by %.0f ms (stalled?): filtering the backlog, "
+                                         "publishing again once caught up", lag * 1000)
+                return
+            if self._behind_since is not None:
+                self.svc.log.info("caught up after %.0f ms", (mono_s() - self._behind_since) * 1000)
+                self._behind_since = None
             msg = estimator_state(self.ekf, m.t_us, self.conf.publish_covariance, self.conf.altimeter)
             self.pub.put(msg)
             self.n["published"] += 1
@@ -143,10 +161,16 @@ class EstimatorNode:
     def on_status(self, m: VehicleStatus) -> None:
         with self.lock:
             feed_status(self.ekf, m)
+            self.setpoint_holder = m.setpoint_holder
 
     def on_setpoint(self, m: AttitudeSetpoint) -> None:
         with self.lock:
             self.n["setpoints_received"] += 1
+            if self.setpoint_holder and m.source != self.setpoint_holder:
+                # the bridge's gate refuses setpoints of any source but the holder: the vehicle does
+                # not fly these, so the thrust model must not take them either
+                self.n["setpoints_not_flown"] += 1
+                return
             feed_setpoint(self.ekf, m, self.clock)
 
     # --- watchdog ---------------------------------------------------------------------------
@@ -188,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="models:\n  default  drag-model attitude with GPS velocity, thrust-model vertical channel with baro\n"
                "           and GPS altitude, biases, Joseph form, chi-square gates, resets\n"
-               "  seed     the seed report's EKF, eqs. (1)-(12), as the reference\n\n"
+               "  seed     the original design's EKF, as the reference\n\n"
                "examples:\n  flightstack estimator\n  flightstack estimator --model seed --altimeter baro\n"
                "  flightstack estimator --config est.toml --param accel_meas_m_s2=0.2\n"
                "  flightstack estimator --print-config     # every parameter with its value, then exit",

@@ -46,6 +46,9 @@ class EstimatorConfig:
     imu_timeout_s: float = 0.5
     # publish the full covariance (n x n) in every EstimatorState
     publish_covariance: bool = True
+    # an IMU sample processed this much later than its link's usual latency is backlog (after a
+    # stall): filtered, but its estimate is not published (backlog.py)
+    max_backlog_s: float = 0.1
 
 
 _FIELDS = {f.name: f for f in dataclasses.fields(EkfParams)}

@@ -3,12 +3,12 @@
 Models
 ------
 ``seed``
-    The seed report's filter exactly (sections 4-6, eqs. (1)-(12)): state
-    ``[roll, pitch, yaw_rate, z, vz]``; roll/pitch integrate the gyro (1)-(2), yaw rate and vz
-    are propagated as in the report's code (``vz += (a_z + g) * accel_dt``, FRD: at rest
+    The original design's filter exactly: state
+    ``[roll, pitch, yaw_rate, z, vz]``; roll/pitch integrate the gyro, yaw rate and vz
+    are propagated as in the original code (``vz += (a_z + g) * accel_dt``, FRD: at rest
     ``a_z ~ -g``), ``z += vz * accel_dt``; accelerometer update ``a_x = g sin(theta)``,
-    ``a_y = -g sin(phi)`` (6)-(7) with ``H_acc``; yaw-rate update from gyro z; altimeter update
-    ``z_meas = z``; standard Kalman equations with ``P = (I - K H) P`` (12). No gating.
+    ``a_y = -g sin(phi)`` with ``H_acc``; yaw-rate update from gyro z; altimeter update
+    ``z_meas = z``; standard Kalman equations with ``P = (I - K H) P``. No gating.
 ``default``
     The seed with its weaknesses fixed. State ``[roll, pitch, yaw_rate, z, vz, accel_bias_z,
     gyro_bias_x, gyro_bias_y, body_vel_x, body_vel_y, accel_bias_x, accel_bias_y]``.
@@ -20,7 +20,7 @@ Models
       (air-relative) velocity ``u, v`` driven by gravity, ``du/dt = -g sin(theta) - c u -
       (q w - r v)``, ``dv/dt = g sin(phi) cos(theta) - c v - (r u - p w)``. Roll and pitch are
       observed through that dynamics, during manoeuvres as well; in steady flight it reduces to
-      the seed's eqs. (6)-(7). ``c`` = linear drag / mass (``drag_coeff_1_s``); a wrong ``c``
+      the seed's gravity-direction update. ``c`` = linear drag / mass (``drag_coeff_1_s``); a wrong ``c``
       changes the transients only, never the steady state. The accelerometer x/y biases are
       unobservable here (indistinguishable from a tilt without horizontal aiding); as states
       they keep the attitude covariance honest.
@@ -44,7 +44,7 @@ restarting (a reboot), re-initialise the filter.
 
 Noise is given as continuous-time densities; the discrete process noise of a step is
 ``Q = density**2 * dt`` with the gyro dt for the attitude/yaw-rate rows and the accelerometer dt
-for the vertical rows (the seed report only says Q is "tuned empirically"; this form keeps a
+for the vertical rows (the original design only says Q is "tuned empirically"; this form keeps a
 missing or late sample honest).
 """
 

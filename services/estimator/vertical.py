@@ -30,7 +30,12 @@ The thrust model is used only while it explains the accelerometer: commanded thr
 above ``thrust_min_model`` (airborne, our commands driving the motors), the low-passed residual
 of the accelerometer against the model within ``thrust_gate_m_s2`` for ``thrust_settle_s``, and
 the vehicle not held on the ground. A touchdown, a PX4 failsafe flying the vehicle, saturated
-motors or a wrong ``k_T`` all show as a residual and fall back to ``accel`` at once.
+motors or a wrong ``k_T`` all show as a residual and fall back to ``accel`` at once. All but one
+touchdown: at the command of a steady descent the ground holds the vehicle with zero acceleration,
+which is what the model expects of the descent; if the accelerometer missed the stop (a lost
+sample; PX4 SIH stops the vehicle without an impulse) only the altimeter can tell. Its innovation
+then drifts at the model's speed error, where an origin step is a constant: the gated altimeter is
+judged by that drift (``alt_jump_max_drift_m_s``).
 
 On the ground before the first take-off (``ground_lock``) the height is pinned to 0 and the
 vertical speed to 0, so the altimeter and GPS offsets are learnt; disarmed on the ground
@@ -81,6 +86,20 @@ class VerticalParams:
     gate_sigma: float = 5.0  # altimeter / GPS innovations beyond this many sigma are not fused
     alt_jump_s: float = 1.0  # the altimeter gated this long: it jumped (re-referenced: b_alt takes the step)
     alt_jump_ground_s: float = 0.3  # ... the same held on the ground, where the height is known to be 0
+    # in thrust mode the altimeter gated this long is judged by its innovation's drift: a constant is
+    # an origin step; drifting faster than alt_jump_max_drift_m_s, a speed error (a touchdown the
+    # accelerometer did not show: the model cannot tell standing on the ground from a steady
+    # descent). 1.5 s of a 10 Hz barometer of 6.5 cm give the drift to ~0.04 m/s (1 sigma)
+    alt_jump_thrust_s: float = 1.5
+    alt_jump_max_drift_m_s: float = 0.1
+    thrust_holdoff_s: float = 2.0  # after such a speed error, the thrust model waits this long
+    # k_T learnt wrong (a transient when the model first engaged) puts every residual out of the gate,
+    # and k_T is only learnt in the model: airborne on our commands with the residual out of the gate
+    # for thrust_relearn_s, a steady k_T implied by the accelerometer (its two halves within
+    # thrust_relearn_spread_m_s2) replaces it
+    thrust_relearn_s: float = 3.0
+    thrust_relearn_spread_m_s2: float = 0.5
+    thrust_relearn_sigma_m_s2: float = 0.5
     # after an altimeter reset (its origin moved: PX4 recalibrated its barometer) a sample this
     # soon that disagrees beyond the gate re-references again: PX4 announces the new calibration a
     # sample or two before its pressure altitude shows it
@@ -93,6 +112,19 @@ class VerticalParams:
     # ... in thrust mode: PX4 keeps flying the last command, which the model knows
     gap_model_sigma_m_s2: float = 0.2
     max_latency_s: float = 0.1  # altimeter latency compensation bound
+
+
+def _slope(samples: list[tuple[int, float]]) -> float:
+    """Least-squares slope (per second) of (t_us, value) samples; 0 for fewer than 3."""
+    n = len(samples)
+    if n < 3:
+        return 0.0
+    t_mean = sum(t for t, _ in samples) / n
+    v_mean = sum(v for _, v in samples) / n
+    stt = sum((t - t_mean) ** 2 for t, _ in samples)
+    if stt <= 0.0:
+        return 0.0
+    return sum((t - t_mean) * (v - v_mean) for t, v in samples) / stt * 1e6
 
 
 def _sym_update(P: list[list[float]], x: list[float], H: dict[int, float], y: float, r: float) -> float:
@@ -144,8 +176,15 @@ class VerticalFilter:
         self._resid_lp = 0.0
         self._model_ok_since: int | None = None
         self._alt_gated_since: int | None = None
+        self._gated_inn: list[tuple[int, float]] = []  # (t_us, innovation) while gated: step or ramp?
         self._reref_until_us = -(1 << 62)
+        self._model_blocked_until_us = -(1 << 62)
+        # k_T implied by the accelerometer while the model is out of the gate: since, sums of the two halves
+        self._relearn_since: int | None = None
+        self._relearn_sums = [0.0, 0.0, 0.0, 0.0]  # first half: sum, count; second half: sum, count
+        self.thrust_gain_relearns = 0
         self.alt_jumps = 0
+        self.speed_errors = 0  # of those in thrust mode, the ones that were a speed error
         self.inn_alt = math.nan
         self.nis_alt = math.nan
         self.inn_gps = math.nan
@@ -173,6 +212,10 @@ class VerticalFilter:
         self._model_ok_since = None
         self._resid_lp = 0.0
         self._alt_gated_since = None
+        self._gated_inn.clear()
+        # times on the sample clock: a reset may come with a new clock (PX4 rebooted)
+        self._reref_until_us = self._model_blocked_until_us = -(1 << 62)
+        self._relearn_since = None
         self._thrust.clear()
         self.thrust_lag = 0.0
 
@@ -227,8 +270,13 @@ class VerticalFilter:
         resid = az - x[BA] + x[KT] * self.thrust_lag + c * w_body  # accelerometer minus thrust model
         lp = dt / p.thrust_residual_tau_s
         self._resid_lp += (lp if lp < 1.0 else 1.0) * (resid - self._resid_lp)
-        model = (p.thrust_model and cmd is not None and not clipped and not self.ground_lock and not self.at_rest
-                 and self.thrust_lag >= p.thrust_min_model and abs(self._resid_lp) < p.thrust_gate_m_s2)
+        usable = (p.thrust_model and cmd is not None and not clipped and not self.ground_lock and not self.at_rest
+                  and self.thrust_lag >= p.thrust_min_model and t_us >= self._model_blocked_until_us)
+        model = usable and abs(self._resid_lp) < p.thrust_gate_m_s2
+        if usable and not model:
+            self._relearn_thrust_gain(t_us, resid)
+        else:
+            self._relearn_since = None
         if model:
             if self._model_ok_since is None:
                 self._model_ok_since = t_us
@@ -292,6 +340,38 @@ class VerticalFilter:
             _sym_update(P, x, {Z: 1.0}, -x[Z], p.ground_z_meas_m ** 2)
         if self.ground_lock or self.at_rest:
             _sym_update(P, x, {VZ: 1.0}, -x[VZ], p.ground_vz_meas_m_s ** 2)
+
+    def _relearn_thrust_gain(self, t_us: int, resid: float) -> None:
+        """Airborne on our commands, the model out of the gate: collect the k_T that would explain
+        the accelerometer (``resid = (k_T - k_T') T_lag``); after ``thrust_relearn_s``, if it held
+        steady, it replaces k_T (its covariance reopened, correlations dropped)."""
+        p = self.p
+        x, P = self.x, self.P
+        implied = x[KT] - resid / self.thrust_lag
+        if self._relearn_since is None:
+            self._relearn_since = t_us
+            self._relearn_sums = [0.0, 0.0, 0.0, 0.0]
+        sums = self._relearn_sums
+        half = 0 if t_us - self._relearn_since < p.thrust_relearn_s * 5e5 else 2
+        sums[half] += implied
+        sums[half + 1] += 1.0
+        if t_us - self._relearn_since < p.thrust_relearn_s * 1e6:
+            return
+        self._relearn_since = None
+        if sums[1] < 10 or sums[3] < 10:
+            return
+        first, second = sums[0] / sums[1], sums[2] / sums[3]
+        k = 0.5 * (first + second)
+        init = p.thrust_gain_init_m_s2
+        if abs(first - second) > p.thrust_relearn_spread_m_s2 or not (0.5 * init <= k <= 2.0 * init):
+            return  # not a wrong gain: something else drives the vehicle (PX4 itself, the ground)
+        self.thrust_gain_relearns += 1
+        x[KT] = k
+        for j in range(N):
+            if j != KT:
+                P[KT][j] = P[j][KT] = 0.0
+        P[KT][KT] = p.thrust_relearn_sigma_m_s2 ** 2
+        self._resid_lp = 0.0
 
     def coast(self, gap_s: float) -> None:
         """Lost IMU samples: predict over the missing time. In thrust mode the model carries the
@@ -359,21 +439,35 @@ class VerticalFilter:
             self.alt_gated += 1
             if self._alt_gated_since is None:
                 self._alt_gated_since = t_us
-            elif t_us - self._alt_gated_since > (p.alt_jump_ground_s if self.ground_lock else p.alt_jump_s) * 1e6:
+                self._gated_inn.clear()
+            self._gated_inn.append((t_us, y))
+            if t_us - self._alt_gated_since > self._jump_after_s() * 1e6:
                 self._alt_gated_since = None
                 self.alt_jumps += 1
-                if self.mode == "thrust" or self.ground_lock:
+                drift = _slope(self._gated_inn)
+                if self.ground_lock or (self.mode == "thrust" and abs(drift) <= p.alt_jump_max_drift_m_s):
                     # the thrust model and the accelerometer agree (or the vehicle sits on the
-                    # ground): the altimeter's origin moved (a recalibration), not the vehicle:
-                    # b_alt takes the step
+                    # ground) and the disagreement is a constant: the altimeter's origin moved (a
+                    # recalibration), not the vehicle: b_alt takes the step
                     x[BB] += y
                     P[BB][BB] += y * y
                     return False, True
-                # accel mode: a drifted vz or bias is the likelier culprit: reopen the height and
-                # speed (correlations dropped) and fuse this sample
+                # accel mode, or a drifting disagreement (the model's speed is wrong: a touchdown
+                # whose stop the accelerometer never showed): reopen the height and speed
+                # (correlations dropped) and fuse this sample
                 T = p.alt_jump_s
                 P[Z][Z] += y * y
-                P[VZ][VZ] = max(P[VZ][VZ], p.init_vz_sigma_m_s ** 2, y * y / (T * T))
+                if self.mode == "thrust":
+                    # the innovation falls as fast as the model's speed is wrong: take that out now
+                    # (the altimeter alone would ring it out over seconds), and leave the model
+                    self.speed_errors += 1
+                    x[VZ] += drift
+                    P[VZ][VZ] = max(P[VZ][VZ], p.init_vz_sigma_m_s ** 2)
+                    self._model_blocked_until_us = t_us + int(p.thrust_holdoff_s * 1e6)
+                    self._model_ok_since = None
+                    self.mode = "accel"
+                else:
+                    P[VZ][VZ] = max(P[VZ][VZ], p.init_vz_sigma_m_s ** 2, y * y / (T * T))
                 for j in range(N):
                     for i in (Z, VZ):
                         if j != i:
@@ -384,6 +478,12 @@ class VerticalFilter:
         self._alt_gated_since = None
         _sym_update(P, x, h, y, p.alt_meas_m ** 2)
         return True, False
+
+    def _jump_after_s(self) -> float:
+        p = self.p
+        if self.ground_lock:
+            return p.alt_jump_ground_s
+        return p.alt_jump_thrust_s if self.mode == "thrust" else p.alt_jump_s
 
     def gps_altitude(self, alt_msl_m: float, v_acc_m: float) -> bool:
         """One GPS altitude (AMSL, m). Returns whether it was fused."""

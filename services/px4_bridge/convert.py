@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+from schemas.enums import LandedState
 from schemas.messages import BaroAltitude, GpsSample, GroundTruth, ImuSample, LocalPosition, Px4Attitude, VehicleStatus
 from services import px4_mavlink as mav
 from services import px4_modes as modes
@@ -236,7 +237,7 @@ class VehicleState:
         self.nav_state = -1
         self.nav_state_name = "UNKNOWN"
         self.system_status = 0
-        self.landed_state = 0
+        self.landed_state = LandedState.UNDEFINED
         self.battery_remaining_pct = -1
         self.prearm_ok: bool | None = None
         self.vehicle_type = 0
@@ -257,6 +258,7 @@ class VehicleState:
         return self._key() != before
 
     def on_extended_sys_state(self, landed_state: int) -> bool:
+        landed_state = LandedState.of(landed_state)  # one MAVLink does not define: UNDEFINED
         changed = landed_state != self.landed_state
         self.landed_state = landed_state
         return changed

@@ -14,13 +14,24 @@ reason:
 - ``body_rates_range``, ``position_range``, ``velocity_range``, ``yaw_range``: beyond sane limits;
 - ``stale``: older than the deadline (or without a timestamp); ``future``: ahead of the host clock
   by more than the allowed skew;
-- ``duplicate``: not newer than the last setpoint of its kind already sent (each setpoint is
-  sent at most once, and never an older one after a newer). When the host clock steps back, the
+- ``duplicate``: not newer than the last setpoint of its kind from the same source already sent
+  (each setpoint is sent at most once, and never an older one after a newer). Each source's
+  stream is judged on its own: one source's timestamps (a stream stamped ahead of the clock, say)
+  never make another's look old. When the host clock steps back, the
   last sent time is ahead of the clock; once it is further ahead than the allowed future skew it is
   forgotten (``clock_resets`` counts this), so the stream resumes at once instead of being refused
   as "duplicate" for as long as the step. Nothing old can slip through: a setpoint stamped before
   the step is now "future", and one stamped after it is checked against the new reference;
+- ``other_source``: another source holds the vehicle. One source at a time flies it: the holder
+  is the source whose setpoint was forwarded last, and another one takes over only once the holder
+  has had nothing forwarded for ``handover_s``. A second controller started by mistake is refused
+  (and sees it in the vehicle status) instead of interleaving its setpoints with the first's;
 - ``link_down``: no autopilot to send to.
+
+Every source (the ``source`` a setpoint names; the mesh's access control decides who may publish
+setpoints at all) is reported with its counts and how old its setpoints arrive
+(:meth:`SetpointGate.source_stats`), so the controller can see that its own setpoints are refused
+and fail safe, and a clock offset between two hosts is measured rather than trusted.
 
 The gate never produces a setpoint of its own: nothing here repeats an old one, so if the
 controller stops, PX4's offboard-loss failsafe fires as it must.
@@ -32,15 +43,18 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from schemas.messages import AttitudeSetpoint, PositionSetpoint
+from schemas.messages import AttitudeSetpoint, PositionSetpoint, SetpointSourceStats
 from services import px4_mavlink as mav
 
 REASONS = (
     "malformed", "non_finite", "quaternion_norm", "thrust_missing", "thrust_ambiguous", "thrust_range",
     "thrust_body_range", "thrust_body_direction", "body_rates_range", "position_range", "velocity_range",
-    "yaw_range", "stale", "future", "duplicate", "link_down",
+    "yaw_range", "stale", "future", "duplicate", "other_source", "link_down",
 )
 _RECENT = 256  # stamps of the last setpoints sent, per kind: never the same one twice, even across a clock step
+_MAX_SOURCES = 16  # sources tracked at once (the least recently heard is forgotten): bounded memory
+_ARRIVAL_AGES = 32  # arrival ages kept per source for the median
+MAX_SOURCE_CHARS = 80
 
 
 @dataclass(frozen=True)
@@ -51,6 +65,19 @@ class GateConfig:
     max_body_rate_rad_s: float = 20.0
     max_abs_position_m: float = 10_000.0
     max_speed_m_s: float = 50.0
+    handover_s: float = 0.5  # another source may take the vehicle once the holder had nothing forwarded this long
+
+
+@dataclass
+class SourceTrack:
+    """What the gate did with one source's setpoints."""
+
+    forwarded: int = 0
+    rejected: int = 0
+    last_rejection: str = ""
+    last_rx_us: int = 0
+    last_forwarded_us: int = 0
+    arrival_ages_us: deque = field(default_factory=lambda: deque(maxlen=_ARRIVAL_AGES))
 
 
 @dataclass(frozen=True)
@@ -98,8 +125,11 @@ class SetpointGate:
     rejections: dict[str, int] = field(default_factory=dict)
     forwarded: int = 0
     clock_resets: int = 0  # duplicate references dropped because the host clock stepped back
-    _last_t_us: dict[str, int] = field(default_factory=dict)
-    _recent: dict[str, tuple[deque, set]] = field(default_factory=dict)
+    handovers: int = 0  # the vehicle passed from one source to another
+    holder: str | None = None  # the source whose setpoint was forwarded last
+    sources: dict[str, SourceTrack] = field(default_factory=dict)
+    _last_t_us: dict[tuple[str, str], int] = field(default_factory=dict)
+    _recent: dict[tuple[str, str], tuple[deque, set]] = field(default_factory=dict)
 
     # --- bookkeeping --------------------------------------------------------------------
 
@@ -107,7 +137,39 @@ class SetpointGate:
         self.rejections[reason] = self.rejections.get(reason, 0) + 1
         return Verdict(False, reason, detail)
 
-    def _timing(self, kind: str, t_us: int, now_us: int) -> Verdict | None:
+    def _track(self, source: str, now_us: int) -> SourceTrack:
+        track = self.sources.get(source)
+        if track is None:
+            if len(self.sources) >= _MAX_SOURCES:
+                victims = [s for s in self.sources if s != self.holder]
+                self.sources.pop(min(victims, key=lambda s: self.sources[s].last_rx_us))
+            track = self.sources[source] = SourceTrack()
+        track.last_rx_us = now_us
+        return track
+
+    def _judged(self, source: str, t_us: int, now_us: int, verdict: Verdict) -> Verdict:
+        """Book ``verdict`` on ``source``'s track."""
+        track = self._track(source, now_us)
+        if t_us > 0:
+            track.arrival_ages_us.append(now_us - t_us)
+        if verdict.ok:
+            track.forwarded += 1
+            track.last_forwarded_us = now_us
+        else:
+            track.rejected += 1
+            track.last_rejection = verdict.reason
+        return verdict
+
+    def _holder_check(self, source: str, now_us: int) -> Verdict | None:
+        holder = self.holder
+        if holder is None or holder == source:
+            return None
+        held = self.sources.get(holder)
+        if held is not None and now_us - held.last_forwarded_us < self.config.handover_s * 1e6:
+            return self.reject("other_source", f"the vehicle is held by {holder or '(unnamed)'}")
+        return None
+
+    def _timing(self, kind: str, source: str, t_us: int, now_us: int) -> Verdict | None:
         c = self.config
         if t_us <= 0:
             return self.reject("stale", "no timestamp (t_us = 0)")
@@ -116,32 +178,58 @@ class SetpointGate:
             return self.reject("stale", f"{age_us / 1000:.1f} ms old (deadline {c.deadline_s * 1000:.0f} ms)")
         if -age_us > c.future_skew_s * 1e6:
             return self.reject("future", f"{-age_us / 1000:.1f} ms in the future")
-        last = self._last_t_us.get(kind)
+        stream = (kind, source)
+        last = self._last_t_us.get(stream)
         if last is not None and last - now_us > c.future_skew_s * 1e6:
             # the last setpoint sent is now "from the future": our clock stepped back since
-            self._last_t_us.pop(kind)
+            self._last_t_us.pop(stream)
             self.clock_resets += 1
             last = None
         if last is not None and t_us <= last:
             return self.reject("duplicate", f"t_us {t_us} not newer than the last sent {last}")
-        recent = self._recent.get(kind)
+        recent = self._recent.get(stream)
         if recent is not None and t_us in recent[1]:
             return self.reject("duplicate", f"t_us {t_us} was sent already (before the host clock stepped back)")
-        return None
+        return self._holder_check(source, now_us)
 
-    def _accept(self, kind: str, cmd: AttitudeCommand | PositionCommand) -> Verdict:
-        self._last_t_us[kind] = cmd.t_us
-        order, seen = self._recent.setdefault(kind, (deque(), set()))
+    def _accept(self, kind: str, source: str, cmd: AttitudeCommand | PositionCommand) -> Verdict:
+        stream = (kind, source)
+        self._last_t_us[stream] = cmd.t_us
+        order, seen = self._recent.setdefault(stream, (deque(), set()))
         order.append(cmd.t_us)
         seen.add(cmd.t_us)
         if len(order) > _RECENT:
             seen.discard(order.popleft())
+        if len(self._recent) > 2 * _MAX_SOURCES:  # streams of sources long gone
+            live = set(self.sources) | {source}
+            for k in [k for k in self._recent if k[1] not in live]:
+                self._recent.pop(k)
+                self._last_t_us.pop(k, None)
+        if self.holder != source:
+            if self.holder is not None:
+                self.handovers += 1
+            self.holder = source
         self.forwarded += 1
         return Verdict(True, command=cmd)
+
+    def source_stats(self, now_us: int) -> list[SetpointSourceStats]:
+        """Each tracked source, the holder first."""
+        out = []
+        for name, t in sorted(self.sources.items(), key=lambda kv: (kv[0] != self.holder, -kv[1].last_rx_us)):
+            ages = sorted(t.arrival_ages_us)
+            median = ages[len(ages) // 2] / 1000 if ages else math.nan
+            out.append(SetpointSourceStats(source=name, forwarded=t.forwarded, rejected=t.rejected,
+                                           last_rejection=t.last_rejection, arrival_age_ms=round(median, 3),
+                                           last_rx_age_s=round((now_us - t.last_rx_us) / 1e6, 3)))
+        return out
 
     # --- attitude -----------------------------------------------------------------------
 
     def check_attitude(self, sp: AttitudeSetpoint, now_us: int, link_up: bool = True) -> Verdict:
+        source = str(sp.source)[:MAX_SOURCE_CHARS]
+        return self._judged(source, sp.t_us, now_us, self._check_attitude(sp, source, now_us, link_up))
+
+    def _check_attitude(self, sp: AttitudeSetpoint, source: str, now_us: int, link_up: bool) -> Verdict:
         c = self.config
         q = sp.q_wxyz
         thrust, tb, rates = sp.thrust, sp.thrust_body, sp.body_rates_frd_rad_s
@@ -167,7 +255,7 @@ class SetpointGate:
                                    f"thrust_body[2] = {tb[2]} > 0 points down (upward thrust is negative z)")
         if rates is not None and not all(abs(v) <= c.max_body_rate_rad_s for v in rates):
             return self.reject("body_rates_range", f"body rates {tuple(rates)} beyond {c.max_body_rate_rad_s} rad/s")
-        bad = self._timing("attitude", sp.t_us, now_us)
+        bad = self._timing("attitude", source, sp.t_us, now_us)
         if bad is not None:
             return bad
         if not link_up:
@@ -178,11 +266,15 @@ class SetpointGate:
             thrust_body=None if tb is None else (float(tb[0]), float(tb[1]), float(tb[2])),
             body_rates=None if rates is None else (float(rates[0]), float(rates[1]), float(rates[2])),
         )
-        return self._accept("attitude", cmd)
+        return self._accept("attitude", source, cmd)
 
     # --- position -----------------------------------------------------------------------
 
     def check_position(self, sp: PositionSetpoint, now_us: int, link_up: bool = True) -> Verdict:
+        source = str(sp.source)[:MAX_SOURCE_CHARS]
+        return self._judged(source, sp.t_us, now_us, self._check_position(sp, source, now_us, link_up))
+
+    def _check_position(self, sp: PositionSetpoint, source: str, now_us: int, link_up: bool) -> Verdict:
         c = self.config
         vel = (sp.vx_ned_m_s, sp.vy_ned_m_s, sp.vz_ned_m_s)
         given = [v for v in vel if v is not None]
@@ -194,7 +286,7 @@ class SetpointGate:
             return self.reject("yaw_range", f"yaw {sp.yaw_rad} rad")
         if not all(abs(v) <= c.max_speed_m_s for v in given):
             return self.reject("velocity_range", f"velocity beyond {c.max_speed_m_s} m/s")
-        bad = self._timing("position", sp.t_us, now_us)
+        bad = self._timing("position", source, sp.t_us, now_us)
         if bad is not None:
             return bad
         if not link_up:
@@ -203,7 +295,7 @@ class SetpointGate:
             t_us=sp.t_us, position_ned_m=(float(sp.x_ned_m), float(sp.y_ned_m), float(sp.z_ned_m)),
             yaw_rad=float(sp.yaw_rad), velocity_ned_m_s=tuple(None if v is None else float(v) for v in vel),
         )
-        return self._accept("position", cmd)
+        return self._accept("position", source, cmd)
 
 
 # --- to MAVLink fields ----------------------------------------------------------------------

@@ -4,11 +4,44 @@ clock offset. Pure; times come in as arguments (``now`` monotonic seconds, ``*_n
 
 from __future__ import annotations
 
+import enum
 from collections import deque
+
+from services import px4_mavlink as mav
+
+
+class Admit(enum.Enum):
+    ACCEPT = "accept"  # from our autopilot
+    FOUND = "found"  # the first heartbeat of an autopilot: from now on it is ours
+    OTHER_SYSTEM = "other_system"  # anything else (a GCS, another vehicle, before discovery)
+
+
+class AutopilotPin:
+    """The one autopilot the bridge talks to: its system id configured, or learnt once from the
+    first HEARTBEAT of an autopilot component (not a GCS, not MAV_AUTOPILOT_INVALID); from then
+    on everything from another system id is counted and dropped. (Another process on the same
+    system id is a different matter: the transport pins the peer address.)"""
+
+    def __init__(self, system: int | None, component: int) -> None:
+        self.system = system
+        self.component = component
+
+    def admit(self, sysid: int, compid: int, heartbeat: tuple[int, int] | None = None) -> Admit:
+        """``heartbeat``: (autopilot, type) when the message is a HEARTBEAT."""
+        if self.system is None:
+            if (heartbeat is not None and compid == self.component
+                    and heartbeat[0] != mav.MAV_AUTOPILOT_INVALID and heartbeat[1] != mav.MAV_TYPE_GCS):
+                self.system = sysid
+                return Admit.FOUND
+            return Admit.OTHER_SYSTEM
+        return Admit.ACCEPT if sysid == self.system else Admit.OTHER_SYSTEM
 
 
 class LinkMonitor:
-    """Up while the autopilot's HEARTBEAT is younger than ``timeout_s``.
+    """Up from the autopilot's first HEARTBEAT while anything from it (a heartbeat or any other
+    message, ``on_message``) is younger than ``timeout_s``: on a lossy link three heartbeats in a
+    row can be lost (at 20 % loss, once a couple of minutes) while the 250 Hz IMU stream says the
+    autopilot is there all along.
 
     ``on_heartbeat`` returns "up" on the first heartbeat, "reconnected" on the first one after the
     link was declared lost, else None; ``check`` returns "lost" once when the timeout passes.
@@ -17,6 +50,7 @@ class LinkMonitor:
     def __init__(self, timeout_s: float = 3.0) -> None:
         self.timeout_s = timeout_s
         self.last_heartbeat: float | None = None
+        self.last_message: float | None = None
         self.up = False
         self.ever_up = False
         self.reconnects = 0
@@ -33,8 +67,12 @@ class LinkMonitor:
         self.ever_up = True
         return "up"
 
+    def on_message(self, now: float) -> None:
+        self.last_message = now
+
     def check(self, now: float) -> str | None:
-        if self.up and self.last_heartbeat is not None and now - self.last_heartbeat > self.timeout_s:
+        heard = max(t for t in (self.last_heartbeat, self.last_message, -float("inf")) if t is not None)
+        if self.up and now - heard > self.timeout_s:
             self.up = False
             self.losses += 1
             return "lost"

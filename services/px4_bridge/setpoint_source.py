@@ -36,12 +36,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with Service(args.name, conf) as svc:
         pub = svc.publisher(keys.ATTITUDE_SETPOINT)
+        source = svc.source_name
         period = 1.0 / args.rate_hz
         t_end = time.monotonic() + args.duration_s
         nxt = time.monotonic()
         sent = 0
         while not svc.stopping and time.monotonic() < t_end:
-            pub.put(AttitudeSetpoint(t_us=now_us(), q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=args.thrust))
+            pub.put(AttitudeSetpoint(t_us=now_us(), q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=args.thrust, source=source))
             sent += 1
             svc.counters["sent"] = sent
             nxt += period

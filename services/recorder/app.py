@@ -17,7 +17,7 @@ from pathlib import Path
 from schemas import keys
 from services import __version__
 from services.recorder.mcap_sink import McapSink
-from services.runtime import ConfigError, RuntimeConfig, Service, add_runtime_args, build_config
+from services.runtime import ConfigError, RuntimeConfig, Service, add_runtime_args, build_config, memory
 
 
 @dataclass
@@ -49,6 +49,7 @@ def run(conf: RecorderConfig) -> int:
         print(f"recorder: cannot create {conf.output}: {exc}", file=sys.stderr)
         return 2
     failures: list[Exception] = []
+    mmap_fixed = memory.fix_mmap_threshold()  # the 8 MiB MCAP chunks: see services/runtime/memory.py
     with Service("recorder", conf.runtime) as svc:
         pending: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
 
@@ -60,7 +61,13 @@ def run(conf: RecorderConfig) -> int:
                         return
                     if not sink.write(*item):
                         svc.count_rejection(item[0], "not a known key or not decodable")
+                    # what waits to be written: a queue that keeps growing is a writer slower
+                    # than the mesh (memory grows, the file lags; SIGTERM still drains it all)
+                    depth = pending.qsize()
                     svc.counters["written"] = sink.written
+                    svc.counters["queued"] = depth
+                    if depth > svc.counters["queued_max"]:
+                        svc.counters["queued_max"] = depth
             except Exception as exc:  # a full disk, most likely: the service stops and says so
                 failures.append(exc)
                 raise
@@ -79,11 +86,13 @@ def run(conf: RecorderConfig) -> int:
             svc.log.info("recording closed", extra={"fields": {"path": str(conf.output),
                                                                 "messages": sink.written}})
 
+        svc.counters.update(written=0, queued=0, queued_max=0)  # every key before the health thread copies
         writer_thread = svc.spawn(writer, "writer")
         pattern = f"{keys.ROOT}/**" if conf.all_vehicles else keys.all_keys(svc.vehicle)
         sub = svc.subscribe_raw(pattern, lambda k, b, t: pending.put((k, b, t)))
         svc.on_stop(finish)
-        svc.log.info("recording", extra={"fields": {"path": str(conf.output), "keys": pattern}})
+        svc.log.info("recording", extra={"fields": {"path": str(conf.output), "keys": pattern,
+                                                    "mmap_threshold_fixed": mmap_fixed}})
         svc.run_forever()
     return 1 if failures else 0
 

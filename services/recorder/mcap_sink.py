@@ -31,6 +31,9 @@ def topic_for_key(key: str) -> Topic | None:
     return None
 
 
+CHUNK_BYTES = 8 * 1024 * 1024
+
+
 class McapSink:
     """Writes decoded messages as JSON; one channel per key, one schema per message type."""
 
@@ -38,7 +41,10 @@ class McapSink:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: BinaryIO = self.path.open("wb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        # 8 MiB chunks: the writer keeps one index entry per chunk for the file's summary (about
+        # 1.5 kB with a dozen channels); at 1 MiB a 30 min flight at 1 kHz made 9000 of them,
+        # 14 MB of growth. SIGTERM flushes the open chunk; only a SIGKILL loses it (~2 s at 1 kHz).
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=CHUNK_BYTES)
         self._writer.start(profile="", library=f"flightstack-recorder schema v{SCHEMA_VERSION}")
         if metadata:
             self._writer.add_metadata("flightstack", metadata)
@@ -121,16 +127,39 @@ def _type_info(struct: type) -> msgspec.inspect.Type:
     return msgspec.inspect.type_info(struct)
 
 
-def read_mcap(path: Path) -> dict[str, list]:
-    """Every message of a flightstack recording, decoded into its Struct, per key, in log order."""
+def read_mcap(path: Path, topics: set[str] | None = None, counts: dict[str, int] | None = None,
+              drop_fields: frozenset[str] = frozenset(),
+              max_rate_hz: dict[str, float] | None = None) -> dict[str, list]:
+    """Every message of a flightstack recording, decoded into its Struct, per key, in log order.
+
+    ``topics``: decode only these keys (a long flight's IMU and estimator streams are millions of
+    messages); ``counts`` is filled with the number of messages of every key, decoded or not;
+    ``drop_fields``: top-level fields left at their defaults (e.g. an estimate's covariance,
+    225 numbers a sample); ``max_rate_hz``: keys decimated to at most this rate (by receive
+    time; the first message is always kept)."""
     from mcap.reader import make_reader
 
     out: dict[str, list] = {}
+    min_gap_ns = {k: int(1e9 / hz) for k, hz in (max_rate_hz or {}).items() if hz > 0}
+    last_kept_ns: dict[str, int] = {}
     with Path(path).open("rb") as f:
         for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            if counts is not None:
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if topics is not None and channel.topic not in topics:
+                continue
+            gap = min_gap_ns.get(channel.topic)
+            if gap is not None:
+                last = last_kept_ns.get(channel.topic)
+                if last is not None and message.log_time - last < gap:
+                    continue
+                last_kept_ns[channel.topic] = message.log_time
             struct = SCHEMAS_BY_NAME.get(schema.name) if schema else None
             if struct is None:
                 continue
-            doc = _nan_back(_type_info(struct), json.loads(message.data))
+            raw = json.loads(message.data)
+            for name in drop_fields:
+                raw.pop(name, None)
+            doc = _nan_back(_type_info(struct), raw)
             out.setdefault(channel.topic, []).append(msgspec.convert(doc, struct))
     return out

@@ -38,8 +38,8 @@ from typing import Any
 from schemas import keys
 
 SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
-OPERATOR = "operator"
-OBSERVER = "observer"
+OPERATOR = keys.OPERATOR
+OBSERVER = keys.OBSERVER
 ROUTER = "router"
 IDENTITIES = (*SERVICES, OPERATOR, OBSERVER, ROUTER)
 CA_CERT = "ca.pem"
@@ -47,31 +47,11 @@ CA_KEY = "ca.key"
 VALID_DAYS = 365
 _NAME_RE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 
-# Which identity owns each key (may publish on it; for a query key: may answer it).
-OWNERS: dict[str, tuple[str, ...]] = {
-    keys.IMU.name: ("px4_bridge",),
-    keys.LOCAL_POSITION.name: ("px4_bridge",),
-    keys.BARO.name: ("px4_bridge",),
-    keys.GPS.name: ("px4_bridge",),
-    keys.ATTITUDE.name: ("px4_bridge",),
-    keys.VEHICLE_STATUS.name: ("px4_bridge",),
-    keys.STATUSTEXT.name: ("px4_bridge",),
-    keys.COMMAND_ACK.name: ("px4_bridge",),
-    keys.PX4_GROUND_TRUTH.name: ("px4_bridge",),
-    keys.ATTITUDE_SETPOINT.name: ("controller",),
-    keys.POSITION_SETPOINT.name: ("controller",),
-    keys.VEHICLE_COMMAND.name: ("px4_bridge",),
-    keys.OPERATOR_COMMAND.name: ("px4_bridge",),
-    keys.ESTIMATOR_STATE.name: ("estimator",),
-    keys.CONTROLLER_STATUS.name: ("controller",),
-    keys.GROUND_TRUTH.name: ("sim",),
-}
-# Who may ask each command queryable. Only the operator key can carry a dangerous command
-# (a forced disarm in the air), so the bridge knows an operator asked.
-COMMAND_ASKERS: dict[str, tuple[str, ...]] = {
-    keys.VEHICLE_COMMAND.name: ("controller", OPERATOR),
-    keys.OPERATOR_COMMAND.name: (OPERATOR,),
-}
+# Which identity owns each key (may publish on it; for a query key: may answer it), and who may
+# ask each command queryable, from the key table (schemas/keys.py). Only the operator key can
+# carry a dangerous command (a forced disarm in the air), so the bridge knows an operator asked.
+OWNERS: dict[str, tuple[str, ...]] = {t.name: t.owners for t in keys.TOPICS if t is not keys.SERVICE_STATUS}
+COMMAND_ASKERS: dict[str, tuple[str, ...]] = {t.name: t.readers for t in keys.TOPICS if t.kind == "query"}
 
 
 class CredentialsError(ValueError):

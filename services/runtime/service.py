@@ -34,6 +34,7 @@ from schemas import keys
 from schemas.codec import DecodeError, decode, encode
 from schemas.keys import Topic
 from schemas.messages import Message, ServiceStatus
+from services.runtime import memory
 from services.runtime.config import RuntimeConfig
 from services.runtime.log import RateLimitedLog, setup_logging
 
@@ -100,10 +101,12 @@ class Service:
         self._lock = threading.Lock()
         self.session: zenoh.Session | None = None
         self.exit_reason = ""
+        self.failed_thread: str | None = None  # the name of a spawned thread that raised (the service stops)
 
     # --- lifecycle ----------------------------------------------------------------------
 
     def __enter__(self) -> Service:
+        memory.fix_mmap_threshold()  # before the session's buffers: see memory.py
         if self._install_signals and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self._on_signal)
             signal.signal(signal.SIGINT, self._on_signal)
@@ -210,6 +213,7 @@ class Service:
             except Exception:
                 self.log.exception("thread %s failed; stopping the service", name)
                 self.exit_reason = f"thread {name} failed"
+                self.failed_thread = name
                 self.stop_event.set()
 
         t = threading.Thread(target=guarded, name=f"{self.name}-{name}", daemon=True)
@@ -224,7 +228,13 @@ class Service:
         self.detail = detail
 
     def _health_loop(self) -> None:
+        next_trim = mono_s() + memory.TRIM_PERIOD_S
         while not self.stop_event.wait(self.config.health_period_s):
+            if mono_s() >= next_trim:
+                next_trim += memory.TRIM_PERIOD_S
+                took_ms = memory.trim_heap()
+                if took_ms is not None:
+                    self.counters["heap_trim_ms"] = round(took_ms, 3)
             self.publish_health()
 
     def publish_health(self) -> None:
@@ -245,6 +255,13 @@ class Service:
 
     def key(self, topic: Topic) -> str:
         return topic.key(self.vehicle)
+
+    @property
+    def source_name(self) -> str:
+        """Who this is on the mesh, as setpoints name their source: the identity (or the service's
+        name on an open mesh) and this session's Zenoh id, so that two instances differ."""
+        assert self.session is not None, "the session is not open"
+        return f"{self.config.identity or self.name}@{str(self.session.info.zid())[:8]}"
 
     def publisher(self, topic: Topic, key: str | None = None, **opts: Any) -> TypedPublisher:
         pub = TypedPublisher(self, key or self.key(topic), topic.schema, **opts)

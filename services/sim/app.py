@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 
 from schemas import keys
+from services import px4_mavlink as mav
 from services.runtime import RuntimeConfig, Service, add_runtime_args, build_config
 from services.sim.batch import truth_message
 from services.sim.core import SimCore
@@ -51,6 +52,9 @@ class SimConfig:
     max_catchup_s: float = 0.004
     params: SimParams = field(default_factory=SimParams)
     runtime: RuntimeConfig | None = None
+    # an autopilot that signs (MAVLink 2 signing): signs what it sends, drops what is not signed
+    # with this secret; None: unsigned, as PX4 v1.17 SITL
+    signing_key: bytes | None = None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,10 +81,14 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("MAVLink link (PX4 SITL API link)")
     g.add_argument("--instance", type=int, default=0, help="PX4 SITL instance i (ports 14580+i / 14540+i, sysid i+1)")
     g.add_argument("--mavlink-bind-port", type=int, help="UDP port the autopilot listens on (default 14580+i)")
-    g.add_argument("--mavlink-target-port", type=int, help="UDP port it sends to (default 14540+i)")
+    g.add_argument("--mavlink-target-port", type=int,
+                   help="UDP port it sends to (default 14540+i; 14549 above instance 9, as PX4)")
     g.add_argument("--mavlink-host", default="127.0.0.1", help="host it sends to (default 127.0.0.1)")
     g.add_argument("--mavlink-bind-host", default="0.0.0.0", help="address it binds (default 0.0.0.0, as PX4)")
     g.add_argument("--sysid", type=int, help="MAVLink system id (default i+1)")
+    g.add_argument("--mavlink-signing-key", metavar="FILE",
+                   help="behave as an autopilot with MAVLink 2 signing on: sign everything, drop what is not "
+                        "signed with this secret (64 hex digits or a passphrase); default unsigned, as PX4 SITL")
     s = p.add_argument_group("simulation")
     s.add_argument("--seed", type=int, default=0, help="random seed (noise, biases, gusts); default 0")
     s.add_argument("--noise", type=float, default=1.0, help="scale of every sensor noise/drift (0 = ideal); default 1")
@@ -122,13 +130,16 @@ def make_config(args: argparse.Namespace) -> SimConfig:
         bind_host=args.mavlink_bind_host,
         bind_port=args.mavlink_bind_port if args.mavlink_bind_port is not None else API_BIND_BASE + i,
         target_host=args.mavlink_host,
-        target_port=args.mavlink_target_port if args.mavlink_target_port is not None else API_TARGET_BASE + i,
+        # as PX4: every instance above 9 sends to 14549 (px4-rc.mavlink)
+        target_port=(args.mavlink_target_port if args.mavlink_target_port is not None
+                     else API_TARGET_BASE + min(i, 9)),
         sysid=args.sysid if args.sysid is not None else i + 1,
         seed=args.seed,
         noise=args.noise,
         truth_hz=args.truth_hz,
         highres_imu_hz=args.highres_imu_hz,
         params=params,
+        signing_key=mav.load_signing_key(args.mavlink_signing_key) if args.mavlink_signing_key else None,
     )
     for port in (conf.bind_port, conf.target_port):
         if not 1 <= port <= 65535:
@@ -158,6 +169,9 @@ class RealTimeSim:
                                 compid=conf.compid, counters=counters,
                                 stream_hz={STREAMS[105][0]: conf.highres_imu_hz},
                                 on_truth=on_truth if publish_truth is not None else None, truth_hz=conf.truth_hz)
+        if conf.signing_key is not None:
+            mav.setup_signing(self.link.mav, conf.signing_key)
+            mav.setup_signing(self.link.parser, conf.signing_key)
         self.wake_steps = core.base_div
         self.hz = conf.params.physics_hz
 

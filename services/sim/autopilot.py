@@ -1,7 +1,8 @@
-"""The emulated PX4: commander (arming, modes, offboard signal, failsafe, land detector,
-auto-disarm), a small navigator (Hold, Takeoff, Land, Return), the position controller and the
-inner loops (attitude P on the quaternion error -> rate setpoint, rate PID -> torque, mixer ->
-motors). Pure: no I/O, no clock; every entry point takes the sim time ``t_us``.
+"""The emulated PX4: commander (arming, modes, offboard signal, failsafe, auto-disarm) and a small
+navigator (Hold, Takeoff, Land, Return) here, around PX4's other modules each in its own file:
+the land detector (land_detector.py), the position controller (position_control.py), the
+attitude and rate controllers (attitude_control.py) and the control allocation (mixer.py). Pure:
+no I/O, no clock; every entry point takes the sim time ``t_us``.
 
 The rules follow PX4's sources (v1.17 development line; the files are named where each rule is)
 and what real PX4 SITL does at the MAVLink link. Mode numbers, names and custom_mode packing come
@@ -30,11 +31,15 @@ from dataclasses import dataclass
 
 from services import px4_mavlink as mav
 from services import px4_modes as pm
+from services.sim.attitude_control import AttitudeRateControl
+from services.sim.control_math import clip as _clip
+from services.sim.control_math import level as _level
 from services.sim.dynamics import Plant
+from services.sim.land_detector import LandDetectorInput, MulticopterLandDetector
 from services.sim.params import SimParams
+from services.sim.position_control import PositionControl
 
 NAN = float("nan")
-DESCENT_TRAJECTORY_VZ_THRESHOLD = 0.6  # m/s, MulticopterLandDetector.h
 
 # nav_states used by the controllers below (numbers from services.px4_modes)
 AUTO_MISSION, AUTO_LOITER, AUTO_RTL = pm.NAV_AUTO_MISSION, pm.NAV_AUTO_LOITER, pm.NAV_AUTO_RTL
@@ -72,10 +77,6 @@ def base_mode_of(nav_state: int, armed: bool, offboard_attitude: bool = True) ->
     if nav_state in _AUTO_ENABLED:
         b |= mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
     return b
-
-
-def _clip(v: float, lo: float, hi: float) -> float:
-    return lo if v < lo else hi if v > hi else v
 
 
 def _finite(*vals: float) -> bool:
@@ -123,24 +124,18 @@ class Autopilot:
         self.taken_off_since_arming = False
         self.armed_since_us = 0
         self.landed_since_us: int | None = None
-        # MulticopterLandDetector: three stages, each held for LNDMC_TRIG_TIME / 3 before it is
-        # true, false at once (src/modules/land_detector/MulticopterLandDetector.cpp)
-        self.ground_contact = True
-        self.maybe_landed = True
-        self._contact_since_us: int | None = None
-        self._maybe_since_us: int | None = None
-        self._landed_since_cond_us: int | None = None
+        # PX4's MulticopterLandDetector (land_detector.py)
+        self.land_detector = MulticopterLandDetector(self.params)
         self._vz_sp = NAN  # the position controller's vertical velocity setpoint (in_descend)
         self._hte_valid_since_us: int | None = None  # hover thrust estimate valid (position control in air)
         # PX4's estimate (EKF2): what its controllers and land detector act on (set_estimate)
         self.ex, self.ey, self.ez = plant.x, plant.y, plant.z
         self.evx = self.evy = self.evz = 0.0
         self.eq = (plant.qw, plant.qx, plant.qy, plant.qz)
-        # gyro as the rate controller sees it: low-passed at IMU_GYRO_CUTOFF, its derivative at IMU_DGYRO_CUTOFF
-        self._gyro_f = [0.0, 0.0, 0.0]
-        self._dgyro_f = [0.0, 0.0, 0.0]
-        self._lp_key: tuple | None = None
-        self._lp = (1.0, 1.0, 250.0)
+        # PX4's controllers: mc_pos_control (position_control.py), mc_att_control + mc_rate_control
+        # and the control allocator (attitude_control.py, mixer.py)
+        self.pos_ctrl = PositionControl(self.params, p.gravity_m_s2)
+        self.att_ctrl = AttitudeRateControl(self.params)
         self.last_signal_us: int | None = None  # last setpoint that refreshed the offboard signal
         self.offboard_attitude = False  # the last offboard_control_mode runs the attitude controller
         self.setpoint: OffboardSetpoint | None = None
@@ -155,16 +150,12 @@ class Autopilot:
         self._thrust_sp = 0.0
         self._yaw_ff = NAN
         self._rates_direct: tuple[float, float, float] | None = None  # offboard body-rate setpoint
-        self._rate_int = [0.0, 0.0, 0.0]
-        self._vel_int = [0.0, 0.0, 0.0]
         self._hold_pos: tuple[float, float, float] | None = None
         self._hold_yaw = 0.0
         self._rtl_phase = ""
         self._rtl_alt = 0.0
         self._rtl_phase_since = 0
         self._land_xy: tuple[float, float] | None = None
-        self.torque_sp = (0.0, 0.0, 0.0)
-        self.rate_sp = (0.0, 0.0, 0.0)
 
     # --- PX4's estimate -----------------------------------------------------------------
 
@@ -350,8 +341,7 @@ class Autopilot:
         self.taken_off_since_arming = False
         self.in_air = not self.plant.on_ground
         self.landed_since_us = t_us
-        self.ground_contact = self.maybe_landed = not self.in_air
-        self._contact_since_us = self._maybe_since_us = self._landed_since_cond_us = t_us
+        self.land_detector.restart(t_us, landed=not self.in_air)
         # PX4's home: the estimate where it armed
         self.home = (self.ex, self.ey, self.ez if self.plant.on_ground else self.home[2])
         self._reset_controllers()
@@ -373,7 +363,7 @@ class Autopilot:
     def _do_disarm(self, t_us: int, reason: str) -> None:
         self.armed = False
         self.in_air = False
-        self.ground_contact = self.maybe_landed = True
+        self.land_detector.force_landed()
         self.landed_state = mav.MAV_LANDED_STATE_ON_GROUND
         self.status_changes += 1
         self._text(t_us, mav.MAV_SEVERITY_INFO, f"Disarmed by {reason}")
@@ -386,8 +376,16 @@ class Autopilot:
         self._reset_controllers()
 
     def _reset_controllers(self) -> None:
-        self._rate_int = [0.0, 0.0, 0.0]
-        self._vel_int = [0.0, 0.0, 0.0]
+        self.att_ctrl.reset()
+        self.pos_ctrl.reset()
+
+    @property
+    def rate_sp(self) -> tuple[float, float, float]:
+        return self.att_ctrl.rate_sp
+
+    @property
+    def torque_sp(self) -> tuple[float, float, float]:
+        return self.att_ctrl.torque_sp
 
     # --- setpoints (SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED) -----------------
 
@@ -531,33 +529,13 @@ class Autopilot:
         -> maybe landed (minimal thrust, no rotation) -> landed, each stage held LNDMC_TRIG_TIME/3.
         Not landed means in air ("Takeoff detected"); landed means on ground ("Landing detected")."""
         prm = self.params
-        stage_us = prm["LNDMC_TRIG_TIME"] * 1e6 / 3.0
-        thrust = _clip(self._thrust_sp, 0.0, 1.0)
-        climb_rate_control = self.climb_rate_control
-        hover = self.hover_thrust
-        thr_min = prm["MPC_THR_MIN"]
         hte_valid = (prm["MPC_USE_HTE"] >= 1 and self._hte_valid_since_us is not None
                      and t_us - self._hte_valid_since_us >= 1_000_000)
-        low_throttle = thrust <= thr_min + (hover - thr_min) * (0.6 if hte_valid else 0.3)
-        vz_max = prm["LNDMC_Z_VEL_MAX"] * (2.5 if self.maybe_landed else 1.0)
-        vertical_movement = abs(self.evz) > vz_max
-        horizontal_movement = math.hypot(self.evx, self.evy) > prm["LNDMC_XY_VEL_MAX"]
-        contact = low_throttle and not vertical_movement and not horizontal_movement
-        if climb_rate_control and not self.maybe_landed and self.in_air:
-            # ground contact requires commanded descent until landed (DESCENT_TRAJECTORY_VZ_THRESHOLD)
-            contact = contact and self._vz_sp == self._vz_sp and self._vz_sp > DESCENT_TRAJECTORY_VZ_THRESHOLD
-        # maybe landed: minimal thrust and no rotation
-        sys_min = thr_min + (hover - thr_min) * 0.1 if climb_rate_control else prm["MPC_MANTHR_MIN"] + 0.01
-        rot_max = math.radians(prm["LNDMC_ROT_MAX"]) * (2.5 if self.maybe_landed else 1.0)
-        gf = self._gyro_f
-        rotating = math.hypot(gf[0], gf[1]) > rot_max
-        self.ground_contact, self._contact_since_us = _hysteresis(contact, self.ground_contact, self._contact_since_us,
-                                                                  t_us, stage_us)
-        maybe = thrust <= sys_min and not rotating and self.ground_contact
-        self.maybe_landed, self._maybe_since_us = _hysteresis(maybe, self.maybe_landed, self._maybe_since_us, t_us,
-                                                              stage_us)
-        landed, self._landed_since_cond_us = _hysteresis(self.maybe_landed, not self.in_air,
-                                                         self._landed_since_cond_us, t_us, stage_us)
+        gf = self.att_ctrl.gyro_f
+        landed = self.land_detector.update(LandDetectorInput(
+            t_us=t_us, thrust_sp=self._thrust_sp, hover_thrust=self.hover_thrust, hover_estimate_valid=hte_valid,
+            vz_ned_m_s=self.evz, vxy_m_s=math.hypot(self.evx, self.evy), vz_sp_ned_m_s=self._vz_sp,
+            climb_rate_control=self.climb_rate_control, rotation_rad_s=math.hypot(gf[0], gf[1])))
         if self.in_air and landed:
             self.in_air = False
             self.landed_since_us = t_us
@@ -578,6 +556,14 @@ class Autopilot:
             if ls != self.landed_state:
                 self.landed_state = ls
                 self.status_changes += 1
+
+    @property
+    def ground_contact(self) -> bool:
+        return self.land_detector.ground_contact
+
+    @property
+    def maybe_landed(self) -> bool:
+        return self.land_detector.maybe_landed
 
     @property
     def climb_rate_control(self) -> bool:
@@ -627,14 +613,14 @@ class Autopilot:
             self._att_sp = sp.q
             self._thrust_sp = sp.thrust
             self._yaw_ff = sp.yaw_ff
-            self._vel_int = [0.0, 0.0, 0.0]
+            self.pos_ctrl.reset()
             self._hte_valid_since_us = None
             return
         if nav == OFFBOARD and sp is not None and sp.kind == "rates":
             self._att_sp = self.eq  # the attitude loop is off; resume from here
             self._rates_direct = sp.rates
             self._thrust_sp = sp.thrust
-            self._vel_int = [0.0, 0.0, 0.0]
+            self.pos_ctrl.reset()
             self._hte_valid_since_us = None
             return
         hp = self._hold_pos or (self.ex, self.ey, self.ez)
@@ -679,7 +665,7 @@ class Autopilot:
         if idle or (self.in_air and self.maybe_landed):
             self._att_sp = _level(self.eq)
             self._thrust_sp = 0.0
-            self._vel_int = [0.0, 0.0, 0.0]
+            self.pos_ctrl.reset()
             self._hte_valid_since_us = None
             return
         if self.in_air and self._hte_valid_since_us is None:
@@ -727,240 +713,30 @@ class Autopilot:
 
     def _position_control(self, pos, vel_ff, yaw: float, dt: float, vmax_xy: float, vmax_up: float,
                           vmax_dn: float, acc_ff=(0.0, 0.0, 0.0), vel_ctrl=(True, True, True)) -> None:
-        """PX4 PositionControl: P position -> velocity, PID velocity -> acceleration (plus the
-        acceleration feed-forward) -> thrust. An axis without velocity control takes the
-        acceleration setpoint alone."""
+        """PX4 PositionControl (position_control.py) on PX4's estimate; the estimator's
+        acceleration for the D term is the plant's."""
         pl = self.plant
-        prm = self.params
-        g = self.p.gravity_m_s2
-        cur = (self.ex, self.ey, self.ez)
-        kp = (prm["MPC_XY_P"], prm["MPC_XY_P"], prm["MPC_Z_P"])
-        vsp = [0.0, 0.0, 0.0]
-        for i in range(3):
-            vsp[i] = vel_ff[i] + (0.0 if math.isnan(pos[i]) else kp[i] * (pos[i] - cur[i]))
-        nxy = math.hypot(vsp[0], vsp[1])
-        if nxy > vmax_xy:
-            vsp[0] *= vmax_xy / nxy
-            vsp[1] *= vmax_xy / nxy
-        vsp[2] = _clip(vsp[2], -vmax_up, vmax_dn)
-        self._vz_sp = vsp[2]
-        vel = (self.evx, self.evy, self.evz)
-        acc = (pl.ax, pl.ay, pl.az)  # PX4: the estimator's acceleration (only the xy D term uses it)
-        kvp = (prm["MPC_XY_VEL_P_ACC"], prm["MPC_XY_VEL_P_ACC"], prm["MPC_Z_VEL_P_ACC"])
-        kvi = (prm["MPC_XY_VEL_I_ACC"], prm["MPC_XY_VEL_I_ACC"], prm["MPC_Z_VEL_I_ACC"])
-        kvd = (prm["MPC_XY_VEL_D_ACC"], prm["MPC_XY_VEL_D_ACC"], prm["MPC_Z_VEL_D_ACC"])
-        vi = self._vel_int
-        a_sp = [0.0, 0.0, 0.0]
-        err = [0.0, 0.0, 0.0]
-        for i in range(3):
-            if vel_ctrl[i]:
-                err[i] = vsp[i] - vel[i]
-                a_sp[i] = acc_ff[i] + kvp[i] * err[i] + vi[i] - kvd[i] * acc[i]
-            else:
-                a_sp[i] = acc_ff[i]
-        # acceleration -> thrust (PX4 _accelerationControl)
-        ht = self.hover_thrust
-        bz = (-a_sp[0], -a_sp[1], g)
-        n = math.sqrt(bz[0] ** 2 + bz[1] ** 2 + bz[2] ** 2)
-        bz = (bz[0] / n, bz[1] / n, bz[2] / n)
-        tilt_max = math.radians(prm["MPC_TILTMAX_AIR"])
-        if bz[2] < math.cos(tilt_max):
-            h = math.hypot(bz[0], bz[1])
-            s = math.sin(tilt_max) / h
-            bz = (bz[0] * s, bz[1] * s, math.cos(tilt_max))
-        collective = (a_sp[2] * (ht / g) - ht) / bz[2]
-        thr_min, thr_max = prm["MPC_THR_MIN"], prm["MPC_THR_MAX"]
-        collective = min(collective, -thr_min)
-        sat = False
-        if collective < -thr_max:
-            collective = -thr_max
-            sat = True
-        thr_vec = (bz[0] * collective, bz[1] * collective, bz[2] * collective)  # NED, up negative
-        # integrators with anti-windup (stop integrating z into the saturation)
-        for i in range(3):
-            if not vel_ctrl[i]:
-                continue
-            if i == 2 and ((sat and err[2] < 0) or (collective >= -thr_min and err[2] > 0)):
-                continue
-            vi[i] = _clip(vi[i] + kvi[i] * err[i] * dt, -g, g)
-        self._att_sp = _thrust_to_attitude(thr_vec, yaw)
-        self._thrust_sp = math.sqrt(thr_vec[0] ** 2 + thr_vec[1] ** 2 + thr_vec[2] ** 2)
+        out = self.pos_ctrl.update(pos, vel_ff, yaw, dt, vmax_xy, vmax_up, vmax_dn, (self.ex, self.ey, self.ez),
+                                   (self.evx, self.evy, self.evz), (pl.ax, pl.ay, pl.az), self.hover_thrust,
+                                   acc_ff, vel_ctrl)
+        self._att_sp, self._thrust_sp, self._vz_sp = out.att_sp, out.thrust_sp, out.vz_sp_ned_m_s
 
     # --- attitude + rate control + mixer (control_hz) -----------------------------------
 
     def update_attitude(self, dt: float, gyro_rad_s=None, q_wxyz=None) -> None:
-        """Attitude P + rate PID + mixer on what PX4 measures: the gyro sample (low-passed at
-        IMU_GYRO_CUTOFF, its derivative at IMU_DGYRO_CUTOFF, as PX4's sensors module and
-        RateControl do) and the attitude estimate. Without them (tests), the truth."""
+        """Attitude P + rate PID + mixer (attitude_control.py) on what PX4 measures: the gyro
+        sample (filtered as PX4's sensors module does) and the attitude estimate. Without them
+        (tests), the truth."""
         pl = self.plant
-        prm = self.params
         if gyro_rad_s is None:
             gyro_rad_s = (pl.wx, pl.wy, pl.wz)
         if q_wxyz is None:
             q_wxyz = (pl.qw, pl.qx, pl.qy, pl.qz)
-        gf, df = self._gyro_f, self._dgyro_f
-        key = (prm["IMU_GYRO_CUTOFF"], prm["IMU_DGYRO_CUTOFF"], dt)
-        if key != self._lp_key:  # the gains change only with the parameters
-            self._lp_key = key
-            self._lp = (_lowpass_alpha(key[0], dt), _lowpass_alpha(key[1], dt), 1.0 / dt)
-        a, ad, inv_dt = self._lp
-        g0, g1, g2 = gf
-        f0 = g0 + a * (gyro_rad_s[0] - g0)
-        f1 = g1 + a * (gyro_rad_s[1] - g1)
-        f2 = g2 + a * (gyro_rad_s[2] - g2)
-        gf[0], gf[1], gf[2] = f0, f1, f2
-        df[0] += ad * ((f0 - g0) * inv_dt - df[0])
-        df[1] += ad * ((f1 - g1) * inv_dt - df[1])
-        df[2] += ad * ((f2 - g2) * inv_dt - df[2])
+        ctrl = self.att_ctrl
+        ctrl.filter_gyro(gyro_rad_s, dt)
         if not self.armed or self.nav_state == TERMINATION:  # Termination: outputs off
             pl.set_motors(0.0, 0.0, 0.0, 0.0)
-            self._rate_int[0] = self._rate_int[1] = self._rate_int[2] = 0.0
+            ctrl.reset()
             return
-        qw, qx, qy, qz = q_wxyz
-        direct = self._rates_direct
-        if direct is not None:  # offboard body rates: the attitude loop is bypassed
-            rr, rp, ry = direct
-        else:
-            dw, dx, dy, dz = self._att_sp
-            # qe = q^-1 (x) qd
-            ew = qw * dw + qx * dx + qy * dy + qz * dz
-            ex = qw * dx - qx * dw - qy * dz + qz * dy
-            ey = qw * dy + qx * dz - qy * dw - qz * dx
-            ez = qw * dz - qx * dy + qy * dx - qz * dw
-            if ew < 0.0:
-                ex, ey, ez = -ex, -ey, -ez
-            rr = 2.0 * prm["MC_ROLL_P"] * ex
-            rp = 2.0 * prm["MC_PITCH_P"] * ey
-            ry = 2.0 * prm["MC_YAW_P"] * ez
-            yff = self._yaw_ff
-            if yff == yff:  # yaw rate feed-forward about NED z, in body axes (AttitudeControl)
-                rr += 2.0 * (qx * qz - qw * qy) * yff
-                rp += 2.0 * (qy * qz + qw * qx) * yff
-                ry += (1.0 - 2.0 * (qx * qx + qy * qy)) * yff
-            d2r = math.pi / 180.0
-            lr, lp, ly = prm["MC_ROLLRATE_MAX"] * d2r, prm["MC_PITCHRATE_MAX"] * d2r, prm["MC_YAWRATE_MAX"] * d2r
-            rr = _clip(rr, -lr, lr)
-            rp = _clip(rp, -lp, lp)
-            ry = _clip(ry, -ly, ly)
-        self.rate_sp = (rr, rp, ry)
-        # rate PID (PX4 RateControl): P on error, I with limit, D on measured angular acceleration
-        wx, wy, wz = gf
-        e0, e1, e2 = rr - wx, rp - wy, ry - wz
-        ri = self._rate_int
-        tr = prm["MC_ROLLRATE_P"] * e0 + ri[0] - prm["MC_ROLLRATE_D"] * df[0]
-        tp = prm["MC_PITCHRATE_P"] * e1 + ri[1] - prm["MC_PITCHRATE_D"] * df[1]
-        ty = prm["MC_YAWRATE_P"] * e2 + ri[2]
-        thrust = _clip(self._thrust_sp, 0.0, 1.0)
-        if self.in_air:
-            ri[0] = _clip(ri[0] + prm["MC_ROLLRATE_I"] * e0 * dt, -0.3, 0.3)
-            ri[1] = _clip(ri[1] + prm["MC_PITCHRATE_I"] * e1 * dt, -0.3, 0.3)
-            ri[2] = _clip(ri[2] + prm["MC_YAWRATE_I"] * e2 * dt, -0.3, 0.3)
-        self.torque_sp = (tr, tp, ty)
-        u = mix(thrust, tr, tp, ty)
-        pl.set_motors(*u)
-
-
-# mixer: PX4 quad-X motor order; normalised torque 1 moves each motor by MIX_RP (roll/pitch) or
-# MIX_Y (yaw), as PX4's control allocation normalisation does
-MIX_RP = 0.707
-MIX_Y = 1.0
-
-
-def _lowpass_alpha(cutoff_hz: float, dt: float) -> float:
-    """First-order low-pass gain for one step of ``dt`` (1 when the cutoff is off or above Nyquist)."""
-    if cutoff_hz <= 0.0 or cutoff_hz * dt >= 0.5:
-        return 1.0
-    return dt / (dt + 1.0 / (2.0 * math.pi * cutoff_hz))
-
-
-def _hysteresis(condition: bool, state: bool, since_us: int | None, t_us: int,
-                hold_us: float) -> tuple[bool, int | None]:
-    """PX4's systemlib::Hysteresis delaying only the way to true: (state, since). A true state
-    stays true while the condition holds; false at once when it does not."""
-    if not condition:
-        return False, None
-    if state:
-        return True, since_us
-    if since_us is None:
-        since_us = t_us
-    return t_us - since_us >= hold_us, since_us
-
-
-def _level(q_wxyz) -> tuple[float, float, float, float]:
-    """The attitude with roll and pitch removed (same yaw)."""
-    qw, _qx, _qy, qz = q_wxyz
-    n = math.hypot(qw, qz) or 1.0
-    return (qw / n, 0.0, 0.0, qz / n)
-
-
-def mix(thrust: float, roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """Collective + torques -> motor commands 0..1. Saturation priority (PX4 without airmode):
-    roll/pitch first (thrust is lowered at the top, roll/pitch scaled at the bottom), then yaw
-    in whatever headroom is left."""
-    r, p = roll * MIX_RP, pitch * MIX_RP
-    # roll coefficients (-1, +1, +1, -1), pitch (+1, -1, +1, -1), yaw (+1, +1, -1, -1)
-    a0, a1, a2, a3 = -r + p, r - p, r + p, -r - p
-    hi = max(a0, a1, a2, a3)
-    lo = min(a0, a1, a2, a3)
-    t = thrust
-    if hi - lo > 1.0:
-        k = 1.0 / (hi - lo)
-        a0, a1, a2, a3, hi, lo = a0 * k, a1 * k, a2 * k, a3 * k, hi * k, lo * k
-    if t + hi > 1.0:
-        t = 1.0 - hi
-    if t + lo < 0.0:  # only when thrust is low: scale roll/pitch down instead of adding thrust
-        t = max(t, 0.0)
-        k = t / -lo
-        a0, a1, a2, a3 = a0 * k, a1 * k, a2 * k, a3 * k
-    u0, u1, u2, u3 = t + a0, t + a1, t + a2, t + a3
-    y = yaw * MIX_Y
-    if y > 0.0:
-        y = min(y, 1.0 - u0, 1.0 - u1, u2, u3)
-        y = max(y, 0.0)
-    elif y < 0.0:
-        y = max(y, -u0, -u1, u2 - 1.0, u3 - 1.0)
-        y = min(y, 0.0)
-    return (u0 + y, u1 + y, u2 - y, u3 - y)
-
-
-def _thrust_to_attitude(thr_ned, yaw: float) -> tuple[float, float, float, float]:
-    """PX4 ControlMath::bodyzToAttitude: body z along -thrust, heading from yaw."""
-    tx, ty, tz = thr_ned
-    n = math.sqrt(tx * tx + ty * ty + tz * tz)
-    if n < 1e-6:
-        zx, zy, zz = 0.0, 0.0, 1.0
-    else:
-        zx, zy, zz = -tx / n, -ty / n, -tz / n
-    # y_C = (-sin yaw, cos yaw, 0); body_x = y_C x body_z
-    ycx, ycy = -math.sin(yaw), math.cos(yaw)
-    bx = (ycy * zz, -ycx * zz, ycx * zy - ycy * zx)
-    if zz < 0.0:
-        bx = (-bx[0], -bx[1], -bx[2])
-    nb = math.sqrt(bx[0] ** 2 + bx[1] ** 2 + bx[2] ** 2)
-    bx = (0.0, 0.0, 1.0) if nb < 1e-06 else (bx[0] / nb, bx[1] / nb, bx[2] / nb)
-    # body_y = body_z x body_x
-    by = (zy * bx[2] - zz * bx[1], zz * bx[0] - zx * bx[2], zx * bx[1] - zy * bx[0])
-    return _dcm_to_quat(bx, by, (zx, zy, zz))
-
-
-def _dcm_to_quat(c0, c1, c2) -> tuple[float, float, float, float]:
-    """Quaternion from a rotation matrix given by its columns (body axes in NED)."""
-    r00, r10, r20 = c0
-    r01, r11, r21 = c1
-    r02, r12, r22 = c2
-    tr = r00 + r11 + r22
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
-    elif r00 > r11 and r00 > r22:
-        s = math.sqrt(1.0 + r00 - r11 - r22) * 2.0
-        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
-    elif r11 > r22:
-        s = math.sqrt(1.0 + r11 - r00 - r22) * 2.0
-        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
-    else:
-        s = math.sqrt(1.0 + r22 - r00 - r11) * 2.0
-        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
-    if q[0] < 0.0:
-        q = (-q[0], -q[1], -q[2], -q[3])
-    return q
+        pl.set_motors(*ctrl.update(q_wxyz, self._att_sp, self._yaw_ff, self._rates_direct, self._thrust_sp,
+                                   self.in_air, dt))

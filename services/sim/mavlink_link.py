@@ -161,7 +161,8 @@ class MavlinkLink:
                 t = msg.get_type()
                 if t == "BAD_DATA":
                     reason = str(getattr(msg, "reason", ""))
-                    self.count("unknown_messages" if "unknown" in reason.lower() else "bad_data")
+                    self.count("signature_rejected" if "signature" in reason else
+                               "unknown_messages" if "unknown" in reason.lower() else "bad_data")
                     continue
                 if t.startswith("UNKNOWN"):
                     self.count("unknown_messages")

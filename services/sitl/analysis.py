@@ -25,12 +25,13 @@ from schemas.messages import (
 
 @dataclass
 class Goals:
-    """The flight's pass/fail limits (issue 6's flight quality goals)."""
+    """The flight's pass/fail limits (the flight quality goals of the README)."""
 
     hover_rms_m: float = 0.05
     step_overshoot_pct: float = 5.0
     settling_s: float = 5.0
     settling_band: float = 0.02
+    settling_dwell_s: float = 2.0  # settled: inside the band this long (see step_response)
     touchdown_speed_m_s: float = 0.5
     time_to_offboard_s: float = 1.5
     hover_window_s: float = 20.0
@@ -77,23 +78,36 @@ def truth_on_host_clock(truth: list[GroundTruth]) -> tuple[np.ndarray, np.ndarra
 
 
 def step_response(t_us: np.ndarray, alt: np.ndarray, t0_us: float, start_m: float, target_m: float,
-                  end_us: float, band: float) -> tuple[float, float]:
-    """Overshoot (% of the step) and 2% settling time (s) of the truth altitude after a step."""
+                  end_us: float, band: float, dwell_s: float = 2.0) -> tuple[float, float]:
+    """Overshoot (% of the step) and 2% settling time (s) of the truth altitude after a step.
+
+    Settled: from the first moment the altitude enters the band and stays in it for ``dwell_s``
+    (or to the end of the observation, if that comes sooner). Not "never leaves it again": the
+    step is observed through the hold after it, and the 2 % band of a 3 m step (6 cm) is the size
+    of the estimator's slow height error (SIH's barometer wanders by 2-6 cm over seconds), which
+    the truth follows once the transient is over. That is hover quality, judged by the hover RMS;
+    settling is the step's transient. An oscillation that keeps leaving the band spends less than
+    ``dwell_s`` inside it at each pass, so it is not settled."""
     sel = (t_us >= t0_us) & (t_us <= end_us)
     if sel.sum() < 3 or abs(target_m - start_m) < 1e-6:
         return float("nan"), float("nan")
     tt, aa = t_us[sel], alt[sel]
     size = target_m - start_m
     overshoot = max(0.0, float(np.max((aa - target_m) * np.sign(size)))) / abs(size) * 100.0
-    outside = np.abs(aa - target_m) > band * abs(size)
-    if not outside.any():
-        settling = 0.0
-    elif outside[-1]:
-        settling = float("inf")
-    else:
-        last_out = np.nonzero(outside)[0][-1]
-        settling = (tt[last_out + 1] - t0_us) / 1e6
-    return overshoot, settling
+    inside = np.abs(aa - target_m) <= band * abs(size)
+    n = len(tt)
+    i = 0
+    while i < n:
+        if not inside[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < n and inside[j + 1]:
+            j += 1
+        if j == n - 1 or tt[j + 1] - tt[i] >= dwell_s * 1e6:
+            return overshoot, (tt[i] - t0_us) / 1e6
+        i = j + 1
+    return overshoot, float("inf")
 
 
 def px4_estimate_rmse(truth: list[GroundTruth], local: list[LocalPosition], att: list[Px4Attitude]) -> dict:
@@ -185,10 +199,11 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
         {"step": name, "altitude_m": round(a, 3), "duration_s": round((e - s) / 1e6, 2)} for s, e, a, name in segs
     ]
 
-    # The step: the first change of setpoint between two airborne mission segments. It starts
-    # when its mission step starts (a status may still carry the old setpoint for a moment) and
-    # is judged until the setpoint changes again (the hold after it included).
-    out["step_overshoot_pct"] = out["settling_s"] = None
+    # The steps: every change of setpoint (> 0.5 m) between two airborne mission segments. One
+    # starts when its mission step starts (a status may still carry the old setpoint for a moment)
+    # and is judged until the setpoint changes again (the hold after it included). The top-level
+    # numbers are the worst over the steps (the first step's from / to beside them).
+    out["steps"] = []
     for i in range(1, len(segs)):
         prev, cur = segs[i - 1], segs[i]
         if prev[2] > 0.5 and cur[2] > 0.5 and abs(cur[2] - prev[2]) > 0.5:
@@ -198,10 +213,17 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
                 if abs(later[2] - cur[2]) > 1e-3:
                     break
                 end = later[1]
-            os_pct, settle = step_response(t, alt, t0, prev[2], cur[2], end, g.settling_band)
-            out["step_overshoot_pct"], out["settling_s"] = os_pct, settle
-            out["step_from_m"], out["step_to_m"] = prev[2], cur[2]
-            break
+            os_pct, settle = step_response(t, alt, t0, prev[2], cur[2], end, g.settling_band, g.settling_dwell_s)
+            out["steps"].append({"step": cur[3], "from_m": prev[2], "to_m": cur[2], "overshoot_pct": float(os_pct),
+                                 "settling_s": float(settle), "t0_s": t0 / 1e6,
+                                 "observed_s": round((end - t0) / 1e6, 2)})
+    out["step_overshoot_pct"] = out["settling_s"] = None
+    if out["steps"]:
+        def worst(name: str) -> float:  # an unjudged step (NaN) is the worst
+            return max((st[name] for st in out["steps"]), key=lambda v: math.inf if math.isnan(v) else v)
+
+        out["step_overshoot_pct"], out["settling_s"] = worst("overshoot_pct"), worst("settling_s")
+        out["step_from_m"], out["step_to_m"] = out["steps"][0]["from_m"], out["steps"][0]["to_m"]
 
     # Hover: the last hover_window_s of the longest airborne segment, against its setpoint.
     out["hover_rms_m"] = None
@@ -213,6 +235,7 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
         if sel.any():
             out["hover_rms_m"] = _rms(alt[sel] - target)
             out["hover_window_s"] = round((s1 - w0) / 1e6, 2)
+            out["hover_window_t_s"] = [w0 / 1e6, s1 / 1e6]  # on the host clock (the sim's, in a batch flight)
             out["hover_altitude_m"] = target
             out["hover_step"] = name
 

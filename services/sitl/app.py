@@ -63,8 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port-base", type=int, help="Zenoh loopback mesh base port (default 7450)")
     p.add_argument("--vehicle", default="1", help="vehicle id (default 1)")
     p.add_argument("--instance", type=int, default=None,
-                   help="PX4 SITL instance i: the autopilot binds 14580+i and sends to 14540+i (default 0; with "
-                        "--px4-sitl the first free instance from 1)")
+                   help="PX4 SITL instance i: the autopilot binds 14580+i and sends to 14540+i (default: the sim "
+                        "the first free instance from 0, --px4-sitl the first free from 1, a running PX4 0)")
     p.add_argument("--seed", type=int, default=1, help="sim random seed (default 1)")
     p.add_argument("--credentials", type=Path, metavar="DIR",
                    help="the deployment's credentials (flightstack credentials DIR); default: fresh ones in the "
@@ -74,7 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with real PX4, do not also fly PX4's own offboard position hold of the same mission "
                         "(the baseline our hold must beat) after ours")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
-                   help="extra environment for every service (repeatable)")
+                   help="extra environment for every service (repeatable; wins over the flight's own settings)")
+    p.add_argument("--service-args", action="append", default=[], metavar="SERVICE=ARGS",
+                   help="extra command-line arguments for one service, e.g. 'sim=--imu-hz 1000' or "
+                        "'controller=--mission my.yaml' (repeatable; appended, so they win over compose.yaml's)")
     return p
 
 
@@ -160,9 +163,19 @@ def px4_as_reference(local: list[LocalPosition], attitude: list[Px4Attitude]) ->
     return out
 
 
+REPORT_RATE_HZ = 100.0  # the report judges estimates and setpoints at this resolution (decimated by receive time)
+
+
 def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
     """The flight from its recording, and what the reference ("truth") is."""
-    rec = read_mcap(path)
+    wanted = (keys.VEHICLE_STATUS, keys.GROUND_TRUTH, keys.PX4_GROUND_TRUTH, keys.LOCAL_POSITION, keys.ATTITUDE,
+              keys.ESTIMATOR_STATE, keys.CONTROLLER_STATUS, keys.ATTITUDE_SETPOINT)
+    counts: dict[str, int] = {}
+    # only what the report uses, no covariances, and the loop's streams at most at the report's
+    # resolution: a 30 min flight at 1 kHz (3.5 M estimates and setpoints) would not fit in memory
+    loop_keys = (keys.ESTIMATOR_STATE.key(vehicle), keys.ATTITUDE_SETPOINT.key(vehicle))
+    rec = read_mcap(path, topics={t.key(vehicle) for t in wanted}, counts=counts,
+                    drop_fields=frozenset({"covariance"}), max_rate_hz=dict.fromkeys(loop_keys, REPORT_RATE_HZ))
     status = rec.get(keys.VEHICLE_STATUS.key(vehicle), [])
     truth, source = [], ""
     for topic, name in ((keys.GROUND_TRUTH, "sim ground truth"),
@@ -187,7 +200,7 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
         px4_local=[] if reference_is_px4 else local,
         px4_attitude=[] if reference_is_px4 else attitude,
     )
-    return flight, {k: len(v) for k, v in sorted(rec.items())}, source
+    return flight, dict(sorted(counts.items())), source
 
 
 def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, goals: Goals,
@@ -270,7 +283,8 @@ def main(argv: list[str] | None = None) -> int:
         if "px4" in (profiles or []):
             install, instance = _resolve_px4(args)
         else:
-            install, instance = None, args.instance or 0
+            # the sim takes the first instance whose ports are free: a PX4 of the user's on 0 stays untouched
+            install, instance = None, args.instance if args.instance is not None else px4_sitl.pick_instance(first=0)
     except px4_sitl.Px4SitlError as exc:
         print(f"flightstack sitl: {exc}", file=sys.stderr)
         return 2
@@ -278,15 +292,16 @@ def main(argv: list[str] | None = None) -> int:
     flight_dir = flight_dir.resolve()
     flight_dir.mkdir(parents=True, exist_ok=True)
     try:
-        env = launcher.parse_env_pairs(args.env)
-        env.update(FLIGHTSTACK_FLIGHT_DIR=str(flight_dir), FLIGHTSTACK_VEHICLE=args.vehicle,
+        env = dict(FLIGHTSTACK_FLIGHT_DIR=str(flight_dir), FLIGHTSTACK_VEHICLE=args.vehicle,
                    FLIGHTSTACK_INSTANCE=str(instance),
                    FLIGHTSTACK_MAVLINK_API_PORT=str(px4_sitl.api_port_remote(instance)),
                    FLIGHTSTACK_SEED=str(args.seed))
+        env.update(launcher.parse_env_pairs(args.env))
         if args.port_base:
             env["FLIGHTSTACK_ZENOH_PORT_BASE"] = str(args.port_base)
         env["FLIGHTSTACK_CREDENTIALS"] = str(_credentials(args.credentials, flight_dir))
         services = launcher.select(launcher.load_compose(args.compose), profiles, None)
+        services = launcher.apply_service_args(services, args.service_args)
         conf = build_config("flightstack-sitl", env={**os.environ, **env, "FLIGHTSTACK_LOG_LEVEL": "WARNING"})
     except (launcher.ComposeError, ConfigError, security.CredentialsError) as exc:
         print(f"flightstack sitl: {exc}", file=sys.stderr)

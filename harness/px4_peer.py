@@ -1,6 +1,7 @@
 """A scripted PX4 stand-in speaking MAVLink 2 over real UDP, for the bridge's tests and bench.
 
-It behaves like PX4 SITL's API link where the bridge can tell (px4-reference.md): HEARTBEAT at
+It behaves like PX4 SITL's API link where the bridge can tell (PX4's src/modules/mavlink and
+src/modules/commander): HEARTBEAT at
 1 Hz (type quadrotor, autopilot PX4, custom_mode packing, armed bit), streams at the rates asked
 with MAV_CMD_SET_MESSAGE_INTERVAL, two acks for DO_SET_MODE, arming refused in OFFBOARD without
 the offboard signal ("Arming denied: Resolve system health failures first"), STATUSTEXT only
@@ -12,7 +13,7 @@ CURRENT_MODE), which spend sequence numbers like any other. Everything the bridg
 recorded raw and parsed, so tests assert on the MAVLink bytes that arrived.
 
 Use in-process (``Px4Peer(...).start()``) or as a process:
-``python tests/mavlink_peer.py --bridge-port 14540 --imu-hz 250``.
+``python harness/px4_peer.py --bridge-port 14540 --imu-hz 250``.
 """
 
 from __future__ import annotations
@@ -26,10 +27,8 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pymavlink.dialects.v20 import common as mavlink
 

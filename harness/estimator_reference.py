@@ -1,9 +1,9 @@
 """Dense reference implementations of the estimator's two models (``services.estimator``),
 written from the equations with generic numpy matrices: complex-step Jacobians of the process and
 measurement functions, the literal Joseph product ``(I-KH) P (I-KH)^T + K R K^T`` (the seed:
-``(I-KH) P``, eq. (12)) and joint multi-dimensional updates. Independent of the sparse scalar
+``(I-KH) P``) and joint multi-dimensional updates. Independent of the sparse scalar
 kernels in ``services/estimator/ekf.py`` and ``services/estimator/vertical.py``; slow; used by the
-tests and by ``bench/bench_estimator.py`` to check the kernels (so it lives with the tests, not in
+tests and by ``bench/bench_estimator.py`` to check the kernels (so it lives in the harness, not in
 the service).
 
 The default model (15 states, ``DEFAULT_STATES`` order) is the attitude block (8 states, Euler
@@ -59,7 +59,7 @@ def kf_update(x, P, y, H, R, joseph):
     K = P @ H.T @ np.linalg.inv(S)
     x = x + K @ y
     IKH = np.eye(len(x)) - K @ H
-    P = IKH @ P @ IKH.T + K @ R @ K.T if joseph else IKH @ P  # (12) for the seed
+    P = IKH @ P @ IKH.T + K @ R @ K.T if joseph else IKH @ P  # the seed's short form
     return x, P
 
 
@@ -74,7 +74,7 @@ def ref_seed_step(x, P, imu, prm: EkfParams, alt=None):
                  prm.yaw_rate_rw_rad_s2_rt_hz ** 2 * gd, prm.z_noise_m_rt_hz ** 2 * ad,
                  prm.accel_noise_m_s2_rt_hz ** 2 * ad])
     Pm = F @ P @ F.T + Q
-    # (6)-(7), H_acc, (8)-(12)
+    # gravity-direction accel update, H_acc, the Kalman equations
     h = np.array([g * math.sin(xm[1]), -g * math.sin(xm[0])])
     H = np.zeros((2, 5))
     H[0, 1] = g * math.cos(xm[1])

@@ -1,0 +1,209 @@
+"""Soak: the whole stack hovering for a long time at a high IMU rate, watched for loss and leaks.
+
+    python bench/bench_soak.py                     # 30 min at 1 kHz IMU (the issue's soak)
+    python bench/bench_soak.py --duration-s 120    # a short one
+
+``flightstack sitl`` flies a mission of one long hover (sim at ``--imu-hz``, the bridge asking for
+HIGHRES_IMU at that rate); meanwhile the resident memory (VmRSS) of every service process is
+sampled every 10 s. Afterwards the recording is read back: every key's sequence numbers must be
+gap-free (a gap is a message published and not recorded, or not delivered). Printed as JSON:
+
+- ``lost_records``: per key, messages missing between the first and the last recorded, and in total;
+- ``rss_growth_mb``: per service, the lowest VmRSS of the last ``--window-s`` minus the lowest of
+  the first ``--window-s`` once warmed up (after ``--warmup-s``), beside the goal (5 MB; the series
+  is written to ``rss.json`` in the output folder). The
+  lowest, because memory that is used and given back is no growth: the recorder's MCAP chunk
+  buffer alone swings its RSS by ~10 MB every few seconds (8 MiB chunks at 1 kHz);
+- the flight's own verdict (mission complete, landed and disarmed) and the recorded rates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+
+SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
+GOAL_RSS_GROWTH_MB = 5.0
+
+
+class _Seq(msgspec.Struct):
+    seq: int = 0
+
+
+def _ppid(pid: int) -> int:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return -1
+
+
+def _descendants(root: int) -> list[int]:
+    pids = [int(p) for p in os.listdir("/proc") if p.isdigit()]
+    parent = {p: _ppid(p) for p in pids}
+    out, frontier = [], {root}
+    while frontier:
+        frontier = {p for p, pp in parent.items() if pp in frontier}
+        out += frontier
+    return out
+
+
+def service_pids(root: int) -> dict[str, int]:
+    found = {}
+    for pid in _descendants(root):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"services.cli" in argv or any(a.endswith(b"flightstack") for a in argv):
+            for name in SERVICES:
+                if name.encode() in argv[1:4]:
+                    found[name] = pid
+    return found
+
+
+def rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def lost_records(path: Path) -> tuple[dict[str, int], dict[str, int], float]:
+    """Per key: messages missing from the sequence numbers, and messages recorded; and the
+    recording's span (s)."""
+    from mcap.reader import make_reader
+
+    seqs: dict[str, list[int]] = {}
+    dec = msgspec.json.Decoder(_Seq)
+    first, last = None, 0
+    with path.open("rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            seqs.setdefault(channel.topic, []).append(dec.decode(message.data).seq)
+            first = message.log_time if first is None else min(first, message.log_time)
+            last = max(last, message.log_time)
+    lost, count = {}, {}
+    for key, s in seqs.items():
+        s.sort()
+        count[key] = len(s)
+        # a publisher that restarts its numbering (a service restarted) starts a new run
+        runs, start = [], 0
+        for i in range(1, len(s)):
+            if s[i] < s[i - 1]:
+                runs.append(s[start:i])
+                start = i
+        runs.append(s[start:])
+        lost[key] = sum(r[-1] - r[0] + 1 - len(set(r)) for r in runs if r)
+    return lost, count, (last - (first or 0)) / 1e9
+
+
+def _free_instance() -> int:
+    for i in range(1, 10):  # PX4 SITL instances 1-9 (never 0: a user's PX4)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", 14580 + i))
+                s.close()
+            except OSError:
+                continue
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", 14540 + i))
+                return i
+            except OSError:
+                continue
+    raise RuntimeError("no free sim instance between 1 and 9")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--duration-s", type=float, default=1800.0, help="hover this long, s (default 1800)")
+    p.add_argument("--imu-hz", type=float, default=1000.0, help="IMU rate of the sim and the bridge, Hz (1000)")
+    p.add_argument("--warmup-s", type=float, default=120.0,
+                   help="memory growth is counted from this long into the hover, s (120)")
+    p.add_argument("--window-s", type=float, default=120.0,
+                   help="growth compares the lowest RSS of the first and the last window this long, s (120)")
+    p.add_argument("--output", type=Path, help="flight folder (default: a temporary one)")
+    p.add_argument("--port-base", type=int, default=7650, help="Zenoh loopback mesh base port (7650)")
+    args = p.parse_args(argv)
+    out = args.output or Path(tempfile.mkdtemp(prefix="soak-"))
+    out.mkdir(parents=True, exist_ok=True)
+    mission = out / "soak.yaml"
+    mission.write_text(f"name: soak\nposition_hold: true\nsteps:\n  - takeoff: 3.0\n"
+                       f"  - hold: {args.duration_s:g}\n  - land: true\n")
+    instance = _free_instance()
+    cmd = [sys.executable, "-m", "services.cli", "sitl", "--output", str(out / "flight"), "--instance", str(instance),
+           "--port-base", str(args.port_base), "--timeout", str(args.duration_s + 300),
+           "--service-args", f"sim=--imu-hz {args.imu_hz:g}",
+           "--service-args", f"px4_bridge=--imu-rate-hz {args.imu_hz:g}",
+           "--service-args", f"controller=--mission {mission}"]
+    log = (out / "sitl.out").open("w")
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True)
+    samples: dict[str, list[tuple[float, float]]] = {}
+    hover_t: list[float] = []
+
+    def sample() -> None:
+        while proc.poll() is None:
+            for name, pid in service_pids(proc.pid).items():
+                mb = rss_mb(pid)
+                if mb is not None:
+                    samples.setdefault(name, []).append((time.monotonic() - t0, mb))
+            if not hover_t and f"hold {args.duration_s:g} s" in (out / "sitl.out").read_text():
+                hover_t.append(time.monotonic() - t0)
+            time.sleep(2.0)
+
+    watcher = threading.Thread(target=sample, daemon=True)
+    watcher.start()
+    print(f"soak: {args.duration_s:g} s at {args.imu_hz:g} Hz IMU, flight in {out / 'flight'}", file=sys.stderr)
+    code = proc.wait()
+    watcher.join(15)
+    log.close()
+    summary = json.loads((out / "flight" / "summary.json").read_text())
+    lost, count, flight_s = lost_records(out / "flight" / "recording.mcap")
+    start = (hover_t[0] if hover_t else 0.0) + args.warmup_s
+    growth = {}
+    for name, s in samples.items():
+        warm = [(t, mb) for t, mb in s if t >= start]
+        if len(warm) < 4:
+            continue
+        t_first, t_last = warm[0][0], warm[-1][0]
+        first = min(mb for t, mb in warm if t <= t_first + args.window_s)
+        last = min(mb for t, mb in warm if t >= t_last - args.window_s)
+        growth[name] = round(last - first, 2)
+    result = {
+        "duration_s": args.duration_s,
+        "imu_hz": args.imu_hz,
+        "exit_code": code,
+        "mission_success": summary.get("mission_success"),
+        "landed_disarmed": summary.get("landed_disarmed"),
+        "hover_rms_m": summary.get("hover_rms_m"),
+        "records": sum(count.values()),
+        "records_per_key_per_s": {k: round(n / flight_s, 1) for k, n in sorted(count.items()) if n > 1000},
+        "lost_records": {"total": sum(lost.values()), **{k: v for k, v in sorted(lost.items()) if v}},
+        "rss_mb_end": {n: round(s[-1][1], 1) for n, s in samples.items() if s},
+        "rss_growth_mb": growth,
+        "goal": {"lost_records": 0, "rss_growth_mb_max": GOAL_RSS_GROWTH_MB},
+        "met": sum(lost.values()) == 0 and bool(growth) and max(growth.values()) <= GOAL_RSS_GROWTH_MB,
+        "flight_dir": str(out / "flight"),
+    }
+    # the series behind rss_growth_mb, to see its shape (steps at bursts, or a slope)
+    (out / "rss.json").write_text(json.dumps({"hover_start_s": hover_t[0] if hover_t else None,
+                                              "samples_s_mb": samples}))
+    print(json.dumps(result, indent=2))
+    return 0 if result["met"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""Setpoints from Zenoh to the vehicle: decoded, through the safety gate, packed as MAVLink.
+
+No sockets and no Zenoh here: the shell hands in each payload and the ports to send with
+(``send_packed`` packs with the shell's encoder and sends, under its transmit lock), PX4's time
+since boot, the target ids and whether the link is up. Checking and sending are one step under
+one lock, so two sources' setpoints cannot interleave between the gate's verdict and the send.
+
+Each setpoint is sent at most once (gate.py refuses duplicates and stale ones); a refused one is
+counted by reason (the gate's counts, in the vehicle status) and logged rate-limited.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from schemas.codec import DecodeError, decode
+from schemas.messages import AttitudeSetpoint, PositionSetpoint, SetpointSourceStats
+from services import px4_mavlink as mav
+from services.px4_bridge.gate import SetpointGate, attitude_target_fields, position_target_fields
+
+
+@dataclass(frozen=True)
+class GateSnapshot:
+    """The gate's counts at one moment (for the status and the health counters)."""
+
+    forwarded: int
+    rejections: dict[str, int]
+    sources: list[SetpointSourceStats]
+    holder: str
+    clock_resets: int
+    handovers: int
+
+
+class SetpointForwarder:
+    def __init__(self, gate: SetpointGate, send_packed: Callable[[Callable], bool],
+                 target: Callable[[], tuple[int, int]], time_boot_ms: Callable[[], int],
+                 link_ok: Callable[[], bool], now_us: Callable[[], int],
+                 on_malformed: Callable[[str, str], None], on_rejected: Callable[[str, str, str, str], None]) -> None:
+        self.gate = gate
+        self._send_packed = send_packed
+        self._target = target
+        self._time_boot_ms = time_boot_ms
+        self._link_ok = link_ok
+        self._now_us = now_us
+        self._on_malformed = on_malformed  # (key, why): the runtime's per-key rejection count and log
+        self._on_rejected = on_rejected  # (kind, source, reason, detail): a rate-limited log line
+        self._lock = threading.Lock()
+        self.send_errors = 0
+
+    def _checked(self, key: str, payload: bytes, schema: type, check, kind: str):
+        """Decode and gate one setpoint (``_lock`` held): the command to send, or None."""
+        try:
+            sp = decode(schema, payload)
+        except DecodeError as exc:
+            self.gate.reject("malformed")
+            self._on_malformed(key, str(exc))
+            return None
+        v = check(sp, self._now_us(), link_up=self._link_ok())
+        if not v.ok:
+            self._on_rejected(kind, str(sp.source)[:80] or "(unnamed)", v.reason, v.detail)
+            return None
+        return v.command
+
+    def attitude(self, key: str, payload: bytes) -> None:
+        """One AttitudeSetpoint payload: SET_ATTITUDE_TARGET, or a counted refusal."""
+        with self._lock:
+            command = self._checked(key, payload, AttitudeSetpoint, self.gate.check_attitude, "attitude")
+            if command is None:
+                return
+            f = attitude_target_fields(command)
+            ts, tc = self._target()
+            tbm = self._time_boot_ms()
+            if not self._send_packed(lambda enc: mav.pack_set_attitude_target(
+                    enc, tbm, ts, tc, f["type_mask"], f["q"], f["body_rates"], f["thrust"], f["thrust_body"])):
+                self.send_errors += 1
+
+    def position(self, key: str, payload: bytes) -> None:
+        """One PositionSetpoint payload: SET_POSITION_TARGET_LOCAL_NED, or a counted refusal."""
+        with self._lock:
+            command = self._checked(key, payload, PositionSetpoint, self.gate.check_position, "position")
+            if command is None:
+                return
+            f = position_target_fields(command)
+            ts, tc = self._target()
+            (x, y, z), (vx, vy, vz) = f["position"], f["velocity"]
+            msg = mav.mavlink.MAVLink_set_position_target_local_ned_message(
+                self._time_boot_ms(), ts, tc, f["frame"], f["type_mask"], x, y, z, vx, vy, vz, 0.0, 0.0, 0.0,
+                f["yaw"], 0.0)
+            if not self._send_packed(msg.pack):
+                self.send_errors += 1
+
+    def snapshot(self) -> GateSnapshot:
+        with self._lock:  # the gate's dicts grow on Zenoh's callback threads
+            g = self.gate
+            return GateSnapshot(g.forwarded, dict(g.rejections), g.source_stats(self._now_us()), g.holder or "",
+                                g.clock_resets, g.handovers)
