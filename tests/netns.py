@@ -81,15 +81,18 @@ class Hosts:
 
 def up_on_hosts(hosts: Hosts, placement: dict[str, list[str]], flight_dir, credentials,
                 extra: dict[str, list[str]] | None = None) -> dict:
-    """``flightstack up --only ...`` on each host of ``placement`` (host -> its services), every
-    host a mesh peer of the others over mutual TLS; ``extra``: more ``up`` arguments per host."""
+    """``flightstack up --only ...`` on each host of ``placement`` (host -> its services), all in
+    one mesh over mutual TLS; ``extra``: more ``up`` arguments per host. Links are dialled toward
+    the first host (the vehicle): each host dials only the hosts placed before it, so the vehicle
+    dials no one (a Zenoh session that redials a vanished host stalls; see the README)."""
     import sys
 
     from harness.processes import ServiceProcess, stack_env
 
     procs = {}
-    for host, services in placement.items():
-        peers = ",".join(a for h, a in hosts.addresses.items() if h != host)
+    order = list(placement)
+    for i, (host, services) in enumerate(placement.items()):
+        peers = ",".join(hosts.addresses[h] for h in order[:i])
         env = stack_env(7450, "1", FLIGHTSTACK_ZENOH_MESH_HOST=hosts.addresses[host],
                         FLIGHTSTACK_ZENOH_MESH_PEERS=peers, FLIGHTSTACK_FLIGHT_DIR=str(flight_dir),
                         FLIGHTSTACK_CREDENTIALS=str(credentials))

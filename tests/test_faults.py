@@ -69,6 +69,19 @@ def _judge_landing(truth: list, after_us: int) -> dict:
     }
 
 
+def _worst_receive_lag_s(recording, topic: str, after_us: int) -> float:
+    """The largest delay from publication to the recorder of ``topic``'s messages after
+    ``after_us`` (wall µs), from the recording's publish and log times."""
+    from mcap.reader import make_reader
+
+    worst_ns = 0
+    with open(recording, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=[topic]):
+            if message.publish_time >= after_us * 1000:
+                worst_ns = max(worst_ns, message.log_time - message.publish_time)
+    return worst_ns / 1e9
+
+
 def _report(name: str, **measured) -> None:
     """The measured outcome, one JSON line (``pytest -s`` shows it; the closing notes quote it)."""
     print(f"FAULT {name} " + json.dumps(measured, default=str))
@@ -269,6 +282,10 @@ def test_a_cut_between_companion_and_vehicle_ends_in_px4s_failsafe_landing(tmp_p
     left = next(m for m in truth if m.pub_us >= t_cut and m.nav_state_name != "OFFBOARD")
     _report("netns-cut", left_offboard_after_s=round((left.pub_us - t_cut) / 1e6, 3), to=left.nav_state_name, **j)
     assert (left.pub_us - t_cut) / 1e6 <= COM_OF_LOSS_T + 0.3, (left.pub_us - t_cut) / 1e6
+    # the vehicle's own streams reached its recorder on time through the cut: a session that
+    # redials a vanished host stalls for the reconnect's 10 s timeout, so the vehicle dials no one
+    lag_s = _worst_receive_lag_s(out / "recording.mcap", keys.GROUND_TRUTH.key("1"), t_cut)
+    assert lag_s <= 0.5, f"the vehicle's ground truth reached its own recorder {lag_s:.1f} s late"
     # nothing reached the vehicle over the cut: the bridge forwarded no setpoint after it
     statuses = rec[keys.VEHICLE_STATUS.key("1")]
     at_cut = max((s for s in statuses if s.pub_us <= t_cut + 100_000), key=lambda s: s.pub_us).setpoints_forwarded

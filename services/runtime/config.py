@@ -17,8 +17,10 @@ Environment variables (all optional):
 ``FLIGHTSTACK_ZENOH_PORT_BASE``  first port of the default mesh (default 7450)
 ``FLIGHTSTACK_ZENOH_MESH_HOST``  address this host's services listen on in the default mesh
                                (default 127.0.0.1)
-``FLIGHTSTACK_ZENOH_MESH_PEERS`` comma-separated other hosts running mesh services (default none):
-                               the default mesh spans hosts with these two alone
+``FLIGHTSTACK_ZENOH_MESH_PEERS`` comma-separated other hosts to dial (default none): the default
+                               mesh spans hosts with these two alone. Dial toward the vehicle:
+                               the vehicle lists none (a session that redials a vanished host
+                               stalls all its traffic for up to 10 s, zenoh 1.10)
 ``FLIGHTSTACK_CREDENTIALS``    folder made by ``flightstack credentials``: authenticate as an
                                identity and enforce the mesh's access control (default: none,
                                an open mesh, warned about at start)
@@ -148,7 +150,7 @@ def add_runtime_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--port-base", type=int, help="first port of the default mesh (7450)")
     g.add_argument("--mesh-host", help="address our services listen on in the default mesh (127.0.0.1)")
     g.add_argument("--mesh-peer", action="append", metavar="HOST",
-                   help="another host running mesh services (repeatable, comma-separated)")
+                   help="another host to dial (toward the vehicle, which dials none; repeatable, comma-separated)")
     g.add_argument("--credentials", metavar="DIR",
                    help="credentials folder (flightstack credentials DIR): authenticate and enforce access control")
     g.add_argument("--identity", help="identity to run as (default: the service's name; tools: operator)")
