@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
 
+from services.controller.altitude import AltitudeGains
 from services.controller.config import build_parser, config_from_args, load_parameters
 from services.controller.mission import MissionError, Step, load_mission, mission_from_dict, simple_mission
+from services.controller.sequencer import SequencerConfig
 from services.runtime import ConfigError
 
 MISSIONS = Path(__file__).resolve().parents[1] / "services" / "controller" / "missions"
@@ -70,10 +73,13 @@ def test_bad_files(tmp_path):
     bad.write_text("steps = [")
     with pytest.raises(MissionError, match="does not parse"):
         load_mission(bad)
-    other = tmp_path / "m.json"
+    other = tmp_path / "m.txt"
     other.write_text("{}")
-    with pytest.raises(MissionError, match=r"use a \.toml"):
+    with pytest.raises(MissionError, match=r"use a \.toml, \.yaml/\.yml or \.json file"):
         load_mission(other)
+    as_json = tmp_path / "m.json"  # every settings file may be JSON too
+    as_json.write_text('{"steps": [{"takeoff": 2.0}, {"hold": 1.0}, {"land": true}]}')
+    assert [s.kind for s in load_mission(as_json).steps] == ["takeoff", "hold", "land"]
 
 
 def test_land_is_appended_and_max_altitude_enforced():
@@ -126,6 +132,21 @@ def test_parameter_file_overrides_and_rejects_unknown(tmp_path):
     f.write_text("[altitude]\nvz_kp = 'fast'\n")
     with pytest.raises(ConfigError, match=r"\[altitude\] vz_kp: expected a number, got 'fast'"):
         load_parameters(f, conf)
+
+
+def test_a_parameter_file_sits_between_the_defaults_and_the_flags(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_text("sequencer:\n  max_retries: 3\n  backoff_s: 0.2\naltitude:\n  hover_thrust: 0.4\n")
+    conf = config_from_args(build_parser().parse_args(["--params", str(f)]))
+    assert (conf.sequencer.max_retries, conf.sequencer.backoff_s, conf.altitude.hover_thrust) == (3, 0.2, 0.4)
+    conf = config_from_args(build_parser().parse_args(["--params", str(f), "--max-retries", "5",
+                                                       "--hover-thrust", "0.45", "--yaw-deg", "90"]))
+    assert (conf.sequencer.max_retries, conf.sequencer.backoff_s, conf.altitude.hover_thrust) == (5, 0.2, 0.45)
+    assert conf.sequencer.yaw_rad == pytest.approx(math.pi / 2)
+    # every flag's default is its dataclass's, and its help shows it
+    conf = config_from_args(build_parser().parse_args([]))
+    assert conf.sequencer == SequencerConfig() and conf.altitude == AltitudeGains()
+    assert "retries per step (mode, arm, disarm, land) (8)" in " ".join(build_parser().format_help().split())
 
 
 def test_parameter_file_rejects_floats_and_bools_for_integer_settings(tmp_path):

@@ -214,7 +214,9 @@ def test_config_layers(tmp_path):
     ({"model": "ukf"}, "model"),
     ({"altimeter": "gps"}, "altimeter"),
     ({"params": {"no_such": 1}}, "unknown estimator parameter"),
-    ({"params": {"accel_meas_m_s2": "fast"}}, "not a finite"),
+    ({"params": {"accel_meas_m_s2": "fast"}}, r"\[params\] accel_meas_m_s2: expected a number, got 'fast'"),
+    ({"params": {"accel_meas_m_s2": float("nan")}}, "expected a finite number"),
+    ({"params": {"thrust_model": 1}}, "thrust_model: expected true or false"),
     ({"params": {"init_samples": 2.5}}, "init_samples"),
     ({"params": {"max_dt_s": 0}}, "max_dt_s"),
 ])

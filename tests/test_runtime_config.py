@@ -102,3 +102,18 @@ def test_bad_json5_file_is_a_clear_error(tmp_path):
     f.write_text("{ mode: ")
     with pytest.raises(ConfigError, match="not valid json5"):
         build_config("sim", env={"FLIGHTSTACK_ZENOH_CONFIG": str(f)})
+
+
+def test_zenoh_cfg_sets_one_key_over_everything_else():
+    p = argparse.ArgumentParser()
+    add_runtime_args(p)
+    args = p.parse_args(["--zenoh-cfg", "transport/link/tx/lease:3000", "--zenoh-cfg", 'mode:"client"',
+                         "--zenoh-cfg", "scouting/gossip/enabled:false"])
+    conf = build_config("controller", args, env={})
+    assert conf.zenoh["transport"]["link"]["tx"]["lease"] == 3000
+    assert conf.zenoh["mode"] == "client" and conf.zenoh["scouting"]["gossip"]["enabled"] is False
+    assert conf.zenoh["scouting"]["multicast"]["enabled"] is False  # the rest of the default stays
+    for bad, message in (("lease3000", "expected KEY:VALUE"), ("a/b:{", "not json5"),
+                         ("mode/x:1", "'mode' is not an object")):
+        with pytest.raises(ConfigError, match=message):
+            build_config("controller", p.parse_args(["--zenoh-cfg", bad]), env={})

@@ -48,10 +48,10 @@ def test_config_errors_exit_2_naming_the_setting(tmp_path, capsys):
     f.write_text('mass_kg = "x"\n')
     assert main(["--params", str(f)]) == 2
     err = capsys.readouterr().err
-    assert "mass_kg must be a number" in err and "bad.toml" in err
+    assert "mass_kg: expected a number" in err and "bad.toml" in err
     f.write_text("[px4]\nCOM_OF_LOSS_T = -inf\n")
     assert main(["--params", str(f)]) == 2
-    assert "COM_OF_LOSS_T must be finite" in capsys.readouterr().err
+    assert "COM_OF_LOSS_T: expected a finite number" in capsys.readouterr().err
     f.write_text("mass_kg = \n")  # not TOML
     assert main(["--params", str(f)]) == 2
     assert main(["--params", str(tmp_path / "missing.toml")]) == 2

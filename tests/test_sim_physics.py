@@ -266,17 +266,17 @@ def test_params_file_overrides(tmp_path):
 
 
 @pytest.mark.parametrize(("data", "named"), [
-    ({"mass_kg": "x"}, "mass_kg must be a number"),
+    ({"mass_kg": "x"}, "mass_kg: expected a number"),
     ({"mass_kg": 0}, "mass_kg must be > 0"),
     ({"max_thrust_n": -5.0}, "max_thrust_n must be > 0"),
     ({"drag_n_per_m_s": -1.0}, "drag_n_per_m_s must be >= 0"),
-    ({"accel_noise_m_s2": (0.5, float("inf"), 1.4)}, "accel_noise_m_s2 must be finite"),
-    ({"imu_hz": True}, "imu_hz must be a number"),
-    ({"home_alt_amsl_m": None}, "home_alt_amsl_m must be a number"),
+    ({"accel_noise_m_s2": (0.5, float("inf"), 1.4)}, "accel_noise_m_s2: expected a finite number"),
+    ({"imu_hz": True}, "imu_hz: expected a number"),
+    ({"home_alt_amsl_m": None}, "home_alt_amsl_m: expected a number"),
     ({"wind_ned_m_s": "abc"}, "wind_ned_m_s must be 3 numbers"),
-    ({"wind_ned_m_s": [1, "x", 0]}, "wind_ned_m_s must be a number"),
-    ({"px4": {"COM_OF_LOSS_T": "x"}}, "PX4 parameter COM_OF_LOSS_T must be a number"),
-    ({"COM_OF_LOSS_T": float("nan")}, "PX4 parameter COM_OF_LOSS_T must be finite"),
+    ({"wind_ned_m_s": [1, "x", 0]}, "wind_ned_m_s: expected a number"),
+    ({"px4": {"COM_OF_LOSS_T": "x"}}, "PX4 parameter COM_OF_LOSS_T: expected a number"),
+    ({"COM_OF_LOSS_T": float("nan")}, "PX4 parameter COM_OF_LOSS_T: expected a finite number"),
     ({"NAV_RCL_ACT": 2.5}, "PX4 parameter NAV_RCL_ACT is an integer"),
     ({"px4": [1]}, "must be a table"),
 ])

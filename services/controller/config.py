@@ -7,13 +7,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from services import settings
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import MAX_ALTITUDE_M, Mission, MissionError, load_mission, simple_mission
 from services.controller.sequencer import SETPOINT_KINDS, SequencerConfig
@@ -43,62 +41,41 @@ class ControllerConfig:
     stall_gap_s: float = 0.15
 
 
-def _field_kind(f: dataclasses.Field) -> str:
-    """'bool', 'int', 'float' (also ``float | None``) or 'other', from the field's annotation."""
-    t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-    t = t.replace(" ", "")
-    if t == "bool":
-        return "bool"
-    if t == "int":
-        return "int"
-    if t in ("float", "float|None", "None|float", "Optional[float]"):
-        return "float"
-    return "other"
-
-
-def _apply_overrides(obj: Any, table: Any, section: str) -> None:
-    if not isinstance(table, dict):
-        raise ConfigError(f"parameter file section [{section}] must be a table")
-    names = {f.name: f for f in dataclasses.fields(obj)}
-    for k, v in table.items():
-        if k not in names:
-            raise ConfigError(f"parameter file [{section}]: unknown parameter {k!r} "
-                              f"(known: {', '.join(sorted(names))})")
-        kind = _field_kind(names[k])
-        cur = getattr(obj, k)
-        where = f"parameter file [{section}] {k}"
-        if kind == "bool":
-            if not isinstance(v, bool):
-                raise ConfigError(f"{where}: expected true or false, got {v!r}")
-        elif kind == "int":
-            if isinstance(v, bool) or not isinstance(v, int):
-                raise ConfigError(f"{where}: expected an integer, got {v!r}"
-                                  + (" (write it without a decimal point)" if isinstance(v, float) else ""))
-        elif kind == "float":
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                raise ConfigError(f"{where}: expected a number, got {v!r}")
-            v = float(v)
-        elif not isinstance(v, type(cur)):
-            raise ConfigError(f"{where}: expected {type(cur).__name__}, got {v!r}")
-        setattr(obj, k, v)
-
-
 def load_parameters(path: str | Path, conf: ControllerConfig) -> None:
-    """Override gains and timings from a TOML/YAML file with [altitude], [horizontal], [sequencer]."""
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"parameter file {p} does not exist")
-    try:
-        doc = tomllib.loads(p.read_text()) if p.suffix.lower() == ".toml" else yaml.safe_load(p.read_text())
-    except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
-        raise ConfigError(f"parameter file {p} does not parse: {exc}") from None
-    if not isinstance(doc, dict):
-        raise ConfigError(f"parameter file {p} must hold tables [altitude], [horizontal], [sequencer]")
+    """Override gains and timings from a TOML/YAML/JSON file with [altitude], [horizontal], [sequencer]."""
+    doc = settings.read_table(path, "parameter file")
     for section, obj in (("altitude", conf.altitude), ("horizontal", conf.horizontal), ("sequencer", conf.sequencer)):
         if section in doc:
-            _apply_overrides(obj, doc.pop(section), section)
+            settings.override(obj, doc.pop(section), f"parameter file [{section}]")
     if doc:
-        raise ConfigError(f"parameter file {p}: unknown section(s) {', '.join(sorted(doc))}")
+        raise ConfigError(f"parameter file {path}: unknown section(s) {', '.join(sorted(doc))}")
+
+
+# The flags that set a layered setting: dest -> (section, field, flag value -> field value). Their
+# defaults are the dataclasses' (argparse leaves an unset flag out), so a --params file sits
+# between the defaults and the flags.
+_LAYERED: dict[str, tuple[str, str, Any]] = {
+    "setpoints": ("sequencer", "setpoint_kind", None),
+    "estimate_timeout_ms": ("sequencer", "estimate_timeout_s", lambda v: v / 1000.0),
+    "ride_through_after_ms": ("sequencer", "ride_through_after_s", lambda v: v / 1000.0),
+    **{name: ("sequencer", name, None) for name in (
+        "stream_s", "max_retries", "backoff_s", "backoff_max_s", "command_timeout_s", "confirm_timeout_s",
+        "min_px4_uptime_s", "heartbeat_lead_s", "start_timeout_s", "idle_thrust")},
+    "land_speed": ("sequencer", "land_speed_m_s", None),
+    "touchdown_speed": ("sequencer", "touchdown_speed_m_s", None),
+    "yaw_deg": ("sequencer", "yaw_rad", math.radians),
+    "hover_thrust": ("altitude", "hover_thrust", None),
+    "tick_hz": ("controller", "tick_hz", None),
+    "stop_timeout_s": ("controller", "stop_timeout_s", None),
+}
+
+
+def _layered(group: argparse._ArgumentGroup, flag: str, default: Any, kind: type | None = None,
+             help: str = "", **kw: Any) -> None:
+    """A flag whose default (shown in its help) is the dataclass's; left out when not given."""
+    shown = "" if default is None else f" ({default:g})" if isinstance(default, float) else f" ({default})"
+    kind = kind or (None if "choices" in kw else type(default))
+    group.add_argument(flag, type=kind, default=argparse.SUPPRESS, help=help + shown, **kw)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -119,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     m = p.add_argument_group("mission (a file, or the flags below)")
-    m.add_argument("--mission", metavar="FILE", help="mission file (.toml, .yaml); overrides the flags below")
+    m.add_argument("--mission", metavar="FILE", help="mission file (.toml, .yaml, .json); overrides the flags below")
     m.add_argument("--takeoff-alt", type=float, default=2.0, metavar="M",
                    help="take-off altitude above the take-off point, m (default 2)")
     m.add_argument("--hold", type=float, default=5.0, metavar="S", help="hold after take-off, s (default 5)")
@@ -132,50 +109,50 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"refuse missions above this altitude, m (default 30, at most {MAX_ALTITUDE_M:g})")
     m.add_argument("--stay", action="store_true",
                    help="keep running after the mission ends (until SIGTERM) instead of exiting")
-    s = p.add_argument_group("sequencing")
-    s.add_argument("--setpoints", choices=SETPOINT_KINDS, default=SequencerConfig.setpoint_kind,
-                   help="attitude: our altitude cascade flies (SET_ATTITUDE_TARGET); position: PX4's own position "
-                        "controller flies the same mission on its local position (SET_POSITION_TARGET_LOCAL_NED) "
-                        "and PX4's LAND mode lands: the baseline to compare with (attitude)")
-    s.add_argument("--estimate-timeout-ms", type=float, default=SequencerConfig.estimate_timeout_s * 1000,
-                   help="estimate older than this (local receive time) is stale: failsafe LAND in flight; shorter "
-                        "holes are ridden through level at the hover thrust; below PX4's COM_OF_LOSS_T (1 s) "
-                        f"({SequencerConfig.estimate_timeout_s * 1000:g})")
-    s.add_argument("--ride-through-after-ms", type=float, default=SequencerConfig.ride_through_after_s * 1000,
-                   help="no estimate for this long in flight: level attitude at the learnt hover thrust on fresh "
-                        f"setpoints until estimates return ({SequencerConfig.ride_through_after_s * 1000:g})")
-    s.add_argument("--stream-s", type=float, default=SequencerConfig.stream_s,
-                   help=f"idle setpoints before asking for OFFBOARD, s ({SequencerConfig.stream_s:g})")
-    s.add_argument("--max-retries", type=int, default=8, help="retries per step (mode, arm, disarm, land) (8)")
-    s.add_argument("--backoff-s", type=float, default=0.5, help="first retry delay, doubling, s (0.5)")
-    s.add_argument("--backoff-max-s", type=float, default=2.0, help="longest retry delay, s (2.0)")
-    s.add_argument("--command-timeout-s", type=float, default=3.0,
-                   help="the bridge's timeout per command (request timeout_s), s (3.0)")
-    s.add_argument("--confirm-timeout-s", type=float, default=2.5,
-                   help="an accepted mode/arm must show in the vehicle status within this, s (2.5)")
-    s.add_argument("--min-px4-uptime-s", type=float, default=5.5,
-                   help="start streaming once PX4's pre-arm checks pass (SYS_STATUS); if the autopilot does "
-                        "not report them, once it has been up this long (PX4 refuses arming its first ~5 s); "
-                        "0: no wait (5.5)")
-    s.add_argument("--heartbeat-lead-s", type=float, default=SequencerConfig.heartbeat_lead_s,
-                   help="time the stream so OFFBOARD is requested this long before PX4's 1 Hz heartbeat, for a "
-                        "bridge that confirms modes only on those; 0: off (0)")
-    s.add_argument("--start-timeout-s", type=float, default=60.0,
-                   help="abort if link and estimate are not ready within this, s; 0 waits forever (60)")
-    s.add_argument("--stop-timeout-s", type=float, default=8.0,
-                   help="on SIGTERM in flight keep commanding LAND (retries, confirmed in the status) or "
-                        "disarming for at most this long before exiting, s (8: fits a 10 s grace period)")
+    seq, alt = SequencerConfig(), AltitudeGains()
+    top = {f.name: f.default for f in dataclasses.fields(ControllerConfig)}  # needs no runtime or mission
+    s = p.add_argument_group("sequencing (defaults: SequencerConfig; a --params file overrides them, these flags "
+                             "override the file)")
+    _layered(s, "--setpoints", seq.setpoint_kind, choices=SETPOINT_KINDS,
+             help="attitude: our altitude cascade flies (SET_ATTITUDE_TARGET); position: PX4's own position "
+                  "controller flies the same mission on its local position (SET_POSITION_TARGET_LOCAL_NED) "
+                  "and PX4's LAND mode lands: the baseline to compare with")
+    _layered(s, "--estimate-timeout-ms", seq.estimate_timeout_s * 1000,
+             help="estimate older than this (local receive time) is stale: failsafe LAND in flight; shorter "
+                  "holes are ridden through level at the hover thrust; below PX4's COM_OF_LOSS_T (1 s)")
+    _layered(s, "--ride-through-after-ms", seq.ride_through_after_s * 1000,
+             help="no estimate for this long in flight: level attitude at the learnt hover thrust on fresh "
+                  "setpoints until estimates return")
+    _layered(s, "--stream-s", seq.stream_s, help="idle setpoints before asking for OFFBOARD, s")
+    _layered(s, "--max-retries", seq.max_retries, help="retries per step (mode, arm, disarm, land)")
+    _layered(s, "--backoff-s", seq.backoff_s, help="first retry delay, doubling, s")
+    _layered(s, "--backoff-max-s", seq.backoff_max_s, help="longest retry delay, s")
+    _layered(s, "--command-timeout-s", seq.command_timeout_s,
+             help="the bridge's timeout per command (request timeout_s), s")
+    _layered(s, "--confirm-timeout-s", seq.confirm_timeout_s,
+             help="an accepted mode/arm must show in the vehicle status within this, s")
+    _layered(s, "--min-px4-uptime-s", seq.min_px4_uptime_s,
+             help="start streaming once PX4's pre-arm checks pass (SYS_STATUS); if the autopilot does not "
+                  "report them, once it has been up this long (PX4 refuses arming its first ~5 s); 0: no wait")
+    _layered(s, "--heartbeat-lead-s", seq.heartbeat_lead_s,
+             help="time the stream so OFFBOARD is requested this long before PX4's 1 Hz heartbeat, for a "
+                  "bridge that confirms modes only on those; 0: off")
+    _layered(s, "--start-timeout-s", seq.start_timeout_s,
+             help="abort if link and estimate are not ready within this, s; 0 waits forever")
+    _layered(s, "--stop-timeout-s", top["stop_timeout_s"],
+             help="on SIGTERM in flight keep commanding LAND (retries, confirmed in the status) or disarming "
+                  "for at most this long before exiting, s (fits a 10 s grace period)")
     c = p.add_argument_group("control")
-    c.add_argument("--hover-thrust", type=float, default=0.5, help="initial hover-thrust estimate, 0..1 (0.5)")
-    c.add_argument("--idle-thrust", type=float, default=SequencerConfig.idle_thrust,
-                   help=f"thrust streamed on the ground before take-off, 0..1 ({SequencerConfig.idle_thrust:g})")
-    c.add_argument("--land-speed", type=float, default=0.7, help="descent speed, m/s (0.7)")
-    c.add_argument("--touchdown-speed", type=float, default=0.3, help="descent speed below 1.5 m, m/s (0.3)")
-    c.add_argument("--yaw-deg", type=float, default=None,
-                   help="heading to hold, deg; default: PX4's heading when streaming starts")
+    _layered(c, "--hover-thrust", alt.hover_thrust, help="initial hover-thrust estimate, 0..1")
+    _layered(c, "--idle-thrust", seq.idle_thrust, help="thrust streamed on the ground before take-off, 0..1")
+    _layered(c, "--land-speed", seq.land_speed_m_s, help="descent speed, m/s")
+    _layered(c, "--touchdown-speed", seq.touchdown_speed_m_s, help="descent speed below 1.5 m, m/s")
+    _layered(c, "--yaw-deg", None, kind=float,
+             help="heading to hold, deg; default: PX4's heading when streaming starts")
     c.add_argument("--params", metavar="FILE",
-                   help="TOML/YAML with [altitude], [horizontal], [sequencer] tables overriding any gain or timing")
-    c.add_argument("--tick-hz", type=float, default=50.0, help="sequencer timer rate, Hz (50)")
+                   help="TOML/YAML/JSON with [altitude], [horizontal], [sequencer] tables overriding any gain or "
+                        "timing (the flags above override the file)")
+    _layered(c, "--tick-hz", top["tick_hz"], help="sequencer timer rate, Hz")
     add_runtime_args(p)
     return p
 
@@ -198,21 +175,14 @@ def config_from_args(args: argparse.Namespace) -> ControllerConfig:
                                      args.max_altitude)
     except MissionError as exc:
         raise ConfigError(str(exc)) from None
-    seqc = SequencerConfig(
-        setpoint_kind=args.setpoints, estimate_timeout_s=args.estimate_timeout_ms / 1000.0, stream_s=args.stream_s,
-        ride_through_after_s=args.ride_through_after_ms / 1000.0,
-        max_retries=args.max_retries,
-        backoff_s=args.backoff_s, backoff_max_s=args.backoff_max_s, command_timeout_s=args.command_timeout_s,
-        confirm_timeout_s=args.confirm_timeout_s, start_timeout_s=args.start_timeout_s, idle_thrust=args.idle_thrust,
-        min_px4_uptime_s=args.min_px4_uptime_s, heartbeat_lead_s=args.heartbeat_lead_s,
-        land_speed_m_s=args.land_speed, touchdown_speed_m_s=args.touchdown_speed,
-        yaw_rad=None if args.yaw_deg is None else math.radians(args.yaw_deg),
-    )
-    alt = AltitudeGains(hover_thrust=args.hover_thrust)
-    conf = ControllerConfig(runtime=runtime, mission=mission, sequencer=seqc, altitude=alt, stay=args.stay,
-                            tick_hz=args.tick_hz, stop_timeout_s=args.stop_timeout_s)
+    conf = ControllerConfig(runtime=runtime, mission=mission, stay=args.stay)
     if args.params:
         load_parameters(args.params, conf)
+    sections = {"sequencer": conf.sequencer, "altitude": conf.altitude, "controller": conf}
+    for dest, (section, name, to_field) in _LAYERED.items():
+        if hasattr(args, dest):
+            value = getattr(args, dest)
+            setattr(sections[section], name, to_field(value) if to_field else value)
     if not 5.0 <= conf.tick_hz <= 500.0:
         raise ConfigError(f"--tick-hz {conf.tick_hz:g} must be within [5, 500]")
     if not (math.isfinite(conf.stop_timeout_s) and 0.0 < conf.stop_timeout_s <= 60.0):

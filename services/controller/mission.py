@@ -26,12 +26,11 @@ A mission always ends with a landing: one is appended when the last step is not 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
+from services import settings
 
 KINDS = ("takeoff", "altitude", "hold", "land")
 MAX_ALTITUDE_M = 100.0
@@ -156,20 +155,9 @@ def mission_from_dict(doc: Any, max_altitude_m: float = MAX_ALTITUDE_M) -> Missi
 
 
 def load_mission(path: str | Path, max_altitude_m: float = MAX_ALTITUDE_M) -> Mission:
-    """A mission from a .toml, .yaml or .yml file. Raises MissionError naming the problem."""
+    """A mission from a .toml, .yaml/.yml or .json file. Raises MissionError naming the problem."""
     p = Path(path)
-    if not p.is_file():
-        raise MissionError(f"mission file {p} does not exist")
-    text = p.read_text()
-    try:
-        if p.suffix.lower() == ".toml":
-            doc = tomllib.loads(text)
-        elif p.suffix.lower() in (".yaml", ".yml"):
-            doc = yaml.safe_load(text)
-        else:
-            raise MissionError(f"mission file {p}: use a .toml, .yaml or .yml file")
-    except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
-        raise MissionError(f"mission file {p} does not parse: {exc}") from None
+    doc = settings.read_table(p, "mission file", error=MissionError)
     try:
         return mission_from_dict(doc, max_altitude_m)
     except MissionError as exc:

@@ -222,7 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--altimeter", choices=ALTIMETERS,
                    help="altimeter: baro (the raw barometer, HIGHRES_IMU.pressure_alt; default) or local_position "
                         "(PX4's EKF2 height, which wanders ~0.5 m on PX4 SIH)")
-    g.add_argument("--config", metavar="FILE", help="TOML or JSON file: model, altimeter, [params], [params.<model>]")
+    g.add_argument("--config", metavar="FILE",
+                   help="TOML, YAML or JSON file: model, altimeter, [params], [params.<model>]")
     g.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="override one filter parameter (repeatable); see --print-config for the names")
     g.add_argument("--imu-timeout", type=float, metavar="S", help="report degraded after S s without IMU (0.5)")

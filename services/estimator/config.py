@@ -1,8 +1,8 @@
 """The estimator service's configuration (pure: parsing and validation, no I/O but reading the
 file it is given).
 
-Layers, each overriding the one before: the model's built-in defaults (``models.py``), a TOML or
-JSON file (``--config``), then flags (``--model``, ``--altimeter``, ``--param NAME=VALUE``).
+Layers, each overriding the one before: the model's built-in defaults (``models.py``), a TOML, YAML
+or JSON file (``--config``), then flags (``--model``, ``--altimeter``, ``--param NAME=VALUE``).
 
 File format (TOML shown; JSON with the same structure works too)::
 
@@ -20,13 +20,11 @@ With ``altimeter = "baro"`` and no explicit ``alt_meas_m``, the barometer's nois
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from services import settings
 from services.estimator.models import MODELS, EkfParams, default_params
 
 ALTIMETERS = ("baro", "local_position")
@@ -51,66 +49,26 @@ class EstimatorConfig:
     max_backlog_s: float = 0.1
 
 
-_FIELDS = {f.name: f for f in dataclasses.fields(EkfParams)}
-
-
-def _coerce(name: str, value: Any) -> Any:
-    if name not in _FIELDS:
-        known = ", ".join(sorted(_FIELDS))
-        raise EstimatorConfigError(f"unknown estimator parameter {name!r} (known: {known})")
-    default = getattr(EkfParams(), name)
-    try:
-        if isinstance(default, bool):
-            if isinstance(value, str):
-                v = value.strip().lower()
-                if v not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
-                    raise ValueError(value)
-                return v in ("1", "true", "yes", "on")
-            if isinstance(value, bool | int):
-                return bool(value)
-            raise ValueError(value)
-        if isinstance(default, int):
-            f = float(value)
-            if f != int(f):
-                raise ValueError(value)
-            return int(f)
-        f = float(value)
-        if not math.isfinite(f):
-            raise ValueError(value)
-        return f
-    except (TypeError, ValueError):
-        kind = type(default).__name__
-        raise EstimatorConfigError(f"estimator parameter {name} = {value!r} is not a finite {kind}") from None
+def _coerce(name: str, value: Any, where: str = "[params]") -> Any:
+    return settings.coerce_fields(EkfParams, {name: value}, where, error=EstimatorConfigError,
+                                  noun="estimator parameter")[name]
 
 
 def parse_param_assignments(items: list[str] | None) -> dict[str, Any]:
     """``["NAME=VALUE", ...]`` -> {name: typed value}."""
-    out: dict[str, Any] = {}
-    for item in items or []:
-        if "=" not in item:
-            raise EstimatorConfigError(f"--param {item!r}: expected NAME=VALUE")
-        k, v = item.split("=", 1)
-        k = k.strip()
-        out[k] = _coerce(k, v.strip())
-    return out
+    return settings.parse_assignments(items, EkfParams, "--param", error=EstimatorConfigError,
+                                      noun="estimator parameter")
+
+
+_FILE_KEYS = ("model", "altimeter", "params", "imu_timeout_s", "publish_covariance")
 
 
 def load_file(path: str | Path) -> dict[str, Any]:
-    p = Path(path)
-    if not p.is_file():
-        raise EstimatorConfigError(f"estimator config file {p} does not exist")
-    text = p.read_text()
-    try:
-        data = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
-    except (ValueError, tomllib.TOMLDecodeError) as exc:
-        raise EstimatorConfigError(f"estimator config file {p}: {exc}") from None
-    if not isinstance(data, dict):
-        raise EstimatorConfigError(f"estimator config file {p} must hold a table")
-    allowed = {"model", "altimeter", "params", "imu_timeout_s", "publish_covariance"}
-    unknown = set(data) - allowed
+    data = settings.read_table(path, "estimator config file", error=EstimatorConfigError)
+    unknown = set(data) - set(_FILE_KEYS)
     if unknown:
-        raise EstimatorConfigError(f"estimator config file {p}: unknown keys {sorted(unknown)} "
-                                   f"(allowed: {sorted(allowed)})")
+        raise EstimatorConfigError(f"estimator config file {path}: unknown keys {sorted(unknown)} "
+                                   f"(allowed: {sorted(_FILE_KEYS)})")
     return data
 
 
@@ -138,7 +96,7 @@ def build_estimator_config(file_data: dict[str, Any] | None = None, model: str |
             continue
         over[k] = _coerce(k, v)
     for k, v in per_model.items():
-        over[k] = _coerce(k, v)
+        over[k] = _coerce(k, v, f"[params.{model}]")
     over.update(params or {})
     if altimeter == "baro" and "alt_meas_m" not in over:
         over["alt_meas_m"] = BARO_ALT_MEAS_M
@@ -147,14 +105,13 @@ def build_estimator_config(file_data: dict[str, Any] | None = None, model: str |
     except (TypeError, ValueError) as exc:
         raise EstimatorConfigError(str(exc)) from None
     timeout = imu_timeout_s if imu_timeout_s is not None else data.get("imu_timeout_s", 0.5)
-    try:
-        timeout = float(timeout)
-    except (TypeError, ValueError):
-        raise EstimatorConfigError(f"imu_timeout_s {timeout!r} is not a number") from None
-    if not (math.isfinite(timeout) and timeout > 0):
+    timeout = settings.coerce(timeout, float, "imu_timeout_s", error=EstimatorConfigError)
+    if not timeout > 0:
         raise EstimatorConfigError(f"imu_timeout_s {timeout!r} must be > 0")
+    covariance = settings.coerce(data.get("publish_covariance", True), bool, "publish_covariance",
+                                 error=EstimatorConfigError)
     return EstimatorConfig(model=model, altimeter=altimeter, params=prm, imu_timeout_s=timeout,
-                           publish_covariance=bool(data.get("publish_covariance", True)))
+                           publish_covariance=covariance)
 
 
 def describe_params(prm: EkfParams) -> str:

@@ -7,7 +7,7 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 
 from services import px4_mavlink as mav
@@ -53,20 +53,36 @@ class BridgeConfig:
         return next((hz for mid, _n, hz in self.streams if mid == mav.MSG_HIL_STATE_QUATERNION), 0.0)
 
 
-def default_streams(imu_hz: float = 250.0, local_position_hz: float = 50.0, attitude_hz: float = 50.0,
-                    sys_status_hz: float = 5.0, altitude_hz: float = 20.0, gps_hz: float = 10.0,
-                    ground_truth_hz: float = 50.0) -> list[tuple[int, str, float]]:
-    return [
-        (mav.MSG_HIGHRES_IMU, "HIGHRES_IMU", imu_hz),
-        (mav.MSG_LOCAL_POSITION_NED, "LOCAL_POSITION_NED", local_position_hz),
-        (mav.MSG_ATTITUDE_QUATERNION, "ATTITUDE_QUATERNION", attitude_hz),
-        (mav.MSG_ATTITUDE, "ATTITUDE", attitude_hz),
-        (mav.MSG_EXTENDED_SYS_STATE, "EXTENDED_SYS_STATE", sys_status_hz),
-        (mav.MSG_SYS_STATUS, "SYS_STATUS", sys_status_hz),
-        (mav.MSG_ALTITUDE, "ALTITUDE", altitude_hz),
-        (mav.MSG_GPS_RAW_INT, "GPS_RAW_INT", gps_hz),
-        (mav.MSG_HIL_STATE_QUATERNION, "HIL_STATE_QUATERNION", ground_truth_hz),
-    ]
+@dataclass
+class StreamRates:
+    """Rates requested of PX4 with MAV_CMD_SET_MESSAGE_INTERVAL, Hz (0: PX4's own default)."""
+
+    imu_hz: float = 250.0  # HIGHRES_IMU
+    local_position_hz: float = 50.0  # LOCAL_POSITION_NED
+    attitude_hz: float = 50.0  # ATTITUDE and ATTITUDE_QUATERNION
+    sys_status_hz: float = 5.0  # EXTENDED_SYS_STATE and SYS_STATUS
+    altitude_hz: float = 20.0  # ALTITUDE (baro fallback)
+    gps_hz: float = 10.0  # GPS_RAW_INT
+    ground_truth_hz: float = 50.0  # HIL_STATE_QUATERNION (PX4 SIH's ground truth, reports only)
+
+    def streams(self) -> list[tuple[int, str, float]]:
+        return [
+            (mav.MSG_HIGHRES_IMU, "HIGHRES_IMU", self.imu_hz),
+            (mav.MSG_LOCAL_POSITION_NED, "LOCAL_POSITION_NED", self.local_position_hz),
+            (mav.MSG_ATTITUDE_QUATERNION, "ATTITUDE_QUATERNION", self.attitude_hz),
+            (mav.MSG_ATTITUDE, "ATTITUDE", self.attitude_hz),
+            (mav.MSG_EXTENDED_SYS_STATE, "EXTENDED_SYS_STATE", self.sys_status_hz),
+            (mav.MSG_SYS_STATUS, "SYS_STATUS", self.sys_status_hz),
+            (mav.MSG_ALTITUDE, "ALTITUDE", self.altitude_hz),
+            (mav.MSG_GPS_RAW_INT, "GPS_RAW_INT", self.gps_hz),
+            (mav.MSG_HIL_STATE_QUATERNION, "HIL_STATE_QUATERNION", self.ground_truth_hz),
+        ]
+
+
+# Every flag's default is its dataclass's (the bridge's needs a runtime and a link to exist).
+_BRIDGE = {f.name: f.default for f in fields(BridgeConfig) if f.default is not MISSING}
+_GATE = GateConfig()
+_RATES = StreamRates()
 
 
 # --- command line ---------------------------------------------------------------------------
@@ -93,6 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
         formatter_class=_HelpFormatter,
     )
+    B, G, R = _BRIDGE, _GATE, _RATES  # the defaults, short
     link = p.add_argument_group("MAVLink link")
     link.add_argument("--mavlink", default=None, metavar="URL",
                       help=f"connection string: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
@@ -105,50 +122,56 @@ def build_parser() -> argparse.ArgumentParser:
                       help="MAVLink 2 signing: sign everything sent and accept only messages signed with this "
                            "secret (FILE holds 64 hex digits or a passphrase, hashed with SHA-256 as MAVProxy and "
                            "QGroundControl do); for autopilots that sign. Default: unsigned (PX4 v1.17 SITL)")
-    link.add_argument("--heartbeat-type", choices=("gcs", "onboard"), default="gcs",
+    link.add_argument("--heartbeat-type", choices=("gcs", "onboard"), default=B["heartbeat_type"],
                       help="type of our own 1 Hz HEARTBEAT; PX4 sends STATUSTEXT (the reasons) only to GCS links")
-    link.add_argument("--source-system", type=int, default=245, help="our MAVLink system id")
+    link.add_argument("--source-system", type=int, default=B["source_system"], help="our MAVLink system id")
     link.add_argument("--source-component", type=int, default=None,
                       help="our MAVLink component id (default 190 for gcs, 191 for onboard)")
     link.add_argument("--target-system", type=int, default=None,
                       help="PX4's system id (default: learnt from the first PX4 heartbeat)")
-    link.add_argument("--target-component", type=int, default=1, help="PX4's component id")
-    link.add_argument("--link-timeout-s", type=float, default=3.0, help="link lost after this long without heartbeat")
+    link.add_argument("--target-component", type=int, default=B["target_component"], help="PX4's component id")
+    link.add_argument("--link-timeout-s", type=float, default=B["link_timeout_s"],
+                      help="link lost after this long without heartbeat")
     link.add_argument("--gcs-forward", metavar="URL", default=None,
                       help="forward the raw MAVLink stream both ways to a ground station, e.g. "
                            "udpout:127.0.0.1:14550 (setpoint messages from the GCS are dropped)")
     streams = p.add_argument_group("stream rates (MAV_CMD_SET_MESSAGE_INTERVAL, requested at link up and reconnect)")
-    streams.add_argument("--imu-rate-hz", type=float, default=250.0, help="HIGHRES_IMU")
-    streams.add_argument("--local-position-rate-hz", type=float, default=50.0, help="LOCAL_POSITION_NED")
-    streams.add_argument("--attitude-rate-hz", type=float, default=50.0, help="ATTITUDE and ATTITUDE_QUATERNION")
-    streams.add_argument("--sys-status-rate-hz", type=float, default=5.0, help="EXTENDED_SYS_STATE and SYS_STATUS")
-    streams.add_argument("--altitude-rate-hz", type=float, default=20.0, help="ALTITUDE (baro fallback)")
-    streams.add_argument("--gps-rate-hz", type=float, default=10.0, help="GPS_RAW_INT (the receiver's fix)")
-    streams.add_argument("--ground-truth-rate-hz", type=float, default=50.0,
+    streams.add_argument("--imu-rate-hz", type=float, default=R.imu_hz, help="HIGHRES_IMU")
+    streams.add_argument("--local-position-rate-hz", type=float, default=R.local_position_hz, help="LOCAL_POSITION_NED")
+    streams.add_argument("--attitude-rate-hz", type=float, default=R.attitude_hz,
+                      help="ATTITUDE and ATTITUDE_QUATERNION")
+    streams.add_argument("--sys-status-rate-hz", type=float, default=R.sys_status_hz,
+                      help="EXTENDED_SYS_STATE and SYS_STATUS")
+    streams.add_argument("--altitude-rate-hz", type=float, default=R.altitude_hz, help="ALTITUDE (baro fallback)")
+    streams.add_argument("--gps-rate-hz", type=float, default=R.gps_hz, help="GPS_RAW_INT (the receiver's fix)")
+    streams.add_argument("--ground-truth-rate-hz", type=float, default=R.ground_truth_hz,
                          help="HIL_STATE_QUATERNION, PX4 SIH's ground truth, published on px4/ground_truth for "
                               "reports only (0: not requested)")
     streams.add_argument("--no-stream-requests", action="store_true", help="leave PX4's stream rates alone")
     data = p.add_argument_group("vehicle data")
-    data.add_argument("--baro-source", choices=("auto", "highres_imu", "altitude"), default="auto",
+    data.add_argument("--baro-source", choices=("auto", "highres_imu", "altitude"), default=B["baro_source"],
                       help="barometer: HIGHRES_IMU.pressure_alt, ALTITUDE.altitude_monotonic, or auto (the "
                            "first, falling back to ALTITUDE when HIGHRES_IMU carries none)")
-    data.add_argument("--imu-id", type=int, default=0, help="HIGHRES_IMU id to publish")
-    data.add_argument("--status-rate-hz", type=float, default=10.0, help="VehicleStatus rate (plus on change)")
-    data.add_argument("--timesync-period-s", type=float, default=1.0, help="TIMESYNC request period (0: off)")
+    data.add_argument("--imu-id", type=int, default=B["imu_id"], help="HIGHRES_IMU id to publish")
+    data.add_argument("--status-rate-hz", type=float, default=B["status_rate_hz"],
+                      help="VehicleStatus rate (plus on change)")
+    data.add_argument("--timesync-period-s", type=float, default=B["timesync_period_s"],
+                      help="TIMESYNC request period (0: off)")
     gate = p.add_argument_group("setpoint safety gate")
-    gate.add_argument("--setpoint-deadline-ms", type=float, default=100.0,
+    gate.add_argument("--setpoint-deadline-ms", type=float, default=G.deadline_s * 1000,
                       help="setpoints older than this (host clock) are never sent")
-    gate.add_argument("--setpoint-future-skew-ms", type=float, default=20.0,
+    gate.add_argument("--setpoint-future-skew-ms", type=float, default=G.future_skew_s * 1000,
                       help="setpoints stamped further ahead of our clock are rejected")
-    gate.add_argument("--quaternion-tolerance", type=float, default=1e-3,
+    gate.add_argument("--quaternion-tolerance", type=float, default=G.quaternion_tolerance,
                       help="|1-|q|| up to this is normalised and sent, beyond it rejected")
-    gate.add_argument("--max-body-rate-rad-s", type=float, default=20.0)
-    gate.add_argument("--max-speed-m-s", type=float, default=50.0)
-    gate.add_argument("--setpoint-handover-ms", type=float, default=500.0,
+    gate.add_argument("--max-body-rate-rad-s", type=float, default=G.max_body_rate_rad_s)
+    gate.add_argument("--max-speed-m-s", type=float, default=G.max_speed_m_s)
+    gate.add_argument("--setpoint-handover-ms", type=float, default=G.handover_s * 1000,
                       help="another setpoint source may take the vehicle once the holder has had nothing "
                            "forwarded for this long")
     cmd = p.add_argument_group("vehicle commands")
-    cmd.add_argument("--command-attempts", type=int, default=3, help="sends of a command before it times out")
+    cmd.add_argument("--command-attempts", type=int, default=B["command_attempts"],
+                     help="sends of a command before it times out")
     cmd.add_argument("--no-confirm-heartbeat", action="store_true",
                      help="do not confirm accepted arm/mode/land commands in the next HEARTBEAT")
     dev = p.add_argument_group("instrumentation")
@@ -202,9 +225,9 @@ def config_from_args(args: argparse.Namespace, env: dict[str, str] | None = None
         runtime=runtime, mavlink=ep, heartbeat_type=args.heartbeat_type, source_system=args.source_system,
         source_component=comp, target_system=args.target_system, target_component=args.target_component,
         link_timeout_s=args.link_timeout_s,
-        streams=default_streams(args.imu_rate_hz, args.local_position_rate_hz, args.attitude_rate_hz,
-                                args.sys_status_rate_hz, args.altitude_rate_hz, args.gps_rate_hz,
-                                args.ground_truth_rate_hz),
+        streams=StreamRates(args.imu_rate_hz, args.local_position_rate_hz, args.attitude_rate_hz,
+                            args.sys_status_rate_hz, args.altitude_rate_hz, args.gps_rate_hz,
+                            args.ground_truth_rate_hz).streams(),
         request_streams=not args.no_stream_requests, timesync_period_s=args.timesync_period_s,
         status_rate_hz=args.status_rate_hz,
         gate=GateConfig(deadline_s=args.setpoint_deadline_ms / 1000, future_skew_s=args.setpoint_future_skew_ms / 1000,

@@ -44,6 +44,7 @@ from typing import Any
 import json5
 
 from services.runtime import security
+from services.settings import ConfigError
 
 ENV_PREFIX = "FLIGHTSTACK_"
 DEFAULT_PORT_BASE = 7450
@@ -59,10 +60,6 @@ MESH_OFFSETS: dict[str, int] = {
     "aux": 9,
 }
 MODES = ("peer", "client", "router")
-
-
-class ConfigError(ValueError):
-    """A configuration value that cannot work, with the setting named."""
 
 
 @dataclass
@@ -133,6 +130,25 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _set_zenoh_key(zconf: dict[str, Any], item: str) -> None:
+    """``KEY:VALUE`` (``--zenoh-cfg``): ``zconf[a][b][c] = json5(VALUE)`` for KEY ``a/b/c``."""
+    key, sep, raw = item.partition(":")
+    parts = [k for k in key.strip().split("/") if k]
+    if not sep or not parts:
+        raise ConfigError(f"--zenoh-cfg {item!r}: expected KEY:VALUE, e.g. transport/link/tx/lease:3000")
+    try:
+        value = json5.loads(raw)
+    except ValueError as exc:
+        raise ConfigError(f"--zenoh-cfg {item!r}: the value is not json5 ({exc})") from None
+    node = zconf
+    for k in parts[:-1]:
+        child = node.setdefault(k, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"--zenoh-cfg {item!r}: {k!r} is not an object in the Zenoh config")
+        node = child
+    node[parts[-1]] = value
+
+
 def add_runtime_args(parser: argparse.ArgumentParser) -> None:
     """The flags every service shares (they override file and environment)."""
     g = parser.add_argument_group("runtime (shared by every service)")
@@ -154,6 +170,9 @@ def add_runtime_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--credentials", metavar="DIR",
                    help="credentials folder (flightstack credentials DIR): authenticate and enforce access control")
     g.add_argument("--identity", help="identity to run as (default: the service's name; tools: operator)")
+    g.add_argument("--zenoh-cfg", action="append", metavar="KEY:VALUE",
+                   help="set one Zenoh config key (a /-path) to a json5 value, over everything else, e.g. "
+                        "transport/link/tx/lease:3000 (repeatable)")
     g.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     g.add_argument("--log-format", choices=("text", "json"))
 
@@ -214,6 +233,9 @@ def build_config(
     if listen_raw is not None:
         listen = _split_endpoints(listen_raw)
         zconf.setdefault("listen", {})["endpoints"] = [e for e in listen if e != "none"]
+
+    for item in a.get("zenoh_cfg") or []:
+        _set_zenoh_key(zconf, item)
 
     identity, credentials = "", pick("credentials", "CREDENTIALS") or None
     if credentials:

@@ -10,6 +10,7 @@ HIGHRES_IMU.time_usec).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import errno
 import math
 import os
@@ -57,6 +58,9 @@ class SimConfig:
     signing_key: bytes | None = None
 
 
+_SIM_DEFAULTS = {f.name: f.default for f in dataclasses.fields(SimConfig) if f.default is not dataclasses.MISSING}
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m services.sim",
@@ -68,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=(
-            "parameter file (--params, TOML or JSON): any SimParams field at top level, PX4 "
+            "parameter file (--params, TOML, YAML or JSON): any SimParams field at top level, PX4 "
             "parameters by name at top level or in a [px4] table, e.g.\n"
             "  mass_kg = 1.2\n  imu_hz = 500\n  [px4]\n  COM_OF_LOSS_T = 0.5\n"
             "Use --list-params to print every parameter with its default and unit.\n\n"
@@ -78,6 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
             "  python -m services.sim --boot-arming-delay-s 0.5 --seed 3 --noise 0"
         ),
     )
+    sim, plant = _SIM_DEFAULTS, SimParams()  # every default shown below is theirs
     g = p.add_argument_group("MAVLink link (PX4 SITL API link)")
     g.add_argument("--instance", type=int, default=0, help="PX4 SITL instance i (ports 14580+i / 14540+i, sysid i+1)")
     g.add_argument("--mavlink-bind-port", type=int, help="UDP port the autopilot listens on (default 14580+i)")
@@ -90,18 +95,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="behave as an autopilot with MAVLink 2 signing on: sign everything, drop what is not "
                         "signed with this secret (64 hex digits or a passphrase); default unsigned, as PX4 SITL")
     s = p.add_argument_group("simulation")
-    s.add_argument("--seed", type=int, default=0, help="random seed (noise, biases, gusts); default 0")
-    s.add_argument("--noise", type=float, default=1.0, help="scale of every sensor noise/drift (0 = ideal); default 1")
-    s.add_argument("--params", metavar="FILE", help="TOML or JSON file overriding any parameter (see below)")
-    s.add_argument("--physics-hz", type=float, help="fixed physics step rate, Hz (default 1000)")
-    s.add_argument("--imu-hz", type=float, help="IMU sample rate, Hz (default 250, up to the physics rate); "
-                                                  "also the fastest HIGHRES_IMU rate")
-    s.add_argument("--highres-imu-hz", type=float, default=50.0,
-                   help="HIGHRES_IMU stream rate before any SET_MESSAGE_INTERVAL, Hz (default 50, PX4 ~47)")
-    s.add_argument("--truth-hz", type=float, default=100.0, help="GroundTruth rate on Zenoh, Hz (default 100)")
+    s.add_argument("--seed", type=int, default=sim["seed"],
+                   help=f"random seed (noise, biases, gusts); default {sim['seed']}")
+    s.add_argument("--noise", type=float, default=sim["noise"],
+                   help=f"scale of every sensor noise/drift (0 = ideal); default {sim['noise']:g}")
+    s.add_argument("--params", metavar="FILE", help="TOML, YAML or JSON file overriding any parameter (see below)")
+    s.add_argument("--physics-hz", type=float, help=f"fixed physics step rate, Hz (default {plant.physics_hz:g})")
+    s.add_argument("--imu-hz", type=float,
+                   help=f"IMU sample rate, Hz (default {plant.imu_hz:g}, up to the physics rate); "
+                        "also the fastest HIGHRES_IMU rate")
+    s.add_argument("--highres-imu-hz", type=float, default=sim["highres_imu_hz"],
+                   help="HIGHRES_IMU stream rate before any SET_MESSAGE_INTERVAL, Hz "
+                        f"(default {sim['highres_imu_hz']:g}, PX4 ~47)")
+    s.add_argument("--truth-hz", type=float, default=sim["truth_hz"],
+                   help=f"GroundTruth rate on Zenoh, Hz (default {sim['truth_hz']:g})")
     s.add_argument("--boot-arming-delay-s", type=float,
                    help="seconds after boot during which arming is refused with 'Preflight Fail: heading "
-                        "estimate not stable' (default 5, as PX4 SITL)")
+                        f"estimate not stable' (default {plant.boot_arming_delay_s:g}, as PX4 SITL)")
     s.add_argument("--list-params", action="store_true", help="print every parameter with default and unit, exit")
     add_runtime_args(p)
     return p

@@ -5,7 +5,7 @@ quadrotor: 1 kg, 5 N per rotor, 0.05 s motor lag, drag 1.0, angular damping 0.02
 ``PX4_PARAMS`` are the PX4 parameters the emulated autopilot reads, under PX4's own names and
 defaults; they can also be read and set over MAVLink (PARAM_REQUEST_READ / PARAM_SET).
 
-A parameter file (TOML or JSON) overrides any of them::
+A parameter file (TOML, YAML or JSON) overrides any of them::
 
     mass_kg = 1.2                 # a SimParams field
     [px4]                         # PX4 parameters by name
@@ -15,12 +15,12 @@ A parameter file (TOML or JSON) overrides any of them::
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from services import settings
 
 G = 9.80665  # m/s^2, standard gravity (PX4's CONSTANTS_ONE_G)
 
@@ -107,12 +107,7 @@ _POSITIVE_TIMES = ("baro_wander_tau_s", "pos_err_tau_s", "pos_err_slow_tau_s", "
 
 def _number(name: str, v: Any) -> float:
     """``v`` as a finite float, or ValueError naming the parameter."""
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise ValueError(f"{name} must be a number, got {v!r}")
-    fv = float(v)
-    if not math.isfinite(fv):
-        raise ValueError(f"{name} must be finite, got {v!r}")
-    return fv
+    return settings.coerce(v, float, name, error=ValueError)
 
 
 def _vec3(name: str, v: Any) -> tuple[float, float, float]:
@@ -275,10 +270,7 @@ class SimParams:
     @classmethod
     def from_file(cls, path: str | Path, base: SimParams | None = None) -> SimParams:
         p = Path(path)
-        text = p.read_text()
-        data = json.loads(text) if p.suffix.lower() == ".json" else tomllib.loads(text)
-        if not isinstance(data, dict):
-            raise ValueError(f"{p}: expected a table of parameters")
+        data = settings.read_table(p, "sim parameter file", error=ValueError)
         try:
             return cls.from_mapping(data, base)
         except ValueError as exc:
