@@ -32,6 +32,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from harness.vehicle_model import VehicleModel, Verdict
 from services import px4_mavlink as mav
 from services.px4_modes import (
     MAIN_AUTO,
@@ -205,11 +206,11 @@ class Px4Peer:
         self.heartbeats_sent: list[tuple[float, str]] = []  # (monotonic time, "periodic" or "requested")
         self.sent_log: dict[str, list[tuple[int, int]]] = {}  # name -> [(sample time, wall ns sent)]
         self.log_sends = False
-        # vehicle state
-        self.armed = False
+        # vehicle state: the commander is the shared model's (harness/vehicle_model.py), on the
+        # peer's boot clock; the mode itself is PX4's custom_mode here (any main/sub mode)
+        self.model = VehicleModel(signal_timeout_s=1.0, boot_delay_s=boot_delay_s)
         self.custom_mode = pack_custom_mode(MAIN_AUTO, SUB_AUTO_LOITER)
         self.landed_state = 1
-        self.last_setpoint = -1e9
         self.gcs_seen = False
         self.text_id = 0
         self.params: dict[str, tuple[float, int]] = {
@@ -309,8 +310,25 @@ class Px4Peer:
         n = name or msg.get_type()
         self.sent_counts[n] = self.sent_counts.get(n, 0) + 1
 
+    @property
+    def armed(self) -> bool:
+        return self.model.armed
+
+    @armed.setter
+    def armed(self, value: bool) -> None:
+        self.model.set_armed(value)
+
+    def _now(self) -> float:
+        """The peer's boot clock, s (the model's time)."""
+        return time.monotonic() - self.boot
+
     def offboard_signal(self) -> bool:
-        return time.monotonic() - self.last_setpoint < 1.0
+        return self.model.offboard_signal(self._now())
+
+    def _verdict(self, command: str, force: bool = False) -> Verdict:
+        """The model's commander on the mode this peer is in."""
+        self.model.nav = "OFFBOARD" if self.custom_mode == pack_custom_mode(MAIN_OFFBOARD) else "OTHER"
+        return self.model.command(command, "OFFBOARD" if command == "set_mode" else None, self._now(), force)
 
     def prearm_ok(self) -> bool:
         """PX4's MAV_SYS_STATUS_PREARM_CHECK health: arming would pass its checks now."""
@@ -446,6 +464,11 @@ class Px4Peer:
     def _ack(self, command: int, result: int, target: tuple[int, int]) -> None:
         self._send(self.mav.command_ack_encode(command, result, 0, 0, target[0], target[1]))
 
+    def _later_texts(self, verdict: Verdict, severity: int) -> None:
+        """The verdict's status texts, trailing its ack as they may on PX4."""
+        for text in verdict.texts:
+            self._later(self.text_after_ack_s, lambda t=text: self.statustext(severity, t))
+
     def _later(self, delay_s: float, fn) -> None:
         t = threading.Timer(delay_s, fn)
         t.daemon = True
@@ -457,7 +480,7 @@ class Px4Peer:
             if m.type == mavlink.MAV_TYPE_GCS:
                 self.gcs_seen = True
         elif name in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"):
-            self.last_setpoint = time.monotonic()
+            self.model.setpoint(getattr(m, "thrust", 0.0), self._now())
         elif name == "COMMAND_LONG":
             self._on_command(m, src)
         elif name == "PARAM_REQUEST_READ":
@@ -493,7 +516,7 @@ class Px4Peer:
         if self.drop_commands > 0:
             self.drop_commands -= 1
             return
-        A, TR, DEN = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_TEMPORARILY_REJECTED, mav.MAV_RESULT_DENIED
+        A, DEN = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED
         if cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             name = NAMES.get(int(m.param1))
             if name is not None:
@@ -505,11 +528,12 @@ class Px4Peer:
             main, sub = int(m.param2), int(m.param3)
 
             def verdict() -> None:  # the commander's
-                if main == MAIN_OFFBOARD and self.armed and not self.offboard_signal():
-                    self._ack(cmd, TR, src)
-                    self._later(self.text_after_ack_s, lambda: self.statustext(
-                        4, "Switching to Offboard is currently not available"))
-                    return
+                if main == MAIN_OFFBOARD:
+                    v = self._verdict("set_mode")
+                    if not v.ok:
+                        self._ack(cmd, v.result, src)
+                        self._later_texts(v, 4)
+                        return
                 self.custom_mode = pack_custom_mode(main, sub)
                 self._ack(cmd, A, src)
 
@@ -519,27 +543,14 @@ class Px4Peer:
                 verdict()
         elif cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             force = abs(m.param2 - mav.ARM_FORCE_MAGIC) < 0.5
-            if m.param1 >= 0.5:
-                if not force and time.monotonic() - self.boot < self.boot_delay_s:
-                    self._ack(cmd, DEN, src)
-                    self._later(self.text_after_ack_s, lambda: self.statustext(
-                        2, "Preflight Fail: heading estimate not stable"))
-                    return
-                if not force and self.custom_mode == pack_custom_mode(MAIN_OFFBOARD) and not self.offboard_signal():
-                    self._ack(cmd, TR, src)
-                    self._later(self.text_after_ack_s, lambda: self.statustext(
-                        2, "Arming denied: Resolve system health failures first"))
-                    return
-                self.armed = True
-                self._ack(cmd, A, src)
-                self._later(self.text_after_ack_s, lambda: self.statustext(6, "Armed by external command"))
-            else:
-                self.armed = False
-                self._ack(cmd, A, src)
-                self._later(self.text_after_ack_s, lambda: self.statustext(6, "Disarmed by external command"))
+            v = self._verdict("arm" if m.param1 >= 0.5 else "disarm", force)
+            self._ack(cmd, v.result, src)
+            self._later_texts(v, 6 if v.ok else 2)
         elif cmd == mav.MAV_CMD_NAV_LAND:
-            self.custom_mode = pack_custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
-            self._ack(cmd, A, src)
+            v = self._verdict("land")
+            if v.ok:
+                self.custom_mode = pack_custom_mode(MAIN_AUTO, SUB_AUTO_LAND)
+            self._ack(cmd, v.result, src)
         elif cmd == mav.MAV_CMD_REQUEST_MESSAGE:
             # PX4 answers at once: the ack, then the message (HEARTBEAT included, at any rate)
             msg_id = int(m.param1)

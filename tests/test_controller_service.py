@@ -19,6 +19,7 @@ import time
 import pytest
 
 from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
+from harness.vehicle_model import RESULT_NAMES, VehicleModel
 from schemas import keys
 from schemas.messages import (
     EstimatorHealth,
@@ -32,37 +33,27 @@ from services.controller.sequencer import SequencerConfig
 
 pytestmark = pytest.mark.integration
 
-G = 9.80665
 NAV = {"OFFBOARD": 14, "AUTO_LOITER": 4, "AUTO_LAND": 18}
 UPTIME0_S = 60.0  # the scripted PX4 booted a minute ago (no boot wait in the controller)
-LAND_THRUST_MAX = 0.09  # PX4's land detector: MPC_MANTHR_MIN + 0.01
 LAND_DETECT_S = 0.5
 AUTO_DISARM_S = 2.0
 
 
-class FakeVehicle:
-    """Bridge + PX4 + estimator, scripted, on a real Zenoh session."""
+class FakeVehicle(VehicleModel):
+    """Bridge + PX4 + estimator on a real Zenoh session: the shared PX4 model
+    (harness/vehicle_model.py) in real time, its commander answering the controller's queries."""
 
     def __init__(self, base: int, arm_refusals: int = 0, land_refusals: int = 0) -> None:
+        # PX4 refuses OFFBOARD and arming without a setpoint in the last 0.5 s (COM_OF_LOSS_T)
+        super().__init__(hover=0.49, land_detect_s=LAND_DETECT_S, auto_disarm_s=AUTO_DISARM_S, signal_timeout_s=0.5)
         self.svc = client(base, name="fakestack")
         self.lock = threading.Lock()
-        self.nav = "AUTO_LOITER"
-        self.armed = False
-        self.hb_nav, self.hb_armed = self.nav, self.armed
-        self.z = 0.0
-        self.vz = 0.0
-        self.thrust = 0.0
-        self.last_sp = -math.inf
         self.arm_refusals = arm_refusals
         self.land_refusals = land_refusals
         self.commands: list[tuple[float, str, str | None]] = []
         self.setpoint_times: list[float] = []
         self.sample_times: list[tuple[int, bool]] = []  # (sample_t_us, armed in OFFBOARD) of each setpoint
         self.estimate_t_us: set[int] = set()  # every estimate published
-        self.landed = True
-        self._maybe_landed_since: float | None = None
-        self.taken_off = False
-        self._landed_since: float | None = None
         self.disarm_refusals: list[str] = []
         self.bad_setpoints: list = []  # checked in the test body (a subscriber callback cannot fail a test)
         self.estimates_on = True
@@ -90,8 +81,8 @@ class FakeVehicle:
 
     def _on_setpoint(self, sp) -> None:
         with self.lock:
-            self.setpoint_times.append(time.monotonic())
-            self.last_sp = time.monotonic()
+            now = time.monotonic()
+            self.setpoint_times.append(now)
             good = (sp.thrust is not None and math.isfinite(sp.thrust) and 0.0 <= sp.thrust <= 0.8
                     and all(math.isfinite(q) for q in sp.q_wxyz)
                     and abs(math.fsum(q * q for q in sp.q_wxyz) - 1.0) < 1e-6)
@@ -99,8 +90,7 @@ class FakeVehicle:
                 self.bad_setpoints.append(sp)
                 return
             self.sample_times.append((sp.sample_t_us, self.armed and self.nav == "OFFBOARD"))
-            if self.nav == "OFFBOARD":
-                self.thrust = sp.thrust
+            self.setpoint(sp.thrust, now)
 
     def assert_setpoints_valid(self) -> None:
         with self.lock:
@@ -110,61 +100,16 @@ class FakeVehicle:
     def _on_command(self, req) -> VehicleCommandResult:
         with self.lock:
             self.commands.append((time.monotonic(), req.command, req.mode))
-            texts: list[str] = []
-            ok, result = True, 0
-            if req.command == "set_mode":
-                if time.monotonic() - self.last_sp > 0.5 and self.armed:
-                    ok, result, texts = False, 1, ["Switching to Offboard is currently not available"]
-                else:
-                    self.nav = req.mode
-            elif req.command == "arm":
-                if self.arm_refusals > 0:
-                    self.arm_refusals -= 1
-                    ok, result, texts = False, 1, ["Preflight Fail: heading estimate not stable"]
-                elif self.nav == "OFFBOARD" and time.monotonic() - self.last_sp > 0.5:
-                    ok, result, texts = False, 1, ["Arming denied: Resolve system health failures first"]
-                else:
-                    self.armed, self.taken_off = True, False
-                    texts = ["Armed by external command"]
-            elif req.command == "disarm":
-                if self.landed:
-                    self.armed = False
-                else:
-                    ok, result, texts = False, 1, ["Disarming denied: not landed"]
-                    self.disarm_refusals.append(texts[0])
-            elif req.command == "land":
-                if self.land_refusals > 0:
-                    self.land_refusals -= 1
-                    ok, result, texts = False, 1, ["Landing denied: busy"]
-                else:
-                    self.nav = "AUTO_LAND"
-            else:
-                ok, result = False, 3
+            verdict = self.command(req.command, req.mode, time.monotonic())
+            if req.command == "disarm" and not verdict.ok:
+                self.disarm_refusals.append(verdict.texts[0])
+            texts = list(verdict.texts)
+            ok, result = verdict.ok, verdict.result
         for t in texts:
             self.text_pub.put(StatusText(t_us=0, severity=4, severity_name="WARNING", text=t))
         return VehicleCommandResult(command=req.command, ok=ok, result=result,
-                                    result_name={0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 3: "UNSUPPORTED"}[result],
+                                    result_name=RESULT_NAMES[result],
                                     status_texts=texts, acks=[result])
-
-    def landed_state(self) -> int:
-        return 1 if self.landed else 2
-
-    def _land_detector(self, f: float, now: float) -> None:
-        if not self.armed:
-            self.landed, self._maybe_landed_since, self._landed_since = True, None, None
-            return
-        if not (self.z >= 0.0 and abs(self.vz) < 0.05 and f <= LAND_THRUST_MAX):
-            self.landed, self._maybe_landed_since, self._landed_since = False, None, None
-            self.taken_off = True
-            return
-        if self._maybe_landed_since is None:
-            self._maybe_landed_since = now
-        if now - self._maybe_landed_since >= LAND_DETECT_S:
-            self.landed = True
-        if self.landed and self.taken_off:  # PX4's auto-disarm after landing
-            self._landed_since = self._landed_since if self._landed_since is not None else now
-            if now - self._landed_since >= AUTO_DISARM_S:
-                self.armed = False
 
     def _loop(self) -> None:
         dt = 0.004
@@ -177,19 +122,9 @@ class FakeVehicle:
             k += 1
             with self.lock:
                 now = time.monotonic()
-                if not self.armed:
-                    f = 0.0
-                elif self.nav == "OFFBOARD":
-                    f = self.thrust if now - self.last_sp < 1.0 else 0.0
-                else:  # PX4 landing by itself
-                    f = 0.49 * (1 + 0.5 * (self.vz - 0.7)) if self.z < 0 else 0.0  # descend at 0.7 m/s
-                self.vz += (G - G * f / 0.49) * dt
-                self.z += self.vz * dt
-                if self.z >= 0.0:
-                    self.z, self.vz = 0.0, min(0.0, self.vz)
-                self._land_detector(f, now)
+                self.step(dt, now)
                 if k % 250 == 0:
-                    self.hb_nav, self.hb_armed = self.nav, self.armed
+                    self.heartbeat()
                     hb_t = now
                 z, vz = self.z, self.vz
                 t_us = round((now - t0 + UPTIME0_S) * 1e6)

@@ -17,7 +17,7 @@ from schemas import keys
 from services.recorder.mcap_sink import read_mcap
 from services.runtime import security
 from services.sitl.analysis import Goals
-from services.sitl.app import write_report
+from services.sitl.report import write_report
 
 pytestmark = pytest.mark.integration
 

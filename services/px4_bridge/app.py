@@ -29,6 +29,7 @@ from services.px4_bridge.desk import CommandDesk
 from services.px4_bridge.gate import SetpointGate
 from services.px4_bridge.gcs import GcsFilter
 from services.px4_bridge.inbound import Inbound, InboundConfig
+from services.px4_bridge.link import TickSchedule
 from services.px4_bridge.outbound import SetpointForwarder
 from services.px4_bridge.scheduler import CommandScheduler
 from services.px4_bridge.status import health_counters, vehicle_status
@@ -106,6 +107,7 @@ class Bridge:
         self._transport_warned: tuple[str, float] = ("", 0.0)
         self._threads: list[threading.Thread] = []
         self._error_counts: dict[object, int] = {}
+        self.schedule = TickSchedule(mono_s(), conf.heartbeat_period_s, conf.timesync_period_s, conf.status_rate_hz)
 
     # --- lifecycle ----------------------------------------------------------------------
 
@@ -259,8 +261,6 @@ class Bridge:
                              c["signature_rejected"] - unsigned_before)
 
     def _tick_loop(self) -> None:
-        t = mono_s()
-        self._next_hb = self._next_ts = self._next_status = self._next_rates = t
         while not self.svc.wait(0.02):
             try:
                 self._tick(mono_s())
@@ -268,32 +268,27 @@ class Bridge:
                 self._loop_error("tick", exc)
 
     def _tick(self, now: float) -> None:
-        conf = self.conf
-        status_period = 1.0 / conf.status_rate_hz
-        if now >= self._next_hb:
-            self._next_hb = max(self._next_hb + conf.heartbeat_period_s, now)
-            self.tx.heartbeat()
-        if conf.timesync_period_s > 0 and self.link.up and now >= self._next_ts:
-            self._next_ts = now + conf.timesync_period_s
-            tc1, ts1 = self.clock.request(time.time_ns())
-            self.tx.msg(mav.mavlink.MAVLink_timesync_message(tc1, ts1))
         if self.link.check(now) == "lost":
             self.transport.unpin()  # a restarted autopilot may come back from another address
             age = self.link.heartbeat_age(now)
             self.log.warning("link lost: no heartbeat from PX4 for %.1f s", age,
                              extra={"fields": {"sysid": self.pin.system}})
             self.svc.counters["link_up"] = 0.0
-            self.svc.set_state("degraded", f"link lost: no PX4 heartbeat for {age:.1f} s on {conf.mavlink}")
-            self._next_status = now + status_period
+            self.svc.set_state("degraded", f"link lost: no PX4 heartbeat for {age:.1f} s on {self.conf.mavlink}")
+            self.schedule.status_sent(now)
             self.publish_status()
-        if now >= self._next_rates:
-            self._next_rates = now + 1.0
-            self.rates.sample(now)
-            self._update_counters()
-            self._check_transport(now)
-        if now >= self._next_status:
-            self._next_status = max(self._next_status + status_period, now)
-            self.publish_status()
+        for job in self.schedule.due(now, self.link.up):
+            if job == "heartbeat":
+                self.tx.heartbeat()
+            elif job == "timesync":
+                tc1, ts1 = self.clock.request(time.time_ns())
+                self.tx.msg(mav.mavlink.MAVLink_timesync_message(tc1, ts1))
+            elif job == "counters":
+                self.rates.sample(now)
+                self._update_counters()
+                self._check_transport(now)
+            else:
+                self.publish_status()
 
     def _check_transport(self, now: float) -> None:
         """Say why a serial/TCP link cannot be opened (it keeps retrying by itself)."""
@@ -358,11 +353,7 @@ class Bridge:
         return self.link.up and self.pin.system is not None
 
     def _link_down(self) -> str:
-        if self._link_ok():
-            return ""
-        if not self.link.ever_up:
-            return "no PX4 heartbeat received yet"
-        return f"no PX4 heartbeat for {self.link.heartbeat_age(mono_s()):.1f} s"
+        return "" if self._link_ok() else self.link.down_reason(mono_s()) or "no PX4 system id pinned yet"
 
     def _time_boot_ms(self) -> int:
         return (self._px4_now_us() // 1000) & 0xFFFFFFFF

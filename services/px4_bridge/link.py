@@ -81,6 +81,55 @@ class LinkMonitor:
     def heartbeat_age(self, now: float) -> float:
         return float("inf") if self.last_heartbeat is None else max(0.0, now - self.last_heartbeat)
 
+    def down_reason(self, now: float) -> str:
+        """Why nothing can be sent to the autopilot now ("" while the link is up)."""
+        if self.up:
+            return ""
+        if not self.ever_up:
+            return "no PX4 heartbeat received yet"
+        return f"no PX4 heartbeat for {self.heartbeat_age(now):.1f} s"
+
+
+class TickSchedule:
+    """What the bridge's 50 Hz tick is due to do at ``now``: our HEARTBEAT (on a fixed grid, never
+    a burst after a stall), a TIMESYNC request (only while the link is up), the once-a-second
+    rates and counters, and the periodic vehicle status (pushed back by one sent out of turn)."""
+
+    def __init__(self, now: float, heartbeat_period_s: float, timesync_period_s: float,
+                 status_rate_hz: float) -> None:
+        self.heartbeat_period_s = heartbeat_period_s
+        self.timesync_period_s = timesync_period_s
+        self.status_period_s = 1.0 / status_rate_hz
+        self._next = {"heartbeat": now, "timesync": now, "counters": now, "status": now}
+
+    @staticmethod
+    def _on_grid(last_due: float, period_s: float, now: float) -> float:
+        """The next slot of a fixed grid; after a stall, one period from now (no catch-up burst)."""
+        nxt = last_due + period_s
+        return nxt if nxt > now else now + period_s
+
+    def due(self, now: float, link_up: bool) -> list[str]:
+        """The jobs due, in the order to run them; each is rescheduled."""
+        nxt = self._next
+        out = []
+        if now >= nxt["heartbeat"]:
+            nxt["heartbeat"] = self._on_grid(nxt["heartbeat"], self.heartbeat_period_s, now)
+            out.append("heartbeat")
+        if self.timesync_period_s > 0 and link_up and now >= nxt["timesync"]:
+            nxt["timesync"] = now + self.timesync_period_s
+            out.append("timesync")
+        if now >= nxt["counters"]:
+            nxt["counters"] = now + 1.0
+            out.append("counters")
+        if now >= nxt["status"]:
+            nxt["status"] = self._on_grid(nxt["status"], self.status_period_s, now)
+            out.append("status")
+        return out
+
+    def status_sent(self, now: float) -> None:
+        """A status went out of turn (the link was lost): the next periodic one a period later."""
+        self._next["status"] = now + self.status_period_s
+
 
 class SeqTracker:
     """Counts messages missing from each sender's MAVLink sequence (uint8, wraps)."""
