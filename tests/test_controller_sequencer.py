@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
+from harness.vehicle_model import LAND_THRUST_MAX, VehicleModel
 from schemas.messages import (
     EstimatorHealth,
     EstimatorState,
@@ -32,7 +33,7 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
-from services.controller.altitude import AltitudeGains, G
+from services.controller.altitude import AltitudeGains
 from services.controller.mission import Mission, simple_mission
 from services.controller.sequencer import (
     Phase,
@@ -45,7 +46,6 @@ from services.controller.sequencer import (
 )
 
 NAV = {"OFFBOARD": 14, "AUTO_LOITER": 4, "AUTO_LAND": 18, "AUTO_RTL": 5, "POSCTL": 2}
-LAND_THRUST_MAX = 0.09  # PX4's land detector: "maybe landed" needs thrust <= MPC_MANTHR_MIN (0.08) + 0.01
 DISARMED_LANDED_S = 0.33  # disarmed is landed, after the landed hysteresis (LNDMC_TRIG_TIME / 3)
 ON_GROUND, IN_AIR = 1, 2
 
@@ -60,43 +60,33 @@ class Reply:
     none: bool = False  # no reply at all (query error)
 
 
-class ScriptedPX4:
+class ScriptedPX4(VehicleModel):
+    """The shared PX4 model (harness/vehicle_model.py) driving a Sequencer in sim time, each of
+    its commands answered by a scripted Reply (default: accepted)."""
+
     def __init__(self, seq: Sequencer, replies: dict[str, list[Reply]] | None = None,
                  heartbeat_s: float = 1.0, hover: float = 0.49, auto_disarm_s: float | None = 2.0,
                  uptime0_s: float = 30.0, heartbeat_age: bool = False, land_detect_s: float = 0.0,
                  prearm_after_s: float | None = None) -> None:
+        super().__init__(hover=hover, land_detect_s=land_detect_s, auto_disarm_s=auto_disarm_s,
+                         disarmed_landed_s=DISARMED_LANDED_S)
         self.seq = seq
         self.t = 0.0
         self.replies = {k: list(v) for k, v in (replies or {}).items()}
         self.heartbeat_s = heartbeat_s
-        self.hover = hover
-        self.auto_disarm_s = auto_disarm_s  # COM_DISARM_LAND: disarm this long after landed (None: never)
-        # PX4's real state and what the last heartbeat said
-        self.nav = "AUTO_LOITER"
-        self.armed = False
-        self.hb_nav, self.hb_armed = self.nav, self.armed
         self.hb_t = 0.0
         self.uptime0 = uptime0_s  # PX4 was booted this long before the test's t = 0
         self.clock_paused_s = 0.0  # PX4's clock stood still this long in total (PX4 SITL stalls)
         self.prearm_after_s = prearm_after_s  # SYS_STATUS pre-arm bit: None = not reported
         self.heartbeat_age = heartbeat_age  # report LinkStats.last_heartbeat_age_s as the bridge does
-        self.land_detect_s = land_detect_s  # PX4's land detector: conditions met this long before "landed"
-        self._maybe_landed_since: float | None = None
-        self.landed = True  # PX4's land detector's verdict
-        self.taken_off = False  # since arming (PX4's _have_taken_off_since_arming)
         self.link_up = True
         self.status_enabled = True
         self.estimator_alive = True
         self.estimate_healthy = True
+        self.alt_resets = 0  # the estimator's count of altimeter resets (PX4 recalibrating its barometer)
         # (z, vz) the estimator reports instead of the truth (an estimator error); None: the truth
         self.estimate_override: Callable[[ScriptedPX4], tuple[float, float] | None] | None = None
         self.failsafe = False
-        self.z = 0.0
-        self.vz = 0.0
-        self.thrust = 0.0  # the last setpoint's thrust PX4 took (in OFFBOARD)
-        self.applied_thrust = 0.0  # the thrust PX4 applies now (what its land detector sees)
-        self.last_sp_t = -math.inf
-        self.landed_since: float | None = None
         self.pending: list[tuple[float, SendCommand, Reply]] = []
         self.setpoints: list[tuple[float, SendSetpoint]] = []
         self.setpoint_phases: list[Phase] = []  # the sequencer's phase when each setpoint was sent
@@ -126,9 +116,7 @@ class ScriptedPX4:
                 if self.gate in ("refused", "unheard"):
                     continue  # it never reaches PX4
                 self.sp_counts[0] += 1
-                self.last_sp_t = self.t
-                if self.nav == "OFFBOARD":
-                    self.thrust = a.thrust
+                self.setpoint(a.thrust, self.t)
             elif isinstance(a, SendCommand):
                 self.commands.append((self.t, a.request.command, a.request.mode))
                 queue = self.replies.get(a.request.command, [])
@@ -150,9 +138,9 @@ class ScriptedPX4:
             if req.command == "set_mode":
                 self.nav = req.mode
             elif req.command == "arm":
-                self._arm(True)
+                self.set_armed(True)
             elif req.command == "disarm":
-                self._arm(False)
+                self.set_armed(False)
             elif req.command == "land":
                 self.nav = "AUTO_LAND"
         res = VehicleCommandResult(command=req.command, ok=r.ok, result=r.result,
@@ -162,34 +150,6 @@ class ScriptedPX4:
         for text in r.texts:
             self._take(self.seq.on_text(text, self.t))
         self._take(self.seq.on_command_result(a.token, res, "", self.t))
-
-    def _arm(self, armed: bool) -> None:
-        if armed and not self.armed:
-            self.taken_off = False
-        self.armed = armed
-
-    def landed_state(self) -> int:
-        return ON_GROUND if self.landed else IN_AIR
-
-    def _land_detector(self) -> None:
-        """PX4's verdict: disarmed is landed; armed, landed once on the ground without vertical
-        motion at low thrust for ``land_detect_s``; any of them failing is "in air" at once."""
-        if not self.armed:
-            if not self.landed:
-                self._maybe_landed_since = self._maybe_landed_since if self._maybe_landed_since is not None else self.t
-                self.landed = self.t - self._maybe_landed_since >= DISARMED_LANDED_S
-            if self.landed:
-                self._maybe_landed_since = None
-            return
-        maybe = self.z >= 0.0 and abs(self.vz) < 0.05 and self.applied_thrust <= LAND_THRUST_MAX
-        if not maybe:
-            self.landed, self._maybe_landed_since = False, None
-            self.taken_off = True
-            return
-        if self._maybe_landed_since is None:
-            self._maybe_landed_since = self.t
-        if self.t - self._maybe_landed_since >= self.land_detect_s:
-            self.landed = True
 
     def px4_us(self) -> int:
         return round((self.t + self.uptime0 - self.clock_paused_s) * 1e6)
@@ -215,40 +175,17 @@ class ScriptedPX4:
         return EstimatorState(t_us=self.px4_us(), model="default", roll_rad=0.0, pitch_rad=0.0,
                               yaw_rate_rad_s=0.0, z_ned_m=z, vz_ned_m_s=vz,
                               health=EstimatorHealth(initialised=True, healthy=self.estimate_healthy,
-                                                     reason="" if self.estimate_healthy else "alt timeout"))
-
-    def _physics(self, dt: float):
-        if not self.armed:
-            f = 0.0
-        elif self.nav == "OFFBOARD":
-            f = self.thrust if self.t - self.last_sp_t < 1.0 else 0.0
-        else:  # PX4 flying itself (Land, Hold, RTL): descend at 0.7 m/s
-            # (more thrust when descending faster than 0.7 m/s, less when slower)
-            f = self.hover * (1 + 0.5 * (self.vz - 0.7)) if self.z < 0 else 0.0
-        self.applied_thrust = f
-        acc = G - G * f / self.hover
-        self.vz += acc * dt
-        self.z += self.vz * dt
-        if self.z >= 0.0:
-            self.z, self.vz = 0.0, min(0.0, self.vz)
-        self._land_detector()
-        # PX4's auto-disarm (COM_DISARM_LAND): landed this long after having taken off
-        if self.armed and self.landed and self.taken_off and self.auto_disarm_s is not None:
-            self.landed_since = self.landed_since if self.landed_since is not None else self.t
-            if self.t - self.landed_since >= self.auto_disarm_s:
-                self._arm(False)
-                self._land_detector()
-        else:
-            self.landed_since = None
+                                                     reason="" if self.estimate_healthy else "alt timeout",
+                                                     alt_resets=self.alt_resets))
 
     def run(self, seconds: float, until: Callable[[ScriptedPX4], bool] | None = None, dt: float = 0.004) -> None:
         end = self.t + seconds
         while self.t < end - 1e-9:
             self.t = round(self.t + dt, 9)
             self._k += 1
-            self._physics(dt)
+            self.step(dt, self.t)
             if self._k % round(self.heartbeat_s / dt) == 0:
-                self.hb_nav, self.hb_armed = self.nav, self.armed
+                self.heartbeat()
                 self.hb_t = self.t
                 self.heartbeats.append(self.t)
             for due, a, r in list(self.pending):
@@ -321,6 +258,32 @@ def test_happy_path_visits_every_phase_in_order_and_lands():
     assert res.success and res.phase == "DONE" and res.steps_completed == res.steps_total
     assert "complete" in res.reason
     assert px4.z == 0.0 and not px4.armed
+
+
+def test_take_off_waits_for_the_altimeter_to_settle_after_a_barometer_recalibration():
+    # PX4 recalibrates its barometer (the estimator counts an altimeter reset) just as the vehicle
+    # arms: the take-off waits alt_settle_s, idling armed on the ground, then the mission flies
+    # (5 Hz heartbeats: PX4's confirmation of the arming does not hide the wait)
+    px4 = make(px4={"heartbeat_s": 0.2})
+    bumped = {}
+
+    def recalibrate(p):
+        p.alt_resets += 1
+        bumped["t"] = p.t
+
+    px4.hooks.append((lambda p: p.seq.phase is Phase.ARM and p.armed, recalibrate))  # just accepted
+    px4.run(80.0)
+    assert px4.seq.done and px4.seq.success, px4.reasons()
+    takeoff = px4.phase_entries(Phase.MISSION)[0]
+    settle = px4.seq.cfg.alt_settle_s
+    assert bumped["t"] + settle <= takeoff <= bumped["t"] + settle + 0.1, (bumped, takeoff)
+    assert any("once the altimeter has settled" in r for r in px4.reasons()), px4.reasons()
+    # idle while waiting: no setpoint above the idle thrust before the take-off
+    assert max(a.thrust for t, a in px4.setpoints if t < takeoff) <= px4.seq.cfg.idle_thrust
+    # without a reset the take-off follows the arming at once
+    plain = make(px4={"heartbeat_s": 0.2})
+    plain.run(80.0)
+    assert plain.phase_entries(Phase.MISSION)[0] - plain.phase_entries(Phase.ARM)[0] < 0.5
 
 
 def test_px4_disarming_by_itself_after_touchdown_completes_the_landing():
@@ -482,7 +445,7 @@ def test_ground_contact_cuts_the_thrust_so_that_px4_says_landed_then_one_disarm(
     assert seen["landed"] >= t_low + 1.0  # PX4 concluded only on the low thrust
     disarms = [t for t, c, _ in px4.commands if c == "disarm"]
     assert len(disarms) == 1 and disarms[0] >= seen["landed"]
-    assert any("waiting up to 3 s for PX4's land detector" in r for r in px4.reasons())
+    assert any(f"waiting up to {cfg.land_detect_wait_s:g} s for PX4's land detector" in r for r in px4.reasons())
     assert not any("Disarming denied" in r for r in px4.reasons())
     res = px4.seq.result()
     assert res.touchdown_vz_m_s is not None and 0.1 < res.touchdown_vz_m_s < 0.6  # the slow final descent
@@ -972,7 +935,7 @@ def test_disarmed_high_up_during_the_descent_is_no_landing():
     # _get_landed_state), so its landed state after a disarm says nothing about where the vehicle is
     px4 = make(mission=quick_mission(takeoff_m=20.0, hold_s=1.0), px4={"auto_disarm_s": None})
     px4.run(80.0, until=lambda p: p.seq.phase is Phase.LAND and -p.z < 15.0)
-    px4._arm(False)  # the pilot's kill switch, or a PX4 failsafe
+    px4.set_armed(False)  # the pilot's kill switch, or a PX4 failsafe
     px4.run(3.0, until=lambda p: p.seq.done)
     assert px4.seq.done and -px4.z > 5.0  # seen while the vehicle still falls
     assert px4.seq.phase is Phase.ABORTED and not px4.seq.success
@@ -984,7 +947,7 @@ def test_disarmed_on_the_ground_during_takeoff_says_so():
     px4.hover = 0.85  # cannot lift off
     # PX4 (or the pilot's kill switch) disarms it after a few seconds on the ground
     px4.hooks.append((lambda p: p.seq.phase is Phase.MISSION and p.t - p.phase_entries(Phase.MISSION)[0] > 3.0,
-                      lambda p: p._arm(False)))
+                      lambda p: p.set_armed(False)))
     px4.run(60.0)
     assert px4.z == 0.0
     assert px4.seq.phase is Phase.ABORTED
@@ -1296,7 +1259,7 @@ def test_a_few_refusals_in_flight_are_tolerated():
 
 def test_a_hole_is_ridden_through_level_at_hover_thrust_and_the_mission_resumes():
     px4 = make(mission=quick_mission(hold_s=6.0))
-    px4.run(60.0, until=lambda p: p.seq.step_index == 1 and p.t - p.seq._step_t > 2.0)
+    px4.run(60.0, until=lambda p: p.seq.runner.index == 1 and p.t - p.seq.runner.step_t > 2.0)
     t_hole, z0 = px4.t, px4.z
     px4.estimator_alive = False
     px4.run(0.5, until=lambda p: False)

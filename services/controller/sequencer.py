@@ -59,7 +59,8 @@ from services.controller.altitude import (
     HorizontalHold,
 )
 from services.controller.command_channel import CommandChannel
-from services.controller.mission import Mission, MissionResult, Step
+from services.controller.mission import Mission, MissionResult
+from services.controller.mission_runner import MissionRunner
 from services.controller.setpoint_watch import SetpointWatch
 from services.controller.touchdown import TouchdownDetector
 from services.frames import euler_to_quat
@@ -158,6 +159,11 @@ class SequencerConfig:
     # PX4 still reporting failed pre-arm checks after this long: try anyway, so that PX4's
     # refusal says why (its reason text) instead of the controller waiting silently
     prearm_wait_max_s: float = 10.0
+    # take off only this long after the estimator's last altimeter reset (PX4 recalibrating its
+    # barometer, e.g. SENS_BAR_AUTOCAL against GNSS a few seconds after boot): the estimator spends
+    # its alt_reset_window_s re-learning the altimeter's offset, which it can do exactly on the
+    # ground but not during a climb (there a wrong offset becomes a height error for the flight)
+    alt_settle_s: float = 1.0
     # start the stream so that OFFBOARD is requested this long before PX4's next heartbeat (for a
     # bridge that confirms modes on PX4's 1 Hz heartbeats only; ours asks PX4 for a heartbeat
     # right after the command, so this is off by default)
@@ -201,7 +207,10 @@ class SequencerConfig:
     # FAILSAFE, PX4 landing by itself: keep watching (commanding nothing) until it disarms, at most
     # this long, so that the outcome (landed and disarmed, or not) is known (0: stop at once)
     failsafe_watch_s: float = 60.0
-    land_detect_wait_s: float = 3.0  # after touchdown, wait this long for PX4 to say landed before disarming
+    # after touchdown, wait this long for PX4 to say landed before disarming (at once when it does):
+    # PX4's land detector needs ~1 s of low thrust and no motion by its own EKF2 estimate, which on
+    # PX4 SIH wanders (measured: "Landing detected" 3.8-4.2 s after the thrust cut in 2 flights)
+    land_detect_wait_s: float = 6.0
     position_timeout_s: float = 0.5  # local position older than this: no horizontal hold
     status_period_s: float = 0.1  # status published this often (and on change)
 
@@ -216,6 +225,9 @@ class SequencerConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"sequencer {name} must be > 0, got {v!r}")
+        if not (isinstance(self.alt_settle_s, int | float) and 0.0 <= self.alt_settle_s <= 5.0):
+            # armed and idle on the ground meanwhile: well inside PX4's COM_DISARM_PRFLT (10 s)
+            raise ValueError(f"sequencer alt_settle_s must be within [0, 5] s, got {self.alt_settle_s!r}")
         for name in ("min_px4_uptime_s", "heartbeat_lead_s", "failsafe_watch_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 600):
@@ -319,6 +331,8 @@ class Sequencer:
         self.est: EstimatorState | None = None
         self.est_t = -math.inf
         self.est_problem = "no estimate yet from the estimator"
+        self._alt_resets: int | None = None  # the estimator's count of altimeter resets, last seen
+        self._alt_reset_t = -math.inf  # when it last changed (our clock)
         self._est_prev_t_us: int | None = None
         self._est_prev_recv = -math.inf
         self.lp: LocalPosition | None = None
@@ -346,12 +360,7 @@ class Sequencer:
         self.takeoff_t: float | None = None
         self.touchdown_t: float | None = None
         self.z_ground: float | None = None
-        self.step_index = -1
-        self._step_t = 0.0
-        self._step_from_alt = 0.0
-        self._settle_since: float | None = None
-        self.mission_failure = ""
-        self.steps_completed = 0
+        self.runner = MissionRunner(mission, self.cfg.settle_s)  # the steps: which, since when, settled
         c = self.cfg
         self.touchdown = TouchdownDetector(c.slow_height_m, c.still_vz_m_s, c.still_s, c.contact_thrust_margin,
                                            c.touchdown_vz_m_s)
@@ -471,6 +480,9 @@ class Sequencer:
             self._hole_since = None
             if self.phase in FLIGHT:
                 self._set_reason(now, f"estimates back after a {hole * 1000:.0f} ms hole: flying on")
+        if self._alt_resets is not None and est.health.alt_resets != self._alt_resets:
+            self._alt_reset_t = now
+        self._alt_resets = est.health.alt_resets
         self.est, self.est_t = est, now
         actions: list[Action] = []
         self._advance(now, actions)
@@ -588,7 +600,7 @@ class Sequencer:
         flight = None
         if self.takeoff_t is not None and self.touchdown_t is not None:
             flight = self.touchdown_t - self.takeoff_t
-        done_steps = self.steps_completed + (1 if self.phase is Phase.DONE else 0)
+        done_steps = self.runner.completed + (1 if self.phase is Phase.DONE else 0)
         return MissionResult(
             success=self.success, phase=self.phase.value, reason=self.reason, steps_completed=done_steps,
             steps_total=len(self.mission.steps), timeline=[(t - t0, p, r) for (t, p, r) in self.timeline],
@@ -596,14 +608,14 @@ class Sequencer:
         )
 
     def status_message(self, now_t_us: int = 0) -> ControllerStatus:
-        step = self.mission.steps[self.step_index] if 0 <= self.step_index < len(self.mission.steps) else None
+        step = self.runner.step
         s = self.status
         alt_sp = math.nan
         if math.isfinite(self.z_sp) and self.z_ground is not None:
             alt_sp = self.z_ground - self.z_sp
         return ControllerStatus(
             t_us=now_t_us, phase=self.phase.value, reason=self.reason, retry=self.retry,
-            max_retries=self.cfg.max_retries, mission_step=self.step_index,
+            max_retries=self.cfg.max_retries, mission_step=self.runner.index,
             mission_step_name=step.name if step else "", z_setpoint_ned_m=self.z_sp,
             vz_setpoint_ned_m_s=self.vz_sp, thrust=self.thrust, hover_thrust=self.alt.hover,
             altitude_setpoint_m=alt_sp, setpoint_kind=self.cfg.setpoint_kind,
@@ -836,7 +848,7 @@ class Sequencer:
         actions.append(SendSetpoint(euler_to_quat(roll, pitch, self.yaw_sp), thrust, sample_t_us))
 
     def _publish(self, now: float, actions: list[Action], force: bool = False) -> None:
-        key = (self.phase, self.reason, self.retry, self.step_index, self.done)
+        key = (self.phase, self.reason, self.retry, self.runner.index, self.done)
         if force or key != self._last_pub_key or now - self._last_pub_t >= self.cfg.status_period_s:
             self._last_pub_key = key
             self._last_pub_t = now
@@ -885,7 +897,7 @@ class Sequencer:
                                                               or self._landed_while_armed(now)):
                 self.touchdown_t = self.touchdown_t or now
                 self._set_phase(now, Phase.DONE, self._done_reason())
-                self._finish(now, not self.mission_failure, self._done_reason())
+                self._finish(now, not self.runner.failure, self._done_reason())
             else:
                 on_ground = self._landed_while_armed(now) or (self.z_ground is not None and self._height() < 0.3)
                 where = "on the ground" if on_ground or self.z_ground is None else "in flight"
@@ -990,7 +1002,12 @@ class Sequencer:
                 self._set_phase(now, Phase.REQUEST_OFFBOARD,
                                 f"PX4 left OFFBOARD before arming (now {mode_name(s)}); asking again")
         elif s is not None and s.armed and is_offboard(s) and self.armed_by_us and self.commands.pending is None:
-            self._start_mission(now)
+            settle = self._alt_reset_t + cfg.alt_settle_s - now
+            if settle > 0:  # idle on the ground meanwhile (PX4 auto-disarms only after COM_DISARM_PRFLT)
+                self._set_reason(now, f"armed in OFFBOARD; taking off in {settle:.1f} s, once the altimeter has "
+                                      "settled (PX4 recalibrated its barometer)")
+            else:
+                self._start_mission(now)
         else:
             self._command_step(now, actions, "arm", None,
                                lambda: f"PX4 accepted arming but the status still shows disarmed after "
@@ -1024,11 +1041,11 @@ class Sequencer:
                 self._idle_setpoint(now, actions, cfg.landed_thrust)
         if s is not None and not s.armed and not link:
             self._set_phase(now, Phase.DONE, self._done_reason())
-            self._finish(now, not self.mission_failure, self._done_reason())
+            self._finish(now, not self.runner.failure, self._done_reason())
         elif (s is not None and s.landed_state not in (LandedState.UNDEFINED, LandedState.ON_GROUND)
               and self.retry == 0 and self.commands.pending is None and now - self.phase_t < cfg.land_detect_wait_s):
             # PX4 refuses to disarm until its own land detector agrees ("Disarming denied: not
-            # landed"); idle thrust on the ground lets it conclude within about a second
+            # landed"); idle thrust on the ground lets it conclude, usually within a few seconds
             self._set_reason(now, f"touchdown; waiting up to {cfg.land_detect_wait_s:g} s for PX4's land "
                                   "detector before disarming")
         else:
@@ -1136,8 +1153,8 @@ class Sequencer:
                                    f"{cfg.confirm_timeout_s:g} s")
 
     def _done_reason(self) -> str:
-        if self.mission_failure:
-            return f"landed and disarmed, but the mission failed: {self.mission_failure}"
+        if self.runner.failure:
+            return f"landed and disarmed, but the mission failed: {self.runner.failure}"
         return f"mission '{self.mission.name}' complete: landed and disarmed"
 
     # --- the mission ------------------------------------------------------------------------
@@ -1156,16 +1173,9 @@ class Sequencer:
         self._enter_step(now, 0)
 
     def _enter_step(self, now: float, index: int) -> None:
-        prev_alt = self._step_target() if self.step_index >= 0 else 0.0
-        if index == self.step_index + 1 and self.step_index >= 0:
-            self.steps_completed += 1
-        self.step_index = index
-        self._step_t = now
-        self._settle_since = None
-        self._step_from_alt = prev_alt if prev_alt is not None else self._height()
-        step = self.mission.steps[index]
+        step = self.runner.enter(now, index, self._height())
         # the status published with the step change carries the step's setpoint, not the last one
-        target = self._step_target()
+        target = self.runner.target_m()
         if step.kind == "land" or target is None or self.z_ground is None:
             self.z_sp = math.nan
         else:
@@ -1179,38 +1189,13 @@ class Sequencer:
             return
         self._set_reason(now, f"step {index + 1}/{len(self.mission.steps)}: {step.name}")
 
-    def _step_target(self) -> float | None:
-        """Target altitude above the take-off point for the current step (holds keep the last one)."""
-        for i in range(self.step_index, -1, -1):
-            st = self.mission.steps[i]
-            if st.altitude_m is not None:
-                return st.altitude_m
-        return None
-
     def _mission_progress(self, now: float) -> None:
         zv = self._z_vz()
-        if zv is None or self.step_index < 0:
+        if zv is None or self.runner.index < 0:
             return
-        step: Step = self.mission.steps[self.step_index]
-        if step.kind in ("takeoff", "altitude"):
-            assert step.altitude_m is not None
-            h = self._height()
-            if abs(h - step.altitude_m) <= step.tolerance_m and abs(zv[1]) <= step.settle_speed_m_s:
-                self._settle_since = self._settle_since if self._settle_since is not None else now
-                if now - self._settle_since >= self.cfg.settle_s:
-                    self._enter_step(now, self.step_index + 1)
-                    return
-            else:
-                self._settle_since = None
-            timeout = step.auto_timeout_s(self._step_from_alt)
-            if now - self._step_t > timeout:
-                self.mission_failure = (f"step {self.step_index + 1} ({step.name}) not settled within "
-                                        f"{timeout:g} s (at {h:.2f} m)")
-                self._enter_step(now, len(self.mission.steps) - 1)
-        elif step.kind == "hold":
-            assert step.duration_s is not None
-            if now - self._step_t >= step.duration_s:
-                self._enter_step(now, self.step_index + 1)
+        nxt = self.runner.next_index(now, self._height(), zv[1])
+        if nxt is not None:
+            self._enter_step(now, nxt)
 
     def _touchdown_check(self, now: float) -> None:
         """Ground contact (touchdown.py); then DISARM: the thrust goes down so that PX4's land
@@ -1231,7 +1216,7 @@ class Sequencer:
     def _fly_position(self, now: float, actions: list[Action]) -> None:
         """PX4 flies: the step's altitude on PX4's own local position, x/y held where it armed."""
         assert self.z_ground is not None and self.lp is not None
-        target = self._step_target()
+        target = self.runner.target_m()
         if target is None:
             return
         self.z_sp = self.z_ground - target
@@ -1265,7 +1250,7 @@ class Sequencer:
             out = self.alt.update(None, est.z_ned_m, est.vz_ned_m_s, est.roll_rad, est.pitch_rad, dt,
                                   landed=landed, vz_sp_override_ned_m_s=speed)
         else:
-            target = self._step_target()
+            target = self.runner.target_m()
             assert target is not None
             self.z_sp = self.z_ground - target
             out = self.alt.update(self.z_sp, est.z_ned_m, est.vz_ned_m_s, est.roll_rad, est.pitch_rad, dt,

@@ -1007,7 +1007,7 @@ class DefaultEkf(EkfBase):
                 self.forced["alt"] += 1
                 return ALT_FUSED | ALT_GATED | FORCED
             return ALT_FUSED
-        return ALT_GATED
+        return ALT_GATED if gated else ALT_RESET  # not gated, not fused: it re-learnt the offset after a reset
 
     def state(self):
         s = self._s

@@ -100,10 +100,13 @@ class VerticalParams:
     thrust_relearn_s: float = 3.0
     thrust_relearn_spread_m_s2: float = 0.5
     thrust_relearn_sigma_m_s2: float = 0.5
-    # after an altimeter reset (its origin moved: PX4 recalibrated its barometer) a sample this
-    # soon that disagrees beyond the gate re-references again: PX4 announces the new calibration a
-    # sample or two before its pressure altitude shows it
-    alt_reset_window_s: float = 0.5
+    # after an altimeter reset (its origin moved: PX4 recalibrated its barometer) the samples of
+    # this window re-learn the altimeter's offset and none moves the height: PX4 announces the new
+    # calibration a sample or two before its pressure altitude shows it, so the samples of the
+    # first alt_reset_skip_s only follow the newest reading, and the offset is the mean of the rest
+    # (a step of any size, within the gate or beyond it, never becomes height)
+    alt_reset_window_s: float = 1.0
+    alt_reset_skip_s: float = 0.3
     ground_z_meas_m: float = 0.005
     ground_vz_meas_m_s: float = 0.01
     init_vz_sigma_m_s: float = 0.1
@@ -177,7 +180,8 @@ class VerticalFilter:
         self._model_ok_since: int | None = None
         self._alt_gated_since: int | None = None
         self._gated_inn: list[tuple[int, float]] = []  # (t_us, innovation) while gated: step or ramp?
-        self._reref_until_us = -(1 << 62)
+        self._reref_until_us = self._reref_from_us = -(1 << 62)
+        self._reref_n = 0  # samples averaged into the re-learnt offset so far
         self._model_blocked_until_us = -(1 << 62)
         # k_T implied by the accelerometer while the model is out of the gate: since, sums of the two halves
         self._relearn_since: int | None = None
@@ -214,7 +218,7 @@ class VerticalFilter:
         self._alt_gated_since = None
         self._gated_inn.clear()
         # times on the sample clock: a reset may come with a new clock (PX4 rebooted)
-        self._reref_until_us = self._model_blocked_until_us = -(1 << 62)
+        self._reref_until_us = self._reref_from_us = self._model_blocked_until_us = -(1 << 62)
         self._relearn_since = None
         self._thrust.clear()
         self.thrust_lag = 0.0
@@ -417,6 +421,8 @@ class VerticalFilter:
         if not self.alt_initialised:
             if self._alt_seen:  # a reset (re-reference), not the first sample
                 self._reref_until_us = t_us + int(p.alt_reset_window_s * 1e6)
+                self._reref_from_us = t_us + int(p.alt_reset_skip_s * 1e6)
+                self._reref_n = 0
             self._alt_seen = True
             x[BB] = z_meas - (x[Z] - x[VZ] * lat)
             P[BB][BB] = p.alt_meas_m ** 2 + P[Z][Z]
@@ -431,10 +437,14 @@ class VerticalFilter:
         s += p.alt_meas_m ** 2
         self.inn_alt = y
         self.nis_alt = y * y / s
-        if self.nis_alt > p.gate_sigma ** 2 and t_us <= self._reref_until_us:
-            x[BB] += y  # the origin's step shows now, just after the reset: re-reference again
-            P[BB][BB] += y * y
-            return False, True
+        if t_us <= self._reref_until_us:  # just after a reset: the sample re-learns the offset only
+            if t_us < self._reref_from_us:
+                x[BB] += y  # the step may show in any of these: follow the newest
+            else:
+                self._reref_n += 1
+                x[BB] += y / self._reref_n  # the running mean of the settled samples
+                P[BB][BB] = p.alt_meas_m ** 2 / self._reref_n + P[Z][Z]
+            return False, False
         if self.nis_alt > p.gate_sigma ** 2:
             self.alt_gated += 1
             if self._alt_gated_since is None:
