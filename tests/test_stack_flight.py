@@ -33,7 +33,7 @@ SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
 
 
 def _sitl(out: Path, base: int, vehicle: str = "1", instance: int | None = None,
-          service_env: dict | None = None, credentials: Path | None = None) -> ServiceProcess:
+          service_env: dict | None = None, credentials: Path | None = None, *extra: str) -> ServiceProcess:
     """`flightstack sitl` on its own sim instance (never 0: a user's PX4 may use its ports);
     ``service_env`` reaches every service through --env (it overrides compose)."""
     if instance is None:
@@ -43,7 +43,7 @@ def _sitl(out: Path, base: int, vehicle: str = "1", instance: int | None = None,
         env_args += ["--credentials", str(credentials)]
     return ServiceProcess(
         [sys.executable, "-m", "services.cli", "sitl", "--output", str(out), "--port-base", str(base),
-         "--vehicle", vehicle, "--instance", str(instance), "--timeout", "200", *env_args],
+         "--vehicle", vehicle, "--instance", str(instance), "--timeout", "200", *env_args, *extra],
         stack_env(base, vehicle, **(service_env or {})), f"sitl-{vehicle}",
     )
 
@@ -98,7 +98,10 @@ def test_two_vehicles_fly_at_once_through_one_router(tmp_path):
     try:
         for vehicle, instance in zip(("1", "2"), free_instances(2), strict=True):
             out = tmp_path / f"uav{vehicle}"
-            flights.append((vehicle, out, _sitl(out, base, vehicle, instance, client, creds)))
+            # two whole stacks share the 2 cores: this checks two vehicles through one router, not
+            # the loop rate, so the IMU streams at 125 Hz (at 250 Hz one CI run settled in 6.3 s)
+            flights.append((vehicle, out, _sitl(out, base, vehicle, instance, client, creds,
+                                                "--service-args", "px4_bridge=--imu-rate-hz 125")))
         for vehicle, out, p in flights:
             p.proc.wait(330)
             assert p.proc.returncode == 0, p.output()[-3000:]
@@ -121,7 +124,11 @@ def test_flight_split_over_vehicle_companion_and_ground_hosts(tmp_path):
     out.mkdir()
     creds = security.create(tmp_path / "credentials")  # cross-host links: mutual TLS
     with Hosts(list(placement)) as hosts:
-        procs = up_on_hosts(hosts, placement, out, creds, extra={"companion": ["--exit-code-from", "controller"]})
+        # three hosts, mutual TLS, on 2 cores: this checks the topology, not the loop rate, so the
+        # IMU streams at 125 Hz (as the two-vehicle test; at 250 Hz one local run settled in 5.2 s)
+        procs = up_on_hosts(hosts, placement, out, creds,
+                            extra={"companion": ["--exit-code-from", "controller"],
+                                   "vehicle": ["--service-args", "px4_bridge=--imu-rate-hz 125"]})
         try:
             procs["companion"].proc.wait(300)
         finally:

@@ -3,7 +3,8 @@ environment variables, then CLI flags (each layer overrides the one before).
 
 The built-in default needs no router: each service is a Zenoh peer that listens on its own
 loopback port (``port_base + offset``) and connects to the other services' ports, with multicast
-scouting off and gossip on, so a whole stack on one machine finds itself. Another host, a router
+scouting and gossip off: the links are exactly the configured ones (a stack on one machine dials
+all of itself; another host is dialled only by the hosts that list it). Another host, a router
 or client mode are a matter of config (``--connect``, ``--listen``, ``--zenoh-mode`` or a file).
 
 Environment variables (all optional):
@@ -116,7 +117,9 @@ def default_zenoh(
         # background (client mode would otherwise exit at once).
         "connect": {"endpoints": connect, "exit_on_failure": False,
                     "retry": {"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2}},
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+        # no gossip: a peer that learnt another host's address by gossip would dial it, and a
+        # session that (re)dials a vanished host stalls all its traffic (the vehicle dials no one)
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     }
 
 
