@@ -286,7 +286,7 @@ def test_a_cut_between_companion_and_vehicle_ends_in_px4s_failsafe_landing(tmp_p
     _assert_safe(j)
     # how late the vehicle's own streams reached its own recorder through the cut: measured and
     # reported, not asserted (the stall is Zenoh's, see the README: 38-68 ms in 6 cuts with the
-    # vehicle dialling no one and gossip off, but 3.7-10 s in 3 others)
+    # vehicle dialling no one and gossip off, but 3.7-10 s in 5 others)
     lag_s = _worst_receive_lag_s(out / "recording.mcap", keys.GROUND_TRUTH.key("1"), t_cut)
     left = next(m for m in truth if m.pub_us >= t_cut and m.nav_state_name != "OFFBOARD")
     _report("netns-cut", left_offboard_after_s=round((left.pub_us - t_cut) / 1e6, 3), to=left.nav_state_name,
