@@ -72,7 +72,6 @@ class Bridge:
             on_malformed=svc.count_rejection,
             on_rejected=lambda kind, source, reason, detail: rejection_log.warning(
                 reason, "%s setpoint from %s rejected: %s (%s)", kind, source, reason, detail))
-        self.gate = self.setpoints.gate
         self.gcs_filter = GcsFilter(conf.source_system, conf.source_component)
         self.instrument = Instrument(conf.instrument_path) if conf.instrument_path else None
         # what the receive path publishes (written out: the key table's test reads them here)
