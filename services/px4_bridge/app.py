@@ -6,12 +6,12 @@ status, status texts and command acks out (each with PX4's sample time ``t_us`` 
 receive time ``rx_us``); setpoints in through the safety gate (each sent at most once, never
 repeated) and vehicle commands through queryables answered with PX4's final verdict.
 
-This file is the shell: sockets, Zenoh, threads (MAVLink receive, a 50 Hz tick for our heartbeat,
-TIMESYNC, the link watch and the status, stream requests, the ground-station forwarder, query
-workers) and logs. The parts without I/O: inbound (MAVLink in -> samples and events), outbound
-and gate (setpoints), desk, commands and scheduler (vehicle commands), streams, status, gcs, tx
-(one encoder, one lock), clock (PX4's time), link (liveness, the autopilot's pin, gaps, rates),
-sources, convert, statustext, config.
+This file is the shell: sockets, Zenoh, the MAVLink receive thread, a 50 Hz tick (our heartbeat,
+TIMESYNC, the link watch, counters and the status), query workers, and logs; workers.py holds the
+stream-request and ground-station loops. The parts without I/O: inbound (MAVLink in -> samples and
+events), outbound and gate (setpoints), desk, commands and scheduler (vehicle commands), streams,
+status, gcs, tx (one encoder, one lock), clock (PX4's time), link (liveness, the autopilot's pin,
+gaps, rates, the tick schedule), sources, convert, statustext, config; instrument (bench only).
 """
 
 from __future__ import annotations
@@ -23,18 +23,20 @@ import time
 from schemas import keys
 from schemas.messages import VehicleCommandRequest, VehicleCommandResult
 from services import px4_mavlink as mav
-from services.px4_bridge import commands, streams
-from services.px4_bridge.config import SERVICE, BridgeConfig, Instrument, build_parser, config_from_args
+from services.px4_bridge import commands
+from services.px4_bridge.config import SERVICE, BridgeConfig, build_parser, config_from_args
 from services.px4_bridge.desk import CommandDesk
 from services.px4_bridge.gate import SetpointGate
 from services.px4_bridge.gcs import GcsFilter
 from services.px4_bridge.inbound import Inbound, InboundConfig
+from services.px4_bridge.instrument import INSTRUMENTED, Instrument
 from services.px4_bridge.link import TickSchedule
 from services.px4_bridge.outbound import SetpointForwarder
 from services.px4_bridge.scheduler import CommandScheduler
-from services.px4_bridge.status import health_counters, vehicle_status
+from services.px4_bridge.status import health_counters, new_drops, vehicle_status
 from services.px4_bridge.transport import Transport, open_transport
 from services.px4_bridge.tx import Tx
+from services.px4_bridge.workers import GcsForwarder, StreamWorker, TransportWatch
 from services.runtime import (
     ConfigError,
     RateLimitedLog,
@@ -42,9 +44,6 @@ from services.runtime import (
     mono_s,
     now_us,
 )
-
-# messages whose datagram-to-published latency the instrumentation records (bench/bench_bridge.py)
-_INSTRUMENTED = frozenset({"HIGHRES_IMU", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"})
 
 
 class Bridge:
@@ -65,7 +64,7 @@ class Bridge:
         self.tx = Tx(self.transport, self._enc, self._tgt, conf.heartbeat_type)
         self._status_lock = threading.Lock()
         self.scheduler = CommandScheduler(self.tx.command, lambda: self.svc.stopping)
-        self._stream_event = threading.Event()
+        self._errors = RateLimitedLog(self.log, burst=3, every=100)  # unexpected errors, with traceback
         rejection_log = RateLimitedLog(self.log, burst=5, every=200)
         self.setpoints = SetpointForwarder(
             SetpointGate(conf.gate), self.tx.packed, self._tgt, self._time_boot_ms, self._link_ok, now_us,
@@ -74,6 +73,8 @@ class Bridge:
                 reason, "%s setpoint from %s rejected: %s (%s)", kind, source, reason, detail))
         self.gcs_filter = GcsFilter(conf.source_system, conf.source_component)
         self.instrument = Instrument(conf.instrument_path) if conf.instrument_path else None
+        if self.instrument is not None:  # the hook bound here, not checked per message
+            self._publish = self._publish_instrumented
         # what the receive path publishes (written out: the key table's test reads them here)
         self.pubs = {
             keys.IMU: svc.publisher(keys.IMU), keys.BARO: svc.publisher(keys.BARO),
@@ -88,7 +89,7 @@ class Bridge:
                           our_system=conf.source_system, link_timeout_s=conf.link_timeout_s, imu_hz=imu_hz,
                           imu_id=conf.imu_id, baro_source=conf.baro_source),
             self._parser, self._publish, self.scheduler.feed, lambda: self.scheduler.busy, self.tx.msg,
-            lambda name: self._log_error(("handler", name), "handling %s failed", name))
+            lambda name: self._errors.error(("handler", name), "handling %s failed", name))
         # the receive path's state, shared with the rest of the shell (the same objects)
         rx = self.rx
         self.pin, self.link, self.vehicle, self.clock = rx.pin, rx.link, rx.vehicle, rx.clock
@@ -103,9 +104,9 @@ class Bridge:
                                 mesh_authenticated=bool(svc.config.identity))
         self._kernel_ns = 0
         self._recv_perf_ns = 0
-        self._transport_warned: tuple[str, float] = ("", 0.0)
+        self.stream_worker = StreamWorker(self)
+        self.transport_watch = TransportWatch(self.transport, conf.mavlink, self.log, svc.set_state)
         self._threads: list[threading.Thread] = []
-        self._error_counts: dict[object, int] = {}
         self.schedule = TickSchedule(mono_s(), conf.heartbeat_period_s, conf.timesync_period_s, conf.status_rate_hz)
 
     # --- lifecycle ----------------------------------------------------------------------
@@ -118,9 +119,9 @@ class Bridge:
         svc.queryable(keys.VEHICLE_COMMAND, lambda r: self.handle_command(r, commands.CONTROLLER_KEY), workers=2)
         svc.queryable(keys.OPERATOR_COMMAND, lambda r: self.handle_command(r, commands.OPERATOR_KEY))
         self._threads = [svc.spawn(self._rx_loop, "mavlink-rx"), svc.spawn(self._tick_loop, "tick"),
-                         svc.spawn(self._stream_loop, "streams")]
+                         svc.spawn(self.stream_worker.run, "streams")]
         if self.gcs is not None:
-            self._threads.append(svc.spawn(self._gcs_loop, "gcs-forward"))
+            self._threads.append(svc.spawn(GcsForwarder(self).run, "gcs-forward"))
         svc.on_stop(self._on_stop)
         self.log.info("bridge up", extra={"fields": {
             "mavlink": str(self.conf.mavlink), "heartbeat_type": self.conf.heartbeat_type,
@@ -166,19 +167,12 @@ class Bridge:
                 else:
                     self.handle_datagram(data, kns)
             except Exception as exc:  # a bug must not stop the bridge: count, log (rate-limited), go on
-                self._loop_error("mavlink-rx", exc)
+                self.loop_error("mavlink-rx", exc)
                 self.svc.wait(0.01)  # no busy loop should it repeat
 
-    def _loop_error(self, where: str, exc: BaseException) -> None:
+    def loop_error(self, where: str, exc: BaseException) -> None:
         self.stats["loop_errors"] += 1
-        self._log_error(where, "%s loop: %s: %s (continuing)", where, type(exc).__name__, exc)
-
-    def _log_error(self, kind: object, msg: str, *args: object) -> None:
-        """Log an unexpected error with its traceback: the first 3 of a kind, then every 100th."""
-        n = self._error_counts.get(kind, 0) + 1
-        self._error_counts[kind] = n
-        if n <= 3 or n % 100 == 0:
-            self.log.error(msg + " (occurrence %d)", *args, n, exc_info=True)
+        self._errors.error(where, "%s loop: %s: %s (continuing)", where, type(exc).__name__, exc)
 
     def handle_datagram(self, data: bytes, kns: int = 0) -> None:
         """One datagram (or stream chunk) from the autopilot: forward to the GCS, then the receive
@@ -202,7 +196,10 @@ class Bridge:
 
     def _publish(self, topic, msg, mavlink_name: str) -> None:
         self.pubs[topic].put(msg)
-        if self.instrument is not None and mavlink_name in _INSTRUMENTED:
+
+    def _publish_instrumented(self, topic, msg, mavlink_name: str) -> None:
+        self.pubs[topic].put(msg)
+        if mavlink_name in INSTRUMENTED:
             self.instrument.record(mavlink_name, self._kernel_ns, self._recv_perf_ns)
 
     def _on_events(self, events: list) -> None:
@@ -223,7 +220,7 @@ class Bridge:
                 self.svc.counters["link_up"] = 1.0  # the health sent on this change says so already
                 self.svc.set_state("running", f"PX4 sysid {self.pin.system} on {self.conf.mavlink}")
                 if self.conf.request_streams:
-                    self._stream_event.set()
+                    self.stream_worker.request()
             elif kind == "text":
                 self.log.info("PX4: %s", e.text.text, extra={"fields": {"severity": e.detail}})
             elif kind == "autopilot_found":
@@ -246,25 +243,20 @@ class Bridge:
 
     def _update_counters(self) -> None:
         c = self.svc.counters
-        foreign_before, unsigned_before = c.get("foreign_datagrams", 0), c.get("signature_rejected", 0)
+        before = dict(c)
         c.update(health_counters(self.stats, self.rx, self.setpoints.snapshot(), self.pubs[keys.IMU].sent,
                                  self.transport, self.setpoints.send_errors))
         c["gcs_parse_errors"] = self.gcs_filter.parse_errors
         c["gcs_setpoints_dropped"] = self.gcs_filter.setpoints_dropped
-        tr = self.transport
-        if c["foreign_datagrams"] > foreign_before:
-            self.log.warning("%d datagrams from %s dropped: the autopilot is pinned to %s (spoofed or stray traffic)",
-                             c["foreign_datagrams"] - foreign_before, tr.last_foreign_from, tr.pinned)
-        if c["signature_rejected"] > unsigned_before:
-            self.log.warning("%d MAVLink messages with a missing or wrong signature dropped (signing is on)",
-                             c["signature_rejected"] - unsigned_before)
+        for line in new_drops(before, c, self.transport):
+            self.log.warning("%s", line)
 
     def _tick_loop(self) -> None:
         while not self.svc.wait(0.02):
             try:
                 self._tick(mono_s())
             except Exception as exc:  # a bug must not stop the heartbeat and the link watch
-                self._loop_error("tick", exc)
+                self.loop_error("tick", exc)
 
     def _tick(self, now: float) -> None:
         if self.link.check(now) == "lost":
@@ -285,66 +277,9 @@ class Bridge:
             elif job == "counters":
                 self.rates.sample(now)
                 self._update_counters()
-                self._check_transport(now)
+                self.transport_watch.check(now, self.link.up)
             else:
                 self.publish_status()
-
-    def _check_transport(self, now: float) -> None:
-        """Say why a serial/TCP link cannot be opened (it keeps retrying by itself)."""
-        tr = self.transport
-        if not tr.is_stream or tr.connected:
-            self._transport_warned = ("", 0.0)
-            return
-        err = getattr(tr, "last_error", "") or "not open yet"
-        last_err, last_t = self._transport_warned
-        if err != last_err or now - last_t > 30.0:
-            self.log.warning("cannot open %s: %s (retrying every %.0f s)", self.conf.mavlink, err, tr.retry_s)
-            self._transport_warned = (err, now)
-        if not self.link.up:
-            self.svc.set_state("degraded", f"cannot open {self.conf.mavlink}: {err}")
-
-    def _stream_loop(self) -> None:
-        while not self.svc.stopping:
-            if not self._stream_event.wait(0.25):
-                if self.truth.origin is None and self.truth.last is not None and self.link.up:
-                    try:
-                        self._fetch_truth_origin()
-                    except Exception as exc:
-                        self._loop_error("streams", exc)
-                continue
-            self._stream_event.clear()
-            try:
-                self._request_streams()
-            except Exception as exc:
-                self._loop_error("streams", exc)
-
-    def _fetch_truth_origin(self) -> None:
-        streams.fetch_truth_origin(self.truth, self.run_transaction, self.conf.command_attempts, self.param_types)
-        self.log.info("ground truth (HIL_STATE_QUATERNION) origin", extra={"fields": {
-            "origin": self.truth.origin, "from": self.truth.origin_source}})
-
-    def _request_streams(self) -> None:
-        r = streams.request_streams(self.conf.streams, self.run_transaction,
-                                    lambda: not self.svc.stopping and self.link.up)
-        for name, why in r.failed:
-            self.log.warning("stream rate request for %s failed: %s", name, why)
-        self.stats["stream_requests_ok"] += r.accepted
-        self.stats["stream_requests_failed"] += len(r.failed)
-        self.log.info("stream rates requested", extra={"fields": {
-            "accepted": r.accepted, "failed": ",".join(name for name, _ in r.failed)}})
-
-    # --- ground station forwarding ------------------------------------------------------
-
-    def _gcs_loop(self) -> None:
-        while not self.svc.stopping:
-            try:
-                data, _ = self.gcs.recv(0.2)
-                for buf in self.gcs_filter.from_gcs(data) if data is not None else ():
-                    if self.tx.raw(buf):
-                        self.stats["gcs_forwarded_in"] += 1
-            except Exception as exc:
-                self._loop_error("gcs-forward", exc)
-                self.svc.wait(0.01)
 
     # --- Zenoh -> vehicle: setpoints (outbound.py) and commands (desk.py) -------------------
 

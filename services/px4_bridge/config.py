@@ -4,9 +4,7 @@ the checks that name a bad flag (ConfigError). No I/O besides reading a signing 
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import time
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 
@@ -238,34 +236,6 @@ def config_from_args(args: argparse.Namespace, env: dict[str, str] | None = None
         instrument_path=Path(args.instrument_latency) if args.instrument_latency else None,
         signing_key=_signing_key(args.mavlink_signing_key),
     )
-
-
-class Instrument:
-    """Latency samples: kernel datagram arrival (or recv return) -> Zenoh put returned."""
-
-    def __init__(self, path: Path, cap: int = 400_000) -> None:
-        self.path = path
-        self.cap = cap
-        self.kernel_to_pub_ns: dict[str, list[int]] = {}
-        self.recv_to_pub_ns: dict[str, list[int]] = {}
-        self.receive_ns: list[int] = []  # per datagram: parse, convert, publish
-        self.n = 0
-
-    def record(self, name: str, kernel_ns: int, recv_perf_ns: int) -> None:
-        if self.n >= self.cap:
-            return
-        self.n += 1
-        wall = time.time_ns()
-        perf = time.perf_counter_ns()
-        if kernel_ns:
-            self.kernel_to_pub_ns.setdefault(name, []).append(wall - kernel_ns)
-        self.recv_to_pub_ns.setdefault(name, []).append(perf - recv_perf_ns)
-
-    def write(self) -> None:
-        doc = {"kernel_to_published_ns": self.kernel_to_pub_ns, "recv_to_published_ns": self.recv_to_pub_ns,
-               "receive_path_ns": self.receive_ns}
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.path.write_text(json.dumps(doc))
 
 
 def _signing_key(path: str | None) -> bytes | None:

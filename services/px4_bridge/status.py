@@ -45,3 +45,16 @@ def health_counters(shell_stats: dict[str, int], rx: Inbound, gate: GateSnapshot
     if rtt is not None:
         c["timesync_rtt_us"] = rtt // 1000
     return c
+
+
+def new_drops(before: dict[str, float], after: dict[str, float], transport) -> list[str]:
+    """What the counters say was newly dropped for the link's sake, each said as a log line."""
+    lines = []
+    n = after.get("foreign_datagrams", 0) - before.get("foreign_datagrams", 0)
+    if n > 0:
+        lines.append(f"{n:.0f} datagrams from {transport.last_foreign_from} dropped: the autopilot is pinned to "
+                     f"{transport.pinned} (spoofed or stray traffic)")
+    n = after.get("signature_rejected", 0) - before.get("signature_rejected", 0)
+    if n > 0:
+        lines.append(f"{n:.0f} MAVLink messages with a missing or wrong signature dropped (signing is on)")
+    return lines

@@ -52,10 +52,17 @@ class RateLimitedLog:
         self.logger = logger
         self.burst = burst
         self.every = every
-        self.counts: dict[str, int] = {}
+        self.counts: dict[object, int] = {}
 
-    def warning(self, kind: str, msg: str, *args: object) -> None:
+    def warning(self, kind: object, msg: str, *args: object) -> None:
+        self._log(logging.WARNING, kind, msg, args, False)
+
+    def error(self, kind: object, msg: str, *args: object) -> None:
+        """An unexpected error, with the traceback of the exception being handled."""
+        self._log(logging.ERROR, kind, msg, args, True)
+
+    def _log(self, level: int, kind: object, msg: str, args: tuple, exc_info: bool) -> None:
         n = self.counts.get(kind, 0) + 1
         self.counts[kind] = n
         if n <= self.burst or n % self.every == 0:
-            self.logger.warning(msg + " (occurrence %d)", *args, n)
+            self.logger.log(level, msg + " (occurrence %d)", *args, n, exc_info=exc_info)
