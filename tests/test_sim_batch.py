@@ -181,7 +181,7 @@ def test_do_set_mode_decoded_like_px4s_commander():
 
 def test_heartbeat_modes_come_from_the_shared_px4_tables():
     """custom_mode of every nav_state decodes back with services.px4_modes (what the bridge reads)."""
-    from services.sim.autopilot import base_mode_of, custom_mode_of
+    from services.sim.commander import base_mode_of, custom_mode_of
 
     for nav, name in pm.NAV_STATE_NAMES.items():
         got, _name, _main, _sub = pm.nav_state_from_heartbeat(base_mode_of(nav, False), custom_mode_of(nav))
@@ -241,7 +241,7 @@ def test_offboard_loss_failsafe_return_land_and_disarm():
     for _ in range(30):
         sim.set_position_target(0, 0, -3)
         sim.step(50)
-    last = sim.autopilot.last_signal_us
+    last = sim.autopilot.offboard.last_signal_us
     msgs = []
     sim.run_until(lambda s: s.failsafe, timeout_s=2.0, sink=msgs)
     fs = [m for m in msgs if isinstance(m, StatusText) and m.text == "Failsafe activated"]
@@ -314,17 +314,17 @@ def test_any_attitude_target_refreshes_the_signal_and_q_is_normalised():
     sim = ready_sim()
     ap = sim.autopilot
     assert sim.set_attitude_target((2.0, 0.0, 0.0, 0.0), thrust=0.5)  # |q| = 2: taken, normalised
-    assert ap.setpoint.q == (1.0, 0.0, 0.0, 0.0) and ap.last_signal_us == sim.time_us
+    assert ap.offboard.setpoint.q == (1.0, 0.0, 0.0, 0.0) and ap.offboard.last_signal_us == sim.time_us
     assert sim.set_attitude_target((0.0, 0.0, 0.0, 0.3), thrust=0.5)
-    assert ap.setpoint.q == pytest.approx((0.0, 0.0, 0.0, 1.0))
+    assert ap.offboard.setpoint.q == pytest.approx((0.0, 0.0, 0.0, 1.0))
     sim.run_for(0.5)
     for bad in ({"q_wxyz": (float("nan"), 0, 0, 0), "thrust": 0.5}, {"q_wxyz": (0, 0, 0, 0), "thrust": 0.5},
                 {"q_wxyz": (1, 0, 0, 0), "thrust": float("inf")},
                 {"q_wxyz": (1, 0, 0, 0), "thrust_body": (0.0, 0.0, float("nan"))}):
         sim.step(10)
         assert not sim.set_attitude_target(**bad)  # not used: the previous setpoint stays ...
-        assert ap.last_signal_us == sim.time_us  # ... but the signal is refreshed, as PX4 does
-    assert ap.setpoint.q == pytest.approx((0.0, 0.0, 0.0, 1.0))
+        assert ap.offboard.last_signal_us == sim.time_us  # ... but the signal is refreshed, as PX4 does
+    assert ap.offboard.setpoint.q == pytest.approx((0.0, 0.0, 0.0, 1.0))
     assert ap.counters["setpoints_invalid"] == 4
     # the refreshed signal lets an armed vehicle switch to OFFBOARD, even from an odd quaternion
     assert sim.command("arm")[0] == ACCEPTED
@@ -340,21 +340,21 @@ def test_attitude_target_fields_as_mavlink_receiver_reads_them():
     t = sim.time_us
     # attitude + rates: only the yaw rate is used (feed-forward), thrust from `thrust`
     assert ap.set_attitude_target(t, 0, (1, 0, 0, 0), (0.5, 0.6, 0.7), 0.4)
-    assert ap.setpoint.kind == "attitude" and ap.setpoint.yaw_ff == pytest.approx(0.7)
-    assert ap.setpoint.thrust == pytest.approx(0.4)
+    assert ap.offboard.setpoint.kind == "attitude" and ap.offboard.setpoint.yaw_ff == pytest.approx(0.7)
+    assert ap.offboard.setpoint.thrust == pytest.approx(0.4)
     # THROTTLE_IGNORE: PX4 leaves thrust_body at zero
     assert ap.set_attitude_target(t, mav.ATT_IGNORE_THROTTLE | 7, (1, 0, 0, 0), (0, 0, 0), 0.4)
-    assert ap.setpoint.thrust == 0.0 and math.isnan(ap.setpoint.yaw_ff)
+    assert ap.offboard.setpoint.thrust == 0.0 and math.isnan(ap.offboard.setpoint.yaw_ff)
     # attitude ignored, roll and pitch rates used: a body-rate setpoint
     mask = mav.ATT_IGNORE_ATTITUDE | mav.ATT_IGNORE_YAW_RATE
     assert ap.set_attitude_target(t, mask, (0, 0, 0, 0), (0.1, 0.2, 9), 0.3)
-    assert ap.setpoint.kind == "rates" and ap.setpoint.rates == (0.1, 0.2, 0.0)
-    assert ap.offboard_attitude is False
+    assert ap.offboard.setpoint.kind == "rates" and ap.offboard.setpoint.rates == (0.1, 0.2, 0.0)
+    assert ap.offboard.offboard_attitude is False
     # attitude ignored and the roll rate ignored: nothing for PX4 to publish, no signal
-    ap.last_signal_us = None
+    ap.offboard.last_signal_us = None
     mask = mav.ATT_IGNORE_ATTITUDE | mav.ATT_IGNORE_ROLL_RATE
     assert not ap.set_attitude_target(t, mask, (1, 0, 0, 0), (0, 0, 0), 0.3)
-    assert ap.last_signal_us is None and ap.counters["setpoints_no_control_flag"] == 1
+    assert ap.offboard.last_signal_us is None and ap.counters["setpoints_no_control_flag"] == 1
 
 
 def test_body_rate_setpoint_flies_rates_with_stabilize_bit_clear():
@@ -391,21 +391,22 @@ def test_position_target_fields_as_mavlink_receiver_reads_them():
     assert new_texts() == ["SET_POSITION_TARGET_LOCAL_NED coordinate frame 7 unsupported"]
     assert not ap.set_position_target(t, mav.MAV_FRAME_BODY_NED, only_pos, (0, 0, -1))  # BODY_NED: no positions
     assert new_texts() == ["SET_POSITION_TARGET_LOCAL_NED invalid"]
-    assert ap.last_signal_us is None
+    assert ap.offboard.last_signal_us is None
     # FORCE_SET is refused only together with an acceleration
     assert not ap.set_position_target(t, mav.MAV_FRAME_LOCAL_NED, 0b000111000 | mav.POS_FORCE_SET, (0, 0, -1))
     assert new_texts() == ["SET_POSITION_TARGET_LOCAL_NED force not supported"]
     assert ap.set_position_target(t, mav.MAV_FRAME_LOCAL_NED, only_pos | mav.POS_FORCE_SET, (0, 0, -1))
-    assert ap.last_signal_us == t
+    assert ap.offboard.last_signal_us == t
     # an infinite field: the signal is refreshed, the setpoint is not used
     sim.step(10)
     t = sim.time_us
     assert not ap.set_position_target(t, mav.MAV_FRAME_LOCAL_NED, only_pos, (0, float("inf"), -1))
-    assert ap.last_signal_us == t and ap.setpoint.pos == (0.0, 0.0, -1.0)
+    assert ap.offboard.last_signal_us == t and ap.offboard.setpoint.pos == (0.0, 0.0, -1.0)
     # BODY_NED velocity is rotated by the attitude: nose east, forward is +y
     sim.plant.reset(yaw_rad=math.pi / 2)
     assert ap.set_position_target(t, mav.MAV_FRAME_BODY_NED, 0b111000111 | 0x400 | 0x800, (0, 0, 0), (1.0, 0, 0))
-    assert ap.setpoint.vel == pytest.approx((0.0, 1.0, 0.0), abs=1e-9) and math.isnan(ap.setpoint.pos[0])
+    sp = ap.offboard.setpoint
+    assert sp.vel == pytest.approx((0.0, 1.0, 0.0), abs=1e-9) and math.isnan(sp.pos[0])
 
 
 def test_acceleration_only_setpoint_accelerates():
