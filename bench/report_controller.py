@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from services.controller.mission import load_mission, mission_from_dict
-from services.controller.sequencer import SequencerConfig
+from services.controller.sequencer_config import SequencerConfig
 from services.controller.simflight import BatchFlight, rms, wait_boot
 from services.sitl import analysis
 from services.sitl.analysis import Goals

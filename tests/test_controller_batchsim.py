@@ -12,7 +12,8 @@ from __future__ import annotations
 import pytest
 
 from services.controller.mission import mission_from_dict
-from services.controller.sequencer import Phase, SequencerConfig
+from services.controller.sequencer import Phase
+from services.controller.sequencer_config import SequencerConfig
 from services.controller.simflight import BatchFlight, wait_boot
 from services.sitl.analysis import analyse
 

@@ -10,7 +10,7 @@ import pytest
 from services.controller.altitude import AltitudeGains
 from services.controller.config import build_parser, config_from_args, load_parameters
 from services.controller.mission import MissionError, Step, load_mission, mission_from_dict, simple_mission
-from services.controller.sequencer import SequencerConfig
+from services.controller.sequencer_config import SequencerConfig
 from services.runtime import ConfigError
 
 MISSIONS = Path(__file__).resolve().parents[1] / "services" / "controller" / "missions"

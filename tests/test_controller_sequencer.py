@@ -33,17 +33,12 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
+from services.controller.actions import PublishStatus, SendCommand, SendSetpoint
 from services.controller.altitude import AltitudeGains
 from services.controller.mission import Mission, simple_mission
-from services.controller.sequencer import (
-    Phase,
-    PublishStatus,
-    SendCommand,
-    SendSetpoint,
-    Sequencer,
-    SequencerConfig,
-    describe_refusal,
-)
+from services.controller.sequencer import Phase, Sequencer
+from services.controller.sequencer_config import SequencerConfig
+from services.controller.vehicle_view import describe_refusal
 
 NAV = {"OFFBOARD": 14, "AUTO_LOITER": 4, "AUTO_LAND": 18, "AUTO_RTL": 5, "POSCTL": 2}
 DISARMED_LANDED_S = 0.33  # disarmed is landed, after the landed hysteresis (LNDMC_TRIG_TIME / 3)

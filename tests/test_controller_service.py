@@ -29,7 +29,7 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
-from services.controller.sequencer import SequencerConfig
+from services.controller.sequencer_config import SequencerConfig
 
 pytestmark = pytest.mark.integration
 

@@ -21,6 +21,7 @@ from typing import Any
 
 from schemas import keys
 from schemas.messages import AttitudeSetpoint, ControllerStatus, PositionSetpoint, VehicleCommandResult
+from services.controller.actions import Action, PublishStatus, SendCommand, SendPositionSetpoint, SendSetpoint
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.config import (
     EXIT_CONFIG,
@@ -33,15 +34,8 @@ from services.controller.mission import (
     Mission,
     MissionResult,
 )
-from services.controller.sequencer import (
-    Action,
-    PublishStatus,
-    SendCommand,
-    SendPositionSetpoint,
-    SendSetpoint,
-    Sequencer,
-    SequencerConfig,
-)
+from services.controller.sequencer import Sequencer
+from services.controller.sequencer_config import SequencerConfig
 from services.runtime import (
     ConfigError,
     QueryError,

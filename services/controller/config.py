@@ -12,9 +12,10 @@ from pathlib import Path
 from typing import Any
 
 from services import settings
+from services.controller.actions import SETPOINT_KINDS
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import MAX_ALTITUDE_M, Mission, MissionError, load_mission, simple_mission
-from services.controller.sequencer import SETPOINT_KINDS, SequencerConfig
+from services.controller.sequencer_config import SequencerConfig
 from services.runtime import ConfigError, RuntimeConfig, add_runtime_args, build_config
 
 EXIT_MISSION_FAILED = 3

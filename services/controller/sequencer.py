@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 from enum import StrEnum
 
 from schemas.enums import LandedState
@@ -52,6 +51,13 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
+from services.controller.actions import (
+    Action,
+    PublishStatus,
+    SendCommand,
+    SendPositionSetpoint,
+    SendSetpoint,
+)
 from services.controller.altitude import (
     AltitudeController,
     AltitudeGains,
@@ -61,14 +67,11 @@ from services.controller.altitude import (
 from services.controller.command_channel import CommandChannel
 from services.controller.mission import Mission, MissionResult
 from services.controller.mission_runner import MissionRunner
+from services.controller.sequencer_config import SequencerConfig
 from services.controller.setpoint_watch import SetpointWatch
 from services.controller.touchdown import TouchdownDetector
+from services.controller.vehicle_view import describe_refusal, is_landing, is_offboard, mode_name
 from services.frames import euler_to_quat
-from services.px4_modes import NAV_AUTO_LAND, NAV_AUTO_PRECLAND, NAV_DESCEND, NAV_OFFBOARD, NAV_STATE_NAMES
-
-# the modes in which PX4 lands by itself (RTL's landing phase is not visible in nav_state)
-LANDING_NAV_STATES = frozenset({NAV_AUTO_LAND, NAV_DESCEND, NAV_AUTO_PRECLAND})
-_NAV_BY_NAME = {name: nav for nav, name in NAV_STATE_NAMES.items()}
 
 
 class Phase(StrEnum):
@@ -87,218 +90,6 @@ class Phase(StrEnum):
 
 PRE_ARM = (Phase.WAIT_LINK, Phase.WAIT_ESTIMATE, Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM)
 FLIGHT = (Phase.MISSION, Phase.LAND)
-
-
-# --- actions ----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SendSetpoint:
-    q_wxyz: tuple[float, float, float, float]
-    thrust: float
-    sample_t_us: int = 0  # PX4 time of the IMU sample of the estimate it answers (0: idle stream)
-
-
-@dataclass(frozen=True)
-class SendPositionSetpoint:
-    """PX4's own position controller flies (``setpoint_kind = "position"``): hold this NED point."""
-
-    x_ned_m: float
-    y_ned_m: float
-    z_ned_m: float
-    yaw_rad: float
-
-
-@dataclass(frozen=True)
-class SendCommand:
-    token: int
-    request: VehicleCommandRequest
-
-
-@dataclass(frozen=True)
-class PublishStatus:
-    status: ControllerStatus
-
-
-Action = SendSetpoint | SendPositionSetpoint | SendCommand | PublishStatus
-
-SETPOINT_KINDS = ("attitude", "position")
-
-
-@dataclass
-class SequencerConfig:
-    """Timing and limits of the sequence (units in the names)."""
-
-    # "attitude": our cascade flies (SET_ATTITUDE_TARGET); "position": PX4's own position
-    # controller flies the same mission from SET_POSITION_TARGET_LOCAL_NED on PX4's local position
-    # (its EKF2), and PX4's LAND mode lands it: the baseline our controller is measured against
-    setpoint_kind: str = "attitude"
-    # An estimate hole in flight (estimator stalled, IMU stream interrupted): from
-    # ride_through_after_s on, level attitude at the learnt hover thrust on fresh setpoints, the
-    # mission resuming when estimates return; older than estimate_timeout_s (local receive time)
-    # the estimate is stale: FAILSAFE (PX4 lands). Holes up to 0.5 s are ridden through (the 0.1 s
-    # over it absorb the scheduler's jitter: a 0.5 s SIGSTOP of the estimator measured 512 ms); a
-    # vehicle without estimates holds level that long within 2 cm (measured), not for long: PX4's
-    # own offboard-loss failsafe is at COM_OF_LOSS_T (1 s)
-    estimate_timeout_s: float = 0.6
-    ride_through_after_s: float = 0.06
-    # our setpoints as the bridge's gate saw them (VehicleStatus.setpoint_sources), judged over
-    # this window: most of them refused, or most of them never heard, while armed: FAILSAFE
-    setpoint_watch_s: float = 1.0
-    status_timeout_s: float = 3.0  # VehicleStatus older than this: link to the bridge lost
-    start_timeout_s: float = 60.0  # WAIT_LINK + WAIT_ESTIMATE longer than this: abort (0 = wait forever)
-    # idle setpoints before asking for OFFBOARD. PX4 accepts OFFBOARD while disarmed whatever the
-    # stream (UserModeIntention.cpp) and arms in OFFBOARD once a setpoint has refreshed its offboard
-    # signal (offboardCheck.cpp): measured on PX4 SITL, arming succeeds with no lead at all, so a
-    # tenth of a second is margin, not need
-    stream_s: float = 0.1
-    # The stream starts once PX4's pre-arm checks pass (SYS_STATUS PREARM_CHECK, VehicleStatus.
-    # prearm_ok). An autopilot that does not report them: once its uptime (the estimate's t_us is
-    # PX4's boot clock) reaches this, as PX4 refuses arming its first ~5 s (0: no wait)
-    min_px4_uptime_s: float = 5.5
-    # PX4 still reporting failed pre-arm checks after this long: try anyway, so that PX4's
-    # refusal says why (its reason text) instead of the controller waiting silently
-    prearm_wait_max_s: float = 10.0
-    # take off only this long after the estimator's last altimeter reset (PX4 recalibrating its
-    # barometer, e.g. SENS_BAR_AUTOCAL against GNSS a few seconds after boot): the estimator spends
-    # its alt_reset_window_s re-learning the altimeter's offset, which it can do exactly on the
-    # ground but not during a climb (there a wrong offset becomes a height error for the flight)
-    alt_settle_s: float = 1.0
-    # start the stream so that OFFBOARD is requested this long before PX4's next heartbeat (for a
-    # bridge that confirms modes on PX4's 1 Hz heartbeats only; ours asks PX4 for a heartbeat
-    # right after the command, so this is off by default)
-    heartbeat_lead_s: float = 0.0
-    heartbeat_period_s: float = 1.0
-    min_stream_setpoints: int = 5
-    # thrust while streaming on the ground before arming: at most 0.09, so that PX4's land detector
-    # keeps the armed vehicle landed (and a disarm is accepted) until the take-off
-    idle_thrust: float = 0.05
-    idle_period_s: float = 0.02  # idle setpoints on a fixed grid of this period (50 Hz)
-    confirm_timeout_s: float = 2.5  # an accepted command must show in the status by then
-    command_timeout_s: float = 3.0  # the bridge's own timeout for one command (request.timeout_s)
-    answer_grace_s: float = 4.0  # no result at all this long after command_timeout_s: failed
-    # stopping or aborting while an arm command is in flight: wait this long for its answer (if PX4
-    # accepted it, the vehicle is disarmed again)
-    arm_answer_wait_s: float = 4.0
-    max_retries: int = 8
-    backoff_s: float = 0.5  # first retry delay; doubles each retry ...
-    backoff_max_s: float = 2.0  # ... up to this
-    yaw_rad: float | None = None  # heading to hold; None: PX4's heading when streaming starts (else 0)
-    settle_s: float = 0.5  # takeoff / altitude step settled for this long before the next step
-    land_speed_m_s: float = 0.7  # descent speed above slow_height_m
-    touchdown_speed_m_s: float = 0.3  # descent speed below it
-    slow_height_m: float = 1.5
-    touchdown_vz_m_s: float = 0.5  # PX4 says landed and |vz| below this: touchdown
-    # Ground contact, from what the vehicle does: below slow_height_m, descending commanded, no
-    # vertical motion (|vz| below still_vz_m_s) although the cascade has taken the thrust at least
-    # contact_thrust_margin below the hover thrust, for still_s. In free air that thrust would
-    # accelerate the vehicle down at ~2 m/s^2; on the ground it does nothing.
-    still_vz_m_s: float = 0.12
-    still_s: float = 0.3
-    contact_thrust_margin: float = 0.05
-    # then the thrust goes down to landed_thrust within thrust_cut_s: PX4's land detector
-    # (MulticopterLandDetector.cpp) needs thrust <= MPC_MANTHR_MIN + 0.01 (0.09) for "maybe landed"
-    # and refuses to disarm before it concludes. Should the vehicle fall (descending faster than
-    # fall_vz_m_s) the contact was false: the descent resumes under control
-    landed_thrust: float = 0.0
-    thrust_cut_s: float = 0.3
-    fall_vz_m_s: float = 0.5
-    land_timeout_s: float = 120.0  # LAND longer than this: failsafe (PX4 lands)
-    # FAILSAFE, PX4 landing by itself: keep watching (commanding nothing) until it disarms, at most
-    # this long, so that the outcome (landed and disarmed, or not) is known (0: stop at once)
-    failsafe_watch_s: float = 60.0
-    # after touchdown, wait this long for PX4 to say landed before disarming (at once when it does):
-    # PX4's land detector needs ~1 s of low thrust and no motion by its own EKF2 estimate, which on
-    # PX4 SIH wanders (measured: "Landing detected" 3.8-4.2 s after the thrust cut in 2 flights)
-    land_detect_wait_s: float = 6.0
-    position_timeout_s: float = 0.5  # local position older than this: no horizontal hold
-    status_period_s: float = 0.1  # status published this often (and on change)
-
-    def validate(self) -> None:
-        pos = ("estimate_timeout_s", "ride_through_after_s", "setpoint_watch_s", "status_timeout_s", "stream_s",
-               "idle_period_s", "confirm_timeout_s",
-               "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
-               "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
-               "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s",
-               "arm_answer_wait_s", "thrust_cut_s", "fall_vz_m_s")
-        for name in pos:
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"sequencer {name} must be > 0, got {v!r}")
-        if not (isinstance(self.alt_settle_s, int | float) and 0.0 <= self.alt_settle_s <= 5.0):
-            # armed and idle on the ground meanwhile: well inside PX4's COM_DISARM_PRFLT (10 s)
-            raise ValueError(f"sequencer alt_settle_s must be within [0, 5] s, got {self.alt_settle_s!r}")
-        for name in ("min_px4_uptime_s", "heartbeat_lead_s", "failsafe_watch_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and 0 <= v <= 600):
-                raise ValueError(f"sequencer {name} must be within [0, 600], got {v!r}")
-        if not (math.isfinite(self.heartbeat_period_s) and 0.1 <= self.heartbeat_period_s <= 10):
-            raise ValueError(f"sequencer heartbeat_period_s must be within [0.1, 10], got {self.heartbeat_period_s!r}")
-        if not (math.isfinite(self.start_timeout_s) and self.start_timeout_s >= 0):
-            raise ValueError(f"sequencer start_timeout_s must be >= 0, got {self.start_timeout_s!r}")
-        if self.setpoint_kind not in SETPOINT_KINDS:
-            raise ValueError(f"setpoint_kind {self.setpoint_kind!r} is not one of {', '.join(SETPOINT_KINDS)}")
-        if not 0.0 <= self.idle_thrust <= 0.3:
-            raise ValueError(f"idle_thrust {self.idle_thrust} must be within [0, 0.3] (it must not lift off)")
-        if not 0.0 <= self.landed_thrust <= 0.09:
-            raise ValueError(f"landed_thrust {self.landed_thrust} must be within [0, 0.09] (PX4's land detector "
-                             "needs thrust <= MPC_MANTHR_MIN + 0.01)")
-        if not (math.isfinite(self.contact_thrust_margin) and 0.0 <= self.contact_thrust_margin <= 0.3):
-            raise ValueError(f"contact_thrust_margin must be within [0, 0.3], got {self.contact_thrust_margin!r}")
-        if self.max_retries < 0 or self.min_stream_setpoints < 1:
-            raise ValueError("max_retries must be >= 0 and min_stream_setpoints >= 1")
-        if self.yaw_rad is not None and not math.isfinite(self.yaw_rad):
-            raise ValueError(f"yaw_rad must be finite, got {self.yaw_rad!r}")
-        if self.ride_through_after_s >= self.estimate_timeout_s:
-            raise ValueError(f"ride_through_after_s {self.ride_through_after_s} must be below estimate_timeout_s "
-                             f"{self.estimate_timeout_s}")
-
-
-def nav_state_of(s: VehicleStatus) -> int:
-    """PX4's nav_state, from the name the bridge decoded when it has one, else the number."""
-    return _NAV_BY_NAME.get(s.nav_state_name, s.nav_state)
-
-
-def is_offboard(s: VehicleStatus | None) -> bool:
-    return s is not None and nav_state_of(s) == NAV_OFFBOARD
-
-
-def is_landing(s: VehicleStatus | None) -> bool:
-    """PX4 is landing by itself (AUTO_LAND, DESCEND, PRECLAND)."""
-    return s is not None and nav_state_of(s) in LANDING_NAV_STATES
-
-
-def mode_name(s: VehicleStatus | None) -> str:
-    if s is None:
-        return "UNKNOWN"
-    if s.nav_state_name and s.nav_state_name != "UNKNOWN":
-        return s.nav_state_name
-    return NAV_STATE_NAMES.get(s.nav_state, f"nav_state {s.nav_state}")
-
-
-_WHAT = {"set_mode": "switching to OFFBOARD", "arm": "arming", "disarm": "disarming", "land": "landing"}
-_TEXT_HINTS = ("denied", "fail", "reject", "not ", "unavailable", "unable", "cannot", "can't", "refus", "error")
-
-
-def describe_refusal(command: str, result: VehicleCommandResult | None, error: str, texts: list[str]) -> str:
-    """A sentence a person understands, from the ack result and PX4's status texts."""
-    what = _WHAT.get(command, command)
-    if result is None:
-        return f"no answer from the bridge for {what}: {error or 'query failed'}"
-    seen: list[str] = []
-    for t in [*result.status_texts, *texts]:
-        t = t.strip()
-        if t and t not in seen:
-            seen.append(t)
-    relevant = [t for t in seen if any(h in t.lower() for h in _TEXT_HINTS)] or seen
-    if relevant:
-        return f"PX4 refused {what}: {'; '.join(relevant[-3:])}"
-    if result.result < 0:
-        msg = result.message or "timeout"
-        return f"no acknowledgement from PX4 for {what}: {msg}"
-    return (f"PX4 refused {what}: {result.result_name}, with no reason text (PX4 sends texts only to links whose "
-            "heartbeat is typed GCS, and reports most arming-check failures as MAVLink events, which the bridge "
-            "does not decode)")
 
 
 class Sequencer:
@@ -870,9 +661,9 @@ class Sequencer:
             return
         link = self._link_problem(now)
         est = self._estimate_problem(now)
-        if self._vehicle_acted(now, link):
-            return
         flying = self.phase in FLIGHT or (self.phase in PRE_ARM and self.armed_by_us)
+        if self._vehicle_acted(now, link, flying):
+            return
         if flying:
             self._failsafe_triggers(now, actions, link, est)
         if self.phase in (Phase.STREAM, Phase.REQUEST_OFFBOARD, Phase.ARM) and not self.armed_by_us and (link or est):
@@ -883,11 +674,10 @@ class Sequencer:
         if handler is not None:
             handler(self, now, actions, link, est)
 
-    def _vehicle_acted(self, now: float, link: str) -> bool:
-        """What the vehicle did by itself while we command it: disarmed, or left OFFBOARD. True when
-        that ends this step."""
+    def _vehicle_acted(self, now: float, link: str, flying: bool) -> bool:
+        """What the vehicle did by itself while we command it (``flying``: armed by us, or in
+        flight): disarmed, or left OFFBOARD. True when that ends this step."""
         s = self.status
-        flying = self.phase in FLIGHT or (self.phase in PRE_ARM and self.armed_by_us)
         if not ((flying or self.phase is Phase.DISARM) and s is not None and not link):
             return False
         if self._seen_armed and not s.armed:

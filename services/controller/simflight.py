@@ -46,9 +46,11 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
+from services.controller.actions import PublishStatus, SendCommand, SendSetpoint
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import Mission
-from services.controller.sequencer import PublishStatus, SendCommand, SendSetpoint, Sequencer, SequencerConfig
+from services.controller.sequencer import Sequencer
+from services.controller.sequencer_config import SequencerConfig
 from services.estimator.convert import feed_attitude, feed_baro, feed_gps, feed_status
 from services.estimator.ekf import make_ekf
 from services.px4_mavlink import RESULT_NAMES

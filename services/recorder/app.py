@@ -17,7 +17,7 @@ from pathlib import Path
 from schemas import keys
 from services import __version__
 from services.recorder.mcap_sink import McapSink
-from services.runtime import ConfigError, RuntimeConfig, Service, add_runtime_args, build_config, memory
+from services.runtime import ConfigError, RuntimeConfig, Service, add_runtime_args, build_config
 
 
 @dataclass
@@ -49,7 +49,6 @@ def run(conf: RecorderConfig) -> int:
         print(f"recorder: cannot create {conf.output}: {exc}", file=sys.stderr)
         return 2
     failures: list[Exception] = []
-    mmap_fixed = memory.fix_mmap_threshold()  # the 8 MiB MCAP chunks: see services/runtime/memory.py
     with Service("recorder", conf.runtime) as svc:
         pending: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
 
@@ -92,7 +91,7 @@ def run(conf: RecorderConfig) -> int:
         sub = svc.subscribe_raw(pattern, lambda k, b, t: pending.put((k, b, t)))
         svc.on_stop(finish)
         svc.log.info("recording", extra={"fields": {"path": str(conf.output), "keys": pattern,
-                                                    "mmap_threshold_fixed": mmap_fixed}})
+                                                    "mmap_threshold_fixed": svc.mmap_fixed}})
         svc.run_forever()
     return 1 if failures else 0
 

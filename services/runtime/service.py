@@ -102,11 +102,12 @@ class Service:
         self.session: zenoh.Session | None = None
         self.exit_reason = ""
         self.failed_thread: str | None = None  # the name of a spawned thread that raised (the service stops)
+        self.mmap_fixed = False  # glibc's mmap threshold fixed (memory.py), set on entering
 
     # --- lifecycle ----------------------------------------------------------------------
 
     def __enter__(self) -> Service:
-        memory.fix_mmap_threshold()  # before the session's buffers: see memory.py
+        self.mmap_fixed = memory.fix_mmap_threshold()  # before the session's buffers: see memory.py
         if self._install_signals and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self._on_signal)
             signal.signal(signal.SIGINT, self._on_signal)
