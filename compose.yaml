@@ -62,7 +62,10 @@ services:
   px4_bridge:
     <<: *service
     networks: [flightstack]
-    command: ["flightstack", "px4_bridge", "--mavlink", "udpin:127.0.0.1:${FLIGHTSTACK_MAVLINK_API_PORT:-14540}"]
+    # FLIGHTSTACK_PX4_UORB (a locator, e.g. tcp/127.0.0.1:7456): PX4 over its Zenoh module (uORB)
+    # instead of MAVLink, the bridge the router PX4 connects to (flightstack sitl --profile px4-uorb)
+    command: ["flightstack", "px4_bridge", "--mavlink", "udpin:127.0.0.1:${FLIGHTSTACK_MAVLINK_API_PORT:-14540}",
+              "--uorb", "${FLIGHTSTACK_PX4_UORB:-}"]
     environment:
       <<: *zenoh-client
     volumes: *credentials

@@ -263,12 +263,15 @@ def _make_bin(install: Path, bin_dir: Path) -> Path:
 
 
 def start(install: Px4Install, instance: int | None = None, *, base: Path | None = None, wait_s: float = 30.0,
-          speed_factor: float = 1.0, params: dict[str, float] | None = None) -> Px4Process:
+          speed_factor: float = 1.0, params: dict[str, float] | None = None,
+          zenoh: str | None = None, zenoh_publishers: tuple[str, ...] = ()) -> Px4Process:
     """Boot a fresh PX4 SITL SIH quadrotor on ``instance`` (default: the first free one from 1) and
     wait until its startup script has finished. Raises Px4SitlError with PX4's last log lines when
     it cannot start. ``params``: PX4 parameters set at boot, through the environment
     (``PX4_PARAM_<NAME>``, which PX4's init.d-posix/rcS applies after the airframe's defaults);
-    build folders only."""
+    build folders only. ``zenoh``: also start PX4's Zenoh module (uORB topics over Zenoh), a
+    zenoh-pico client of the router at that locator (``tcp/HOST:PORT``), once PX4 is up;
+    ``zenoh_publishers``: uORB topics it publishes besides its defaults (build folders only)."""
     base = (base or default_base_dir()).resolve()
     if instance is None:
         instance = pick_instance(base=base)
@@ -284,9 +287,17 @@ def start(install: Px4Install, instance: int | None = None, *, base: Path | None
     t0 = time.monotonic()
     try:
         if install.kind == "launcher":
-            proc = _start_launcher(install, instance, base, wait_s)
+            if zenoh_publishers:
+                raise Px4SitlError("extra Zenoh publishers need a PX4 SITL build folder, not a launcher")
+            proc = _start_launcher(install, instance, base, wait_s, zenoh)
         else:
             proc = _start_build(install, instance, base, wait_s, speed_factor, params or {})
+            if zenoh:
+                try:
+                    start_zenoh(proc, zenoh, zenoh_publishers)
+                except BaseException:
+                    proc.stop()
+                    raise
     except BaseException:
         os.close(lock_fd)
         raise
@@ -323,8 +334,32 @@ def _start_build(install: Px4Install, instance: int, base: Path, wait_s: float, 
     return proc
 
 
-def _start_launcher(install: Px4Install, instance: int, base: Path, wait_s: float) -> Px4Process:
+def start_zenoh(proc: Px4Process, locator: str, publishers: tuple[str, ...]) -> None:
+    """PX4's Zenoh module (src/modules/zenoh): it reads the router's locator from
+    ``zenoh/net.txt`` in its working directory (``client;<locator>``), then each extra uORB
+    topic is added as a publisher on its default key (``zenoh config add publisher``, kept in
+    ``zenoh/pub.csv`` beside the defaults), and the module started."""
+    rootfs = proc.workdir / "rootfs"
+    (rootfs / "zenoh").mkdir(exist_ok=True)
+    (rootfs / "zenoh" / "net.txt").write_text(f"client;{locator}")
+    zenoh_cmd = str(proc.workdir / "bin" / "px4-zenoh")
+    steps = [["config", "add", "publisher", f"/fmu/out/{topic}", topic] for topic in publishers] + [["start"]]
+    for step in steps:
+        try:
+            r = subprocess.run([zenoh_cmd, "--instance", str(proc.instance), *step], cwd=rootfs,
+                               capture_output=True, text=True, timeout=20)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            raise Px4SitlError(f"PX4 SITL instance {proc.instance}: zenoh {' '.join(step)}: {exc}") from None
+        if r.returncode != 0:
+            raise Px4SitlError(f"PX4 SITL instance {proc.instance}: zenoh {' '.join(step)} failed "
+                               f"({r.returncode}): {(r.stdout + r.stderr).strip()[-300:]}")
+
+
+def _start_launcher(install: Px4Install, instance: int, base: Path, wait_s: float,
+                    zenoh: str | None = None) -> Px4Process:
     cmd = [str(install.path), "start", "-i", str(instance), "-d", str(base), "-w", str(int(max(1, wait_s)))]
+    if zenoh:
+        cmd += ["-z", zenoh]
     try:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=wait_s + 15)
     except (OSError, subprocess.TimeoutExpired) as exc:

@@ -13,7 +13,7 @@ from services.px4_bridge import commands, streams
 from services.px4_bridge.desk import CommandDesk
 from services.px4_bridge.gate import SetpointGate
 from services.px4_bridge.gcs import GcsFilter
-from services.px4_bridge.outbound import SetpointForwarder
+from services.px4_bridge.outbound import MavlinkSetpoints, SetpointForwarder
 from services.runtime import now_us
 
 
@@ -24,9 +24,9 @@ class Rig:
         self.malformed: list[tuple[str, str]] = []
         self.refused: list[tuple[str, str, str, str]] = []
         self.send_ok = send_ok
-        self.fwd = SetpointForwarder(SetpointGate(), self.send_packed, lambda: (1, 1), lambda: 123_456,
-                                     lambda: link_up, now_us, lambda k, why: self.malformed.append((k, why)),
-                                     lambda *a: self.refused.append(a))
+        mavlink = MavlinkSetpoints(self.send_packed, lambda: (1, 1), lambda: 123_456)
+        self.fwd = SetpointForwarder(SetpointGate(), mavlink, lambda: link_up, now_us,
+                                     lambda k, why: self.malformed.append((k, why)), lambda *a: self.refused.append(a))
 
     def send_packed(self, packer) -> bool:
         self.sent.append(packer(self.enc))

@@ -31,11 +31,12 @@ from services.px4_bridge.gcs import GcsFilter
 from services.px4_bridge.inbound import Inbound, InboundConfig
 from services.px4_bridge.instrument import INSTRUMENTED, Instrument
 from services.px4_bridge.link import TickSchedule
-from services.px4_bridge.outbound import SetpointForwarder
+from services.px4_bridge.outbound import MavlinkSetpoints, SetpointForwarder
 from services.px4_bridge.scheduler import CommandScheduler
 from services.px4_bridge.status import health_counters, new_drops, vehicle_status
 from services.px4_bridge.transport import Transport, open_transport
 from services.px4_bridge.tx import Tx
+from services.px4_bridge.uorb_bridge import UorbBridge
 from services.px4_bridge.workers import GcsForwarder, StreamWorker, TransportWatch
 from services.runtime import (
     ConfigError,
@@ -67,7 +68,8 @@ class Bridge:
         self._errors = RateLimitedLog(self.log, burst=3, every=100)  # unexpected errors, with traceback
         rejection_log = RateLimitedLog(self.log, burst=5, every=200)
         self.setpoints = SetpointForwarder(
-            SetpointGate(conf.gate), self.tx.packed, self._tgt, self._time_boot_ms, self._link_ok, now_us,
+            SetpointGate(conf.gate), MavlinkSetpoints(self.tx.packed, self._tgt, self._time_boot_ms), self._link_ok,
+            now_us,
             on_malformed=svc.count_rejection,
             on_rejected=lambda kind, source, reason, detail: rejection_log.warning(
                 reason, "%s setpoint from %s rejected: %s (%s)", kind, source, reason, detail))
@@ -314,9 +316,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with Service(SERVICE, conf.runtime) as svc:
             try:
-                bridge = Bridge(conf, svc)
+                bridge = UorbBridge(conf, svc) if conf.uorb_listen else Bridge(conf, svc)
             except OSError as exc:
-                svc.log.error("cannot open the MAVLink link %s: %s", conf.mavlink, exc)
+                svc.log.error("cannot open the link to PX4 %s: %s", conf.uorb_listen or conf.mavlink, exc)
                 return 1
             bridge.start()
             svc.run_forever()

@@ -43,6 +43,9 @@ class BridgeConfig:
     imu_id: int = 0
     instrument_path: Path | None = None
     signing_key: bytes | None = None  # MAVLink 2 signing secret (32 bytes); None: unsigned
+    # uORB over Zenoh instead of MAVLink: where PX4's Zenoh module (a zenoh-pico client) finds our
+    # router for it, e.g. "tcp/127.0.0.1:7447"; None: MAVLink
+    uorb_listen: str | None = None
 
     @property
     def ground_truth_hz(self) -> float:
@@ -116,6 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
                                                                 "e.g. /dev/ttyACM0:921600")
     link.add_argument("--tcp", metavar="HOST:PORT", help="shortcut for --mavlink tcp:HOST:PORT")
     link.add_argument("--baud", type=int, default=921600, help="serial baud rate when the device has none")
+    link.add_argument("--uorb", metavar="LOCATOR", default=None,
+                      help="talk to PX4 over its Zenoh module (uORB topics, CDR) instead of MAVLink: listen at "
+                           "LOCATOR (e.g. tcp/127.0.0.1:7447) as the router PX4 connects to; PX4's traffic stays "
+                           "on that session, off the stack's mesh. Empty: MAVLink")
     link.add_argument("--mavlink-signing-key", metavar="FILE",
                       help="MAVLink 2 signing: sign everything sent and accept only messages signed with this "
                            "secret (FILE holds 64 hex digits or a passphrase, hashed with SHA-256 as MAVProxy and "
@@ -234,8 +241,20 @@ def config_from_args(args: argparse.Namespace, env: dict[str, str] | None = None
         command_attempts=args.command_attempts, confirm_heartbeat=not args.no_confirm_heartbeat, gcs_forward=gcs,
         baro_source=args.baro_source, imu_id=args.imu_id,
         instrument_path=Path(args.instrument_latency) if args.instrument_latency else None,
-        signing_key=_signing_key(args.mavlink_signing_key),
+        signing_key=_signing_key(args.mavlink_signing_key), uorb_listen=_uorb_locator(args.uorb),
     )
+
+
+def _uorb_locator(value: str | None) -> str | None:
+    if not value:
+        return None
+    proto, sep, addr = value.partition("/")
+    host, colon, port = addr.rpartition(":")
+    if not sep or proto not in ("tcp", "udp") or not colon or not host or not port.isdigit() \
+            or not 1 <= int(port) <= 65535:
+        raise ConfigError(f"--uorb {value!r}: expected a Zenoh locator tcp/HOST:PORT (PX4's Zenoh module connects "
+                          "there), e.g. tcp/127.0.0.1:7447")
+    return value
 
 
 def _signing_key(path: str | None) -> bytes | None:

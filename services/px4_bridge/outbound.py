@@ -1,9 +1,10 @@
-"""Setpoints from Zenoh to the vehicle: decoded, through the safety gate, packed as MAVLink.
+"""Setpoints from Zenoh to the vehicle: decoded, through the safety gate, sent by a sender.
 
-No sockets and no Zenoh here: the shell hands in each payload and the ports to send with
-(``send_packed`` packs with the shell's encoder and sends, under its transmit lock), PX4's time
-since boot, the target ids and whether the link is up. Checking and sending are one step under
-one lock, so two sources' setpoints cannot interleave between the gate's verdict and the send.
+No sockets and no Zenoh here: the shell hands in each payload and a sender for its link to PX4:
+``MavlinkSetpoints`` packs SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED with the shell's
+encoder (``send_packed``, under its transmit lock), the uORB one (uorb/outbound.py) makes PX4's
+own offboard topics. Checking and sending are one step under one lock, so two sources'
+setpoints cannot interleave between the gate's verdict and the send.
 
 Each setpoint is sent at most once (gate.py refuses duplicates and stale ones); a refused one is
 counted by reason (the gate's counts, in the vehicle status) and logged rate-limited.
@@ -14,11 +15,18 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 from schemas.codec import DecodeError, decode
 from schemas.messages import AttitudeSetpoint, PositionSetpoint, SetpointSourceStats
 from services import px4_mavlink as mav
-from services.px4_bridge.gate import SetpointGate, attitude_target_fields, position_target_fields
+from services.px4_bridge.gate import (
+    AttitudeCommand,
+    PositionCommand,
+    SetpointGate,
+    attitude_target_fields,
+    position_target_fields,
+)
 
 
 @dataclass(frozen=True)
@@ -33,15 +41,46 @@ class GateSnapshot:
     handovers: int
 
 
-class SetpointForwarder:
-    def __init__(self, gate: SetpointGate, send_packed: Callable[[Callable], bool],
-                 target: Callable[[], tuple[int, int]], time_boot_ms: Callable[[], int],
-                 link_ok: Callable[[], bool], now_us: Callable[[], int],
-                 on_malformed: Callable[[str, str], None], on_rejected: Callable[[str, str, str, str], None]) -> None:
-        self.gate = gate
+class SetpointSender(Protocol):
+    """Sends one checked setpoint to PX4; False when it could not be sent."""
+
+    def attitude(self, cmd: AttitudeCommand) -> bool: ...
+
+    def position(self, cmd: PositionCommand) -> bool: ...
+
+
+class MavlinkSetpoints:
+    """Checked setpoints as MAVLink, packed with the shell's encoder and sent under its lock."""
+
+    def __init__(self, send_packed: Callable[[Callable], bool], target: Callable[[], tuple[int, int]],
+                 time_boot_ms: Callable[[], int]) -> None:
         self._send_packed = send_packed
         self._target = target
         self._time_boot_ms = time_boot_ms
+
+    def attitude(self, cmd: AttitudeCommand) -> bool:
+        f = attitude_target_fields(cmd)
+        ts, tc = self._target()
+        tbm = self._time_boot_ms()
+        return self._send_packed(lambda enc: mav.pack_set_attitude_target(
+            enc, tbm, ts, tc, f["type_mask"], f["q"], f["body_rates"], f["thrust"], f["thrust_body"]))
+
+    def position(self, cmd: PositionCommand) -> bool:
+        f = position_target_fields(cmd)
+        ts, tc = self._target()
+        (x, y, z), (vx, vy, vz) = f["position"], f["velocity"]
+        msg = mav.mavlink.MAVLink_set_position_target_local_ned_message(
+            self._time_boot_ms(), ts, tc, f["frame"], f["type_mask"], x, y, z, vx, vy, vz, 0.0, 0.0, 0.0,
+            f["yaw"], 0.0)
+        return self._send_packed(msg.pack)
+
+
+class SetpointForwarder:
+    def __init__(self, gate: SetpointGate, sender: SetpointSender, link_ok: Callable[[], bool],
+                 now_us: Callable[[], int], on_malformed: Callable[[str, str], None],
+                 on_rejected: Callable[[str, str, str, str], None]) -> None:
+        self.gate = gate
+        self.sender = sender
         self._link_ok = link_ok
         self._now_us = now_us
         self._on_malformed = on_malformed  # (key, why): the runtime's per-key rejection count and log
@@ -64,31 +103,17 @@ class SetpointForwarder:
         return v.command
 
     def attitude(self, key: str, payload: bytes) -> None:
-        """One AttitudeSetpoint payload: SET_ATTITUDE_TARGET, or a counted refusal."""
+        """One AttitudeSetpoint payload: sent, or a counted refusal."""
         with self._lock:
             command = self._checked(key, payload, AttitudeSetpoint, self.gate.check_attitude, "attitude")
-            if command is None:
-                return
-            f = attitude_target_fields(command)
-            ts, tc = self._target()
-            tbm = self._time_boot_ms()
-            if not self._send_packed(lambda enc: mav.pack_set_attitude_target(
-                    enc, tbm, ts, tc, f["type_mask"], f["q"], f["body_rates"], f["thrust"], f["thrust_body"])):
+            if command is not None and not self.sender.attitude(command):
                 self.send_errors += 1
 
     def position(self, key: str, payload: bytes) -> None:
-        """One PositionSetpoint payload: SET_POSITION_TARGET_LOCAL_NED, or a counted refusal."""
+        """One PositionSetpoint payload: sent, or a counted refusal."""
         with self._lock:
             command = self._checked(key, payload, PositionSetpoint, self.gate.check_position, "position")
-            if command is None:
-                return
-            f = position_target_fields(command)
-            ts, tc = self._target()
-            (x, y, z), (vx, vy, vz) = f["position"], f["velocity"]
-            msg = mav.mavlink.MAVLink_set_position_target_local_ned_message(
-                self._time_boot_ms(), ts, tc, f["frame"], f["type_mask"], x, y, z, vx, vy, vz, 0.0, 0.0, 0.0,
-                f["yaw"], 0.0)
-            if not self._send_packed(msg.pack):
+            if command is not None and not self.sender.position(command):
                 self.send_errors += 1
 
     def snapshot(self) -> GateSnapshot:

@@ -7,6 +7,7 @@ from services.runtime.config import (
     add_runtime_args,
     build_config,
     default_zenoh,
+    isolated_router,
 )
 from services.runtime.log import RateLimitedLog, setup_logging
 from services.runtime.service import QueryError, Service, TypedPublisher, mono_s, now_us
@@ -21,6 +22,7 @@ __all__ = [
     "add_runtime_args",
     "build_config",
     "default_zenoh",
+    "isolated_router",
     "mono_s",
     "now_us",
     "setup_logging",

@@ -60,6 +60,9 @@ MESH_OFFSETS: dict[str, int] = {
     # name connects to the mesh but listens nowhere unless given --listen
     "aux": 9,
 }
+# The bridge's router for PX4's Zenoh module (--uorb, flightstack sitl --profile px4-uorb) listens
+# on port_base + this: beside the mesh's ports, and not one of them (no service dials it)
+UORB_PORT_OFFSET = 6
 MODES = ("peer", "client", "router")
 
 
@@ -119,6 +122,18 @@ def default_zenoh(
                     "retry": {"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2}},
         # no gossip: a peer that learnt another host's address by gossip would dial it, and a
         # session that (re)dials a vanished host stalls all its traffic (the vehicle dials no one)
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+    }
+
+
+def isolated_router(listen: str) -> dict[str, Any]:
+    """A router of its own for one device that speaks Zenoh itself (PX4's Zenoh module, a
+    zenoh-pico client): it listens on ``listen`` only, dials no one and scouts nothing, so the
+    device's traffic stays off the stack's mesh."""
+    return {
+        "mode": "router",
+        "listen": {"endpoints": [listen]},
+        "connect": {"endpoints": []},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     }
 

@@ -32,7 +32,9 @@ from schemas.messages import (
     VehicleStatus,
 )
 from services import launcher, px4_sitl
+from services.px4_bridge.uorb.inbound import EXTRA_PUBLISHERS as UORB_EXTRA_PUBLISHERS
 from services.runtime import ConfigError, Service, build_config, security
+from services.runtime.config import DEFAULT_PORT_BASE, UORB_PORT_OFFSET
 from services.sitl import report
 from services.sitl.analysis import Goals
 
@@ -47,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", type=Path, help="flight folder (default flights/<UTC time>)")
     p.add_argument("--compose", type=Path, default=launcher.DEFAULT_COMPOSE)
     p.add_argument("--profile", action="append", default=None,
-                   help="compose profile: sim (the project's plant, default) or px4 (real PX4 SITL)")
+                   help="compose profile: sim (the project's plant, default), px4 (real PX4 SITL over MAVLink) or "
+                        "px4-uorb (real PX4 SITL over its Zenoh module: uORB topics; needs --px4-sitl)")
     p.add_argument("--px4-sitl", metavar="PATH", default=None,
                    help=f"real PX4 SITL to start for this flight (implies --profile px4): a PX4 SITL build folder "
                         f"(bin/px4, etc/) or a px4-sitl launcher (start/stop -i N); default ${px4_sitl.ENV_VAR}. "
@@ -155,7 +158,14 @@ def main(argv: list[str] | None = None) -> int:
     profiles = args.profile
     if args.px4_sitl and profiles is None:
         profiles = ["px4"]
+    # px4-uorb: the px4 profile's services, the bridge on PX4's Zenoh module instead of MAVLink
+    uorb = "px4-uorb" in (profiles or [])
+    if uorb:
+        profiles = sorted({"px4" if p == "px4-uorb" else p for p in profiles})
     try:
+        if uorb and px4_sitl.find_install(args.px4_sitl) is None:
+            raise px4_sitl.Px4SitlError(f"--profile px4-uorb starts PX4 itself, with its Zenoh module: pass "
+                                        f"--px4-sitl PATH or set {px4_sitl.ENV_VAR}")
         if "px4" in (profiles or []):
             install, instance = _resolve_px4(args)
         else:
@@ -175,6 +185,12 @@ def main(argv: list[str] | None = None) -> int:
         env.update(launcher.parse_env_pairs(args.env))
         if args.port_base:
             env["FLIGHTSTACK_ZENOH_PORT_BASE"] = str(args.port_base)
+        uorb_locator = ""
+        if uorb:
+            # the bridge's router for PX4 alone, beside the mesh's ports (never one the mesh dials)
+            base = args.port_base or int(os.environ.get("FLIGHTSTACK_ZENOH_PORT_BASE") or DEFAULT_PORT_BASE)
+            uorb_locator = f"tcp/127.0.0.1:{base + UORB_PORT_OFFSET}"
+            env["FLIGHTSTACK_PX4_UORB"] = uorb_locator
         env["FLIGHTSTACK_CREDENTIALS"] = str(_credentials(args.credentials, flight_dir))
         services = launcher.select(launcher.load_compose(args.compose), profiles, None)
         services = launcher.apply_service_args(services, args.service_args)
@@ -201,6 +217,17 @@ def main(argv: list[str] | None = None) -> int:
         out.write(f"PX4 SITL instance {instance} up in {proc.boot_s:.1f} s (pid {proc.pid}, log {proc.log_path})\n")
         return proc
 
+    def link_px4(svc: Service) -> None:
+        """uORB: once the bridge (PX4's router) is up, PX4's Zenoh module connects to it."""
+        if not uorb or px4 is None:
+            return
+        end = time.monotonic() + 20.0
+        while "px4_bridge" not in svc.alive_services(timeout_s=0.5):
+            if time.monotonic() > end:
+                raise px4_sitl.Px4SitlError("the bridge did not come up within 20 s: PX4's Zenoh module not started")
+        px4_sitl.start_zenoh(px4, uorb_locator, UORB_EXTRA_PUBLISHERS)
+        out.write(f"PX4's Zenoh module connected to the bridge at {uorb_locator} (uORB)\n")
+
     def shutdown(proc: px4_sitl.Px4Process | None, folder: Path) -> None:
         if proc is not None:
             proc.stop()
@@ -211,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         px4 = boot()
-        code, summary = _fly(args, services, env, conf, flight_dir, out)
+        code, summary = _fly(args, services, env, conf, flight_dir, out, linked=link_px4,
+                             px4_link="uorb" if uorb else "mavlink")
         if not peer or summary is None:
             return code
         # a fresh boot for PX4's flight too (when we start PX4): EKF2 drifts on the ground, and both
@@ -225,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
         out.write("\nnow PX4's own offboard position hold flies the same mission (the baseline)\n")
         peer_env = {**env, "FLIGHTSTACK_FLIGHT_DIR": str(peer_dir)}
         _, peer_summary = _fly(args, launcher.with_extra_args(services, "controller", ["--setpoints", "position"]),
-                               peer_env, conf, peer_dir, out, goals=Goals(), px4_flies=True)
+                               peer_env, conf, peer_dir, out, goals=Goals(), px4_flies=True, linked=link_px4,
+                               px4_link="uorb" if uorb else "mavlink")
         summary = report.compare_with_px4(flight_dir, summary, peer_summary, args.vehicle)
         report.print_comparison(summary, out)
         return 0 if summary["passed"] else 1
@@ -238,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None = None,
-         px4_flies: bool = False) -> tuple[int, dict | None]:
+         px4_flies: bool = False, linked=None, px4_link: str = "mavlink") -> tuple[int, dict | None]:
     """One flight of the stack from compose.yaml; (exit code, summary or None)."""
     names = [s.name for s in services]
     out.write(f"starting {', '.join(names)} from {args.compose.name}\n")
@@ -261,6 +290,13 @@ def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None =
             except launcher.ComposeError as exc:
                 out.write(f"flightstack sitl: {exc}\n")
                 return 1, None
+            if linked is not None:
+                try:
+                    linked(svc)
+                except px4_sitl.Px4SitlError as exc:
+                    progress.event(str(exc))
+                    stack.stop_reason = str(exc)
+                    stop.set()
             result: dict[str, int] = {}
             waiter = threading.Thread(target=lambda: result.setdefault("code", stack.wait(stop)), daemon=True)
             waiter.start()
@@ -283,7 +319,7 @@ def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None =
         return 1, None
     try:
         summary = report.write_report(flight_dir, args.vehicle, controller_rc, goals or Goals(),
-                               stack_code=result.get("code"))
+                                      stack_code=result.get("code"), px4_link=px4_link)
     except Exception as exc:  # an unfinished or corrupt MCAP file, most likely
         out.write(f"the recording {flight_dir / 'recording.mcap'} cannot be read: {type(exc).__name__}: {exc}\n")
         return 1, None

@@ -68,7 +68,8 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
     status = rec.get(keys.VEHICLE_STATUS.key(vehicle), [])
     truth, source = [], ""
     for topic, name in ((keys.GROUND_TRUTH, "sim ground truth"),
-                        (keys.PX4_GROUND_TRUTH, "PX4 SIH ground truth (HIL_STATE_QUATERNION)")):
+                        (keys.PX4_GROUND_TRUTH,
+                         "PX4 SIH ground truth (HIL_STATE_QUATERNION, or vehicle_*_groundtruth over uORB)")):
         truth = rec.get(topic.key(vehicle), [])
         if truth:
             source = name
@@ -93,13 +94,15 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
 
 
 def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, goals: Goals,
-                 stack_code: int | None = 0) -> dict:
+                 stack_code: int | None = 0, px4_link: str = "mavlink") -> dict:
     """summary.json and flight.png from the flight folder's recording. ``stack_code`` is the
-    launcher's verdict (0: every service stopped cleanly and the controller succeeded)."""
+    launcher's verdict (0: every service stopped cleanly and the controller succeeded);
+    ``px4_link`` how the bridge talked to the autopilot ("mavlink" or "uorb")."""
     mcap_path = flight_dir / "recording.mcap"
     flight, counts, truth_source = load_flight(mcap_path, vehicle)
     summary = analyse(flight, goals)
     summary["truth_source"] = truth_source
+    summary["px4_link"] = px4_link
     summary["controller_exit_code"] = controller_code
     summary["stack_exit_code"] = stack_code
     summary["recording"] = {"path": str(mcap_path), "messages_per_key": counts}
@@ -120,7 +123,7 @@ def print_summary(s: dict, out, who: str = "our stack") -> None:
 
     rm = s.get("estimator_rmse") or {}
     out.write(
-        f"\nflight summary ({who})\n"
+        f"\nflight summary ({who}, over {s.get('px4_link', 'mavlink')})\n"
         f"  reached OFFBOARD      {s['reached_offboard']}  (first setpoint to armed in OFFBOARD: "
         f"{fmt(s['time_to_offboard_s'], ' s', 2)})\n"
         f"  hover RMS error       {fmt(s['hover_rms_m'], ' m')}\n"
