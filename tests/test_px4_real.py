@@ -78,6 +78,43 @@ def test_headline_flight_meets_every_goal_on_truth_and_beats_px4s_own_hold(tmp_p
     assert not px4_sitl.px4_running(instance)
 
 
+@pytest.mark.timeout(480)
+def test_the_same_flight_over_uorb_meets_every_goal_on_truth_and_beats_px4s_own_hold(tmp_path):
+    """The mission through PX4's Zenoh module (uORB topics in CDR, no MAVLink at all), PX4's own
+    hold of it flown the same way after ours; judged on SIH's truth (vehicle_*_groundtruth)."""
+    px4 = install()
+    if px4.kind != "build":
+        pytest.skip("--profile px4-uorb adds PX4 Zenoh publishers: needs a PX4 SITL build folder")
+    (instance,) = free_instances(1)
+    out = tmp_path / "flight"
+    run = sitl(out, free_port_base(), "--profile", "px4-uorb", "--px4-sitl", str(px4.path), "--instance",
+               str(instance), "--timeout", "200")
+    run.proc.wait(450)
+    log = run.output()
+    assert run.proc.returncode == 0, log[-5000:]
+    s = _summary(out)
+    assert s["px4_link"] == "uorb" and s["truth_source"].startswith("PX4 SIH"), (s["px4_link"], s["truth_source"])
+    assert s["reached_offboard"] and s["time_to_offboard_s"] <= 1.5, s["time_to_offboard_s"]
+    assert s["hover_rms_m"] <= 0.10, s["hover_rms_m"]
+    assert s["step_overshoot_pct"] <= 5.0, s["step_overshoot_pct"]
+    assert s["settling_s"] <= 5.0, s["settling_s"]
+    assert s["touchdown_speed_m_s"] <= 0.5, s["touchdown_speed_m_s"]
+    assert s["landed_disarmed"] and s["mission_success"], s["controller_final_reason"]
+    ours, ekf2 = s["estimator_rmse"], s["px4_estimate_rmse"]
+    assert ours["z_m"] <= 0.05 and ours["z_m"] <= ekf2["z_m"] / 2, (ours, ekf2)
+    peer = s["px4_hold"]
+    assert peer["flew"] and peer["landed_disarmed"], peer
+    assert s["checks"]["hold_better_than_px4"] and s["hover_rms_m"] < peer["hover_rms_m"], (s["hover_rms_m"], peer)
+    # every sample came over uORB: PX4's sensor_combined, decoded, none refused as another version
+    rec = read_mcap(out / "recording.mcap")
+    health = [m.counters for m in rec[keys.health_key("1", "px4_bridge")]]
+    assert health[-1]["uorb_samples"] > 5000 and health[-1]["uorb_hash_mismatch"] == 0, health[-1]
+    assert health[-1]["uorb_malformed"] == 0 and health[-1]["in_hash_mismatch"] == 0, health[-1]
+    assert not rec.get(keys.STATUSTEXT.key("1")), "a MAVLink status text: the flight was not uORB only"
+    assert "PX4's Zenoh module connected to the bridge" in log
+    assert not px4_sitl.px4_running(instance)
+
+
 # --- holes in PX4's stream ------------------------------------------------------------------
 
 
