@@ -46,6 +46,7 @@ from schemas.messages import AttitudeSetpoint, ImuSample
 from services import px4_mavlink as mav
 from services.px4_bridge.uorb import Registry, build_attachment, in_key, out_key
 from services.px4_modes import MAIN_AUTO, SUB_AUTO_LOITER, pack_custom_mode
+from services.runtime import now_us
 from services.runtime.config import UORB_PORT_OFFSET
 
 RATE_HZ = 250.0
@@ -153,8 +154,10 @@ class MavlinkPx4:
         return buf
 
     def send_imu(self, t_us: int) -> None:
+        # fields_updated 0x3F: accel and gyro only, as sensor_combined (with PX4's pressure bits the bridge
+        # would also publish a BaroAltitude per sample, work the uORB side does not do)
         buf = self._pack(self.enc.highres_imu_encode(t_us, -0.03, 0.07, -9.82, 0.01, -0.01, 0.005, 0.2, 0.0, 0.4,
-                                                     955.8, 0.0, 489.8, 25.0, 0x1FFF, 0))
+                                                     955.8, 0.0, 489.8, 25.0, 0x3F, 0))
         self.imu.send(t_us, time.perf_counter_ns())
         self.sock.sendto(buf, self.dst)
 
@@ -251,6 +254,11 @@ def run_transport(kind: str, seconds: float) -> dict:
     status: list = []
     px4 = None
     threads: list[threading.Thread] = []
+
+    def start(hz: float, fn: Callable[[int], None]) -> None:
+        threads.append(threading.Thread(target=pace, args=(hz, fn, stop), daemon=True))
+        threads[-1].start()
+
     try:
         with client(base, name="bench") as c:
             def on_imu(sample: zenoh.Sample) -> None:
@@ -273,20 +281,18 @@ def run_transport(kind: str, seconds: float) -> dict:
 
             def setpoint(k: int) -> None:
                 i = k % THRUST_IDS
-                payload = encode(AttitudeSetpoint(t_us=time.time_ns() // 1000, q_wxyz=(1.0, 0.0, 0.0, 0.0),
+                payload = encode(AttitudeSetpoint(t_us=now_us(), q_wxyz=(1.0, 0.0, 0.0, 0.0),
                                                   thrust=THRUST0 + i * THRUST_STEP, source="bench"))
                 sp.send(i, time.perf_counter_ns())
                 pub.put(payload)
 
-            threads.append(threading.Thread(target=pace, args=(RATE_HZ, px4_tick, stop), daemon=True))
-            threads[-1].start()
+            start(RATE_HZ, px4_tick)
             try:
                 wait_until(lambda: status and status[-1].link_up, 20, f"the {kind} link up")
             except AssertionError:
                 sys.stderr.write(bridge.output()[-3000:])
                 raise
-            threads.append(threading.Thread(target=pace, args=(SETPOINT_HZ, setpoint, stop), daemon=True))
-            threads[-1].start()
+            start(SETPOINT_HZ, setpoint)
             time.sleep(WARMUP_S)
             imu.on = sp.on = True
             c0, w0 = cpu_seconds(bridge.proc.pid), time.monotonic()
@@ -294,12 +300,11 @@ def run_transport(kind: str, seconds: float) -> dict:
             imu.on = sp.on = False
             cpu = (cpu_seconds(bridge.proc.pid) - c0) / (time.monotonic() - w0)
             time.sleep(0.5)  # the last samples arrive
-            stop.set()
-            for t in threads:
-                t.join(2.0)
             st = status[-1]
     finally:
         stop.set()
+        for t in threads:
+            t.join(2.0)
         if px4 is not None:
             px4.close()
         bridge.stop()

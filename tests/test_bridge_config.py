@@ -44,6 +44,14 @@ def test_serial_tcp_and_onboard_flags():
     assert c.target_system == 3 and str(c.gcs_forward) == "udpout:127.0.0.1:14550"
 
 
+def test_uorb_is_off_unless_asked_and_shares_with_no_one_unless_asked():
+    assert conf().uorb_listen is None and conf("--uorb", "").uorb_listen is None  # compose's empty default
+    c = conf("--uorb", "tcp/127.0.0.1:7456")
+    assert c.uorb_listen == "tcp/127.0.0.1:7456" and c.uorb_share == ()
+    c = conf("--uorb", "tcp/127.0.0.1:7456", "--uorb-share", "tcp/10.0.0.2:7447")
+    assert c.uorb_share == ("tcp/10.0.0.2:7447",)
+
+
 @pytest.mark.parametrize(("argv", "needle"), [
     (["--mavlink", "udpin:1.2.3.4:1", "--serial", "/dev/x"], "only one of"),
     (["--mavlink", "carrier-pigeon:x"], "unknown link type"),
@@ -56,6 +64,10 @@ def test_serial_tcp_and_onboard_flags():
     (["--target-system", "0"], "--target-system"),
     (["--source-system", "300"], "--source-system"),
     (["--command-attempts", "0"], "--command-attempts"),
+    (["--uorb", "127.0.0.1:7447"], "--uorb"),
+    (["--uorb", "tcp/127.0.0.1:99999"], "--uorb"),
+    (["--uorb-share", "tcp/10.0.0.2:7447"], "needs --uorb"),
+    (["--uorb", "tcp/127.0.0.1:7456", "--uorb-share", "zenohd"], "--uorb-share"),
 ])
 def test_bad_settings_are_config_errors_naming_the_flag(argv, needle):
     with pytest.raises(ConfigError, match=needle.replace("-", r"\-")):

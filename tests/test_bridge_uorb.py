@@ -7,10 +7,12 @@ the wrong topic) counted, never forwarded."""
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
 import pytest
+import zenoh
 
 from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 from harness.uorb_peer import UorbPeer
@@ -31,10 +33,11 @@ pytestmark = pytest.mark.integration
 
 
 class Rig:
-    def __init__(self, peer_hashes: dict[str, str] | None = None) -> None:
+    def __init__(self, peer_hashes: dict[str, str] | None = None, *bridge_args: str) -> None:
         self.base = free_port_base()
         self.locator = f"tcp/127.0.0.1:{self.base + UORB_PORT_OFFSET}"
-        self.bridge = ServiceProcess.module("services.px4_bridge", "--uorb", self.locator, env=stack_env(self.base))
+        self.bridge = ServiceProcess.module("services.px4_bridge", "--uorb", self.locator, *bridge_args,
+                                            env=stack_env(self.base))
         self.peer: UorbPeer | None = None
         try:
             self.peer = wait_until(lambda: _try_peer(self.locator, peer_hashes), 20.0, "the bridge's uORB router")
@@ -47,6 +50,8 @@ class Rig:
         self.c.subscribe(keys.VEHICLE_STATUS, self.status)
         self.c.subscribe(keys.IMU, self.imu)
         self.c.subscribe(keys.SERVICE_STATUS, self.health, key=keys.health_key("1", "px4_bridge"))
+        self.px4_on_mesh: list[str] = []  # PX4's own keys seen on the stack's mesh: none, unless shared
+        self.c.subscribe_raw("0/fmu/**", lambda k, _p, _rx: self.px4_on_mesh.append(k))
         self.att_pub = self.c.publisher(keys.ATTITUDE_SETPOINT)
         self.pos_pub = self.c.publisher(keys.POSITION_SETPOINT)
         self.px4_us = 10_000_000
@@ -127,6 +132,22 @@ def test_px4_samples_arrive_typed_and_setpoints_reach_px4_in_keys_through_the_ga
         assert traj["position"] == [1.0, 2.0, -3.0] and traj["yaw"] == pytest.approx(0.5)
         assert all(v != v for v in traj["velocity"])  # NaN: not controlled
         assert rig.peer.got("offboard_control_mode")[-1]["position"]
+        assert rig.px4_on_mesh == []  # ~all of PX4's traffic stayed on the bridge's router
+
+
+def test_px4s_topics_reach_another_router_only_when_shared():
+    base = free_port_base()
+    far = f"tcp/127.0.0.1:{base + 9}"
+    zconf = {"mode": "router", "listen": {"endpoints": [far]},
+             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+    seen: list[str] = []
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(zconf))) as other:
+        sub = other.declare_subscriber("0/fmu/out/**", lambda s: seen.append(str(s.key_expr)))
+        with Rig(None, "--uorb-share", far) as rig:
+            rig.wait_link()
+            wait_until(lambda: any("vehicle_status" in k for k in seen), 15.0, "PX4's vehicle_status at the far router")
+            assert rig.px4_on_mesh == []
+        sub.undeclare()
 
 
 def test_a_command_is_answered_from_px4s_ack_and_confirmed_in_its_status():

@@ -46,6 +46,7 @@ class BridgeConfig:
     # uORB over Zenoh instead of MAVLink: where PX4's Zenoh module (a zenoh-pico client) finds our
     # router for it, e.g. "tcp/127.0.0.1:7447"; None: MAVLink
     uorb_listen: str | None = None
+    uorb_share: tuple[str, ...] = ()  # Zenoh endpoints PX4's router also dials (off by default)
 
     @property
     def ground_truth_hz(self) -> float:
@@ -123,6 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="talk to PX4 over its Zenoh module (uORB topics, CDR) instead of MAVLink: listen at "
                            "LOCATOR (e.g. tcp/127.0.0.1:7447) as the router PX4 connects to; PX4's traffic stays "
                            "on that session, off the stack's mesh. Empty: MAVLink")
+    link.add_argument("--uorb-share", metavar="ENDPOINT", action="append", default=[],
+                      help="with --uorb: PX4's router also connects to this Zenoh endpoint (e.g. tcp/HOST:7447 of a "
+                           "ROS 2 zenohd), sharing PX4's uORB topics with it (repeatable; default: shared with none)")
     link.add_argument("--mavlink-signing-key", metavar="FILE",
                       help="MAVLink 2 signing: sign everything sent and accept only messages signed with this "
                            "secret (FILE holds 64 hex digits or a passphrase, hashed with SHA-256 as MAVProxy and "
@@ -242,19 +246,27 @@ def config_from_args(args: argparse.Namespace, env: dict[str, str] | None = None
         baro_source=args.baro_source, imu_id=args.imu_id,
         instrument_path=Path(args.instrument_latency) if args.instrument_latency else None,
         signing_key=_signing_key(args.mavlink_signing_key), uorb_listen=_uorb_locator(args.uorb),
+        uorb_share=_uorb_share(args.uorb, args.uorb_share),
     )
 
 
-def _uorb_locator(value: str | None) -> str | None:
+def _uorb_locator(value: str | None, flag: str = "--uorb") -> str | None:
     if not value:
         return None
     proto, sep, addr = value.partition("/")
     host, colon, port = addr.rpartition(":")
     if not sep or proto not in ("tcp", "udp") or not colon or not host or not port.isdigit() \
             or not 1 <= int(port) <= 65535:
-        raise ConfigError(f"--uorb {value!r}: expected a Zenoh locator tcp/HOST:PORT (PX4's Zenoh module connects "
-                          "there), e.g. tcp/127.0.0.1:7447")
+        raise ConfigError(f"{flag} {value!r}: expected a Zenoh locator tcp/HOST:PORT, e.g. tcp/127.0.0.1:7447")
     return value
+
+
+def _uorb_share(uorb: str | None, share: list[str]) -> tuple[str, ...]:
+    if share and not uorb:
+        raise ConfigError("--uorb-share needs --uorb (it shares PX4's uORB router)")
+    for ep in share:
+        _uorb_locator(ep, "--uorb-share")
+    return tuple(share)
 
 
 def _signing_key(path: str | None) -> bytes | None:

@@ -72,8 +72,9 @@ class UorbBridge:
         self._refused_logged: set[str] = set()
         self._rates_last: tuple[float, dict[str, int]] = (mono_s(), {})
         self.rates_hz: dict[str, float] = {}
+        router = isolated_router(conf.uorb_listen, conf.uorb_share)
         try:
-            self.px4 = zenoh.open(zenoh.Config.from_json5(json.dumps(isolated_router(conf.uorb_listen))))
+            self.px4 = zenoh.open(zenoh.Config.from_json5(json.dumps(router)))
         except zenoh.ZError as exc:
             raise OSError(f"cannot listen for PX4's Zenoh module at {conf.uorb_listen}: {exc}") from None
 

@@ -126,14 +126,15 @@ def default_zenoh(
     }
 
 
-def isolated_router(listen: str) -> dict[str, Any]:
+def isolated_router(listen: str, share_with: tuple[str, ...] = ()) -> dict[str, Any]:
     """A router of its own for one device that speaks Zenoh itself (PX4's Zenoh module, a
-    zenoh-pico client): it listens on ``listen`` only, dials no one and scouts nothing, so the
-    device's traffic stays off the stack's mesh."""
+    zenoh-pico client): it listens on ``listen`` only and scouts nothing, so the device's traffic
+    stays off the stack's mesh; it dials ``share_with`` only when asked (e.g. a ROS 2 zenohd that
+    should see PX4's topics too)."""
     return {
         "mode": "router",
         "listen": {"endpoints": [listen]},
-        "connect": {"endpoints": []},
+        "connect": {"endpoints": list(share_with), "exit_on_failure": False},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     }
 

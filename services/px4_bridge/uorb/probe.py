@@ -5,9 +5,8 @@ offboard stream and commands (OFFBOARD mode, arm) on its in-keys, and stop PX4.
 
     python -m services.px4_bridge.uorb.probe --px4-sitl /work/shared/px4-sitl/px4-sitl -i 6 --port 7466
 
-``--px4-sitl``: a PX4 SITL build folder (bin/px4, etc/) or a launcher script beside one; PX4 is
-started from the build with services.px4_sitl (which links the px4-<module> commands itself), its
-Zenoh module pointed at the router by rootfs/zenoh/net.txt, then ``px4-zenoh start``.
+``--px4-sitl``: a PX4 SITL build folder (bin/px4, etc/) or a px4-sitl launcher; PX4 is started
+with services.px4_sitl (its Zenoh module pointed at the router).
 """
 
 from __future__ import annotations
@@ -15,11 +14,9 @@ from __future__ import annotations
 import argparse
 import collections
 import math
-import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 from .. import uorb
@@ -32,41 +29,24 @@ NAVIGATION_STATE_OFFBOARD = 14
 ARMING_STATE_ARMED = 2
 
 
-def build_dir(path: str) -> Path:
-    p = Path(path).expanduser().resolve()
-    for cand in (p, p.parent):
-        if (cand / "bin" / "px4").is_file() and (cand / "etc" / "init.d-posix" / "rcS").is_file():
-            return cand
-    raise SystemExit(f"probe: {path}: no PX4 SITL build (bin/px4, etc/init.d-posix/rcS) there or beside it")
-
-
 def open_router(port: int):
+    import json
+
     import zenoh
 
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"router"')
-    cfg.insert_json5("listen/endpoints", f'["tcp/127.0.0.1:{port}"]')
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    cfg.insert_json5("scouting/gossip/enabled", "false")
-    return zenoh.open(cfg)
+    from services.runtime import isolated_router
+
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(isolated_router(f"tcp/127.0.0.1:{port}"))))
 
 
-def start_px4(build: Path, instance: int, port: int):
+def start_px4(path: str, instance: int, port: int):
     from services import px4_sitl
 
-    proc = px4_sitl.start(px4_sitl.Px4Install("build", build), instance=instance)
     try:
-        rootfs = proc.workdir / "rootfs"
-        (rootfs / "zenoh").mkdir(exist_ok=True)
-        (rootfs / "zenoh" / "net.txt").write_text(f"client;tcp/127.0.0.1:{port}")
-        r = subprocess.run([str(proc.workdir / "bin" / "px4-zenoh"), "--instance", str(instance), "start"],
-                           cwd=rootfs, capture_output=True, text=True, timeout=30)
-        if r.returncode != 0:
-            raise SystemExit(f"probe: px4-zenoh start failed ({r.returncode}): {r.stdout}{r.stderr}")
-    except BaseException:
-        proc.stop()
-        raise
-    return proc
+        install = px4_sitl.find_install(path)
+        return px4_sitl.start(install, instance=instance, zenoh=f"tcp/127.0.0.1:{port}")
+    except px4_sitl.Px4SitlError as exc:
+        raise SystemExit(f"probe: {exc}") from None
 
 
 class Listener:
@@ -274,7 +254,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="timestamp of our samples: 0, or PX4's clock as seen in vehicle_status")
     args = ap.parse_args(argv)
 
-    build = build_dir(args.px4_sitl)
     registry = Registry.default()
     session = open_router(args.port)
     proc = None
@@ -282,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         listener = Listener(session, registry)
         listener.watched.add("vehicle_status")
-        proc = start_px4(build, args.instance, args.port)
+        proc = start_px4(args.px4_sitl, args.instance, args.port)
         print(f"PX4 instance {args.instance} (pid {proc.pid}, system id {proc.system_id}) "
               f"booted in {proc.boot_s:.1f} s")
         end = time.monotonic() + 10
