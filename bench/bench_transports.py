@@ -17,8 +17,9 @@ rmw_zenoh's attachment. The stack's side is a Zenoh peer session configured as e
 Every latency is one host clock (perf_counter_ns, this process) from just before the send call to
 the first thing the receiving callback does; p50/p99/max in µs. The baseline in the same run, with
 the same pacing and threads: a bare Zenoh put -> subscriber hop between two peer sessions over
-loopback TCP, and a bare UDP sendto -> recv. ``bridge_added_p50_us`` subtracts the hops a
-transport's path holds (MAVLink: one UDP + one Zenoh; uORB: two Zenoh) from its p50.
+loopback TCP, the same from a client to a router (PX4's Zenoh module to the bridge), and a bare UDP
+sendto -> recv. ``bridge_added_p50_us`` subtracts the hops a transport's path holds from its p50
+(MAVLink: UDP + Zenoh peer; uORB: Zenoh client/router + Zenoh peer).
 
     python bench/bench_transports.py [--seconds 20]      # JSON on stdout, a table on stderr
 """
@@ -332,19 +333,20 @@ def hop(put: Callable[[bytes], None], probe: Probe, size: int) -> dict:
     return probe.result()
 
 
-def zenoh_hop(size: int) -> dict:
-    """Put -> subscriber callback between two peer sessions (one listens, one dials), as on the mesh."""
+def zenoh_hop(size: int, listener: str, dialer: str) -> dict:
+    """Put on the dialing session -> subscriber callback on the listening one: peer -> peer as on the
+    mesh, client -> router as PX4's Zenoh module to the bridge's router."""
     ep = f"tcp/127.0.0.1:{safe_port_base() + 1}"
-    a, b = (zenoh.open(zenoh.Config.from_json5(json.dumps({"mode": "peer", "scouting": NO_SCOUTING, **c})))
-            for c in ({"listen": {"endpoints": [ep]}}, {"connect": {"endpoints": [ep]}}))
+    a, b = (zenoh.open(zenoh.Config.from_json5(json.dumps({"mode": mode, "scouting": NO_SCOUTING, **c})))
+            for mode, c in ((listener, {"listen": {"endpoints": [ep]}}), (dialer, {"connect": {"endpoints": [ep]}})))
     probe = Probe()
 
     def on_sample(s: zenoh.Sample) -> None:
         ns = time.perf_counter_ns()
         probe.got(int.from_bytes(s.payload.to_bytes()[:8], "little"), ns)
 
-    b.declare_subscriber("bench/hop", on_sample)
-    pub = a.declare_publisher("bench/hop")
+    a.declare_subscriber("bench/hop", on_sample)
+    pub = b.declare_publisher("bench/hop")
     time.sleep(1.0)  # the sessions connect and learn the subscription
     try:
         return hop(pub.put, probe, size)
@@ -395,10 +397,12 @@ def main(argv: list[str] | None = None) -> int:
         doc[kind] = run_transport(kind, args.seconds)
     imu_size = len(encode(ImuSample(t_us=1, accel_m_s2=(0.0, 0.0, -9.81), gyro_rad_s=(0.0, 0.0, 0.0),
                                     accel_dt_s=0.004, gyro_dt_s=0.004)))
-    doc["baseline"] = {"zenoh_peer_hop": zenoh_hop(imu_size), "udp_hop": udp_hop(64), "payload_bytes":
-                       {"zenoh": imu_size, "udp": 64}}
-    z, u = doc["baseline"]["zenoh_peer_hop"].get("p50_us", 0.0), doc["baseline"]["udp_hop"].get("p50_us", 0.0)
-    for kind, floor in (("mavlink", z + u), ("uorb", 2 * z)):
+    base = doc["baseline"] = {"zenoh_peer_hop": zenoh_hop(imu_size, "peer", "peer"),
+                              "zenoh_client_router_hop": zenoh_hop(imu_size, "router", "client"),
+                              "udp_hop": udp_hop(64)}
+    z, zc, u = (base[k].get("p50_us", 0.0) for k in ("zenoh_peer_hop", "zenoh_client_router_hop", "udp_hop"))
+    base["payload_bytes"] = {"zenoh": imu_size, "udp": 64}
+    for kind, floor in (("mavlink", z + u), ("uorb", z + zc)):
         doc[kind]["bridge_added_p50_us"] = {d: round(doc[kind][d]["p50_us"] - floor, 1) for d in
                                             ("inbound_imu", "outbound_attitude_setpoint") if "p50_us" in doc[kind][d]}
     print(json.dumps(doc, indent=2))
@@ -414,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
             f"  {r['bridge_cpu_s_per_s']:.3f}\n")
     for name, r in doc["baseline"].items():
         if name != "payload_bytes":
-            log(f"{name:<15} p50 {r['p50_us']:.1f} us  p99 {r['p99_us']:.1f} us\n")
+            log(f"{name:<24} p50 {r['p50_us']:.1f} us  p99 {r['p99_us']:.1f} us\n")
     return 0
 
 

@@ -30,10 +30,11 @@ from schemas.messages import (
     VehicleStatus,
 )
 from services.controller.sequencer_config import SequencerConfig
+from services.px4_modes import NAV_STATE_NAMES
 
 pytestmark = pytest.mark.integration
 
-NAV = {"OFFBOARD": 14, "AUTO_LOITER": 4, "AUTO_LAND": 18}
+NAV = {name: nav for nav, name in NAV_STATE_NAMES.items()}  # PX4's nav_state numbers, by name
 UPTIME0_S = 60.0  # the scripted PX4 booted a minute ago (no boot wait in the controller)
 LAND_DETECT_S = 0.5
 AUTO_DISARM_S = 2.0
