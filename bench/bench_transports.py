@@ -41,11 +41,12 @@ from pathlib import Path
 import zenoh
 
 from harness.processes import ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until
+from harness.uorb_peer import UorbPeer
 from schemas import keys
 from schemas.codec import decode, encode
 from schemas.messages import AttitudeSetpoint, ImuSample
 from services import px4_mavlink as mav
-from services.px4_bridge.uorb import Registry, build_attachment, in_key, out_key
+from services.px4_bridge.uorb import Registry
 from services.px4_modes import MAIN_AUTO, SUB_AUTO_LOITER, pack_custom_mode
 from services.runtime import now_us
 from services.runtime.config import UORB_PORT_OFFSET
@@ -57,11 +58,6 @@ BASELINE_N = 2000  # samples per baseline hop (the first 100 not counted)
 FORBIDDEN = (range(14540, 14560), range(18570, 18581))  # PX4 SITL's ports: never touched
 THRUST0, THRUST_STEP, THRUST_IDS = 0.2, 2e-5, 30_000  # the setpoint's id travels in its thrust
 REG = Registry.default()
-PX4_GID = bytes.fromhex("aabbcc00000000000000000000000000")
-PX4_NODE = "px4_aabbcc00000000000000000000000000"
-QOS = "::,7:,:,:,,"
-IN_TOPICS = {"offboard_control_mode": "OffboardControlMode", "vehicle_attitude_setpoint": "VehicleAttitudeSetpoint",
-             "vehicle_command": "VehicleCommand"}
 NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
 
 
@@ -184,55 +180,31 @@ class MavlinkPx4:
 
 
 class UorbPx4:
-    """PX4's Zenoh module: a client of the bridge's router, its tokens, samples and in-key subscription."""
+    """PX4's Zenoh module (harness/uorb_peer.py): a client of the bridge's router with PX4's
+    tokens, sensor_combined and vehicle_status out, its in-key subscriptions timed."""
 
     periodic_every = round(RATE_HZ / 2)  # vehicle_status at 2 Hz
 
     def __init__(self, locator: str, imu: Probe, sp: Probe) -> None:
         self.imu, self.sp = imu, sp
-        # rmw_zenoh's attachment: each publisher its own GID and sequence (the bridge counts gaps per GID)
-        self.gids = {"sensor_combined": PX4_GID[:-1] + b"\x01", "vehicle_status": PX4_GID[:-1] + b"\x02"}
-        self.seqs = dict.fromkeys(self.gids, 0)
-        self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(
-            {"mode": "client", "connect": {"endpoints": [locator]}, "scouting": NO_SCOUTING})))
-        zid = str(self.session.info.zid())
-        live = self.session.liveliness()
-        self.tokens = [live.declare_token(f"@ros2_lv/0/{zid}/0/0/NN/%/%/{PX4_NODE}")]
-        for eid, (topic, type_name) in enumerate(IN_TOPICS.items(), start=20):  # as PX4 declares them
-            self.tokens.append(live.declare_token(
-                f"@ros2_lv/0/{zid}/0/{eid}/MS/%/%/{PX4_NODE}/%fmu%in%{topic}/px4_msgs::msg::dds_::{type_name}_/"
-                f"RIHS01_{REG.codec(type_name).hash}/{QOS}"))
-        self.att = REG.codec("VehicleAttitudeSetpoint")
-        self.sub = self.session.declare_subscriber(
-            in_key("vehicle_attitude_setpoint", "VehicleAttitudeSetpoint", self.att.hash), self._on_setpoint)
-        self.sc, self.vs = REG.codec("SensorCombined"), REG.codec("VehicleStatus")
-        self.pub_imu = self.session.declare_publisher(out_key("sensor_combined", "SensorCombined", self.sc.hash))
-        self.pub_status = self.session.declare_publisher(out_key("vehicle_status", "VehicleStatus", self.vs.hash))
-
-    def _attachment(self, topic: str, t_us: int) -> bytes:
-        self.seqs[topic] += 1
-        return build_attachment(self.seqs[topic], t_us, self.gids[topic])
+        self.sc, self.att = REG.codec("SensorCombined"), REG.codec("VehicleAttitudeSetpoint")
+        self.peer = UorbPeer(locator, on_in=self._on_in)
 
     def send_imu(self, t_us: int) -> None:
         payload = self.sc.encode({"timestamp": t_us, "gyro_rad": (0.01, -0.01, 0.005), "gyro_integral_dt": 4000,
                                   "accelerometer_m_s2": (-0.03, 0.07, -9.82), "accelerometer_integral_dt": 4000})
-        att = self._attachment("sensor_combined", t_us)
         self.imu.send(t_us, time.perf_counter_ns())
-        self.pub_imu.put(payload, attachment=att)
+        self.peer.publish("sensor_combined", "SensorCombined", {"timestamp": t_us}, raw=payload)
 
     def periodic(self, t_us: int) -> None:
-        self.pub_status.put(self.vs.encode({
-            "timestamp": t_us, "arming_state": 1, "nav_state": 4, "nav_state_user_intention": 4, "system_id": 2,
-            "component_id": 1, "pre_flight_checks_pass": True}), attachment=self._attachment("vehicle_status", t_us))
+        self.peer.status(t_us)
 
-    def _on_setpoint(self, sample: zenoh.Sample) -> None:
-        ns = time.perf_counter_ns()
-        self.sp.got(setpoint_id(-self.att.decode(sample.payload.to_bytes())["thrust_body"][2]), ns)
+    def _on_in(self, topic: str, ns: int, payload: bytes) -> None:
+        if topic == "vehicle_attitude_setpoint":
+            self.sp.got(setpoint_id(-self.att.decode(payload)["thrust_body"][2]), ns)
 
     def close(self) -> None:
-        for t in self.tokens:
-            t.undeclare()
-        self.session.close()
+        self.peer.close()
 
 
 # --- one transport --------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -31,17 +32,22 @@ def token(kind: str, direction: str, topic: str, type_name: str, hash_: str, eid
 
 
 class UorbPeer:
-    def __init__(self, locator: str, system_id: int = 2, hashes: dict[str, str] | None = None) -> None:
-        """``hashes``: per in-topic, the hash to announce instead of ours (another message version)."""
+    def __init__(self, locator: str, system_id: int = 2, hashes: dict[str, str] | None = None,
+                 on_in: Callable[[str, int, bytes], None] | None = None) -> None:
+        """``hashes``: per in-topic, the hash to announce instead of ours (another message version);
+        ``on_in(topic, perf_counter_ns, payload)``: called first for every sample on an in-key
+        (for timing)."""
         self.registry = Registry.default()
         self.system_id = system_id
+        self.on_in = on_in
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._seqs: dict[str, int] = {}  # each publisher numbers its own samples (all under one GID)
         conf = zenoh.Config.from_json5(json.dumps({
             "mode": "client", "connect": {"endpoints": [locator]},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}))
         self.session = zenoh.open(conf)
         self.received: dict[str, list[tuple[float, dict]]] = {t: [] for t in IN_TOPICS}
         self._lock = threading.Lock()
-        self._seq = 0
         self._tokens = []
         self._subs = []
         for eid, (topic, type_name) in enumerate(IN_TOPICS.items(), start=20):
@@ -52,9 +58,13 @@ class UorbPeer:
                 in_key(topic, type_name, codec.hash), lambda s, t=topic, c=codec: self._on_in(t, c, s)))
 
     def _on_in(self, topic: str, codec, sample: zenoh.Sample) -> None:
-        d = codec.decode(sample.payload.to_bytes())
+        ns = time.perf_counter_ns()
+        payload = sample.payload.to_bytes()
+        if self.on_in is not None:
+            self.on_in(topic, ns, payload)
+        d = codec.decode(payload)
         with self._lock:
-            self.received[topic].append((time.monotonic(), d))
+            self.received[topic].append((ns, d))
 
     def got(self, topic: str) -> list[dict]:
         with self._lock:
@@ -66,9 +76,12 @@ class UorbPeer:
         ``hash_``: announce this type hash in the key instead of ours)."""
         codec = self.registry.codec(type_name)
         payload = raw if raw is not None else codec.encode(fields)
-        self._seq += 1
-        att = build_attachment(self._seq, int(fields.get("timestamp", 0)), GID)
-        self.session.put(out_key(topic, type_name, hash_ or codec.hash), payload, attachment=att)
+        key = out_key(topic, type_name, hash_ or codec.hash)
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(key)
+        seq = self._seqs[key] = self._seqs.get(key, 0) + 1
+        pub.put(payload, attachment=build_attachment(seq, int(fields.get("timestamp", 0)), GID))
 
     def status(self, t_us: int, armed: bool = False, nav_state: int = 4, prearm: bool = True) -> None:
         self.publish("vehicle_status", "VehicleStatus", {
@@ -87,6 +100,8 @@ class UorbPeer:
             "accelerometer_integral_dt": 4000})
 
     def close(self) -> None:
+        for p in self._pubs.values():
+            p.undeclare()
         for t in self._tokens:
             t.undeclare()
         self.session.close()

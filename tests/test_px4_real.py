@@ -110,6 +110,7 @@ def test_the_same_flight_over_uorb_meets_every_goal_on_truth_and_beats_px4s_own_
     health = [m.counters for m in rec[keys.health_key("1", "px4_bridge")]]
     assert health[-1]["uorb_samples"] > 5000 and health[-1]["uorb_hash_mismatch"] == 0, health[-1]
     assert health[-1]["uorb_malformed"] == 0 and health[-1]["in_hash_mismatch"] == 0, health[-1]
+    assert health[-1]["uorb_seq_gaps"] <= 0.01 * health[-1]["uorb_samples"], health[-1]  # loopback: ~none lost
     assert not rec.get(keys.STATUSTEXT.key("1")), "a MAVLink status text: the flight was not uORB only"
     assert "PX4's Zenoh module connected to the bridge" in log
     assert not px4_sitl.px4_running(instance)

@@ -149,3 +149,13 @@ def test_setpoints_and_commands_become_px4s_offboard_topics():
     assert cmd["confirmation"] == 2 and cmd["from_external"]
     assert tx.command(Send("param_request_read", param_name="X"), 2, 99) is None
     assert tx.command(Send("request_heartbeat"), 2, 99) is None
+
+
+def test_lost_samples_are_counted_per_publisher_even_when_px4_gives_them_one_gid():
+    r = Rx()
+    for seq, topic in ((1, "a"), (1, "b"), (2, "a"), (2, "b"), (5, "a"), (3, "b")):
+        tname = "sensor_combined" if topic == "a" else "vehicle_attitude"
+        type_name = "SensorCombined" if topic == "a" else "VehicleAttitude"
+        payload = REG.codec(type_name).encode({"timestamp": seq * 4000})
+        r.rx.sample(key(tname, type_name), payload, build_attachment(seq, seq * 4000, GID), 1, lambda *_: None)
+    assert r.rx.stats["seq_gaps"] == 2  # 3 and 4 of sensor_combined

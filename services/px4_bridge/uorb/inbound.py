@@ -177,7 +177,7 @@ class Inbound:
         self._last_imu_us: int | None = None
         self._gyro = (NAN, NAN, NAN)
         self._truth_att: dict | None = None
-        self._last_seq: dict[bytes, int] = {}
+        self._last_seq: dict[str, int] = {}
         self.last_status_rx_us = 0
 
     # --- keys -----------------------------------------------------------------------------------
@@ -222,7 +222,7 @@ class Inbound:
         stats["samples"] += 1
         self.rates[topic] = self.rates.get(topic, 0) + 1
         if attachment is not None:
-            self._count_seq(attachment)
+            self._count_seq(key, attachment)
         events: list[Event] = []
         t_us = int(d["timestamp"])
         if t_us > 0 and self.clock.observe(t_us, rx_us):
@@ -231,16 +231,17 @@ class Inbound:
         handler(self, d, t_us, rx_us, publish, events)
         return events
 
-    def _count_seq(self, attachment: bytes) -> None:
+    def _count_seq(self, key: str, attachment: bytes) -> None:
+        """Samples lost between PX4 and us: each publisher numbers its own samples (PX4 gives all of
+        them one GID, so they are told apart by key; only keys we decode get here)."""
         try:
             a = parse_attachment(attachment)
         except UorbError:
             return
-        last = self._last_seq.get(a.gid)
+        last = self._last_seq.get(key)
         if last is not None and a.sequence > last + 1:
             self.stats["seq_gaps"] += a.sequence - last - 1
-        if len(self._last_seq) < 256 or a.gid in self._last_seq:
-            self._last_seq[a.gid] = a.sequence
+        self._last_seq[key] = a.sequence
 
     # --- per topic ------------------------------------------------------------------------------
 
