@@ -38,6 +38,25 @@ def _summary(out: Path) -> dict:
 # --- the headline flight --------------------------------------------------------------------
 
 
+def _goals_met_on_truth(s: dict) -> tuple[dict, dict]:
+    """Every goal of the headline flight, on SIH's ground truth, and PX4's own hold of the same
+    mission flown after ours and beaten; (our estimator's RMSE, EKF2's) in the same flight."""
+    assert s["truth_source"].startswith("PX4 SIH"), s["truth_source"]
+    assert s["reached_offboard"] and s["time_to_offboard_s"] <= 1.5, s["time_to_offboard_s"]
+    assert s["hover_rms_m"] <= 0.10, s["hover_rms_m"]
+    assert s["step_overshoot_pct"] <= 5.0, s["step_overshoot_pct"]
+    assert s["settling_s"] <= 5.0, s["settling_s"]
+    assert s["touchdown_speed_m_s"] <= 0.5, s["touchdown_speed_m_s"]
+    assert s["landed_disarmed"] and s["mission_success"], s["controller_final_reason"]
+    # our estimator against truth, beside EKF2's own error in the same flight
+    ours, ekf2 = s["estimator_rmse"], s["px4_estimate_rmse"]
+    assert ours["z_m"] <= 0.05 and ours["z_m"] <= ekf2["z_m"] / 2, (ours, ekf2)
+    peer = s["px4_hold"]
+    assert peer["flew"] and peer["landed_disarmed"], peer
+    assert s["checks"]["hold_better_than_px4"] and s["hover_rms_m"] < peer["hover_rms_m"], (s["hover_rms_m"], peer)
+    return ours, ekf2
+
+
 @pytest.mark.timeout(480)
 def test_headline_flight_meets_every_goal_on_truth_and_beats_px4s_own_hold(tmp_path):
     px4 = install()
@@ -48,25 +67,13 @@ def test_headline_flight_meets_every_goal_on_truth_and_beats_px4s_own_hold(tmp_p
     log = run.output()
     assert run.proc.returncode == 0, log[-5000:]
     s = _summary(out)
-    assert s["truth_source"].startswith("PX4 SIH"), s["truth_source"]
-    # the goals, on SIH's ground truth
-    assert s["reached_offboard"] and s["time_to_offboard_s"] <= 1.5, s["time_to_offboard_s"]
-    assert s["hover_rms_m"] <= 0.10, s["hover_rms_m"]
-    assert s["step_overshoot_pct"] <= 5.0, s["step_overshoot_pct"]
-    assert s["settling_s"] <= 5.0, s["settling_s"]
-    assert s["touchdown_speed_m_s"] <= 0.5, s["touchdown_speed_m_s"]
-    assert s["landed_disarmed"] and s["mission_success"], s["controller_final_reason"]
-    # our estimator against truth, beside EKF2's own error in the same flight
-    ours, ekf2 = s["estimator_rmse"], s["px4_estimate_rmse"]
-    assert ours["z_m"] <= 0.05 and ours["z_m"] <= ekf2["z_m"] / 2, (ours, ekf2)
+    assert s["px4_link"] == "mavlink"
+    ours, ekf2 = _goals_met_on_truth(s)
     # roll and pitch: better than EKF2's on the same truth, and within 1 deg (3 flights on this
     # machine: roll 0.51-0.68 deg against EKF2's 1.16-1.78, pitch 0.26-0.28 against 0.45-0.83)
     for axis in ("roll_deg", "pitch_deg"):
         assert ours[axis] <= 1.0 and ours[axis] < ekf2[axis], (axis, ours, ekf2)
     # PX4's own offboard position hold of the same mission, flown in the same run
-    peer = s["px4_hold"]
-    assert peer["flew"] and peer["landed_disarmed"], peer
-    assert s["checks"]["hold_better_than_px4"] and s["hover_rms_m"] < peer["hover_rms_m"], (s["hover_rms_m"], peer)
     assert Path(s["comparison_plot"]).stat().st_size > 20_000
     # PX4 accepted the landing: no refused disarm, no failsafe of its own
     texts = [m.text for m in read_mcap(out / "recording.mcap").get(keys.STATUSTEXT.key("1"), [])]
@@ -93,18 +100,8 @@ def test_the_same_flight_over_uorb_meets_every_goal_on_truth_and_beats_px4s_own_
     log = run.output()
     assert run.proc.returncode == 0, log[-5000:]
     s = _summary(out)
-    assert s["px4_link"] == "uorb" and s["truth_source"].startswith("PX4 SIH"), (s["px4_link"], s["truth_source"])
-    assert s["reached_offboard"] and s["time_to_offboard_s"] <= 1.5, s["time_to_offboard_s"]
-    assert s["hover_rms_m"] <= 0.10, s["hover_rms_m"]
-    assert s["step_overshoot_pct"] <= 5.0, s["step_overshoot_pct"]
-    assert s["settling_s"] <= 5.0, s["settling_s"]
-    assert s["touchdown_speed_m_s"] <= 0.5, s["touchdown_speed_m_s"]
-    assert s["landed_disarmed"] and s["mission_success"], s["controller_final_reason"]
-    ours, ekf2 = s["estimator_rmse"], s["px4_estimate_rmse"]
-    assert ours["z_m"] <= 0.05 and ours["z_m"] <= ekf2["z_m"] / 2, (ours, ekf2)
-    peer = s["px4_hold"]
-    assert peer["flew"] and peer["landed_disarmed"], peer
-    assert s["checks"]["hold_better_than_px4"] and s["hover_rms_m"] < peer["hover_rms_m"], (s["hover_rms_m"], peer)
+    assert s["px4_link"] == "uorb"
+    _goals_met_on_truth(s)
     # every sample came over uORB: PX4's sensor_combined, decoded, none refused as another version
     rec = read_mcap(out / "recording.mcap")
     health = [m.counters for m in rec[keys.health_key("1", "px4_bridge")]]
