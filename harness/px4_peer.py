@@ -272,9 +272,11 @@ class Px4Peer:
         return self._imu_t0 + int((time.monotonic() - self.boot) * 1e6)
 
     def send_heartbeat(self, why: str = "periodic") -> None:
+        # noted before it leaves: the bridge can act on it (and a test read this list) before
+        # this thread runs again after the send
+        self.heartbeats_sent.append((time.monotonic(), why))
         self._send(self.mav.heartbeat_encode(2, mav.MAV_AUTOPILOT_PX4, self.base_mode(), self.custom_mode,
                                              mav.MAV_STATE_ACTIVE if self.armed else 3))
-        self.heartbeats_sent.append((time.monotonic(), why))
 
     def send_undecoded(self, msg_id: int, length: int) -> None:
         """A MAVLink 2 frame pymavlink cannot decode (its CRC_EXTRA unknown): spends a sequence

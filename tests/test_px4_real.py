@@ -38,9 +38,9 @@ def _summary(out: Path) -> dict:
 # --- the headline flight --------------------------------------------------------------------
 
 
-def _goals_met_on_truth(s: dict) -> tuple[dict, dict]:
+def _goals_met_on_truth(s: dict) -> None:
     """Every goal of the headline flight, on SIH's ground truth, and PX4's own hold of the same
-    mission flown after ours and beaten; (our estimator's RMSE, EKF2's) in the same flight."""
+    mission flown after ours and beaten."""
     assert s["truth_source"].startswith("PX4 SIH"), s["truth_source"]
     assert s["reached_offboard"] and s["time_to_offboard_s"] <= 1.5, s["time_to_offboard_s"]
     assert s["hover_rms_m"] <= 0.10, s["hover_rms_m"]
@@ -51,10 +51,14 @@ def _goals_met_on_truth(s: dict) -> tuple[dict, dict]:
     # our estimator against truth, beside EKF2's own error in the same flight
     ours, ekf2 = s["estimator_rmse"], s["px4_estimate_rmse"]
     assert ours["z_m"] <= 0.05 and ours["z_m"] <= ekf2["z_m"] / 2, (ours, ekf2)
+    # roll and pitch: better than EKF2's on the same truth, and within 1 deg (on this machine over
+    # MAVLink roll 0.50-0.68 deg against EKF2's 1.16-1.78, pitch 0.26-0.30 against 0.45-2.15; over
+    # uORB 0.42 / 0.27 against 0.96 / 0.81)
+    for axis in ("roll_deg", "pitch_deg"):
+        assert ours[axis] <= 1.0 and ours[axis] < ekf2[axis], (axis, ours, ekf2)
     peer = s["px4_hold"]
     assert peer["flew"] and peer["landed_disarmed"], peer
     assert s["checks"]["hold_better_than_px4"] and s["hover_rms_m"] < peer["hover_rms_m"], (s["hover_rms_m"], peer)
-    return ours, ekf2
 
 
 @pytest.mark.timeout(480)
@@ -68,11 +72,7 @@ def test_headline_flight_meets_every_goal_on_truth_and_beats_px4s_own_hold(tmp_p
     assert run.proc.returncode == 0, log[-5000:]
     s = _summary(out)
     assert s["px4_link"] == "mavlink"
-    ours, ekf2 = _goals_met_on_truth(s)
-    # roll and pitch: better than EKF2's on the same truth, and within 1 deg (3 flights on this
-    # machine: roll 0.51-0.68 deg against EKF2's 1.16-1.78, pitch 0.26-0.28 against 0.45-0.83)
-    for axis in ("roll_deg", "pitch_deg"):
-        assert ours[axis] <= 1.0 and ours[axis] < ekf2[axis], (axis, ours, ekf2)
+    _goals_met_on_truth(s)
     # PX4's own offboard position hold of the same mission, flown in the same run
     assert Path(s["comparison_plot"]).stat().st_size > 20_000
     # PX4 accepted the landing: no refused disarm, no failsafe of its own

@@ -168,7 +168,7 @@ def test_the_key_tables_owners_and_readers_are_what_the_services_declare():
 
 def test_the_uorb_bridge_owns_and_reads_what_the_mavlink_bridge_does():
     """Over uORB the bridge is the same px4_bridge in the key table: the same setpoints and
-    command queries in, a subset of its keys out (no GPS fix, no status texts over uORB)."""
+    command queries in, a subset of its keys out (no status texts over uORB)."""
     from services.px4_bridge import uorb_bridge
 
     root = Path(__file__).resolve().parents[1]
@@ -176,7 +176,7 @@ def test_the_uorb_bridge_owns_and_reads_what_the_mavlink_bridge_does():
     uorb = _declared(ast.parse((root / "services/px4_bridge/uorb_bridge.py").read_text()))
     assert uorb["subscribe"] == mavlink["subscribe"] and uorb["queryable"] == mavlink["queryable"]
     published = {t.name for t in uorb_bridge._PUBLISHED.values()} | uorb["publisher"]
-    assert keys.IMU.name in published and published <= mavlink["publisher"], published - mavlink["publisher"]
+    assert {keys.IMU.name, keys.GPS.name} <= published <= mavlink["publisher"], published - mavlink["publisher"]
 
 
 def test_the_access_control_owners_are_the_key_tables():

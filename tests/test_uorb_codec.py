@@ -43,6 +43,7 @@ PX4_HASHES = {
     "OffboardControlMode": "e87463f252f320d2f197d1feadd643b8645e5ef53a2b158dccfdf11372e00f9f",
     "PositionSetpointTriplet": "e05aa5eb29374ce845899062b5810cc8487743bb95a976094821c1d0312e45aa",
     "SensorCombined": "e8bb561edb3106315085519255a844e4420677c58bb5dece8f7e3005f9e91d4c",
+    "SensorGps": "0b0f92e680bbcad0c9d0e651868c0443b9d38fb8d50c21d4a8a532d3e90cf21a",
     "TrajectorySetpoint": "9a7deb0cb7db5e52b441169a284b90188c4efdf06b302d55cb1db33ca0358c1a",
     "VehicleAttitude": "9af74ac6c01335f3a8612e3579d4eaa89a9d81550d933ed057f5d6252dc7e50c",
     "VehicleAttitudeSetpoint": "1bf34f1b39335df0e67678885ffd21bfb08bb26f97eaf36a94e8fc5083d5c163",

@@ -159,3 +159,16 @@ def test_lost_samples_are_counted_per_publisher_even_when_px4_gives_them_one_gid
         payload = REG.codec(type_name).encode({"timestamp": seq * 4000})
         r.rx.sample(key(tname, type_name), payload, build_attachment(seq, seq * 4000, GID), 1, lambda *_: None)
     assert r.rx.stats["seq_gaps"] == 2  # 3 and 4 of sensor_combined
+
+
+def test_the_gps_fix_becomes_a_gps_sample_only_in_3d():
+    r = Rx()
+    fix = {"timestamp": 9, "timestamp_sample": 8, "latitude_deg": 47.397745, "longitude_deg": 8.545595,
+           "altitude_msl_m": 491.3, "eph": 0.9, "epv": 1.78, "s_variance_m_s": 0.0, "vel_m_s": 0.086,
+           "cog_rad": 1.0, "satellites_used": 10}
+    r.put("vehicle_gps_position", "SensorGps", fix_type=2, **fix)
+    r.put("vehicle_gps_position", "SensorGps", fix_type=3, **fix)
+    (g,) = r.published("gps")
+    assert (g.t_us, g.fix_type, g.satellites) == (8, 3, 10)
+    assert (g.lat_deg, g.lon_deg, g.alt_msl_m) == pytest.approx((47.397745, 8.545595, 491.3))
+    assert g.h_acc_m == pytest.approx(0.9) and math.isnan(g.vel_acc_m_s)  # 0: unknown

@@ -38,7 +38,7 @@ from services.px4_bridge.uorb.outbound import UorbOutbound
 from services.runtime import RateLimitedLog, Service, isolated_router, mono_s, now_us
 
 _PUBLISHED = {"imu": keys.IMU, "baro": keys.BARO, "attitude": keys.ATTITUDE, "local_position": keys.LOCAL_POSITION,
-              "command_ack": keys.COMMAND_ACK, "ground_truth": keys.PX4_GROUND_TRUTH}
+              "command_ack": keys.COMMAND_ACK, "gps": keys.GPS, "ground_truth": keys.PX4_GROUND_TRUTH}
 # what we send, and need PX4 to subscribe, for setpoints and commands
 _SETPOINT_TOPICS = ("offboard_control_mode", "vehicle_attitude_setpoint")
 

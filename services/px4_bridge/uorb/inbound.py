@@ -15,6 +15,8 @@ What becomes what (PX4 v1.17 msg definitions, checked in under msg/):
 - vehicle_local_position -> LocalPosition;
 - vehicle_status, vehicle_land_detected -> the vehicle state (VehicleStatus);
 - vehicle_command_ack -> CommandAck, and the command transactions' verdicts;
+- vehicle_gps_position -> GpsSample (the receiver's fix, as GPS_RAW_INT carries it: accuracies from
+  eph, epv and s_variance_m_s; nothing without a 3D fix);
 - vehicle_attitude_groundtruth + vehicle_local_position_groundtruth (SIH's truth) -> GroundTruth.
 
 PX4's clock: every message's ``timestamp`` is PX4's boot clock (µs); the offset from the host's
@@ -28,7 +30,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from schemas.enums import LandedState
-from schemas.messages import CommandAck, GroundTruth, ImuSample, LocalPosition, Px4Attitude
+from schemas.messages import CommandAck, GpsSample, GroundTruth, ImuSample, LocalPosition, Px4Attitude
 from services import px4_mavlink as mav
 from services import px4_modes as modes
 from services.frames import quat_to_euler
@@ -55,6 +57,7 @@ TOPICS = {
     "vehicle_status": "VehicleStatus",
     "vehicle_land_detected": "VehicleLandDetected",
     "vehicle_command_ack": "VehicleCommandAck",
+    "vehicle_gps_position": "SensorGps",
     "vehicle_attitude_groundtruth": "VehicleAttitude",
     "vehicle_local_position_groundtruth": "VehicleLocalPosition",
 }
@@ -322,6 +325,19 @@ class Inbound:
                                           progress=d["result_param1"]))
         events.append(Event("ack", command, result))
 
+    def _gps(self, d: dict, t_us: int, rx_us: int, publish, events: list) -> None:
+        if d["fix_type"] < 3:
+            return
+
+        def acc(v: float) -> float:
+            return v if v > 0 else NAN
+
+        publish("gps", GpsSample(
+            t_us=d["timestamp_sample"] or t_us, rx_us=rx_us, fix_type=d["fix_type"], lat_deg=d["latitude_deg"],
+            lon_deg=d["longitude_deg"], alt_msl_m=d["altitude_msl_m"], ground_speed_m_s=d["vel_m_s"],
+            course_rad=d["cog_rad"], h_acc_m=acc(d["eph"]), v_acc_m=acc(d["epv"]), vel_acc_m_s=acc(d["s_variance_m_s"]),
+            satellites=d["satellites_used"]))
+
     def _truth_attitude(self, d: dict, t_us: int, rx_us: int, publish, events: list) -> None:
         self._truth_att = d
 
@@ -355,6 +371,7 @@ _HANDLERS = {
     "vehicle_status": Inbound._status,
     "vehicle_land_detected": Inbound._land_detected,
     "vehicle_command_ack": Inbound._ack,
+    "vehicle_gps_position": Inbound._gps,
     "vehicle_attitude_groundtruth": Inbound._truth_attitude,
     "vehicle_local_position_groundtruth": Inbound._truth_position,
 }
