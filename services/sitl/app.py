@@ -15,7 +15,6 @@ Exit code 0 only if the flight met its checks.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import shutil
 import signal
@@ -25,18 +24,13 @@ import time
 from pathlib import Path
 
 from schemas import keys
-from schemas.messages import (
-    ControllerStatus,
-    EstimatorState,
-    GroundTruth,
-    VehicleStatus,
-)
 from services import launcher, px4_sitl
 from services.px4_bridge.uorb.inbound import EXTRA_PUBLISHERS as UORB_EXTRA_PUBLISHERS
 from services.runtime import ConfigError, Service, build_config, security
 from services.runtime.config import DEFAULT_PORT_BASE, UORB_PORT_OFFSET
 from services.sitl import report
 from services.sitl.analysis import Goals
+from services.sitl.progress import Progress, Tee
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,54 +70,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="extra command-line arguments for one service, e.g. 'sim=--imu-hz 1000' or "
                         "'controller=--mission my.yaml' (repeatable; appended, so they win over compose.yaml's)")
     return p
-
-
-class Progress:
-    """Keeps the latest status of each kind and prints one line a second, plus events."""
-
-    def __init__(self, out) -> None:
-        self.out = out
-        self.latest: dict[str, object] = {}
-        self.t0 = time.monotonic()
-        self._phase = ""
-        self._lock = threading.Lock()
-
-    def on(self, kind: str):
-        def cb(msg) -> None:
-            with self._lock:
-                self.latest[kind] = msg
-            if kind == "controller" and msg.phase != self._phase:
-                self._phase = msg.phase
-                self.event(f"phase {msg.phase}" + (f": {msg.reason}" if msg.reason else ""))
-            elif kind == "text":
-                self.event(f"PX4: {msg.text}")
-
-        return cb
-
-    def event(self, text: str) -> None:
-        self.out.write(f"[{time.monotonic() - self.t0:6.1f} s] {text}\n")
-        self.out.flush()
-
-    def line(self) -> str:
-        with self._lock:
-            v: VehicleStatus | None = self.latest.get("vehicle")  # type: ignore[assignment]
-            c: ControllerStatus | None = self.latest.get("controller")  # type: ignore[assignment]
-            e: EstimatorState | None = self.latest.get("estimate")  # type: ignore[assignment]
-            g: GroundTruth | None = self.latest.get("truth")  # type: ignore[assignment]
-        parts = [f"[{time.monotonic() - self.t0:6.1f} s]"]
-        parts.append(f"mode {v.nav_state_name}{' ARMED' if v.armed else ''}" if v else "mode ?")
-        if c:
-            step = f" / {c.mission_step_name}" if c.mission_step_name else ""
-            parts.append(f"phase {c.phase}{step}")
-            if math.isfinite(c.z_setpoint_ned_m):
-                parts.append(f"setpoint {-c.z_setpoint_ned_m:5.2f} m")
-            if math.isfinite(c.thrust):
-                parts.append(f"thrust {c.thrust:4.2f}")
-        if e:
-            parts.append(f"alt(est) {-e.z_ned_m:5.2f} m")
-        if g:
-            parts.append(f"alt(true) {-g.position_ned_m[2]:5.2f} m")
-        return "  ".join(parts)
 
 
 def _resolve_px4(args) -> tuple[px4_sitl.Px4Install | None, int]:
@@ -275,7 +221,7 @@ def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None =
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with open(flight_dir / "stack.log", "w") as log:
-        tee = _Tee(log, out) if args.verbose else log
+        tee = Tee(log, out) if args.verbose else log
         stack = launcher.Launcher(services, env, out=tee, exit_code_from="controller", color=False)
         progress = Progress(out)
         with Service("flightstack-sitl", conf, install_signal_handlers=False) as svc:
@@ -328,19 +274,3 @@ def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None =
     report.print_summary(summary, out, "PX4's own position hold" if px4_flies else "our stack")
     out.write(f"report: {flight_dir / 'summary.json'}  plot: {summary['plot']}\n")
     return (0 if summary["passed"] else 1), summary
-
-
-class _Tee:
-    def __init__(self, *streams) -> None:
-        self.streams = streams
-
-    def write(self, s: str) -> None:
-        for st in self.streams:
-            st.write(s)
-
-    def flush(self) -> None:
-        for st in self.streams:
-            st.flush()
-
-    def isatty(self) -> bool:
-        return False

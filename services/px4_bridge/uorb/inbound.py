@@ -72,6 +72,7 @@ class Px4UorbClock:
 
     def __init__(self) -> None:
         self._window: deque[tuple[int, int]] = deque()  # (rx_us, offset_us), offsets increasing
+        self._offset_us: int | None = None  # the window's minimum, one attribute: read from any thread
         self.last_px4_us = 0
         self.reboots = 0
 
@@ -89,11 +90,12 @@ class Px4UorbClock:
         w.append((rx_us, off))
         while w[0][0] < rx_us - OFFSET_WINDOW_US:
             w.popleft()
+        self._offset_us = w[0][1]
         return rebooted
 
     @property
     def offset_us(self) -> int | None:
-        return self._window[0][1] if self._window else None
+        return self._offset_us
 
     def now_us(self, wall_us: int) -> int:
         """PX4's clock now (0 before any sample)."""
