@@ -30,6 +30,13 @@ x-zenoh-client: &zenoh-client
   FLIGHTSTACK_VEHICLE: "1"
   FLIGHTSTACK_CREDENTIALS: /credentials
 
+# The control loop's services (bridge, estimator, controller) run at SCHED_FIFO priority
+# FLIGHTSTACK_LOOP_RT_PRIORITY when it is set (1..99; e.g. 10): on a loaded machine the loop is then
+# not delayed by the sim, the recorder or anything else (services/runtime: --rt-priority). Off by
+# default; without CAP_SYS_NICE a service says so and runs at normal priority.
+x-loop-priority: &loop-priority
+  FLIGHTSTACK_RT_PRIORITY: "${FLIGHTSTACK_LOOP_RT_PRIORITY:-0}"
+
 x-credentials: &credentials
   - "${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}:/credentials:ro"
 
@@ -66,8 +73,9 @@ services:
     # instead of MAVLink, the bridge the router PX4 connects to (flightstack sitl --profile px4-uorb)
     command: ["flightstack", "px4_bridge", "--mavlink", "udpin:127.0.0.1:${FLIGHTSTACK_MAVLINK_API_PORT:-14540}",
               "--uorb", "${FLIGHTSTACK_PX4_UORB:-}"]
+    cap_add: [SYS_NICE]  # for FLIGHTSTACK_LOOP_RT_PRIORITY
     environment:
-      <<: *zenoh-client
+      <<: [*zenoh-client, *loop-priority]
     volumes: *credentials
     depends_on: [zenoh]
     healthcheck: &alive-check
@@ -110,8 +118,9 @@ services:
     <<: *service
     networks: [flightstack]
     command: ["flightstack", "estimator", "--model", "default"]
+    cap_add: [SYS_NICE]  # for FLIGHTSTACK_LOOP_RT_PRIORITY
     environment:
-      <<: *zenoh-client
+      <<: [*zenoh-client, *loop-priority]
     volumes: *credentials
     depends_on: [px4_bridge]
     healthcheck:
@@ -123,8 +132,9 @@ services:
     <<: *service
     networks: [flightstack]
     command: ["flightstack", "controller", "--mission", "services/controller/missions/sitl.yaml"]
+    cap_add: [SYS_NICE]  # for FLIGHTSTACK_LOOP_RT_PRIORITY
     environment:
-      <<: *zenoh-client
+      <<: [*zenoh-client, *loop-priority]
     volumes: *credentials
     depends_on: [px4_bridge, estimator]
     healthcheck:

@@ -68,6 +68,10 @@ OPERATOR_COMMAND = Topic("operator_command", "cmd/operator_command", m.VehicleCo
                          note="the only way to a dangerous command (a forced disarm in the air)")
 ESTIMATOR_STATE = Topic("estimator_state", "estimator/state", m.EstimatorState, (ESTIMATOR,), (CONTROLLER,),
                         "IMU rate (250 Hz)")
+ESTIMATOR_COVARIANCE = Topic("estimator_covariance", "estimator/covariance", m.EstimatorCovariance, (ESTIMATOR,),
+                             (), "10 Hz", note="off the loop's key, to keep the estimate lean")
+LOOP_LATENCY = Topic("loop_latency", "px4/loop_latency", m.LoopLatency, (BRIDGE,), (), "1 Hz",
+                     note="IMU datagram in -> setpoint datagram out, per hop")
 CONTROLLER_STATUS = Topic("controller_status", "controller/status", m.ControllerStatus, (CONTROLLER,),
                           (OBSERVER,), "10 Hz and on change")
 GROUND_TRUTH = Topic("ground_truth", "sim/ground_truth", m.GroundTruth, (SIM,), (), "100 Hz",
@@ -93,6 +97,8 @@ TOPICS: tuple[Topic, ...] = (
     VEHICLE_COMMAND,
     OPERATOR_COMMAND,
     ESTIMATOR_STATE,
+    ESTIMATOR_COVARIANCE,
+    LOOP_LATENCY,
     CONTROLLER_STATUS,
     GROUND_TRUTH,
     PX4_GROUND_TRUTH,

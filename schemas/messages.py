@@ -235,7 +235,10 @@ class EstimatorHealth(msgspec.Struct, kw_only=True):
 
 
 class EstimatorState(Message):
-    """The EKF's estimate. ``t_us`` is the origin time of the IMU sample it used."""
+    """The EKF's estimate. ``t_us`` is the origin time of the IMU sample it used; ``imu_rx_us`` and
+    ``imu_pub_us`` are that sample's ``rx_us`` and ``pub_us`` (the loop's trace, see
+    AttitudeSetpoint). The covariance is published on its own key (EstimatorCovariance, 10 Hz), to
+    keep this message lean at the IMU rate; ``covariance`` here stays empty."""
 
     model: str
     roll_rad: float
@@ -253,6 +256,17 @@ class EstimatorState(Message):
     health: EstimatorHealth = msgspec.field(default_factory=EstimatorHealth)
     # Latest normalised innovation squared ("accel" 2 dof, "gyro_z", "alt"); NaN when not fused.
     nis: dict[str, float] = {}
+    imu_rx_us: int = 0
+    imu_pub_us: int = 0
+
+
+class EstimatorCovariance(Message):
+    """The filter's covariance at the estimate of the same ``t_us`` (row-major n x n, the order of
+    ``state_names``); published at a slower rate than the estimate."""
+
+    model: str
+    state_names: list[str] = []
+    covariance: list[float] = []
 
 
 class AttitudeSetpoint(Message):
@@ -268,11 +282,51 @@ class AttitudeSetpoint(Message):
     # PX4 time (us) of the IMU sample whose estimate this setpoint answers; 0 when it answers none
     # (the idle stream). The estimator's thrust model places the command on PX4's clock with it.
     sample_t_us: int = 0
+    # The loop's trace (host wall clock, µs; 0 on the idle stream): when the bridge received that
+    # IMU sample's datagram and published it, and when the estimate was published. With this
+    # message's own ``pub_us`` and the bridge's send time they make the loop's hops (LoopLatency).
+    sample_rx_us: int = 0
+    sample_pub_us: int = 0
+    estimate_pub_us: int = 0
     # Optional body rates feed-forward (rad/s); None means "ignore".
     body_rates_frd_rad_s: Vec3 | None = None
     # who computed it (the controller's identity and Zenoh session): the bridge's gate keeps each
     # source's stream apart and lets one source at a time hold the vehicle
     source: str = ""
+
+
+class LatencyStats(msgspec.Struct, kw_only=True):
+    """One hop's latency over a span of setpoints (µs; all 0 when ``n`` is 0)."""
+
+    n: int = 0
+    p50_us: int = 0
+    p99_us: int = 0
+    max_us: int = 0
+
+
+# The control loop's hops, in loop order (LoopLatency's keys): what each measures
+LOOP_HOPS = {
+    "bridge_in": "the IMU datagram received -> ImuSample published (px4_bridge)",
+    "estimator": "ImuSample published -> EstimatorState published (the Zenoh hop + the estimator)",
+    "controller": "EstimatorState published -> AttitudeSetpoint published (the Zenoh hop + the controller)",
+    "bridge_out": "AttitudeSetpoint published -> the setpoint's datagram sent (the Zenoh hop + px4_bridge)",
+    "total": "the IMU datagram received -> the setpoint answering it sent (one clock: the bridge's)",
+}
+
+
+class LoopLatency(Message):
+    """The control loop's latency, measured by px4_bridge on every attitude setpoint it sends that
+    answers an IMU sample (its trace fields). ``window`` is the last ``window_s``, ``flight`` every
+    traced setpoint since the bridge started (10 µs resolution). The hops between processes are
+    differences of two hosts' clocks (meaningful on time-synchronised hosts); ``total`` is the
+    bridge's clock alone. ``skewed``: hops that came out negative (clocks apart), counted as 0."""
+
+    window_s: float = 1.0
+    window: dict[str, LatencyStats] = {}
+    flight: dict[str, LatencyStats] = {}
+    traced: int = 0
+    untraced: int = 0
+    skewed: int = 0
 
 
 class PositionSetpoint(Message):

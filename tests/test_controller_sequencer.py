@@ -538,8 +538,35 @@ def test_flight_setpoints_carry_the_px4_time_of_the_estimate_they_answer():
     flight = [(t, sp) for (t, sp), _ in sent if t_mission < t < t_cut]
     assert len(flight) > 1000
     assert all(sp.sample_t_us == est_t_us[t] > 0 for t, sp in flight)
+    # at a 250 Hz IMU every estimate of the flight is answered (max_setpoint_hz)
+    assert len(flight) == sum(1 for t, _ in px4.estimate_t_us if t_mission < t < t_cut)
     idle = [sp for (t, sp), ph in sent if ph in (Phase.STREAM, Phase.REQUEST_OFFBOARD) or t > t_cut]
     assert len(idle) > 20 and all(sp.sample_t_us == 0 for sp in idle)
+
+
+def test_a_1khz_imu_is_answered_at_max_setpoint_hz_each_setpoint_carrying_its_estimates_trace():
+    """The control law runs on every estimate; setpoints go out at most at max_setpoint_hz (PX4
+    flies attitude setpoints at its IMU integration rate), each with the trace of the estimate it
+    answers (its IMU sample's receive and publish times, the estimate's publish time)."""
+    px4 = make(max_setpoint_hz=250.0)
+    plain = px4.estimate
+
+    def traced() -> EstimatorState:
+        e = plain()
+        e.imu_rx_us, e.imu_pub_us, e.pub_us = e.t_us + 7, e.t_us + 9, e.t_us + 11
+        return e
+
+    px4.estimate = traced
+    px4.run(40.0, dt=0.001)
+    assert px4.seq.success
+    t_mission, t_cut = px4.phase_entries(Phase.MISSION)[0], px4.phase_entries(Phase.DISARM)[0]
+    flight = [sp for (t, sp), _ in zip(px4.setpoints, px4.setpoint_phases, strict=True) if t_mission < t < t_cut]
+    gaps = [b.sample_t_us - a.sample_t_us for a, b in zip(flight, flight[1:], strict=False)]
+    # every 4th estimate of 1 kHz: 250 Hz (the grid's first slot may be taken half a period early)
+    assert len(flight) > 500 and gaps.count(4000) >= len(gaps) - 1 and min(gaps) >= 2000
+    assert all((sp.sample_rx_us, sp.sample_pub_us, sp.estimate_pub_us) ==
+               (sp.sample_t_us + 7, sp.sample_t_us + 9, sp.sample_t_us + 11) for sp in flight)
+    assert px4.seq.estimates_not_answered >= 2.9 * len(flight)  # the law ran on them; no setpoint
 
 
 def test_stop_with_an_arm_in_flight_streams_landed_thrust_so_that_px4_accepts_the_disarm():
@@ -1044,8 +1071,8 @@ def test_estimates_not_newer_than_the_last_one_are_dropped_and_counted():
         assert not [a for a in actions if isinstance(a, SendSetpoint)]  # no setpoint from an old sample
         assert seq.est is last
     assert seq.estimates_dropped == 2
-    assert seq.on_estimate(_est(last.t_us + 1), px4.t + 0.001)  # a newer one is used again
-    assert seq.est.t_us == last.t_us + 1 and seq.estimates_dropped == 2
+    assert seq.on_estimate(_est(last.t_us + 4000), px4.t + 0.004)  # a newer one is used again
+    assert seq.est.t_us == last.t_us + 4000 and seq.estimates_dropped == 2
 
 
 def test_old_estimates_do_not_keep_the_estimate_fresh():

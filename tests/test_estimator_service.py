@@ -86,8 +86,10 @@ def test_service_estimates_from_imu_and_baro_and_counts_garbage():
     base = free_port_base()
     with start_estimator(base) as proc, client(base) as c:
         got = Collector()
+        cov = Collector()
         status = Collector()
         c.subscribe(keys.ESTIMATOR_STATE, got)
+        c.subscribe(keys.ESTIMATOR_COVARIANCE, cov)
         c.subscribe(keys.SERVICE_STATUS, status, key=keys.health_key("1", "estimator"))
         connected(c, proc)
         half = len(msgs) // 2
@@ -131,7 +133,17 @@ def test_service_estimates_from_imu_and_baro_and_counts_garbage():
         assert last.health.alt_updates > 0 and last.health.alt_source == "baro"  # the default altimeter
         assert last.health.rejected_imu["non_finite"] == 1
         assert len(last.state) == len(last.state_names) == 15
-        assert len(last.covariance) == 225 and all(math.isfinite(v) for v in last.covariance)
+        # the covariance on its own key, at 10 Hz of IMU time, each at an estimate's instant; the
+        # estimate itself stays lean
+        assert all(not e.covariance for e in est)
+        covs = cov.snapshot()
+        assert covs and all(len(m.covariance) == 225 and m.state_names == last.state_names for m in covs)
+        assert all(math.isfinite(v) for v in covs[-1].covariance)
+        assert {m.t_us for m in covs} <= {e.t_us for e in est}
+        gaps = [b.t_us - a.t_us for a, b in zip(covs, covs[1:], strict=False)]
+        assert gaps and min(gaps) >= 100_000 and len(covs) >= 0.5 * (max(imu_t) - min(imu_t)) / 100_000
+        # the loop's trace: each estimate names when its IMU sample was published (by this client)
+        assert all(0 < e.imu_pub_us <= e.pub_us for e in est)
         assert set(last.innovations) == {"accel_x", "accel_y", "gyro_z", "alt"}
         # and the estimates are right: against the sim's truth at the same instants
         errs = [(abs(e.roll_rad - truth[e.t_us].roll_rad), abs(e.z_ned_m - truth[e.t_us].position_ned_m[2]))
@@ -156,8 +168,10 @@ def test_service_seed_model_on_local_position():
     base = free_port_base()
     with start_estimator(base, "--model", "seed", "--altimeter", "local_position") as proc, client(base) as c:
         got = Collector()
+        cov = Collector()
         status = Collector()
         c.subscribe(keys.ESTIMATOR_STATE, got)
+        c.subscribe(keys.ESTIMATOR_COVARIANCE, cov)
         c.subscribe(keys.SERVICE_STATUS, status, key=keys.health_key("1", "estimator"))
         connected(c, proc)
         publish(c, msgs)
@@ -165,7 +179,9 @@ def test_service_seed_model_on_local_position():
         wait_until(lambda: status.snapshot() and status.snapshot()[-1].counters.get("alt_received", 0) > 20, 10.0,
                    "the counters in the estimator's health")
         last = got.snapshot()[-1]
-        assert last.model == "seed" and len(last.state) == 5 and len(last.covariance) == 25
+        assert last.model == "seed" and len(last.state) == 5
+        wait_until(lambda: cov.snapshot(), 5.0, "a covariance")
+        assert len(cov.snapshot()[-1].covariance) == 25
         assert last.health.alt_source == "local_position"
         counters = status.snapshot()[-1].counters
         assert counters["gps_received"] == 0 and counters["setpoints_received"] == 0

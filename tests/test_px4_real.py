@@ -56,6 +56,10 @@ def _goals_met_on_truth(s: dict) -> None:
     # uORB 0.42 / 0.27 against 0.96 / 0.81)
     for axis in ("roll_deg", "pitch_deg"):
         assert ours[axis] <= 1.0 and ours[axis] < ekf2[axis], (axis, ours, ekf2)
+    # the loop's latency traced on real PX4 too (over either link), each setpoint's hops summing up
+    lat = s["loop_latency_us"]
+    assert lat and lat["traced_setpoints"] > 1000 and lat["clock_skewed_hops"] == 0, lat
+    assert 0 < lat["total"]["p50"] <= lat["total"]["p99"], lat
     peer = s["px4_hold"]
     assert peer["flew"] and peer["landed_disarmed"], peer
     assert s["checks"]["hold_better_than_px4"] and s["hover_rms_m"] < peer["hover_rms_m"], (s["hover_rms_m"], peer)

@@ -67,6 +67,17 @@ def _check_flight(summary: dict, mcap: Path, vehicle: str) -> None:
     rmse = summary["estimator_rmse"]
     assert rmse["samples"] > 1000
     assert rmse["z_m"] < 0.2 and rmse["roll_deg"] < 2.0
+    # The loop's latency, traced by the bridge on every answering setpoint: each hop, and the total
+    # their sum (one clock on one host: no hop negative). Behaviour, not speed (bench/bench_loop.py).
+    lat = summary["loop_latency_us"]
+    assert lat and lat["traced_setpoints"] > 1000 and lat["clock_skewed_hops"] == 0, lat
+    hops = ("bridge_in", "estimator", "controller", "bridge_out")
+    assert all(lat[h]["n"] == lat["total"]["n"] == lat["traced_setpoints"] for h in hops), lat
+    assert all(0 < lat[h]["p50"] <= lat[h]["p99"] <= lat[h]["max"] for h in (*hops, "total")), lat
+    assert max(lat[h]["p50"] for h in hops) < lat["total"]["p50"] <= sum(lat[h]["p99"] for h in hops), lat
+    # the bridge's 1 Hz reports are in the recording, their windows adding up to the flight's count
+    reports = rec[keys.LOOP_LATENCY.key(vehicle)]
+    assert sum(r.window["total"].n for r in reports if "total" in r.window) == lat["total"]["n"]
 
 
 @pytest.mark.timeout(300)

@@ -13,6 +13,10 @@ class SendSetpoint:
     q_wxyz: tuple[float, float, float, float]
     thrust: float
     sample_t_us: int = 0  # PX4 time of the IMU sample of the estimate it answers (0: idle stream)
+    # the loop's trace of that estimate (AttitudeSetpoint's fields of the same names; 0: idle stream)
+    sample_rx_us: int = 0
+    sample_pub_us: int = 0
+    estimate_pub_us: int = 0
 
 
 @dataclass(frozen=True)

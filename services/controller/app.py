@@ -85,7 +85,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
         logged = [0]
         counters = svc.counters
         counters.update(setpoints=0, commands=0, command_failures=0, estimates=0, statuses=0, estimates_dropped_old=0,
-                        own_stalls=0, ride_throughs=0)
+                        own_stalls=0, ride_throughs=0, estimates_not_answered=0)
         # ends the ticker and the command workers; set only after the stop sequence (not by SIGTERM,
         # which sets svc.stop_event: the sequencer must keep running to land or disarm first)
         halt = threading.Event()
@@ -95,7 +95,9 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
             for a in actions:
                 if isinstance(a, SendSetpoint):
                     sp_pub.put(AttitudeSetpoint(t_us=now_us(), q_wxyz=a.q_wxyz, thrust=a.thrust,
-                                                sample_t_us=a.sample_t_us, source=seq.source))
+                                                sample_t_us=a.sample_t_us, sample_rx_us=a.sample_rx_us,
+                                                sample_pub_us=a.sample_pub_us, estimate_pub_us=a.estimate_pub_us,
+                                                source=seq.source))
                     counters["setpoints"] += 1
                 elif isinstance(a, SendPositionSetpoint):
                     pos_pub.put(PositionSetpoint(t_us=now_us(), x_ned_m=a.x_ned_m, y_ned_m=a.y_ned_m,
@@ -138,6 +140,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
             counters["estimates"] += 1
             feed(seq.on_estimate, msg)
             counters["estimates_dropped_old"] = seq.estimates_dropped
+            counters["estimates_not_answered"] = seq.estimates_not_answered  # faster than max_setpoint_hz
 
         def on_vehicle_status(msg: Any) -> None:
             counters["statuses"] += 1
@@ -147,7 +150,9 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
             svc.log.info("PX4: %s", msg.text, extra={"fields": {"severity": msg.severity_name}})
             feed(seq.on_text, msg.text)
 
-        svc.subscribe(keys.ESTIMATOR_STATE, on_estimate)
+        # the loop's path: on Zenoh's receive thread (the sequencer's step is short and never blocks;
+        # commands go to the workers' queue)
+        svc.subscribe(keys.ESTIMATOR_STATE, on_estimate, direct=True)
         svc.subscribe(keys.VEHICLE_STATUS, on_vehicle_status)
         svc.subscribe(keys.STATUSTEXT, on_text)
         svc.subscribe(keys.LOCAL_POSITION, lambda m: feed(seq.on_local_position, m))

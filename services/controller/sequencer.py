@@ -144,6 +144,8 @@ class Sequencer:
         self._stream_t: float | None = None
         self._stream_count = 0
         self._idle_next = -math.inf  # the next slot on the idle setpoints' fixed grid
+        self._sp_due_us: float | None = None  # IMU time of the next flight setpoint's slot (max_setpoint_hz)
+        self.estimates_not_answered = 0  # estimates faster than max_setpoint_hz (the law ran, no setpoint)
         self.first_setpoint_t: float | None = None
         self.armed_t: float | None = None  # arm accepted
         self.armed_by_us = False
@@ -632,11 +634,16 @@ class Sequencer:
         self._idle_setpoint(now, actions, th0 + (cfg.landed_thrust - th0) * frac)
 
     def _emit_setpoint(self, now: float, actions: list[Action], roll: float, pitch: float, thrust: float,
-                       sample_t_us: int = 0) -> None:
+                       answers: EstimatorState | None = None) -> None:
         self.setpoints_sent += 1
         if self.first_setpoint_t is None and self.phase is Phase.STREAM:
             self.first_setpoint_t = now
-        actions.append(SendSetpoint(euler_to_quat(roll, pitch, self.yaw_sp), thrust, sample_t_us))
+        q = euler_to_quat(roll, pitch, self.yaw_sp)
+        if answers is None:
+            actions.append(SendSetpoint(q, thrust))
+        else:
+            actions.append(SendSetpoint(q, thrust, answers.t_us, answers.imu_rx_us, answers.imu_pub_us,
+                                        answers.pub_us))
 
     def _publish(self, now: float, actions: list[Action], force: bool = False) -> None:
         key = (self.phase, self.reason, self.retry, self.runner.index, self.done)
@@ -1050,4 +1057,12 @@ class Sequencer:
         lp_fresh = self.lp is not None and now - self.lp_t <= self.cfg.position_timeout_s
         if not (self.mission.position_hold and lp_fresh and not landed):
             self.roll_sp = self.pitch_sp = 0.0
-        self._emit_setpoint(now, actions, self.roll_sp, self.pitch_sp, out.thrust, est.t_us)
+        # on a grid of IMU time: a slot is taken by the first estimate within half a period of it, so
+        # an IMU at max_setpoint_hz (jitter and all) has every estimate answered, a faster one every n-th
+        period = 1e6 / self.cfg.max_setpoint_hz
+        due, t = self._sp_due_us, est.t_us
+        if due is not None and due - 2 * period <= t < due - period / 2:
+            self.estimates_not_answered += 1
+            return
+        self._sp_due_us = due + period if due is not None and abs(t - due) < period else t + period
+        self._emit_setpoint(now, actions, self.roll_sp, self.pitch_sp, out.thrust, est)

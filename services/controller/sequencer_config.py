@@ -58,6 +58,12 @@ class SequencerConfig:
     # keeps the armed vehicle landed (and a disarm is accepted) until the take-off
     idle_thrust: float = 0.05
     idle_period_s: float = 0.02  # idle setpoints on a fixed grid of this period (50 Hz)
+    # the flight's setpoints at most this often (by the IMU time of the estimates they answer): the
+    # control law runs on every estimate, but PX4's attitude controller runs at its IMU integration
+    # rate (IMU_INTEG_RATE, 200 Hz by default: src/modules/sensors/vehicle_imu/imu_parameters.c), so
+    # a faster stream is not flown; at a 1 kHz IMU it would cost the bridge, the estimator and the
+    # recorder 4x the messages
+    max_setpoint_hz: float = 250.0
     confirm_timeout_s: float = 2.5  # an accepted command must show in the status by then
     command_timeout_s: float = 3.0  # the bridge's own timeout for one command (request.timeout_s)
     answer_grace_s: float = 4.0  # no result at all this long after command_timeout_s: failed
@@ -104,7 +110,7 @@ class SequencerConfig:
                "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
                "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
                "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s",
-               "arm_answer_wait_s", "thrust_cut_s", "fall_vz_m_s")
+               "arm_answer_wait_s", "thrust_cut_s", "fall_vz_m_s", "max_setpoint_hz")
         for name in pos:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):

@@ -10,12 +10,16 @@ state, covariance, innovations, NIS and health, for every IMU sample the filter 
 included, with ``health.initialised`` false; a rejected or non-propagated sample publishes
 nothing new); its ``t_us`` is that IMU sample's.
 
-Threading: Zenoh's callback threads deliver the samples. The work per IMU sample (one filter
-step, a few µs, plus building and encoding the message, ~25 µs) is done right in the callback
-under one lock shared with the altimeter callback (which only queues its sample), so the
-estimate is published in IMU order without a queue and without blocking (the publisher drops
-rather than blocks under congestion). A watchdog thread reports a stale IMU and copies the
-counters into the 1 Hz health message.
+The covariance goes on ``estimator/covariance`` (EstimatorCovariance) at 10 Hz, not in every
+estimate: it is two thirds of the estimate's bytes and half its building time.
+
+Threading: the IMU sample is handled on Zenoh's receive thread itself (a direct callback: no
+hand-off to a Python thread on the loop's path). The work per IMU sample (one filter step,
+~25 µs, plus building and encoding the message, ~10 µs) is done right there under one lock shared
+with the other callbacks (zenoh-python's threads; each only feeds its sample), so the estimate is
+published in IMU order without a queue and without blocking (the publisher drops rather than
+blocks under congestion). A watchdog thread reports a stale IMU and copies the counters into the
+1 Hz health message.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from schemas.messages import (
 from services.estimator.backlog import BacklogDetector
 from services.estimator.config import (
     ALTIMETERS,
+    COVARIANCE_HZ,
     EstimatorConfig,
     EstimatorConfigError,
     build_estimator_config,
@@ -49,6 +54,7 @@ from services.estimator.config import (
 )
 from services.estimator.convert import (
     Px4Clock,
+    estimator_covariance,
     estimator_state,
     feed_attitude,
     feed_baro,
@@ -72,6 +78,9 @@ class EstimatorNode:
         self.ekf: EkfBase = make_ekf(conf.model, conf.params)
         self.lock = threading.Lock()
         self.pub = svc.publisher(keys.ESTIMATOR_STATE, congestion_control=zenoh.CongestionControl.DROP)
+        self.pub_cov = (svc.publisher(keys.ESTIMATOR_COVARIANCE, congestion_control=zenoh.CongestionControl.DROP)
+                        if conf.publish_covariance else None)
+        self._cov_next_us = 0  # the IMU time (PX4's) the next covariance is due at
         self.imu_key = svc.key(keys.IMU)
         self.alt_topic = keys.LOCAL_POSITION if conf.altimeter == "local_position" else keys.BARO
         self.alt_key = svc.key(self.alt_topic)
@@ -86,7 +95,7 @@ class EstimatorNode:
                   "setpoints_received": 0}
 
     def start(self) -> None:
-        self.svc.subscribe(keys.IMU, self.on_imu)
+        self.svc.subscribe(keys.IMU, self.on_imu, direct=True)  # short, never blocks: the loop's path
         if self.alt_topic is keys.LOCAL_POSITION:
             self.svc.subscribe(keys.LOCAL_POSITION, self.on_local_position)
         else:
@@ -129,9 +138,12 @@ class EstimatorNode:
             if self._behind_since is not None:
                 self.svc.log.info("caught up after %.0f ms", (mono_s() - self._behind_since) * 1000)
                 self._behind_since = None
-            msg = estimator_state(self.ekf, m.t_us, self.conf.publish_covariance, self.conf.altimeter)
-            self.pub.put(msg)
+            self.pub.put(estimator_state(self.ekf, m.t_us, self.conf.altimeter, m.rx_us, m.pub_us))
             self.n["published"] += 1
+            if self.pub_cov is not None and not 0 < self._cov_next_us - m.t_us < 1_000_000:
+                # due (or PX4's clock jumped back): after the estimate, so it never delays it
+                self._cov_next_us = m.t_us + int(1e6 / COVARIANCE_HZ)
+                self.pub_cov.put(estimator_covariance(self.ekf, m.t_us))
 
     def _alt(self, flags: int | None) -> None:
         self.n["alt_received"] += 1

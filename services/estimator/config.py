@@ -42,11 +42,14 @@ class EstimatorConfig:
     params: EkfParams = field(default_factory=lambda: default_params("default"))
     # health: the service reports "degraded" when no IMU sample arrived for this long (host time)
     imu_timeout_s: float = 0.5
-    # publish the full covariance (n x n) in every EstimatorState
+    # publish the full covariance (n x n) on estimator/covariance (COVARIANCE_HZ), beside the estimate
     publish_covariance: bool = True
     # an IMU sample processed this much later than its link's usual latency is backlog (after a
     # stall): filtered, but its estimate is not published (backlog.py)
     max_backlog_s: float = 0.1
+
+
+COVARIANCE_HZ = 10.0  # EstimatorCovariance's rate: the IMU rate's estimate stays lean
 
 
 def _coerce(name: str, value: Any, where: str = "[params]") -> Any:

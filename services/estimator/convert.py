@@ -8,6 +8,7 @@ import math
 from schemas.messages import (
     AttitudeSetpoint,
     BaroAltitude,
+    EstimatorCovariance,
     EstimatorHealth,
     EstimatorState,
     GpsSample,
@@ -98,8 +99,10 @@ def feed_status(ekf: EkfBase, m: VehicleStatus) -> None:
     ekf.vehicle_state(m.armed, on_ground)
 
 
-def estimator_state(ekf: EkfBase, t_us: int, with_covariance: bool = True, alt_source: str = "") -> EstimatorState:
-    """The estimate now; ``t_us`` is the IMU sample it used."""
+def estimator_state(ekf: EkfBase, t_us: int, alt_source: str = "", imu_rx_us: int = 0,
+                    imu_pub_us: int = 0) -> EstimatorState:
+    """The estimate now, without the covariance (estimator_covariance); ``t_us`` is the IMU sample
+    it used, ``imu_rx_us`` / ``imu_pub_us`` that sample's trace (its ``rx_us`` / ``pub_us``)."""
     x = ekf.state()
     h = {k: v for k, v in ekf.health().items() if k in _HEALTH_FIELDS}
     h["alt_source"] = alt_source
@@ -114,8 +117,14 @@ def estimator_state(ekf: EkfBase, t_us: int, with_covariance: bool = True, alt_s
         accel_bias_z_m_s2=x[5] if len(x) > 5 else 0.0,
         state_names=list(ekf.state_names),
         state=x,
-        covariance=ekf.covariance() if with_covariance else [],
         innovations=ekf.innovations(),
         health=EstimatorHealth(**h),
         nis=ekf.nis(),
+        imu_rx_us=imu_rx_us,
+        imu_pub_us=imu_pub_us,
     )
+
+
+def estimator_covariance(ekf: EkfBase, t_us: int) -> EstimatorCovariance:
+    return EstimatorCovariance(t_us=t_us, model=ekf.model, state_names=list(ekf.state_names),
+                               covariance=ekf.covariance())

@@ -31,6 +31,7 @@ from services.px4_bridge.gcs import GcsFilter
 from services.px4_bridge.inbound import Inbound, InboundConfig
 from services.px4_bridge.instrument import INSTRUMENTED, Instrument
 from services.px4_bridge.link import TickSchedule
+from services.px4_bridge.looptrace import loop_counters
 from services.px4_bridge.outbound import MavlinkSetpoints, SetpointForwarder
 from services.px4_bridge.scheduler import CommandScheduler
 from services.px4_bridge.status import health_counters, new_drops, vehicle_status
@@ -52,7 +53,8 @@ class Bridge:
         self.conf = conf
         self.svc = svc
         self.log = svc.log
-        self.transport = transport or open_transport(conf.mavlink, kernel_timestamps=conf.instrument_path is not None)
+        # the kernel's receive time is a datagram's rx_us (the loop's start, queueing in the socket included)
+        self.transport = transport or open_transport(conf.mavlink, kernel_timestamps=True)
         self.gcs: Transport | None = open_transport(conf.gcs_forward) if conf.gcs_forward else None
         self._parser = mav.MAVLink(None, conf.source_system, conf.source_component)
         self._parser.robust_parsing = True
@@ -85,6 +87,7 @@ class Bridge:
             keys.STATUSTEXT: svc.publisher(keys.STATUSTEXT), keys.COMMAND_ACK: svc.publisher(keys.COMMAND_ACK),
         }
         self.pub_status = svc.publisher(keys.VEHICLE_STATUS)
+        self.pub_loop = svc.publisher(keys.LOOP_LATENCY)
         imu_hz = next((hz for mid, _n, hz in conf.streams if mid == mav.MSG_HIGHRES_IMU), 0.0) or 250.0
         self.rx = Inbound(
             InboundConfig(target_system=conf.target_system, target_component=conf.target_component,
@@ -116,7 +119,8 @@ class Bridge:
     def start(self) -> None:
         svc = self.svc
         svc.set_state("degraded", f"waiting for a PX4 heartbeat on {self.conf.mavlink}")
-        svc.subscribe_raw(svc.key(keys.ATTITUDE_SETPOINT), lambda k, p, _rx: self.setpoints.attitude(k, p))
+        # the loop's path, on Zenoh's receive thread (the gate and one send: short, never blocking)
+        svc.subscribe_raw(svc.key(keys.ATTITUDE_SETPOINT), lambda k, p, _rx: self.setpoints.attitude(k, p), direct=True)
         svc.subscribe_raw(svc.key(keys.POSITION_SETPOINT), lambda k, p, _rx: self.setpoints.position(k, p))
         svc.queryable(keys.VEHICLE_COMMAND, lambda r: self.handle_command(r, commands.CONTROLLER_KEY), workers=2)
         svc.queryable(keys.OPERATOR_COMMAND, lambda r: self.handle_command(r, commands.OPERATOR_KEY))
@@ -183,7 +187,7 @@ class Bridge:
         self._kernel_ns = kns
         if self.gcs is not None and self.gcs.send(data):
             self.stats["gcs_forwarded_out"] += 1
-        events = self.rx.datagram(data, mono_s(), time.time_ns())
+        events = self.rx.datagram(data, mono_s(), kns or time.time_ns())
         instr = self.instrument
         if instr is not None and len(instr.receive_ns) < instr.cap:
             instr.receive_ns.append(time.perf_counter_ns() - p0)
@@ -250,6 +254,9 @@ class Bridge:
                                  self.transport, self.setpoints.send_errors))
         c["gcs_parse_errors"] = self.gcs_filter.parse_errors
         c["gcs_setpoints_dropped"] = self.gcs_filter.setpoints_dropped
+        loop = self.setpoints.loop_report(1.0)
+        self.pub_loop.put(loop)
+        c.update(loop_counters(loop))
         for line in new_drops(before, c, self.transport):
             self.log.warning("%s", line)
 

@@ -7,7 +7,8 @@ own offboard topics. Checking and sending are one step under one lock, so two so
 setpoints cannot interleave between the gate's verdict and the send.
 
 Each setpoint is sent at most once (gate.py refuses duplicates and stale ones); a refused one is
-counted by reason (the gate's counts, in the vehicle status) and logged rate-limited.
+counted by reason (the gate's counts, in the vehicle status) and logged rate-limited. Each attitude
+setpoint sent goes into the loop's trace (looptrace.py) with the time its datagram left.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from schemas.codec import DecodeError, decode
-from schemas.messages import AttitudeSetpoint, PositionSetpoint, SetpointSourceStats
+from schemas.messages import AttitudeSetpoint, LoopLatency, PositionSetpoint, SetpointSourceStats
 from services import px4_mavlink as mav
 from services.px4_bridge.gate import (
     AttitudeCommand,
@@ -27,6 +28,7 @@ from services.px4_bridge.gate import (
     attitude_target_fields,
     position_target_fields,
 )
+from services.px4_bridge.looptrace import LoopTrace
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,7 @@ class SetpointForwarder:
         self._on_rejected = on_rejected  # (kind, source, reason, detail): a rate-limited log line
         self._lock = threading.Lock()
         self.send_errors = 0
+        self.loop = LoopTrace()
 
     def _checked(self, key: str, payload: bytes, schema: type, check, kind: str):
         """Decode and gate one setpoint (``_lock`` held): the command to send, or None."""
@@ -100,21 +103,33 @@ class SetpointForwarder:
         if not v.ok:
             self._on_rejected(kind, str(sp.source)[:80] or "(unnamed)", v.reason, v.detail)
             return None
-        return v.command
+        return sp, v.command
 
     def attitude(self, key: str, payload: bytes) -> None:
-        """One AttitudeSetpoint payload: sent, or a counted refusal."""
+        """One AttitudeSetpoint payload: sent (and traced), or a counted refusal."""
         with self._lock:
-            command = self._checked(key, payload, AttitudeSetpoint, self.gate.check_attitude, "attitude")
-            if command is not None and not self.sender.attitude(command):
+            checked = self._checked(key, payload, AttitudeSetpoint, self.gate.check_attitude, "attitude")
+            if checked is None:
+                return
+            sp, command = checked
+            if self.sender.attitude(command):
+                self.loop.record(sp, self._now_us())
+            else:
                 self.send_errors += 1
 
     def position(self, key: str, payload: bytes) -> None:
         """One PositionSetpoint payload: sent, or a counted refusal."""
         with self._lock:
-            command = self._checked(key, payload, PositionSetpoint, self.gate.check_position, "position")
-            if command is not None and not self.sender.position(command):
+            checked = self._checked(key, payload, PositionSetpoint, self.gate.check_position, "position")
+            if checked is not None and not self.sender.position(checked[1]):
                 self.send_errors += 1
+
+    def loop_report(self, window_s: float) -> LoopLatency:
+        """The loop's latency since the last report and over the flight (one caller: the tick):
+        the window is taken under the lock, the percentiles computed off it."""
+        with self._lock:
+            window = self.loop.take_window()
+        return self.loop.report(window, window_s)
 
     def snapshot(self) -> GateSnapshot:
         with self._lock:  # the gate's dicts grow on Zenoh's callback threads

@@ -29,6 +29,7 @@ from services.px4_bridge import commands
 from services.px4_bridge.config import BridgeConfig
 from services.px4_bridge.desk import CommandDesk
 from services.px4_bridge.gate import AttitudeCommand, PositionCommand, SetpointGate
+from services.px4_bridge.looptrace import loop_counters
 from services.px4_bridge.outbound import SetpointForwarder
 from services.px4_bridge.scheduler import CommandScheduler
 from services.px4_bridge.uorb.errors import UorbError
@@ -51,6 +52,7 @@ class UorbBridge:
         self.vehicle = self.rx.state
         self.pubs = {name: svc.publisher(topic) for name, topic in _PUBLISHED.items()}
         self.pub_status = svc.publisher(keys.VEHICLE_STATUS)
+        self.pub_loop = svc.publisher(keys.LOOP_LATENCY)
         self._status_lock = threading.Lock()
         self._rx_lock = threading.Lock()  # the tick thread and PX4's callbacks both publish it
         self._in_keys: dict[str, str] = {}  # topic -> PX4's in-key (from its liveliness tokens)
@@ -86,7 +88,8 @@ class UorbBridge:
         # only the topics we read: PX4 publishes ~1000 samples/s more that nothing here uses
         self._subs = [self.px4.declare_subscriber(out_selector(topic), self._on_sample) for topic in TOPICS]
         self._subs.append(self.px4.liveliness().declare_subscriber("@ros2_lv/0/**", self._on_token, history=True))
-        svc.subscribe_raw(svc.key(keys.ATTITUDE_SETPOINT), lambda k, p, _rx: self.setpoints.attitude(k, p))
+        # the loop's path, on Zenoh's receive thread (the gate and one send: short, never blocking)
+        svc.subscribe_raw(svc.key(keys.ATTITUDE_SETPOINT), lambda k, p, _rx: self.setpoints.attitude(k, p), direct=True)
         svc.subscribe_raw(svc.key(keys.POSITION_SETPOINT), lambda k, p, _rx: self.setpoints.position(k, p))
         svc.queryable(keys.VEHICLE_COMMAND, lambda r: self.handle_command(r, commands.CONTROLLER_KEY), workers=2)
         svc.queryable(keys.OPERATOR_COMMAND, lambda r: self.handle_command(r, commands.OPERATOR_KEY))
@@ -273,6 +276,9 @@ class UorbBridge:
         c.update(link_up=1.0 if self._link_up else 0.0, imu_published=self.pubs["imu"].sent,
                  setpoints_forwarded=gate.forwarded, setpoints_rejected=sum(gate.rejections.values()),
                  setpoint_send_errors=self.setpoints.send_errors, px4_reboots=self.rx.clock.reboots)
+        loop = self.setpoints.loop_report(1.0)
+        self.pub_loop.put(loop)
+        c.update(loop_counters(loop))
         for key, why in list(self.rx.refused.items()):
             if key not in self._refused_logged:
                 self._refused_logged.add(key)

@@ -79,6 +79,9 @@ class RuntimeConfig:
     # the authenticated identity; "" on an open mesh (no credentials)
     identity: str = ""
     credentials: str | None = None
+    # SCHED_FIFO priority of the whole process (1..99; 0: the normal scheduler), for the control
+    # loop's services: on a loaded machine a woken thread then runs at once (needs CAP_SYS_NICE)
+    rt_priority: int = 0
 
     def zenoh_json(self) -> str:
         return json.dumps(self.zenoh)
@@ -194,6 +197,9 @@ def add_runtime_args(parser: argparse.ArgumentParser) -> None:
                         "transport/link/tx/lease:3000 (repeatable)")
     g.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     g.add_argument("--log-format", choices=("text", "json"))
+    g.add_argument("--rt-priority", type=int, metavar="N",
+                   help="run every thread at SCHED_FIFO priority N (1..99; 0 off, the default; needs CAP_SYS_NICE): "
+                        "the control loop's services are not delayed by the rest of a loaded machine")
 
 
 def build_config(
@@ -284,5 +290,12 @@ def build_config(
     fmt = pick("log_format", "LOG_FORMAT") or "text"
     if fmt not in ("text", "json"):
         raise ConfigError(f"log format {fmt!r} is not text or json")
+    rt_raw = pick("rt_priority", "RT_PRIORITY")
+    try:
+        rt_priority = int(rt_raw) if rt_raw not in (None, "") else 0
+    except ValueError:
+        raise ConfigError(f"real-time priority {rt_raw!r} is not an integer") from None
+    if not 0 <= rt_priority <= 99:
+        raise ConfigError(f"real-time priority {rt_priority} must be within 0..99 (0: off)")
     return RuntimeConfig(service=service, vehicle=vehicle, zenoh=zconf, log_level=level, log_format=fmt,
-                         identity=identity, credentials=credentials)
+                         identity=identity, credentials=credentials, rt_priority=rt_priority)

@@ -54,6 +54,11 @@ class QueryError(RuntimeError):
     """A query that got no usable reply (timeout, no queryable, undecodable reply)."""
 
 
+def _handler(fn: Callable[[zenoh.Sample], None], direct: bool) -> Any:
+    """A subscriber's handler: ``fn`` on Zenoh's own thread (direct) or zenoh-python's default."""
+    return zenoh.handlers.Callback(fn, indirect=False) if direct and not os.environ.get("XP_INDIRECT") else fn
+
+
 class TypedPublisher:
     """Publishes one schema on one key; fills ``seq`` and ``pub_us``."""
 
@@ -103,6 +108,7 @@ class Service:
         self.exit_reason = ""
         self.failed_thread: str | None = None  # the name of a spawned thread that raised (the service stops)
         self.mmap_fixed = False  # glibc's mmap threshold fixed (memory.py), set on entering
+        self.rt_priority = 0  # the SCHED_FIFO priority in effect, set on entering
 
     # --- lifecycle ----------------------------------------------------------------------
 
@@ -117,6 +123,7 @@ class Service:
         else:
             self.log.warning("open mesh: no credentials, so any Zenoh session that reaches this one can publish "
                              "and command; give --credentials DIR (flightstack credentials DIR)")
+        self.rt_priority = self._set_rt_priority(self.config.rt_priority)  # before Zenoh's threads: they inherit it
         self.session = self._open_session()
         self._token = self.session.liveliness().declare_token(keys.liveliness_key(self.vehicle, self.name))
         self._health_pub = self.publisher(keys.SERVICE_STATUS, key=keys.health_key(self.vehicle, self.name))
@@ -125,12 +132,26 @@ class Service:
             "started",
             extra={"fields": {"vehicle": self.vehicle, "pid": os.getpid(),
                               "identity": self.config.identity or "none (open mesh)",
+                              "rt_priority": self.rt_priority,
                               "mode": self.config.zenoh.get("mode"),
                               "listen": ",".join(self.config.zenoh.get("listen", {}).get("endpoints", [])),
                               "connect": ",".join(self.config.zenoh.get("connect", {}).get("endpoints", []))}},
         )
         self.state = "running"
         return self
+
+    def _set_rt_priority(self, priority: int) -> int:
+        """SCHED_FIFO for this thread and every thread started after it (Zenoh's, ours); the kernel's
+        real-time throttling (sched_rt_runtime_us) still leaves the rest of the machine 5 %. The
+        priority in effect (0 when refused: the service runs on, at normal priority, and says so)."""
+        if priority <= 0:
+            return 0
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (OSError, AttributeError) as exc:
+            self.log.warning("real-time priority %d refused (%s): running at normal priority", priority, exc)
+            return 0
+        return priority
 
     def _open_session(self) -> zenoh.Session:
         """Open the session; in client mode wait for the router (a client cannot start without
@@ -241,10 +262,11 @@ class Service:
     def publish_health(self) -> None:
         with self._lock:
             rejected = dict(self.rejected)
+        counters = dict(self.counters)
+        counters["cpu_s"] = time.process_time()  # the process's CPU (user + system) since it started
         self._health_pub.put(
             ServiceStatus(t_us=now_us(), service=self.name, state=self.state, detail=self.detail,
-                          identity=self.config.identity,
-                          rejected=rejected, counters=dict(self.counters))
+                          identity=self.config.identity, rejected=rejected, counters=counters)
         )
 
     def count_rejection(self, key: str, reason: str) -> None:
@@ -275,8 +297,14 @@ class Service:
         callback: Callable[[Any], None],
         key: str | None = None,
         with_key: bool = False,
+        direct: bool = False,
     ) -> Any:
-        """Subscribe with decoding; a bad payload is counted and logged, never raised."""
+        """Subscribe with decoding; a bad payload is counted and logged, never raised.
+
+        ``direct``: the callback runs on Zenoh's receive thread itself (zenoh-python otherwise hands
+        each sample to a Python thread of its own: one thread wake-up more, ~50-150 µs here). Only
+        for a short callback that never blocks (no query, no wait, no blocking put): while it runs,
+        nothing else arrives on that link."""
         keyexpr = key or self.key(topic)
         schema = topic.schema
 
@@ -296,12 +324,12 @@ class Service:
                 self.counters["callback_errors"] = self.counters.get("callback_errors", 0) + 1
                 self.log.exception("callback for %s failed", k)
 
-        sub = self.session.declare_subscriber(keyexpr, on_sample)
+        sub = self.session.declare_subscriber(keyexpr, _handler(on_sample, direct))
         self._declared.append(sub)
         return sub
 
-    def subscribe_raw(self, keyexpr: str, callback: Callable[[str, bytes, int], None]) -> Any:
-        """Undecoded samples: callback(key, payload, receive_time_us)."""
+    def subscribe_raw(self, keyexpr: str, callback: Callable[[str, bytes, int], None], direct: bool = False) -> Any:
+        """Undecoded samples: callback(key, payload, receive_time_us); ``direct`` as for subscribe."""
 
         def on_sample(sample: zenoh.Sample) -> None:
             try:
@@ -309,7 +337,7 @@ class Service:
             except Exception:
                 self.log.exception("raw callback for %s failed", sample.key_expr)
 
-        sub = self.session.declare_subscriber(keyexpr, on_sample)
+        sub = self.session.declare_subscriber(keyexpr, _handler(on_sample, direct))
         self._declared.append(sub)
         return sub
 

@@ -18,6 +18,7 @@ from schemas.messages import (
     EstimatorState,
     GroundTruth,
     LocalPosition,
+    LoopLatency,
     Px4Attitude,
     VehicleStatus,
 )
@@ -48,6 +49,7 @@ class Flight:
     setpoints: list[AttitudeSetpoint] = field(default_factory=list)
     px4_local: list[LocalPosition] = field(default_factory=list)  # PX4's own estimate (EKF2)
     px4_attitude: list[Px4Attitude] = field(default_factory=list)
+    loop_latency: list[LoopLatency] = field(default_factory=list)  # the bridge's 1 Hz reports
 
 
 def _rms(x: np.ndarray) -> float:
@@ -174,6 +176,18 @@ def estimator_rmse(truth: list[GroundTruth], est: list[EstimatorState], airborne
     return {k: _rms(values[k] - np.interp(te, tt, cols[k])) for k in cols} | {"samples": int(te.size)}
 
 
+def loop_latency(reports: list[LoopLatency]) -> dict | None:
+    """The control loop's latency over the flight, per hop (µs; the bridge's last report holds the
+    whole flight), or None when the bridge traced no setpoint."""
+    last = next((r for r in reversed(reports) if r.traced), None)
+    if last is None:
+        return None
+    out: dict = {name: {"n": s.n, "p50": s.p50_us, "p99": s.p99_us, "max": s.max_us} for name, s in last.flight.items()}
+    out["traced_setpoints"] = last.traced
+    out["clock_skewed_hops"] = last.skewed
+    return out
+
+
 def analyse(f: Flight, goals: Goals | None = None) -> dict:
     """The summary numbers and the checks (each True/False) of one flight."""
     g = goals or Goals()
@@ -259,6 +273,8 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
     out["estimator_rmse"] = estimator_rmse(f.truth, f.estimates)
     if f.px4_local and f.px4_attitude:
         out["px4_estimate_rmse"] = px4_estimate_rmse(f.truth, f.px4_local, f.px4_attitude)
+
+    out["loop_latency_us"] = loop_latency(f.loop_latency)
 
     def ok(value, limit) -> bool:
         return bool(value is not None and math.isfinite(value) and value <= limit)

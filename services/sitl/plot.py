@@ -88,6 +88,24 @@ def plot_side_by_side(ours: Flight, px4: Flight, path: Path) -> Path:
     return path
 
 
+def _plot_latency(ax, reports: list, ts) -> None:
+    """The loop's latency per second (the bridge's window): IMU datagram in -> setpoint out, and the
+    estimator's and controller's hops (each with the Zenoh hop into it)."""
+    ax.set_ylabel("loop latency (ms)")
+    ax.grid(alpha=0.3)
+    if not reports:
+        ax.text(0.5, 0.5, "no traced setpoint", transform=ax.transAxes, ha="center", va="center", fontsize=8)
+        return
+    t = ts(reports)
+    for hop, stat, style in (("total", "p99_us", dict(color="tab:red", lw=1.0, label="IMU in -> setpoint out, p99")),
+                             ("total", "p50_us", dict(color="k", lw=1.2, label="IMU in -> setpoint out, p50")),
+                             ("estimator", "p50_us", dict(color="tab:blue", lw=0.8, label="estimator hop, p50")),
+                             ("controller", "p50_us", dict(color="tab:green", lw=0.8, label="controller hop, p50"))):
+        ax.plot(t, [getattr(r.window[hop], stat) / 1000 for r in reports], **style)
+    ax.set_ylim(bottom=0)
+    ax.legend(loc="upper right", fontsize=8)
+
+
 def plot_flight(f: Flight, path: Path, title: str = "") -> Path:
     starts = [x[0].pub_us for x in (f.truth, f.estimates, f.vehicle, f.controller) if x]
     if not starts:
@@ -97,9 +115,9 @@ def plot_flight(f: Flight, path: Path, title: str = "") -> Path:
     def ts(items) -> np.ndarray:
         return (np.array([m.pub_us for m in items], dtype=float) - t0) / 1e6
 
-    fig, axes = plt.subplots(4, 1, figsize=(12, 11), sharex=True,
-                             gridspec_kw={"height_ratios": [3, 2, 2, 1.4]})
-    ax_alt, ax_vz, ax_thr, ax_tl = axes
+    fig, axes = plt.subplots(5, 1, figsize=(12, 13), sharex=True,
+                             gridspec_kw={"height_ratios": [3, 2, 2, 1.6, 1.4]})
+    ax_alt, ax_vz, ax_thr, ax_lat, ax_tl = axes
     if f.truth:
         ax_alt.plot(ts(f.truth), [-g.position_ned_m[2] for g in f.truth], label="truth", lw=1.6, color="k")
         ax_vz.plot(ts(f.truth), [-g.velocity_ned_m_s[2] for g in f.truth], label="truth", lw=1.4, color="k")
@@ -121,6 +139,7 @@ def plot_flight(f: Flight, path: Path, title: str = "") -> Path:
     if f.setpoints:
         thrust = [s.thrust if s.thrust is not None else -(s.thrust_body or (0, 0, 0))[2] for s in f.setpoints]
         ax_thr.plot(ts(f.setpoints), thrust, label="thrust sent", lw=0.8, color="tab:orange")
+    _plot_latency(ax_lat, [r for r in f.loop_latency if r.window.get("total") and r.window["total"].n], ts)
     ax_alt.set_ylabel("altitude (m, up)")
     ax_vz.set_ylabel("vertical speed (m/s, up)")
     ax_thr.set_ylabel("thrust (0..1)")

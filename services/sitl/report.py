@@ -58,7 +58,7 @@ REPORT_RATE_HZ = 100.0  # the report judges estimates and setpoints at this reso
 def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
     """The flight from its recording, and what the reference ("truth") is."""
     wanted = (keys.VEHICLE_STATUS, keys.GROUND_TRUTH, keys.PX4_GROUND_TRUTH, keys.LOCAL_POSITION, keys.ATTITUDE,
-              keys.ESTIMATOR_STATE, keys.CONTROLLER_STATUS, keys.ATTITUDE_SETPOINT)
+              keys.ESTIMATOR_STATE, keys.CONTROLLER_STATUS, keys.ATTITUDE_SETPOINT, keys.LOOP_LATENCY)
     counts: dict[str, int] = {}
     # only what the report uses, no covariances, and the loop's streams at most at the report's
     # resolution: a 30 min flight at 1 kHz (3.5 M estimates and setpoints) would not fit in memory
@@ -89,6 +89,7 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
         # PX4's own estimate, judged on the truth beside ours (not when it is the reference itself)
         px4_local=[] if reference_is_px4 else local,
         px4_attitude=[] if reference_is_px4 else attitude,
+        loop_latency=rec.get(keys.LOOP_LATENCY.key(vehicle), []),
     )
     return flight, dict(sorted(counts.items())), source
 
@@ -117,6 +118,14 @@ def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, go
     return summary
 
 
+def _latency_line(lat: dict | None) -> str:
+    if not lat:
+        return "n/a (no traced setpoint)"
+    t = lat["total"]
+    hops = ", ".join(f"{h} {lat[h]['p50']}" for h in ("bridge_in", "estimator", "controller", "bridge_out"))
+    return f"IMU in -> setpoint out p50 {t['p50']} us, p99 {t['p99']} us, max {t['max']} us (p50 per hop: {hops})"
+
+
 def print_summary(s: dict, out, who: str = "our stack") -> None:
     def fmt(v, unit="", digits=3):
         return "n/a" if v is None else (f"{v:.{digits}f}{unit}" if isinstance(v, float) else f"{v}{unit}")
@@ -134,6 +143,7 @@ def print_summary(s: dict, out, who: str = "our stack") -> None:
         f"  estimator RMSE        roll {fmt(rm.get('roll_deg'), ' deg', 2)}, "
         f"pitch {fmt(rm.get('pitch_deg'), ' deg', 2)}, "
         f"z {fmt(rm.get('z_m'), ' m')}, vz {fmt(rm.get('vz_m_s'), ' m/s')}\n"
+        f"  loop latency          {_latency_line(s.get('loop_latency_us'))}\n"
         f"  checks                {', '.join(f'{k}={v}' for k, v in s['checks'].items())}\n"
         f"  result                {'PASSED' if s['passed'] else 'FAILED'}\n"
     )

@@ -1,0 +1,355 @@
+"""The control loop end to end: IMU datagram in -> setpoint datagram out, per hop, beside the floor.
+
+For each IMU rate (250 Hz and 1 kHz by default) the whole stack flies one hover as ``make sitl``
+runs it (``flightstack sitl``: the project's sim as the scripted PX4 over real MAVLink/UDP, the
+bridge, the estimator, the controller and the recorder, each its own process on loopback Zenoh).
+The bridge traces every setpoint that answers an IMU sample (schemas.messages.LOOP_HOPS):
+
+  bridge_in   IMU datagram received (kernel time) -> ImuSample published
+  estimator   ImuSample published -> EstimatorState published   (a Zenoh hop + the filter)
+  controller  EstimatorState published -> AttitudeSetpoint published   (a Zenoh hop + the control law)
+  bridge_out  AttitudeSetpoint published -> SET_ATTITUDE_TARGET sent   (a Zenoh hop + the gate)
+  total       IMU datagram in -> setpoint datagram out (one clock, the bridge's)
+
+The numbers are the flight's (summary.json, ``loop_latency_us``) over the whole airborne part.
+Beside them, in the same run and at the same rate, the floor: a bare UDP round trip and a bare
+Zenoh round trip between two processes (the services' own session config, the same callback
+style), one way = half. The loop has three Zenoh hops, so its floor is 3 x the Zenoh hop + the
+work each service does (measured in-process: the EKF step and its message, the control step).
+CPU per process is each service's own ``cpu_s`` (its health) over the airborne window; loss is
+counted hop by hop from the services' counters (IMU published / received, estimates published /
+received, setpoints sent / forwarded) and the MAVLink sequence gaps.
+
+    python bench/bench_loop.py [--rates 250,1000] [--hold-s 20] [--rt-priority 0]
+    # JSON on stdout, a table on stderr; --rt-priority N flies with FLIGHTSTACK_LOOP_RT_PRIORITY=N
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import zenoh  # noqa: E402
+
+from harness.processes import free_port_base, stack_env  # noqa: E402
+from schemas import keys  # noqa: E402
+from schemas.codec import decode  # noqa: E402
+from schemas.messages import ServiceStatus  # noqa: E402
+from services.runtime import (  # noqa: E402
+    Service,
+    build_config,
+    security,
+)
+
+GOAL_P50_US, GOAL_P99_US = 350, 1000  # issue 15, at 250 Hz
+LOOP = ("px4_bridge", "estimator", "controller")
+SERVICES = (*LOOP, "sim", "recorder")
+
+
+def pct(values: list[float], q: float) -> float:
+    v = sorted(values)
+    return round(v[min(len(v) - 1, int(q * len(v)))], 1) if v else float("nan")
+
+
+def pace(hz: float, n: int, fn) -> None:
+    period = 1.0 / hz
+    nxt = time.perf_counter()
+    for k in range(n):
+        nxt += period
+        d = nxt - time.perf_counter()
+        if d > 0:
+            time.sleep(d)
+        fn(k)
+
+
+# --- the floor: bare round trips between two processes ---------------------------------------
+
+
+def udp_round_trip(hz: float, n: int) -> dict:
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    a.bind(("127.0.0.1", 0))
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b.bind(("127.0.0.1", 0))
+    pid = os.fork()
+    if pid == 0:  # the echo
+        while True:
+            d, _ = b.recvfrom(2048)
+            if d == b"q":
+                os._exit(0)
+            b.sendto(d, a.getsockname())
+    a.settimeout(1.0)
+    rtt: list[float] = []
+
+    def once(_k: int) -> None:
+        t0 = time.perf_counter_ns()
+        a.sendto(b"x" * 60, b.getsockname())
+        try:
+            a.recv(2048)
+            rtt.append((time.perf_counter_ns() - t0) / 1000)
+        except TimeoutError:
+            pass
+
+    pace(hz, n, once)
+    a.sendto(b"q", b.getsockname())
+    os.waitpid(pid, 0)
+    return {"rtt_p50_us": pct(rtt, 0.5), "rtt_p99_us": pct(rtt, 0.99), "one_way_p50_us": pct(rtt, 0.5) / 2,
+            "one_way_p99_us": pct(rtt, 0.99) / 2, "n": len(rtt)}
+
+
+_ECHO = """
+import json, sys, zenoh
+conf = zenoh.Config.from_json5(sys.argv[1])
+with zenoh.open(conf) as s:
+    pub = s.declare_publisher(sys.argv[3])
+    s.declare_subscriber(sys.argv[2], zenoh.handlers.Callback(lambda smp: pub.put(smp.payload.to_bytes()),
+                                                               indirect=False))
+    print("ready", flush=True)
+    sys.stdin.read()
+"""
+
+
+def _session_conf(service: str, base: int, creds: Path | None) -> dict:
+    env = stack_env(base, FLIGHTSTACK_LOG_LEVEL="WARNING")
+    if creds is not None:
+        env["FLIGHTSTACK_CREDENTIALS"] = str(creds)
+    return build_config(service, env=env).zenoh
+
+
+def zenoh_round_trip(hz: float, n: int, creds: Path | None, size: int = 1200) -> dict:
+    """A session configured as the estimator's, in a child process, echoes every setpoint-keyed
+    sample on the estimate's key from Zenoh's own thread (as the loop's services handle theirs);
+    this process, configured as the controller's, puts at ``hz`` and times the echo. With
+    ``creds``: mutual TLS and access control, as ``flightstack sitl`` flies."""
+    base = free_port_base()
+    ping_key, pong_key = keys.ATTITUDE_SETPOINT.key("1"), keys.ESTIMATOR_STATE.key("1")
+    echo_conf = _session_conf("estimator", base, creds)
+    echo_conf["connect"]["endpoints"] = []
+    proc = subprocess.Popen([sys.executable, "-c", _ECHO, json.dumps(echo_conf), ping_key, pong_key],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    rtt: list[float] = []
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        conf = _session_conf("controller", base, creds)
+        conf["listen"]["endpoints"] = []
+        conf["connect"]["endpoints"] = echo_conf["listen"]["endpoints"]
+        sent: dict[int, int] = {}
+        with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))) as s:
+            def on_pong(smp: zenoh.Sample) -> None:
+                t1 = time.perf_counter_ns()
+                k = int.from_bytes(smp.payload.to_bytes()[:8], "little", signed=True)
+                if k in sent:
+                    rtt.append((t1 - sent.pop(k)) / 1000)
+
+            sub = s.declare_subscriber(pong_key, zenoh.handlers.Callback(on_pong, indirect=False))
+            pub = s.declare_publisher(ping_key)
+            pad = b"x" * (size - 8)
+            t_end = time.monotonic() + 15
+            while time.monotonic() < t_end and not rtt:  # until the echo answers (links and routes up)
+                sent[-1] = time.perf_counter_ns()
+                pub.put((-1).to_bytes(8, "little", signed=True) + pad)
+                time.sleep(0.05)
+            rtt.clear()
+
+            def once(k: int) -> None:
+                sent[k] = time.perf_counter_ns()
+                pub.put(k.to_bytes(8, "little", signed=True) + pad)
+
+            pace(hz, n, once)
+            time.sleep(0.3)
+            sub.undeclare()
+    finally:
+        proc.stdin.close()
+        proc.wait(5)
+    return {"rtt_p50_us": pct(rtt, 0.5), "rtt_p99_us": pct(rtt, 0.99), "one_way_p50_us": pct(rtt, 0.5) / 2,
+            "one_way_p99_us": pct(rtt, 0.99) / 2, "n": len(rtt), "lost": n - len(rtt), "payload_bytes": size,
+            "tls": creds is not None}
+
+
+def work_per_sample() -> dict:
+    """What each service computes per sample, in-process (µs, median of 2000): the estimator's
+    filter step + estimate + encoding, the controller's decoding + sequencer step + setpoint."""
+    from schemas.codec import decode as dec
+    from schemas.codec import encode
+    from schemas.messages import EstimatorState, ImuSample
+    from services.estimator.config import build_estimator_config
+    from services.estimator.convert import estimator_state, feed_imu
+    from services.estimator.ekf import make_ekf
+
+    conf = build_estimator_config(None)
+    ekf = make_ekf(conf.model, conf.params)
+    t = 1_000_000
+    imu = ImuSample(t_us=t, accel_m_s2=(0.0, 0.0, -9.81), gyro_rad_s=(0.0, 0.0, 0.0), accel_dt_s=0.004,
+                    gyro_dt_s=0.004)
+    est_us, dec_us = [], []
+    for i in range(3000):
+        t += 4000
+        imu.t_us = t
+        if i % 5 == 0:
+            ekf.altimeter(t, 0.0, 0)
+        t0 = time.perf_counter_ns()
+        payload = encode(imu)
+        m = dec(ImuSample, payload)
+        feed_imu(ekf, m)
+        out = encode(estimator_state(ekf, t, "baro", 1, 1))
+        t1 = time.perf_counter_ns()
+        dec(EstimatorState, out)
+        t2 = time.perf_counter_ns()
+        if i >= 1000:
+            est_us.append((t1 - t0) / 1000)
+            dec_us.append((t2 - t1) / 1000)
+    return {"estimator_us": pct(est_us, 0.5), "controller_decode_us": pct(dec_us, 0.5)}
+
+
+# --- the flight ------------------------------------------------------------------------------
+
+
+class HealthLog:
+    def __init__(self) -> None:
+        self.samples: dict[str, list[tuple[float, ServiceStatus]]] = {}
+        self.lock = threading.Lock()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        try:
+            st = decode(ServiceStatus, sample.payload.to_bytes())
+        except Exception:
+            return
+        with self.lock:
+            self.samples.setdefault(st.service, []).append((time.monotonic(), st))
+
+
+def fly(rate_hz: float, hold_s: float, rt_priority: int, out: Path, creds: Path) -> dict:
+    mission = out / "mission.toml"
+    mission.parent.mkdir(parents=True, exist_ok=True)
+    mission.write_text(f'name = "bench-loop"\n\n[[steps]]\ntakeoff = 2.0\n\n[[steps]]\nhold = {hold_s}\n\n'
+                       "[[steps]]\nland = true\n")
+    base = free_port_base()
+    env = {**os.environ, "FLIGHTSTACK_LOOP_RT_PRIORITY": str(rt_priority)}
+    cmd = [sys.executable, "-m", "services.cli", "sitl", "--output", str(out / "flight"), "--port-base", str(base),
+           "--service-args", f"sim=--imu-hz {rate_hz:g}", "--service-args", f"px4_bridge=--imu-rate-hz {rate_hz:g}",
+           "--service-args", f"controller=--mission {mission}", "--credentials", str(creds)]
+    health = HealthLog()
+    observer = build_config("observer", env={**stack_env(base, FLIGHTSTACK_LOG_LEVEL="WARNING"),
+                                             "FLIGHTSTACK_CREDENTIALS": str(creds), "FLIGHTSTACK_IDENTITY": "observer"})
+    with Service("bench", observer, install_signal_handlers=False) as c:
+        sub = c.session.declare_subscriber(keys.health_key("1", "*"), health)  # kept: undeclared when dropped
+        log = (out / "sitl.log").open("w")
+        proc = subprocess.run(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=300)
+        log.close()
+        sub.undeclare()
+    summary = json.loads((out / "flight" / "summary.json").read_text())
+    lat = summary.get("loop_latency_us") or {}
+    # the airborne window: while the bridge traced setpoints (its counter grows)
+    bridge = health.samples.get("px4_bridge", [])
+    traced = [(t, s.counters.get("loop_traced", 0.0)) for t, s in bridge]
+    moving = [t for (t, n), (_, n0) in zip(traced[1:], traced, strict=False) if n > n0]
+    cpu = {}
+    if len(moving) >= 2:
+        t0, t1 = moving[0], moving[-1]
+        for svc in SERVICES:
+            win = [(t, s.counters.get("cpu_s")) for t, s in health.samples.get(svc, []) if t0 <= t <= t1]
+            win = [(t, c_) for t, c_ in win if c_ is not None]
+            if len(win) >= 2:
+                cpu[svc] = round((win[-1][1] - win[0][1]) / (win[-1][0] - win[0][0]), 3)
+
+    def last(svc: str) -> dict:
+        s = health.samples.get(svc, [])
+        return s[-1][1].counters if s else {}
+
+    b, e, ctl = last("px4_bridge"), last("estimator"), last("controller")
+    loss = {
+        "mavlink_seq_gaps": int(b.get("seq_gaps", -1)),
+        "imu_published_not_received": int(b.get("imu_published", 0) - e.get("imu_received", 0)),
+        "estimates_published_not_received": int(e.get("published", 0) - ctl.get("estimates", 0)),
+        "setpoints_sent_not_forwarded": int(ctl.get("setpoints", 0) - b.get("setpoints_forwarded", 0)
+                                            - b.get("setpoints_rejected", 0)),
+        "setpoints_rejected": int(b.get("setpoints_rejected", 0)),
+    }
+    return {"imu_hz": rate_hz, "passed": summary.get("passed"), "exit_code": proc.returncode,
+            "failed_checks": [k for k, ok in summary.get("checks", {}).items() if not ok],
+            "hover_rms_m": summary.get("hover_rms_m"), "latency_us": lat, "cpu_s_per_s": cpu, "loss": loss,
+            "rt_priority": rt_priority, "summary": str(out / "flight" / "summary.json")}
+
+
+def table(res: dict) -> str:
+    hops = ("bridge_in", "estimator", "controller", "bridge_out", "total")
+    lines = []
+    for run in res["runs"]:
+        hz = run["imu_hz"]
+        fl = res["floor"][f"{hz:g}"]
+        zh = fl["zenoh"]["one_way_p50_us"]
+        rms = run["hover_rms_m"]
+        lines.append(f"\n{hz:g} Hz IMU (rt priority {run['rt_priority']}; flight passed: {run['passed']} "
+                     f"{run['failed_checks'] or ''}; hover RMS {'-' if rms is None else f'{rms:.3f}'} m)")
+        lines.append(f"  {'hop':<11} {'p50':>7} {'p99':>7} {'max':>7}   {'floor p50':>9}  {'above floor':>11}")
+        for h in hops:
+            s = run["latency_us"].get(h) or {}
+            floor = fl["per_hop_floor_us"].get(h)
+            above = "" if floor is None or not s else f"{s['p50'] - floor:+.0f}"
+            lines.append(f"  {h:<11} {s.get('p50', '-'):>7} {s.get('p99', '-'):>7} {s.get('max', '-'):>7}   "
+                         f"{'' if floor is None else f'{floor:.0f}':>9}  {above:>11}")
+        lines.append(f"  bare hops, same run: UDP one way {fl['udp']['one_way_p50_us']:.0f} us p50, "
+                     f"Zenoh (TLS) one way {zh:.0f} us p50 / {fl['zenoh']['one_way_p99_us']:.0f} us p99, "
+                     f"Zenoh (plain TCP) {fl['zenoh_plain_tcp']['one_way_p50_us']:.0f} us p50")
+        lines.append(f"  CPU (s/s): {', '.join(f'{k} {v}' for k, v in run['cpu_s_per_s'].items())}")
+        lines.append(f"  loss: {', '.join(f'{k} {v}' for k, v in run['loss'].items())}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rates", default="250,1000", help="IMU rates to fly, Hz (comma-separated; default 250,1000)")
+    p.add_argument("--hold-s", type=float, default=20.0, help="the hover's hold, s (default 20)")
+    p.add_argument("--rt-priority", type=int, default=0,
+                   help="FLIGHTSTACK_LOOP_RT_PRIORITY for the flights (0: off, as make sitl flies by default)")
+    p.add_argument("--bare-samples", type=int, default=3000, help="round trips per bare hop (default 3000)")
+    args = p.parse_args(argv)
+    rates = [float(r) for r in args.rates.split(",") if r.strip()]
+    work = work_per_sample()
+    res: dict = {"bench": "loop", "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                                              "python": platform.python_version(), "zenoh": zenoh.__version__
+                                              if hasattr(zenoh, "__version__") else ""},
+                 "goals_us": {"p50": GOAL_P50_US, "p99": GOAL_P99_US, "at_imu_hz": 250},
+                 "work_per_sample_us": work, "floor": {}, "runs": []}
+    with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
+        creds = security.create(Path(tmp) / "credentials")  # the flights' mesh is mutual TLS, as make sitl's
+        for hz in rates:
+            print(f"bench_loop: bare hops at {hz:g} Hz ...", file=sys.stderr, flush=True)
+            udp = udp_round_trip(hz, args.bare_samples)
+            plain = zenoh_round_trip(hz, args.bare_samples, None)
+            zen = zenoh_round_trip(hz, args.bare_samples, creds)
+            zh = zen["one_way_p50_us"]
+            per_hop = {"bridge_in": 0.0, "estimator": zh + work["estimator_us"],
+                       "controller": zh + work["controller_decode_us"], "bridge_out": zh}
+            per_hop["total"] = sum(per_hop.values())
+            res["floor"][f"{hz:g}"] = {"udp": udp, "zenoh": zen, "zenoh_plain_tcp": plain, "per_hop_floor_us": per_hop,
+                                       "note": "floor = 3 bare Zenoh hops (TLS as the flight's mesh; one way, p50) "
+                                               "+ each service's work"}
+            print(f"bench_loop: flying at {hz:g} Hz (hold {args.hold_s:g} s) ...", file=sys.stderr, flush=True)
+            res["runs"].append(fly(hz, args.hold_s, args.rt_priority, Path(tmp) / f"{hz:g}hz", creds))
+    at250 = next((r for r in res["runs"] if r["imu_hz"] == 250), None)
+    if at250 and at250["latency_us"]:
+        tot = at250["latency_us"]["total"]
+        res["goals_met"] = {"p50": tot["p50"] <= GOAL_P50_US, "p99": tot["p99"] <= GOAL_P99_US}
+        res["floor_total_p50_us_at_250"] = res["floor"]["250"]["per_hop_floor_us"]["total"]
+    fast = [r for r in res["runs"] if r["imu_hz"] >= 1000]
+    res["no_loss_at_1khz"] = bool(fast) and all(
+        v == 0 for r in fast for k, v in r["loss"].items() if k != "setpoints_rejected")
+    print(json.dumps(res, indent=2))
+    print(table(res), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
