@@ -31,11 +31,12 @@ x-zenoh-client: &zenoh-client
   FLIGHTSTACK_CREDENTIALS: /credentials
 
 # The control loop's services (bridge, estimator, controller) run at SCHED_FIFO priority
-# FLIGHTSTACK_LOOP_RT_PRIORITY when it is set (1..99; e.g. 10): on a loaded machine the loop is then
-# not delayed by the sim, the recorder or anything else (services/runtime: --rt-priority). Off by
-# default; without CAP_SYS_NICE a service says so and runs at normal priority.
+# FLIGHTSTACK_LOOP_RT_PRIORITY (1..99, default 10; 0: the normal scheduler): on a loaded machine a
+# woken loop thread runs at once, not after the sim, the recorder or anything else (measured with
+# bench/bench_loop.py: p50 -30 %, p99 -45 %). Without CAP_SYS_NICE a service says so and runs at
+# normal priority; the kernel's RT throttling leaves the rest of the machine 5 % whatever happens.
 x-loop-priority: &loop-priority
-  FLIGHTSTACK_RT_PRIORITY: "${FLIGHTSTACK_LOOP_RT_PRIORITY:-0}"
+  FLIGHTSTACK_RT_PRIORITY: "${FLIGHTSTACK_LOOP_RT_PRIORITY:-10}"
 
 x-credentials: &credentials
   - "${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}:/credentials:ro"

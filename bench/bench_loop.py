@@ -20,8 +20,8 @@ CPU per process is each service's own ``cpu_s`` (its health) over the airborne w
 counted hop by hop from the services' counters (IMU published / received, estimates published /
 received, setpoints sent / forwarded) and the MAVLink sequence gaps.
 
-    python bench/bench_loop.py [--rates 250,1000] [--hold-s 20] [--rt-priority 0]
-    # JSON on stdout, a table on stderr; --rt-priority N flies with FLIGHTSTACK_LOOP_RT_PRIORITY=N
+    python bench/bench_loop.py [--rates 250,1000] [--hold-s 20] [--rt-priority 10] [--compare-rt]
+    # JSON on stdout, a table on stderr (~2 min per flight)
 """
 
 from __future__ import annotations
@@ -178,38 +178,57 @@ def zenoh_round_trip(hz: float, n: int, creds: Path | None, size: int = 1200) ->
 
 
 def work_per_sample() -> dict:
-    """What each service computes per sample, in-process (µs, median of 2000): the estimator's
-    filter step + estimate + encoding, the controller's decoding + sequencer step + setpoint."""
+    """What each service computes per loop sample, in-process (µs, median of 2000): the bridge's
+    MAVLink parse + conversion + encoding of HIGHRES_IMU, the estimator's decoding + filter step +
+    estimate + encoding, the controller's decoding + altitude law + setpoint encoding, and the
+    bridge's setpoint decoding + SET_ATTITUDE_TARGET packing (the gate's checks not included)."""
+    from pymavlink.dialects.v20 import common as mavlink
+
     from schemas.codec import decode as dec
     from schemas.codec import encode
-    from schemas.messages import EstimatorState, ImuSample
+    from schemas.messages import AttitudeSetpoint, EstimatorState, ImuSample
+    from services import px4_mavlink as mav
+    from services.controller.altitude import AltitudeController
     from services.estimator.config import build_estimator_config
     from services.estimator.convert import estimator_state, feed_imu
     from services.estimator.ekf import make_ekf
+    from services.frames import euler_to_quat
+    from services.px4_bridge.convert import ImuConverter
 
     conf = build_estimator_config(None)
     ekf = make_ekf(conf.model, conf.params)
+    tx = mavlink.MAVLink(None, 1, 1)
+    rx = mav.MAVLink(None, 255, 190)
+    conv = ImuConverter()
+    law = AltitudeController()
     t = 1_000_000
-    imu = ImuSample(t_us=t, accel_m_s2=(0.0, 0.0, -9.81), gyro_rad_s=(0.0, 0.0, 0.0), accel_dt_s=0.004,
-                    gyro_dt_s=0.004)
-    est_us, dec_us = [], []
+    out: dict[str, list[float]] = {"bridge_in_us": [], "estimator_us": [], "controller_us": [], "bridge_out_us": []}
     for i in range(3000):
         t += 4000
-        imu.t_us = t
+        datagram = tx.highres_imu_encode(t, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1013.0, 0.0, 0.0, 20.0,
+                                         0x1FFF).pack(tx)
         if i % 5 == 0:
             ekf.altimeter(t, 0.0, 0)
         t0 = time.perf_counter_ns()
-        payload = encode(imu)
-        m = dec(ImuSample, payload)
-        feed_imu(ekf, m)
-        out = encode(estimator_state(ekf, t, "baro", 1, 1))
+        (m,) = rx.parse_buffer(datagram)
+        imu_payload = encode(conv.convert(m, 1))
         t1 = time.perf_counter_ns()
-        dec(EstimatorState, out)
+        feed_imu(ekf, dec(ImuSample, imu_payload))
+        est_payload = encode(estimator_state(ekf, t, "baro", 1, 1))
         t2 = time.perf_counter_ns()
+        est = dec(EstimatorState, est_payload)
+        o = law.update(-2.0, est.z_ned_m, est.vz_ned_m_s, est.roll_rad, est.pitch_rad, 0.004)
+        sp_payload = encode(AttitudeSetpoint(t_us=t, q_wxyz=euler_to_quat(0.0, 0.0, 0.0), thrust=o.thrust,
+                                             sample_t_us=t, source="bench"))
+        t3 = time.perf_counter_ns()
+        sp = dec(AttitudeSetpoint, sp_payload)
+        mav.pack_set_attitude_target(tx, t // 1000, 1, 1, 0b111, sp.q_wxyz, (0.0, 0.0, 0.0), sp.thrust or 0.0,
+                                     (0.0, 0.0, 0.0))
+        t4 = time.perf_counter_ns()
         if i >= 1000:
-            est_us.append((t1 - t0) / 1000)
-            dec_us.append((t2 - t1) / 1000)
-    return {"estimator_us": pct(est_us, 0.5), "controller_decode_us": pct(dec_us, 0.5)}
+            for k, (a_, b_) in zip(out, ((t0, t1), (t1, t2), (t2, t3), (t3, t4)), strict=True):
+                out[k].append((b_ - a_) / 1000)
+    return {k: pct(v, 0.5) for k, v in out.items()}
 
 
 # --- the flight ------------------------------------------------------------------------------
@@ -263,21 +282,30 @@ def fly(rate_hz: float, hold_s: float, rt_priority: int, out: Path, creds: Path)
             if len(win) >= 2:
                 cpu[svc] = round((win[-1][1] - win[0][1]) / (win[-1][0] - win[0][0]), 3)
 
-    def last(svc: str) -> dict:
-        s = health.samples.get(svc, [])
-        return s[-1][1].counters if s else {}
+    def at(svc: str, t: float) -> dict:  # the service's counters in its last health at or before t
+        s = [st for tt, st in health.samples.get(svc, []) if tt <= t]
+        return s[-1].counters if s else {}
 
-    b, e, ctl = last("px4_bridge"), last("estimator"), last("controller")
-    loss = {
-        "mavlink_seq_gaps": int(b.get("seq_gaps", -1)),
-        "imu_published_not_received": int(b.get("imu_published", 0) - e.get("imu_received", 0)),
-        "estimates_published_not_received": int(e.get("published", 0) - ctl.get("estimates", 0)),
-        "setpoints_sent_not_forwarded": int(ctl.get("setpoints", 0) - b.get("setpoints_forwarded", 0)
-                                            - b.get("setpoints_rejected", 0)),
-        "setpoints_rejected": int(b.get("setpoints_rejected", 0)),
-    }
-    return {"imu_hz": rate_hz, "passed": summary.get("passed"), "exit_code": proc.returncode,
-            "failed_checks": [k for k, ok in summary.get("checks", {}).items() if not ok],
+    loss: dict = {}
+    if len(moving) >= 3:
+        # each hop's receiver counts the sequence numbers it missed (its own health: no clock mixing)
+        t0, t1 = moving[1], moving[-1]
+
+        def d(svc: str, k: str) -> int:
+            return int(at(svc, t1).get(k, 0) - at(svc, t0).get(k, 0))
+
+        loss = {"window_s": round(t1 - t0, 1),
+                "px4_to_bridge_mavlink_seq_gaps": d("px4_bridge", "seq_gaps"),
+                "bridge_to_estimator_imu_lost": d("estimator", "imu_seq_gaps"),
+                "estimator_to_controller_estimates_lost": d("controller", "estimate_seq_gaps"),
+                "controller_to_bridge_setpoints_lost": d("px4_bridge", "setpoint_seq_gaps"),
+                "estimates_withheld_as_backlog": d("estimator", "withheld_backlog"),
+                "setpoints_rejected": d("px4_bridge", "setpoints_rejected"),
+                "imu_samples": d("estimator", "imu_received"), "setpoints_traced": d("px4_bridge", "loop_traced")}
+    # the hover has no step: its step checks are unjudged, every other check must hold
+    checks = {k: ok for k, ok in summary.get("checks", {}).items() if k not in ("step_overshoot", "settling")}
+    return {"imu_hz": rate_hz, "flight_ok": bool(checks) and all(checks.values()), "exit_code": proc.returncode,
+            "failed_checks": [k for k, ok in checks.items() if not ok],
             "hover_rms_m": summary.get("hover_rms_m"), "latency_us": lat, "cpu_s_per_s": cpu, "loss": loss,
             "rt_priority": rt_priority, "summary": str(out / "flight" / "summary.json")}
 
@@ -290,7 +318,7 @@ def table(res: dict) -> str:
         fl = res["floor"][f"{hz:g}"]
         zh = fl["zenoh"]["one_way_p50_us"]
         rms = run["hover_rms_m"]
-        lines.append(f"\n{hz:g} Hz IMU (rt priority {run['rt_priority']}; flight passed: {run['passed']} "
+        lines.append(f"\n{hz:g} Hz IMU (rt priority {run['rt_priority']}; flight checks met: {run['flight_ok']} "
                      f"{run['failed_checks'] or ''}; hover RMS {'-' if rms is None else f'{rms:.3f}'} m)")
         lines.append(f"  {'hop':<11} {'p50':>7} {'p99':>7} {'max':>7}   {'floor p50':>9}  {'above floor':>11}")
         for h in hops:
@@ -311,8 +339,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rates", default="250,1000", help="IMU rates to fly, Hz (comma-separated; default 250,1000)")
     p.add_argument("--hold-s", type=float, default=20.0, help="the hover's hold, s (default 20)")
-    p.add_argument("--rt-priority", type=int, default=0,
-                   help="FLIGHTSTACK_LOOP_RT_PRIORITY for the flights (0: off, as make sitl flies by default)")
+    p.add_argument("--rt-priority", type=int, default=10,
+                   help="FLIGHTSTACK_LOOP_RT_PRIORITY for the flights (default 10, as make sitl flies; 0: off)")
+    p.add_argument("--compare-rt", action="store_true",
+                   help="also fly each rate at normal priority (FLIGHTSTACK_LOOP_RT_PRIORITY=0), for the difference")
     p.add_argument("--bare-samples", type=int, default=3000, help="round trips per bare hop (default 3000)")
     args = p.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",") if r.strip()]
@@ -330,24 +360,34 @@ def main(argv: list[str] | None = None) -> int:
             plain = zenoh_round_trip(hz, args.bare_samples, None)
             zen = zenoh_round_trip(hz, args.bare_samples, creds)
             zh = zen["one_way_p50_us"]
-            per_hop = {"bridge_in": 0.0, "estimator": zh + work["estimator_us"],
-                       "controller": zh + work["controller_decode_us"], "bridge_out": zh}
+            per_hop = {"bridge_in": work["bridge_in_us"], "estimator": zh + work["estimator_us"],
+                       "controller": zh + work["controller_us"], "bridge_out": zh + work["bridge_out_us"]}
             per_hop["total"] = sum(per_hop.values())
             res["floor"][f"{hz:g}"] = {"udp": udp, "zenoh": zen, "zenoh_plain_tcp": plain, "per_hop_floor_us": per_hop,
                                        "note": "floor = 3 bare Zenoh hops (TLS as the flight's mesh; one way, p50) "
                                                "+ each service's work"}
             print(f"bench_loop: flying at {hz:g} Hz (hold {args.hold_s:g} s) ...", file=sys.stderr, flush=True)
             res["runs"].append(fly(hz, args.hold_s, args.rt_priority, Path(tmp) / f"{hz:g}hz", creds))
-    at250 = next((r for r in res["runs"] if r["imu_hz"] == 250), None)
+            if args.compare_rt and args.rt_priority:
+                print(f"bench_loop: flying at {hz:g} Hz at normal priority ...", file=sys.stderr, flush=True)
+                res["runs"].append(fly(hz, args.hold_s, 0, Path(tmp) / f"{hz:g}hz-normal", creds))
+    at250 = next((r for r in res["runs"] if r["imu_hz"] == 250 and r["rt_priority"] == args.rt_priority), None)
     if at250 and at250["latency_us"]:
         tot = at250["latency_us"]["total"]
         res["goals_met"] = {"p50": tot["p50"] <= GOAL_P50_US, "p99": tot["p99"] <= GOAL_P99_US}
         res["floor_total_p50_us_at_250"] = res["floor"]["250"]["per_hop_floor_us"]["total"]
-    fast = [r for r in res["runs"] if r["imu_hz"] >= 1000]
-    res["no_loss_at_1khz"] = bool(fast) and all(
-        v == 0 for r in fast for k, v in r["loss"].items() if k != "setpoints_rejected")
+    fast = [r for r in res["runs"] if r["imu_hz"] >= 1000 and r["rt_priority"] == args.rt_priority]
+    lost = ("px4_to_bridge_mavlink_seq_gaps", "bridge_to_estimator_imu_lost", "estimator_to_controller_estimates_lost",
+            "controller_to_bridge_setpoints_lost", "estimates_withheld_as_backlog", "setpoints_rejected")
+    res["no_loss_at_1khz"] = bool(fast) and all(r["loss"] and all(r["loss"][k] == 0 for k in lost) for r in fast)
     print(json.dumps(res, indent=2))
     print(table(res), file=sys.stderr)
+    if "goals_met" in res:
+        tot = at250["latency_us"]["total"]
+        print(f"\ngoal at 250 Hz: p50 <= {GOAL_P50_US} us, p99 <= {GOAL_P99_US} us; measured p50 {tot['p50']} us, "
+              f"p99 {tot['p99']} us; the floor here (3 bare Zenoh hops + the work) is "
+              f"{res['floor_total_p50_us_at_250']:.0f} us p50. No loss at 1 kHz: {res['no_loss_at_1khz']}",
+              file=sys.stderr)
     return 0
 
 

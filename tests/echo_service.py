@@ -18,6 +18,7 @@ ECHO = keys.Topic("echo", "test/echo", keys.IMU.schema, "echo_service", "tests",
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="echo_service")
     parser.add_argument("--name", default="echo")
+    parser.add_argument("--direct", action="store_true", help="echo on Zenoh's receive thread (a direct callback)")
     add_runtime_args(parser)
     args = parser.parse_args(argv)
     conf = build_config(args.name, args)
@@ -28,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
             svc.counters["echoed"] = svc.counters.get("echoed", 0) + 1
             out.put(msg)
 
-        svc.subscribe(keys.IMU, on_imu)
+        svc.subscribe(keys.IMU, on_imu, direct=args.direct)
         svc.run_forever()
     return 0
 

@@ -561,7 +561,7 @@ def test_a_1khz_imu_is_answered_at_max_setpoint_hz_each_setpoint_carrying_its_es
     assert px4.seq.success
     t_mission, t_cut = px4.phase_entries(Phase.MISSION)[0], px4.phase_entries(Phase.DISARM)[0]
     flight = [sp for (t, sp), _ in zip(px4.setpoints, px4.setpoint_phases, strict=True) if t_mission < t < t_cut]
-    gaps = [b.sample_t_us - a.sample_t_us for a, b in zip(flight, flight[1:], strict=False)]
+    gaps = [b.sample_t_us - a.sample_t_us for a, b in itertools.pairwise(flight)]
     # every 4th estimate of 1 kHz: 250 Hz (the grid's first slot may be taken half a period early)
     assert len(flight) > 500 and gaps.count(4000) >= len(gaps) - 1 and min(gaps) >= 2000
     assert all((sp.sample_rx_us, sp.sample_pub_us, sp.estimate_pub_us) ==

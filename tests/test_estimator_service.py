@@ -4,6 +4,7 @@ out, garbage counted while good data still flows; and its configuration layer.""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
@@ -140,7 +141,7 @@ def test_service_estimates_from_imu_and_baro_and_counts_garbage():
         assert covs and all(len(m.covariance) == 225 and m.state_names == last.state_names for m in covs)
         assert all(math.isfinite(v) for v in covs[-1].covariance)
         assert {m.t_us for m in covs} <= {e.t_us for e in est}
-        gaps = [b.t_us - a.t_us for a, b in zip(covs, covs[1:], strict=False)]
+        gaps = [b.t_us - a.t_us for a, b in itertools.pairwise(covs)]
         assert gaps and min(gaps) >= 100_000 and len(covs) >= 0.5 * (max(imu_t) - min(imu_t)) / 100_000
         # the loop's trace: each estimate names when its IMU sample was published (by this client)
         assert all(0 < e.imu_pub_us <= e.pub_us for e in est)

@@ -3,15 +3,18 @@ clean SIGTERM. The peer is tests/echo_service.py, a real service on the runtime.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 from schemas import keys
 from schemas.messages import ImuSample, ServiceStatus
+from services.runtime import ConfigError, build_config
 from tests.echo_service import ECHO
 
 pytestmark = pytest.mark.integration
@@ -22,9 +25,9 @@ def _imu(i: int) -> ImuSample:
                      accel_dt_s=0.004, gyro_dt_s=0.004)
 
 
-def _echo(base: int) -> ServiceProcess:
+def _echo(base: int, *extra: str) -> ServiceProcess:
     # "aux" is the mesh's spare slot, so the test client (which only connects) reaches it.
-    return ServiceProcess([sys.executable, "tests/echo_service.py", "--name", "aux"], stack_env(base), "echo")
+    return ServiceProcess([sys.executable, "tests/echo_service.py", "--name", "aux", *extra], stack_env(base), "echo")
 
 
 @pytest.fixture
@@ -53,6 +56,53 @@ def test_typed_messages_cross_two_processes(mesh):
     assert items[49].gyro_rad_s[0] == pytest.approx(0.49)
     # The echo republishes with its own sequence numbers: consecutive, so nothing was lost.
     assert [m.seq for m in items[:50]] == list(range(1, 51))
+
+
+def _policies(pid: int) -> set[tuple[int, int]]:
+    out = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out.add((os.sched_getscheduler(int(task.name)), os.sched_getparam(int(task.name)).sched_priority))
+        except (ProcessLookupError, PermissionError):
+            pass  # a thread that just ended
+    return out
+
+
+def test_a_direct_callback_at_real_time_priority_echoes_in_order_and_every_thread_is_fifo():
+    """The loop's services: callbacks on Zenoh's own thread, the process at SCHED_FIFO (every
+    thread, Zenoh's included, inherits it), its CPU in its health. Without the privilege the
+    service says so and runs at normal priority."""
+    base = free_port_base()
+    proc = _echo(base, "--direct", "--rt-priority", "5")
+    with client(base) as c:
+        wait_until(lambda: "aux" in c.alive_services(), 15, "the echo service's liveliness token")
+        got, health = Collector(), Collector()
+        c.subscribe(ECHO, got)
+        c.subscribe(keys.SERVICE_STATUS, health, key=keys.health_key("1", "aux"))
+        pub = c.publisher(keys.IMU)
+        time.sleep(0.3)
+        for i in range(200):
+            pub.put(_imu(i))
+            time.sleep(0.002)
+        wait_until(lambda: len(got) >= 200, 10, "200 echoed samples")
+        assert [m.t_us for m in got.snapshot()[:200]] == [1000 * i for i in range(200)]
+        wait_until(lambda: health.snapshot() and "cpu_s" in health.snapshot()[-1].counters, 5, "cpu_s in the health")
+        assert 0 < health.snapshot()[-1].counters["cpu_s"] < 60
+        policies = _policies(proc.proc.pid)
+    proc.stop()
+    if os.geteuid() == 0:
+        assert policies == {(os.SCHED_FIFO, 5)}, policies
+    else:
+        assert "real-time priority 5 refused" in proc.output()
+        assert {p for p, _ in policies} == {os.SCHED_OTHER}
+
+
+def test_a_bad_real_time_priority_is_a_clear_error():
+    with pytest.raises(ConfigError, match=r"within 0\.\.99"):
+        build_config("estimator", env={"FLIGHTSTACK_RT_PRIORITY": "120"})
+    with pytest.raises(ConfigError, match="not an integer"):
+        build_config("estimator", env={"FLIGHTSTACK_RT_PRIORITY": "high"})
+    assert build_config("estimator", env={}).rt_priority == 0
 
 
 def test_bad_payload_is_counted_while_good_ones_still_flow(mesh):

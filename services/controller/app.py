@@ -85,7 +85,8 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
         logged = [0]
         counters = svc.counters
         counters.update(setpoints=0, commands=0, command_failures=0, estimates=0, statuses=0, estimates_dropped_old=0,
-                        own_stalls=0, ride_throughs=0, estimates_not_answered=0)
+                        own_stalls=0, ride_throughs=0, estimates_not_answered=0, estimate_seq_gaps=0)
+        last_est_seq = [0]
         # ends the ticker and the command workers; set only after the stop sequence (not by SIGTERM,
         # which sets svc.stop_event: the sequencer must keep running to land or disarm first)
         halt = threading.Event()
@@ -138,6 +139,9 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
 
         def on_estimate(msg: Any) -> None:
             counters["estimates"] += 1
+            if msg.seq > last_est_seq[0] + 1 and last_est_seq[0]:
+                counters["estimate_seq_gaps"] += msg.seq - last_est_seq[0] - 1  # lost on the way
+            last_est_seq[0] = msg.seq
             feed(seq.on_estimate, msg)
             counters["estimates_dropped_old"] = seq.estimates_dropped
             counters["estimates_not_answered"] = seq.estimates_not_answered  # faster than max_setpoint_hz

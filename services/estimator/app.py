@@ -92,7 +92,8 @@ class EstimatorNode:
         self.n = {"imu_received": 0, "imu_rejected": 0, "imu_not_propagated": 0, "published": 0,
                   "withheld_backlog": 0, "setpoints_not_flown": 0,
                   "alt_received": 0, "alt_rejected": 0, "alt_invalid": 0, "gps_received": 0,
-                  "setpoints_received": 0}
+                  "setpoints_received": 0, "imu_seq_gaps": 0}
+        self._imu_seq = 0  # the bridge's sequence number of the last IMU sample
 
     def start(self) -> None:
         self.svc.subscribe(keys.IMU, self.on_imu, direct=True)  # short, never blocks: the loop's path
@@ -115,6 +116,9 @@ class EstimatorNode:
     def on_imu(self, m: ImuSample) -> None:
         with self.lock:
             self.n["imu_received"] += 1
+            if m.seq > self._imu_seq + 1 and self._imu_seq:
+                self.n["imu_seq_gaps"] += m.seq - self._imu_seq - 1  # lost between the bridge and us
+            self._imu_seq = m.seq
             self.last_imu_mono = mono_s()
             self.clock.on_imu(m)
             flags = feed_imu(self.ekf, m)

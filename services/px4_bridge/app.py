@@ -257,6 +257,7 @@ class Bridge:
         loop = self.setpoints.loop_report(1.0)
         self.pub_loop.put(loop)
         c.update(loop_counters(loop))
+        c["setpoint_seq_gaps"] = self.setpoints.seq_gaps
         for line in new_drops(before, c, self.transport):
             self.log.warning("%s", line)
 

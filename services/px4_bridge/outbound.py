@@ -89,6 +89,8 @@ class SetpointForwarder:
         self._on_rejected = on_rejected  # (kind, source, reason, detail): a rate-limited log line
         self._lock = threading.Lock()
         self.send_errors = 0
+        self.seq_gaps = 0  # setpoints lost between a source and us (gaps in its sequence numbers)
+        self._last_seq: dict[tuple[str, str], int] = {}
         self.loop = LoopTrace()
 
     def _checked(self, key: str, payload: bytes, schema: type, check, kind: str):
@@ -99,6 +101,12 @@ class SetpointForwarder:
             self.gate.reject("malformed")
             self._on_malformed(key, str(exc))
             return None
+        track = (kind, str(sp.source))
+        last = self._last_seq.get(track, 0)
+        if last and sp.seq > last + 1:
+            self.seq_gaps += sp.seq - last - 1
+        if track in self._last_seq or len(self._last_seq) < 64:  # bounded, as the gate's sources
+            self._last_seq[track] = sp.seq
         v = check(sp, self._now_us(), link_up=self._link_ok())
         if not v.ok:
             self._on_rejected(kind, str(sp.source)[:80] or "(unnamed)", v.reason, v.detail)

@@ -279,6 +279,7 @@ class UorbBridge:
         loop = self.setpoints.loop_report(1.0)
         self.pub_loop.put(loop)
         c.update(loop_counters(loop))
+        c["setpoint_seq_gaps"] = self.setpoints.seq_gaps
         for key, why in list(self.rx.refused.items()):
             if key not in self._refused_logged:
                 self._refused_logged.add(key)

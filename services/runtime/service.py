@@ -56,7 +56,7 @@ class QueryError(RuntimeError):
 
 def _handler(fn: Callable[[zenoh.Sample], None], direct: bool) -> Any:
     """A subscriber's handler: ``fn`` on Zenoh's own thread (direct) or zenoh-python's default."""
-    return zenoh.handlers.Callback(fn, indirect=False) if direct and not os.environ.get("XP_INDIRECT") else fn
+    return zenoh.handlers.Callback(fn, indirect=False) if direct else fn
 
 
 class TypedPublisher:
@@ -149,7 +149,9 @@ class Service:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         except (OSError, AttributeError) as exc:
-            self.log.warning("real-time priority %d refused (%s): running at normal priority", priority, exc)
+            self.log.warning("real-time priority %d refused (%s): running at normal priority (needs CAP_SYS_NICE or "
+                             "an rtprio limit, e.g. ulimit -r %d; FLIGHTSTACK_LOOP_RT_PRIORITY=0 asks for none)",
+                             priority, exc, priority)
             return 0
         return priority
 
