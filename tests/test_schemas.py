@@ -54,6 +54,11 @@ def test_every_message_has_a_json_schema_naming_its_fields(schema):
     json.dumps(doc)  # serialisable
 
 
+def test_every_keys_schema_is_one_of_all_messages():
+    used = {t.schema for t in keys.TOPICS} | {t.reply for t in keys.TOPICS if t.reply is not None}
+    assert used <= set(ALL_MESSAGES), used - set(ALL_MESSAGES)
+
+
 def test_write_all_writes_one_file_per_message(tmp_path):
     paths = write_all(tmp_path)
     assert {p.stem for p in paths} == {s.__name__ for s in ALL_MESSAGES}
