@@ -27,6 +27,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "schemas": ("services.tools", "write the JSON Schema of every message to a folder"),
     "router": ("services.tools", "run a Zenoh router (Python; no zenohd needed) for client-mode services"),
     "credentials": ("services.tools", "make a deployment's Zenoh credentials (one identity per service)"),
+    "plot": ("services.tools", "redraw flight.png from a recording.mcap"),
 }
 ALIASES = {"bridge": "px4_bridge"}
 

@@ -363,7 +363,16 @@ def parse_env_pairs(pairs: list[str]) -> dict[str, str]:
     return env
 
 
+def profiles_of(doc: dict[str, Any]) -> set[str]:
+    """Every profile compose.yaml defines (a service's ``profiles``)."""
+    return {p for spec in doc["services"].values() for p in ((spec or {}).get("profiles") or [])}
+
+
 def select(doc: dict[str, Any], profiles: list[str] | None, only: list[str] | None) -> list[LocalService]:
+    unknown = set(profiles or []) - profiles_of(doc)
+    if unknown:  # never fall back to another flight silently
+        raise ComposeError(f"unknown profile {', '.join(sorted(unknown))}: compose.yaml has "
+                           f"{', '.join(sorted(profiles_of(doc)))}")
     services = local_services(doc, set(profiles or ["sim"]))
     if only:
         unknown = set(only) - {s.name for s in services}

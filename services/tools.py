@@ -1,4 +1,4 @@
-"""Small tools of the ``flightstack`` CLI: keys, schemas, status, cmd, router, credentials."""
+"""Small tools of the ``flightstack`` CLI: keys, schemas, status, cmd, router, credentials, plot."""
 
 from __future__ import annotations
 
@@ -207,7 +207,34 @@ def _credentials(argv: list[str]) -> int:
     return 0
 
 
+def _plot(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="flightstack plot",
+                                description="Redraw a flight's plot (altitude m, vertical speed m/s, thrust 0..1, the "
+                                "loop's latency ms, PX4 mode and phase; time in s) from any recording.mcap.")
+    p.add_argument("recording", type=Path, help="a recording.mcap (flightstack sitl, flightstack recorder)")
+    p.add_argument("--output", type=Path, help="the PNG to write (default: flight.png beside the recording)")
+    p.add_argument("--vehicle", default="1", help="vehicle id whose keys to plot (default 1)")
+    args = p.parse_args(argv)
+    from mcap.exceptions import McapError
+
+    from services.sitl.plot import plot_flight
+    from services.sitl.report import load_flight
+
+    if not args.recording.is_file():
+        print(f"flightstack plot: {args.recording} does not exist", file=sys.stderr)
+        return 2
+    out = args.output or args.recording.with_name("flight.png")
+    try:
+        flight, _counts, _source = load_flight(args.recording, args.vehicle)
+        plot_flight(flight, out, title=f"{args.recording} (vehicle {args.vehicle})")
+    except (ValueError, McapError) as exc:  # nothing of that vehicle in it, or not an MCAP file
+        print(f"flightstack plot: {args.recording}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    print(out)
+    return 0
+
+
 def main(tool: str, argv: list[str]) -> int:
     tools = {"keys": _keys, "schemas": _schemas, "status": _status, "cmd": _cmd, "router": _router,
-             "credentials": _credentials}
+             "credentials": _credentials, "plot": _plot}
     return tools[tool](argv)

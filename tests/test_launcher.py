@@ -39,6 +39,21 @@ def test_compose_errors_are_specific(tmp_path):
         launcher.load_compose(tmp_path / "missing.yaml")
 
 
+def test_an_unknown_profile_is_refused_with_the_known_ones(tmp_path):
+    doc = launcher.load_compose(DATA / "compose-echo.yaml")
+    with pytest.raises(launcher.ComposeError, match=r"unknown profile bogus: compose\.yaml has extra"):
+        launcher.select(doc, ["bogus"], None)
+    assert [s.name for s in launcher.select(doc, ["extra"], None)] == ["first", "second", "optional"]
+    # flightstack sitl too, before anything starts (no flight folder), naming its own px4-uorb
+    out = tmp_path / "flight"
+    run = ServiceProcess([sys.executable, "-m", "services.cli", "sitl", "--profile", "px4-uorbb", "--output",
+                          str(out)], stack_env(free_port_base()), "sitl")
+    assert run.proc.wait(30) == 2
+    err = run.output()
+    assert "unknown profile px4-uorbb; the profiles are px4, px4-uorb, sim" in err, err
+    assert not out.exists()
+
+
 def test_project_compose_runs_only_real_entry_points():
     doc = launcher.load_compose(ROOT / "compose.yaml")
     for profile in ("sim", "px4"):

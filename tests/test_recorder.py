@@ -7,6 +7,7 @@ import time
 
 import pytest
 from mcap.reader import make_reader
+from recording_check import strict_loads, validate_recording
 
 from harness.processes import ServiceProcess, client, free_port_base, stack_env, wait_until
 from schemas import encode, keys
@@ -32,6 +33,45 @@ def _read(path):
         summary = reader.get_summary()
         msgs = [(ch.topic, sch.name, json.loads(m.data)) for sch, ch, m in reader.iter_messages()]
     return summary, msgs
+
+
+def test_every_schema_is_strict_json_and_messages_with_nan_validate_against_it(tmp_path):
+    """NaN (no value) and infinity are written null, and the schema allows null for every number:
+    what Foxglove's JSON.parse reads, and what validates. Read back, null is NaN again."""
+    from schemas.jsonschema import dumps, json_schema
+    from schemas.messages import ALL_MESSAGES, EstimatorHealth, EstimatorState
+
+    for schema in ALL_MESSAGES:
+        strict_loads(dumps(json_schema(schema)))  # no NaN or Infinity token anywhere
+    sink = McapSink(tmp_path / "r.mcap")
+    imu = _imu(1)
+    imu.temperature_c = float("nan")
+    est = EstimatorState(t_us=5, model="default", roll_rad=0.0, pitch_rad=float("nan"), yaw_rate_rad_s=0.0,
+                         z_ned_m=-1.0, vz_ned_m_s=float("inf"), nis={"alt": float("nan")},
+                         health=EstimatorHealth(time_since_alt_s=float("inf")))
+    assert sink.write("uav/1/sensors/imu", encode(imu), 10)
+    assert sink.write("uav/1/estimator/state", encode(est), 11)
+    assert sink.write("uav/1/sim/ground_truth", encode(_truth(2)), 12)
+    sink.close()
+    assert validate_recording(tmp_path / "r.mcap") == {"flightstack.ImuSample": 1, "flightstack.EstimatorState": 1,
+                                                        "flightstack.GroundTruth": 1}
+    back = read_mcap(tmp_path / "r.mcap")["uav/1/estimator/state"][0]
+    assert back.pitch_rad != back.pitch_rad and back.nis["alt"] != back.nis["alt"]  # NaN again
+
+
+def test_plot_refuses_what_is_no_recording_of_the_vehicle(tmp_path, capsys):
+    from services import tools
+
+    assert tools.main("plot", [str(tmp_path / "missing.mcap")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "text.mcap").write_text("not an mcap file")
+    assert tools.main("plot", [str(tmp_path / "text.mcap")]) == 1
+    assert "InvalidMagic" in capsys.readouterr().err
+    sink = McapSink(tmp_path / "r.mcap")
+    sink.write("uav/1/sensors/imu", encode(_imu(1)), 10)
+    sink.close()
+    assert tools.main("plot", [str(tmp_path / "r.mcap"), "--vehicle", "2"]) == 1
+    assert "nothing to plot" in capsys.readouterr().err
 
 
 def test_topic_for_key_maps_concrete_keys():

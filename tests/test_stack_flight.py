@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from netns import Hosts, available, up_on_hosts
 from px4_support import free_instances
+from recording_check import validate_recording
 
 from harness.processes import ServiceProcess, free_port_base, stack_env
 from schemas import keys
@@ -91,6 +92,14 @@ def test_make_sitl_flight_meets_its_checks(tmp_path):
     _check_flight(summary, out / "recording.mcap", "1")
     assert (out / "flight.png").stat().st_size > 20_000
     assert "phase MISSION" in log and "flight summary" in log and "PASSED" in log
+    # the whole recording as Foxglove reads it: strict JSON, each message valid against its schema
+    checked = validate_recording(out / "recording.mcap")
+    assert sum(checked.values()) > 20_000 and len(checked) >= 12, checked
+    # and its plot redrawn from the recording alone
+    replot = ServiceProcess([sys.executable, "-m", "services.cli", "plot", str(out / "recording.mcap"), "--output",
+                             str(tmp_path / "replot.png")], stack_env(free_port_base()), "plot")
+    assert replot.proc.wait(60) == 0, replot.output()
+    assert (tmp_path / "replot.png").stat().st_size > 20_000
     assert summary["versions"]["eclipse-zenoh"]
 
 

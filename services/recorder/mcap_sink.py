@@ -13,7 +13,7 @@ from mcap.writer import CompressionType, Writer
 
 from schemas import keys
 from schemas.codec import DecodeError, decode
-from schemas.jsonschema import json_schema
+from schemas.jsonschema import dumps, json_schema
 from schemas.keys import Topic
 from schemas.messages import SCHEMA_VERSION
 
@@ -64,7 +64,7 @@ class McapSink:
             if sid is None:
                 sid = self._writer.register_schema(
                     name=f"flightstack.{name}", encoding="jsonschema",
-                    data=json.dumps(json_schema(topic.schema)).encode(),
+                    data=dumps(json_schema(topic.schema)).encode(),
                 )
                 self._schemas[name] = sid
             ch = self._writer.register_channel(topic=key, message_encoding="json", schema_id=sid,

@@ -102,6 +102,16 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = sys.stdout
     profiles = args.profile
+    try:
+        known = launcher.profiles_of(launcher.load_compose(args.compose)) | {"px4-uorb"}
+    except launcher.ComposeError as exc:
+        print(f"flightstack sitl: {exc}", file=sys.stderr)
+        return 2
+    unknown = set(profiles or []) - known
+    if unknown:  # refused before anything starts: never another flight than the one asked for
+        print(f"flightstack sitl: unknown profile {', '.join(sorted(unknown))}; the profiles are "
+              f"{', '.join(sorted(known))}", file=sys.stderr)
+        return 2
     if args.px4_sitl and profiles is None:
         profiles = ["px4"]
     # px4-uorb: the px4 profile's services, the bridge on PX4's Zenoh module instead of MAVLink
