@@ -28,6 +28,7 @@ TOOLS: dict[str, tuple[str, str]] = {
     "router": ("services.tools", "run a Zenoh router (Python; no zenohd needed) for client-mode services"),
     "credentials": ("services.tools", "make a deployment's Zenoh credentials (one identity per service)"),
     "plot": ("services.tools", "redraw flight.png from a recording.mcap"),
+    "layout": ("services.tools", "write a Foxglove layout (the pilot's plots) for a vehicle's recordings"),
 }
 ALIASES = {"bridge": "px4_bridge"}
 

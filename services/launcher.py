@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import difflib
 import os
 import re
 import selectors
@@ -353,12 +354,44 @@ def apply_service_args(services: list[LocalService], pairs: list[str]) -> list[L
     return services
 
 
-def parse_env_pairs(pairs: list[str]) -> dict[str, str]:
+def known_env(doc: dict[str, Any]) -> set[str]:
+    """Every FLIGHTSTACK_ variable the stack reads: the runtime's, and those compose.yaml
+    interpolates (``${FLIGHTSTACK_SEED:-1}``), and the PX4 SITL locator."""
+    from services.px4_sitl import ENV_VAR as PX4_SITL_VAR
+    from services.runtime.config import ENV_PREFIX, RUNTIME_ENV
+
+    found: set[str] = set()
+
+    def walk(node: Any) -> None:
+        if isinstance(node, str):
+            found.update(m.group(1) for m in _VAR.finditer(node))
+        elif isinstance(node, dict):
+            for k, v in node.items():
+                walk(k)
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(doc)
+    return {ENV_PREFIX + v for v in RUNTIME_ENV} | {PX4_SITL_VAR} | {v for v in found if v.startswith(ENV_PREFIX)}
+
+
+def parse_env_pairs(pairs: list[str], known: set[str] | None = None) -> dict[str, str]:
+    """``--env KEY=VALUE`` pairs. With ``known``: a FLIGHTSTACK_ key not among them is refused (a
+    typo would otherwise be ignored by every service and the flight fly without it)."""
+    from services.runtime.config import ENV_PREFIX
+
     env = {}
     for pair in pairs:
         k, sep, v = pair.partition("=")
         if not sep or not k:
             raise ComposeError(f"--env {pair!r} is not KEY=VALUE")
+        if known is not None and k.startswith(ENV_PREFIX) and k not in known:
+            close = difflib.get_close_matches(k, known, n=1)
+            raise ComposeError(f"--env {k}: no part of the stack reads it"
+                               + (f" (did you mean {close[0]}?)" if close else "")
+                               + f"; the stack's variables are {', '.join(sorted(known))}")
         env[k] = v
     return env
 
@@ -395,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         services = apply_service_args(select(load_compose(args.compose), args.profile, args.only), args.service_args)
-        env = parse_env_pairs(args.env)
+        env = parse_env_pairs(args.env, known_env(load_compose(args.compose)))
     except ComposeError as exc:
         print(f"flightstack up: {exc}", file=sys.stderr)
         return 2

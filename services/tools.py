@@ -12,53 +12,82 @@ from pathlib import Path
 from schemas import keys
 from schemas.jsonschema import write_all
 from schemas.messages import VehicleCommandRequest
+from services.cli import SERVICES
+from services.px4_modes import SET_MODE_NAMES
 from services.runtime import ConfigError, QueryError, Service, add_runtime_args, build_config, security
 
 
-def _keys(argv: list[str]) -> int:
+def _keys_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="flightstack keys",
                                 description="Print the Zenoh key table: each key's schema, owners (the only "
-                                "identities allowed to publish or answer on it), readers and rate.")
+                                "identities allowed to publish or answer on it), readers and rate (Hz).")
     p.add_argument("--vehicle", default="<vehicle>", help="vehicle id to fill in (default: a placeholder)")
     p.add_argument("--markdown", action="store_true", help="as the README's markdown table")
+    return p
+
+
+def _keys(argv: list[str]) -> int:
+    p = _keys_parser()
     args = p.parse_args(argv)
     try:
+        if args.vehicle != "<vehicle>":
+            keys.vehicle_prefix(args.vehicle)  # a key segment: no '/', '*' or spaces
         print(keys.markdown_table(args.vehicle) if args.markdown else keys.text_table(args.vehicle))
     except ValueError as exc:
         p.error(str(exc))
     return 0
 
 
-def _schemas(argv: list[str]) -> int:
+def _schemas_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="flightstack schemas",
-                                description="Write the JSON Schema of every message to a folder.")
-    p.add_argument("folder", type=Path, nargs="?", default=Path("out/schemas"))
-    args = p.parse_args(argv)
+                                description="Write the JSON Schema of every message to a folder (strict JSON; "
+                                "units in the field names: _m, _m_s, _rad, _us, ...).")
+    p.add_argument("folder", type=Path, nargs="?", default=Path("out/schemas"),
+                   help="folder to write <Message>.json into (default out/schemas)")
+    return p
+
+
+def _schemas(argv: list[str]) -> int:
+    args = _schemas_parser().parse_args(argv)
     for path in write_all(args.folder):
         print(path)
     return 0
 
 
-def _session(prog: str, argv: list[str], description: str, extra) -> tuple[argparse.Namespace, Service]:
+def _session_parser(prog: str, description: str, extra) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description=description)
     extra(p)
     add_runtime_args(p)
-    args = p.parse_args(argv)
+    return p
+
+
+def _session(prog: str, argv: list[str], description: str, extra) -> tuple[argparse.Namespace, Service]:
+    args = _session_parser(prog, description, extra).parse_args(argv)
     if args.log_level is None:
         args.log_level = "WARNING"
     return args, Service(prog.replace(" ", "-"), build_config(prog.replace(" ", "-"), args),
                          install_signal_handlers=False)
 
 
-def _status(argv: list[str]) -> int:
-    def extra(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--wait-alive", action="append", metavar="SERVICE",
-                       help="exit 0 once these services are alive, 1 on timeout (a healthcheck)")
-        p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait (default 5)")
+# the services a liveliness token can name (flightstack status --wait-alive)
+KNOWN_SERVICES = tuple(SERVICES)
+STATUS_DESCRIPTION = "Show which services are alive and what the vehicle is doing."
 
+
+def _status_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--wait-alive", action="append", metavar="SERVICE",
+                   help=f"exit 0 once these services are alive, 1 on timeout (a healthcheck); "
+                   f"one of {', '.join(KNOWN_SERVICES)} (repeatable)")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait (default 5)")
+
+
+def _status(argv: list[str]) -> int:
     try:
-        args, svc = _session("flightstack status", argv,
-                             "Show which services are alive and what the vehicle is doing.", extra)
+        args, svc = _session("flightstack status", argv, STATUS_DESCRIPTION, _status_args)
+        unknown = set(args.wait_alive or []) - set(KNOWN_SERVICES)
+        if unknown:  # a typo would otherwise wait out the timeout and report it "not alive"
+            raise ConfigError(f"--wait-alive: unknown service {', '.join(sorted(unknown))}; the services are "
+                              f"{', '.join(KNOWN_SERVICES)}")
     except ConfigError as exc:
         print(f"flightstack status: {exc}", file=sys.stderr)
         return 2
@@ -106,25 +135,32 @@ def _status(argv: list[str]) -> int:
     return 0
 
 
-def _cmd(argv: list[str]) -> int:
-    def extra(p: argparse.ArgumentParser) -> None:
-        p.add_argument("command", choices=["arm", "disarm", "set_mode", "land", "get_param", "set_param"])
-        p.add_argument("value", nargs="*", help="mode name for set_mode; NAME [VALUE] for params")
-        p.add_argument("--force", action="store_true", help="force arm/disarm (PX4's 21196)")
-        p.add_argument("--in-air", action="store_true",
-                       help="allow a forced disarm while PX4 is not landed (the vehicle falls); operator only")
-        p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for PX4's verdict (default 5)")
+CMD_DESCRIPTION = "Send one vehicle command through the bridge."
 
+
+def _cmd_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("command", choices=["arm", "disarm", "set_mode", "land", "get_param", "set_param"])
+    p.add_argument("value", nargs="*", help=f"mode name for set_mode ({', '.join(SET_MODE_NAMES)}); "
+                   "NAME [VALUE] for params (VALUE in the parameter's own unit)")
+    p.add_argument("--force", action="store_true", help="force arm/disarm (PX4's 21196)")
+    p.add_argument("--in-air", action="store_true",
+                   help="allow a forced disarm while PX4 is not landed (the vehicle falls); operator only")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                   help="seconds to wait for PX4's verdict (default 5)")
+
+
+def _cmd(argv: list[str]) -> int:
     try:
-        args, svc = _session("flightstack cmd", argv, "Send one vehicle command through the bridge.", extra)
+        args, svc = _session("flightstack cmd", argv, CMD_DESCRIPTION, _cmd_args)
     except ConfigError as exc:
         print(f"flightstack cmd: {exc}", file=sys.stderr)
         return 2
     req = VehicleCommandRequest(command=args.command, force=args.force, in_air=args.in_air, timeout_s=args.timeout,
                                 requester=f"flightstack cmd (pid {os.getpid()})")
     if args.command == "set_mode":
-        if len(args.value) != 1:
-            print("flightstack cmd: set_mode needs one mode name, e.g. OFFBOARD", file=sys.stderr)
+        if len(args.value) != 1 or args.value[0].upper() not in SET_MODE_NAMES:
+            print(f"flightstack cmd: set_mode needs one mode name, one of {', '.join(SET_MODE_NAMES)}",
+                  file=sys.stderr)
             return 2
         req.mode = args.value[0].upper()
     elif args.command in ("get_param", "set_param"):
@@ -152,8 +188,7 @@ def _cmd(argv: list[str]) -> int:
     return 0 if res.ok else 1
 
 
-def _router(argv: list[str]) -> int:
-    """A Zenoh router in Python (no zenohd binary exists on PyPI or in Debian)."""
+def _router_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="flightstack router",
         description="Run a Zenoh router (a Python session in mode 'router'). Services then join it with "
@@ -167,7 +202,12 @@ def _router(argv: list[str]) -> int:
                    help="the deployment's credentials: mutual TLS, and the router enforces the access control "
                    "(default: FLIGHTSTACK_CREDENTIALS, else an open router)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
-    args = p.parse_args(argv)
+    return p
+
+
+def _router(argv: list[str]) -> int:
+    """A Zenoh router in Python (no zenohd binary exists on PyPI or in Debian)."""
+    args = _router_parser().parse_args(argv)
     credentials = args.credentials or os.environ.get("FLIGHTSTACK_CREDENTIALS", "")
     env = {"FLIGHTSTACK_CREDENTIALS": credentials, "FLIGHTSTACK_ZENOH_MODE": "router",
            "FLIGHTSTACK_ZENOH_LISTEN": ",".join(args.listen or ["tcp/0.0.0.0:7447"]),
@@ -182,7 +222,7 @@ def _router(argv: list[str]) -> int:
     return 0
 
 
-def _credentials(argv: list[str]) -> int:
+def _credentials_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="flightstack credentials",
         description="Make a deployment's Zenoh credentials: a certificate authority and one certificate per "
@@ -193,7 +233,11 @@ def _credentials(argv: list[str]) -> int:
     p.add_argument("--overwrite", action="store_true", help="replace existing credentials (every node must restart)")
     p.add_argument("--print-acl", action="store_true",
                    help="print the access-control policy (json) to give a Zenoh router of the deployment")
-    args = p.parse_args(argv)
+    return p
+
+
+def _credentials(argv: list[str]) -> int:
+    args = _credentials_parser().parse_args(argv)
     if args.print_acl:
         print(json.dumps(security.access_control(), indent=2))
         return 0
@@ -207,14 +251,18 @@ def _credentials(argv: list[str]) -> int:
     return 0
 
 
-def _plot(argv: list[str]) -> int:
+def _plot_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="flightstack plot",
                                 description="Redraw a flight's plot (altitude m, vertical speed m/s, thrust 0..1, the "
                                 "loop's latency ms, PX4 mode and phase; time in s) from any recording.mcap.")
     p.add_argument("recording", type=Path, help="a recording.mcap (flightstack sitl, flightstack recorder)")
     p.add_argument("--output", type=Path, help="the PNG to write (default: flight.png beside the recording)")
     p.add_argument("--vehicle", default="1", help="vehicle id whose keys to plot (default 1)")
-    args = p.parse_args(argv)
+    return p
+
+
+def _plot(argv: list[str]) -> int:
+    args = _plot_parser().parse_args(argv)
     from mcap.exceptions import McapError
 
     from services.sitl.plot import plot_flight
@@ -234,7 +282,51 @@ def _plot(argv: list[str]) -> int:
     return 0
 
 
+def _layout_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="flightstack layout",
+        description="Write a Foxglove layout for a vehicle's recordings: altitude (m, up), vertical speed (m/s), "
+        "thrust (0..1), roll and pitch (deg), PX4 mode and controller phase, the loop's latency (us), on the "
+        "recording's named fields. In Foxglove: open recording.mcap, then Layouts -> Import from file.")
+    p.add_argument("--vehicle", default="1", help="vehicle id whose keys the plots read (default 1)")
+    p.add_argument("--output", type=Path, help="the JSON file to write (default: print it)")
+    return p
+
+
+def _layout(argv: list[str]) -> int:
+    p = _layout_parser()
+    args = p.parse_args(argv)
+    from services.recorder import foxglove
+
+    try:
+        text = json.dumps(foxglove.layout(args.vehicle), indent=2) + "\n"
+    except ValueError as exc:
+        p.error(str(exc))
+    if args.output is None:
+        sys.stdout.write(text)
+        return 0
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(text)
+    print(args.output)
+    return 0
+
+
+# tool -> (its argument parser, its main): the parsers are also read by tests (every option's unit)
+TOOLS = {
+    "keys": (_keys_parser, _keys),
+    "schemas": (_schemas_parser, _schemas),
+    "status": (lambda: _session_parser("flightstack status", STATUS_DESCRIPTION, _status_args), _status),
+    "cmd": (lambda: _session_parser("flightstack cmd", CMD_DESCRIPTION, _cmd_args), _cmd),
+    "router": (_router_parser, _router),
+    "credentials": (_credentials_parser, _credentials),
+    "plot": (_plot_parser, _plot),
+    "layout": (_layout_parser, _layout),
+}
+
+
+def build_parser(tool: str) -> argparse.ArgumentParser:
+    return TOOLS[tool][0]()
+
+
 def main(tool: str, argv: list[str]) -> int:
-    tools = {"keys": _keys, "schemas": _schemas, "status": _status, "cmd": _cmd, "router": _router,
-             "credentials": _credentials, "plot": _plot}
-    return tools[tool](argv)
+    return TOOLS[tool][1](argv)

@@ -9,7 +9,14 @@ import pytest
 
 from services.controller.altitude import AltitudeGains
 from services.controller.config import build_parser, config_from_args, load_parameters
-from services.controller.mission import MissionError, Step, load_mission, mission_from_dict, simple_mission
+from services.controller.mission import (
+    MissionError,
+    Step,
+    load_mission,
+    mission_from_dict,
+    shipped_missions,
+    simple_mission,
+)
 from services.controller.sequencer_config import SequencerConfig
 from services.runtime import ConfigError
 
@@ -67,8 +74,9 @@ def test_bad_missions_name_the_problem(doc, message):
 
 
 def test_bad_files(tmp_path):
-    with pytest.raises(MissionError, match="does not exist"):
+    with pytest.raises(MissionError, match="no such file, nor a shipped mission") as exc:
         load_mission(tmp_path / "nope.toml")
+    assert "the shipped missions are hover, quality, sitl, steps" in str(exc.value)
     bad = tmp_path / "bad.toml"
     bad.write_text("steps = [")
     with pytest.raises(MissionError, match="does not parse"):
@@ -80,6 +88,15 @@ def test_bad_files(tmp_path):
     as_json = tmp_path / "m.json"  # every settings file may be JSON too
     as_json.write_text('{"steps": [{"takeoff": 2.0}, {"hold": 1.0}, {"land": true}]}')
     assert [s.kind for s in load_mission(as_json).steps] == ["takeoff", "hold", "land"]
+
+
+def test_shipped_missions_by_name():
+    shipped = shipped_missions()
+    assert {"hover", "steps", "sitl"} <= set(shipped)
+    for name, path in shipped.items():  # each one loads, by name as by path
+        assert load_mission(name) == load_mission(path)
+    with pytest.raises(MissionError, match="the shipped missions are"):
+        load_mission("step")  # a typo is refused, never another mission
 
 
 def test_land_is_appended_and_max_altitude_enforced():

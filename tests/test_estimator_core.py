@@ -556,6 +556,28 @@ def test_default_altimeter_reset_causes_no_jump(flying):
         e.imu(t, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
     assert e.state()[Z] == pytest.approx(z_before - 1.0, abs=0.05)
 
+def test_default_altimeter_reset_whose_step_lands_one_sample_late_causes_no_jump():
+    """PX4 averages baro samples over its publication interval: the first sample with the new
+    calibration_count may still carry mostly the old offset and the step arrive a sample later
+    (seen on PX4 SIH over uORB: count 0 -> 1, then -0.7 m). Both are re-referenced, not fused."""
+    e = airborne(make_ekf("default"))
+    e.altimeter(1, -2.0)
+    t, _ = feed_static(e, 5.0, z=-2.0)
+    z_before = e.state()[Z]
+    r = random.Random(4)
+    zs = []
+    for k in range(750):
+        t += 4000
+        if k % 25 == 0:  # 10 Hz, as vehicle_air_data
+            n = k // 25
+            z_alt = -2.0 if n == 0 else -2.0 - 0.1 if n == 1 else -2.0 - 0.7  # a mixed sample, then the step
+            e.altimeter(t, z_alt + r.gauss(0, 0.01), 0 if n == 0 else 1)
+        e.imu(t, 0.0, 0.0, -G, 0.0, 0.0, 0.0, DT, DT)
+        zs.append(e.state()[Z])
+    assert e.alt_resets == 1
+    assert max(abs(z - z_before) for z in zs) < 0.02
+
+
 def test_seed_ignores_resets_and_jumps():
     e = make_ekf("seed")
     e.altimeter(1, -2.0)

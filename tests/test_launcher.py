@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import sys
 import time
@@ -52,6 +53,35 @@ def test_an_unknown_profile_is_refused_with_the_known_ones(tmp_path):
     err = run.output()
     assert "unknown profile px4-uorbb; the profiles are px4, px4-uorb, sim" in err, err
     assert not out.exists()
+
+
+def test_an_unknown_stack_variable_is_refused_with_the_known_ones(tmp_path):
+    known = launcher.known_env(launcher.load_compose(ROOT / "compose.yaml"))
+    assert launcher.parse_env_pairs(["FLIGHTSTACK_SEED=3", "PYTHONFAULTHANDLER=1"], known) == {
+        "FLIGHTSTACK_SEED": "3", "PYTHONFAULTHANDLER": "1"}  # other variables are the user's business
+    with pytest.raises(launcher.ComposeError, match=r"FLIGHTSTACK_RT_PRIORTY: no part of the stack reads it "
+                       r"\(did you mean FLIGHTSTACK_RT_PRIORITY\?\)"):
+        launcher.parse_env_pairs(["FLIGHTSTACK_RT_PRIORTY=5"], known)
+    # flightstack sitl refuses it before anything starts
+    out = tmp_path / "flight"
+    run = ServiceProcess([sys.executable, "-m", "services.cli", "sitl", "--env", "FLIGHTSTACK_SED=2", "--output",
+                          str(out)], stack_env(free_port_base()), "sitl")
+    assert run.proc.wait(30) == 2
+    assert "did you mean FLIGHTSTACK_SEED?" in run.output()
+    assert not out.exists()
+
+
+def test_every_stack_variable_in_the_source_is_a_known_one():
+    """The list --env checks against is complete: every FLIGHTSTACK_ name the code, compose.yaml
+    or a service reads is in it (a new variable fails here until known_env has it)."""
+    known = launcher.known_env(launcher.load_compose(ROOT / "compose.yaml"))
+    names = set()
+    for path in [ROOT / "compose.yaml", *sorted((ROOT / "services").rglob("*.py"))]:
+        names |= set(re.findall(r"FLIGHTSTACK_[A-Z][A-Z0-9_]*[A-Z0-9]", path.read_text()))
+    names |= {f"FLIGHTSTACK_{v}" for v in re.findall(r'pick\("\w+", "([A-Z_]+)"\)',
+                                                     (ROOT / "services/runtime/config.py").read_text())}
+    assert names - known == set()
+    assert len(known) >= 20
 
 
 def test_project_compose_runs_only_real_entry_points():

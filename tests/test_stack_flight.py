@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from netns import Hosts, available, up_on_hosts
 from px4_support import free_instances
-from recording_check import validate_recording
+from recording_check import layout_values, validate_recording
 
 from harness.processes import ServiceProcess, free_port_base, stack_env
 from schemas import keys
@@ -100,6 +100,14 @@ def test_make_sitl_flight_meets_its_checks(tmp_path):
                              str(tmp_path / "replot.png")], stack_env(free_port_base()), "plot")
     assert replot.proc.wait(60) == 0, replot.output()
     assert (tmp_path / "replot.png").stat().st_size > 20_000
+    # the shipped Foxglove layout, written by the CLI: every plot and state row drawn from this
+    # recording (PX4 SIH's truth aside: the sim's is on sim/ground_truth)
+    layout = ServiceProcess([sys.executable, "-m", "services.cli", "layout", "--output", str(tmp_path / "layout.json")],
+                            stack_env(free_port_base()), "layout")
+    assert layout.proc.wait(60) == 0, layout.output()
+    drawn = layout_values(out / "recording.mcap", json.loads((tmp_path / "layout.json").read_text()))
+    empty = [p for p, n in drawn.items() if n == 0 and not p.startswith(keys.PX4_GROUND_TRUTH.key("1"))]
+    assert not empty, f"layout paths with nothing to draw in a make-sitl recording: {empty}"
     assert summary["versions"]["eclipse-zenoh"]
 
 

@@ -14,7 +14,14 @@ from typing import Any
 from services import settings
 from services.controller.actions import SETPOINT_KINDS
 from services.controller.altitude import AltitudeGains, HorizontalGains
-from services.controller.mission import MAX_ALTITUDE_M, Mission, MissionError, load_mission, simple_mission
+from services.controller.mission import (
+    MAX_ALTITUDE_M,
+    Mission,
+    MissionError,
+    load_mission,
+    shipped_missions,
+    simple_mission,
+)
 from services.controller.sequencer_config import SequencerConfig
 from services.runtime import ConfigError, RuntimeConfig, add_runtime_args, build_config
 
@@ -97,7 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     m = p.add_argument_group("mission (a file, or the flags below)")
-    m.add_argument("--mission", metavar="FILE", help="mission file (.toml, .yaml, .json); overrides the flags below")
+    m.add_argument("--mission", metavar="FILE|NAME",
+                   help="mission file (.toml, .yaml, .json; altitudes in m, durations in s) or a shipped mission "
+                        f"({', '.join(shipped_missions())}); overrides the flags below")
     m.add_argument("--takeoff-alt", type=float, default=2.0, metavar="M",
                    help="take-off altitude above the take-off point, m (default 2)")
     m.add_argument("--hold", type=float, default=5.0, metavar="S", help="hold after take-off, s (default 5)")

@@ -154,9 +154,32 @@ def mission_from_dict(doc: Any, max_altitude_m: float = MAX_ALTITUDE_M) -> Missi
     return Mission(steps=validate_steps(steps), name=name, position_hold=position_hold)
 
 
-def load_mission(path: str | Path, max_altitude_m: float = MAX_ALTITUDE_M) -> Mission:
-    """A mission from a .toml, .yaml/.yml or .json file. Raises MissionError naming the problem."""
+# the missions the project ships: ``--mission steps`` names services/controller/missions/steps.yaml
+SHIPPED_MISSIONS_DIR = Path(__file__).resolve().parent / "missions"
+MISSION_SUFFIXES = (".toml", ".yaml", ".yml", ".json")
+
+
+def shipped_missions() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(SHIPPED_MISSIONS_DIR.iterdir()) if p.suffix in MISSION_SUFFIXES}
+
+
+def resolve_mission(path: str | Path) -> Path:
+    """A mission file: a path, or the name of a shipped mission. Raises MissionError listing the
+    shipped ones when it is neither (never another mission than the one asked for)."""
     p = Path(path)
+    if p.is_file():
+        return p
+    shipped = shipped_missions()
+    if p.suffix == "" and p.parent == Path(".") and p.name in shipped:
+        return shipped[p.name]
+    raise MissionError(f"mission {str(path)!r}: no such file, nor a shipped mission; the shipped missions are "
+                       f"{', '.join(shipped)} ({SHIPPED_MISSIONS_DIR}), or give a .toml, .yaml or .json file")
+
+
+def load_mission(path: str | Path, max_altitude_m: float = MAX_ALTITUDE_M) -> Mission:
+    """A mission from a .toml, .yaml/.yml or .json file, or a shipped mission's name. Raises
+    MissionError naming the problem."""
+    p = resolve_mission(path)
     doc = settings.read_table(p, "mission file", error=MissionError)
     try:
         return mission_from_dict(doc, max_altitude_m)

@@ -172,15 +172,17 @@ def build_parser() -> argparse.ArgumentParser:
     gate.add_argument("--setpoint-future-skew-ms", type=float, default=G.future_skew_s * 1000,
                       help="setpoints stamped further ahead of our clock are rejected")
     gate.add_argument("--quaternion-tolerance", type=float, default=G.quaternion_tolerance,
-                      help="|1-|q|| up to this is normalised and sent, beyond it rejected")
-    gate.add_argument("--max-body-rate-rad-s", type=float, default=G.max_body_rate_rad_s)
-    gate.add_argument("--max-speed-m-s", type=float, default=G.max_speed_m_s)
+                      help="|1-|q|| (unitless) up to this is normalised and sent, beyond it rejected")
+    gate.add_argument("--max-body-rate-rad-s", type=float, default=G.max_body_rate_rad_s,
+                      help="a body-rate setpoint component above this, rad/s, is rejected")
+    gate.add_argument("--max-speed-m-s", type=float, default=G.max_speed_m_s,
+                      help="a velocity setpoint component above this, m/s, is rejected")
     gate.add_argument("--setpoint-handover-ms", type=float, default=G.handover_s * 1000,
                       help="another setpoint source may take the vehicle once the holder has had nothing "
                            "forwarded for this long")
     cmd = p.add_argument_group("vehicle commands")
     cmd.add_argument("--command-attempts", type=int, default=B["command_attempts"],
-                     help="sends of a command before it times out")
+                     help="number of sends of a command (1..10) before it times out")
     cmd.add_argument("--no-confirm-heartbeat", action="store_true",
                      help="do not confirm accepted arm/mode/land commands in the next HEARTBEAT")
     dev = p.add_argument_group("instrumentation")

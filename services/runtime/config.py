@@ -48,6 +48,10 @@ from services.runtime import security
 from services.settings import ConfigError
 
 ENV_PREFIX = "FLIGHTSTACK_"
+# the FLIGHTSTACK_<NAME> variables build_config reads (the table above, and FLIGHTSTACK_RT_PRIORITY)
+RUNTIME_ENV = ("VEHICLE", "ZENOH_CONFIG", "ZENOH_MODE", "ZENOH_CONNECT", "ZENOH_LISTEN", "ZENOH_PORT_BASE",
+               "ZENOH_MESH_HOST", "ZENOH_MESH_PEERS", "CREDENTIALS", "IDENTITY", "LOG_LEVEL", "LOG_FORMAT",
+               "RT_PRIORITY")
 DEFAULT_PORT_BASE = 7450
 # Offsets of each service's listen port in the default loopback mesh (port_base + offset).
 MESH_OFFSETS: dict[str, int] = {
@@ -212,6 +216,7 @@ def build_config(
     a = vars(args) if args is not None else {}
 
     def pick(flag: str, var: str) -> Any:
+        assert var in RUNTIME_ENV, var  # the list that `--env` of flightstack up/sitl checks against
         if a.get(flag) is not None:
             return a[flag]
         return env.get(ENV_PREFIX + var)

@@ -103,7 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     out = sys.stdout
     profiles = args.profile
     try:
-        known = launcher.profiles_of(launcher.load_compose(args.compose)) | {"px4-uorb"}
+        compose = launcher.load_compose(args.compose)
+        known = launcher.profiles_of(compose) | {"px4-uorb"}
+        extra_env = launcher.parse_env_pairs(args.env, launcher.known_env(compose))
     except launcher.ComposeError as exc:
         print(f"flightstack sitl: {exc}", file=sys.stderr)
         return 2
@@ -138,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
                    FLIGHTSTACK_INSTANCE=str(instance),
                    FLIGHTSTACK_MAVLINK_API_PORT=str(px4_sitl.api_port_remote(instance)),
                    FLIGHTSTACK_SEED=str(args.seed))
-        env.update(launcher.parse_env_pairs(args.env))
+        env.update(extra_env)
         if args.port_base:
             env["FLIGHTSTACK_ZENOH_PORT_BASE"] = str(args.port_base)
         uorb_locator = ""
@@ -148,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             uorb_locator = f"tcp/127.0.0.1:{base + UORB_PORT_OFFSET}"
             env["FLIGHTSTACK_PX4_UORB"] = uorb_locator
         env["FLIGHTSTACK_CREDENTIALS"] = str(_credentials(args.credentials, flight_dir))
-        services = launcher.select(launcher.load_compose(args.compose), profiles, None)
+        services = launcher.select(compose, profiles, None)
         services = launcher.apply_service_args(services, args.service_args)
         conf = build_config("flightstack-sitl", env={**os.environ, **env, "FLIGHTSTACK_LOG_LEVEL": "WARNING"})
     except (launcher.ComposeError, ConfigError, security.CredentialsError) as exc:
