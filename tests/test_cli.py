@@ -13,8 +13,8 @@ from services import cli, tools
 
 # a unit in the help text or metavar ("rad/s", "0..1", "seconds", "Hz"), or in the option's own
 # name (--link-timeout-s), or a word that says what a unitless number counts
-UNIT_WORD = re.compile(r"(?<![\w/])(s|ms|us|µs|m|m/s|Hz|deg|rad|rad/s|seconds|0\.\.1|unitless|number of|port|id|retries|"
-                       r"baud|scale|priority|seed|instance)(?![\w/])", re.I)
+UNIT_WORD = re.compile(r"(?<![\w/])(s|ms|us|µs|m|m/s|Hz|deg|rad|rad/s|seconds|0\.\.1|unitless|number of|port|id|"
+                       r"retries|baud|scale|priority|seed|instance)(?![\w/])", re.I)
 UNIT_SUFFIX = re.compile(r"_(s|ms|us|hz|m|deg|rad_s|m_s)$")
 
 

@@ -42,7 +42,9 @@ def _leaf_types(doc: dict, parts: list[str | int]) -> set[str]:
     node = _resolve(doc, node)
     types = node.get("type", [])
     if "anyOf" in node:
-        types = [t for n in node["anyOf"] for t in ([n["type"]] if isinstance(n.get("type"), str) else n.get("type", []))]
+        types = []
+        for n in node["anyOf"]:
+            types += [n["type"]] if isinstance(n.get("type"), str) else n.get("type", [])
     return {types} if isinstance(types, str) else set(types)
 
 

@@ -112,7 +112,7 @@ def layout(vehicle: str = "1") -> dict:
     keys.vehicle_prefix(vehicle)  # raises ValueError on an id that is not a key segment
     ids = [f"{p.kind}!flightstack{i}" for i, p in enumerate(PANELS)]
     return {
-        "configById": {pid: _panel_config(p, vehicle) for pid, p in zip(ids, PANELS)},
+        "configById": {pid: _panel_config(p, vehicle) for pid, p in zip(ids, PANELS, strict=True)},
         "globalVariables": {},
         "userNodes": {},
         "playbackConfig": {"speed": 1.0},
