@@ -18,6 +18,7 @@ import math
 import sys
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from schemas import keys
@@ -47,10 +48,32 @@ def _rmse(t_est, v_est, t_truth, v_truth, mask_t, mask) -> dict:
             "n": int(e.size)}
 
 
+def inject_baro_reset(baro: list, truth: list, after_takeoff_s: float, step_m: float) -> list:
+    """The barometer samples as if PX4 had recalibrated it ``after_takeoff_s`` after the take-off
+    (truth leaves the ground): the reset counter moves on one sample, which still carries a tenth
+    of the step (PX4 averages its samples over a publication interval), the following ones the
+    whole step (as PX4 SIH over uORB did in a CI flight)."""
+    up = next((g.t_us for g in truth if not g.on_ground and g.position_ned_m[2] < -0.05), None)
+    if up is None:
+        raise SystemExit("replay_estimator: --baro-reset: the recording never leaves the ground")
+    at = up + int(after_takeoff_s * 1e6)
+    out, first = [], True
+    for m in baro:
+        if m.t_us >= at:
+            out.append(msgspec.structs.replace(m, z_ned_m=m.z_ned_m + (0.1 if first else 1.0) * step_m,
+                                               reset_counter=(m.reset_counter + 1) & 0xFF))
+            first = False
+        else:
+            out.append(m)
+    return out
+
+
 def replay(path: Path, vehicle: str = "1", model: str = "default", altimeter: str = "baro",
-           params: dict | None = None) -> dict:
+           params: dict | None = None, baro_reset: tuple[float, float] | None = None) -> dict:
     rec = read_mcap(path)
     truth_key, truth = _truth(rec, vehicle)
+    if baro_reset is not None:
+        rec[keys.BARO.key(vehicle)] = inject_baro_reset(rec.get(keys.BARO.key(vehicle), []), truth, *baro_reset)
     conf = build_estimator_config(model=model, altimeter=altimeter, params=params or {})
     ekf = make_ekf(conf.model, conf.params)
     clock = convert.Px4Clock()
@@ -129,11 +152,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default="default", choices=("default", "seed"))
     ap.add_argument("--altimeter", default="baro", choices=("baro", "local_position"))
     ap.add_argument("--param", action="append", metavar="NAME=VALUE", help="estimator parameter override")
+    ap.add_argument("--baro-reset", metavar="T_S:STEP_M",
+                    help="replay as if PX4 recalibrated its barometer T_S s after take-off by STEP_M m (its "
+                    "reset counter moving one sample before the step shows), e.g. 0.9:-0.7")
     args = ap.parse_args(argv)
+    baro_reset = None
+    if args.baro_reset:
+        try:
+            t_s, step_m = (float(v) for v in args.baro_reset.split(":"))
+        except ValueError:
+            ap.error(f"--baro-reset {args.baro_reset!r} is not T_S:STEP_M (two numbers)")
+        baro_reset = (t_s, step_m)
     if not args.recording.is_file():
         print(f"replay_estimator: {args.recording}: no such file", file=sys.stderr)
         return 2
-    res = replay(args.recording, args.vehicle, args.model, args.altimeter, parse_param_assignments(args.param))
+    res = replay(args.recording, args.vehicle, args.model, args.altimeter, parse_param_assignments(args.param),
+                 baro_reset)
     print(json.dumps(res, indent=2))
     return 0
 

@@ -104,8 +104,15 @@ class VerticalParams:
     # this window re-learn the altimeter's offset and none moves the height: PX4 announces the new
     # calibration a sample or two before its pressure altitude shows it, so the samples of the
     # first alt_reset_skip_s only follow the newest reading, and the offset is the mean of the rest
-    # (a step of any size, within the gate or beyond it, never becomes height)
-    alt_reset_window_s: float = 1.0
+    # (a step of any size, within the gate or beyond it, never becomes height). The window stays
+    # short: the height coasts on the model meanwhile, and a reset in the take-off transient learnt
+    # the model's drift over a 1 s window into the offset for the rest of the flight (a CI flight
+    # on PX4 over uORB held 6 cm off); after it the altimeter is fused again with the offset's
+    # variance still wide, so the filter shares the next innovations between offset and height.
+    # Replayed on three real-PX4 recordings with a 0.7 m recalibration injected 0.3-15 s after
+    # take-off (bench/replay_estimator.py --baro-reset), z RMSE 0.044/0.060/0.061 m -> 0.044/
+    # 0.049/0.050 m for 1.0 -> 0.35 s
+    alt_reset_window_s: float = 0.35
     alt_reset_skip_s: float = 0.3
     ground_z_meas_m: float = 0.005
     ground_vz_meas_m_s: float = 0.01
