@@ -32,6 +32,14 @@ from services.sitl import report
 from services.sitl.analysis import Goals
 from services.sitl.progress import Progress, Tee
 
+# PX4 parameters of the SITL boots this flight starts (build folders; a launcher boots PX4 stock).
+# SENS_BAR_AUTOCAL 0: PX4 moves its barometer onto the GNSS altitude once, some seconds after boot
+# (SIH: 0.5-0.7 m). A vehicle in the field flies minutes after boot; a SITL flight arms ~4 s after
+# it, so that step landed in the take-off in 2 of 4 uORB flights here (PX4 uptime 5.2 s, 0.6 s
+# after take-off) and held the height 6 cm off for the flight. The estimator's handling of a
+# recalibration in flight is exercised by its tests and by bench/replay_estimator.py --baro-reset.
+SITL_PX4_PARAMS = {"SENS_BAR_AUTOCAL": 0}
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -171,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             return None
         out.write(f"starting PX4 SITL instance {instance} from {install}\n")
         out.flush()
-        proc = px4_sitl.start(install, instance)
+        proc = px4_sitl.start(install, instance, params=SITL_PX4_PARAMS)
         out.write(f"PX4 SITL instance {instance} up in {proc.boot_s:.1f} s (pid {proc.pid}, log {proc.log_path})\n")
         return proc
 
