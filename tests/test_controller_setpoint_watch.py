@@ -70,3 +70,18 @@ def test_forget_starts_the_window_over():
     w.forget()
     w.on_status(1.2, st, sent=600)
     assert w.problem(st) == ""
+
+
+def test_the_answer_kept_between_statuses_follows_each_new_status_and_forget():
+    """problem() is asked per estimate and kept per status: a new status or forget() judges afresh."""
+    w = SetpointWatch(ME, window_s=1.0)
+    for i in range(12):
+        st = _status(fwd=50 * i, rej=0)
+        w.on_status(i * 0.1, st, sent=50 * i)
+    assert w.problem(st) == "" and w.problem(st) == ""
+    for i in range(12, 24):  # from here on every setpoint is refused
+        st = _status(fwd=550, rej=50 * (i - 11), last="stale")
+        w.on_status(i * 0.1, st, sent=50 * i)
+    assert w.problem(st).startswith("the bridge refused 500 of our setpoints"), w.problem(st)
+    w.forget()
+    assert w.problem(st) == ""  # nothing to judge until new statuses arrive

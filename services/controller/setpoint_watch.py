@@ -36,6 +36,9 @@ class SetpointWatch:
         self.window_s = window_s
         self.mine: SetpointSourceStats | None = None  # our line in the newest status
         self._books: deque[tuple[float, int, int, int]] = deque(maxlen=256)  # (t, sent, forwarded, refused)
+        # problem() is asked on every estimate (250 Hz) but changes only with a status: its answer is
+        # kept until the next status (or forget()) and asked again only for another status object
+        self._answer: tuple[VehicleStatus | None, str] | None = None
 
     def on_status(self, now: float, status: VehicleStatus, sent: int) -> None:
         """A vehicle status; ``sent``: setpoints we have published so far."""
@@ -44,20 +47,28 @@ class SetpointWatch:
         self.mine = next((x for x in status.setpoint_sources if x.source == self.source), None)
         fwd, rej = (self.mine.forwarded, self.mine.rejected) if self.mine is not None else (0, 0)
         self._books.append((now, sent, fwd, rej))
+        self._answer = None
 
     def forget(self) -> None:
         """Judge afresh (after our own stall: setpoints queued before it may arrive late)."""
         self._books.clear()
+        self._answer = None
 
     def problem(self, status: VehicleStatus | None) -> str:
+        if self._answer is None or self._answer[0] is not status:
+            self._answer = (status, self._judge(status))
+        return self._answer[1]
+
+    def _judge(self, status: VehicleStatus | None) -> str:
         books = self._books
         if len(books) < 2 or status is None or status.setpoint_sources is None:
             return ""
         t1, sent1, fwd1, rej1 = books[-1]
-        old = [b for b in books if t1 - b[0] >= self.window_s]
-        if not old:
+        # the newest book at least window_s older than the last (books are in time order)
+        old = next((b for b in reversed(books) if t1 - b[0] >= self.window_s), None)
+        if old is None:
             return ""
-        t0, sent0, fwd0, rej0 = old[-1]
+        t0, sent0, fwd0, rej0 = old
         sent, fwd, rej = sent1 - sent0, fwd1 - fwd0, rej1 - rej0
         span = f"{t1 - t0:.1f} s"
         if rej >= 5 and rej > fwd:
