@@ -47,9 +47,9 @@ def json_schema(schema: type[Message]) -> dict:
     return doc
 
 
-def dumps(doc: dict) -> str:
+def dumps(doc: dict, **json_kw: Any) -> str:
     """Strict JSON text of a schema (raises ValueError should a NaN or infinity remain)."""
-    return json.dumps(doc, allow_nan=False)
+    return json.dumps(doc, allow_nan=False, **json_kw)
 
 
 def write_all(folder: Path) -> list[Path]:
@@ -57,6 +57,6 @@ def write_all(folder: Path) -> list[Path]:
     paths = []
     for schema in ALL_MESSAGES:
         path = folder / f"{schema.__name__}.json"
-        path.write_text(json.dumps(json_schema(schema), indent=2, sort_keys=True, allow_nan=False) + "\n")
+        path.write_text(dumps(json_schema(schema), indent=2, sort_keys=True) + "\n")
         paths.append(path)
     return paths

@@ -40,6 +40,12 @@ class Message(msgspec.Struct, kw_only=True, omit_defaults=False, forbid_unknown_
     rx_us: int = 0
 
 
+def seq_missed(last_seq: int, seq: int) -> int:
+    """Messages lost between one received with ``last_seq`` and the next with ``seq`` (the gap in
+    the publisher's numbering): 0 for the first (``last_seq`` 0), a repeat or a restarted publisher."""
+    return seq - last_seq - 1 if last_seq and seq > last_seq + 1 else 0
+
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 

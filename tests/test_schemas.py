@@ -221,3 +221,11 @@ def test_the_pure_sequencer_needs_no_mavlink():
     code = "import sys, services.controller.sequencer; print('pymavlink' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_seq_missed_counts_the_gap_in_a_publishers_numbering():
+    from schemas.messages import seq_missed
+
+    assert seq_missed(0, 57) == 0  # the first message heard: nothing known lost
+    assert seq_missed(4, 5) == 0 and seq_missed(4, 8) == 3
+    assert seq_missed(9, 9) == 0 and seq_missed(900, 1) == 0  # a repeat; a restarted publisher

@@ -20,7 +20,13 @@ from collections.abc import Callable
 from typing import Any
 
 from schemas import keys
-from schemas.messages import AttitudeSetpoint, ControllerStatus, PositionSetpoint, VehicleCommandResult
+from schemas.messages import (
+    AttitudeSetpoint,
+    ControllerStatus,
+    PositionSetpoint,
+    VehicleCommandResult,
+    seq_missed,
+)
 from services.controller.actions import Action, PublishStatus, SendCommand, SendPositionSetpoint, SendSetpoint
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.config import (
@@ -139,8 +145,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
 
         def on_estimate(msg: Any) -> None:
             counters["estimates"] += 1
-            if msg.seq > last_est_seq[0] + 1 and last_est_seq[0]:
-                counters["estimate_seq_gaps"] += msg.seq - last_est_seq[0] - 1  # lost on the way
+            counters["estimate_seq_gaps"] += seq_missed(last_est_seq[0], msg.seq)  # lost on the way
             last_est_seq[0] = msg.seq
             feed(seq.on_estimate, msg)
             counters["estimates_dropped_old"] = seq.estimates_dropped

@@ -40,6 +40,7 @@ from schemas.messages import (
     LocalPosition,
     Px4Attitude,
     VehicleStatus,
+    seq_missed,
 )
 from services.estimator.backlog import BacklogDetector
 from services.estimator.config import (
@@ -116,8 +117,7 @@ class EstimatorNode:
     def on_imu(self, m: ImuSample) -> None:
         with self.lock:
             self.n["imu_received"] += 1
-            if m.seq > self._imu_seq + 1 and self._imu_seq:
-                self.n["imu_seq_gaps"] += m.seq - self._imu_seq - 1  # lost between the bridge and us
+            self.n["imu_seq_gaps"] += seq_missed(self._imu_seq, m.seq)  # lost between the bridge and us
             self._imu_seq = m.seq
             self.last_imu_mono = mono_s()
             self.clock.on_imu(m)

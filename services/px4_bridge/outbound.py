@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from schemas.codec import DecodeError, decode
-from schemas.messages import AttitudeSetpoint, LoopLatency, PositionSetpoint, SetpointSourceStats
+from schemas.messages import AttitudeSetpoint, LoopLatency, PositionSetpoint, SetpointSourceStats, seq_missed
 from services import px4_mavlink as mav
 from services.px4_bridge.gate import (
     AttitudeCommand,
@@ -102,9 +102,7 @@ class SetpointForwarder:
             self._on_malformed(key, str(exc))
             return None
         track = (kind, str(sp.source))
-        last = self._last_seq.get(track, 0)
-        if last and sp.seq > last + 1:
-            self.seq_gaps += sp.seq - last - 1
+        self.seq_gaps += seq_missed(self._last_seq.get(track, 0), sp.seq)
         if track in self._last_seq or len(self._last_seq) < 64:  # bounded, as the gate's sources
             self._last_seq[track] = sp.seq
         v = check(sp, self._now_us(), link_up=self._link_ok())
