@@ -1,6 +1,6 @@
 # The one description of the stack. Docker Compose runs it in containers; `flightstack up`
 # (and `make sitl`, and the integration tests) run the same services, commands and environment
-# as local processes. `x-local` says what differs locally (see services/launcher.py):
+# as local processes. `x-local` says what differs locally (see services/cli/up.py):
 #   - no Zenoh router: local services form a peer-to-peer mesh on loopback;
 #   - the Zenoh variables below are removed, so the built-in default (peer, loopback mesh) applies.
 # ${VAR:-default} is interpolated by Docker Compose (from the shell) and by the launcher (from its

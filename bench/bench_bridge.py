@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 from harness.processes import ServiceProcess, client, free_port_base, free_udp_port, stack_env, wait_until  # noqa: E402
 from harness.px4_peer import Px4Peer  # noqa: E402
 from schemas import keys  # noqa: E402
-from services import px4_mavlink as mav  # noqa: E402
+from services.px4 import mavlink as mav  # noqa: E402
 
 TARGETS = {"cpu_pct_max": 20.0, "latency_median_us_max": 150.0, "latency_p99_us_max": 500.0}
 

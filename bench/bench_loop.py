@@ -186,14 +186,14 @@ def work_per_sample() -> dict:
 
     from schemas.codec import decode as dec
     from schemas.codec import encode
+    from schemas.frames import euler_to_quat
     from schemas.messages import AttitudeSetpoint, EstimatorState, ImuSample
-    from services import px4_mavlink as mav
     from services.controller.altitude import AltitudeController
     from services.estimator.config import build_estimator_config
     from services.estimator.convert import estimator_state, feed_imu
     from services.estimator.ekf import make_ekf
-    from services.frames import euler_to_quat
-    from services.px4_bridge.convert import ImuConverter
+    from services.px4 import mavlink as mav
+    from services.px4_bridge.mavlink.convert import ImuConverter
 
     conf = build_estimator_config(None)
     ekf = make_ekf(conf.model, conf.params)

@@ -45,9 +45,9 @@ from harness.uorb_peer import UorbPeer
 from schemas import keys
 from schemas.codec import decode, encode
 from schemas.messages import AttitudeSetpoint, ImuSample
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
+from services.px4.modes import MAIN_AUTO, SUB_AUTO_LOITER, pack_custom_mode
 from services.px4_bridge.uorb import Registry
-from services.px4_modes import MAIN_AUTO, SUB_AUTO_LOITER, pack_custom_mode
 from services.runtime import now_us
 from services.runtime.config import UORB_PORT_OFFSET
 

@@ -5,8 +5,8 @@
 Flies ``services/controller/missions/quality.toml`` (take off to 5 m, hold 22 s, step to 2 m,
 hold, step 2 m -> 5 m, hold, land) with the controller's sequencer in the loop of the
 socket-free sim (``services.sim.batch.BatchSim``, default noise), the estimate from the
-project's EKF core (see ``services.controller.simflight``), and judges it on ground truth by the
-same analysis and goals as every ``flightstack sitl`` flight (``services.sitl.analysis``): hover
+project's EKF core (see ``harness.simflight``), and judges it on ground truth by the
+same analysis and goals as every ``flightstack sitl`` flight (``services.cli.sitl.analysis``): hover
 RMS over the last 20 s of the longest hold, overshoot and 2 % settling of every step (the worst
 counts), touchdown speed, first streamed setpoint to armed in OFFBOARD (PX4's 1 Hz heartbeat
 modelled: the status shows mode and armed bit only on a heartbeat).
@@ -28,11 +28,11 @@ import sys
 import time
 from pathlib import Path
 
+from harness.simflight import BatchFlight, rms, wait_boot
+from services.cli.sitl import analysis
+from services.cli.sitl.analysis import Goals
 from services.controller.mission import load_mission, mission_from_dict
 from services.controller.sequencer_config import SequencerConfig
-from services.controller.simflight import BatchFlight, rms, wait_boot
-from services.sitl import analysis
-from services.sitl.analysis import Goals
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,7 +40,7 @@ GOALS = Goals()  # the flight quality goals, the same as every flightstack sitl 
 
 
 def analyse(flight: BatchFlight, hover_window_s: float) -> dict:
-    """The flight judged by services.sitl.analysis (as summary.json judges a recorded flight),
+    """The flight judged by services.cli.sitl.analysis (as summary.json judges a recorded flight),
     plus what only the batch flight knows: the sequencer's timeline, the commands and PX4's texts,
     the thrust and the hover estimate."""
     log = flight.log

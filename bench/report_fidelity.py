@@ -41,7 +41,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 
 from schemas import keys  # noqa: E402
-from services import px4_sitl  # noqa: E402
+from services.px4 import sitl as px4_sitl  # noqa: E402
 from services.recorder.mcap_sink import read_mcap  # noqa: E402
 from services.sim.ekf2_model import EKF2_SIH_REFERENCE, local_position_error_stats  # noqa: E402
 

@@ -33,8 +33,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from harness.vehicle_model import VehicleModel, Verdict
-from services import px4_mavlink as mav
-from services.px4_modes import (
+from services.px4 import mavlink as mav
+from services.px4.modes import (
     MAIN_AUTO,
     MAIN_OFFBOARD,
     SUB_AUTO_LAND,

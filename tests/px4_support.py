@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 
 from harness.processes import ROOT, ServiceProcess, stack_env
-from services import px4_mavlink as mav
-from services import px4_sitl
+from services.px4 import mavlink as mav
+from services.px4 import sitl as px4_sitl
 
 NEEDS_PX4 = f"real PX4 SITL: set {px4_sitl.ENV_VAR} to a PX4 SITL build folder (bin/px4, etc/) or a px4-sitl launcher"
 

@@ -12,10 +12,10 @@ import pytest
 from harness.processes import free_port_base, free_udp_port, stack_env, wait_until
 from harness.px4_peer import Px4Peer
 from schemas.messages import VehicleCommandRequest
-from services import px4_mavlink as mav
-from services.px4_bridge.app import Bridge
+from services.px4 import mavlink as mav
 from services.px4_bridge.config import build_parser, config_from_args
-from services.px4_bridge.transport import UdpTransport
+from services.px4_bridge.mavlink.bridge import Bridge
+from services.px4_bridge.mavlink.transport import UdpTransport
 from services.runtime import Service, now_us
 
 pytestmark = pytest.mark.integration
@@ -151,7 +151,7 @@ class _SlowRecvUdp(UdpTransport):
     """A transport whose receive takes a while to return (as a TCP connect attempt may, 1 s)."""
 
     def __init__(self, port: int) -> None:
-        from services.px4_bridge.transport import parse_connection
+        from services.px4_bridge.mavlink.transport import parse_connection
 
         super().__init__(parse_connection(f"udpin:127.0.0.1:{port}"))
         self.alive_at_close: list[str] | None = None

@@ -1,8 +1,8 @@
-"""PX4's clock as the bridge keeps it (services/px4_bridge/clock.py): pure, no I/O."""
+"""PX4's clock as the bridge keeps it (services/px4/clock.py): pure, no I/O."""
 
 from __future__ import annotations
 
-from services.px4_bridge.clock import REBOOT_JUMP_US, SAME_LOOP_S, Px4Clock
+from services.px4.clock import REBOOT_JUMP_US, SAME_LOOP_S, Px4Clock
 
 
 def test_nothing_heard_is_time_zero():

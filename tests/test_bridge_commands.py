@@ -9,8 +9,8 @@ import struct
 
 import pytest
 
-from services import px4_mavlink as mav
-from services import px4_modes as modes
+from services.px4 import mavlink as mav
+from services.px4 import modes
 from services.px4_bridge.commands import Transaction, plan_request, request_expired, stream_interval_spec
 
 A, TR, DENIED, IN_PROGRESS = 0, 1, 2, 5

@@ -7,11 +7,11 @@ import struct
 
 import pytest
 
-from services import px4_mavlink as mav
-from services.frames import euler_to_quat
-from services.px4_bridge import convert
-from services.px4_bridge.link import LinkMonitor, RateMeter, SeqTracker, TimesyncEstimator
-from services.px4_bridge.transport import parse_connection
+from schemas.frames import euler_to_quat
+from services.px4 import mavlink as mav
+from services.px4_bridge.mavlink import convert
+from services.px4_bridge.mavlink.link import LinkMonitor, RateMeter, SeqTracker, TimesyncEstimator
+from services.px4_bridge.mavlink.transport import parse_connection
 
 enc = mav.MAVLink(None, 1, 1)
 ALL = 0x3F | mav.HIGHRES_PRESSURE_ALT | mav.HIGHRES_TEMPERATURE
@@ -350,7 +350,7 @@ def test_ground_truth_quaternion_sign_is_normalised_to_w_positive():
 
 
 def test_the_fallback_stream_only_after_the_preferred_one_fell_silent():
-    from services.px4_bridge.sources import PreferredSource
+    from services.px4_bridge.mavlink.sources import PreferredSource
 
     s = PreferredSource(fallback_after_s=1.0)
     assert s.take_fallback(0.0)  # nothing preferred heard yet: the fallback flows
@@ -362,7 +362,7 @@ def test_the_fallback_stream_only_after_the_preferred_one_fell_silent():
 
 @pytest.mark.parametrize(("mode", "preferred", "fallback"), [("preferred", True, False), ("fallback", False, True)])
 def test_a_forced_source_is_the_only_one(mode, preferred, fallback):
-    from services.px4_bridge.sources import PreferredSource
+    from services.px4_bridge.mavlink.sources import PreferredSource
 
     s = PreferredSource(fallback_after_s=1.0, mode=mode)
     assert s.take_preferred(0.0) is preferred and s.preferred_wanted is preferred
@@ -370,7 +370,7 @@ def test_a_forced_source_is_the_only_one(mode, preferred, fallback):
 
 
 def test_an_unknown_source_mode_is_refused():
-    from services.px4_bridge.sources import PreferredSource
+    from services.px4_bridge.mavlink.sources import PreferredSource
 
     with pytest.raises(ValueError, match="source mode 'both'"):
         PreferredSource(1.0, mode="both")
@@ -380,8 +380,8 @@ def test_an_unknown_source_mode_is_refused():
 
 
 def test_the_autopilot_is_learnt_from_its_first_heartbeat_and_others_are_dropped():
-    from services import px4_mavlink as mav
-    from services.px4_bridge.link import Admit, AutopilotPin
+    from services.px4 import mavlink as mav
+    from services.px4_bridge.mavlink.link import Admit, AutopilotPin
 
     pin = AutopilotPin(None, component=1)
     px4 = (mav.MAV_AUTOPILOT_PX4, mav.MAV_TYPE_QUADROTOR)
@@ -394,8 +394,8 @@ def test_the_autopilot_is_learnt_from_its_first_heartbeat_and_others_are_dropped
 
 
 def test_a_configured_autopilot_is_never_relearnt():
-    from services import px4_mavlink as mav
-    from services.px4_bridge.link import Admit, AutopilotPin
+    from services.px4 import mavlink as mav
+    from services.px4_bridge.mavlink.link import Admit, AutopilotPin
 
     pin = AutopilotPin(3, component=1)
     assert pin.admit(1, 1, (mav.MAV_AUTOPILOT_PX4, mav.MAV_TYPE_QUADROTOR)) is Admit.OTHER_SYSTEM

@@ -7,7 +7,8 @@ import math
 import pytest
 
 from schemas.messages import AttitudeSetpoint, PositionSetpoint
-from services.px4_bridge.gate import GateConfig, SetpointGate, attitude_target_fields, position_target_fields
+from services.px4_bridge.gate import GateConfig, SetpointGate
+from services.px4_bridge.mavlink.setpoints import attitude_target_fields, position_target_fields
 
 NOW = 1_800_000_000_000_000  # host µs
 NAN, INF = float("nan"), float("inf")

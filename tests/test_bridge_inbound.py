@@ -1,4 +1,4 @@
-"""The bridge's receive path without sockets or Zenoh (services/px4_bridge/inbound.py): real
+"""The bridge's receive path without sockets or Zenoh (services/px4_bridge/mavlink/inbound.py): real
 MAVLink bytes in, the samples it publishes and the events it reports out."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from schemas.enums import LandedState
-from services import px4_mavlink as mav
-from services.px4_bridge.inbound import Inbound, InboundConfig
+from services.px4 import mavlink as mav
+from services.px4_bridge.mavlink.inbound import Inbound, InboundConfig
 
 FIELDS_WITH_BARO = 0x1FFF  # every HIGHRES_IMU field updated, pressure altitude included
 

@@ -1,6 +1,6 @@
-"""The bridge's link core (services/px4_bridge/link.py): why the link is down, the tick's schedule."""
+"""The bridge's link core (services/px4_bridge/mavlink/link.py): why the link is down, the tick's schedule."""
 
-from services.px4_bridge.link import LinkMonitor, TickSchedule
+from services.px4_bridge.mavlink.link import LinkMonitor, TickSchedule
 
 
 def test_the_reason_nothing_can_be_sent():

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from services import px4_modes as modes
+from services.px4 import modes
 
 
 def test_nav_state_numbers_match_px4():

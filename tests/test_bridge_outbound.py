@@ -8,12 +8,14 @@ import logging
 
 from schemas.codec import encode
 from schemas.messages import AttitudeSetpoint, PositionSetpoint, VehicleCommandRequest
-from services import px4_mavlink as mav
-from services.px4_bridge import commands, streams
+from services.px4 import mavlink as mav
+from services.px4_bridge import commands
 from services.px4_bridge.desk import CommandDesk
 from services.px4_bridge.gate import SetpointGate
-from services.px4_bridge.gcs import GcsFilter
-from services.px4_bridge.outbound import MavlinkSetpoints, SetpointForwarder
+from services.px4_bridge.mavlink import streams
+from services.px4_bridge.mavlink.gcs import GcsFilter
+from services.px4_bridge.mavlink.setpoints import MavlinkSetpoints
+from services.px4_bridge.outbound import SetpointForwarder
 from services.runtime import now_us
 
 

@@ -32,7 +32,7 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 from services.runtime import now_us
 
 pytestmark = pytest.mark.integration

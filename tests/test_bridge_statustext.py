@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from services.px4_bridge.statustext import StatusTextJoiner
+from services.px4_bridge.mavlink.statustext import StatusTextJoiner
 
 SRC = (1, 1)
 

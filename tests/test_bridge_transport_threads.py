@@ -16,7 +16,7 @@ import time
 import pytest
 
 from harness.px4_peer import PtyIO
-from services.px4_bridge.transport import SerialTransport, TcpTransport, parse_connection
+from services.px4_bridge.mavlink.transport import SerialTransport, TcpTransport, parse_connection
 
 DURATION_S = 1.5
 

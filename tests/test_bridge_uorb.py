@@ -25,7 +25,7 @@ from schemas.messages import (
     VehicleCommandRequest,
     VehicleStatus,
 )
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 from services.runtime import now_us
 from services.runtime.config import UORB_PORT_OFFSET
 

@@ -9,7 +9,8 @@ import re
 
 import pytest
 
-from services import cli, tools
+from services.cli import main as cli
+from services.cli import tools
 
 # a unit in the help text or metavar ("rad/s", "0..1", "seconds", "Hz"), or in the option's own
 # name (--link-timeout-s), or a word that says what a unitless number counts
@@ -24,7 +25,7 @@ def _parsers() -> dict[str, argparse.ArgumentParser]:
         parsers[name] = importlib.import_module(module).build_parser()
     for name, (module, _) in cli.TOOLS.items():
         mod = importlib.import_module(module)
-        parsers[name] = mod.build_parser(name) if module == "services.tools" else mod.build_parser()
+        parsers[name] = mod.build_parser(name) if module == "services.cli.tools" else mod.build_parser()
     return parsers
 
 

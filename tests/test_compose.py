@@ -10,8 +10,8 @@ import sys
 import pytest
 import yaml
 
-from services import launcher
-from services.cli import SERVICES
+from services.cli import up as launcher
+from services.cli.main import SERVICES
 
 ROOT = launcher.ROOT
 DOC = yaml.safe_load((ROOT / "compose.yaml").read_text())

@@ -8,13 +8,13 @@ import random
 
 import pytest
 
+from schemas.frames import euler_to_quat, quat_to_euler
 from services.controller.altitude import (
     AltitudeController,
     AltitudeGains,
     G,
     HorizontalHold,
 )
-from services.frames import euler_to_quat, quat_to_euler
 
 
 class PointMass:

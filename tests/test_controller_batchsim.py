@@ -1,7 +1,7 @@
 """The sequencer and control law closed around the sim's emulated PX4 (BatchSim), in sim time.
 
 No processes: the same pure core the service runs, driving ``services.sim.batch.BatchSim`` with
-the estimate from the estimator's EKF core (``services.controller.simflight``). PX4's rules are
+the estimate from the estimator's EKF core (``harness.simflight``). PX4's rules are
 the sim's (offboard signal, refusals, failsafes, land detection, auto-disarm). Quality numbers
 are the report's job (bench/report_controller.py, by the same analysis as every recorded flight);
 these tests check behaviour.
@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import pytest
 
+from harness.simflight import BatchFlight, wait_boot
+from services.cli.sitl.analysis import analyse
 from services.controller.mission import mission_from_dict
 from services.controller.sequencer import Phase
 from services.controller.sequencer_config import SequencerConfig
-from services.controller.simflight import BatchFlight, wait_boot
-from services.sitl.analysis import analyse
 
 
 def mission(hold_s: float = 3.0, alt: float = 2.0):
@@ -51,7 +51,7 @@ def test_flies_takeoff_hover_land_and_px4_agrees():
 
 def test_the_batch_flight_is_judged_by_the_same_analysis_as_a_recorded_one():
     """The batch flight records what flightstack sitl would (truth, statuses, setpoints, estimates,
-    on the sim clock), and services.sitl.analysis judges it: the sitl mission (take off to 2 m,
+    on the sim clock), and services.cli.sitl.analysis judges it: the sitl mission (take off to 2 m,
     step to 5 m, hold, land) meets every goal, its one step found from the statuses."""
     m = mission_from_dict({"name": "sitl", "steps": [{"takeoff": 2.0}, {"hold": 4.0}, {"altitude": 5.0},
                                                      {"hold": 22.0}, {"land": True}]})

@@ -30,7 +30,7 @@ from schemas.messages import (
     VehicleStatus,
 )
 from services.controller.sequencer_config import SequencerConfig
-from services.px4_modes import NAV_STATE_NAMES
+from services.px4.modes import NAV_STATE_NAMES
 
 pytestmark = pytest.mark.integration
 

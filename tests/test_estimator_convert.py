@@ -13,10 +13,10 @@ import math
 import pytest
 
 from schemas.messages import AttitudeSetpoint, GpsSample, ImuSample, Px4Attitude, VehicleStatus
-from services import px4_mavlink as mav
 from services.estimator.convert import Px4Clock, feed_attitude, feed_gps, feed_imu, feed_setpoint, feed_status
 from services.estimator.ekf import EkfBase, make_ekf
 from services.estimator.models import OK
+from services.px4 import mavlink as mav
 
 G = 9.80665
 DT = 0.004

@@ -23,7 +23,6 @@ from schemas.messages import (
     LocalPosition,
     VehicleStatus,
 )
-from services import px4_mavlink as mav
 from services.estimator import models as M
 from services.estimator.config import build_estimator_config
 from services.estimator.convert import (
@@ -38,7 +37,8 @@ from services.estimator.convert import (
 )
 from services.estimator.ekf import DefaultEkf, make_ekf
 from services.estimator.models import default_params
-from services.px4_bridge.convert import ImuConverter
+from services.px4 import mavlink as mav
+from services.px4_bridge.mavlink.convert import ImuConverter
 
 G = 9.80665
 DT = 0.004

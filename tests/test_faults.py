@@ -35,7 +35,7 @@ from harness.processes import (
     wait_until,
 )
 from schemas import keys
-from services import px4_sitl
+from services.px4 import sitl as px4_sitl
 from services.recorder.mcap_sink import read_mcap
 from services.sim.params import PX4_PARAM_SPECS
 

@@ -12,7 +12,7 @@ from recording_check import split_message_path
 
 from schemas import keys
 from schemas.jsonschema import json_schema
-from services import tools
+from services.cli import tools
 from services.recorder import foxglove
 
 SHIPPED = Path(__file__).resolve().parents[1] / "docs" / "foxglove" / "flight-layout.json"

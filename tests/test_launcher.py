@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from harness.processes import ROOT, ServiceProcess, client, free_port_base, stack_env, wait_until
-from services import launcher
-from services.cli import SERVICES
+from services.cli import up as launcher
+from services.cli.main import SERVICES
 
 pytestmark = pytest.mark.integration
 DATA = Path(__file__).parent / "data"

@@ -24,7 +24,7 @@ from px4_support import MavlinkWatch, dropped_udp, free_instances, install, nft_
 
 from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 from schemas import keys
-from services import px4_sitl
+from services.px4 import sitl as px4_sitl
 from services.recorder.mcap_sink import read_mcap
 from services.runtime import security
 

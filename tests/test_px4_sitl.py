@@ -1,4 +1,4 @@
-"""The PX4 SITL runner (services/px4_sitl.py), the parts that need no PX4: finding an install and
+"""The PX4 SITL runner (services/px4/sitl.py), the parts that need no PX4: finding an install and
 its error messages, picking a free instance, the bin/ of links a build folder is started from, and
 start/stop around a stand-in script (never PX4 itself).
 
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from services import px4_sitl
-from services.px4_sitl import Px4SitlError, find_install, instance_problem, pick_instance
+from services.px4 import sitl as px4_sitl
+from services.px4.sitl import Px4SitlError, find_install, instance_problem, pick_instance
 
 FAR = 40  # an instance no developer runs
 SHARED_REMOTE = px4_sitl.api_port_remote(FAR)  # every instance above 9 sends its API link there

@@ -60,7 +60,7 @@ def test_every_schema_is_strict_json_and_messages_with_nan_validate_against_it(t
 
 
 def test_plot_refuses_what_is_no_recording_of_the_vehicle(tmp_path, capsys):
-    from services import tools
+    from services.cli import tools
 
     assert tools.main("plot", [str(tmp_path / "missing.mcap")]) == 2
     assert "does not exist" in capsys.readouterr().err

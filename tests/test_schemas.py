@@ -122,7 +122,7 @@ def test_the_readmes_key_table_is_the_generated_one():
 
 # The services that own or read keys, by the file that declares their publishers and subscribers.
 _SERVICE_FILES = {
-    "px4_bridge": "services/px4_bridge/app.py",
+    "px4_bridge": "services/px4_bridge/mavlink/bridge.py",
     "estimator": "services/estimator/app.py",
     "controller": "services/controller/app.py",
     "sim": "services/sim/app.py",
@@ -152,7 +152,7 @@ def test_the_key_tables_owners_and_readers_are_what_the_services_declare():
     root = Path(__file__).resolve().parents[1]
     who: dict[str, dict[str, set[str]]] = {
         name: _declared(ast.parse((root / path).read_text())) for name, path in _SERVICE_FILES.items()}
-    tools = ast.parse((root / "services/tools.py").read_text())
+    tools = ast.parse((root / "services/cli/tools.py").read_text())
     for identity, fn in _CLI_CALLS.items():
         node = next(n for n in ast.walk(tools) if isinstance(n, ast.FunctionDef) and n.name == fn)
         who[identity] = _declared(node)
@@ -174,11 +174,11 @@ def test_the_key_tables_owners_and_readers_are_what_the_services_declare():
 def test_the_uorb_bridge_owns_and_reads_what_the_mavlink_bridge_does():
     """Over uORB the bridge is the same px4_bridge in the key table: the same setpoints and
     command queries in, a subset of its keys out (no status texts over uORB)."""
-    from services.px4_bridge import uorb_bridge
+    from services.px4_bridge.uorb import bridge as uorb_bridge
 
     root = Path(__file__).resolve().parents[1]
     mavlink = _declared(ast.parse((root / _SERVICE_FILES["px4_bridge"]).read_text()))
-    uorb = _declared(ast.parse((root / "services/px4_bridge/uorb_bridge.py").read_text()))
+    uorb = _declared(ast.parse((root / "services/px4_bridge/uorb/bridge.py").read_text()))
     assert uorb["subscribe"] == mavlink["subscribe"] and uorb["queryable"] == mavlink["queryable"]
     published = {t.name for t in uorb_bridge._PUBLISHED.values()} | uorb["publisher"]
     assert {keys.IMU.name, keys.GPS.name} <= published <= mavlink["publisher"], published - mavlink["publisher"]
@@ -198,7 +198,7 @@ def test_the_contracts_enums_are_mavlinks_and_px4s_numbers():
     from pymavlink.dialects.v20 import common as mavlink
 
     from schemas.enums import LandedState, NavState
-    from services import px4_modes
+    from services.px4 import modes as px4_modes
 
     for s in LandedState:
         assert getattr(mavlink, f"MAV_LANDED_STATE_{s.name}") == s.value

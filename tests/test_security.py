@@ -25,7 +25,7 @@ from harness.processes import ServiceProcess, free_port_base, stack_env
 from schemas import keys
 from schemas.codec import decode, encode
 from schemas.messages import AttitudeSetpoint, VehicleCommandRequest, VehicleCommandResult
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 from services.px4_bridge import commands
 from services.recorder.mcap_sink import read_mcap
 from services.runtime import ConfigError, build_config, security

@@ -1,11 +1,11 @@
-"""The one settings mechanism (services/settings.py): files, NAME=VALUE flags, typed coercion."""
+"""The one settings mechanism (services/runtime/settings.py): files, NAME=VALUE flags, typed coercion."""
 
 import json
 from dataclasses import dataclass
 
 import pytest
 
-from services.settings import ConfigError, coerce_fields, override, parse_assignments, read_table
+from services.runtime.settings import ConfigError, coerce_fields, override, parse_assignments, read_table
 
 
 @dataclass

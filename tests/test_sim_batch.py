@@ -19,8 +19,8 @@ from schemas.messages import (
     VehicleCommandRequest,
     VehicleStatus,
 )
-from services import px4_mavlink as mav
-from services import px4_modes as pm
+from services.px4 import mavlink as mav
+from services.px4 import modes as pm
 from services.sim.batch import BatchSim
 from services.sim.params import SimParams
 
@@ -180,7 +180,7 @@ def test_do_set_mode_decoded_like_px4s_commander():
 
 
 def test_heartbeat_modes_come_from_the_shared_px4_tables():
-    """custom_mode of every nav_state decodes back with services.px4_modes (what the bridge reads)."""
+    """custom_mode of every nav_state decodes back with services.px4.modes (what the bridge reads)."""
     from services.sim.commander import base_mode_of, custom_mode_of
 
     for nav, name in pm.NAV_STATE_NAMES.items():

@@ -123,7 +123,7 @@ def _sih_quadx(u_sp_at, seconds: float, hover: float, z0: float = -10.0, dt: flo
     Returns [(t, position, velocity, (roll, pitch, yaw))]."""
     import numpy as np
 
-    from services.frames import quat_to_euler
+    from schemas.frames import quat_to_euler
 
     p = SimParams()
     t_max, q_max, l_roll, l_pitch = p.max_thrust_n, p.max_yaw_torque_nm, p.arm_roll_m, p.arm_pitch_m
@@ -211,8 +211,8 @@ def test_plant_flies_like_sihs_equations_of_motion():
 def test_a_seed_gives_the_same_whole_flight():
     """Determinism with every noise source on (SIH's IMU, baro, GPS, the EKF2 emulation, the noisy
     gyro in PX4's rate loop): the same seed flies the same flight, another seed another one."""
+    from harness.simflight import BatchFlight, wait_boot
     from services.controller.mission import mission_from_dict
-    from services.controller.simflight import BatchFlight, wait_boot
 
     def fly(seed: int):
         m = mission_from_dict({"name": "t", "steps": [{"takeoff": 2.0}, {"hold": 2.0}, {"land": True}]})

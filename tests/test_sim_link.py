@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import struct
 
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 from services.sim.core import SimCore
 from services.sim.mavlink_link import STATUSTEXT_QUEUE_LEN, MavlinkLink
 from services.sim.params import SimParams

@@ -333,7 +333,7 @@ def test_prearm_bit_and_thrust_body_setpoints(sim_factory):
     only with the signal), and a THRUST_BODY_SET setpoint (the MAVLink 2 extension pymavlink's
     common.xml lacks) flies like the same collective thrust. Its quaternion is not normalised
     (|q| = 2): PX4 takes it anyway (the signal) and normalises it (the attitude)."""
-    from services.px4_mavlink import pack_set_attitude_target
+    from services.px4.mavlink import pack_set_attitude_target
 
     _proc, mc, _ = sim_factory(boot_delay="2.0")
     mc.send(mc.mav.command_long_encode(1, 1, 511, 0, 1, 100_000, 0, 0, 0, 0, 0))  # SYS_STATUS at 10 Hz

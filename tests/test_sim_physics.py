@@ -6,8 +6,8 @@ import math
 
 import pytest
 
+from schemas.frames import euler_to_quat, quat_to_euler
 from schemas.messages import ImuSample
-from services.frames import euler_to_quat, quat_to_euler
 from services.sim.batch import BatchSim
 from services.sim.dynamics import Plant, Wind
 from services.sim.mixer import mix

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from schemas.messages import AttitudeSetpoint, ControllerStatus, EstimatorState, GroundTruth, VehicleStatus
-from services.sitl.analysis import Flight, analyse, estimator_rmse, step_response
+from services.cli.sitl.analysis import Flight, analyse, estimator_rmse, step_response
 
 S = 1_000_000  # µs per second
 
@@ -117,7 +117,7 @@ def test_estimator_rmse_against_interpolated_truth():
 
 def test_px4_estimate_stands_in_for_truth_on_real_px4():
     from schemas.messages import LocalPosition, Px4Attitude
-    from services.sitl.report import px4_as_reference
+    from services.cli.sitl.report import px4_as_reference
 
     local = []
     for i in range(500):  # boots at z=0.1 (NED), climbs to 2 m, descends at 0.4 m/s, rests

@@ -15,10 +15,10 @@ from recording_check import layout_values, validate_recording
 
 from harness.processes import ServiceProcess, free_port_base, stack_env
 from schemas import keys
+from services.cli.sitl.analysis import Goals
+from services.cli.sitl.report import write_report
 from services.recorder.mcap_sink import read_mcap
 from services.runtime import security
-from services.sitl.analysis import Goals
-from services.sitl.report import write_report
 
 pytestmark = pytest.mark.integration
 

@@ -9,7 +9,7 @@ import math
 import pytest
 
 from schemas.enums import LandedState
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 from services.px4_bridge.commands import Send
 from services.px4_bridge.gate import AttitudeCommand, PositionCommand
 from services.px4_bridge.uorb import Registry, build_attachment, out_key

@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from services import settings
 from services.controller.actions import SETPOINT_KINDS
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import (
@@ -23,7 +22,7 @@ from services.controller.mission import (
     simple_mission,
 )
 from services.controller.sequencer_config import SequencerConfig
-from services.runtime import ConfigError, RuntimeConfig, add_runtime_args, build_config
+from services.runtime import ConfigError, RuntimeConfig, add_runtime_args, build_config, settings
 
 EXIT_MISSION_FAILED = 3
 EXIT_CONFIG = 2

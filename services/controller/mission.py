@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from services import settings
+from services.runtime import settings
 
 KINDS = ("takeoff", "altitude", "hold", "land")
 MAX_ALTITUDE_M = 100.0

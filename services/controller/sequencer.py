@@ -43,6 +43,7 @@ from collections import deque
 from enum import StrEnum
 
 from schemas.enums import LandedState
+from schemas.frames import euler_to_quat
 from schemas.messages import (
     ControllerStatus,
     EstimatorState,
@@ -71,7 +72,6 @@ from services.controller.sequencer_config import SequencerConfig
 from services.controller.setpoint_watch import SetpointWatch
 from services.controller.touchdown import TouchdownDetector
 from services.controller.vehicle_view import describe_refusal, is_landing, is_offboard, mode_name
-from services.frames import euler_to_quat
 
 
 class Phase(StrEnum):

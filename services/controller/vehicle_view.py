@@ -4,7 +4,7 @@ landing, and a refusal said as a sentence from the ack and PX4's status texts.""
 from __future__ import annotations
 
 from schemas.messages import VehicleCommandResult, VehicleStatus
-from services.px4_modes import NAV_AUTO_LAND, NAV_AUTO_PRECLAND, NAV_DESCEND, NAV_OFFBOARD, NAV_STATE_NAMES
+from services.px4.modes import NAV_AUTO_LAND, NAV_AUTO_PRECLAND, NAV_DESCEND, NAV_OFFBOARD, NAV_STATE_NAMES
 
 # the modes in which PX4 lands by itself (RTL's landing phase is not visible in nav_state)
 LANDING_NAV_STATES = frozenset({NAV_AUTO_LAND, NAV_DESCEND, NAV_AUTO_PRECLAND})

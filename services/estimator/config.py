@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from services import settings
 from services.estimator.models import MODELS, EkfParams, default_params
+from services.runtime import settings
 
 ALTIMETERS = ("baro", "local_position")
 BARO_ALT_MEAS_M = 0.065  # barometer: PX4 SIH 1 Pa white noise, as PX4 streams it (pressure_alt)

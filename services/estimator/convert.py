@@ -18,7 +18,7 @@ from schemas.messages import (
     VehicleStatus,
 )
 from services.estimator.ekf import EkfBase
-from services.px4_mavlink import MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_UNDEFINED
+from services.px4.mavlink import MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_UNDEFINED
 
 # EstimatorHealth fields the filter's health() fills
 _HEALTH_FIELDS = frozenset(EstimatorHealth.__struct_fields__)

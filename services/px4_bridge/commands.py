@@ -34,8 +34,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from schemas import keys
-from services import px4_mavlink as mav
-from services import px4_modes as modes
+from services.px4 import mavlink as mav
+from services.px4 import modes
 
 COMMANDS = ("arm", "disarm", "set_mode", "land", "get_param", "set_param")
 _PARAM_NAME_RE = re.compile(r"^[A-Za-z0-9_]{1,16}$")

@@ -8,9 +8,9 @@ import math
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 from services.px4_bridge.gate import GateConfig
-from services.px4_bridge.transport import Endpoint, parse_connection
+from services.px4_bridge.mavlink.transport import Endpoint, parse_connection
 from services.runtime import ConfigError, RuntimeConfig, add_runtime_args, build_config
 
 SERVICE = "px4_bridge"

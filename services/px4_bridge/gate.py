@@ -44,7 +44,6 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from schemas.messages import AttitudeSetpoint, PositionSetpoint, SetpointSourceStats
-from services import px4_mavlink as mav
 
 REASONS = (
     "malformed", "non_finite", "quaternion_norm", "thrust_missing", "thrust_ambiguous", "thrust_range",
@@ -296,43 +295,3 @@ class SetpointGate:
             yaw_rad=float(sp.yaw_rad), velocity_ned_m_s=tuple(None if v is None else float(v) for v in vel),
         )
         return self._accept("position", source, cmd)
-
-
-# --- to MAVLink fields ----------------------------------------------------------------------
-
-
-def attitude_target_fields(cmd: AttitudeCommand) -> dict:
-    """type_mask and field values of SET_ATTITUDE_TARGET for a checked command.
-
-    Body rates are ignored (bits 1|2|4) unless given; with ``thrust_body`` the THRUST_BODY_SET
-    bit (32) is set and ``thrust`` carries -thrust_body[2] for readers without the extension.
-    """
-    mask = 0
-    if cmd.body_rates is None:
-        mask |= mav.ATT_IGNORE_ROLL_RATE | mav.ATT_IGNORE_PITCH_RATE | mav.ATT_IGNORE_YAW_RATE
-        rates = (0.0, 0.0, 0.0)
-    else:
-        rates = cmd.body_rates
-    if cmd.thrust_body is not None:
-        mask |= mav.ATT_THRUST_BODY_SET
-        thrust_body = cmd.thrust_body
-        thrust = min(1.0, max(0.0, -thrust_body[2]))
-    else:
-        thrust_body = (0.0, 0.0, 0.0)
-        thrust = cmd.thrust
-    return {"type_mask": mask, "q": cmd.q_wxyz, "body_rates": rates, "thrust": thrust, "thrust_body": thrust_body}
-
-
-def position_target_fields(cmd: PositionCommand) -> dict:
-    """type_mask and field values of SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED):
-    2552 (position + yaw) with the velocity-ignore bit cleared for each velocity given."""
-    mask = mav.POS_TYPE_MASK_POSITION_YAW
-    vel = []
-    for v, bit in zip(cmd.velocity_ned_m_s, (mav.POS_IGNORE_VX, mav.POS_IGNORE_VY, mav.POS_IGNORE_VZ), strict=True):
-        if v is not None:
-            mask &= ~bit
-            vel.append(v)
-        else:
-            vel.append(0.0)
-    return {"type_mask": mask, "frame": mav.MAV_FRAME_LOCAL_NED, "position": cmd.position_ned_m,
-            "velocity": tuple(vel), "yaw": cmd.yaw_rad}

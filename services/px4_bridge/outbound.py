@@ -1,7 +1,7 @@
 """Setpoints from Zenoh to the vehicle: decoded, through the safety gate, sent by a sender.
 
 No sockets and no Zenoh here: the shell hands in each payload and a sender for its link to PX4:
-``MavlinkSetpoints`` packs SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED with the shell's
+``MavlinkSetpoints`` (mavlink/setpoints.py) packs SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED with the shell's
 encoder (``send_packed``, under its transmit lock), the uORB one (uorb/outbound.py) makes PX4's
 own offboard topics. Checking and sending are one step under one lock, so two sources'
 setpoints cannot interleave between the gate's verdict and the send.
@@ -20,14 +20,7 @@ from typing import Protocol
 
 from schemas.codec import DecodeError, decode
 from schemas.messages import AttitudeSetpoint, LoopLatency, PositionSetpoint, SetpointSourceStats, seq_missed
-from services import px4_mavlink as mav
-from services.px4_bridge.gate import (
-    AttitudeCommand,
-    PositionCommand,
-    SetpointGate,
-    attitude_target_fields,
-    position_target_fields,
-)
+from services.px4_bridge.gate import AttitudeCommand, PositionCommand, SetpointGate
 from services.px4_bridge.looptrace import LoopTrace
 
 
@@ -49,32 +42,6 @@ class SetpointSender(Protocol):
     def attitude(self, cmd: AttitudeCommand) -> bool: ...
 
     def position(self, cmd: PositionCommand) -> bool: ...
-
-
-class MavlinkSetpoints:
-    """Checked setpoints as MAVLink, packed with the shell's encoder and sent under its lock."""
-
-    def __init__(self, send_packed: Callable[[Callable], bool], target: Callable[[], tuple[int, int]],
-                 time_boot_ms: Callable[[], int]) -> None:
-        self._send_packed = send_packed
-        self._target = target
-        self._time_boot_ms = time_boot_ms
-
-    def attitude(self, cmd: AttitudeCommand) -> bool:
-        f = attitude_target_fields(cmd)
-        ts, tc = self._target()
-        tbm = self._time_boot_ms()
-        return self._send_packed(lambda enc: mav.pack_set_attitude_target(
-            enc, tbm, ts, tc, f["type_mask"], f["q"], f["body_rates"], f["thrust"], f["thrust_body"]))
-
-    def position(self, cmd: PositionCommand) -> bool:
-        f = position_target_fields(cmd)
-        ts, tc = self._target()
-        (x, y, z), (vx, vy, vz) = f["position"], f["velocity"]
-        msg = mav.mavlink.MAVLink_set_position_target_local_ned_message(
-            self._time_boot_ms(), ts, tc, f["frame"], f["type_mask"], x, y, z, vx, vy, vz, 0.0, 0.0, 0.0,
-            f["yaw"], 0.0)
-        return self._send_packed(msg.pack)
 
 
 class SetpointForwarder:

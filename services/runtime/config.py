@@ -45,7 +45,7 @@ from typing import Any
 import json5
 
 from services.runtime import security
-from services.settings import ConfigError
+from services.runtime.settings import ConfigError
 
 ENV_PREFIX = "FLIGHTSTACK_"
 # the FLIGHTSTACK_<NAME> variables build_config reads (the table above, and FLIGHTSTACK_RT_PRIORITY)

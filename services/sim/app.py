@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 
 from schemas import keys
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 from services.runtime import RuntimeConfig, Service, add_runtime_args, build_config
 from services.sim.batch import truth_message
 from services.sim.core import SimCore

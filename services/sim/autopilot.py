@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from services import px4_modes as pm
+from services.px4 import modes as pm
 from services.sim.attitude_control import AttitudeRateControl
 from services.sim.commander import Commander
 from services.sim.control_math import clip as _clip

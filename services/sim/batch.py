@@ -40,9 +40,9 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
-from services import px4_mavlink as mav
-from services import px4_modes as pm
-from services.px4_mavlink import LANDED_STATE_NAMES, RESULT_NAMES, SEVERITY_NAMES
+from services.px4 import mavlink as mav
+from services.px4 import modes as pm
+from services.px4.mavlink import LANDED_STATE_NAMES, RESULT_NAMES, SEVERITY_NAMES
 from services.sim.core import SimCore
 from services.sim.dynamics import Wind
 from services.sim.params import SimParams
@@ -148,7 +148,7 @@ class BatchSim:
     def command(self, name: str, **kw) -> tuple[int, list[str]]:
         """"arm" / "disarm" (force=False: the magic 21196; PX4 still runs the arming checks for an
         external command, so it only matters for disarming in the air), "set_mode" (mode=...,
-        any name ``services.px4_modes.resolve_mode`` knows), "land", "return", "takeoff",
+        any name ``services.px4.modes.resolve_mode`` knows), "land", "return", "takeoff",
         "set_param" (param_name, param_value), "get_param" (param_name) -> (MAV_RESULT, texts).
         For get_param the value is in ``self.last_param_value``."""
         ap = self.core.ap

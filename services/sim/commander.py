@@ -6,7 +6,7 @@ signal, the land detector and the hooks called on a mode change, arming and disa
 
 The rules follow PX4's sources (v1.17 development line; the files are named where each rule is)
 and what real PX4 SITL does at the MAVLink link. Mode numbers, names and custom_mode packing come
-from ``services.px4_modes``, MAVLink constants from ``services.px4_mavlink``: no PX4 table is
+from ``services.px4.modes``, MAVLink constants from ``services.px4.mavlink``: no PX4 table is
 redefined here. Both the batch API and the MAVLink shell drive it through the autopilot.
 
 Commander rules (src/modules/commander: Commander.cpp, UserModeIntention.cpp,
@@ -27,10 +27,10 @@ from __future__ import annotations
 
 import math
 
-from services import px4_mavlink as mav
-from services import px4_modes as pm
+from services.px4 import mavlink as mav
+from services.px4 import modes as pm
 
-# nav_states the commander acts on (numbers from services.px4_modes)
+# nav_states the commander acts on (numbers from services.px4.modes)
 AUTO_MISSION, AUTO_LOITER, AUTO_RTL = pm.NAV_AUTO_MISSION, pm.NAV_AUTO_LOITER, pm.NAV_AUTO_RTL
 TERMINATION, OFFBOARD = pm.NAV_TERMINATION, pm.NAV_OFFBOARD
 AUTO_TAKEOFF, AUTO_LAND = pm.NAV_AUTO_TAKEOFF, pm.NAV_AUTO_LAND

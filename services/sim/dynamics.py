@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import random
 
-from services.frames import quat_to_euler
+from schemas.frames import quat_to_euler
 from services.sim.params import SimParams
 
 

@@ -16,7 +16,7 @@ What it does like PX4 SITL's API link (ROMFS px4-rc.mavlink, src/modules/mavlink
 - Replies go to the address the last datagram came from (as PX4 updates its UDP partner).
 - Anything malformed or unknown is ignored and counted, never raised.
 
-Constants, dialect and the byte-wise parameter encoding come from ``services.px4_mavlink``.
+Constants, dialect and the byte-wise parameter encoding come from ``services.px4.mavlink``.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import socket
 from collections import deque
 from collections.abc import Callable
 
-from services import px4_mavlink as mav
-from services.px4_mavlink import unpack_set_attitude_target
+from services.px4 import mavlink as mav
+from services.px4.mavlink import unpack_set_attitude_target
 from services.sim.core import SimCore
 from services.sim.params import PX4_PARAM_SPECS
 from services.sim.sensors import ned_to_geodetic

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 from services.sim.control_math import clip as _clip
 from services.sim.dynamics import Plant
 

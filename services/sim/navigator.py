@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from services import px4_modes as pm
+from services.px4 import modes as pm
 
 NAN = float("nan")
 LAND_MODES = frozenset({pm.NAV_AUTO_LAND, pm.NAV_AUTO_PRECLAND, pm.NAV_DESCEND})

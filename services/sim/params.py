@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from services import settings
+from services.runtime import settings
 
 G = 9.80665  # m/s^2, standard gravity (PX4's CONSTANTS_ONE_G)
 

@@ -17,7 +17,7 @@ import random
 
 import numpy as np
 
-from services.frames import euler_to_quat, quat_to_euler
+from schemas.frames import euler_to_quat, quat_to_euler
 from services.sim.dynamics import Plant
 from services.sim.params import SimParams
 

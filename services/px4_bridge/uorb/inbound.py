@@ -30,11 +30,11 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from schemas.enums import LandedState
+from schemas.frames import quat_to_euler
 from schemas.messages import CommandAck, GpsSample, GroundTruth, ImuSample, LocalPosition, Px4Attitude
-from services import px4_mavlink as mav
-from services import px4_modes as modes
-from services.frames import quat_to_euler
-from services.px4_bridge.convert import BaroConverter
+from services.px4 import mavlink as mav
+from services.px4 import modes
+from services.px4_bridge.mavlink.convert import BaroConverter
 
 from .codec import Codec, Registry
 from .errors import UorbError
@@ -62,7 +62,7 @@ TOPICS = {
     "vehicle_local_position_groundtruth": "VehicleLocalPosition",
 }
 # what the bridge reads that PX4's Zenoh module does not publish by default (added at its start:
-# services/px4_sitl.py start_zenoh): the barometer, and SIH's ground truth (reports only)
+# services/px4/sitl.py start_zenoh): the barometer, and SIH's ground truth (reports only)
 EXTRA_PUBLISHERS = ("vehicle_air_data", "vehicle_attitude_groundtruth", "vehicle_local_position_groundtruth")
 LANDING_NAV_STATES = frozenset({modes.NAV_AUTO_LAND, modes.NAV_AUTO_PRECLAND, modes.NAV_DESCEND})
 

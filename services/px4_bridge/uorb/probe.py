@@ -6,7 +6,7 @@ offboard stream and commands (OFFBOARD mode, arm) on its in-keys, and stop PX4.
     python -m services.px4_bridge.uorb.probe --px4-sitl /work/shared/px4-sitl/px4-sitl -i 6 --port 7466
 
 ``--px4-sitl``: a PX4 SITL build folder (bin/px4, etc/) or a px4-sitl launcher; PX4 is started
-with services.px4_sitl (its Zenoh module pointed at the router).
+with services.px4.sitl (its Zenoh module pointed at the router).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def open_router(port: int):
 
 
 def start_px4(path: str, instance: int, port: int):
-    from services import px4_sitl
+    from services.px4 import sitl as px4_sitl
 
     try:
         install = px4_sitl.find_install(path)

@@ -35,7 +35,7 @@ from typing import IO, Any
 
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_COMPOSE = ROOT / "compose.yaml"
 COLORS = ["36", "33", "35", "32", "34", "31", "96", "93"]
 
@@ -357,7 +357,7 @@ def apply_service_args(services: list[LocalService], pairs: list[str]) -> list[L
 def known_env(doc: dict[str, Any]) -> set[str]:
     """Every FLIGHTSTACK_ variable the stack reads: the runtime's, and those compose.yaml
     interpolates (``${FLIGHTSTACK_SEED:-1}``), and the PX4 SITL locator."""
-    from services.px4_sitl import ENV_VAR as PX4_SITL_VAR
+    from services.px4.sitl import ENV_VAR as PX4_SITL_VAR
     from services.runtime.config import ENV_PREFIX, RUNTIME_ENV
 
     found: set[str] = set()

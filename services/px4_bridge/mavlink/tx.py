@@ -9,7 +9,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 from services.px4_bridge import commands
 
 

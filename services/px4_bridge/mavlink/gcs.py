@@ -8,7 +8,7 @@ to forward out, counted.
 
 from __future__ import annotations
 
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 
 BLOCKED = frozenset({mav.MSG_SET_ATTITUDE_TARGET, mav.MSG_SET_POSITION_TARGET_LOCAL_NED,
                      mav.MSG_SET_POSITION_TARGET_GLOBAL_INT})

@@ -13,7 +13,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 
-from services.px4_bridge import streams
+from services.px4_bridge.mavlink import streams
 
 LoopError = Callable[[str, BaseException], None]
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import enum
 from collections import deque
 
-from services import px4_mavlink as mav
+from services.px4 import mavlink as mav
 
 
 class Admit(enum.Enum):

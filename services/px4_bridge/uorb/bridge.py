@@ -24,7 +24,7 @@ import zenoh
 
 from schemas import keys
 from schemas.messages import LinkStats, VehicleCommandRequest, VehicleCommandResult, VehicleStatus
-from services import px4_modes as modes
+from services.px4 import modes
 from services.px4_bridge import commands
 from services.px4_bridge.config import BridgeConfig
 from services.px4_bridge.desk import CommandDesk

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import threading
 
-from services.px4_bridge.link import TimesyncEstimator
+from services.px4_bridge.mavlink.link import TimesyncEstimator
 
 REBOOT_JUMP_US = 1_000_000
 # a sample without its own time is at most this much younger than the newest IMU sample

@@ -46,6 +46,7 @@ from schemas.messages import (
     VehicleCommandResult,
     VehicleStatus,
 )
+from services.cli.sitl.analysis import Flight
 from services.controller.actions import PublishStatus, SendCommand, SendSetpoint
 from services.controller.altitude import AltitudeGains, HorizontalGains
 from services.controller.mission import Mission
@@ -53,9 +54,8 @@ from services.controller.sequencer import Sequencer
 from services.controller.sequencer_config import SequencerConfig
 from services.estimator.convert import feed_attitude, feed_baro, feed_gps, feed_status
 from services.estimator.ekf import make_ekf
-from services.px4_mavlink import RESULT_NAMES
+from services.px4.mavlink import RESULT_NAMES
 from services.sim.batch import BatchSim
-from services.sitl.analysis import Flight
 
 RECORD_ESTIMATE_HZ = 100.0  # estimates kept for the analysis (as flightstack sitl reads a recording)
 
@@ -123,7 +123,7 @@ class BatchFlight:
         self.seq = Sequencer(mission, sequencer, altitude, horizontal)
         self.log = FlightLog()
         # what flightstack sitl would record, on the sim clock (pub_us = sim time): judged by the
-        # same analysis (services.sitl.analysis) as every recorded flight
+        # same analysis (services.cli.sitl.analysis) as every recorded flight
         self.record = Flight()
         self._last_recorded_est_t = -math.inf
         self.ekf = make_ekf("default") if estimate_source == "ekf" else None

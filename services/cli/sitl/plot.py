@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from services.sitl.analysis import Flight
+from services.cli.sitl.analysis import Flight
 
 
 def _spans(times: list[float], labels: list[str]) -> list[tuple[float, float, str]]:

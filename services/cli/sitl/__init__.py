@@ -1,5 +1,5 @@
 """The main job: one full SITL flight of the whole stack, with its report."""
 
-from services.sitl.app import build_parser, main
+from services.cli.sitl.app import build_parser, main
 
 __all__ = ["build_parser", "main"]

@@ -13,9 +13,9 @@ from pathlib import Path
 from schemas import keys
 from schemas.messages import GroundTruth, LocalPosition, Px4Attitude
 from services import __version__
+from services.cli.sitl.analysis import Flight, Goals, analyse
+from services.cli.sitl.plot import plot_flight
 from services.recorder.mcap_sink import read_mcap
-from services.sitl.analysis import Flight, Goals, analyse
-from services.sitl.plot import plot_flight
 
 
 def _versions() -> dict[str, str]:
@@ -170,7 +170,7 @@ def compare_with_px4(flight_dir: Path, ours: dict, theirs: dict | None, vehicle:
 
 
 def plot_comparison(ours_dir: Path, px4_dir: Path, vehicle: str) -> Path:
-    from services.sitl.plot import plot_side_by_side
+    from services.cli.sitl.plot import plot_side_by_side
 
     a, _, _ = load_flight(ours_dir / "recording.mcap", vehicle)
     b, _, _ = load_flight(px4_dir / "recording.mcap", vehicle)

@@ -24,12 +24,13 @@ from typing import Any
 
 from schemas import keys
 from schemas.messages import CommandAck, StatusText
-from services import px4_mavlink as mav
-from services.px4_bridge import commands, convert
-from services.px4_bridge.clock import Px4Clock
-from services.px4_bridge.link import Admit, AutopilotPin, LinkMonitor, RateMeter, SeqTracker
-from services.px4_bridge.sources import ATTITUDE_FALLBACK_AFTER_S, BARO_FALLBACK_AFTER_S, PreferredSource
-from services.px4_bridge.statustext import JoinedText, StatusTextJoiner
+from services.px4 import mavlink as mav
+from services.px4.clock import Px4Clock
+from services.px4_bridge import commands
+from services.px4_bridge.mavlink import convert
+from services.px4_bridge.mavlink.link import Admit, AutopilotPin, LinkMonitor, RateMeter, SeqTracker
+from services.px4_bridge.mavlink.sources import ATTITUDE_FALLBACK_AFTER_S, BARO_FALLBACK_AFTER_S, PreferredSource
+from services.px4_bridge.mavlink.statustext import JoinedText, StatusTextJoiner
 
 Publish = Callable[[keys.Topic, Any, str], None]
 Feed = Callable[[Callable[[commands.Transaction], "commands.Send | None"]], None]

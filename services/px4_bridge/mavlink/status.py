@@ -7,7 +7,7 @@ shell's own counts and the transport's, at the times handed in.
 from __future__ import annotations
 
 from schemas.messages import LinkStats, VehicleStatus
-from services.px4_bridge.inbound import Inbound
+from services.px4_bridge.mavlink.inbound import Inbound
 from services.px4_bridge.outbound import GateSnapshot
 
 

@@ -10,10 +10,10 @@ from __future__ import annotations
 import math
 
 from schemas.enums import LandedState
+from schemas.frames import euler_to_quat, quat_to_euler
 from schemas.messages import BaroAltitude, GpsSample, GroundTruth, ImuSample, LocalPosition, Px4Attitude, VehicleStatus
-from services import px4_mavlink as mav
-from services import px4_modes as modes
-from services.frames import euler_to_quat, quat_to_euler
+from services.px4 import mavlink as mav
+from services.px4 import modes
 
 _nan = float("nan")
 

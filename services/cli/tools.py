@@ -12,8 +12,8 @@ from pathlib import Path
 from schemas import keys
 from schemas.jsonschema import write_all
 from schemas.messages import VehicleCommandRequest
-from services.cli import SERVICES
-from services.px4_modes import SET_MODE_NAMES
+from services.cli.main import SERVICES
+from services.px4.modes import SET_MODE_NAMES
 from services.runtime import ConfigError, QueryError, Service, add_runtime_args, build_config, security
 
 
@@ -265,8 +265,8 @@ def _plot(argv: list[str]) -> int:
     args = _plot_parser().parse_args(argv)
     from mcap.exceptions import McapError
 
-    from services.sitl.plot import plot_flight
-    from services.sitl.report import load_flight
+    from services.cli.sitl.plot import plot_flight
+    from services.cli.sitl.report import load_flight
 
     if not args.recording.is_file():
         print(f"flightstack plot: {args.recording} does not exist", file=sys.stderr)

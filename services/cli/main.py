@@ -19,16 +19,16 @@ SERVICES: dict[str, tuple[str, str]] = {
     "recorder": ("services.recorder.app", "records every key of a vehicle to an MCAP file"),
 }
 TOOLS: dict[str, tuple[str, str]] = {
-    "up": ("services.launcher", "start the stack from compose.yaml as local processes"),
-    "sitl": ("services.sitl", "fly a full SITL flight locally and write its report (make sitl)"),
-    "status": ("services.tools", "show which services are alive and what the vehicle is doing"),
-    "cmd": ("services.tools", "send one vehicle command through the bridge (arm, set_mode, ...)"),
-    "keys": ("services.tools", "print the Zenoh key table (owners, readers, rates; --markdown)"),
-    "schemas": ("services.tools", "write the JSON Schema of every message to a folder"),
-    "router": ("services.tools", "run a Zenoh router (Python; no zenohd needed) for client-mode services"),
-    "credentials": ("services.tools", "make a deployment's Zenoh credentials (one identity per service)"),
-    "plot": ("services.tools", "redraw flight.png from a recording.mcap"),
-    "layout": ("services.tools", "write a Foxglove layout (the pilot's plots) for a vehicle's recordings"),
+    "up": ("services.cli.up", "start the stack from compose.yaml as local processes"),
+    "sitl": ("services.cli.sitl", "fly a full SITL flight locally and write its report (make sitl)"),
+    "status": ("services.cli.tools", "show which services are alive and what the vehicle is doing"),
+    "cmd": ("services.cli.tools", "send one vehicle command through the bridge (arm, set_mode, ...)"),
+    "keys": ("services.cli.tools", "print the Zenoh key table (owners, readers, rates; --markdown)"),
+    "schemas": ("services.cli.tools", "write the JSON Schema of every message to a folder"),
+    "router": ("services.cli.tools", "run a Zenoh router (Python; no zenohd needed) for client-mode services"),
+    "credentials": ("services.cli.tools", "make a deployment's Zenoh credentials (one identity per service)"),
+    "plot": ("services.cli.tools", "redraw flight.png from a recording.mcap"),
+    "layout": ("services.cli.tools", "write a Foxglove layout (the pilot's plots) for a vehicle's recordings"),
 }
 ALIASES = {"bridge": "px4_bridge"}
 
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     name = ALIASES.get(ns.command, ns.command)
     module, _ = SERVICES.get(name) or TOOLS[name]
     mod = importlib.import_module(module)
-    if name in TOOLS and module == "services.tools":
+    if name in TOOLS and module == "services.cli.tools":
         return mod.main(name, argv[1:])
     return mod.main(argv[1:])
 

@@ -24,13 +24,14 @@ import time
 from pathlib import Path
 
 from schemas import keys
-from services import launcher, px4_sitl
+from services.cli import up as launcher
+from services.cli.sitl import report
+from services.cli.sitl.analysis import Goals
+from services.cli.sitl.progress import Progress, Tee
+from services.px4 import sitl as px4_sitl
 from services.px4_bridge.uorb.inbound import EXTRA_PUBLISHERS as UORB_EXTRA_PUBLISHERS
 from services.runtime import ConfigError, Service, build_config, security
 from services.runtime.config import DEFAULT_PORT_BASE, UORB_PORT_OFFSET
-from services.sitl import report
-from services.sitl.analysis import Goals
-from services.sitl.progress import Progress, Tee
 
 # PX4 parameters of the SITL boots this flight starts (build folders; a launcher boots PX4 stock).
 # SENS_BAR_AUTOCAL 0: PX4 moves its barometer onto the GNSS altitude once, some seconds after boot
