@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: sitl sitl-px4 test test-unit lint bench setup clean
+.PHONY: sitl sitl-px4 test test-unit test-integration test-flight lint bench setup clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,10 +29,17 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-# The fast tier: pure cores and one-process tests, no service processes, no PX4 (~30 s).
+# The tiers (tests/conftest.py): unit (pure cores, one process, no PX4 whatever the environment;
+# ~30 s), integration (real service processes), flight (whole flights: sim and real PX4).
 test-unit: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q -m "not integration and not netns and not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -q tests/unit $(PYTEST_ARGS)
+
+test-integration: $(STAMP)
+	$(PY) -m pytest tests/integration $(PYTEST_ARGS)
+
+test-flight: $(STAMP)
+	$(PY) -m pytest tests/flight $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -14,7 +14,7 @@ names (a generic matrix product costs ~30x more in CPython). This writes that co
     python -m services.estimator.kernelgen           # print the block
     python -m services.estimator.kernelgen --write   # replace it in ekf.py (between the markers)
 
-``tests/test_estimator_kernelgen.py`` regenerates it and fails if ekf.py differs.
+``tests/unit/estimator/test_kernelgen.py`` regenerates it and fails if ekf.py differs.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 The recorder writes one channel per Zenoh key (topic ``uav/<vehicle>/...``) with the JSON Schema of
 its message, so Foxglove's message paths are ``<key>.<field>`` (``position_ned_m[2]`` for an
 array element; keys need no quoting: they are ``[A-Za-z0-9_/-]``). Every path here is built from
-the key table and checked against the channel schemas by tests/test_foxglove.py, so a renamed
+the key table and checked against the channel schemas by tests/unit/recorder/test_foxglove.py, so a renamed
 field fails a test instead of leaving an empty plot. ``flightstack layout`` writes it for any
 vehicle; docs/foxglove/flight-layout.json is vehicle 1's (import it in Foxglove: Layouts ->
 Import from file).

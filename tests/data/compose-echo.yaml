@@ -5,7 +5,7 @@ services:
     x-local:
       skip: true
   first:
-    command: ["python", "tests/echo_service.py", "--name", "aux"]
+    command: ["python", "tests/support/echo_service.py", "--name", "aux"]
     environment:
       FLIGHTSTACK_ZENOH_MODE: client
       ECHO_MARK: from-compose
@@ -13,8 +13,8 @@ services:
       environment:
         FLIGHTSTACK_ZENOH_MODE: null
   second:
-    command: ["python", "tests/echo_service.py", "--name", "sim"]
+    command: ["python", "tests/support/echo_service.py", "--name", "sim"]
     depends_on: [first]
   optional:
     profiles: [extra]
-    command: ["python", "tests/echo_service.py", "--name", "estimator"]
+    command: ["python", "tests/support/echo_service.py", "--name", "estimator"]

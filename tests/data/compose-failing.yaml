@@ -1,5 +1,5 @@
 services:
   steady:
-    command: ["python", "tests/echo_service.py", "--name", "aux"]
+    command: ["python", "tests/support/echo_service.py", "--name", "aux"]
   broken:
     command: ["python", "-c", "import sys, time; time.sleep(2); print('broken: giving up'); sys.exit(3)"]

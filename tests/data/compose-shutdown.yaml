@@ -2,9 +2,9 @@
 # not exit 0 on SIGTERM makes the whole run fail.
 services:
   worker:
-    command: ["python", "tests/echo_service.py", "--name", "sim"]
+    command: ["python", "tests/support/echo_service.py", "--name", "sim"]
   watcher:
-    command: ["python", "tests/echo_service.py", "--name", "aux"]
+    command: ["python", "tests/support/echo_service.py", "--name", "aux"]
     x-local:
       observer: true
   sloppy:
