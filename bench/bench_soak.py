@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,7 +31,11 @@ from pathlib import Path
 
 import msgspec
 
-SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from schemas import names
+from services.px4.sitl import pick_instance
+
+SERVICES = names.SERVICES
 GOAL_RSS_GROWTH_MB = 5.0
 
 
@@ -109,23 +112,6 @@ def lost_records(path: Path) -> tuple[dict[str, int], dict[str, int], float]:
     return lost, count, (last - (first or 0)) / 1e9
 
 
-def _free_instance() -> int:
-    for i in range(1, 10):  # PX4 SITL instances 1-9 (never 0: a user's PX4)
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", 14580 + i))
-                s.close()
-            except OSError:
-                continue
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", 14540 + i))
-                return i
-            except OSError:
-                continue
-    raise RuntimeError("no free sim instance between 1 and 9")
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration-s", type=float, default=1800.0, help="hover this long, s (default 1800)")
@@ -142,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     mission = out / "soak.yaml"
     mission.write_text(f"name: soak\nposition_hold: true\nsteps:\n  - takeoff: 3.0\n"
                        f"  - hold: {args.duration_s:g}\n  - land: true\n")
-    instance = _free_instance()
+    instance = pick_instance(first=1)  # PX4 SITL instances 1-9 (never 0: a user's PX4)
     cmd = [sys.executable, "-m", "services.cli", "sitl", "--output", str(out / "flight"), "--instance", str(instance),
            "--port-base", str(args.port_base), "--timeout", str(args.duration_s + 300),
            "--service-args", f"sim=--imu-hz {args.imu_hz:g}",

@@ -46,6 +46,7 @@ from schemas import keys
 from schemas.codec import decode, encode
 from schemas.messages import AttitudeSetpoint, ImuSample
 from services.px4 import mavlink as mav
+from services.px4 import sitl as px4_sitl
 from services.px4.modes import MAIN_AUTO, SUB_AUTO_LOITER, pack_custom_mode
 from services.px4_bridge.uorb import Registry
 from services.runtime import now_us
@@ -55,7 +56,9 @@ RATE_HZ = 250.0
 SETPOINT_HZ = 50.0
 WARMUP_S = 2.0
 BASELINE_N = 2000  # samples per baseline hop (the first 100 not counted)
-FORBIDDEN = (range(14540, 14560), range(18570, 18581))  # PX4 SITL's ports: never touched
+# PX4 SITL's ports: never touched
+FORBIDDEN = (range(px4_sitl.API_REMOTE_PORT_BASE, px4_sitl.API_REMOTE_PORT_BASE + 20),
+             range(px4_sitl.GCS_PX4_PORT_BASE, px4_sitl.GCS_PX4_PORT_BASE + 11))
 THRUST0, THRUST_STEP, THRUST_IDS = 0.2, 2e-5, 30_000  # the setpoint's id travels in its thrust
 REG = Registry.default()
 NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}

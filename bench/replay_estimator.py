@@ -25,6 +25,7 @@ from schemas import keys
 from services.estimator import convert
 from services.estimator.config import build_estimator_config, parse_param_assignments
 from services.estimator.ekf import make_ekf
+from services.px4.clock import Px4Clock
 from services.recorder.mcap_sink import read_mcap
 
 
@@ -76,7 +77,7 @@ def replay(path: Path, vehicle: str = "1", model: str = "default", altimeter: st
         rec[keys.BARO.key(vehicle)] = inject_baro_reset(rec.get(keys.BARO.key(vehicle), []), truth, *baro_reset)
     conf = build_estimator_config(model=model, altimeter=altimeter, params=params or {})
     ekf = make_ekf(conf.model, conf.params)
-    clock = convert.Px4Clock()
+    clock = Px4Clock()
 
     def k(topic):
         return rec.get(topic.key(vehicle), [])
@@ -93,7 +94,7 @@ def replay(path: Path, vehicle: str = "1", model: str = "default", altimeter: st
     modes = []
     for _, kind, m in events:
         if kind == 0:
-            clock.on_imu(m)
+            convert.feed_clock(clock, m)
             convert.feed_imu(ekf, m)
             if ekf.initialised:
                 x = ekf.state()

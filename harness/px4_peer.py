@@ -41,6 +41,7 @@ from services.px4.modes import (
     SUB_AUTO_LOITER,
     pack_custom_mode,
 )
+from services.px4.sitl import api_port_remote
 
 NAMES = {
     mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: "HIGHRES_IMU",
@@ -570,7 +571,7 @@ class Px4Peer:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="scripted PX4 MAVLink peer (tests/bench)")
-    p.add_argument("--bridge-port", type=int, default=14540)
+    p.add_argument("--bridge-port", type=int, default=api_port_remote(0))
     p.add_argument("--port", type=int, default=0)
     p.add_argument("--imu-hz", type=float, default=None, help="start HIGHRES_IMU at this rate")
     p.add_argument("--duration-s", type=float, default=math.inf)

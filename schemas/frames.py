@@ -27,3 +27,12 @@ def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, 
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
     )
+
+
+def attitude(w: float, x: float, y: float, z: float) -> tuple[tuple[float, float, float, float], float, float, float]:
+    """A quaternion as the stack publishes it: ``(q_wxyz, roll, pitch, yaw)`` with ``w >= 0`` (q and
+    -q are the same rotation; PX4 and SIH send either sign) and its Euler angles in rad."""
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    roll, pitch, yaw = quat_to_euler(w, x, y, z)
+    return (w, x, y, z), roll, pitch, yaw

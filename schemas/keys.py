@@ -43,8 +43,8 @@ def vehicle_prefix(vehicle: str) -> str:
     return f"{ROOT}/{vehicle}"
 
 
-BRIDGE, ESTIMATOR, CONTROLLER, SIM = "px4_bridge", "estimator", "controller", "sim"
-OPERATOR, OBSERVER = "operator", "observer"  # `flightstack cmd`, `flightstack status`
+from schemas.names import BRIDGE, CONTROLLER, ESTIMATOR, OBSERVER, OPERATOR, SIM  # noqa: E402
+
 EVERY_SERVICE = "every service"
 
 IMU = Topic("imu", "sensors/imu", m.ImuSample, (BRIDGE,), (ESTIMATOR,), "250 Hz")

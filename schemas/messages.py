@@ -40,10 +40,42 @@ class Message(msgspec.Struct, kw_only=True, omit_defaults=False, forbid_unknown_
     rx_us: int = 0
 
 
-def seq_missed(last_seq: int, seq: int) -> int:
-    """Messages lost between one received with ``last_seq`` and the next with ``seq`` (the gap in
-    the publisher's numbering): 0 for the first (``last_seq`` 0), a repeat or a restarted publisher."""
-    return seq - last_seq - 1 if last_seq and seq > last_seq + 1 else 0
+class SeqGaps:
+    """Messages lost in publishers' numbering: the one gap counter of every hop (the bridge's
+    MAVLink and uORB streams and setpoints, the estimator's IMU, the controller's estimates).
+
+    Counted per stream (a key, a sender, a source; at most ``max_streams`` are remembered, a
+    stream beyond them is never counted). The first message of a stream loses nothing known; a
+    repeat, an older number or a restarted publisher is not loss. ``modulo``: a numbering that
+    wraps (MAVLink's uint8 sequence: 256), where a step back of more than half of it is not loss."""
+
+    def __init__(self, modulo: int = 0, max_streams: int = 4096) -> None:
+        self.modulo = modulo
+        self.max_streams = max_streams
+        self.gaps = 0
+        self.received = 0
+        self._last: dict = {}
+
+    def update(self, seq: int, stream=None) -> int:
+        """One message numbered ``seq`` on ``stream``; the messages lost just before it."""
+        self.received += 1
+        last = self._last.get(stream)
+        if last is not None or len(self._last) < self.max_streams:
+            self._last[stream] = seq
+        if last is None:
+            return 0
+        if self.modulo:
+            missing = (seq - last - 1) % self.modulo
+            if missing > self.modulo // 2:
+                return 0
+        else:
+            missing = seq - last - 1 if seq > last + 1 else 0
+        self.gaps += missing
+        return missing
+
+    def reset(self) -> None:
+        """A new link: every stream starts afresh."""
+        self._last.clear()
 
 
 Vec3 = tuple[float, float, float]

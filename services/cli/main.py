@@ -10,14 +10,18 @@ import argparse
 import importlib
 import sys
 
-# sub-command -> module with ``main(argv) -> int``, and a one-line summary.
-SERVICES: dict[str, tuple[str, str]] = {
-    "sim": ("services.sim.app", "SITL plant: simulated quadrotor + emulated PX4 on the MAVLink API link"),
-    "px4_bridge": ("services.px4_bridge.app", "PX4 MAVLink <-> Zenoh keys, with the setpoint safety gate"),
-    "estimator": ("services.estimator.app", "the EKF: IMU + altimeter -> roll, pitch, yaw rate, z, vz"),
-    "controller": ("services.controller.app", "cascaded altitude control and the offboard sequencer"),
-    "recorder": ("services.recorder.app", "records every key of a vehicle to an MCAP file"),
+from schemas import names
+
+# sub-command -> module with ``main(argv) -> int``, and a one-line summary; a service's module is
+# services.<name>.app for each of schemas.names.SERVICES
+_SUMMARIES = {
+    names.SIM: "SITL plant: simulated quadrotor + emulated PX4 on the MAVLink API link",
+    names.BRIDGE: "PX4 MAVLink <-> Zenoh keys, with the setpoint safety gate",
+    names.ESTIMATOR: "the EKF: IMU + altimeter -> roll, pitch, yaw rate, z, vz",
+    names.CONTROLLER: "cascaded altitude control and the offboard sequencer",
+    names.RECORDER: "records every key of a vehicle to an MCAP file",
 }
+SERVICES: dict[str, tuple[str, str]] = {name: (f"services.{name}.app", _SUMMARIES[name]) for name in names.SERVICES}
 TOOLS: dict[str, tuple[str, str]] = {
     "up": ("services.cli.up", "start the stack from compose.yaml as local processes"),
     "sitl": ("services.cli.sitl", "fly a full SITL flight locally and write its report (make sitl)"),

@@ -9,10 +9,9 @@ import sys
 import time
 from pathlib import Path
 
-from schemas import keys
+from schemas import keys, names
 from schemas.jsonschema import write_all
 from schemas.messages import VehicleCommandRequest
-from services.cli.main import SERVICES
 from services.px4.modes import SET_MODE_NAMES
 from services.runtime import ConfigError, QueryError, Service, add_runtime_args, build_config, security
 
@@ -70,7 +69,7 @@ def _session(prog: str, argv: list[str], description: str, extra) -> tuple[argpa
 
 
 # the services a liveliness token can name (flightstack status --wait-alive)
-KNOWN_SERVICES = tuple(SERVICES)
+KNOWN_SERVICES = names.SERVICES
 STATUS_DESCRIPTION = "Show which services are alive and what the vehicle is doing."
 
 
@@ -139,7 +138,7 @@ CMD_DESCRIPTION = "Send one vehicle command through the bridge."
 
 
 def _cmd_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("command", choices=["arm", "disarm", "set_mode", "land", "get_param", "set_param"])
+    p.add_argument("command", choices=names.COMMANDS)
     p.add_argument("value", nargs="*", help=f"mode name for set_mode ({', '.join(SET_MODE_NAMES)}); "
                    "NAME [VALUE] for params (VALUE in the parameter's own unit)")
     p.add_argument("--force", action="store_true", help="force arm/disarm (PX4's 21196)")

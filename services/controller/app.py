@@ -24,8 +24,8 @@ from schemas.messages import (
     AttitudeSetpoint,
     ControllerStatus,
     PositionSetpoint,
+    SeqGaps,
     VehicleCommandResult,
-    seq_missed,
 )
 from services.controller.actions import Action, PublishStatus, SendCommand, SendPositionSetpoint, SendSetpoint
 from services.controller.altitude import AltitudeGains, HorizontalGains
@@ -92,7 +92,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
         counters = svc.counters
         counters.update(setpoints=0, commands=0, command_failures=0, estimates=0, statuses=0, estimates_dropped_old=0,
                         own_stalls=0, ride_throughs=0, estimates_not_answered=0, estimate_seq_gaps=0)
-        last_est_seq = [0]
+        estimate_seq = SeqGaps()  # the estimator's numbering
         # ends the ticker and the command workers; set only after the stop sequence (not by SIGTERM,
         # which sets svc.stop_event: the sequencer must keep running to land or disarm first)
         halt = threading.Event()
@@ -145,8 +145,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
 
         def on_estimate(msg: Any) -> None:
             counters["estimates"] += 1
-            counters["estimate_seq_gaps"] += seq_missed(last_est_seq[0], msg.seq)  # lost on the way
-            last_est_seq[0] = msg.seq
+            counters["estimate_seq_gaps"] += estimate_seq.update(msg.seq)  # lost on the way
             feed(seq.on_estimate, msg)
             counters["estimates_dropped_old"] = seq.estimates_dropped
             counters["estimates_not_answered"] = seq.estimates_not_answered  # faster than max_setpoint_hz

@@ -44,9 +44,12 @@ class SequencerConfig:
     # refusal says why (its reason text) instead of the controller waiting silently
     prearm_wait_max_s: float = 10.0
     # take off only this long after the estimator's last altimeter reset (PX4 recalibrating its
-    # barometer, e.g. SENS_BAR_AUTOCAL against GNSS a few seconds after boot): the estimator spends
-    # its alt_reset_window_s re-learning the altimeter's offset, which it can do exactly on the
-    # ground but not during a climb (there a wrong offset becomes a height error for the flight)
+    # barometer, e.g. SENS_BAR_AUTOCAL against GNSS a few seconds after boot): after a reset the
+    # estimate's height settles onto the altimeter again, exactly while the vehicle stands still
+    # but not in a climb, where an offset not yet settled becomes a height error for the whole
+    # flight. Waiting on the ground costs only idle time, armed (the check below keeps it well
+    # inside PX4's COM_DISARM_PRFLT), so the wait is generous: it must outlast whatever the
+    # estimator takes to settle, which the controller does not see (it sees only the reset count)
     alt_settle_s: float = 1.0
     # start the stream so that OFFBOARD is requested this long before PX4's next heartbeat (for a
     # bridge that confirms modes on PX4's 1 Hz heartbeats only; ours asks PX4 for a heartbeat

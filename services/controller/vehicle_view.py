@@ -1,13 +1,14 @@
 """The sequencer's reading of PX4's VehicleStatus: the mode by name or number, offboard or
-landing, and a refusal said as a sentence from the ack and PX4's status texts."""
+landing, a refusal said as a sentence from the ack and PX4's status texts, and an accepted
+command the status does not show."""
 
 from __future__ import annotations
 
 from schemas.messages import VehicleCommandResult, VehicleStatus
-from services.px4.modes import NAV_AUTO_LAND, NAV_AUTO_PRECLAND, NAV_DESCEND, NAV_OFFBOARD, NAV_STATE_NAMES
+from services.px4.modes import LANDING_NAV_STATES, NAV_OFFBOARD, NAV_STATE_NAMES
 
-# the modes in which PX4 lands by itself (RTL's landing phase is not visible in nav_state)
-LANDING_NAV_STATES = frozenset({NAV_AUTO_LAND, NAV_DESCEND, NAV_AUTO_PRECLAND})
+# LANDING_NAV_STATES: the modes in which PX4 lands by itself (RTL's landing phase is not visible
+# in nav_state)
 _NAV_BY_NAME = {name: nav for nav, name in NAV_STATE_NAMES.items()}
 
 
@@ -56,3 +57,15 @@ def describe_refusal(command: str, result: VehicleCommandResult | None, error: s
     return (f"PX4 refused {what}: {result.result_name}, with no reason text (PX4 sends texts only to links whose "
             "heartbeat is typed GCS, and reports most arming-check failures as MAVLink events, which the bridge "
             "does not decode)")
+
+
+# per command: what PX4 accepted, and what the status shows instead (None: the mode)
+_UNCONFIRMED = {"set_mode": ("OFFBOARD", None), "arm": ("arming", "disarmed"), "disarm": ("disarming", "armed"),
+                "land": ("LAND", None)}
+
+
+def describe_unconfirmed(command: str, status: VehicleStatus | None, confirm_timeout_s: float) -> str:
+    """An accepted command that the status still does not show after the confirm window."""
+    what, shows = _UNCONFIRMED.get(command, (command, None))
+    return (f"PX4 accepted {what} but the status still shows {shows or mode_name(status)} after "
+            f"{confirm_timeout_s:g} s")

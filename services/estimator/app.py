@@ -39,8 +39,8 @@ from schemas.messages import (
     ImuSample,
     LocalPosition,
     Px4Attitude,
+    SeqGaps,
     VehicleStatus,
-    seq_missed,
 )
 from services.estimator.backlog import BacklogDetector
 from services.estimator.config import (
@@ -54,11 +54,11 @@ from services.estimator.config import (
     parse_param_assignments,
 )
 from services.estimator.convert import (
-    Px4Clock,
     estimator_covariance,
     estimator_state,
     feed_attitude,
     feed_baro,
+    feed_clock,
     feed_gps,
     feed_imu,
     feed_local_position,
@@ -67,6 +67,7 @@ from services.estimator.convert import (
 )
 from services.estimator.ekf import EkfBase, make_ekf
 from services.estimator.models import DT_INVALID, MODELS, REJECTED, flag_names
+from services.px4.clock import Px4Clock
 from services.runtime import ConfigError, Service, add_runtime_args, build_config, mono_s, now_us
 
 
@@ -94,7 +95,7 @@ class EstimatorNode:
                   "withheld_backlog": 0, "setpoints_not_flown": 0,
                   "alt_received": 0, "alt_rejected": 0, "alt_invalid": 0, "gps_received": 0,
                   "setpoints_received": 0, "imu_seq_gaps": 0}
-        self._imu_seq = 0  # the bridge's sequence number of the last IMU sample
+        self._imu_seq = SeqGaps()  # the bridge's numbering of the IMU samples
 
     def start(self) -> None:
         self.svc.subscribe(keys.IMU, self.on_imu, direct=True)  # short, never blocks: the loop's path
@@ -117,10 +118,9 @@ class EstimatorNode:
     def on_imu(self, m: ImuSample) -> None:
         with self.lock:
             self.n["imu_received"] += 1
-            self.n["imu_seq_gaps"] += seq_missed(self._imu_seq, m.seq)  # lost between the bridge and us
-            self._imu_seq = m.seq
+            self.n["imu_seq_gaps"] += self._imu_seq.update(m.seq)  # lost between the bridge and us
             self.last_imu_mono = mono_s()
-            self.clock.on_imu(m)
+            feed_clock(self.clock, m)
             flags = feed_imu(self.ekf, m)
             if flags & (REJECTED | DT_INVALID):
                 if flags & REJECTED:

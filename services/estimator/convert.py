@@ -18,6 +18,7 @@ from schemas.messages import (
     VehicleStatus,
 )
 from services.estimator.ekf import EkfBase
+from services.px4.clock import Px4Clock
 from services.px4.mavlink import MAV_LANDED_STATE_ON_GROUND, MAV_LANDED_STATE_UNDEFINED
 
 # EstimatorHealth fields the filter's health() fills
@@ -42,23 +43,11 @@ def feed_baro(ekf: EkfBase, m: BaroAltitude) -> int:
     return ekf.altimeter(m.t_us, m.z_ned_m, m.reset_counter)
 
 
-class Px4Clock:
-    """Host wall clock -> PX4's boot clock, from the newest IMU sample (its PX4 ``t_us`` and the
-    host time ``rx_us`` the bridge received it). PX4 SITL's clock runs a few percent slow and
-    pauses when it stalls, so only a recent pair maps well."""
-
-    def __init__(self) -> None:
-        self.t_us = 0
-        self.rx_us = 0
-
-    def on_imu(self, m: ImuSample) -> None:
-        if m.rx_us > 0:
-            self.t_us, self.rx_us = m.t_us, m.rx_us
-
-    def px4_us(self, wall_us: int) -> int | None:
-        if self.rx_us <= 0:
-            return None
-        return self.t_us + max(0, wall_us - self.rx_us)
+def feed_clock(clock: Px4Clock, m: ImuSample) -> None:
+    """The newest IMU sample (its PX4 ``t_us`` and the host time ``rx_us`` the bridge received it)
+    maps host wall time to PX4's clock; a sample without a receive time does not map."""
+    if m.rx_us > 0:
+        clock.observe(m.t_us, m.rx_us)
 
 
 def setpoint_thrust(m: AttitudeSetpoint) -> float:
@@ -72,9 +61,9 @@ def setpoint_thrust(m: AttitudeSetpoint) -> float:
 def feed_setpoint(ekf: EkfBase, m: AttitudeSetpoint, clock: Px4Clock) -> None:
     """The commanded thrust for the thrust model, on PX4's clock: the IMU sample it answers, or
     (idle stream) its host time mapped through the newest IMU sample."""
-    t = m.sample_t_us if m.sample_t_us > 0 else clock.px4_us(m.t_us)
+    t = m.sample_t_us if m.sample_t_us > 0 else clock.now_us(m.t_us)
     thrust = setpoint_thrust(m)
-    if t is not None and thrust == thrust:
+    if t > 0 and thrust == thrust:
         ekf.thrust(t, thrust)
 
 

@@ -55,6 +55,7 @@ import math
 from dataclasses import dataclass
 
 from services.estimator.vertical import VerticalParams
+from services.px4.clock import REBOOT_JUMP_US
 
 MODELS = ("seed", "default")
 
@@ -165,8 +166,8 @@ class EkfParams:
     gap_accel_sigma_m_s2: float = 2.0
     max_gap_s: float = 1.0
     # IMU t_us this far behind the last accepted one, on two samples in a row: PX4's clock restarted
-    # (reboot); counted, the filter re-initialises on the new clock
-    clock_reset_s: float = 1.0
+    # (reboot; PX4's rule, services/px4/clock.py); counted, the filter re-initialises on the new clock
+    clock_reset_s: float = REBOOT_JUMP_US * 1e-6
     max_accel_m_s2: float = 1000.0  # |f| above this is not a measurement
     max_gyro_rad_s: float = 100.0
     max_abs_alt_m: float = 1.0e5

@@ -47,6 +47,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from services.px4.clock import clock_went_back
+
 NAMES = ("z_ned_m", "vz_ned_m_s", "accel_bias_z_m_s2", "thrust_gain_m_s2", "alt_offset_m", "gps_offset_m")
 Z, VZ, BA, KT, BB, BG = range(6)
 N = 6
@@ -238,7 +240,7 @@ class VerticalFilter:
             return
         buf = self._thrust
         if buf and t_us < buf[-1][0]:
-            if t_us > buf[-1][0] - 1_000_000:
+            if not clock_went_back(buf[-1][0], t_us):
                 return  # out of order
             buf.clear()  # PX4's clock restarted (a reboot): the old commands are on the old clock
         buf.append((t_us, thrust))

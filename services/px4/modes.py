@@ -18,6 +18,28 @@ from schemas.enums import NavState
 
 NAV_STATE_NAMES: dict[int, str] = {s.value: s.name for s in NavState}
 
+# by name (schemas.enums.NavState is the one table of the numbers)
+NAV_MANUAL = NavState.MANUAL
+NAV_ALTCTL = NavState.ALTCTL
+NAV_POSCTL = NavState.POSCTL
+NAV_AUTO_MISSION = NavState.AUTO_MISSION
+NAV_AUTO_LOITER = NavState.AUTO_LOITER
+NAV_AUTO_RTL = NavState.AUTO_RTL
+NAV_POSITION_SLOW = NavState.POSITION_SLOW
+NAV_ALTITUDE_CRUISE = NavState.ALTITUDE_CRUISE
+NAV_ACRO = NavState.ACRO
+NAV_DESCEND = NavState.DESCEND
+NAV_TERMINATION = NavState.TERMINATION
+NAV_OFFBOARD = NavState.OFFBOARD
+NAV_STAB = NavState.STAB
+NAV_AUTO_TAKEOFF = NavState.AUTO_TAKEOFF
+NAV_AUTO_LAND = NavState.AUTO_LAND
+NAV_AUTO_FOLLOW_TARGET = NavState.AUTO_FOLLOW_TARGET
+NAV_AUTO_PRECLAND = NavState.AUTO_PRECLAND
+NAV_ORBIT = NavState.ORBIT
+NAV_AUTO_VTOL_TAKEOFF = NavState.AUTO_VTOL_TAKEOFF
+NAV_EXTERNAL1 = NavState.EXTERNAL1  # .. EXTERNAL8 = 30
+
 # --- main / sub modes -----------------------------------------------------------------------
 
 MAIN_MANUAL = 1
@@ -78,33 +100,39 @@ POSCTL_SUB_MODE_NAMES: dict[int, str] = {SUB_POSCTL_POSCTL: "POSCTL", SUB_POSCTL
 
 # PX4's get_px4_custom_mode(nav_state): nav_state -> (main, sub).
 NAV_STATE_TO_MODE: dict[int, tuple[int, int]] = {
-    0: (MAIN_MANUAL, 0),
-    1: (MAIN_ALTCTL, 0),
-    2: (MAIN_POSCTL, SUB_POSCTL_POSCTL),
-    3: (MAIN_AUTO, SUB_AUTO_MISSION),
-    4: (MAIN_AUTO, SUB_AUTO_LOITER),
-    5: (MAIN_AUTO, SUB_AUTO_RTL),
-    6: (MAIN_POSCTL, SUB_POSCTL_SLOW),
-    8: (MAIN_ALTITUDE_CRUISE, 0),
-    10: (MAIN_ACRO, 0),
-    12: (MAIN_AUTO, SUB_AUTO_LAND),  # DESCEND is reported as AUTO/LAND
-    13: (MAIN_TERMINATION, 0),
-    14: (MAIN_OFFBOARD, 0),
-    15: (MAIN_STABILIZED, 0),
-    17: (MAIN_AUTO, SUB_AUTO_TAKEOFF),
-    18: (MAIN_AUTO, SUB_AUTO_LAND),
-    19: (MAIN_AUTO, SUB_AUTO_FOLLOW_TARGET),
-    20: (MAIN_AUTO, SUB_AUTO_PRECLAND),
-    21: (MAIN_POSCTL, SUB_POSCTL_ORBIT),
-    22: (MAIN_AUTO, SUB_AUTO_VTOL_TAKEOFF),
-    **{23 + i: (MAIN_AUTO, SUB_AUTO_EXTERNAL1 + i) for i in range(8)},
+    NAV_MANUAL: (MAIN_MANUAL, 0),
+    NAV_ALTCTL: (MAIN_ALTCTL, 0),
+    NAV_POSCTL: (MAIN_POSCTL, SUB_POSCTL_POSCTL),
+    NAV_AUTO_MISSION: (MAIN_AUTO, SUB_AUTO_MISSION),
+    NAV_AUTO_LOITER: (MAIN_AUTO, SUB_AUTO_LOITER),
+    NAV_AUTO_RTL: (MAIN_AUTO, SUB_AUTO_RTL),
+    NAV_POSITION_SLOW: (MAIN_POSCTL, SUB_POSCTL_SLOW),
+    NAV_ALTITUDE_CRUISE: (MAIN_ALTITUDE_CRUISE, 0),
+    NAV_ACRO: (MAIN_ACRO, 0),
+    NAV_DESCEND: (MAIN_AUTO, SUB_AUTO_LAND),  # DESCEND is reported as AUTO/LAND
+    NAV_TERMINATION: (MAIN_TERMINATION, 0),
+    NAV_OFFBOARD: (MAIN_OFFBOARD, 0),
+    NAV_STAB: (MAIN_STABILIZED, 0),
+    NAV_AUTO_TAKEOFF: (MAIN_AUTO, SUB_AUTO_TAKEOFF),
+    NAV_AUTO_LAND: (MAIN_AUTO, SUB_AUTO_LAND),
+    NAV_AUTO_FOLLOW_TARGET: (MAIN_AUTO, SUB_AUTO_FOLLOW_TARGET),
+    NAV_AUTO_PRECLAND: (MAIN_AUTO, SUB_AUTO_PRECLAND),
+    NAV_ORBIT: (MAIN_POSCTL, SUB_POSCTL_ORBIT),
+    NAV_AUTO_VTOL_TAKEOFF: (MAIN_AUTO, SUB_AUTO_VTOL_TAKEOFF),
+    **{NAV_EXTERNAL1 + i: (MAIN_AUTO, SUB_AUTO_EXTERNAL1 + i) for i in range(8)},
 }
 # The inverse; where two nav_states share a pair (DESCEND, AUTO_LAND) the real one wins.
 MODE_TO_NAV_STATE: dict[tuple[int, int], int] = {
-    pair: nav for nav, pair in NAV_STATE_TO_MODE.items() if nav != 12
+    pair: nav for nav, pair in NAV_STATE_TO_MODE.items() if nav != NAV_DESCEND
 }
 
+# HEARTBEAT.base_mode flags (MAVLink common.xml MAV_MODE_FLAG; written out so that the controller's
+# mode reading needs no pymavlink; tests/unit/schemas/test_schemas.py checks them against it)
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_AUTO_ENABLED = 4
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 
@@ -221,29 +249,11 @@ def resolve_mode(name: str | None) -> ModeRequest | None:
     return ModeRequest(key, pair[0], pair[1], nav)
 
 
-# --- nav_state numbers by name (msg/versioned/VehicleStatus.msg) ------------------------------
-
-NAV_MANUAL = 0
-NAV_ALTCTL = 1
-NAV_POSCTL = 2
-NAV_AUTO_MISSION = 3
-NAV_AUTO_LOITER = 4
-NAV_AUTO_RTL = 5
-NAV_POSITION_SLOW = 6
-NAV_ALTITUDE_CRUISE = 8
-NAV_ACRO = 10
-NAV_DESCEND = 12
-NAV_TERMINATION = 13
-NAV_OFFBOARD = 14
-NAV_STAB = 15
-NAV_AUTO_TAKEOFF = 17
-NAV_AUTO_LAND = 18
-NAV_AUTO_FOLLOW_TARGET = 19
-NAV_AUTO_PRECLAND = 20
-NAV_ORBIT = 21
-NAV_AUTO_VTOL_TAKEOFF = 22
-NAV_EXTERNAL1 = 23  # .. EXTERNAL8 = 30
 NAV_EXTERNAL_MODES = frozenset(range(NAV_EXTERNAL1, NAV_EXTERNAL1 + 8))
+
+# The modes in which PX4 lands the vehicle: its landed state says LANDING in them
+# (src/modules/mavlink/streams/EXTENDED_SYS_STATE.hpp), and its land detector's stages follow
+LANDING_NAV_STATES = frozenset({NAV_AUTO_LAND, NAV_AUTO_PRECLAND, NAV_DESCEND})
 
 # The names PX4's commander puts in its texts, e.g. "Switching to Position is currently not
 # available" (src/modules/commander/ModeUtil/ui.hpp, mode_util::nav_state_names).
@@ -316,12 +326,12 @@ def set_mode_target(base_mode: int, main_mode: int, sub_mode: int) -> int:
             return _SET_MODE_AUTO_SUBS.get(sub_mode, SET_MODE_UNSUPPORTED)
         return _SET_MODE_MAINS.get(main_mode, SET_MODE_IGNORED)
     # without the custom-mode flag the base mode flags pick the mode
-    if base_mode & 0x04:  # MAV_MODE_FLAG_AUTO_ENABLED
+    if base_mode & MAV_MODE_FLAG_AUTO_ENABLED:
         return NAV_AUTO_MISSION
-    if base_mode & 0x40:  # MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        if base_mode & 0x08:  # GUIDED
+    if base_mode & MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
+        if base_mode & MAV_MODE_FLAG_GUIDED_ENABLED:
             return NAV_POSCTL
-        if base_mode & 0x10:  # STABILIZE
+        if base_mode & MAV_MODE_FLAG_STABILIZE_ENABLED:
             return NAV_STAB
         return NAV_MANUAL
     return SET_MODE_IGNORED

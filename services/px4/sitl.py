@@ -43,25 +43,33 @@ class Px4SitlError(RuntimeError):
     """PX4 SITL cannot be found, started or stopped; the message says what and why."""
 
 
+# PX4 SITL's MAVLink ports (ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink): the one place the
+# bridge, the sim, the tools and the tests take them from
+API_PX4_PORT_BASE = 14580  # PX4 instance N binds its API (onboard) link at this + N ...
+API_REMOTE_PORT_BASE = 14540  # ... and sends it to this + N, for N <= 9
+API_REMOTE_SHARED_PORT = 14549  # every instance above 9 sends here
+GCS_PX4_PORT_BASE = 18570  # its GCS link (which sends to 14550)
+OTHER_PX4_PORT_BASES = (14280, 13030, 19450)  # three more links every instance binds
+
+
 def api_port_px4(instance: int) -> int:
     """The UDP port PX4 binds for its API (onboard) link."""
-    return 14580 + instance
+    return API_PX4_PORT_BASE + instance
 
 
 def api_port_remote(instance: int) -> int:
     """Where PX4 sends its API link (the bridge's ``udpin`` port): 14540+N, but every instance
-    above 9 sends to 14549 (ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink), so at most one of
-    those can fly at a time."""
-    return 14540 + instance if instance <= 9 else 14549
+    above 9 sends to 14549, so at most one of those can fly at a time."""
+    return API_REMOTE_PORT_BASE + instance if instance <= 9 else API_REMOTE_SHARED_PORT
 
 
 def gcs_port_px4(instance: int) -> int:
-    return 18570 + instance
+    return GCS_PX4_PORT_BASE + instance
 
 
 def bound_ports(instance: int) -> list[int]:
     """Every UDP port PX4 instance ``instance`` binds, plus the API link's remote port."""
-    return [14580 + instance, 18570 + instance, 14280 + instance, 13030 + instance, 19450 + instance,
+    return [api_port_px4(instance), gcs_port_px4(instance), *(b + instance for b in OTHER_PX4_PORT_BASES),
             api_port_remote(instance)]
 
 

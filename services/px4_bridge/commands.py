@@ -33,11 +33,11 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from schemas import keys
+from schemas import keys, names
 from services.px4 import mavlink as mav
 from services.px4 import modes
 
-COMMANDS = ("arm", "disarm", "set_mode", "land", "get_param", "set_param")
+COMMANDS = names.COMMANDS
 _PARAM_NAME_RE = re.compile(r"^[A-Za-z0-9_]{1,16}$")
 
 

@@ -9,12 +9,13 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 
 from services.px4 import mavlink as mav
+from services.px4.sitl import api_port_remote
 from services.px4_bridge.gate import GateConfig
 from services.px4_bridge.mavlink.transport import Endpoint, parse_connection
 from services.runtime import ConfigError, RuntimeConfig, add_runtime_args, build_config
 
 SERVICE = "px4_bridge"
-DEFAULT_MAVLINK = "udpin:127.0.0.1:14540"
+DEFAULT_MAVLINK = f"udpin:127.0.0.1:{api_port_remote(0)}"  # PX4 SITL instance 0's API link
 
 
 @dataclass
@@ -105,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="flightstack px4_bridge",
         description=(
             "PX4 MAVLink <-> Zenoh bridge with the setpoint safety gate. Talks to PX4 SITL over UDP "
-            "(default udpin:127.0.0.1:14540, the SITL API link), or to a flight controller on serial "
+            f"(default {DEFAULT_MAVLINK}, the SITL API link), or to a flight controller on serial "
             "or TCP; publishes the vehicle's streams on uav/<vehicle>/..., forwards checked setpoints "
             "and answers vehicle commands (arm, disarm, set_mode, land, get/set_param)."
         ),

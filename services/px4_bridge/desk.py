@@ -4,8 +4,9 @@ In order: who may ask for what (``commands.authorise``: a forced disarm or fligh
 the air only from an operator), the request planned into a MAVLink transaction
 (``commands.plan_request``), refused if it waited too long on the mesh or the link is down, then
 run through the scheduler (``run``: one transaction per command, BUSY rules) and answered with
-PX4's acks and reason texts. Every answer is logged with who asked. No sockets and no Zenoh: the
-shell's queryables call :meth:`CommandDesk.answer`.
+PX4's acks and reason texts. Every answer is logged with who asked. No sockets, no Zenoh and no
+clock of its own: the shell's queryables call :meth:`CommandDesk.answer`, and the clocks and the
+log come in as ports (``mono_s`` monotonic seconds, ``wall_us`` host wall clock µs).
 """
 
 from __future__ import annotations
@@ -15,13 +16,13 @@ from collections.abc import Callable
 
 from schemas.messages import VehicleCommandRequest, VehicleCommandResult
 from services.px4_bridge import commands
-from services.runtime import mono_s, now_us
 
 
 class CommandDesk:
     def __init__(self, run: Callable[[commands.CommandSpec, float | None], commands.Outcome],
                  link_down: Callable[[], str], vehicle, param_types: dict[str, int], stats: dict[str, int],
-                 log: logging.Logger, attempts: int, confirm: bool, mesh_authenticated: bool) -> None:
+                 log: logging.Logger, attempts: int, confirm: bool, mesh_authenticated: bool, *,
+                 mono_s: Callable[[], float], wall_us: Callable[[], int]) -> None:
         self._run = run
         self._link_down = link_down  # "" when the link is up, else why not
         self._vehicle = vehicle  # the vehicle's state as PX4 last said it (armed, landed state)
@@ -31,9 +32,11 @@ class CommandDesk:
         self._attempts = attempts
         self._confirm = confirm
         self._mesh = "authenticated" if mesh_authenticated else "open"
+        self._mono_s = mono_s
+        self._wall_us = wall_us
 
     def answer(self, req: VehicleCommandRequest, asked_on: str = commands.CONTROLLER_KEY) -> VehicleCommandResult:
-        t0 = mono_s()
+        t0 = self._mono_s()
         stats = self._stats
         stats["commands"] += 1
         # who asked: the key is what the mesh authenticates (only the controller and an operator may
@@ -44,25 +47,25 @@ class CommandDesk:
         if refusal:
             stats["commands_unauthorised"] += 1
             self._log.warning("command %s refused: %s", req.command, refusal, extra={"fields": asker})
-            return VehicleCommandResult(t_us=now_us(), command=str(req.command), ok=False, result_name="UNAUTHORISED",
-                                        message=refusal)
+            return VehicleCommandResult(t_us=self._wall_us(), command=str(req.command), ok=False,
+                                        result_name="UNAUTHORISED", message=refusal)
         plan = commands.plan_request(
             req.command, mode=req.mode, force=req.force, param_name=req.param_name, param_value=req.param_value,
             timeout_s=req.timeout_s, attempts=self._attempts, confirm=self._confirm, param_types=self._param_types,
         )
         if plan.spec is None:
             self._log.warning("command refused: %s", plan.error)
-            return VehicleCommandResult(t_us=now_us(), command=str(req.command), ok=False, message=plan.error)
+            return VehicleCommandResult(t_us=self._wall_us(), command=str(req.command), ok=False, message=plan.error)
         spec = plan.spec
-        expired = commands.request_expired(req.pub_us, spec.timeout_s, now_us())
+        expired = commands.request_expired(req.pub_us, spec.timeout_s, self._wall_us())
         if expired:
             stats["commands_expired"] += 1
             self._log.warning("command refused: %s: %s", spec.what, expired)
-            return VehicleCommandResult(t_us=now_us(), command=req.command, ok=False, result_name="EXPIRED",
+            return VehicleCommandResult(t_us=self._wall_us(), command=req.command, ok=False, result_name="EXPIRED",
                                         message=f"{spec.what} not sent: {expired}")
         down = self._link_down()
         if down:
-            return VehicleCommandResult(t_us=now_us(), command=req.command, ok=False,
+            return VehicleCommandResult(t_us=self._wall_us(), command=req.command, ok=False,
                                         message=f"link to PX4 is down ({down}); {spec.what} not sent")
         out = self._run(spec, t0)
         if out.ok:
@@ -73,9 +76,9 @@ class CommandDesk:
             self._param_types[spec.param_name] = out.param_type
         self._log.info("command %s: %s", req.command, out.message,
                        extra={"fields": {"ok": out.ok, "result": out.result_name, "attempts": out.attempts,
-                                         "elapsed_s": round(mono_s() - t0, 3), **asker}})
+                                         "elapsed_s": round(self._mono_s() - t0, 3), **asker}})
         return VehicleCommandResult(
-            t_us=now_us(), command=req.command, ok=out.ok, result=out.result, result_name=out.result_name,
+            t_us=self._wall_us(), command=req.command, ok=out.ok, result=out.result, result_name=out.result_name,
             message=out.message, acks=out.acks, status_texts=out.status_texts, attempts=out.attempts,
             elapsed_s=out.elapsed_s, param_value=out.param_value,
         )

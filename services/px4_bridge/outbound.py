@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from schemas.codec import DecodeError, decode
-from schemas.messages import AttitudeSetpoint, LoopLatency, PositionSetpoint, SetpointSourceStats, seq_missed
+from schemas.messages import AttitudeSetpoint, LoopLatency, PositionSetpoint, SeqGaps, SetpointSourceStats
 from services.px4_bridge.gate import AttitudeCommand, PositionCommand, SetpointGate
 from services.px4_bridge.looptrace import LoopTrace
 
@@ -56,9 +56,12 @@ class SetpointForwarder:
         self._on_rejected = on_rejected  # (kind, source, reason, detail): a rate-limited log line
         self._lock = threading.Lock()
         self.send_errors = 0
-        self.seq_gaps = 0  # setpoints lost between a source and us (gaps in its sequence numbers)
-        self._last_seq: dict[tuple[str, str], int] = {}
+        self.seq = SeqGaps(max_streams=64)  # setpoints lost between a source and us (bounded, as the gate's sources)
         self.loop = LoopTrace()
+
+    @property
+    def seq_gaps(self) -> int:
+        return self.seq.gaps
 
     def _checked(self, key: str, payload: bytes, schema: type, check, kind: str):
         """Decode and gate one setpoint (``_lock`` held): the command to send, or None."""
@@ -69,9 +72,7 @@ class SetpointForwarder:
             self._on_malformed(key, str(exc))
             return None
         track = (kind, str(sp.source))
-        self.seq_gaps += seq_missed(self._last_seq.get(track, 0), sp.seq)
-        if track in self._last_seq or len(self._last_seq) < 64:  # bounded, as the gate's sources
-            self._last_seq[track] = sp.seq
+        self.seq.update(sp.seq, track)
         v = check(sp, self._now_us(), link_up=self._link_ok())
         if not v.ok:
             self._on_rejected(kind, str(sp.source)[:80] or "(unnamed)", v.reason, v.detail)

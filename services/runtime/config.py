@@ -44,6 +44,7 @@ from typing import Any
 
 import json5
 
+from schemas import names
 from services.runtime import security
 from services.runtime.settings import ConfigError
 
@@ -55,11 +56,11 @@ RUNTIME_ENV = ("VEHICLE", "ZENOH_CONFIG", "ZENOH_MODE", "ZENOH_CONNECT", "ZENOH_
 DEFAULT_PORT_BASE = 7450
 # Offsets of each service's listen port in the default loopback mesh (port_base + offset).
 MESH_OFFSETS: dict[str, int] = {
-    "sim": 1,
-    "px4_bridge": 2,
-    "estimator": 3,
-    "controller": 4,
-    "recorder": 5,
+    names.SIM: 1,
+    names.BRIDGE: 2,
+    names.ESTIMATOR: 3,
+    names.CONTROLLER: 4,
+    names.RECORDER: 5,
     # a spare slot for one more reachable node (a test service, a ground tool); any other
     # name connects to the mesh but listens nowhere unless given --listen
     "aux": 9,

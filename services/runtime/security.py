@@ -36,11 +36,8 @@ from pathlib import Path
 from typing import Any
 
 from schemas import keys
+from schemas.names import OBSERVER, OPERATOR, ROUTER, SERVICES
 
-SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
-OPERATOR = keys.OPERATOR
-OBSERVER = keys.OBSERVER
-ROUTER = "router"
 IDENTITIES = (*SERVICES, OPERATOR, OBSERVER, ROUTER)
 CA_CERT = "ca.pem"
 CA_KEY = "ca.key"

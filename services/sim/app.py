@@ -22,14 +22,18 @@ from dataclasses import dataclass, field
 
 from schemas import keys
 from services.px4 import mavlink as mav
+from services.px4.sitl import (
+    API_PX4_PORT_BASE,
+    API_REMOTE_PORT_BASE,
+    API_REMOTE_SHARED_PORT,
+    api_port_px4,
+    api_port_remote,
+)
 from services.runtime import RuntimeConfig, Service, add_runtime_args, build_config
 from services.sim.batch import truth_message
 from services.sim.core import SimCore
 from services.sim.mavlink_link import STREAMS, MavlinkLink
 from services.sim.params import SimParams, describe
-
-API_BIND_BASE = 14580
-API_TARGET_BASE = 14540
 
 
 @dataclass
@@ -38,9 +42,9 @@ class SimConfig:
 
     instance: int = 0
     bind_host: str = "0.0.0.0"
-    bind_port: int = API_BIND_BASE
+    bind_port: int = api_port_px4(0)
     target_host: str = "127.0.0.1"
-    target_port: int = API_TARGET_BASE
+    target_port: int = api_port_remote(0)
     sysid: int = 1
     compid: int = 1
     seed: int = 0
@@ -84,10 +88,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim, plant = _SIM_DEFAULTS, SimParams()  # every default shown below is theirs
     g = p.add_argument_group("MAVLink link (PX4 SITL API link)")
-    g.add_argument("--instance", type=int, default=0, help="PX4 SITL instance i (ports 14580+i / 14540+i, sysid i+1)")
-    g.add_argument("--mavlink-bind-port", type=int, help="UDP port the autopilot listens on (default 14580+i)")
+    g.add_argument("--instance", type=int, default=0,
+                   help=f"PX4 SITL instance i (ports {API_PX4_PORT_BASE}+i / {API_REMOTE_PORT_BASE}+i, sysid i+1)")
+    g.add_argument("--mavlink-bind-port", type=int,
+                   help=f"UDP port the autopilot listens on (default {API_PX4_PORT_BASE}+i)")
     g.add_argument("--mavlink-target-port", type=int,
-                   help="UDP port it sends to (default 14540+i; 14549 above instance 9, as PX4)")
+                   help=f"UDP port it sends to (default {API_REMOTE_PORT_BASE}+i; {API_REMOTE_SHARED_PORT} above "
+                        "instance 9, as PX4)")
     g.add_argument("--mavlink-host", default="127.0.0.1", help="host it sends to (default 127.0.0.1)")
     g.add_argument("--mavlink-bind-host", default="0.0.0.0", help="address it binds (default 0.0.0.0, as PX4)")
     g.add_argument("--sysid", type=int, help="MAVLink system id (default i+1)")
@@ -138,11 +145,9 @@ def make_config(args: argparse.Namespace) -> SimConfig:
     conf = SimConfig(
         instance=i,
         bind_host=args.mavlink_bind_host,
-        bind_port=args.mavlink_bind_port if args.mavlink_bind_port is not None else API_BIND_BASE + i,
+        bind_port=args.mavlink_bind_port if args.mavlink_bind_port is not None else api_port_px4(i),
         target_host=args.mavlink_host,
-        # as PX4: every instance above 9 sends to 14549 (px4-rc.mavlink)
-        target_port=(args.mavlink_target_port if args.mavlink_target_port is not None
-                     else API_TARGET_BASE + min(i, 9)),
+        target_port=args.mavlink_target_port if args.mavlink_target_port is not None else api_port_remote(i),
         sysid=args.sysid if args.sysid is not None else i + 1,
         seed=args.seed,
         noise=args.noise,

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from services.px4 import modes as pm
 
 NAN = float("nan")
-LAND_MODES = frozenset({pm.NAV_AUTO_LAND, pm.NAV_AUTO_PRECLAND, pm.NAV_DESCEND})
+LAND_MODES = pm.LANDING_NAV_STATES
 
 
 @dataclass

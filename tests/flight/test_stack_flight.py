@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from harness.processes import ServiceProcess, free_port_base, stack_env
-from schemas import keys
+from schemas import keys, names
 from services.cli.sitl.analysis import Goals
 from services.cli.sitl.report import write_report
 from services.recorder.mcap_sink import read_mcap
@@ -31,7 +31,6 @@ EXPECTED = [t for t in keys.TOPICS
                          *NOT_FROM_THE_SIM)]
 
 
-SERVICES = ("sim", "px4_bridge", "estimator", "controller", "recorder")
 
 
 def _sitl(out: Path, base: int, vehicle: str = "1", instance: int | None = None,
@@ -58,7 +57,7 @@ def _check_flight(summary: dict, mcap: Path, vehicle: str) -> None:
     rec = read_mcap(mcap)
     for t in EXPECTED:
         assert rec.get(t.key(vehicle)), f"{t.key(vehicle)} missing from the recording"
-    for svc in SERVICES:
+    for svc in names.SERVICES:
         health = rec.get(keys.health_key(vehicle, svc))
         assert health, f"health of {svc} missing from the recording"
         # flightstack sitl always runs an authenticated mesh: each service as its own identity

@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port-base", type=int, help="Zenoh loopback mesh base port (default 7450)")
     p.add_argument("--vehicle", default="1", help="vehicle id (default 1)")
     p.add_argument("--instance", type=int, default=None,
-                   help="PX4 SITL instance i: the autopilot binds 14580+i and sends to 14540+i (default: the sim "
+                   help=f"PX4 SITL instance i: the autopilot binds {px4_sitl.API_PX4_PORT_BASE}+i and sends to "
+                        f"{px4_sitl.API_REMOTE_PORT_BASE}+i (default: the sim "
                         "the first free instance from 0, --px4-sitl the first free from 1, a running PX4 0)")
     p.add_argument("--seed", type=int, default=1, help="sim random seed (default 1)")
     p.add_argument("--credentials", type=Path, metavar="DIR",

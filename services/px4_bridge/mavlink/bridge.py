@@ -98,7 +98,7 @@ class Bridge:
         }  # every key created here: other threads iterate this dict, so no thread may add one later
         self.desk = CommandDesk(self.run_transaction, self._link_down, self.vehicle, self.param_types, self.stats,
                                 self.log, conf.command_attempts, conf.confirm_heartbeat,
-                                mesh_authenticated=bool(svc.config.identity))
+                                mesh_authenticated=bool(svc.config.identity), mono_s=mono_s, wall_us=now_us)
         self._kernel_ns = 0
         self._recv_perf_ns = 0
         self.stream_worker = StreamWorker(self)
@@ -230,7 +230,7 @@ class Bridge:
             self.publish_status()
 
     def _px4_now_us(self) -> int:
-        return self.clock.now_us(mono_s(), time.time_ns())
+        return self.clock.now_us(time.time_ns() // 1000)
 
     # --- status -------------------------------------------------------------------------
 

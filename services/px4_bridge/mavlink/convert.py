@@ -10,10 +10,11 @@ from __future__ import annotations
 import math
 
 from schemas.enums import LandedState
-from schemas.frames import euler_to_quat, quat_to_euler
-from schemas.messages import BaroAltitude, GpsSample, GroundTruth, ImuSample, LocalPosition, Px4Attitude, VehicleStatus
+from schemas.frames import attitude, euler_to_quat
+from schemas.messages import GpsSample, GroundTruth, ImuSample, LocalPosition, Px4Attitude, VehicleStatus
 from services.px4 import mavlink as mav
 from services.px4 import modes
+from services.px4_bridge.samples import IMU_GAP_S, NOMINAL_IMU_DT_S, ImuTiming
 
 _nan = float("nan")
 
@@ -22,54 +23,25 @@ _nan = float("nan")
 
 
 class ImuConverter:
-    """HIGHRES_IMU -> ImuSample.
+    """HIGHRES_IMU -> ImuSample, timed by the rule both links share (samples.ImuTiming). Only the
+    configured IMU id is published (``other_ids`` counts the rest). HIGHRES_IMU carries no
+    clipping information, so the clipping flags stay 0."""
 
-    What the published dt fields mean: ``accel_dt_s`` = ``gyro_dt_s`` = the time from the previous
-    published sample to this one on PX4's clock (``time_usec`` difference), the true interval this
-    sample stands for, also when datagrams were lost in between. A gap is never shortened to the
-    nominal interval: the consumer decides (the estimator flags an IMU dt above its ``max_dt_s``,
-    50 ms, and does not propagate it). Gaps above ``gap_s`` are counted (``gaps``).
-
-    The first sample, and the first after PX4's clock went back (a reboot: ``clock_jumps``
-    counts it, and the interval restarts from that sample), has no previous sample: it gets the
-    nominal dt. A repeated ``time_usec`` is not a new sample (dropped, ``duplicates``).
-    HIGHRES_IMU carries no clipping information, so the clipping flags stay 0.
-    """
-
-    def __init__(self, nominal_dt_s: float = 0.004, gap_s: float = 0.05, imu_id: int = 0) -> None:
-        self.nominal_dt_s = nominal_dt_s
-        self.gap_s = gap_s
+    def __init__(self, nominal_dt_s: float = NOMINAL_IMU_DT_S, gap_s: float = IMU_GAP_S, imu_id: int = 0) -> None:
+        self.timing = ImuTiming(nominal_dt_s, gap_s)
         self.imu_id = imu_id
-        self.last_t_us: int | None = None
-        self.duplicates = 0
-        self.clock_jumps = 0
-        self.gaps = 0
         self.other_ids = 0
 
     def convert(self, m, rx_us: int) -> ImuSample | None:
         if getattr(m, "id", 0) != self.imu_id:
             self.other_ids += 1
             return None
-        t = m.time_usec
-        last = self.last_t_us
-        if last is None:
-            dt = self.nominal_dt_s
-        else:
-            d = t - last
-            if d == 0:
-                self.duplicates += 1
-                return None
-            if d < 0:  # PX4 rebooted: its boot clock restarted
-                self.clock_jumps += 1
-                dt = self.nominal_dt_s
-            else:
-                dt = d * 1e-6
-                if dt > self.gap_s:
-                    self.gaps += 1
-        self.last_t_us = t
+        dt = self.timing.dt_s(m.time_usec)
+        if dt is None:
+            return None
         fu = m.fields_updated
         return ImuSample(
-            t_us=t,
+            t_us=m.time_usec,
             rx_us=rx_us,
             accel_m_s2=(m.xacc, m.yacc, m.zacc),
             gyro_rad_s=(m.xgyro, m.ygyro, m.zgyro),
@@ -78,33 +50,6 @@ class ImuConverter:
             pressure_alt_m=m.pressure_alt if fu & mav.HIGHRES_PRESSURE_ALT else _nan,
             temperature_c=m.temperature if fu & mav.HIGHRES_TEMPERATURE else _nan,
         )
-
-
-class BaroConverter:
-    """Barometric altitude (AMSL, m) -> BaroAltitude with z_ned_m down-positive relative to the
-    first accepted sample. Non-finite altitudes are dropped (counted).
-
-    :meth:`recalibrated` marks a step of the barometer's own origin (PX4 changed its offset
-    calibration): the following samples carry a new ``reset_counter``, so that a consumer
-    re-references instead of taking the step for a change of height."""
-
-    def __init__(self) -> None:
-        self.ref_alt_m: float | None = None
-        self.rejected = 0
-        self.reset_counter = 0
-
-    def recalibrated(self) -> None:
-        self.reset_counter = (self.reset_counter + 1) & 0xFF
-
-    def convert(self, t_us: int, alt_amsl_m: float, rx_us: int) -> BaroAltitude | None:
-        if not math.isfinite(alt_amsl_m):
-            self.rejected += 1
-            return None
-        if self.ref_alt_m is None:
-            self.ref_alt_m = alt_amsl_m
-        return BaroAltitude(t_us=t_us, rx_us=rx_us, pressure_alt_amsl_m=alt_amsl_m,
-                            z_ned_m=-(alt_amsl_m - self.ref_alt_m), reset_counter=self.reset_counter)
-
 
 
 # --- GPS and ground truth -------------------------------------------------------------------
@@ -167,14 +112,11 @@ class TruthConverter:
         north = math.radians(lat - lat0) * EARTH_RADIUS_M
         east = math.radians(lon - lon0) * EARTH_RADIUS_M * self._cos_lat0
         z = -(alt - alt0)
-        w, x, y, qz = m.attitude_quaternion
-        if w < 0:  # the same rotation; keep w >= 0 like the rest of the stack
-            w, x, y, qz = -w, -x, -y, -qz
-        roll, pitch, yaw = quat_to_euler(w, x, y, qz)
+        q, roll, pitch, yaw = attitude(*m.attitude_quaternion)
         vel = (m.vx / 100.0, m.vy / 100.0, m.vz / 100.0)
         return GroundTruth(
             t_us=t_us, rx_us=rx_us, position_ned_m=(north, east, z), velocity_ned_m_s=vel,
-            q_wxyz=(w, x, y, qz), roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
+            q_wxyz=q, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
             angular_velocity_frd_rad_s=(m.rollspeed, m.pitchspeed, m.yawspeed),
             specific_force_frd_m_s2=(_nan, _nan, _nan), motor_thrust_n=(_nan, _nan, _nan, _nan),
             # SIH's ground stops the vehicle dead (its velocity becomes exactly 0); the ground is flat
@@ -202,10 +144,9 @@ def local_position(m, rx_us: int, reset_counter: int = 0) -> LocalPosition:
 
 def attitude_from_quaternion(m, rx_us: int) -> Px4Attitude:
     """ATTITUDE_QUATERNION -> Px4Attitude (Euler angles derived from the quaternion)."""
-    w, x, y, z = m.q1, m.q2, m.q3, m.q4
-    roll, pitch, yaw = quat_to_euler(w, x, y, z)
+    q, roll, pitch, yaw = attitude(m.q1, m.q2, m.q3, m.q4)
     return Px4Attitude(
-        t_us=m.time_boot_ms * 1000, rx_us=rx_us, q_wxyz=(w, x, y, z), roll_rad=roll, pitch_rad=pitch,
+        t_us=m.time_boot_ms * 1000, rx_us=rx_us, q_wxyz=q, roll_rad=roll, pitch_rad=pitch,
         yaw_rad=yaw, rollspeed_rad_s=m.rollspeed, pitchspeed_rad_s=m.pitchspeed, yawspeed_rad_s=m.yawspeed,
     )
 

@@ -12,7 +12,7 @@ and reads what happened besides from the returned :class:`Event` list (link up, 
 found, a status text joined, the barometer recalibrated, the vehicle's state changed).
 
 What it keeps: the autopilot it talks to (link.AutopilotPin), the link's liveness, sequence gaps
-and rates (link.py), PX4's clock (clock.py), PX4's state (convert.VehicleState), the streams'
+and rates (link.py), PX4's clock (services/px4/clock.py), PX4's state (convert.VehicleState), the streams'
 converters and which of two streams of one quantity is published (sources.py).
 """
 
@@ -23,14 +23,15 @@ from dataclasses import dataclass
 from typing import Any
 
 from schemas import keys
-from schemas.messages import CommandAck, StatusText
+from schemas.messages import CommandAck, SeqGaps, StatusText
 from services.px4 import mavlink as mav
 from services.px4.clock import Px4Clock
 from services.px4_bridge import commands
 from services.px4_bridge.mavlink import convert
-from services.px4_bridge.mavlink.link import Admit, AutopilotPin, LinkMonitor, RateMeter, SeqTracker
+from services.px4_bridge.mavlink.link import Admit, AutopilotPin, LinkMonitor, RateMeter
 from services.px4_bridge.mavlink.sources import ATTITUDE_FALLBACK_AFTER_S, BARO_FALLBACK_AFTER_S, PreferredSource
 from services.px4_bridge.mavlink.statustext import JoinedText, StatusTextJoiner
+from services.px4_bridge.samples import BaroConverter
 
 Publish = Callable[[keys.Topic, Any, str], None]
 Feed = Callable[[Callable[[commands.Transaction], "commands.Send | None"]], None]
@@ -81,13 +82,13 @@ class Inbound:
         self.stats = dict.fromkeys(STATS, 0)  # every key created here: the health thread iterates it
         self.pin = AutopilotPin(conf.target_system, conf.target_component)
         self.link = LinkMonitor(conf.link_timeout_s)
-        self.seq = SeqTracker()
+        self.seq = SeqGaps(modulo=256)  # MAVLink's uint8 sequence, per (sysid, compid)
         self.rates = RateMeter()
-        self.clock = Px4Clock()
+        self.clock = Px4Clock(timesync=True)  # the newest IMU sample and TIMESYNC
         self.vehicle = convert.VehicleState()
         self.joiner = StatusTextJoiner()
         self.imu = convert.ImuConverter(nominal_dt_s=1.0 / (conf.imu_hz or 250.0), imu_id=conf.imu_id)
-        self.baro = convert.BaroConverter()
+        self.baro = BaroConverter()
         self.truth = convert.TruthConverter()
         baro_mode = {"auto": "auto", "highres_imu": "preferred", "altitude": "fallback"}[conf.baro_source]
         self.baro_source = PreferredSource(BARO_FALLBACK_AFTER_S, baro_mode)  # HIGHRES_IMU, else ALTITUDE
@@ -147,7 +148,7 @@ class Inbound:
                 self._emit_text(j, wall_ns // 1000, now_s, wall_ns, events)
 
     def px4_now_us(self, now_s: float, wall_ns: int) -> int:
-        return self.clock.now_us(now_s, wall_ns)
+        return self.clock.now_us(wall_ns // 1000)
 
     # --- dispatch -----------------------------------------------------------------------
 
@@ -168,7 +169,7 @@ class Inbound:
             raw = mav.raw_header(m.get_msgbuf())
             if raw is not None and raw[1] == self.pin.system:
                 stats["undecoded_messages"] += 1
-                self.seq.update((raw[1], raw[2]), raw[0])
+                self.seq.update(raw[0], (raw[1], raw[2]))
             return
         sysid = hdr.srcSystem
         verdict = self.pin.admit(sysid, hdr.srcComponent, (m.autopilot, m.type) if mid == mav.MSG_HEARTBEAT else None)
@@ -178,7 +179,7 @@ class Inbound:
         if verdict is Admit.FOUND:
             events.append(Event("autopilot_found", fields=(("sysid", sysid), ("autopilot", m.autopilot),
                                                            ("type", m.type))))
-        self.seq.update((sysid, hdr.srcComponent), hdr.seq)
+        self.seq.update(hdr.seq, (sysid, hdr.srcComponent))
         self.link.on_message(now)
         stats["rx_messages"] += 1
         self.rates.count(m._type)
@@ -202,7 +203,7 @@ class Inbound:
         if event is not None:
             if event == "reconnected":
                 self.seq.reset()
-                self.clock.reset()
+                self.clock.reset_timesync()
             events.append(Event("link", event))
             changed = True
         if changed:
@@ -212,7 +213,7 @@ class Inbound:
         s = self.imu.convert(m, rx_us)
         if s is None:
             return
-        self.clock.on_sample(s.t_us, now)
+        self.clock.observe(s.t_us, rx_us)
         self._publish(keys.IMU, s, "HIGHRES_IMU")
         if m.fields_updated & mav.HIGHRES_PRESSURE_ALT and self.baro_source.preferred_wanted:
             b = self.baro.convert(s.t_us, m.pressure_alt, rx_us)
@@ -230,14 +231,14 @@ class Inbound:
                       "LOCAL_POSITION_NED")
 
     def _on_gps_raw_int(self, m, rx_us: int, now: float, wall_ns: int, events: list[Event]) -> None:
-        g = convert.gps_sample(m, self.clock.sample_us(now, wall_ns), rx_us)
+        g = convert.gps_sample(m, self.clock.sample_us(rx_us), rx_us)
         if g is not None:
             self._publish(keys.GPS, g, "GPS_RAW_INT")
             self.stats["gps_published"] += 1
 
     def _on_hil_state_quaternion(self, m, rx_us: int, now: float, wall_ns: int, events: list[Event]) -> None:
         # PX4 leaves time_usec 0: stamp it with the IMU's clock (sent in the same loop as HIGHRES_IMU)
-        g = self.truth.convert(m, self.clock.sample_us(now, wall_ns), rx_us)
+        g = self.truth.convert(m, self.clock.sample_us(rx_us), rx_us)
         if g is not None:
             self._publish(keys.PX4_GROUND_TRUTH, g, "HIL_STATE_QUATERNION")
             self.stats["truth_published"] += 1
@@ -269,7 +270,7 @@ class Inbound:
 
     def _emit_text(self, j: JoinedText, rx_us: int, now: float, wall_ns: int, events: list[Event]) -> None:
         sev = mav.SEVERITY_NAMES.get(j.severity, str(j.severity))
-        self._publish(keys.STATUSTEXT, StatusText(t_us=self.clock.now_us(now, wall_ns), rx_us=rx_us,
+        self._publish(keys.STATUSTEXT, StatusText(t_us=self.clock.now_us(wall_ns // 1000), rx_us=rx_us,
                                                   severity=j.severity, severity_name=sev, text=j.text), "STATUSTEXT")
         events.append(Event("text", sev, text=j))
         if self.busy():
@@ -277,7 +278,7 @@ class Inbound:
 
     def _on_command_ack(self, m, rx_us: int, now: float, wall_ns: int, events: list[Event]) -> None:
         self._publish(keys.COMMAND_ACK, CommandAck(
-            t_us=self.clock.now_us(now, wall_ns), rx_us=rx_us, command=m.command, result=m.result,
+            t_us=self.clock.now_us(wall_ns // 1000), rx_us=rx_us, command=m.command, result=m.result,
             result_name=commands.result_name(m.result), progress=m.progress, result_param2=m.result_param2),
             "COMMAND_ACK")
         if getattr(m, "target_system", 0) in (0, self.conf.our_system) and self.busy():

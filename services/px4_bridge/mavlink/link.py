@@ -5,7 +5,6 @@ clock offset. Pure; times come in as arguments (``now`` monotonic seconds, ``*_n
 from __future__ import annotations
 
 import enum
-from collections import deque
 
 from services.px4 import mavlink as mav
 
@@ -131,30 +130,6 @@ class TickSchedule:
         self._next["status"] = now + self.status_period_s
 
 
-class SeqTracker:
-    """Counts messages missing from each sender's MAVLink sequence (uint8, wraps)."""
-
-    def __init__(self) -> None:
-        self._last: dict[tuple[int, int], int] = {}
-        self.gaps = 0
-        self.received = 0
-
-    def update(self, source: tuple[int, int], seq: int) -> int:
-        self.received += 1
-        last = self._last.get(source)
-        self._last[source] = seq
-        if last is None:
-            return 0
-        missing = (seq - last - 1) & 0xFF
-        if missing > 128:  # a duplicate or reordering, or the sender restarted: not loss
-            return 0
-        self.gaps += missing
-        return missing
-
-    def reset(self) -> None:
-        self._last.clear()
-
-
 class RateMeter:
     """Per-name message rates from cumulative counts sampled now and then."""
 
@@ -175,56 +150,3 @@ class RateMeter:
                              if v != self._prev.get(k, 0) or k in self.rates_hz}
         self._prev, self._prev_t = counts, now
         return self.rates_hz
-
-
-class TimesyncEstimator:
-    """MAVLink TIMESYNC: we send (tc1=0, ts1=host_ns); PX4 answers (tc1=px4_ns, ts1=our ts1).
-
-    The offset host - px4 is taken from the lowest-RTT answer among the last ``window`` answers.
-    Answers to requests we did not send (or not among our last ``max_pending`` requests), and
-    answers with an RTT above ``max_rtt_ns``, are ignored. Two good answers can disagree about the
-    offset by at most about their RTTs; one that disagrees with the current estimate by more than
-    ``max_rtt_ns`` means a clock stepped (the host's, under NTP or by hand): the older answers are
-    dropped and the estimate restarts from the new one (``steps`` counts this)."""
-
-    def __init__(self, window: int = 10, max_rtt_ns: int = 50_000_000, max_pending: int = 32) -> None:
-        self.window = window
-        self.max_rtt_ns = max_rtt_ns
-        self.max_pending = max_pending
-        self.samples: deque[tuple[int, int]] = deque(maxlen=window)  # (rtt, offset)
-        self._sent: deque[int] = deque(maxlen=max_pending)
-        self.offset_ns: int | None = None
-        self.rtt_ns: int | None = None
-        self.answered = 0
-        self.steps = 0
-
-    def request(self, host_ns: int) -> tuple[int, int]:
-        """(tc1, ts1) to send."""
-        self._sent.append(host_ns)
-        return 0, host_ns
-
-    def on_timesync(self, tc1: int, ts1: int, host_ns: int) -> tuple[int, int] | None:
-        """Feed a received TIMESYNC. Returns (tc1, ts1) to answer with when it is PX4's request."""
-        if tc1 == 0:
-            return host_ns, ts1
-        if ts1 not in self._sent:
-            return None
-        self._sent.remove(ts1)
-        rtt = host_ns - ts1
-        if rtt < 0 or rtt > self.max_rtt_ns:
-            return None
-        offset = (ts1 + host_ns) // 2 - tc1
-        if self.offset_ns is not None and abs(offset - self.offset_ns) > self.max_rtt_ns:
-            self.samples.clear()
-            self.steps += 1
-        self.samples.append((rtt, offset))
-        best = min(self.samples)
-        self.rtt_ns, self.offset_ns = best
-        self.answered += 1
-        return None
-
-    def px4_us(self, host_us: int) -> int | None:
-        """PX4 boot time (µs) that corresponds to a host wall-clock time, once synchronised."""
-        if self.offset_ns is None:
-            return None
-        return host_us - self.offset_ns // 1000

@@ -36,8 +36,8 @@ def health_counters(shell_stats: dict[str, int], rx: Inbound, gate: GateSnapshot
         c[k] = v
     imu = rx.imu
     c.update(link_up=1.0 if rx.link.up else 0.0, reconnects=rx.link.reconnects, seq_gaps=rx.seq.gaps,
-             imu_published=imu_published, imu_duplicates=imu.duplicates, imu_clock_jumps=imu.clock_jumps,
-             imu_gaps=imu.gaps, setpoints_forwarded=gate.forwarded, setpoints_rejected=sum(gate.rejections.values()),
+             imu_published=imu_published, **imu.timing.counters(), setpoints_forwarded=gate.forwarded,
+             setpoints_rejected=sum(gate.rejections.values()),
              setpoint_clock_resets=gate.clock_resets, setpoint_handovers=gate.handovers,
              setpoint_send_errors=setpoint_send_errors, foreign_datagrams=transport.foreign,
              tx_sent=transport.sent, tx_errors=transport.send_errors, timesync_steps=rx.clock.timesync.steps)

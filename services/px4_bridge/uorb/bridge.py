@@ -68,7 +68,7 @@ class UorbBridge:
                 reason, "%s setpoint from %s rejected: %s (%s)", kind, source, reason, detail))
         self.desk = CommandDesk(self._run, self._link_down, self.vehicle, {}, self.stats, self.log,
                                 conf.command_attempts, conf.confirm_heartbeat,
-                                mesh_authenticated=bool(svc.config.identity))
+                                mesh_authenticated=bool(svc.config.identity), mono_s=mono_s, wall_us=now_us)
         self._errors = RateLimitedLog(self.log, burst=3, every=100)
         self._link_up = False
         self._refused_logged: set[str] = set()
@@ -273,6 +273,7 @@ class UorbBridge:
         c = self.svc.counters
         c.update(self.stats)
         c.update({f"uorb_{k}": v for k, v in self.rx.stats.items()})
+        c.update(self.rx.imu_timing.counters())  # the same names as over MAVLink
         c.update(link_up=1.0 if self._link_up else 0.0, imu_published=self.pubs["imu"].sent,
                  setpoints_forwarded=gate.forwarded, setpoints_rejected=sum(gate.rejections.values()),
                  setpoint_send_errors=self.setpoints.send_errors, px4_reboots=self.rx.clock.reboots)

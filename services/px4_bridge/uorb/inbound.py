@@ -26,15 +26,15 @@ at its least), restarted when PX4's clock goes back (a reboot).
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 
 from schemas.enums import LandedState
-from schemas.frames import quat_to_euler
-from schemas.messages import CommandAck, GpsSample, GroundTruth, ImuSample, LocalPosition, Px4Attitude
+from schemas.frames import attitude
+from schemas.messages import CommandAck, GpsSample, GroundTruth, ImuSample, LocalPosition, Px4Attitude, SeqGaps
 from services.px4 import mavlink as mav
 from services.px4 import modes
-from services.px4_bridge.mavlink.convert import BaroConverter
+from services.px4.clock import Px4Clock
+from services.px4_bridge.samples import BaroConverter, ImuTiming
 
 from .codec import Codec, Registry
 from .errors import UorbError
@@ -42,11 +42,12 @@ from .keys import parse_attachment, parse_key
 
 NAN = float("nan")
 GROUND_STILL_M_S = 1e-4  # SIH's truth at rest on its ground (measured: ~1e-8 m/s)
-REBOOT_JUMP_US = 1_000_000
+# PX4's clock from the least delayed sample of the last 5 s: nothing of PX4's (a zenoh-pico client)
+# answers TIMESYNC
 OFFSET_WINDOW_US = 5_000_000
 
 # vehicle_status.arming_state (msg/VehicleStatus.msg)
-ARMING_STATE_ARMED = 2
+ARMING_STATE_ARMED = Registry.default().msgdef("VehicleStatus").constants["ARMING_STATE_ARMED"]
 
 # the topics the bridge reads, with their types
 TOPICS = {
@@ -64,43 +65,6 @@ TOPICS = {
 # what the bridge reads that PX4's Zenoh module does not publish by default (added at its start:
 # services/px4/sitl.py start_zenoh): the barometer, and SIH's ground truth (reports only)
 EXTRA_PUBLISHERS = ("vehicle_air_data", "vehicle_attitude_groundtruth", "vehicle_local_position_groundtruth")
-LANDING_NAV_STATES = frozenset({modes.NAV_AUTO_LAND, modes.NAV_AUTO_PRECLAND, modes.NAV_DESCEND})
-
-
-class Px4UorbClock:
-    """PX4's boot clock from the host: offset = min(rx wall us - PX4 us) over a window."""
-
-    def __init__(self) -> None:
-        self._window: deque[tuple[int, int]] = deque()  # (rx_us, offset_us), offsets increasing
-        self._offset_us: int | None = None  # the window's minimum, one attribute: read from any thread
-        self.last_px4_us = 0
-        self.reboots = 0
-
-    def observe(self, px4_us: int, rx_us: int) -> bool:
-        """One PX4 time seen at host wall time ``rx_us``; True when PX4's clock went back."""
-        rebooted = px4_us < self.last_px4_us - REBOOT_JUMP_US
-        if rebooted:
-            self.reboots += 1
-            self._window.clear()
-        self.last_px4_us = px4_us
-        off = rx_us - px4_us
-        w = self._window
-        while w and w[-1][1] >= off:  # a monotone deque: the front is the window's minimum
-            w.pop()
-        w.append((rx_us, off))
-        while w[0][0] < rx_us - OFFSET_WINDOW_US:
-            w.popleft()
-        self._offset_us = w[0][1]
-        return rebooted
-
-    @property
-    def offset_us(self) -> int | None:
-        return self._offset_us
-
-    def now_us(self, wall_us: int) -> int:
-        """PX4's clock now (0 before any sample)."""
-        off = self.offset_us
-        return 0 if off is None else wall_us - off
 
 
 @dataclass
@@ -139,7 +103,7 @@ class Px4UorbState:
             return LandedState.UNDEFINED
         if self.landed:
             return LandedState.ON_GROUND
-        if self.nav_state in LANDING_NAV_STATES:
+        if self.nav_state in modes.LANDING_NAV_STATES:
             return LandedState.LANDING
         if self.nav_state == modes.NAV_AUTO_TAKEOFF:
             return LandedState.TAKEOFF
@@ -166,23 +130,21 @@ class Inbound:
     registry: Registry = field(default_factory=Registry.default)
     our_system: int = 245
     our_component: int = 190
-    nominal_imu_dt_s: float = 0.004
-    imu_gap_s: float = 0.05
     state: Px4UorbState = field(default_factory=Px4UorbState)
-    clock: Px4UorbClock = field(default_factory=Px4UorbClock)
+    clock: Px4Clock = field(default_factory=lambda: Px4Clock(offset_window_us=OFFSET_WINDOW_US))
+    imu_timing: ImuTiming = field(default_factory=ImuTiming)
 
     def __post_init__(self) -> None:
         self._keys: dict[str, tuple[str, Codec] | str] = {}  # key -> (topic, codec) or why it is refused
         self.stats = {"samples": 0, "malformed": 0, "unknown_type": 0, "hash_mismatch": 0, "unused_topic": 0,
-                      "bad_key": 0, "imu_duplicates": 0, "imu_gaps": 0, "seq_gaps": 0, "acks_other": 0}
+                      "bad_key": 0, "seq_gaps": 0, "acks_other": 0}
         self.rates: dict[str, int] = {}  # samples per topic
         self.refused: dict[str, str] = {}  # key -> why (logged once by the shell)
         self.baro = BaroConverter()
         self._baro_cal: int | None = None
-        self._last_imu_us: int | None = None
         self._gyro = (NAN, NAN, NAN)
         self._truth_att: dict | None = None
-        self._last_seq: dict[str, int] = {}
+        self._seq = SeqGaps()
         self.last_status_rx_us = 0
 
     # --- keys -----------------------------------------------------------------------------------
@@ -243,25 +205,14 @@ class Inbound:
             a = parse_attachment(attachment)
         except UorbError:
             return
-        last = self._last_seq.get(key)
-        if last is not None and a.sequence > last + 1:
-            self.stats["seq_gaps"] += a.sequence - last - 1
-        self._last_seq[key] = a.sequence
+        self.stats["seq_gaps"] += self._seq.update(a.sequence, key)
 
     # --- per topic ------------------------------------------------------------------------------
 
     def _imu(self, d: dict, t_us: int, rx_us: int, publish, events: list) -> None:
-        last = self._last_imu_us
-        if last is not None and t_us == last:
-            self.stats["imu_duplicates"] += 1
+        dt = self.imu_timing.dt_s(t_us)
+        if dt is None:
             return
-        if last is None or t_us < last:
-            dt = self.nominal_imu_dt_s
-        else:
-            dt = (t_us - last) * 1e-6
-            if dt > self.imu_gap_s:
-                self.stats["imu_gaps"] += 1
-        self._last_imu_us = t_us
         g = d["gyro_rad"]
         a = d["accelerometer_m_s2"]
         self._gyro = (g[0], g[1], g[2])
@@ -281,12 +232,9 @@ class Inbound:
             publish("baro", msg)
 
     def _attitude(self, d: dict, t_us: int, rx_us: int, publish, events: list) -> None:
-        w, x, y, z = d["q"]
-        if w < 0:
-            w, x, y, z = -w, -x, -y, -z
-        roll, pitch, yaw = quat_to_euler(w, x, y, z)
+        quat, roll, pitch, yaw = attitude(*d["q"])
         p, q, r = self._gyro
-        publish("attitude", Px4Attitude(t_us=d["timestamp_sample"] or t_us, rx_us=rx_us, q_wxyz=(w, x, y, z),
+        publish("attitude", Px4Attitude(t_us=d["timestamp_sample"] or t_us, rx_us=rx_us, q_wxyz=quat,
                                         roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw, rollspeed_rad_s=p,
                                         pitchspeed_rad_s=q, yawspeed_rad_s=r))
 
@@ -347,16 +295,13 @@ class Inbound:
         att = self._truth_att
         if att is None:
             return
-        w, x, y, z = att["q"]
-        if w < 0:
-            w, x, y, z = -w, -x, -y, -z
-        roll, pitch, yaw = quat_to_euler(w, x, y, z)
+        q, roll, pitch, yaw = attitude(*att["q"])
         vel = (d["vx"], d["vy"], d["vz"])
         zpos = d["z"]
         st = self.state
         publish("ground_truth", GroundTruth(
             t_us=t_us, rx_us=rx_us, position_ned_m=(d["x"], d["y"], zpos), velocity_ned_m_s=vel,
-            q_wxyz=(w, x, y, z), roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
+            q_wxyz=q, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
             angular_velocity_frd_rad_s=(NAN, NAN, NAN), specific_force_frd_m_s2=(NAN, NAN, NAN),
             motor_thrust_n=(NAN, NAN, NAN, NAN),
             # SIH's ground stops the vehicle dead (as for HIL_STATE_QUATERNION, convert.py); here the

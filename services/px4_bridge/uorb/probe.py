@@ -19,14 +19,16 @@ import threading
 import time
 from typing import Any
 
+from services.px4 import modes
+
 from .. import uorb
 from ..uorb import Registry, UorbError, parse_attachment, parse_key, parse_liveliness
 
-VEHICLE_CMD_DO_SET_MODE = 176
-VEHICLE_CMD_COMPONENT_ARM_DISARM = 400
-PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6
-NAVIGATION_STATE_OFFBOARD = 14
-ARMING_STATE_ARMED = 2
+# PX4's own numbers, from its message definitions and the one mode table
+_COMMAND = Registry.default().msgdef("VehicleCommand").constants
+VEHICLE_CMD_DO_SET_MODE = _COMMAND["VEHICLE_CMD_DO_SET_MODE"]
+VEHICLE_CMD_COMPONENT_ARM_DISARM = _COMMAND["VEHICLE_CMD_COMPONENT_ARM_DISARM"]
+ARMING_STATE_ARMED = Registry.default().msgdef("VehicleStatus").constants["ARMING_STATE_ARMED"]
 
 
 def open_router(port: int):
@@ -210,7 +212,7 @@ def offboard_check(session, listener: Listener, ins: dict[str, tuple[str, str]],
     ok = False
     try:
         time.sleep(1.5)
-        steps = (("DO_SET_MODE offboard", VEHICLE_CMD_DO_SET_MODE, 1.0, PX4_CUSTOM_MAIN_MODE_OFFBOARD),
+        steps = (("DO_SET_MODE offboard", VEHICLE_CMD_DO_SET_MODE, 1.0, modes.MAIN_OFFBOARD),
                  ("ARM", VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
         for label, cmd, p1, p2 in steps:
             n_ack = len(listener.watch["vehicle_command_ack"])
@@ -226,7 +228,7 @@ def offboard_check(session, listener: Listener, ins: dict[str, tuple[str, str]],
         with listener.lock:
             st = listener.watch["vehicle_status"][-1] if listener.watch["vehicle_status"] else None
         if st:
-            ok = st["nav_state"] == NAVIGATION_STATE_OFFBOARD and st["arming_state"] == ARMING_STATE_ARMED
+            ok = st["nav_state"] == modes.NAV_OFFBOARD and st["arming_state"] == ARMING_STATE_ARMED
             print(f"vehicle_status: nav_state={st['nav_state']} arming_state={st['arming_state']} "
                   f"nav_state_user_intention={st['nav_state_user_intention']} failsafe={st['failsafe']} "
                   f"latest_arming_reason={st['latest_arming_reason']} "

@@ -6,7 +6,7 @@ import logging
 
 from schemas.messages import VehicleCommandRequest
 from services.px4_bridge.desk import CommandDesk
-from services.runtime import now_us
+from tests.support.builders import NOW_US
 from tests.support.builders import command_outcome as _outcome
 
 
@@ -22,24 +22,25 @@ def _desk(link_down="", ran=None):
         return _outcome()
 
     return CommandDesk(run, lambda: link_down, _Vehicle(), {}, stats, logging.getLogger("t"), attempts=1,
-                       confirm=False, mesh_authenticated=True), stats
+                       confirm=False, mesh_authenticated=True, mono_s=lambda: 100.0,
+                       wall_us=lambda: NOW_US), stats
 
 
 def test_the_desk_refuses_a_forced_disarm_in_the_air_from_the_controller_and_runs_a_land():
     ran: list = []
     desk, stats = _desk(ran=ran)
-    res = desk.answer(VehicleCommandRequest(command="disarm", force=True, pub_us=now_us()))
+    res = desk.answer(VehicleCommandRequest(command="disarm", force=True, pub_us=NOW_US))
     assert not res.ok and res.result_name == "UNAUTHORISED" and ran == []
-    assert desk.answer(VehicleCommandRequest(command="land", pub_us=now_us())).ok and len(ran) == 1
+    assert desk.answer(VehicleCommandRequest(command="land", pub_us=NOW_US)).ok and len(ran) == 1
     assert stats["commands"] == 2 and stats["commands_unauthorised"] == 1 and stats["commands_ok"] == 1
 
 
 def test_the_desk_sends_nothing_when_expired_or_linkless():
     ran: list = []
     desk, stats = _desk(ran=ran)
-    res = desk.answer(VehicleCommandRequest(command="land", timeout_s=1.0, pub_us=now_us() - 60_000_000))
+    res = desk.answer(VehicleCommandRequest(command="land", timeout_s=1.0, pub_us=NOW_US - 60_000_000))
     assert res.result_name == "EXPIRED" and stats["commands_expired"] == 1
     desk, _ = _desk(link_down="no PX4 heartbeat for 4.0 s", ran=ran)
-    res = desk.answer(VehicleCommandRequest(command="land", pub_us=now_us()))
+    res = desk.answer(VehicleCommandRequest(command="land", pub_us=NOW_US))
     assert not res.ok and "link to PX4 is down (no PX4 heartbeat for 4.0 s)" in res.message
     assert ran == []

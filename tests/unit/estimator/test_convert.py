@@ -13,10 +13,11 @@ import math
 import pytest
 
 from schemas.messages import AttitudeSetpoint, GpsSample, ImuSample, Px4Attitude, VehicleStatus
-from services.estimator.convert import Px4Clock, feed_attitude, feed_gps, feed_imu, feed_setpoint, feed_status
+from services.estimator.convert import feed_attitude, feed_clock, feed_gps, feed_imu, feed_setpoint, feed_status
 from services.estimator.ekf import EkfBase, make_ekf
 from services.estimator.models import OK
 from services.px4 import mavlink as mav
+from services.px4.clock import Px4Clock
 
 G = 9.80665
 
@@ -60,20 +61,20 @@ def gps(speed: float, course: float, alt: float = 489.4, t_us: int = 1_000) -> G
 
 def test_px4_clock_maps_host_time_through_the_newest_imu_sample():
     c = Px4Clock()
-    assert c.px4_us(5_000_000) is None  # no IMU sample yet
-    c.on_imu(imu(1_000_000, rx_us=0))  # a sample without a receive time does not map
-    assert c.px4_us(5_000_000) is None
-    c.on_imu(imu(1_000_000, rx_us=1_700_000_000_000_000))
-    assert c.px4_us(1_700_000_000_020_000) == 1_020_000  # 20 ms after PX4's sample
-    assert c.px4_us(1_699_999_999_990_000) == 1_000_000  # before it: never earlier than the sample
-    c.on_imu(imu(1_004_000, rx_us=1_700_000_000_010_000))  # the newest pair wins
-    assert c.px4_us(1_700_000_000_020_000) == 1_014_000
+    assert c.now_us(5_000_000) == 0  # no IMU sample yet
+    feed_clock(c, imu(1_000_000, rx_us=0))  # a sample without a receive time does not map
+    assert c.now_us(5_000_000) == 0
+    feed_clock(c, imu(1_000_000, rx_us=1_700_000_000_000_000))
+    assert c.now_us(1_700_000_000_020_000) == 1_020_000  # 20 ms after PX4's sample
+    assert c.now_us(1_699_999_999_990_000) == 1_000_000  # before it: never earlier than the sample
+    feed_clock(c, imu(1_004_000, rx_us=1_700_000_000_010_000))  # the newest pair wins
+    assert c.now_us(1_700_000_000_020_000) == 1_014_000
 
 
 def test_feed_setpoint_uses_the_imu_sample_it_answers():
     e = Inputs()
     c = Px4Clock()
-    c.on_imu(imu(2_000_000, rx_us=1_700_000_000_000_000))
+    feed_clock(c, imu(2_000_000, rx_us=1_700_000_000_000_000))
     feed_setpoint(e, AttitudeSetpoint(t_us=1_700_000_000_500_000, q_wxyz=LEVEL, thrust=0.55, sample_t_us=1_234_000),
                   c)
     assert e.calls == [("thrust", 1_234_000, 0.55)]  # its sample_t_us, not the mapped host time
@@ -85,7 +86,7 @@ def test_feed_setpoint_idle_stream_maps_its_host_time():
     sp = AttitudeSetpoint(t_us=1_700_000_000_030_000, q_wxyz=LEVEL, thrust_body=(0.0, 0.0, -0.4))
     feed_setpoint(e, sp, c)
     assert e.calls == []  # no IMU sample yet: no PX4 time for it
-    c.on_imu(imu(2_000_000, rx_us=1_700_000_000_000_000))
+    feed_clock(c, imu(2_000_000, rx_us=1_700_000_000_000_000))
     feed_setpoint(e, sp, c)
     assert e.calls == [("thrust", 2_030_000, 0.4)]  # thrust_body[2] = -thrust
 
@@ -103,7 +104,7 @@ def test_fed_setpoints_drive_the_default_models_lagged_thrust():
     for k in range(100):
         t += 4000
         m = imu(t, rx_us=1_700_000_000_000_000 + t)
-        c.on_imu(m)
+        feed_clock(c, m)
         feed_setpoint(e, AttitudeSetpoint(t_us=1_700_000_000_000_000 + t, q_wxyz=LEVEL, thrust=0.6,
                                           sample_t_us=t if k % 2 else 0), c)  # both ways of placing it
         if k % 5 == 0:

@@ -26,9 +26,9 @@ from schemas.messages import (
 from services.estimator import models as M
 from services.estimator.config import build_estimator_config
 from services.estimator.convert import (
-    Px4Clock,
     estimator_state,
     feed_baro,
+    feed_clock,
     feed_gps,
     feed_imu,
     feed_local_position,
@@ -38,6 +38,7 @@ from services.estimator.convert import (
 from services.estimator.ekf import DefaultEkf, make_ekf
 from services.estimator.models import default_params
 from services.px4 import mavlink as mav
+from services.px4.clock import Px4Clock
 from services.px4_bridge.mavlink.convert import ImuConverter
 
 G = 9.80665
@@ -140,7 +141,7 @@ def run_default(msgs, altimeter="baro"):
     rows = []
     for m in msgs:
         if isinstance(m, ImuSample):
-            clock.on_imu(m)
+            feed_clock(clock, m)
             feed_imu(e, m)
             tr = truth.get(m.t_us)
             if tr is not None and e.initialised:

@@ -206,6 +206,15 @@ def test_the_contracts_enums_are_mavlinks_and_px4s_numbers():
         assert getattr(mavlink, f"MAV_LANDED_STATE_{s.name}") == s.value
     assert px4_modes.NAV_STATE_NAMES[NavState.OFFBOARD] == "OFFBOARD" and NavState.OFFBOARD == 14
     assert LandedState.of(7) is LandedState.UNDEFINED and LandedState.of(2) is LandedState.IN_AIR
+    # the base-mode flags written out for the pymavlink-free controller are common.xml's
+    flags = [n for n in dir(px4_modes) if n.startswith("MAV_MODE_FLAG_")]
+    assert len(flags) == 6
+    for name in flags:
+        assert getattr(px4_modes, name) == getattr(mavlink, name), name
+    # every nav_state constant by name is NavState's number (one table)
+    for name in dir(px4_modes):
+        if name.startswith("NAV_") and isinstance(getattr(px4_modes, name), int) and name != "NAV_EXTERNAL1":
+            assert getattr(px4_modes, name) is NavState[name[len("NAV_"):]], name
 
 
 def test_a_landed_state_the_contract_does_not_know_is_refused_on_decode():
@@ -225,9 +234,34 @@ def test_the_pure_sequencer_needs_no_mavlink():
     assert out.strip() == "False"
 
 
-def test_seq_missed_counts_the_gap_in_a_publishers_numbering():
-    from schemas.messages import seq_missed
+def test_seq_gaps_counts_the_gap_in_each_publishers_numbering():
+    from schemas.messages import SeqGaps
 
-    assert seq_missed(0, 57) == 0  # the first message heard: nothing known lost
-    assert seq_missed(4, 5) == 0 and seq_missed(4, 8) == 3
-    assert seq_missed(9, 9) == 0 and seq_missed(900, 1) == 0  # a repeat; a restarted publisher
+    g = SeqGaps()
+    assert g.update(57) == 0  # the first message heard: nothing known lost
+    assert g.update(58) == 0 and g.update(62) == 3
+    assert g.update(62) == 0 and g.update(1) == 0  # a repeat; a restarted publisher
+    assert g.update(5, "other") == 0 and g.update(7, "other") == 1  # each stream on its own
+    assert (g.gaps, g.received) == (4, 7)
+    few = SeqGaps(max_streams=1)
+    few.update(1, "a")
+    assert few.update(1, "b") == 0 and few.update(9, "b") == 0  # beyond the bound: never counted
+    assert few.update(3, "a") == 1
+
+
+def test_seq_gaps_on_a_wrapping_numbering_counts_per_sender():
+    from schemas.messages import SeqGaps
+
+    s = SeqGaps(modulo=256)
+    for q in (250, 251, 252):
+        s.update(q, (1, 1))
+    assert s.gaps == 0
+    s.update(255, (1, 1))  # 253, 254 missing
+    s.update(1, (1, 1))  # 0 missing (wrap)
+    assert s.gaps == 3
+    s.update(7, (1, 100))  # another component starts its own sequence
+    assert s.gaps == 3
+    s.update(1, (1, 1))  # duplicate: not loss
+    assert s.gaps == 3
+    s.reset()
+    assert s.update(200, (1, 1)) == 0  # a new link: started afresh

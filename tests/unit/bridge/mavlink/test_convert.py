@@ -62,11 +62,11 @@ def test_imu_without_baro_bit_has_nan_pressure_alt():
 def test_imu_duplicate_time_is_dropped_and_a_reboot_restarts_the_interval():
     c = convert.ImuConverter(nominal_dt_s=0.004)
     c.convert(imu(1_000_000), 0)
-    assert c.convert(imu(1_000_000), 0) is None and c.duplicates == 1
+    assert c.convert(imu(1_000_000), 0) is None and c.timing.duplicates == 1
     back = c.convert(imu(10), 0)  # PX4 rebooted: its clock went back
-    assert back.accel_dt_s == 0.004 and c.clock_jumps == 1
+    assert back.accel_dt_s == 0.004 and c.timing.clock_jumps == 1
     after = c.convert(imu(4_010), 0)  # the interval counts from the new clock
-    assert after.accel_dt_s == pytest.approx(0.004) and c.clock_jumps == 1 and c.gaps == 0
+    assert after.accel_dt_s == pytest.approx(0.004) and c.timing.clock_jumps == 1 and c.timing.gaps == 0
 
 
 @pytest.mark.parametrize("gap_us", [60_000, 200_000, 500_000, 5_000_000])
@@ -75,22 +75,13 @@ def test_imu_gap_keeps_the_true_dt_for_the_estimator_to_flag(gap_us):
     c.convert(imu(1_000_000), 0)
     s = c.convert(imu(1_000_000 + gap_us), 0)  # datagrams lost, or the link was down
     assert s.accel_dt_s == pytest.approx(gap_us * 1e-6) and s.gyro_dt_s == s.accel_dt_s
-    assert c.gaps == 1 and c.clock_jumps == 0
+    assert c.timing.gaps == 1 and c.timing.clock_jumps == 0
     assert c.convert(imu(1_004_000 + gap_us), 0).accel_dt_s == pytest.approx(0.004)
 
 
 def test_imu_other_ids_are_not_published():
     c = convert.ImuConverter(imu_id=0)
     assert c.convert(imu(1, imu_id=1), 0) is None and c.other_ids == 1
-
-
-def test_baro_z_is_down_positive_relative_to_the_first_sample():
-    b = convert.BaroConverter()
-    first = b.convert(10, 489.8, 1)
-    assert first.z_ned_m == 0.0 and first.pressure_alt_amsl_m == 489.8
-    up = b.convert(20, 494.8, 2)
-    assert up.z_ned_m == pytest.approx(-5.0)
-    assert b.convert(30, float("nan"), 3) is None and b.rejected == 1
 
 
 def test_local_position_and_validity_from_nan():

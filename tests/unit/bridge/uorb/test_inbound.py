@@ -13,7 +13,7 @@ from services.px4 import mavlink as mav
 from services.px4_bridge.commands import Send
 from services.px4_bridge.gate import AttitudeCommand, PositionCommand
 from services.px4_bridge.uorb import Registry, build_attachment, out_key
-from services.px4_bridge.uorb.inbound import Inbound, Px4UorbClock
+from services.px4_bridge.uorb.inbound import Inbound
 from services.px4_bridge.uorb.outbound import UorbOutbound
 
 REG = Registry.default()
@@ -53,7 +53,7 @@ def test_sensor_combined_becomes_an_imu_sample_with_its_interval_and_no_duplicat
     assert [m.t_us for m in imu] == [1_000_000, 1_004_000, 1_100_000]
     assert [round(m.accel_dt_s, 6) for m in imu] == [0.004, 0.004, 0.096]  # first: nominal; integral dt 0: measured
     assert imu[0].gyro_rad_s == pytest.approx((0.1, 0.2, 0.3)) and imu[0].accel_clipping == 4
-    assert r.rx.stats["imu_duplicates"] == 1 and r.rx.stats["imu_gaps"] == 1
+    assert r.rx.imu_timing.duplicates == 1 and r.rx.imu_timing.gaps == 1
 
 
 def test_a_new_baro_calibration_moves_the_altimeter_reset_counter():
@@ -119,16 +119,6 @@ def test_bad_input_is_counted_by_kind_and_never_published():
     assert r.out == [] and s["samples"] == 0
     assert any("RIHS01_" + "ab" * 32 in why for why in r.rx.refused.values())
     assert not any("vehicle_odometry" in k for k in r.rx.refused)  # unused: counted, not worth a warning
-
-
-def test_px4s_clock_is_the_least_delayed_offset_and_restarts_on_a_reboot():
-    c = Px4UorbClock()
-    assert c.now_us(5_000_000) == 0
-    c.observe(1_000_000, 101_000_500)  # 500 us late
-    c.observe(1_004_000, 101_004_100)  # 100 us late: the best so far
-    c.observe(1_008_000, 101_009_000)
-    assert c.offset_us == 100_000_100 and c.now_us(101_010_100) == 1_010_000
-    assert c.observe(1_000, 101_100_000) and c.reboots == 1 and c.offset_us == 101_099_000
 
 
 def test_setpoints_and_commands_become_px4s_offboard_topics():
