@@ -48,7 +48,8 @@ from schemas.messages import (
 )
 from services.cli.sitl.analysis import Flight
 from services.controller.actions import PublishStatus, SendCommand, SendSetpoint
-from services.controller.altitude import AltitudeGains, HorizontalGains
+from services.controller.altitude import AltitudeGains
+from services.controller.horizontal import HorizontalGains
 from services.controller.mission import Mission
 from services.controller.sequencer import Sequencer
 from services.controller.sequencer_config import SequencerConfig

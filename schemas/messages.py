@@ -272,6 +272,32 @@ class EstimatorHealth(msgspec.Struct, kw_only=True):
     thrust_gain_relearns: int = 0  # the thrust model's gain replaced by the one the accelerometer shows
 
 
+class HorizontalHealth(msgspec.Struct, kw_only=True):
+    """The estimator's horizontal channel (north/east position and velocity from GPS, the IMU and
+    the thrust/drag model). ``valid``: fused and within its bound, the controller may fly it;
+    ``coasting_s``: since the last GPS fix fused (the position then drifts within ``pos_std_m``)."""
+
+    valid: bool = False
+    coasting_s: float = float("inf")
+    pos_std_m: float = float("inf")
+    vel_std_m_s: float = float("inf")
+    gps_fused: int = 0
+    gps_rejected: dict[str, int] = {}  # by reason ("jump", "invalid", "no_fix", ...)
+    gps_resets: int = 0  # re-anchored on GPS after a long coast or a persistent disagreement
+
+
+class VehicleIdentity(msgspec.Struct, kw_only=True):
+    """What the estimator has learnt of the vehicle in flight (NaN until it knows)."""
+
+    hover_thrust: float = float("nan")  # normalised collective that holds the vehicle
+    thrust_gain_m_s2: float = float("nan")  # acceleration per unit of normalised collective
+    motor_tau_s: float = float("nan")
+    drag_z_1_s: float = float("nan")  # vertical linear drag per unit mass
+    drag_xy_1_s: float = float("nan")  # horizontal linear drag per unit mass
+    thrust_to_weight: float = float("nan")
+    converged: bool = False
+
+
 class EstimatorState(Message):
     """The EKF's estimate. ``t_us`` is the origin time of the IMU sample it used; ``imu_rx_us`` and
     ``imu_pub_us`` are that sample's ``rx_us`` and ``pub_us`` (the loop's trace, see
@@ -296,6 +322,21 @@ class EstimatorState(Message):
     nis: dict[str, float] = {}
     imu_rx_us: int = 0
     imu_pub_us: int = 0
+    # The heading the estimator uses (rad from north) and its horizontal channel, NED about its
+    # origin (the first GPS fix fused): NaN until GPS has been fused.
+    yaw_rad: float = float("nan")
+    x_ned_m: float = float("nan")
+    y_ned_m: float = float("nan")
+    vx_ned_m_s: float = float("nan")
+    vy_ned_m_s: float = float("nan")
+    # The horizontal force per unit mass that the thrust's tilt does not make (wind and drag): the
+    # tilt must cancel it to hold. And the wind it implies (through the identified drag).
+    ext_accel_x_ned_m_s2: float = 0.0
+    ext_accel_y_ned_m_s2: float = 0.0
+    wind_x_ned_m_s: float = float("nan")
+    wind_y_ned_m_s: float = float("nan")
+    horizontal: HorizontalHealth = msgspec.field(default_factory=HorizontalHealth)
+    vehicle: VehicleIdentity = msgspec.field(default_factory=VehicleIdentity)
 
 
 class EstimatorCovariance(Message):

@@ -28,7 +28,7 @@ from schemas.messages import (
     VehicleCommandResult,
 )
 from services.controller.actions import Action, PublishStatus, SendCommand, SendPositionSetpoint, SendSetpoint
-from services.controller.altitude import AltitudeGains, HorizontalGains
+from services.controller.altitude import AltitudeGains
 from services.controller.config import (
     EXIT_CONFIG,
     EXIT_MISSION_FAILED,
@@ -36,6 +36,7 @@ from services.controller.config import (
     build_parser,
     config_from_args,
 )
+from services.controller.horizontal import HorizontalGains
 from services.controller.mission import (
     Mission,
     MissionResult,

@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from services.controller.actions import SETPOINT_KINDS
-from services.controller.altitude import AltitudeGains, HorizontalGains
+from services.controller.altitude import AltitudeGains
+from services.controller.horizontal import HorizontalGains
 from services.controller.mission import (
     MAX_ALTITUDE_M,
     Mission,

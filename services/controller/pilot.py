@@ -21,7 +21,8 @@ from dataclasses import dataclass
 from schemas.enums import LandedState
 from schemas.messages import EstimatorState
 from services.controller.actions import Action
-from services.controller.altitude import AltitudeController, HorizontalHold
+from services.controller.altitude import AltitudeController
+from services.controller.horizontal import HorizontalHold
 from services.controller.inputs import Inputs
 from services.controller.mission import Mission
 from services.controller.mission_runner import MissionRunner

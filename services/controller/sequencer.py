@@ -52,7 +52,7 @@ from schemas.messages import (
     VehicleStatus,
 )
 from services.controller.actions import Action, PublishStatus, SendCommand
-from services.controller.altitude import AltitudeController, AltitudeGains, HorizontalGains, HorizontalHold
+from services.controller.altitude import AltitudeController, AltitudeGains
 from services.controller.closing import (
     Abort,
     Closing,
@@ -65,6 +65,7 @@ from services.controller.closing import (
     Say,
 )
 from services.controller.command_channel import CommandChannel
+from services.controller.horizontal import HorizontalGains, HorizontalHold
 from services.controller.inputs import Inputs
 from services.controller.mission import Mission, MissionResult
 from services.controller.mission_runner import MissionRunner

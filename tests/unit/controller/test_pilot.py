@@ -13,7 +13,8 @@ import pytest
 from schemas.enums import LandedState
 from schemas.messages import LocalPosition, VehicleStatus
 from services.controller.actions import SendPositionSetpoint, SendSetpoint
-from services.controller.altitude import AltitudeController, HorizontalGains, HorizontalHold
+from services.controller.altitude import AltitudeController
+from services.controller.horizontal import HorizontalGains, HorizontalHold
 from services.controller.inputs import Inputs
 from services.controller.mission import simple_mission
 from services.controller.mission_runner import MissionRunner
