@@ -1,15 +1,19 @@
 """Estimator benchmark: µs per IMU step (seed, default) beside filterpy's ExtendedKalmanFilter
 running the same seed model in the same run, equality of the results, and memory over a long
-replay. Prints ONE JSON document.
+replay; the default model's horizontal channel (services/estimator/horizontal.py) measured as
+its cost per step against the default model without it (``horizontal = false``), the baseline
+timed in the same run. Prints ONE JSON document.
 
     python bench/bench_estimator.py               # timing + equality + a 6-minute replay (90k steps)
     python bench/bench_estimator.py --full-hour   # memory over a one-hour replay (900k steps)
     python bench/bench_estimator.py --quick       # smaller everything
 
 An "IMU step" is prediction + accelerometer update + yaw-rate update (``ekf.imu`` on a sample
-with no altimeter pending), timed one call at a time with ``perf_counter_ns``. Inputs are a
-synthetic flight: a 1 kHz point-mass multirotor with linear drag, roll/pitch swinging +-10 deg,
-a slow yaw, climbs and descents, sampled at 250 Hz with IMU noise and gyro bias, altimeter 50 Hz.
+with no altimeter pending; for the default model also the horizontal channel's step), timed one
+call at a time with ``perf_counter_ns``. Inputs are a synthetic flight: a 1 kHz point-mass
+multirotor with linear drag, roll/pitch swinging +-10 deg, a slow yaw, climbs and descents,
+sampled at 250 Hz with IMU noise and gyro bias, altimeter 50 Hz, GPS (position 0.2 m, velocity
+0.07 m/s) every 32nd IMU sample (~8 Hz; fused outside the timed calls).
 """
 
 from __future__ import annotations
@@ -32,7 +36,9 @@ from harness.estimator_reference import ref_default_step
 from schemas.codec import encode
 from services.estimator.convert import estimator_state
 from services.estimator.ekf import DefaultEkf, make_ekf
-from services.estimator.models import default_params
+from services.estimator.horizontal import HorizontalFilter, ned_from_geodetic
+from services.estimator.models import EkfParams, default_params, horizontal_params
+from services.sim.sensors import ned_to_geodetic
 
 G = 9.80665
 TARGET_MEDIAN_US = 10.0
@@ -40,14 +46,18 @@ TARGET_EQUAL = 1e-9
 TARGET_TRACEMALLOC_GROWTH_B = 64 * 1024
 TARGET_RSS_GROWTH_B = 2 * 1024 * 1024
 TARGET_BLOCKS_GROWTH = 500
+TARGET_HORIZONTAL_ADDED_US = 5.0  # the horizontal channel's added median cost per IMU step
+LAT0, LON0 = 47.397742, 8.545594  # the synthetic flight's GPS origin (PX4 SIH's)
 
 
 def synthetic_flight(seconds: float, seed: int = 1, c: float = 1.0):
-    """[(t_us, ax, ay, az, gx, gy, gz, dt, dt, alt_z or None)] at 250 Hz (altimeter every 5th)."""
+    """[(t_us, ax, ay, az, gx, gy, gz, dt, dt, alt_z or None, gps or None, truth)] at 250 Hz
+    (altimeter every 5th; gps = (lat_deg, lon_deg, vn, ve) every 32nd; truth = (x, y, vx, vy))."""
     rng = random.Random(seed)
     gauss = rng.gauss
     bgx, bgy, bgz = gauss(0, 0.003), gauss(0, 0.003), gauss(0, 0.003)
     vx = vy = vz = 0.0
+    x = y = 0.0
     z = -2.0
     yaw = 0.0
     out = []
@@ -81,12 +91,18 @@ def synthetic_flight(seconds: float, seed: int = 1, c: float = 1.0):
             q = dth * cph + dps * cth * sph
             r = dps * cth * cph - dth * sph
             alt = z + gauss(0, 0.01) if k % 20 == 19 else None
+            gps = None
+            if k % 128 == 127:
+                lat, lon, _ = ned_to_geodetic(LAT0, LON0, 0.0, x + gauss(0, 0.2), y + gauss(0, 0.2), 0.0)
+                gps = (lat, lon, vx + gauss(0, 0.07), vy + gauss(0, 0.07))
             out.append(((k + 1) * 1000, fx + gauss(0, 0.05), fy + gauss(0, 0.05), fz + gauss(0, 0.05),
                         p + bgx + gauss(0, 0.004), q + bgy + gauss(0, 0.004), r + bgz + gauss(0, 0.004),
-                        0.004, 0.004, alt))
+                        0.004, 0.004, alt, gps, (x, y, vx, vy)))
         vx += ax_n * h
         vy += ay_n * h
         vz += az_n * h
+        x += vx * h
+        y += vy * h
         z += vz * h
         yaw += dps * h
     return out
@@ -97,24 +113,39 @@ def pctl(xs, q):
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
-def start(model: str, data):
-    e = make_ekf(model)
+def feed_gps(e, s) -> None:
+    """The sample's GPS fix (if any) to the EKF (velocity) and its horizontal channel (position)."""
+    g = s[10]
+    if g is None:
+        return
+    if e.horizontal is not None:
+        e.horizontal.gps(s[0], 3, g[0], g[1], g[2], g[3])
+    e.gps(s[0], math.nan, g[2], g[3])
+
+
+def start(model: str, data, params: EkfParams | None = None):
+    e = make_ekf(model, params)
+    e.heading(0.0)  # the synthetic flight starts heading north (the default model's GPS velocity, x/y)
     for s in data[:50]:
         if s[9] is not None:
             e.altimeter(s[0], s[9])
+        feed_gps(e, s)
         e.imu(*s[:9])
     assert e.initialised
     return e
 
 
-def time_ours(model: str, data, warm: int = 500):
-    e = start(model, data)
+def time_ours(model: str, data, warm: int = 500, params: EkfParams | None = None):
+    e = start(model, data, params)
     imu = e.imu
     alt = e.altimeter
     pc = time.perf_counter_ns
     t_imu, t_alt = [], []
     flags_seen: dict[str, int] = {}
+    err_p, err_v = [], []
+    hz = e.horizontal
     for i, s in enumerate(data[50:], start=50):
+        feed_gps(e, s)
         if s[9] is not None:
             alt(s[0], s[9])
             t0 = pc()
@@ -132,8 +163,19 @@ def time_ours(model: str, data, warm: int = 500):
             for b in range(16):
                 if f & (1 << b):
                     flags_seen[str(1 << b)] = flags_seen.get(str(1 << b), 0) + 1
+        if hz is not None and i > 2500 and i % 25 == 0:  # after 10 s: x/y against the flight's truth
+            x0, y0 = ned_from_geodetic(LAT0, LON0, *hz.origin)  # the origin (the first fix fused) in truth's frame
+            x, y, vx, vy = hz.output()[:4]
+            tx, ty, tvx, tvy = s[11]
+            err_p.append(math.hypot(x + x0 - tx, y + y0 - ty))
+            err_v.append(math.hypot(vx - tvx, vy - tvy))
     pc_overhead = statistics.median([-(pc() - pc()) for _ in range(2000)])
     from services.estimator.models import FLAG_NAMES
+    extra = {}
+    if hz is not None:
+        extra = {"horizontal_pos_err_rms_m": math.sqrt(statistics.fmean(v * v for v in err_p)),
+                 "horizontal_vel_err_rms_m_s": math.sqrt(statistics.fmean(v * v for v in err_v)),
+                 "horizontal_health": hz.health()}
     return {
         "imu_step_median_us": statistics.median(t_imu) / 1000,
         "imu_step_p99_us": pctl(t_imu, 0.99) / 1000,
@@ -142,7 +184,50 @@ def time_ours(model: str, data, warm: int = 500):
         "timer_overhead_us": pc_overhead / 1000,
         "steps_timed": len(t_imu) + len(t_alt),
         "flags_seen": {FLAG_NAMES[int(k)]: v for k, v in flags_seen.items()},
+        **extra,
     }
+
+
+def time_horizontal_core(data, warm: int = 500):
+    """The horizontal core's step alone (``HorizontalFilter.imu``, the call the default EKF makes at
+    the end of its step), on the inputs the default EKF gave it in this flight."""
+    e = start("default", data)
+    hz0 = e.horizontal
+    calls = []
+    orig = hz0.imu
+
+    def capture(*a):
+        calls.append(a)
+        orig(*a)
+
+    hz0.imu = capture
+    gps_at = {}
+    for s in data[50:]:
+        if s[10] is not None:
+            gps_at[len(calls)] = (s[0], s[10])
+        feed_gps(e, s)
+        if s[9] is not None:
+            e.altimeter(s[0], s[9])
+        e.imu(*s[:9])
+    hz = HorizontalFilter(horizontal_params(default_params("default")))
+    g0 = next(iter(gps_at.values()))
+    hz.gps(g0[0], 3, g0[1][0], g0[1][1], g0[1][2], g0[1][3])
+    imu = hz.imu
+    pc = time.perf_counter_ns
+    times = []
+    for i, a in enumerate(calls):
+        g = gps_at.get(i)
+        if g is not None:
+            hz.gps(g[0], 3, g[1][0], g[1][1], g[1][2], g[1][3])
+        t0 = pc()
+        imu(*a)
+        dt = pc() - t0
+        if i > warm:
+            times.append(dt)
+    return {"core_imu_median_us": statistics.median(times) / 1000, "core_imu_p99_us": pctl(times, 0.99) / 1000,
+            "core_imu_mean_us": statistics.fmean(times) / 1000, "steps_timed": len(times),
+            "note": "mean includes the covariance propagation and accelerometer fusion every "
+                    "accel_fuse_samples steps (the median step skips them)"}
 
 
 # --- filterpy running the seed model -----------------------------------------------------------
@@ -299,6 +384,9 @@ def memory_replay(model: str, data, steps: int, trace_steps: int, with_message: 
                 state["t_base"] += period_us
             s = data[i]
             t = s[0] + state["t_base"]
+            if s[10] is not None and e.horizontal is not None:
+                g = s[10]
+                e.horizontal.gps(t, 3, g[0], g[1], g[2], g[3])
             if s[9] is not None:
                 e.altimeter(t, s[9])
             e.imu(t, s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8])
@@ -360,6 +448,15 @@ def main(argv: list[str] | None = None) -> int:
                  "cpus": os.cpu_count(), "inputs": f"synthetic flight, {len(data)} IMU samples at 250 Hz"}
     res["seed_model"] = time_ours("seed", data)
     res["default_model"] = time_ours("default", data)
+    res["default_model_without_horizontal"] = time_ours("default", data,
+                                                        params=default_params("default", horizontal=False))
+    d_on, d_off = res["default_model"], res["default_model_without_horizontal"]
+    res["horizontal_channel"] = {
+        "added_median_us": d_on["imu_step_median_us"] - d_off["imu_step_median_us"],
+        "added_mean_us": d_on["imu_step_mean_us"] - d_off["imu_step_mean_us"],
+        **time_horizontal_core(data),
+        "baseline": "default_model_without_horizontal (horizontal = false), timed in this run",
+    }
     res["filterpy_seed"] = compare_seed_with_filterpy(data, n_equal=2000 if quick else 5000,
                                                       n_time=2000 if quick else 5000)
     res["default_vs_dense_numpy"] = compare_default_with_dense(data, n=300 if quick else 1000)
@@ -373,6 +470,7 @@ def main(argv: list[str] | None = None) -> int:
     targets = {
         "seed_imu_step_median_le_10us": res["seed_model"]["imu_step_median_us"] <= TARGET_MEDIAN_US,
         "default_imu_step_median_le_10us": res["default_model"]["imu_step_median_us"] <= TARGET_MEDIAN_US,
+        "horizontal_added_median_le_5us": res["horizontal_channel"]["added_median_us"] <= TARGET_HORIZONTAL_ADDED_US,
         "seed_equals_filterpy_1e-9": max(fp["max_abs_state_diff"], fp["max_abs_cov_diff"]) <= TARGET_EQUAL,
         "default_equals_dense_reference_1e-9": max(dn["max_abs_state_diff"], dn["max_abs_cov_diff"]) <= TARGET_EQUAL,
         "memory_flat_tracemalloc_le_64KiB": all(v["tracemalloc_growth_b"] <= TARGET_TRACEMALLOC_GROWTH_B

@@ -53,7 +53,7 @@ from services.controller.horizontal import HorizontalGains
 from services.controller.mission import Mission
 from services.controller.sequencer import Sequencer
 from services.controller.sequencer_config import SequencerConfig
-from services.estimator.convert import feed_attitude, feed_baro, feed_gps, feed_status
+from services.estimator.convert import estimator_state, feed_attitude, feed_baro, feed_gps, feed_imu, feed_status
 from services.estimator.ekf import make_ekf
 from services.px4.mavlink import RESULT_NAMES
 from services.sim.batch import BatchSim
@@ -244,18 +244,13 @@ class BatchFlight:
                 self._handle(self._raw_status, at=self.t)
 
     def _estimate_from_ekf(self, m: ImuSample) -> EstimatorState | None:
+        """The estimator service's estimate of this IMU sample (convert's builder: the attitude, the
+        vertical and the horizontal channel, the health), None while initialising."""
         ekf = self.ekf
-        ekf.imu(m.t_us, *m.accel_m_s2, *m.gyro_rad_s, m.accel_dt_s, m.gyro_dt_s, m.accel_clipping, m.gyro_clipping)
+        feed_imu(ekf, m)
         if not ekf.initialised:
             return None
-        x = ekf.state()
-        h = ekf.health()
-        return EstimatorState(
-            t_us=m.t_us, model="default", roll_rad=x[0], pitch_rad=x[1], yaw_rate_rad_s=x[2], z_ned_m=x[3],
-            vz_ned_m_s=x[4], accel_bias_z_m_s2=x[5] if len(x) > 5 else 0.0,
-            health=EstimatorHealth(initialised=bool(h["initialised"]), healthy=bool(h["healthy"]),
-                                   reason=str(h["reason"])),
-        )
+        return estimator_state(ekf, m.t_us, "baro")
 
     def _estimate_from_lp(self, m: ImuSample) -> EstimatorState | None:
         lp, att = self._lp, self._att

@@ -472,6 +472,12 @@ class ControllerStatus(Message):
     hover_thrust: float = float("nan")
     # the mission step's altitude above the take-off point (m, up), whatever frame flies it
     altitude_setpoint_m: float = float("nan")
+    # the mission's horizontal point, north / east of the take-off point (m), whoever flies it; and
+    # where our horizontal hold takes its position from: "estimate" (ours), "px4_local_position"
+    # (EKF2's, the declared fallback), or "" (no hold: level)
+    north_setpoint_m: float = float("nan")
+    east_setpoint_m: float = float("nan")
+    horizontal_source: str = ""
     # who flies: "attitude" (our cascade) or "position" (PX4's own position controller)
     setpoint_kind: str = "attitude"
     nav_state_name: str = "UNKNOWN"

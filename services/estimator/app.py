@@ -3,10 +3,11 @@
 Subscribes ``uav/<v>/sensors/imu`` (ImuSample) and the altimeter, ``sensors/baro`` (BaroAltitude:
 the raw barometer PX4 streams; the default) or ``sensors/local_position`` (LocalPosition.z_ned_m,
 PX4's EKF2 height, ``--altimeter local_position``), and for the default model also
-``sensors/gps`` (altitude, north/east velocity), ``px4/attitude`` (heading, to rotate the GPS
-velocity), ``px4/status`` (on the ground / armed) and ``cmd/attitude_setpoint`` (the commanded
-thrust of the thrust model). Publishes ``uav/<v>/estimator/state`` (EstimatorState) with the
-state, covariance, innovations, NIS and health, for every IMU sample the filter uses (initialising
+``sensors/gps`` (altitude, north/east velocity; position and velocity of the horizontal channel),
+``px4/attitude`` (heading, to rotate the GPS velocity), ``px4/status`` (on the ground / armed)
+and ``cmd/attitude_setpoint`` (the commanded thrust of the thrust model). Publishes
+``uav/<v>/estimator/state`` (EstimatorState) with the state, covariance, innovations, NIS and
+health (the horizontal channel's in ``horizontal``), for every IMU sample the filter uses (initialising
 included, with ``health.initialised`` false; a rejected or non-propagated sample publishes
 nothing new); its ``t_us`` is that IMU sample's.
 
@@ -195,6 +196,7 @@ class EstimatorNode:
         while not self.svc.wait(0.2):
             with self.lock:
                 h = self.ekf.health()
+                hz = self.ekf.horizontal.health() if self.ekf.horizontal is not None else None
                 n = dict(self.n)
                 last = self.last_imu_mono
             # a new dict swapped in whole: the runtime's health thread copies it concurrently
@@ -207,6 +209,13 @@ class EstimatorNode:
                       "diverged": float(h["diverged"])})
             for k, v in h["gated"].items():
                 c[f"gated_{k}"] = float(v)
+            if hz is not None:  # the horizontal channel (HorizontalHealth)
+                c.update({"horizontal_valid": float(hz["valid"]), "horizontal_gps_fused": float(hz["gps_fused"]),
+                          "horizontal_gps_resets": float(hz["gps_resets"]),
+                          "horizontal_coasting_s": float(hz["coasting_s"]),
+                          "horizontal_pos_std_m": float(hz["pos_std_m"])})
+                for k, v in hz["gps_rejected"].items():
+                    c[f"horizontal_gps_rejected_{k}"] = float(v)
             self.svc.counters = c
             age = None if last is None else mono_s() - last
             if age is None:

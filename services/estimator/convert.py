@@ -1,8 +1,11 @@
-"""Schemas <-> filter (pure): feed ImuSample / LocalPosition / BaroAltitude into an EKF and build
-the EstimatorState it publishes."""
+"""Schemas <-> filter (pure): feed ImuSample / LocalPosition / BaroAltitude / GpsSample / ... into an
+EKF (and its horizontal channel, ``ekf.horizontal``) and build the EstimatorState it publishes:
+:func:`estimator_state` is the one builder (the service, the socket-free flights of
+``harness/simflight.py``, the benchmarks)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from schemas.messages import (
@@ -12,9 +15,11 @@ from schemas.messages import (
     EstimatorHealth,
     EstimatorState,
     GpsSample,
+    HorizontalHealth,
     ImuSample,
     LocalPosition,
     Px4Attitude,
+    VehicleIdentity,
     VehicleStatus,
 )
 from services.estimator.ekf import EkfBase
@@ -67,12 +72,24 @@ def feed_setpoint(ekf: EkfBase, m: AttitudeSetpoint, clock: Px4Clock) -> None:
         ekf.thrust(t, thrust)
 
 
-def feed_gps(ekf: EkfBase, m: GpsSample) -> int:
+def gps_velocity_ne(m: GpsSample) -> tuple[float, float]:
+    """North/east velocity (m/s) from ground speed and course; NaN when either is unknown (0 at rest,
+    where the course is meaningless)."""
     v, c = m.ground_speed_m_s, m.course_rad
     vn = v * math.cos(c) if v == v and c == c else math.nan
     ve = v * math.sin(c) if v == v and c == c else math.nan
     if v == v and v < 0.005:  # at rest the course is meaningless
         vn = ve = 0.0
+    return vn, ve
+
+
+def feed_gps(ekf: EkfBase, m: GpsSample) -> int:
+    """The EKF's GPS altitude and velocity, and the horizontal channel's position and velocity (its
+    verdict counted by reason in its health)."""
+    vn, ve = gps_velocity_ne(m)
+    hz = ekf.horizontal
+    if hz is not None:
+        hz.gps(m.t_us, m.fix_type, m.lat_deg, m.lon_deg, vn, ve, m.h_acc_m, m.vel_acc_m_s)
     return ekf.gps(m.t_us, m.alt_msl_m, vn, ve)
 
 
@@ -91,10 +108,29 @@ def feed_status(ekf: EkfBase, m: VehicleStatus) -> None:
 def estimator_state(ekf: EkfBase, t_us: int, alt_source: str = "", imu_rx_us: int = 0,
                     imu_pub_us: int = 0) -> EstimatorState:
     """The estimate now, without the covariance (estimator_covariance); ``t_us`` is the IMU sample
-    it used, ``imu_rx_us`` / ``imu_pub_us`` that sample's trace (its ``rx_us`` / ``pub_us``)."""
+    it used, ``imu_rx_us`` / ``imu_pub_us`` that sample's trace (its ``rx_us`` / ``pub_us``).
+    The horizontal channel's fields are NaN (``horizontal.valid`` false) without one (seed model,
+    ``horizontal = false``) or before its first GPS fix; ``yaw_rad`` is the EKF's heading.
+    ``vehicle``: the vertical channel's identification (:meth:`VerticalFilter.identity`) and the
+    horizontal drag in use (default model; NaN otherwise)."""
     x = ekf.state()
     h = {k: v for k, v in ekf.health().items() if k in _HEALTH_FIELDS}
     h["alt_source"] = alt_source
+    heading = getattr(ekf, "heading_rad", None)
+    hz = ekf.horizontal
+    if hz is not None:
+        px, py, vx, vy, ex, ey, wx, wy = hz.output()
+        hh = HorizontalHealth(**hz.health())
+    else:
+        px = py = vx = vy = wx = wy = math.nan
+        ex = ey = 0.0
+        hh = HorizontalHealth()
+    vert = getattr(ekf, "vert", None)
+    if vert is not None:
+        vehicle = VehicleIdentity(**dataclasses.asdict(vert.identity()),
+                                  drag_xy_1_s=hz.drag_xy_1_s if hz is not None else math.nan)
+    else:
+        vehicle = VehicleIdentity()
     return EstimatorState(
         t_us=t_us,
         model=ekf.model,
@@ -111,6 +147,17 @@ def estimator_state(ekf: EkfBase, t_us: int, alt_source: str = "", imu_rx_us: in
         nis=ekf.nis(),
         imu_rx_us=imu_rx_us,
         imu_pub_us=imu_pub_us,
+        yaw_rad=math.nan if heading is None else heading,
+        x_ned_m=px,
+        y_ned_m=py,
+        vx_ned_m_s=vx,
+        vy_ned_m_s=vy,
+        ext_accel_x_ned_m_s2=ex,
+        ext_accel_y_ned_m_s2=ey,
+        wind_x_ned_m_s=wx,
+        wind_y_ned_m_s=wy,
+        horizontal=hh,
+        vehicle=vehicle,
     )
 
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from math import atan2, cos, sin, sqrt
 
+from services.estimator.horizontal import HorizontalFilter
 from services.estimator.models import (
     ACCEL_GATED,
     ACCEL_SKIPPED,
@@ -56,6 +57,7 @@ from services.estimator.models import (
     YAW_GATED,
     EkfParams,
     default_params,
+    horizontal_params,
     vertical_params,
 )
 from services.estimator.vertical import VerticalFilter
@@ -72,6 +74,7 @@ class EkfBase:
 
     model = ""
     state_names: tuple[str, ...] = ()
+    horizontal: HorizontalFilter | None = None  # the horizontal channel (horizontal.py), default model
 
     def __init__(self, params: EkfParams | None = None) -> None:
         self.params = p = params or default_params(self.model)
@@ -544,6 +547,7 @@ class DefaultEkf(EkfBase):
         )
         self.vparams = vertical_params(p)
         self.vert = VerticalFilter(self.vparams)
+        self.horizontal = HorizontalFilter(horizontal_params(p)) if p.horizontal else None
         self._to_acc_us = p.gate_timeout_accel_s * 1e6
         self._to_yaw_us = p.gate_timeout_yaw_s * 1e6
         self._lat_max = p.alt_max_latency_s if p.alt_latency_comp else 0.0
@@ -963,6 +967,11 @@ class DefaultEkf(EkfBase):
                + A66 + A77 + Prr)
         if chk - chk != 0.0 or not vert.finite():
             return self._diverged()
+        hz = self.horizontal
+        if hz is not None and self.heading_rad is not None:  # x/y beside: this step's attitude, heading
+            vx = vert.x
+            hz.imu(t_us, ax, ay, az, ph, th, self.heading_rad, vx[2], vx[1], vert.at_rest,
+                   vert.ground_lock or vert.at_rest)
         self._s = (ph, th, yr, bx, by, u, v, bax, bay,
                    A00, A01, A02, A03, A04, A05, A06, A07, A11, A12, A13, A14, A15, A16, A17, A22, A23, A24,
                    A25, A26, A27, A33, A34, A35, A36, A37, A44, A45, A46, A47, A55, A56, A57, A66, A67, A77,

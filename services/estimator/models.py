@@ -54,6 +54,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from services.estimator.horizontal import HorizontalParams
 from services.estimator.vertical import VerticalParams
 from services.px4.clock import REBOOT_JUMP_US
 
@@ -186,6 +187,44 @@ class EkfParams:
     # no altimeter this long (IMU time): unhealthy. Above the holes PX4 SITL's stream shows (0.5 s
     # must be ridden through; the thrust model and the accelerometer carry the height meanwhile)
     alt_timeout_s: float = 1.0
+    # --- default model: the horizontal channel (horizontal.py): north/east position, velocity,
+    # external acceleration (drag, wind) and an attitude offset per axis, from GPS, the IMU and the
+    # drag model (drag_coeff_1_s) ---
+    horizontal: bool = True  # run it (False: x/y NaN, as the seed model)
+    horiz_vel_noise_m_s2_rt_hz: float = 0.03  # unmodelled horizontal acceleration
+    horiz_ext_rw_m_s3_rt_hz: float = 0.03  # external acceleration random walk (drag x wind change), calm air
+    # ... its variance scaled by up to this in gusty air, from the GPS velocity's NIS over this many fixes
+    horiz_ext_rw_max_scale: float = 100.0
+    horiz_ext_rw_adapt_fixes: float = 5.0
+    horiz_offset_rw_m_s3_rt_hz: float = 0.05  # attitude offset random walk (the EKF's tilt error)
+    # the accelerometer's body x/y as a measurement of the drag: noise density per axis (PX4 SIH:
+    # 0.5 / 1.7 m/s^2 per raw sample at 250 Hz), averaged over this many IMU samples
+    horiz_accel_noise_m_s2_rt_hz: float = 0.032
+    horiz_accel_noise_y_m_s2_rt_hz: float = 0.107
+    horiz_accel_fuse_samples: int = 5
+    horiz_accel_reopen_chi2: float = 25.0  # a drag step (out of this gate) reopens the external acceleration
+    horiz_ext_step_tau_s: float = 0.2  # ... judged on the accelerometer's innovation low-passed over this
+    # GPS horizontal noise (PX4 SIH: 0.2 m, velocity 0.06 / 0.077 m/s north / east, white); the
+    # receiver's reported accuracy times horiz_gps_acc_scale when larger (SIH reports 0.9 m, 0.4 m/s)
+    horiz_gps_pos_meas_m: float = 0.2
+    horiz_gps_vel_meas_n_m_s: float = 0.06
+    horiz_gps_vel_meas_e_m_s: float = 0.077
+    horiz_gps_acc_scale: float = 0.2
+    horiz_gps_max_h_acc_m: float = 10.0  # a fix reporting worse: not fused ("inaccurate")
+    horiz_gps_min_fix_type: int = 3  # GPS_FIX_TYPE (3: 3D)
+    horiz_gps_max_latency_s: float = 0.2
+    horiz_gate_chi2_2dof: float = 13.82  # 99.9 %, position pair and velocity pair
+    horiz_gps_reset_s: float = 3.0  # position gated this long in a row: re-anchored on GPS (gps_resets)
+    horiz_gps_vel_reopen_s: float = 0.5  # velocity gated this long in a row: its variance reopened, fused
+    # valid while the position's std (2-D) is below this and the last fused fix is at most this old
+    horiz_valid_pos_std_m: float = 2.0
+    horiz_max_coast_s: float = 15.0
+    horiz_init_ext_sigma_m_s2: float = 1.0
+    horiz_init_offset_sigma_m_s2: float = 0.3
+    horiz_rest_vel_meas_m_s: float = 0.02  # at rest on the ground: velocity 0
+    # the heading's error seen as velocity noise while accelerating, (sigma |a|)^2 tau
+    horiz_heading_sigma_rad: float = 0.1
+    horiz_heading_tau_s: float = 1.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -200,11 +239,17 @@ class EkfParams:
         for name in ("gravity_m_s2", "accel_meas_m_s2", "gyro_z_meas_rad_s", "alt_meas_m", "max_dt_s",
                      "accel_meas_y_m_s2", "gps_alt_meas_m", "gps_vel_meas_m_s", "thrust_tau_s", "accel_z_meas_m_s2",
                      "init_att_sigma_rad", "init_vz_sigma_m_s", "accel_norm_deweight_m_s2", "drag_coeff_1_s",
-                     "init_body_vel_sigma_m_s", "max_gap_s", "clock_reset_s"):
+                     "init_body_vel_sigma_m_s", "max_gap_s", "clock_reset_s", "horiz_accel_noise_m_s2_rt_hz",
+                     "horiz_accel_noise_y_m_s2_rt_hz", "horiz_gps_pos_meas_m", "horiz_gps_vel_meas_n_m_s",
+                     "horiz_gps_vel_meas_e_m_s", "horiz_gate_chi2_2dof", "horiz_valid_pos_std_m",
+                     "horiz_rest_vel_meas_m_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"estimator parameter {name} must be > 0")
-        if int(self.init_samples) != self.init_samples or self.init_samples < 1:
-            raise ValueError("estimator parameter init_samples must be an integer >= 1")
+        for name in ("init_samples", "horiz_accel_fuse_samples"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise ValueError(f"estimator parameter {name} must be an integer >= 1")
+        if int(self.horiz_gps_min_fix_type) != self.horiz_gps_min_fix_type:
+            raise ValueError("estimator parameter horiz_gps_min_fix_type must be an integer")
 
     def replace(self, **kw: object) -> EkfParams:
         return dataclasses.replace(self, **kw)
@@ -247,6 +292,28 @@ def vertical_params(p: EkfParams) -> VerticalParams:
         init_vz_sigma_m_s=p.init_vz_sigma_m_s, init_accel_bias_sigma_m_s2=p.init_accel_bias_sigma_m_s2,
         gap_accel_sigma_m_s2=p.gap_accel_sigma_m_s2, max_latency_s=p.alt_max_latency_s,
         alt_jump_s=p.gate_timeout_alt_s,
+    )
+
+
+def horizontal_params(p: EkfParams) -> HorizontalParams:
+    """The horizontal channel's parameters from the filter's (``horiz_*``, the drag, the max dt)."""
+    return HorizontalParams(
+        drag_1_s=p.drag_coeff_1_s, vel_noise_m_s2_rt_hz=p.horiz_vel_noise_m_s2_rt_hz,
+        ext_rw_m_s3_rt_hz=p.horiz_ext_rw_m_s3_rt_hz, ext_rw_max_scale=p.horiz_ext_rw_max_scale,
+        ext_rw_adapt_fixes=p.horiz_ext_rw_adapt_fixes, offset_rw_m_s3_rt_hz=p.horiz_offset_rw_m_s3_rt_hz,
+        accel_noise_x_m_s2_rt_hz=p.horiz_accel_noise_m_s2_rt_hz,
+        accel_noise_y_m_s2_rt_hz=p.horiz_accel_noise_y_m_s2_rt_hz,
+        accel_fuse_samples=int(p.horiz_accel_fuse_samples), accel_reopen_chi2=p.horiz_accel_reopen_chi2,
+        ext_step_tau_s=p.horiz_ext_step_tau_s,
+        gps_pos_meas_m=p.horiz_gps_pos_meas_m,
+        gps_vel_meas_n_m_s=p.horiz_gps_vel_meas_n_m_s, gps_vel_meas_e_m_s=p.horiz_gps_vel_meas_e_m_s,
+        gps_acc_scale=p.horiz_gps_acc_scale, gps_max_h_acc_m=p.horiz_gps_max_h_acc_m,
+        gps_min_fix_type=int(p.horiz_gps_min_fix_type), gps_max_latency_s=p.horiz_gps_max_latency_s,
+        gate_chi2_2dof=p.horiz_gate_chi2_2dof, gps_reset_s=p.horiz_gps_reset_s,
+        gps_vel_reopen_s=p.horiz_gps_vel_reopen_s, valid_pos_std_m=p.horiz_valid_pos_std_m,
+        max_coast_s=p.horiz_max_coast_s, init_ext_sigma_m_s2=p.horiz_init_ext_sigma_m_s2,
+        init_offset_sigma_m_s2=p.horiz_init_offset_sigma_m_s2, rest_vel_meas_m_s=p.horiz_rest_vel_meas_m_s,
+        heading_sigma_rad=p.horiz_heading_sigma_rad, heading_tau_s=p.horiz_heading_tau_s, max_dt_s=p.max_dt_s,
     )
 
 
