@@ -7,6 +7,10 @@
 - :class:`Closing`: stopping or aborting before the mission with an arm command in flight (or
   accepted): wait for its answer (``arm_answer_wait_s``); if PX4 armed, disarm again before
   letting go (or, should PX4 say the vehicle is in the air, FAILSAFE).
+- :class:`EnvelopeWatch`: a vehicle our controller cannot fly (outside the envelope): the
+  identified thrust-to-weight ratio below ``envelope_min_thrust_to_weight``, or the collective at
+  its maximum for ``envelope_saturation_s`` while climbing or holding (too heavy, too weak: it
+  cannot climb, or barely hold): FAILSAFE, said in one line, PX4 lands it.
 
 Both decide; the sequencer's phase table carries out what they return (:data:`Effect`): stay
 saying why (:class:`Say`), finish or abort, enter FAILSAFE or DISARM, or the phase's command step
@@ -15,10 +19,12 @@ saying why (:class:`Say`), finish or abort, enter FAILSAFE or DISARM, or the pha
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from schemas.enums import LandedState
-from schemas.messages import VehicleCommandResult, VehicleStatus
+from schemas.messages import VehicleCommandResult, VehicleIdentity, VehicleStatus
+from services.controller.altitude import AltitudeOutput
 from services.controller.command_channel import CommandChannel
 from services.controller.vehicle_view import is_landing, is_offboard, mode_name
 
@@ -171,3 +177,47 @@ class Closing:
             self.note = (self.note or "the vehicle was armed") + ": disarmed it again"
             return [*effects, Abort(self.reason)]
         return [*effects, Command("disarm")]
+
+
+class EnvelopeWatch:
+    """Is the vehicle one our controller can fly? Two signs that it is not, each said in one line:
+
+    - the estimator's identification (``EstimatorState.vehicle``, once ``converged``) says a
+      thrust-to-weight ratio below ``min_thrust_to_weight``: at full collective the vehicle can
+      barely climb, and our collective stops at ``thrust_max`` below that;
+    - the collective at its maximum (``AltitudeOutput.saturated`` +1) for ``saturation_s`` on end
+      while the law climbs or holds (its vertical speed setpoint not a descent): it cannot climb,
+      whatever it weighs (before any identification: a vehicle that never leaves the ground).
+
+    Either is an :class:`EnterFailsafe`: PX4 lands the vehicle (never a fly-away: the weak vehicle
+    goes down, and the watch is over at once). ``step`` is called with every law output in flight."""
+
+    def __init__(self, min_thrust_to_weight: float, saturation_s: float, descent_m_s: float = 0.1) -> None:
+        self.min_thrust_to_weight = min_thrust_to_weight
+        self.saturation_s = saturation_s
+        self.descent_m_s = descent_m_s  # a vertical speed setpoint beyond this (down) is a descent
+        self._saturated_since: float | None = None
+        self.reason = ""  # why the vehicle is outside the envelope ("" while it is not)
+
+    def reset(self) -> None:
+        self._saturated_since = None
+
+    def step(self, now: float, vehicle: VehicleIdentity | None, law: AltitudeOutput | None) -> EnterFailsafe | None:
+        """The failsafe to enter now (once), or None."""
+        if self.reason:
+            return None
+        if law is not None and law.saturated > 0 and law.vz_sp_ned_m_s <= self.descent_m_s:
+            if self._saturated_since is None:
+                self._saturated_since = now
+            if now - self._saturated_since >= self.saturation_s:
+                self.reason = (f"vehicle outside the flight envelope: collective at its maximum "
+                               f"{law.thrust:.2f} for {now - self._saturated_since:.1f} s while "
+                               f"{'climbing' if law.vz_sp_ned_m_s < -self.descent_m_s else 'holding'} "
+                               f"(too heavy or too weak for it)")
+        else:
+            self._saturated_since = None
+        tw = vehicle.thrust_to_weight if vehicle is not None and vehicle.converged else math.nan
+        if not self.reason and math.isfinite(tw) and tw < self.min_thrust_to_weight:
+            self.reason = (f"vehicle outside the flight envelope: thrust-to-weight {tw:.2f} identified "
+                           f"(hover thrust {vehicle.hover_thrust:.2f}), below {self.min_thrust_to_weight:g}")
+        return EnterFailsafe(self.reason) if self.reason else None

@@ -1,9 +1,15 @@
 """The horizontal position loop (pure: no I/O, no clock; ``dt`` comes in as an argument).
 
 Position hold: P on position to a velocity setpoint (limited), PI on velocity to a horizontal
-acceleration, small-angle mapping to roll and pitch in the heading frame, tilt limited (on the
-combined tilt; while that clamp is active the velocity integrators do not grow, so a long clamp
-does not wind them up).
+acceleration, plus a feed-forward of the horizontal force the thrust does not make (wind and
+drag, as the estimator estimates it: the tilt cancels it at once instead of waiting for the
+integrator), mapped to roll and pitch in the heading frame, tilt limited (on the combined tilt;
+while that clamp is active the velocity integrators do not grow, so a long clamp does not wind
+them up).
+
+The loop is in accelerations (m/s^2), and a tilt gives ``g tan(tilt)`` on any vehicle whose
+thrust holds its height: its gains fit every multirotor; only the drag (which the feed-forward
+takes away) differs.
 
 NED, x north, y east; roll and pitch relative to the heading frame.
 """
@@ -24,7 +30,9 @@ class HorizontalGains:
     vel_kp_1_s: float = 1.8  # m/s^2 per m/s of velocity error
     vel_ki_1_s2: float = 0.3  # m/s^2 per m of integrated velocity error
     accel_i_limit_m_s2: float = 2.5
-    tilt_max_rad: float = 0.26  # ~15 degrees
+    # 34 degrees: a 5 m/s wind on SIH's drag (1 N per m/s on 1 kg) needs 27 (PX4's MPC_TILTMAX_AIR: 45)
+    tilt_max_rad: float = 0.6
+    ext_ff: float = 1.0  # share of the estimated external acceleration fed forward (0 = off)
 
     def validate(self) -> None:
         for name in ("pos_kp_1_s", "vel_max_m_s", "vel_kp_1_s", "tilt_max_rad"):
@@ -33,8 +41,10 @@ class HorizontalGains:
                 raise ValueError(f"horizontal gain {name} must be > 0, got {v!r}")
         if not (math.isfinite(self.vel_ki_1_s2) and self.vel_ki_1_s2 >= 0):
             raise ValueError(f"horizontal gain vel_ki_1_s2 must be >= 0, got {self.vel_ki_1_s2!r}")
-        if self.tilt_max_rad > 0.6:
-            raise ValueError(f"tilt_max_rad {self.tilt_max_rad} is more than 0.6 rad (34 deg)")
+        if not (math.isfinite(self.ext_ff) and 0.0 <= self.ext_ff <= 1.0):
+            raise ValueError(f"horizontal gain ext_ff must be within [0, 1], got {self.ext_ff!r}")
+        if self.tilt_max_rad > 0.8:
+            raise ValueError(f"tilt_max_rad {self.tilt_max_rad} is more than 0.8 rad (45 deg, PX4's MPC_TILTMAX_AIR)")
 
 
 @dataclass
@@ -64,10 +74,16 @@ class HorizontalHold:
         self.tilt_clamped = False
 
     def update(self, x: float, y: float, vx: float, vy: float, yaw_rad: float, dt_s: float,
-               hold_integrator: bool = False) -> tuple[float, float]:
+               hold_integrator: bool = False, ext_accel_ned_m_s2: tuple[float, float] = (0.0, 0.0),
+               ) -> tuple[float, float]:
+        """(roll, pitch) for the position ``x, y`` and velocity (NED); ``ext_accel_ned_m_s2``: the
+        horizontal acceleration the vehicle gets without tilting (wind, drag), fed forward."""
         g = self.gains
         if not all(math.isfinite(v) for v in (x, y, vx, vy, yaw_rad)):
             raise ValueError("horizontal hold input not finite")
+        ex, ey = ext_accel_ned_m_s2
+        if not (math.isfinite(ex) and math.isfinite(ey)):
+            ex = ey = 0.0
         if self.x_sp is None or self.y_sp is None:
             self.x_sp, self.y_sp = x, y
         vx_sp = g.pos_kp_1_s * (self.x_sp - x)
@@ -76,8 +92,8 @@ class HorizontalHold:
         if n > g.vel_max_m_s:
             vx_sp, vy_sp = vx_sp * g.vel_max_m_s / n, vy_sp * g.vel_max_m_s / n
         i_before = [p.integral for p in self._pid]
-        ax = self._pid[0].update(vx_sp, vx, dt_s, hold_integrator=hold_integrator)
-        ay = self._pid[1].update(vy_sp, vy, dt_s, hold_integrator=hold_integrator)
+        ax = self._pid[0].update(vx_sp, vx, dt_s, hold_integrator=hold_integrator) - g.ext_ff * ex
+        ay = self._pid[1].update(vy_sp, vy, dt_s, hold_integrator=hold_integrator) - g.ext_ff * ey
         # into the heading frame (forward, right)
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
         a_fwd = c * ax + s * ay

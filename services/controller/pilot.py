@@ -2,9 +2,11 @@
 
 - :class:`AttitudePilot` (``setpoint_kind = "attitude"``, the default): our cascade flies on our
   estimate: on every estimate the altitude law (``altitude.py``) and, with ``position_hold``, the
-  x/y hold on PX4's local position give an attitude setpoint (at most ``max_setpoint_hz``:
-  ``pacing.ImuGrid``); it lands itself, ground contact from what the vehicle does
-  (``touchdown.py``), and an estimate hole is ridden through.
+  x/y hold (``horizontal.py``) on our estimate's horizontal channel give an attitude setpoint (at
+  most ``max_setpoint_hz``: ``pacing.ImuGrid``). When our horizontal channel is not valid (no GPS
+  fused yet, a coast beyond its bound) the hold falls back to PX4's local position (EKF2), said
+  in the status (``horizontal_source``); with neither, level. It lands itself, ground contact
+  from what the vehicle does (``touchdown.py``), and an estimate hole is ridden through.
 - :class:`PositionPilot` (``"position"``): PX4's own position controller flies the same mission
   from position setpoints on PX4's local position (its EKF2), x/y held where it armed, and PX4's
   LAND mode lands it; the vehicle's height is PX4's. The baseline the cascade is measured against.
@@ -32,6 +34,29 @@ from services.controller.phases import FLIGHT, Phase
 from services.controller.sequencer_config import SequencerConfig
 from services.controller.touchdown import Touchdown, TouchdownDetector
 from services.controller.vehicle_view import is_landing, mode_name
+
+ESTIMATE = "estimate"  # our estimator's horizontal channel
+LOCAL_POSITION = "px4_local_position"  # PX4's EKF2: the declared fallback
+
+
+def horizontal_valid(est: EstimatorState | None) -> bool:
+    """Our estimate's horizontal channel can be flown: said valid, and every number finite."""
+    return (est is not None and est.horizontal.valid
+            and all(math.isfinite(v) for v in (est.x_ned_m, est.y_ned_m, est.vx_ned_m_s, est.vy_ned_m_s)))
+
+
+@dataclass(frozen=True)
+class HorizontalFix:
+    """What the horizontal hold flies on: one source's position and velocity (NED, its frame), the
+    heading that frame's tilt is computed in, and the external acceleration to feed forward."""
+
+    source: str
+    x_ned_m: float
+    y_ned_m: float
+    vx_ned_m_s: float
+    vy_ned_m_s: float
+    yaw_rad: float
+    ext_accel_ned_m_s2: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -64,6 +89,10 @@ class Pilot(ABC):
         self.inputs = inputs
         self.out = out
         self.z_ground: float | None = None  # the take-off point (NED z, m, by the flying estimate)
+        # the take-off point's x, y in each horizontal source's own frame (ours, EKF2's): the
+        # mission's north / east are added to the frame that flies
+        self.origins: dict[str, tuple[float, float]] = {}
+        self.horizontal_source = ""  # the source the hold flew last ("" none)
 
     @abstractmethod
     def z_vz(self) -> tuple[float, float] | None:
@@ -84,8 +113,38 @@ class Pilot(ABC):
             return self.cannot_start
         self.z_ground = zv[0]
         self.alt.reset(est.vz_ned_m_s)
-        self.hold.reset(lp.x_ned_m if lp else None, lp.y_ned_m if lp else None)
+        self.origins = {}
+        if horizontal_valid(est):
+            self.origins[ESTIMATE] = (est.x_ned_m, est.y_ned_m)
+        if lp is not None:
+            self.origins[LOCAL_POSITION] = (lp.x_ned_m, lp.y_ned_m)
+        self.hold.reset()
         return ""
+
+    def horizontal_setpoint(self, source: str, x_ned_m: float, y_ned_m: float) -> tuple[float, float]:
+        """The mission's horizontal point in ``source``'s frame. A source first seen in flight
+        (GPS fused only after the take-off) takes the vehicle's place now as the current point."""
+        north, east = self.runner.target_north_east_m()
+        if source not in self.origins:
+            self.origins[source] = (x_ned_m - north, y_ned_m - east)
+        x0, y0 = self.origins[source]
+        return x0 + north, y0 + east
+
+    def north_east_error_m(self, now: float) -> tuple[float, float]:
+        """Where the vehicle is minus the mission's horizontal point, by the source that flew last."""
+        fix = self.horizontal_fix(now)
+        if fix is None:
+            return (0.0, 0.0)
+        x_sp, y_sp = self.horizontal_setpoint(fix.source, fix.x_ned_m, fix.y_ned_m)
+        return (fix.x_ned_m - x_sp, fix.y_ned_m - y_sp)
+
+    def horizontal_speed_m_s(self, now: float) -> float:
+        fix = self.horizontal_fix(now)
+        return 0.0 if fix is None else math.hypot(fix.vx_ned_m_s, fix.vy_ned_m_s)
+
+    def horizontal_fix(self, now: float) -> HorizontalFix | None:
+        """The horizontal state the hold flies now, or None (level)."""
+        return None
 
     @abstractmethod
     def on_local_position(self, now: float, dt_s: float, phase: Phase, actions: list[Action]) -> bool:
@@ -124,16 +183,41 @@ class AttitudePilot(Pilot):
             return s.landed_state == LandedState.ON_GROUND
         return self.height_m() < 0.1
 
+    def horizontal_fix(self, now: float) -> HorizontalFix | None:
+        """Our estimate's horizontal channel when valid; else PX4's local position when fresh (the
+        declared fallback: EKF2's frame, the heading we command); else None."""
+        est, lp = self.inputs.est, self.inputs.lp
+        if horizontal_valid(est):
+            assert est is not None
+            yaw = est.yaw_rad if math.isfinite(est.yaw_rad) else self.out.yaw_sp
+            return HorizontalFix(ESTIMATE, est.x_ned_m, est.y_ned_m, est.vx_ned_m_s, est.vy_ned_m_s, yaw,
+                                 (est.ext_accel_x_ned_m_s2, est.ext_accel_y_ned_m_s2))
+        if lp is not None and self.inputs.lp_fresh(now, self.cfg.position_timeout_s):
+            return HorizontalFix(LOCAL_POSITION, lp.x_ned_m, lp.y_ned_m, lp.vx_ned_m_s, lp.vy_ned_m_s,
+                                 self.out.yaw_sp)
+        return None
+
+    def _hold(self, fix: HorizontalFix, dt_s: float) -> None:
+        """One step of the x/y hold on ``fix`` (a change of source keeps the integrators: both
+        frames are NED, and the wind they hold is the same)."""
+        out, hold = self.out, self.hold
+        hold.x_sp, hold.y_sp = self.horizontal_setpoint(fix.source, fix.x_ned_m, fix.y_ned_m)
+        self.horizontal_source = fix.source
+        out.roll_sp, out.pitch_sp = hold.update(fix.x_ned_m, fix.y_ned_m, fix.vx_ned_m_s, fix.vy_ned_m_s,
+                                                fix.yaw_rad, dt_s, ext_accel_ned_m_s2=fix.ext_accel_ned_m_s2)
+
+    def _holding(self, phase: Phase) -> bool:
+        return self.mission.position_hold and phase in FLIGHT and not self.landed()
+
     def on_local_position(self, now: float, dt_s: float, phase: Phase, actions: list[Action]) -> bool:
-        """The x/y hold (``position_hold``) runs on the local position; the setpoint goes out with
-        the next estimate."""
-        lp, out = self.inputs.lp, self.out
-        assert lp is not None
-        if self.mission.position_hold and phase in FLIGHT and not self.landed():
-            out.roll_sp, out.pitch_sp = self.hold.update(lp.x_ned_m, lp.y_ned_m, lp.vx_ned_m_s, lp.vy_ned_m_s,
-                                                         out.yaw_sp, dt_s)
-        else:
-            out.roll_sp = out.pitch_sp = 0.0
+        """The fallback x/y hold runs on PX4's local position when our horizontal channel is not
+        valid; the setpoint goes out with the next estimate."""
+        fix = self.horizontal_fix(now)
+        if fix is not None and fix.source == LOCAL_POSITION and self._holding(phase):
+            self._hold(fix, dt_s)
+        elif fix is None or not self._holding(phase):
+            self.out.roll_sp = self.out.pitch_sp = 0.0
+            self.horizontal_source = ""
         return False
 
     def fly(self, est: EstimatorState, dt_s: float, now: float, phase: Phase, actions: list[Action]) -> bool:
@@ -142,21 +226,26 @@ class AttitudePilot(Pilot):
         assert self.z_ground is not None
         cfg, out = self.cfg, self.out
         landed = self.landed()
+        hint = est.vehicle.hover_thrust if est.vehicle.converged else None  # the identified vehicle
         if phase is Phase.LAND:
             speed = cfg.land_speed_m_s if self.height_m() > cfg.slow_height_m else cfg.touchdown_speed_m_s
             out.z_sp = math.nan
             law = self.alt.update(None, est.z_ned_m, est.vz_ned_m_s, est.roll_rad, est.pitch_rad, dt_s,
-                                  landed=landed, vz_sp_override_ned_m_s=speed)
+                                  landed=landed, vz_sp_override_ned_m_s=speed, hover_thrust_hint=hint)
         else:
             target = self.runner.target_m()
             assert target is not None
             out.z_sp = self.z_ground - target
             law = self.alt.update(out.z_sp, est.z_ned_m, est.vz_ned_m_s, est.roll_rad, est.pitch_rad, dt_s,
-                                  landed=landed)
+                                  landed=landed, hover_thrust_hint=hint)
         out.vz_sp = law.vz_sp_ned_m_s
         out.thrust = law.thrust
-        if not (self.mission.position_hold and self.inputs.lp_fresh(now, cfg.position_timeout_s) and not landed):
+        fix = self.horizontal_fix(now) if self._holding(phase) else None
+        if fix is None:
             out.roll_sp = out.pitch_sp = 0.0
+            self.horizontal_source = ""
+        elif fix.source == ESTIMATE:
+            self._hold(fix, dt_s)
         if self.grid.take(est.t_us):
             out.attitude(actions, out.roll_sp, out.pitch_sp, law.thrust, est)
         return True
@@ -200,9 +289,15 @@ class PositionPilot(Pilot):
             return
         out.z_sp = self.z_ground - target
         out.vz_sp = out.thrust = math.nan
-        if hold.x_sp is None or hold.y_sp is None:
-            hold.x_sp, hold.y_sp = lp.x_ned_m, lp.y_ned_m
+        hold.x_sp, hold.y_sp = self.horizontal_setpoint(LOCAL_POSITION, lp.x_ned_m, lp.y_ned_m)
+        self.horizontal_source = LOCAL_POSITION
         out.position(actions, hold.x_sp, hold.y_sp, out.z_sp)
+
+    def horizontal_fix(self, now: float) -> HorizontalFix | None:
+        lp = self.inputs.lp
+        if lp is None:
+            return None
+        return HorizontalFix(LOCAL_POSITION, lp.x_ned_m, lp.y_ned_m, lp.vx_ned_m_s, lp.vy_ned_m_s, self.out.yaw_sp)
 
     def fly(self, est: EstimatorState, dt_s: float, now: float, phase: Phase, actions: list[Action]) -> bool:
         return False  # PX4 flies on its own estimate

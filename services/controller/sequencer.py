@@ -60,6 +60,7 @@ from services.controller.closing import (
     Effect,
     EnterDisarm,
     EnterFailsafe,
+    EnvelopeWatch,
     Failsafe,
     Finish,
     Say,
@@ -135,6 +136,7 @@ class Sequencer:
                                 self.touchdown, self.flight_grid)
         self.failsafe = Failsafe(c.status_timeout_s, c.confirm_timeout_s, c.failsafe_watch_s)
         self.closing = Closing(c.arm_answer_wait_s)
+        self.envelope = EnvelopeWatch(c.envelope_min_thrust_to_weight, c.envelope_saturation_s)
         # the sequence
         self._wait_kind = ""  # the readiness wait last said
         self._offboard_losses = 0
@@ -318,15 +320,18 @@ class Sequencer:
     def status_message(self, now_t_us: int = 0) -> ControllerStatus:
         step = self.runner.step
         s, out, z_ground = self.inputs.status, self.out, self.pilot.z_ground
-        alt_sp = math.nan
+        alt_sp = north_sp = east_sp = math.nan
         if math.isfinite(out.z_sp) and z_ground is not None:
             alt_sp = z_ground - out.z_sp
+        if self.mission.position_hold and self.phase in FLIGHT and self.runner.index >= 0:
+            north_sp, east_sp = self.runner.target_north_east_m()
         return ControllerStatus(
             t_us=now_t_us, phase=self.phase.value, reason=self.reason, retry=self.retry,
             max_retries=self.cfg.max_retries, mission_step=self.runner.index,
             mission_step_name=step.name if step else "", z_setpoint_ned_m=out.z_sp,
             vz_setpoint_ned_m_s=out.vz_sp, thrust=out.thrust, hover_thrust=self.alt.hover,
-            altitude_setpoint_m=alt_sp, setpoint_kind=self.cfg.setpoint_kind,
+            altitude_setpoint_m=alt_sp, north_setpoint_m=north_sp, east_setpoint_m=east_sp,
+            horizontal_source=self.pilot.horizontal_source, setpoint_kind=self.cfg.setpoint_kind,
             nav_state_name=mode_name(s), armed=bool(s and s.armed), done=self.done, success=self.success,
         )
 
@@ -554,6 +559,9 @@ class Sequencer:
         elif (self.phase in FLIGHT and self.pilot.rides_through_holes
               and now - self.inputs.est_t > cfg.ride_through_after_s):
             self._ride_through(now, actions)
+        elif self.phase in FLIGHT and (outside := self.envelope.step(
+                now, None if self.inputs.est is None else self.inputs.est.vehicle, self.alt.last)):
+            self._apply(now, actions, outside)  # a vehicle our controller cannot fly: PX4 lands it
 
     # --- the phase table: one handler per phase (now, actions, link problem, estimate problem) ---
 
@@ -638,7 +646,9 @@ class Sequencer:
         zv = self.pilot.z_vz()
         if zv is None or self.runner.index < 0:
             return
-        nxt = self.runner.next_index(now, self.pilot.height_m(), zv[1])
+        pilot = self.pilot
+        nxt = self.runner.next_index(now, pilot.height_m(), zv[1], pilot.north_east_error_m(now),
+                                     pilot.horizontal_speed_m_s(now))
         if nxt is not None:
             self._enter_step(now, nxt)
 

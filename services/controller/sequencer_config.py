@@ -105,6 +105,13 @@ class SequencerConfig:
     # PX4 SIH wanders (measured: "Landing detected" 3.8-4.2 s after the thrust cut in 2 flights)
     land_detect_wait_s: float = 6.0
     position_timeout_s: float = 0.5  # local position older than this: no horizontal hold
+    # a vehicle outside the envelope (closing.EnvelopeWatch): FAILSAFE (PX4 lands) when the
+    # identified thrust-to-weight ratio is below envelope_min_thrust_to_weight, or the collective
+    # stays at its maximum for envelope_saturation_s while climbing or holding. The envelope's
+    # weakest vehicle (thrust-to-weight 1.4, hovering at 0.71 of an 0.8 maximum) climbs saturated
+    # for at most ~2 s at the start of a 3 m step (batch sim, bench/report_identification.py)
+    envelope_min_thrust_to_weight: float = 1.2
+    envelope_saturation_s: float = 5.0
     status_period_s: float = 0.1  # status published this often (and on change)
 
     def validate(self) -> None:
@@ -113,7 +120,7 @@ class SequencerConfig:
                "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
                "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
                "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s",
-               "arm_answer_wait_s", "thrust_cut_s", "fall_vz_m_s", "max_setpoint_hz")
+               "arm_answer_wait_s", "thrust_cut_s", "fall_vz_m_s", "max_setpoint_hz", "envelope_saturation_s")
         for name in pos:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -136,6 +143,9 @@ class SequencerConfig:
         if not 0.0 <= self.landed_thrust <= 0.09:
             raise ValueError(f"landed_thrust {self.landed_thrust} must be within [0, 0.09] (PX4's land detector "
                              "needs thrust <= MPC_MANTHR_MIN + 0.01)")
+        if not (math.isfinite(self.envelope_min_thrust_to_weight) and 0.0 <= self.envelope_min_thrust_to_weight <= 3.0):
+            raise ValueError(f"envelope_min_thrust_to_weight must be within [0, 3], got "
+                             f"{self.envelope_min_thrust_to_weight!r}")
         if not (math.isfinite(self.contact_thrust_margin) and 0.0 <= self.contact_thrust_margin <= 0.3):
             raise ValueError(f"contact_thrust_margin must be within [0, 0.3], got {self.contact_thrust_margin!r}")
         if self.max_retries < 0 or self.min_stream_setpoints < 1:

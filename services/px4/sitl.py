@@ -52,6 +52,42 @@ GCS_PX4_PORT_BASE = 18570  # its GCS link (which sends to 14550)
 OTHER_PX4_PORT_BASES = (14280, 13030, 19450)  # three more links every instance binds
 
 
+# The vehicle's physics in PX4 SIH's parameters (src/modules/simulation/simulator_sih/sih_params.c),
+# under the project's sim's names (services/sim/params.py SimParams), so one ``--airframe`` flies
+# the same vehicle in both. SIH's defaults are the sim's.
+SIH_AIRFRAME_PARAMS = {
+    "mass_kg": "SIH_MASS",
+    "max_thrust_n": "SIH_T_MAX",
+    "max_yaw_torque_nm": "SIH_Q_MAX",
+    "motor_tau_s": "SIH_T_TAU",
+    "drag_n_per_m_s": "SIH_KDV",
+    "angular_damping_nm_per_rad_s": "SIH_KDW",
+    "ixx_kg_m2": "SIH_IXX",
+    "iyy_kg_m2": "SIH_IYY",
+    "izz_kg_m2": "SIH_IZZ",
+    "arm_roll_m": "SIH_L_ROLL",
+    "arm_pitch_m": "SIH_L_PITCH",
+}
+
+
+def set_param(proc: Px4Process, name: str, value: float) -> None:
+    """Set one PX4 parameter on a running instance, live (PX4's ``param set``; a launcher's
+    ``param -i N NAME VALUE``). Raises Px4SitlError with PX4's answer when it fails."""
+    if proc.install.kind == "launcher":
+        cmd = [str(proc.install.path), "param", "-i", str(proc.instance), name, f"{value:g}"]
+        cwd = None
+    else:
+        cmd = [str(proc.workdir / "bin" / "px4-param"), "--instance", str(proc.instance), "set", name, f"{value:g}"]
+        cwd = proc.workdir / "rootfs"
+    try:
+        r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise Px4SitlError(f"PX4 SITL instance {proc.instance}: param set {name} {value:g}: {exc}") from None
+    if r.returncode != 0:
+        raise Px4SitlError(f"PX4 SITL instance {proc.instance}: param set {name} {value:g} failed "
+                           f"({r.returncode}): {(r.stdout + r.stderr).strip()[-300:]}")
+
+
 def api_port_px4(instance: int) -> int:
     """The UDP port PX4 binds for its API (onboard) link."""
     return API_PX4_PORT_BASE + instance

@@ -36,6 +36,9 @@ class Goals:
     touchdown_speed_m_s: float = 0.5
     time_to_offboard_s: float = 1.5
     hover_window_s: float = 20.0
+    # the horizontal hold over the same window, about the commanded point (checked only in a
+    # flight that commands one: a mission with position_hold)
+    horizontal_rms_m: float = 0.15
 
 
 @dataclass
@@ -50,6 +53,7 @@ class Flight:
     px4_local: list[LocalPosition] = field(default_factory=list)  # PX4's own estimate (EKF2)
     px4_attitude: list[Px4Attitude] = field(default_factory=list)
     loop_latency: list[LoopLatency] = field(default_factory=list)  # the bridge's 1 Hz reports
+    vehicle_truth: dict | None = None  # the simulated vehicle (mass, thrust, hover thrust...), when known
 
 
 def _rms(x: np.ndarray) -> float:
@@ -110,6 +114,109 @@ def step_response(t_us: np.ndarray, alt: np.ndarray, t0_us: float, start_m: floa
             return overshoot, (tt[i] - t0_us) / 1e6
         i = j + 1
     return overshoot, float("inf")
+
+
+def horizontal_setpoints(ctrl: list[ControllerStatus]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_us, north_m, east_m) of the mission's horizontal point, from every status that carries one."""
+    rows = [(c.pub_us, c.north_setpoint_m, c.east_setpoint_m) for c in ctrl
+            if math.isfinite(c.north_setpoint_m) and math.isfinite(c.east_setpoint_m)]
+    if not rows:
+        return np.array([]), np.array([]), np.array([])
+    a = np.array(rows, dtype=float)
+    return a[:, 0], a[:, 1], a[:, 2]
+
+
+def takeoff_point(truth: list[GroundTruth]) -> tuple[float, float] | None:
+    """Truth's x, y where the vehicle left the ground the first time (the mission's origin)."""
+    for i in range(1, len(truth)):
+        if truth[i - 1].on_ground and not truth[i].on_ground:
+            return truth[i - 1].position_ned_m[0], truth[i - 1].position_ned_m[1]
+    return None
+
+
+def horizontal_hold(truth: list[GroundTruth], ctrl: list[ControllerStatus], w0_us: float, w1_us: float) -> dict:
+    """The horizontal hold on truth over ``[w0, w1]`` (host clock): RMS about the commanded point
+    (the take-off point plus the mission's north / east; the take-off point when no status
+    commands one), RMS about its own mean, and the horizontal speed RMS."""
+    origin = takeoff_point(truth)
+    if origin is None:
+        return {}
+    t = np.array([g.pub_us for g in truth], dtype=float)
+    sel = (t >= w0_us) & (t <= w1_us)
+    if not sel.any():
+        return {}
+    x = np.array([g.position_ned_m[0] for g in truth])[sel] - origin[0]
+    y = np.array([g.position_ned_m[1] for g in truth])[sel] - origin[1]
+    vx = np.array([g.velocity_ned_m_s[0] for g in truth])[sel]
+    vy = np.array([g.velocity_ned_m_s[1] for g in truth])[sel]
+    ts, north, east = horizontal_setpoints(ctrl)
+    commanded = bool(ts.size)
+    if commanded:  # the setpoint in force at each truth sample (the latest status before it)
+        idx = np.clip(np.searchsorted(ts, t[sel], side="right") - 1, 0, ts.size - 1)
+        xs, ys = north[idx], east[idx]
+    else:
+        xs, ys = np.zeros_like(x), np.zeros_like(y)
+    return {
+        "horizontal_rms_m": _rms(np.hypot(x - xs, y - ys)),
+        "horizontal_rms_about_mean_m": _rms(np.hypot(x - x.mean(), y - y.mean())),
+        "horizontal_speed_rms_m_s": _rms(np.hypot(vx, vy)),
+        "horizontal_mean_offset_m": [float(x.mean() - xs.mean()), float(y.mean() - ys.mean())],
+        "horizontal_commanded": commanded,
+    }
+
+
+def horizontal_steps(truth: list[GroundTruth], ctrl: list[ControllerStatus], band: float,
+                     dwell_s: float) -> list[dict]:
+    """Every move of the mission's horizontal point (> 0.5 m on an axis), judged per axis like the
+    altitude steps: overshoot and 2 % settling on truth, until the point moves again."""
+    origin = takeoff_point(truth)
+    ts, north, east = horizontal_setpoints(ctrl)
+    if origin is None or ts.size < 2:
+        return []
+    t = np.array([g.pub_us for g in truth], dtype=float)
+    pos = {"north": np.array([g.position_ned_m[0] for g in truth]) - origin[0],
+           "east": np.array([g.position_ned_m[1] for g in truth]) - origin[1]}
+    changes = [i for i in range(1, ts.size) if north[i] != north[i - 1] or east[i] != east[i - 1]]
+    names = {c.pub_us: c.mission_step_name for c in ctrl}
+    out = []
+    for k, i in enumerate(changes):
+        end = ts[changes[k + 1]] if k + 1 < len(changes) else ts[-1]
+        for axis, sp in (("north", north), ("east", east)):
+            if abs(sp[i] - sp[i - 1]) <= 0.5:
+                continue
+            os_pct, settle = step_response(t, pos[axis], ts[i], sp[i - 1], sp[i], end, band, dwell_s)
+            out.append({"step": names.get(ts[i], ""), "axis": axis, "from_m": float(sp[i - 1]),
+                        "to_m": float(sp[i]), "overshoot_pct": float(os_pct), "settling_s": float(settle),
+                        "t0_s": ts[i] / 1e6, "observed_s": round((end - ts[i]) / 1e6, 2)})
+    return out
+
+
+def vehicle_identification(estimates: list[EstimatorState], truth: list[GroundTruth],
+                           vehicle_truth: dict | None, within: float = 0.02) -> dict:
+    """What the estimator identified of the vehicle (its last word) beside the truth, and how long
+    after the take-off its hover thrust came within ``within`` of the true one to stay."""
+    out: dict = {"true": vehicle_truth or {}}
+    last = next((e.vehicle for e in reversed(estimates) if math.isfinite(e.vehicle.hover_thrust)), None)
+    out["identified"] = {f: getattr(last, f) for f in last.__struct_fields__} if last is not None else {}
+    true_hover = (vehicle_truth or {}).get("hover_thrust")
+    takeoff_us = next((truth[i].t_us for i in range(1, len(truth)) if truth[i - 1].on_ground
+                       and not truth[i].on_ground), None)
+    out["hover_thrust_error"] = None
+    out["hover_thrust_within_s"] = None
+    if last is not None and true_hover is not None:
+        out["hover_thrust_error"] = float(last.hover_thrust - true_hover)
+        if takeoff_us is not None:
+            t = np.array([e.t_us for e in estimates], dtype=float)
+            h = np.array([e.vehicle.hover_thrust for e in estimates])
+            bad = ~(np.abs(h - true_hover) <= within)  # NaN counts as not within
+            after = t >= takeoff_us
+            if after.any():
+                last_bad = np.nonzero(bad & after)[0]
+                if not last_bad.size:
+                    out["hover_thrust_within_s"] = 0.0
+                elif last_bad[-1] + 1 < t.size:
+                    out["hover_thrust_within_s"] = float((t[last_bad[-1] + 1] - takeoff_us) / 1e6)
+    return out
 
 
 def px4_estimate_rmse(truth: list[GroundTruth], local: list[LocalPosition], att: list[Px4Attitude]) -> dict:
@@ -252,6 +359,16 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
             out["hover_window_t_s"] = [w0 / 1e6, s1 / 1e6]  # on the host clock (the sim's, in a batch flight)
             out["hover_altitude_m"] = target
             out["hover_step"] = name
+            out.update(horizontal_hold(f.truth, f.controller, w0, s1))
+    out["xy_steps"] = horizontal_steps(f.truth, f.controller, g.settling_band, g.settling_dwell_s)
+    out["xy_step_overshoot_pct"] = out["xy_settling_s"] = None
+    if out["xy_steps"]:
+        def worst_xy(name: str) -> float:
+            return max((st[name] for st in out["xy_steps"]), key=lambda v: math.inf if math.isnan(v) else v)
+
+        out["xy_step_overshoot_pct"], out["xy_settling_s"] = worst_xy("overshoot_pct"), worst_xy("settling_s")
+    sources = [c.horizontal_source for c in f.controller if c.phase == "MISSION" and c.horizontal_source]
+    out["horizontal_sources"] = {s: sources.count(s) for s in sorted(set(sources))}
 
     # Touchdown: the truth vertical speed when the vehicle last came onto the ground.
     out["touchdown_speed_m_s"] = None
@@ -275,6 +392,7 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
         out["px4_estimate_rmse"] = px4_estimate_rmse(f.truth, f.px4_local, f.px4_attitude)
 
     out["loop_latency_us"] = loop_latency(f.loop_latency)
+    out["vehicle"] = vehicle_identification(f.estimates, f.truth, f.vehicle_truth)
 
     def ok(value, limit) -> bool:
         return bool(value is not None and math.isfinite(value) and value <= limit)
@@ -288,6 +406,11 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
         "touchdown_speed": ok(out["touchdown_speed_m_s"], g.touchdown_speed_m_s),
         "landed_disarmed": out["landed_disarmed"],
     }
+    if out.get("horizontal_commanded"):
+        out["checks"]["horizontal_rms"] = ok(out.get("horizontal_rms_m"), g.horizontal_rms_m)
+    if out["xy_steps"]:
+        out["checks"]["xy_step_overshoot"] = ok(out["xy_step_overshoot_pct"], g.step_overshoot_pct)
+        out["checks"]["xy_settling"] = ok(out["xy_settling_s"], g.settling_s)
     out["goals"] = g.__dict__.copy()
     out["passed"] = all(out["checks"].values())
     return out

@@ -28,10 +28,12 @@ from services.cli import up as launcher
 from services.cli.sitl import report
 from services.cli.sitl.analysis import Goals
 from services.cli.sitl.progress import Progress, Tee
+from services.controller.mission import MissionError, load_mission, parse_wind_flag, resolve_mission
 from services.px4 import sitl as px4_sitl
 from services.px4_bridge.uorb.inbound import EXTRA_PUBLISHERS as UORB_EXTRA_PUBLISHERS
 from services.runtime import ConfigError, Service, build_config, security
 from services.runtime.config import DEFAULT_PORT_BASE, UORB_PORT_OFFSET
+from services.sim.params import SimParams
 
 # PX4 parameters of the SITL boots this flight starts (build folders; a launcher boots PX4 stock).
 # SENS_BAR_AUTOCAL 0: PX4 moves its barometer onto the GNSS altitude once, some seconds after boot
@@ -74,6 +76,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-px4-hold", action="store_true",
                    help="with real PX4, do not also fly PX4's own offboard position hold of the same mission "
                         "(the baseline our hold must beat) after ours")
+    p.add_argument("--mission", metavar="NAME|FILE",
+                   help="the mission to fly: a shipped mission's name (sitl, goto, windy, quality, steps, hover) or a "
+                        ".toml/.yaml/.json file (default: compose.yaml's, sitl); its wind, if it says one, blows "
+                        "in the sim")
+    p.add_argument("--airframe", action="append", default=[], metavar="KEY=VALUE",
+                   help="another vehicle, in the sim and on real PX4 SIH alike (repeatable): "
+                        f"{', '.join(px4_sitl.SIH_AIRFRAME_PARAMS)} "
+                        f"(SIH's {', '.join(px4_sitl.SIH_AIRFRAME_PARAMS.values())}), "
+                        "e.g. --airframe mass_kg=1.4 --airframe max_thrust_n=8; nothing of it is told to the "
+                        "estimator or the controller")
+    p.add_argument("--wind", metavar="SPEED[@FROM_DEG][,gust=RMS]",
+                   help="wind in the sim: SPEED m/s from FROM_DEG (clockwise from north, default 0), plus "
+                        "turbulence of RMS m/s per axis (first-order Gauss-Markov, 2 s, seeded by --seed), e.g. "
+                        "5@270,gust=1 (wins over the mission's wind; SIH has no wind, so not with real PX4)")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                    help="extra environment for every service (repeatable; wins over the flight's own settings)")
     p.add_argument("--service-args", action="append", default=[], metavar="SERVICE=ARGS",
@@ -95,6 +111,51 @@ def _resolve_px4(args) -> tuple[px4_sitl.Px4Install | None, int]:
             f"none is given to start: pass --px4-sitl PATH or set {px4_sitl.ENV_VAR} (a PX4 SITL build folder or a "
             "px4-sitl launcher), or start PX4 yourself (make px4_sitl sihsim_quadx in PX4-Autopilot)")
     return None, instance
+
+
+def _airframe(pairs: list[str]) -> dict[str, float]:
+    """``--airframe KEY=VALUE`` pairs, validated by the sim's own parameter checks."""
+    out: dict[str, float] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or key not in px4_sitl.SIH_AIRFRAME_PARAMS:
+            raise ConfigError(f"--airframe {pair!r}: expected KEY=VALUE with KEY one of "
+                              f"{', '.join(px4_sitl.SIH_AIRFRAME_PARAMS)}")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise ConfigError(f"--airframe {pair!r}: {value!r} is not a number") from None
+    try:
+        SimParams.from_mapping(out)
+    except ValueError as exc:
+        raise ConfigError(f"--airframe: {exc}") from None
+    return out
+
+
+def vehicle_truth(airframe: dict[str, float]) -> dict:
+    """The vehicle the flight flies (the sim's parameters are SIH's defaults), as the report puts it
+    beside what the estimator identified."""
+    p = SimParams.from_mapping(airframe)
+    weight = p.mass_kg * p.gravity_m_s2
+    return {"mass_kg": p.mass_kg, "max_thrust_n": p.max_thrust_n, "drag_n_per_m_s": p.drag_n_per_m_s,
+            "motor_tau_s": p.motor_tau_s, "ixx_kg_m2": p.ixx_kg_m2, "iyy_kg_m2": p.iyy_kg_m2, "izz_kg_m2": p.izz_kg_m2,
+            "hover_thrust": p.hover_thrust(), "thrust_to_weight": 4.0 * p.max_thrust_n / weight,
+            "thrust_gain_m_s2": 4.0 * p.max_thrust_n / p.mass_kg, "drag_xy_1_s": p.drag_n_per_m_s / p.mass_kg}
+
+
+def _sim_params_file(flight_dir: Path, airframe: dict[str, float], wind) -> Path | None:
+    """The sim's parameter file for this flight's vehicle and wind (None: the defaults)."""
+    if not airframe and wind is None:
+        return None
+    lines = [f"{k} = {v!r}" for k, v in airframe.items()]
+    if wind is not None:
+        n, e, d = wind.ned_m_s()
+        lines += [f"wind_ned_m_s = [{n!r}, {e!r}, {d!r}]", f"gust_std_m_s = {wind.gust_rms_m_s!r}",
+                  f"gust_tau_s = {wind.gust_tau_s!r}"]
+    path = flight_dir / "sim_params.toml"
+    path.write_text("# the vehicle and wind of this flight (flightstack sitl --airframe / --wind / the mission)\n"
+                    + "\n".join(lines) + "\n")
+    return path
 
 
 def _credentials(given: Path | None, flight_dir: Path) -> Path:
@@ -142,9 +203,25 @@ def main(argv: list[str] | None = None) -> int:
     except px4_sitl.Px4SitlError as exc:
         print(f"flightstack sitl: {exc}", file=sys.stderr)
         return 2
+    try:
+        airframe = _airframe(args.airframe)
+        mission = load_mission(args.mission) if args.mission else None
+        wind = parse_wind_flag(args.wind) if args.wind else (mission.wind if mission else None)
+        if "px4" in (profiles or []) and wind is not None:
+            if args.wind:
+                raise ConfigError("PX4 SIH has no wind: --wind flies only in the sim (--profile sim)")
+            out.write("note: PX4 SIH has no wind; the mission's wind blows only in the sim\n")
+            wind = None
+        if airframe and "px4" in (profiles or []) and install is None:
+            raise ConfigError("--airframe on real PX4 sets SIH's parameters at boot: pass --px4-sitl PATH (or set "
+                              f"{px4_sitl.ENV_VAR}) so the flight starts PX4 itself")
+    except (ConfigError, MissionError) as exc:
+        print(f"flightstack sitl: {exc}", file=sys.stderr)
+        return 2
     flight_dir = args.output or Path("flights") / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     flight_dir = flight_dir.resolve()
     flight_dir.mkdir(parents=True, exist_ok=True)
+    truth_vehicle = vehicle_truth(airframe)
     try:
         env = dict(FLIGHTSTACK_FLIGHT_DIR=str(flight_dir), FLIGHTSTACK_VEHICLE=args.vehicle,
                    FLIGHTSTACK_INSTANCE=str(instance),
@@ -161,6 +238,12 @@ def main(argv: list[str] | None = None) -> int:
             env["FLIGHTSTACK_PX4_UORB"] = uorb_locator
         env["FLIGHTSTACK_CREDENTIALS"] = str(_credentials(args.credentials, flight_dir))
         services = launcher.select(compose, profiles, None)
+        if args.mission:
+            mission_file = str(resolve_mission(args.mission))
+            services = launcher.with_extra_args(services, "controller", ["--mission", mission_file])
+        sim_params = _sim_params_file(flight_dir, airframe, wind) if "px4" not in (profiles or []) else None
+        if sim_params is not None:
+            services = launcher.with_extra_args(services, "sim", ["--params", str(sim_params)])
         services = launcher.apply_service_args(services, args.service_args)
         conf = build_config("flightstack-sitl", env={**os.environ, **env, "FLIGHTSTACK_LOG_LEVEL": "WARNING"})
     except (launcher.ComposeError, ConfigError, security.CredentialsError) as exc:
@@ -181,7 +264,13 @@ def main(argv: list[str] | None = None) -> int:
             return None
         out.write(f"starting PX4 SITL instance {instance} from {install}\n")
         out.flush()
-        proc = px4_sitl.start(install, instance, params=SITL_PX4_PARAMS)
+        sih = {px4_sitl.SIH_AIRFRAME_PARAMS[k]: v for k, v in airframe.items()}
+        proc = px4_sitl.start(install, instance, params={**SITL_PX4_PARAMS, **sih})
+        if install.kind == "launcher":  # a launcher boots PX4 stock: the vehicle is set live
+            for name, value in sih.items():
+                px4_sitl.set_param(proc, name, value)
+        if sih:
+            out.write(f"PX4 SIH vehicle: {', '.join(f'{k} {v:g}' for k, v in sih.items())}\n")
         out.write(f"PX4 SITL instance {instance} up in {proc.boot_s:.1f} s (pid {proc.pid}, log {proc.log_path})\n")
         return proc
 
@@ -207,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         px4 = boot()
         code, summary = _fly(args, services, env, conf, flight_dir, out, linked=link_px4,
-                             px4_link="uorb" if uorb else "mavlink")
+                             px4_link="uorb" if uorb else "mavlink", vehicle_truth=truth_vehicle)
         if not peer or summary is None:
             return code
         # a fresh boot for PX4's flight too (when we start PX4): EKF2 drifts on the ground, and both
@@ -222,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         peer_env = {**env, "FLIGHTSTACK_FLIGHT_DIR": str(peer_dir)}
         _, peer_summary = _fly(args, launcher.with_extra_args(services, "controller", ["--setpoints", "position"]),
                                peer_env, conf, peer_dir, out, goals=Goals(), px4_flies=True, linked=link_px4,
-                               px4_link="uorb" if uorb else "mavlink")
+                               px4_link="uorb" if uorb else "mavlink", vehicle_truth=truth_vehicle)
         summary = report.compare_with_px4(flight_dir, summary, peer_summary, args.vehicle)
         report.print_comparison(summary, out)
         return 0 if summary["passed"] else 1
@@ -235,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None = None,
-         px4_flies: bool = False, linked=None, px4_link: str = "mavlink") -> tuple[int, dict | None]:
+         px4_flies: bool = False, linked=None, px4_link: str = "mavlink",
+         vehicle_truth: dict | None = None) -> tuple[int, dict | None]:
     """One flight of the stack from compose.yaml; (exit code, summary or None)."""
     names = [s.name for s in services]
     out.write(f"starting {', '.join(names)} from {args.compose.name}\n")
@@ -287,7 +377,8 @@ def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None =
         return 1, None
     try:
         summary = report.write_report(flight_dir, args.vehicle, controller_rc, goals or Goals(),
-                                      stack_code=result.get("code"), px4_link=px4_link)
+                                      stack_code=result.get("code"), px4_link=px4_link,
+                                      vehicle_truth=vehicle_truth)
     except Exception as exc:  # an unfinished or corrupt MCAP file, most likely
         out.write(f"the recording {flight_dir / 'recording.mcap'} cannot be read: {type(exc).__name__}: {exc}\n")
         return 1, None

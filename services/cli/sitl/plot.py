@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from services.cli.sitl.analysis import Flight
+from services.cli.sitl.analysis import Flight, horizontal_setpoints, takeoff_point
 
 
 def _spans(times: list[float], labels: list[str]) -> list[tuple[float, float, str]]:
@@ -42,10 +42,19 @@ def plot_side_by_side(ours: Flight, px4: Flight, path: Path) -> Path:
     """Our flight and PX4's own position hold of the same mission, on the simulator's truth, each
     from its take-off: altitude, altitude error against the setpoint, and each estimator's height
     error (ours against EKF2)."""
-    fig, (ax_alt, ax_err, ax_est) = plt.subplots(3, 1, figsize=(12, 10), sharex=True,
-                                                 gridspec_kw={"height_ratios": [3, 2, 2]})
+    fig, (ax_alt, ax_err, ax_xy, ax_est) = plt.subplots(4, 1, figsize=(12, 12), sharex=True,
+                                                        gridspec_kw={"height_ratios": [3, 2, 2, 2]})
     for f, name, color in ((ours, "our stack", "tab:blue"), (px4, "PX4 position hold", "tab:orange")):
         t0 = _mission_start_us(f)
+        origin = takeoff_point(f.truth)
+        ts_h, north, east = horizontal_setpoints(f.controller)
+        if origin is not None and ts_h.size:
+            th = np.array([g.pub_us for g in f.truth], dtype=float)
+            sel = (th >= ts_h[0]) & (th <= ts_h[-1])
+            idx = np.clip(np.searchsorted(ts_h, th[sel], side="right") - 1, 0, ts_h.size - 1)
+            x = np.array([g.position_ned_m[0] for g in f.truth])[sel] - origin[0] - north[idx]
+            y = np.array([g.position_ned_m[1] for g in f.truth])[sel] - origin[1] - east[idx]
+            ax_xy.plot((th[sel] - t0) / 1e6, np.hypot(x, y), color=color, lw=1.0, label=name)
         tt = (np.array([g.pub_us for g in f.truth], dtype=float) - t0) / 1e6
         alt = np.array([-g.position_ned_m[2] for g in f.truth])
         ax_alt.plot(tt, alt, color=color, lw=1.4, label=f"{name}: truth")
@@ -73,9 +82,10 @@ def plot_side_by_side(ours: Flight, px4: Flight, path: Path) -> Path:
                         label=f"PX4 EKF2 height error ({name}'s flight)")
     ax_alt.set_ylabel("altitude (m, up)")
     ax_err.set_ylabel("truth - setpoint (m)")
+    ax_xy.set_ylabel("horizontal distance from the point (m)")
     ax_est.set_ylabel("estimate - truth (m, up)")
     ax_est.set_xlabel("time since take-off (s)")
-    for ax in (ax_alt, ax_err, ax_est):
+    for ax in (ax_alt, ax_err, ax_xy, ax_est):
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
     ax_err.axhline(0.0, color="k", lw=0.6)
@@ -106,6 +116,35 @@ def _plot_latency(ax, reports: list, ts) -> None:
     ax.legend(loc="upper right", fontsize=8)
 
 
+def _plot_horizontal(ax, f: Flight, ts) -> None:
+    """North and east of the take-off point: truth, the mission's point, and our estimate (its
+    own origin moved onto the truth's at the take-off)."""
+    ax.set_ylabel("north / east of take-off (m)")
+    origin = takeoff_point(f.truth)
+    if origin is None:
+        return
+    tt = ts(f.truth)
+    for i, (axis, color) in enumerate((("north", "k"), ("east", "tab:gray"))):
+        ax.plot(tt, [g.position_ned_m[i] - origin[i] for g in f.truth], color=color, lw=1.3, label=f"{axis}: truth")
+    mission = [c for c in f.controller if np.isfinite(c.north_setpoint_m)]
+    if mission:
+        tc = ts(mission)
+        ax.step(tc, [c.north_setpoint_m for c in mission], where="post", color="tab:red", ls="--", lw=0.9,
+                label="north: setpoint")
+        ax.step(tc, [c.east_setpoint_m for c in mission], where="post", color="tab:pink", ls="--", lw=0.9,
+                label="east: setpoint")
+    est = [e for e in f.estimates if e.horizontal.valid and np.isfinite(e.x_ned_m)]
+    if est:
+        t_truth = np.array([g.t_us for g in f.truth], dtype=float)
+        # our frame onto the truth's at our first valid estimate
+        k = int(np.clip(np.searchsorted(t_truth, est[0].t_us), 0, len(f.truth) - 1))
+        dx = f.truth[k].position_ned_m[0] - origin[0] - est[0].x_ned_m
+        dy = f.truth[k].position_ned_m[1] - origin[1] - est[0].y_ned_m
+        te = ts(est)
+        ax.plot(te, [e.x_ned_m + dx for e in est], color="tab:blue", lw=0.8, label="north: our estimate")
+        ax.plot(te, [e.y_ned_m + dy for e in est], color="tab:cyan", lw=0.8, label="east: our estimate")
+
+
 def plot_flight(f: Flight, path: Path, title: str = "") -> Path:
     starts = [x[0].pub_us for x in (f.truth, f.estimates, f.vehicle, f.controller) if x]
     if not starts:
@@ -115,9 +154,10 @@ def plot_flight(f: Flight, path: Path, title: str = "") -> Path:
     def ts(items) -> np.ndarray:
         return (np.array([m.pub_us for m in items], dtype=float) - t0) / 1e6
 
-    fig, axes = plt.subplots(5, 1, figsize=(12, 13), sharex=True,
-                             gridspec_kw={"height_ratios": [3, 2, 2, 1.6, 1.4]})
-    ax_alt, ax_vz, ax_thr, ax_lat, ax_tl = axes
+    fig, axes = plt.subplots(6, 1, figsize=(12, 15), sharex=True,
+                             gridspec_kw={"height_ratios": [3, 2, 2, 2, 1.6, 1.4]})
+    ax_alt, ax_xy, ax_vz, ax_thr, ax_lat, ax_tl = axes
+    _plot_horizontal(ax_xy, f, ts)
     if f.truth:
         ax_alt.plot(ts(f.truth), [-g.position_ned_m[2] for g in f.truth], label="truth", lw=1.6, color="k")
         ax_vz.plot(ts(f.truth), [-g.velocity_ned_m_s[2] for g in f.truth], label="truth", lw=1.4, color="k")
@@ -143,7 +183,7 @@ def plot_flight(f: Flight, path: Path, title: str = "") -> Path:
     ax_alt.set_ylabel("altitude (m, up)")
     ax_vz.set_ylabel("vertical speed (m/s, up)")
     ax_thr.set_ylabel("thrust (0..1)")
-    for ax in (ax_alt, ax_vz, ax_thr):
+    for ax in (ax_alt, ax_xy, ax_vz, ax_thr):
         ax.grid(alpha=0.3)
         if ax.lines:
             ax.legend(loc="upper right", fontsize=8)

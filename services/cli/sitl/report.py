@@ -95,12 +95,13 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
 
 
 def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, goals: Goals,
-                 stack_code: int | None = 0, px4_link: str = "mavlink") -> dict:
+                 stack_code: int | None = 0, px4_link: str = "mavlink", vehicle_truth: dict | None = None) -> dict:
     """summary.json and flight.png from the flight folder's recording. ``stack_code`` is the
     launcher's verdict (0: every service stopped cleanly and the controller succeeded);
     ``px4_link`` how the bridge talked to the autopilot ("mavlink" or "uorb")."""
     mcap_path = flight_dir / "recording.mcap"
     flight, counts, truth_source = load_flight(mcap_path, vehicle)
+    flight.vehicle_truth = vehicle_truth
     summary = analyse(flight, goals)
     summary["truth_source"] = truth_source
     summary["px4_link"] = px4_link
@@ -126,6 +127,23 @@ def _latency_line(lat: dict | None) -> str:
     return f"IMU in -> setpoint out p50 {t['p50']} us, p99 {t['p99']} us, max {t['max']} us (p50 per hop: {hops})"
 
 
+def _identified_line(v: dict) -> str:
+    ident, true = v.get("identified") or {}, v.get("true") or {}
+    h, th = ident.get("hover_thrust"), true.get("hover_thrust")
+    if h is None:
+        return "n/a"
+    text = f"hover thrust {h:.3f}"
+    if th is not None:
+        within = v.get("hover_thrust_within_s")
+        text += f" (true {th:.3f}; within 0.02 {'never' if within is None else f'{within:.1f} s after take-off'})"
+    return text
+
+
+def _sources(s: dict) -> str:
+    src = s.get("horizontal_sources") or {}
+    return ", ".join(f"{k} {v}" for k, v in src.items()) or "no hold"
+
+
 def print_summary(s: dict, out, who: str = "our stack") -> None:
     def fmt(v, unit="", digits=3):
         return "n/a" if v is None else (f"{v:.{digits}f}{unit}" if isinstance(v, float) else f"{v}{unit}")
@@ -136,9 +154,15 @@ def print_summary(s: dict, out, who: str = "our stack") -> None:
         f"  reached OFFBOARD      {s['reached_offboard']}  (first setpoint to armed in OFFBOARD: "
         f"{fmt(s['time_to_offboard_s'], ' s', 2)})\n"
         f"  hover RMS error       {fmt(s['hover_rms_m'], ' m')}\n"
+        f"  horizontal hold       {fmt(s.get('horizontal_rms_m'), ' m')} RMS about the point, "
+        f"{fmt(s.get('horizontal_rms_about_mean_m'), ' m')} about its mean, speed "
+        f"{fmt(s.get('horizontal_speed_rms_m_s'), ' m/s')} RMS (from {_sources(s)})\n"
+        f"  x/y moves             overshoot {fmt(s.get('xy_step_overshoot_pct'), ' %', 1)}, "
+        f"2% settling {fmt(s.get('xy_settling_s'), ' s', 2)}\n"
         f"  step overshoot        {fmt(s['step_overshoot_pct'], ' %', 1)}, "
         f"2% settling {fmt(s['settling_s'], ' s', 2)}\n"
         f"  touchdown speed       {fmt(s['touchdown_speed_m_s'], ' m/s', 2)}\n"
+        f"  vehicle identified    {_identified_line(s.get('vehicle') or {})}\n"
         f"  landed and disarmed   {s['landed_disarmed']}\n"
         f"  estimator RMSE        roll {fmt(rm.get('roll_deg'), ' deg', 2)}, "
         f"pitch {fmt(rm.get('pitch_deg'), ' deg', 2)}, "
@@ -153,7 +177,9 @@ def compare_with_px4(flight_dir: Path, ours: dict, theirs: dict | None, vehicle:
     """Put PX4's own flight beside ours in summary.json (and comparison.png): flight quality on the
     same truth, and each estimator's error. The check ``hold_better_than_px4``: our hold RMS is lower."""
     keep = ("hover_rms_m", "step_overshoot_pct", "settling_s", "touchdown_speed_m_s", "time_to_offboard_s",
-            "landed_disarmed", "mission_success", "px4_estimate_rmse", "controller_final_reason")
+            "landed_disarmed", "mission_success", "px4_estimate_rmse", "controller_final_reason",
+            "horizontal_rms_m", "horizontal_rms_about_mean_m", "horizontal_speed_rms_m_s", "xy_step_overshoot_pct",
+            "xy_settling_s")
     peer = {k: (theirs or {}).get(k) for k in keep}
     peer["flew"] = theirs is not None
     ours["px4_hold"] = peer
@@ -188,6 +214,11 @@ def print_comparison(s: dict, out) -> None:
     out.write(
         "\nour stack against PX4's own position hold (same mission, judged on SIH's ground truth)\n"
         f"  hold RMS              ours {f(s.get('hover_rms_m'), ' m')}   PX4 {f(p.get('hover_rms_m'), ' m')}\n"
+        f"  horizontal hold RMS   ours {f(s.get('horizontal_rms_m'), ' m')}   PX4 {f(p.get('horizontal_rms_m'), ' m')}"
+        f"   (about the mean: ours {f(s.get('horizontal_rms_about_mean_m'), ' m')}, "
+        f"PX4 {f(p.get('horizontal_rms_about_mean_m'), ' m')})\n"
+        f"  horizontal speed RMS  ours {f(s.get('horizontal_speed_rms_m_s'), ' m/s')}   "
+        f"PX4 {f(p.get('horizontal_speed_rms_m_s'), ' m/s')}\n"
         f"  step overshoot        ours {f(s.get('step_overshoot_pct'), ' %', 1)}   "
         f"PX4 {f(p.get('step_overshoot_pct'), ' %', 1)}\n"
         f"  2% settling           ours {f(s.get('settling_s'), ' s', 2)}   PX4 {f(p.get('settling_s'), ' s', 2)}\n"

@@ -206,3 +206,55 @@ def test_settling_is_the_transient_not_a_later_hover_wobble():
     alt2 = alt.copy()
     alt2[(t > 2.5) & (t < 2.8)] = 4.9  # out again 0.55 s after entering: the transient was not over
     assert step_response(t * S, alt2, 0.0, 2.0, 5.0, 20 * S, 0.02)[1] == pytest.approx(2.8, abs=0.011)
+
+
+def _xy_flight(offset_east_m: float, goto_north_m: float | None) -> Flight:
+    """Take off at (1, 2) (truth frame), hold 30 s a point ``offset_east_m`` east of the commanded
+    one circling 0.1 m about it; optionally a goto north at 40 s that arrives with a 10 % overshoot."""
+    f = Flight()
+    for i in range(0, 7000):  # 70 s at 100 Hz
+        t = i / 100
+        north = 0.1 * math.cos(t)
+        east = offset_east_m + 0.1 * math.sin(t)
+        if goto_north_m is not None and t >= 40:
+            s = min(1.0, (t - 40) / 4)
+            bump = 0.1 * math.sin(math.pi * min(1.0, max(0.0, (t - 44) / 2)))  # past the point, and back
+            north += goto_north_m * (s + bump)
+        us = int(t * S)
+        on_ground = t < 2
+        f.truth.append(GroundTruth(
+            t_us=us, pub_us=us, position_ned_m=(1.0 + (0 if on_ground else north), 2.0 + (0 if on_ground else east),
+                                                0.0 if on_ground else -5.0),
+            velocity_ned_m_s=(-0.1 * math.sin(t), 0.1 * math.cos(t), 0.0), q_wxyz=(1.0, 0.0, 0.0, 0.0), roll_rad=0.0,
+            pitch_rad=0.0, yaw_rad=0.0, angular_velocity_frd_rad_s=(0.0, 0.0, 0.0),
+            specific_force_frd_m_s2=(0.0, 0.0, -9.81), motor_thrust_n=(0.0,) * 4, on_ground=on_ground))
+    for i in range(0, 700):
+        t = i / 10
+        north_sp = goto_north_m if goto_north_m is not None and t >= 40 else 0.0
+        f.controller.append(ControllerStatus(pub_us=int(t * S), phase="MISSION", z_setpoint_ned_m=-5.0,
+                                             mission_step_name="goto" if t >= 40 else "hold",
+                                             north_setpoint_m=north_sp, east_setpoint_m=0.0,
+                                             horizontal_source="estimate"))
+    return f
+
+
+def test_the_horizontal_hold_is_judged_about_the_commanded_point_and_about_its_mean():
+    s = analyse(_xy_flight(offset_east_m=0.3, goto_north_m=None))
+    assert s["horizontal_commanded"]
+    # 0.3 m east of the point, circling 0.1 m about its own mean at 0.1 m/s
+    assert s["horizontal_rms_about_mean_m"] == pytest.approx(0.1, abs=0.005)
+    assert s["horizontal_rms_m"] == pytest.approx(math.sqrt(0.3**2 + 0.1**2), abs=0.01)
+    assert s["horizontal_speed_rms_m_s"] == pytest.approx(0.1, abs=1e-3)
+    assert s["horizontal_mean_offset_m"][1] == pytest.approx(0.3, abs=0.01)
+    assert s["horizontal_sources"] == {"estimate": 700}
+    assert not s["checks"]["horizontal_rms"]  # 0.32 m > 0.15 m
+    assert analyse(_xy_flight(offset_east_m=0.0, goto_north_m=None))["checks"]["horizontal_rms"]
+
+
+def test_a_goto_is_judged_per_axis_like_an_altitude_step():
+    s = analyse(_xy_flight(offset_east_m=0.0, goto_north_m=3.0))
+    (step,) = s["xy_steps"]  # east did not move: only north is a step
+    assert step["axis"] == "north" and step["from_m"] == 0.0 and step["to_m"] == 3.0
+    assert s["xy_step_overshoot_pct"] == pytest.approx(step["overshoot_pct"])
+    assert 5.0 < step["overshoot_pct"] < 20.0  # 10 % of the move plus the 0.1 m circle
+    assert "xy_step_overshoot" in s["checks"] and "xy_settling" in s["checks"]

@@ -414,3 +414,81 @@ def test_expire_finishes_with_what_was_left_undone():
     px4.seq.expire(px4.t, "the controller exits 8 s after the stop request")
     assert px4.seq.done and not px4.seq.success
     assert px4.seq.reason.endswith("; unfinished: the controller exits 8 s after the stop request")
+
+
+# --- a vehicle outside the envelope (EnvelopeWatch) ---------------------------------------------
+
+
+def _law(thrust: float = 0.8, saturated: int = 1, vz_sp: float = -2.0):
+    from services.controller.altitude import AltitudeOutput
+
+    return AltitudeOutput(thrust=thrust, vz_sp_ned_m_s=vz_sp, u=0.0, hover_thrust=0.5, tilt_factor=1.0,
+                          saturated=saturated)
+
+
+def test_envelope_watch_lands_a_vehicle_whose_collective_stays_at_its_maximum_while_climbing():
+    from services.controller.closing import EnvelopeWatch
+
+    w = EnvelopeWatch(min_thrust_to_weight=1.2, saturation_s=5.0)
+    assert w.step(0.0, None, _law()) is None
+    assert w.step(4.9, None, _law()) is None
+    assert w.step(2.0, None, _law(saturated=0)) is None  # a moment below the maximum starts it over
+    for t in (2.1, 4.0, 6.0):
+        assert w.step(t, None, _law()) is None
+    fx = w.step(7.2, None, _law())
+    assert isinstance(fx, EnterFailsafe)
+    assert fx.reason == ("vehicle outside the flight envelope: collective at its maximum 0.80 for 5.1 s while "
+                         "climbing (too heavy or too weak for it)")
+    assert "\n" not in fx.reason
+    assert w.step(7.3, None, _law()) is None  # said once
+
+
+def test_envelope_watch_ignores_saturation_in_a_descent_and_holding_counts():
+    from services.controller.closing import EnvelopeWatch
+
+    w = EnvelopeWatch(min_thrust_to_weight=1.2, saturation_s=5.0)
+    for t in range(0, 20):
+        assert w.step(float(t), None, _law(vz_sp=0.7)) is None  # descending: not the vehicle's weakness
+    for t in range(20, 26):
+        fx = w.step(float(t), None, _law(vz_sp=0.0))
+    assert fx is not None and "while holding" in fx.reason
+
+
+def test_envelope_watch_takes_the_identified_thrust_to_weight_once_converged():
+    from schemas.messages import VehicleIdentity
+    from services.controller.closing import EnvelopeWatch
+
+    w = EnvelopeWatch(min_thrust_to_weight=1.2, saturation_s=5.0)
+    weak = VehicleIdentity(hover_thrust=0.87, thrust_gain_m_s2=11.3, thrust_to_weight=1.15, converged=False)
+    assert w.step(0.0, weak, _law(saturated=0)) is None  # not converged: not yet a verdict
+    assert w.step(0.1, VehicleIdentity(), _law(saturated=0)) is None  # NaN: nothing known
+    fine = VehicleIdentity(hover_thrust=0.49, thrust_gain_m_s2=20.0, thrust_to_weight=2.04, converged=True)
+    assert w.step(0.2, fine, _law(saturated=0)) is None
+    weak = VehicleIdentity(hover_thrust=0.87, thrust_gain_m_s2=11.3, thrust_to_weight=1.15, converged=True)
+    fx = w.step(0.3, weak, _law(saturated=0))
+    assert fx == EnterFailsafe("vehicle outside the flight envelope: thrust-to-weight 1.15 identified (hover "
+                               "thrust 0.87), below 1.2")
+
+
+def test_a_vehicle_too_heavy_for_its_motors_is_landed_not_flown_away():
+    """The batch sim with a vehicle our collective cannot lift (2 kg on 4 x 5.4 N: thrust-to-weight
+    1.1, hover thrust 0.91 above the law's 0.8): the take-off saturates the collective, the watch
+    says why in one line, PX4 lands it (it never left the ground) and disarms; the vehicle never
+    climbed."""
+    from harness.simflight import BatchFlight, wait_boot
+    from services.controller.mission import mission_from_dict
+    from services.controller.sequencer_config import SequencerConfig
+    from services.sim.params import SimParams
+
+    mission = mission_from_dict({"name": "heavy", "steps": [{"takeoff": 3.0}, {"hold": 5.0}, {"land": True}]})
+    cfg = SequencerConfig()
+    f = BatchFlight(mission, cfg, seed=3, sim_kwargs={"params": SimParams(mass_kg=2.0, max_thrust_n=5.4)})
+    seq = f.seq
+    wait_boot(f, 6.0)
+    assert f.fly(timeout_s=90.0)
+    reasons = [r for _, _, r in seq.timeline]
+    said = [r for r in reasons if "outside the flight envelope" in r]
+    assert said and "collective at its maximum 0.80" in said[0]
+    assert seq.phase is Phase.FAILSAFE and not seq.success
+    assert max(-t.z for t in f.log.truth) < 0.5  # never a fly-away: it did not get up
+    assert not f.sim.autopilot.armed and f.log.truth[-1].on_ground

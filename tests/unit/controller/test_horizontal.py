@@ -8,7 +8,7 @@ import math
 import pytest
 
 from services.controller.altitude import G
-from services.controller.horizontal import HorizontalHold
+from services.controller.horizontal import HorizontalGains, HorizontalHold
 
 
 def test_position_hold_tilts_toward_the_setpoint_in_the_heading_frame():
@@ -52,8 +52,9 @@ def test_position_hold_closed_loop_returns_to_the_setpoint():
 
 def test_position_hold_does_not_wind_up_against_the_combined_tilt_limit():
     # 30 s held 10 m off the setpoint in x and y (a tether, a wall of wind): each axis' PID stays
-    # inside its own limit, but the combined tilt clamp is active; the integrators must not grow
-    h = HorizontalHold()
+    # inside its own limit, but the combined tilt clamp (15 degrees here) is active; the
+    # integrators must not grow
+    h = HorizontalHold(HorizontalGains(tilt_max_rad=0.26))
     h.reset(0.0, 0.0)
     for _ in range(1500):
         roll, pitch = h.update(-10.0, -10.0, 0.0, 0.0, 0.0, 0.02)

@@ -76,7 +76,7 @@ def test_bad_missions_name_the_problem(doc, message):
 def test_bad_files(tmp_path):
     with pytest.raises(MissionError, match="no such file, nor a shipped mission") as exc:
         load_mission(tmp_path / "nope.toml")
-    assert "the shipped missions are hover, quality, sitl, steps" in str(exc.value)
+    assert "the shipped missions are goto, hover, quality, sitl, steps, windy" in str(exc.value)
     bad = tmp_path / "bad.toml"
     bad.write_text("steps = [")
     with pytest.raises(MissionError, match="does not parse"):
@@ -191,3 +191,42 @@ def test_parameter_file_rejects_floats_and_bools_for_integer_settings(tmp_path):
     f.write_text("[motors]\nx = 1\n")
     with pytest.raises(ConfigError, match="unknown section"):
         load_parameters(f, conf)
+
+
+def test_goto_short_and_long_forms_and_wind(tmp_path):
+    f = tmp_path / "m.toml"
+    f.write_text('position_hold = true\nwind = { speed_m_s = 5, from_deg = 270, gust_rms_m_s = 1 }\n'
+                 '[[steps]]\ntakeoff = 3\n[[steps]]\ngoto = { north_m = 3, east_m = -2, up_m = 5 }\n'
+                 '[[steps]]\ntype = "goto"\neast_m = 1\ntolerance_m = 0.2\n')
+    m = load_mission(f)
+    assert m.steps[1] == Step("goto", altitude_m=5.0, north_m=3.0, east_m=-2.0)
+    assert m.steps[2] == Step("goto", east_m=1.0, tolerance_m=0.2)
+    assert m.describe() == "takeoff 3 m -> goto north 3 m, east -2 m, up 5 m -> goto east 1 m -> land"
+    # from the west: the air moves east
+    assert m.wind is not None and m.wind.gust_rms_m_s == 1.0
+    n, e, d = m.wind.ned_m_s()
+    assert n == pytest.approx(0.0, abs=1e-9) and e == pytest.approx(5.0) and d == 0.0
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        ({"position_hold": True, "steps": [{"takeoff": 2}, {"goto": {}}]}, "step 2 (goto): write goto"),
+        ({"position_hold": True, "steps": [{"takeoff": 2}, {"goto": {"north": 3}}]}, "unknown field(s) north"),
+        ({"position_hold": True, "steps": [{"takeoff": 2}, {"goto": {"north_m": 5000}}]}, "5000 is outside"),
+        ({"position_hold": True, "steps": [{"takeoff": 2}, {"goto": {"up_m": float("inf")}}]}, "outside"),
+        ({"steps": [{"takeoff": 2}, {"goto": {"north_m": 3}}]}, "a horizontal goto needs position_hold"),
+        ({"steps": [{"takeoff": 2}], "wind": {"speed_m_s": 50}}, "wind speed_m_s: 50 is outside"),
+        ({"steps": [{"takeoff": 2}], "wind": {"direction": 3}}, "wind: unknown field(s) direction"),
+        ({"steps": [{"takeoff": 2}], "wind": 5}, "wind: expected a table"),
+    ],
+)
+def test_bad_gotos_and_winds_name_the_problem(doc, message):
+    with pytest.raises(MissionError) as exc:
+        mission_from_dict(doc)
+    assert message in str(exc.value)
+
+
+def test_an_up_only_goto_needs_no_position_hold():
+    m = mission_from_dict({"steps": [{"takeoff": 2}, {"goto": {"up_m": 4}}]})
+    assert m.steps[1].altitude_m == 4.0 and m.steps[1].north_m is None

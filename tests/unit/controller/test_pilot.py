@@ -119,6 +119,53 @@ def test_the_attitude_pilot_holds_x_y_only_on_a_fresh_local_position():
     assert plain.out.roll_sp == plain.out.pitch_sp == 0.0
 
 
+def _with_horizontal(r: Rig, x: float, y: float, valid: bool = True, ext=(0.0, 0.0), yaw: float = 0.0) -> None:
+    """Our latest estimate gains a horizontal channel (ours: its own frame, not EKF2's)."""
+    est = r.inputs.est
+    est.x_ned_m, est.y_ned_m, est.vx_ned_m_s, est.vy_ned_m_s = x, y, 0.0, 0.0
+    est.ext_accel_x_ned_m_s2, est.ext_accel_y_ned_m_s2 = ext
+    est.yaw_rad = yaw
+    est.horizontal.valid = valid
+
+
+def test_the_attitude_pilot_holds_x_y_on_our_estimate_and_falls_back_to_px4s_declared():
+    r = _rig("attitude", position_hold=True)
+    _feed(r, 0.0, z=0.0, lp_x=1.0)
+    _with_horizontal(r, 10.0, 20.0)  # our frame's origin is elsewhere than EKF2's
+    assert r.pilot.start() == ""
+    r.runner.enter(0.0, 0, 0.0)
+    _feed(r, 0.1, z=-1.0, lp_x=1.0)  # EKF2 says: over the take-off point
+    _with_horizontal(r, 9.5, 20.0)  # ours: 0.5 m south of it; ours flies
+    r.pilot.fly(r.inputs.est, 0.004, 0.1, Phase.MISSION, [])
+    assert r.pilot.horizontal_source == "estimate" and r.out.pitch_sp < 0.0  # nose down: north
+    assert r.pilot.north_east_error_m(0.1) == pytest.approx((-0.5, 0.0))
+    # a wind pushing north: fed forward, the tilt leans south against it at once
+    _with_horizontal(r, 10.0, 20.0, ext=(1.0, 0.0))
+    r.hold.reset()
+    r.pilot.fly(r.inputs.est, 0.004, 0.1, Phase.MISSION, [])
+    assert r.out.pitch_sp == pytest.approx(math.atan2(1.0, 9.80665), rel=1e-6)
+    # our channel not valid (GPS lost beyond its bound): EKF2's local position, said so
+    _feed(r, 0.2, z=-1.0, lp_x=1.4)
+    _with_horizontal(r, 9.5, 20.0, valid=False)
+    r.pilot.on_local_position(0.2, 0.1, Phase.MISSION, [])
+    r.pilot.fly(r.inputs.est, 0.004, 0.2, Phase.MISSION, [])
+    assert r.pilot.horizontal_source == "px4_local_position" and r.out.pitch_sp > 0.0  # 0.4 m north: back south
+    # neither: level
+    _feed(r, 1.5, z=-1.0)
+    _with_horizontal(r, 9.5, 20.0, valid=False)
+    r.pilot.fly(r.inputs.est, 0.004, 1.5, Phase.MISSION, [])
+    assert r.pilot.horizontal_source == "" and r.out.roll_sp == r.out.pitch_sp == 0.0
+
+
+def test_a_source_first_seen_in_flight_takes_the_point_where_the_vehicle_is():
+    r = _started("attitude", position_hold=True)  # armed with no horizontal channel of ours
+    _feed(r, 0.1, z=-1.0)
+    _with_horizontal(r, 5.0, -3.0)
+    r.pilot.fly(r.inputs.est, 0.004, 0.1, Phase.MISSION, [])
+    assert r.pilot.horizontal_source == "estimate" and r.pilot.origins["estimate"] == (5.0, -3.0)
+    assert r.pilot.north_east_error_m(0.1) == (0.0, 0.0)
+
+
 def test_the_attitude_pilot_lands_on_ground_contact():
     r = _started("attitude")
     _feed(r, 1.0, z=-1.0, vz=0.3)

@@ -466,13 +466,25 @@ def test_disarmed_on_the_ground_during_takeoff_says_so():
 
 
 def test_step_timeout_lands_and_reports_mission_failure():
-    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=1.0))
+    # the envelope watch (which would land it first, test_closing) held off: the step's own timeout
+    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=1.0), envelope_saturation_s=1e6)
     px4.auto_disarm_s = None
     px4.hover = 0.85  # a vehicle that cannot lift off at the 0.8 thrust clamp never reaches the altitude
     px4.run(120.0)
     assert px4.seq.done and not px4.seq.success
     assert px4.seq.phase is Phase.DONE
     assert "takeoff 2 m) not settled within 19 s" in px4.seq.reason
+
+
+def test_a_vehicle_that_cannot_lift_off_is_said_outside_the_envelope_and_failsafed():
+    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=1.0))
+    px4.auto_disarm_s = None
+    px4.hover = 0.85
+    px4.run(60.0)
+    assert px4.seq.phase is Phase.FAILSAFE and not px4.seq.success  # PX4 lands it from here
+    said = [r for r in px4.reasons() if "outside the flight envelope" in r]
+    assert said and "collective at its maximum" in said[0], px4.reasons()
+    assert px4.z == 0.0  # never got up
 
 
 def test_the_stream_waits_until_the_bridge_shows_our_setpoints_forwarded():
