@@ -288,7 +288,7 @@ class BatchFlight:
             self.record.px4_attitude.append(m)
             if self.ekf is not None:
                 feed_attitude(self.ekf, m)
-            self._take(seq.on_px4_yaw(m.yaw_rad, self._now(t_msg)))
+            self._take(seq.on_px4_attitude(m, self._now(t_msg)))
         elif isinstance(m, VehicleStatus):
             self._raw_status = m
             st = self._status(m)

@@ -165,7 +165,7 @@ def _run(conf: ControllerConfig, stop_event: threading.Event | None,
         svc.subscribe(keys.VEHICLE_STATUS, on_vehicle_status)
         svc.subscribe(keys.STATUSTEXT, on_text)
         svc.subscribe(keys.LOCAL_POSITION, lambda m: feed(seq.on_local_position, m))
-        svc.subscribe(keys.ATTITUDE, lambda m: feed(seq.on_px4_yaw, m.yaw_rad))
+        svc.subscribe(keys.ATTITUDE, lambda m: feed(seq.on_px4_attitude, m))
 
         def query(a: SendCommand) -> tuple[VehicleCommandResult | None, str]:
             req = a.request

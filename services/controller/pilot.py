@@ -75,6 +75,7 @@ class Pilot(ABC):
 
     needs_local_z = False  # a local position without a valid z / vz is no local position
     rides_through_holes = False  # a hole in our estimates in flight is ridden through (level, hover thrust)
+    flies_our_estimate = False  # the vehicle flies on our estimate (checked against PX4's attitude)
     land_command: str | None = None  # the command the LAND phase sends and waits for
     landing_reason = ""  # the LAND phase's reason as it begins
     cannot_start = ""  # why the mission cannot start when there is no height (z_vz() is None)
@@ -163,6 +164,7 @@ class AttitudePilot(Pilot):
     """Our cascade flies on our estimate, and lands the vehicle itself."""
 
     rides_through_holes = True
+    flies_our_estimate = True
 
     def __init__(self, cfg: SequencerConfig, mission: Mission, alt: AltitudeController, hold: HorizontalHold,
                  runner: MissionRunner, inputs: Inputs, out: Outputs, touchdown: TouchdownDetector,

@@ -47,6 +47,7 @@ from schemas.messages import (
     ControllerStatus,
     EstimatorState,
     LocalPosition,
+    Px4Attitude,
     VehicleCommandRequest,
     VehicleCommandResult,
     VehicleStatus,
@@ -66,6 +67,7 @@ from services.controller.closing import (
     Say,
 )
 from services.controller.command_channel import CommandChannel
+from services.controller.estimate_watch import AttitudeCrossCheck
 from services.controller.horizontal import HorizontalGains, HorizontalHold
 from services.controller.inputs import Inputs
 from services.controller.mission import Mission, MissionResult
@@ -137,6 +139,7 @@ class Sequencer:
         self.failsafe = Failsafe(c.status_timeout_s, c.confirm_timeout_s, c.failsafe_watch_s)
         self.closing = Closing(c.arm_answer_wait_s)
         self.envelope = EnvelopeWatch(c.envelope_min_thrust_to_weight, c.envelope_saturation_s)
+        self.attitude_check = AttitudeCrossCheck(math.radians(c.attitude_disagree_deg), c.attitude_disagree_s)
         # the sequence
         self._wait_kind = ""  # the readiness wait last said
         self._offboard_losses = 0
@@ -189,6 +192,12 @@ class Sequencer:
 
     def on_px4_yaw(self, yaw_rad: float, now: float) -> list[Action]:
         self.inputs.on_px4_yaw(yaw_rad)
+        return []
+
+    def on_px4_attitude(self, att: Px4Attitude, now: float) -> list[Action]:
+        """PX4's attitude: its heading (to hold), its roll and pitch (to check ours against)."""
+        self.inputs.on_px4_yaw(att.yaw_rad)
+        self.attitude_check.px4(now, att.roll_rad, att.pitch_rad)
         return []
 
     def on_local_position(self, lp: LocalPosition, now: float) -> list[Action]:
@@ -559,6 +568,9 @@ class Sequencer:
         elif (self.phase in FLIGHT and self.pilot.rides_through_holes
               and now - self.inputs.est_t > cfg.ride_through_after_s):
             self._ride_through(now, actions)
+        elif (self.phase in FLIGHT and self.pilot.flies_our_estimate and self.inputs.est is not None
+              and (lost := self.attitude_check.step(now, self.inputs.est.roll_rad, self.inputs.est.pitch_rad))):
+            self._enter_failsafe(now, f"{lost} while armed")  # we no longer know the vehicle's attitude
         elif self.phase in FLIGHT and (outside := self.envelope.step(
                 now, None if self.inputs.est is None else self.inputs.est.vehicle, self.alt.last)):
             self._apply(now, actions, outside)  # a vehicle our controller cannot fly: PX4 lands it

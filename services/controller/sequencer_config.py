@@ -112,6 +112,10 @@ class SequencerConfig:
     # for at most ~2 s at the start of a 3 m step (batch sim, bench/report_identification.py)
     envelope_min_thrust_to_weight: float = 1.2
     envelope_saturation_s: float = 5.0
+    # our estimate's roll or pitch this far from PX4's own for this long, while we fly on ours:
+    # FAILSAFE (estimate_watch.AttitudeCrossCheck; EKF2 on SIH errs by 1-3 deg, 8 in 5 m/s wind)
+    attitude_disagree_deg: float = 15.0
+    attitude_disagree_s: float = 0.5
     status_period_s: float = 0.1  # status published this often (and on change)
 
     def validate(self) -> None:
@@ -120,7 +124,8 @@ class SequencerConfig:
                "command_timeout_s", "answer_grace_s", "backoff_s", "backoff_max_s", "land_speed_m_s",
                "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
                "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s",
-               "arm_answer_wait_s", "thrust_cut_s", "fall_vz_m_s", "max_setpoint_hz", "envelope_saturation_s")
+               "arm_answer_wait_s", "thrust_cut_s", "fall_vz_m_s", "max_setpoint_hz", "envelope_saturation_s",
+               "attitude_disagree_deg", "attitude_disagree_s")
         for name in pos:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):

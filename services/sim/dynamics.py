@@ -142,17 +142,16 @@ class Plant:
             qx *= s
             qy *= s
             qz *= s
-            # ground contact: rests without sinking or bouncing (inelastic, full friction, level)
+            # ground contact: rests without sinking or bouncing (inelastic, full friction), its
+            # attitude kept, as PX4 SIH's fake ground (src/modules/simulation/simulator_sih/sih.cpp,
+            # equations_of_motion: velocity and body rates zeroed, the attitude not touched). A
+            # levelling here would turn the vehicle without a rate the gyro could see: a vehicle
+            # landing tilted (into wind) left every attitude estimate that many degrees off
             if z >= gz and vz >= 0.0:
                 z = gz
                 vx = vy = vz = 0.0
                 ax = ay = az = 0.0
                 wx = wy = wz = 0.0
-                if qx != 0.0 or qy != 0.0:
-                    r = 1.0 / math.sqrt(qw * qw + qz * qz)
-                    qw *= r
-                    qz *= r
-                    qx = qy = 0.0
                 on_ground = True
             else:
                 on_ground = False

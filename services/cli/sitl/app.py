@@ -299,6 +299,9 @@ def main(argv: list[str] | None = None) -> int:
                              px4_link="uorb" if uorb else "mavlink", vehicle_truth=truth_vehicle)
         if not peer or summary is None:
             return code
+        if INTERRUPTED.is_set():
+            out.write("interrupted: PX4's own position hold not flown\n")
+            return code
         # a fresh boot for PX4's flight too (when we start PX4): EKF2 drifts on the ground, and both
         # flights should start from the same state
         peer_dir = flight_dir / "px4_hold"
@@ -323,6 +326,10 @@ def main(argv: list[str] | None = None) -> int:
         shutdown(px4, flight_dir / "px4_hold" if (flight_dir / "px4_hold").exists() else flight_dir)
 
 
+# set by SIGINT / SIGTERM during a flight: that flight ends (its report written), no other starts
+INTERRUPTED = threading.Event()
+
+
 def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None = None,
          px4_flies: bool = False, linked=None, px4_link: str = "mavlink",
          vehicle_truth: dict | None = None) -> tuple[int, dict | None]:
@@ -330,8 +337,13 @@ def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None =
     names = [s.name for s in services]
     out.write(f"starting {', '.join(names)} from {args.compose.name}\n")
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+    def on_signal(*_: object) -> None:
+        stop.set()
+        INTERRUPTED.set()  # and no further flight (PX4's own hold) after this one
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     with open(flight_dir / "stack.log", "w") as log:
         tee = Tee(log, out) if args.verbose else log
         stack = launcher.Launcher(services, env, out=tee, exit_code_from="controller", color=False)

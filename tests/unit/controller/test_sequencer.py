@@ -547,3 +547,28 @@ def test_a_few_refusals_in_flight_are_tolerated():
 def test_ride_through_must_start_before_the_estimate_goes_stale():
     with pytest.raises(ValueError, match="ride_through_after_s"):
         SequencerConfig(ride_through_after_s=0.7, estimate_timeout_s=0.6).validate()
+
+
+def test_our_attitude_estimate_far_from_px4s_hands_the_vehicle_to_px4s_land():
+    """PX4's own attitude says 30 deg of roll while our estimate says level (one of the two has lost
+    the vehicle): after attitude_disagree_s, FAILSAFE (PX4 lands on its own estimate), said in one line."""
+    from schemas.messages import Px4Attitude
+
+    px4 = make(mission=simple_mission(takeoff_m=2.0, hold_s=20.0))
+    roll = {"rad": 0.0}
+
+    def feed(p):
+        p._take(p.seq.on_px4_attitude(Px4Attitude(t_us=p.px4_us(), q_wxyz=(1.0, 0.0, 0.0, 0.0), roll_rad=roll["rad"],
+                                                  pitch_rad=0.0, yaw_rad=0.0, rollspeed_rad_s=0.0,
+                                                  pitchspeed_rad_s=0.0, yawspeed_rad_s=0.0), p.t))
+        if p.seq.phase is Phase.MISSION and p.t - p.phase_entries(Phase.MISSION)[0] > 5.0:
+            roll["rad"] = 0.52
+        p.hooks.append((lambda q: True, feed))  # every step
+
+    px4.hooks.append((lambda q: True, feed))
+    px4.run(60.0, until=lambda p: p.seq.phase is Phase.FAILSAFE)
+    assert px4.seq.phase is Phase.FAILSAFE
+    said = [r for r in px4.reasons() if "differs from PX4's" in r]
+    assert said and "PX4's (roll 30, pitch 0 deg) by more than 15 deg" in said[0], px4.reasons()
+    t_off = px4.phase_entries(Phase.MISSION)[0] + 5.0
+    assert t_off + 0.5 <= px4.phase_entries(Phase.FAILSAFE)[0] <= t_off + 0.7

@@ -105,6 +105,22 @@ def test_dropped_plant_lands_and_rests():
     assert pl.on_ground and pl.z == 0.0
 
 
+def test_a_tilted_landing_keeps_its_attitude_on_the_ground_as_sih_does():
+    """PX4 SIH's fake ground zeroes the velocity and the body rates and leaves the attitude alone
+    (simulator_sih/sih.cpp): a vehicle landing tilted stays tilted; levelling it would turn it
+    without a rate the gyro could see."""
+    pl = Plant(SimParams())
+    pl.reset(position_ned=(0.0, 0.0, -1.0))
+    pl.qw, pl.qx, pl.qy, pl.qz = euler_to_quat(math.radians(20.0), math.radians(-10.0), 0.3)
+    pl.integrate(3000)
+    assert pl.on_ground and pl.z == 0.0
+    roll, pitch, yaw = quat_to_euler(pl.qw, pl.qx, pl.qy, pl.qz)
+    assert (pl.wx, pl.wy, pl.wz) == (0.0, 0.0, 0.0)
+    pl.integrate(1000)
+    assert quat_to_euler(pl.qw, pl.qx, pl.qy, pl.qz) == (roll, pitch, yaw)
+    assert abs(roll) > math.radians(5.0) and abs(pitch) > math.radians(2.0)  # not levelled
+
+
 def test_imu_reads_the_mean_specific_force_so_the_touchdown_impulse_is_there():
     """Integrating the IMU's vertical specific force (plus g) gives the true velocity change,
     through a landing too: the impulse that stops the vehicle is not lost between samples."""
