@@ -127,6 +127,9 @@ class VerticalParams:
     drag_known_sigma_1_s: float = 0.2
     drag_consider_share: float = 0.1
     thrust_id_reopen_s: float = 0.5  # the fit out of its gate this long: it starts again
+    thrust_id_speed_corr_s: float = 0.0
+    thrust_id_gain_floor_share: float = 0.0
+    thrust_id_first_takes: bool = False
     # ... the model's k_T this many sigma (both) from the fit's, that long: it takes the fit's
     thrust_id_gain_gate_sigma: float = 4.0
     thrust_id_gain_better: float = 2.0  # ... or the fit's sigma this many times smaller: at once
@@ -627,6 +630,9 @@ class VerticalFilter:
         fit = self.fit
         y = -(az - self._fit_b)
         r = p.accel_z_meas_m_s2 ** 2
+        if p.thrust_id_speed_corr_s > 0.0 and dt > 0.0:
+            cf = fit.x[1]
+            r += 2.0 * p.thrust_id_speed_corr_s * cf * cf * self.strapdown.P[1][1] / dt
         inn, s = fit.innovation(lag, w_sd, y, r)
         lp = dt / p.thrust_residual_tau_s
         fit.inn_lp += (lp if lp < 1.0 else 1.0) * (inn - fit.inn_lp)
@@ -666,9 +672,10 @@ class VerticalFilter:
         if not p.thrust_gain_min_m_s2 <= fit.x[0] <= p.thrust_gain_max_m_s2:
             self._gain_off_since = None
             return
-        if fit.P[0][0] * p.thrust_id_gain_better ** 2 > P[KT][KT]:
+        pf = fit.P[0][0] + (p.thrust_id_gain_floor_share * fit.x[0]) ** 2
+        if pf * p.thrust_id_gain_better ** 2 > P[KT][KT]:
             # the model's k_T is the better known: taken unless the two disagree
-            if d * d <= p.thrust_id_gain_gate_sigma ** 2 * (P[KT][KT] + fit.P[0][0]):
+            if not (first and p.thrust_id_first_takes) and d * d <= p.thrust_id_gain_gate_sigma ** 2 * (P[KT][KT] + pf):
                 self._gain_off_since = None
                 return
             if self._gain_off_since is None and not first:
@@ -683,14 +690,14 @@ class VerticalFilter:
         # take-off's climb, where the configured drag's error times the climb speed is in it:
         # 78 +- 12 where a T/W-5 vehicle has 49, the model out of the gate for 7 s)
         self._gain_off_since = None
-        if d * d <= fit.P[0][0]:
+        if d * d <= pf:
             return
         self.thrust_gain_identified += 1
         self._resid_lp -= d * lag  # the residual as the new gain has it
         x[KT] = fit.x[0]
         for j in range(N):
             P[KT][j] = P[j][KT] = 0.0
-        P[KT][KT] = fit.P[0][0]
+        P[KT][KT] = pf
 
     def _set_drag_variance(self, pcc: float) -> None:
         """The consider variance of the drag becomes ``pcc``, its correlations with the states scaled
