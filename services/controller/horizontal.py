@@ -25,10 +25,13 @@ from services.controller.pid import PID
 
 @dataclass
 class HorizontalGains:
-    pos_kp_1_s: float = 0.9  # m/s of velocity setpoint per m of position error
+    # stiffer than at first (0.9, 1.8, 0.3): the batch sim's hold about the point went from
+    # 10-17 cm to 6-8 cm on SIH's default and on the heavy, weak, high-drag corner (speed RMS the
+    # same, 7-10 cm/s: the estimate's noise); in the batch sim, see the issue 25 note
+    pos_kp_1_s: float = 1.2  # m/s of velocity setpoint per m of position error
     vel_max_m_s: float = 1.0
-    vel_kp_1_s: float = 1.8  # m/s^2 per m/s of velocity error
-    vel_ki_1_s2: float = 0.3  # m/s^2 per m of integrated velocity error
+    vel_kp_1_s: float = 4.0  # m/s^2 per m/s of velocity error
+    vel_ki_1_s2: float = 0.8  # m/s^2 per m of integrated velocity error
     accel_i_limit_m_s2: float = 2.5
     # 34 degrees: a 5 m/s wind on SIH's drag (1 N per m/s on 1 kg) needs 27 (PX4's MPC_TILTMAX_AIR: 45)
     tilt_max_rad: float = 0.6
@@ -89,11 +92,15 @@ class HorizontalHold:
         vx_sp = g.pos_kp_1_s * (self.x_sp - x)
         vy_sp = g.pos_kp_1_s * (self.y_sp - y)
         n = math.hypot(vx_sp, vy_sp)
-        if n > g.vel_max_m_s:
+        moving = n > g.vel_max_m_s
+        if moving:
             vx_sp, vy_sp = vx_sp * g.vel_max_m_s / n, vy_sp * g.vel_max_m_s / n
+        # on the way (the speed limited), the velocity lag of the transit is no steady force: the
+        # integrators wait for the arrival (else they overshoot it by what they gathered)
+        hold = hold_integrator or moving
         i_before = [p.integral for p in self._pid]
-        ax = self._pid[0].update(vx_sp, vx, dt_s, hold_integrator=hold_integrator) - g.ext_ff * ex
-        ay = self._pid[1].update(vy_sp, vy, dt_s, hold_integrator=hold_integrator) - g.ext_ff * ey
+        ax = self._pid[0].update(vx_sp, vx, dt_s, hold_integrator=hold) - g.ext_ff * ex
+        ay = self._pid[1].update(vy_sp, vy, dt_s, hold_integrator=hold) - g.ext_ff * ey
         # into the heading frame (forward, right)
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
         a_fwd = c * ax + s * ay

@@ -43,6 +43,17 @@ Measurements:
   fusing every sample for a slowly varying ``e`` at a fraction of the cost; the covariance is
   propagated in closed form at the same rate (the process model is linear and its covariance
   does not depend on the inputs).
+  The noise density is the error's at the drag's time scales (seconds), not the white noise's:
+  PX4's HIGHRES_IMU is the IMU minus EKF2's accelerometer bias estimate
+  (src/modules/mavlink/streams/HIGHRES_IMU.hpp: ``accel = delta_velocity / dt - accel_bias``), and
+  that estimate wanders with EKF2's attitude error. Measured on real PX4 SIH hovers (the body x/y
+  reading minus the true drag): per sample 0.35 / 1.2 m/s^2 (white: 0.022 / 0.076 m/s^2 over 1 s),
+  but 0.023-0.038 / 0.12-0.15 m/s^2 over 1 s and 0.018-0.024 / 0.07-0.09 m/s^2 over 5 s, i.e. 2-3x
+  the white level at 5 s. Fused as white at the sample noise, that wander went into ``e``, which
+  the controller feeds forward (``ext_accel``) as a force: 0.05-0.11 m/s^2 RMS of false force on
+  the worse axis (replays of 6 real-PX4 hovers); with the densities at ~3x the white level (0.1 /
+  0.3), 0.03-0.10 (10-40 % less), the position and velocity as good, and the wind tracked as well
+  (the sim's 5 m/s and gusty flights).
   The *raw* accelerometer x/y is used, not corrected by the EKF's x/y bias states: the EKF has
   no wind, so those states take the wind's drag (a 2 m/s wind: 0.38 m/s^2) and move with the
   attitude's tuning (random walk 0.04 m/s^2/sqrt(s)). A constant accelerometer bias ``b`` is
@@ -57,7 +68,10 @@ Measurements:
   floored at the configured noise (the configured noise when it reports none). Receivers report
   conservatively: PX4 SIH says eph 0.9 m and 0.4 m/s for a white noise of 0.2 m and 0.06-0.08
   m/s; taken as they are, the GPS would weigh 20x (position) and 30x (velocity) too little. A
-  degraded fix reported as such is still de-weighted by as much.
+  degraded fix reported as such is still de-weighted by as much. (SIH's noise, measured on real
+  PX4 v1.17 flights against its truth: white at 8 Hz, no correlation over 10 s, 0.20 m north but
+  0.135 m east, since sensor_gps_sim adds its 0.2 m to the longitude without cos(lat); velocity
+  0.058 / 0.074 m/s. Weighing the velocity at that, not at 0.08, replayed worse.)
 - Gating: the position pair (north, east) as one 2-dof chi-square test (``gate_chi2_2dof``), the
   velocity pair likewise; rejected fixes are counted by reason (``gps_rejected``). A position
   gated for ``gps_reset_s`` in a row (sane fixes only: the GPS moved, or the filter drifted), or
@@ -108,8 +122,10 @@ class HorizontalParams:
     ext_rw_max_scale: float = 100.0  # ... its variance scaled up to this in gusts, from the GPS
     ext_rw_adapt_fixes: float = 5.0  # velocity's NIS low-passed over this many fixes
     offset_rw_m_s3_rt_hz: float = 0.05  # d's random walk: the EKF's attitude error wandering
-    accel_noise_x_m_s2_rt_hz: float = 0.032  # body x/y accelerometer noise density (SIH: 0.5 / 1.7
-    accel_noise_y_m_s2_rt_hz: float = 0.107  # m/s^2 per raw sample at 250 Hz)
+    # body x/y accelerometer error density at the drag's time scales: ~3x the white noise's (SIH:
+    # 0.5 / 1.7 m/s^2 per raw sample at 250 Hz: 0.032 / 0.107), for PX4's wandering bias correction
+    accel_noise_x_m_s2_rt_hz: float = 0.1
+    accel_noise_y_m_s2_rt_hz: float = 0.3
     accel_fuse_samples: int = 5  # accelerometer innovation averaged over this many IMU samples
     accel_reopen_chi2: float = 25.0  # its innovation beyond this (5 sigma): e's variance reopened
     ext_step_tau_s: float = 0.2  # ... the innovation low-passed over this for that test

@@ -183,6 +183,8 @@ class EkfParams:
     accel_norm_skip_m_s2: float = 5.0  # | |f| - g | above this: no attitude update
     alt_latency_comp: bool = True  # predict the altimeter at its own t_us with vz
     alt_max_latency_s: float = 0.1
+    # a latency the altimeter's time stamps do not show, added to theirs (vertical.py alt_latency_s)
+    alt_latency_s: float = 0.0
     # --- health ---
     # no altimeter this long (IMU time): unhealthy. Above the holes PX4 SITL's stream shows (0.5 s
     # must be ridden through; the thrust model and the accelerometer carry the height meanwhile)
@@ -197,10 +199,12 @@ class EkfParams:
     horiz_ext_rw_max_scale: float = 100.0
     horiz_ext_rw_adapt_fixes: float = 5.0
     horiz_offset_rw_m_s3_rt_hz: float = 0.05  # attitude offset random walk (the EKF's tilt error)
-    # the accelerometer's body x/y as a measurement of the drag: noise density per axis (PX4 SIH:
-    # 0.5 / 1.7 m/s^2 per raw sample at 250 Hz), averaged over this many IMU samples
-    horiz_accel_noise_m_s2_rt_hz: float = 0.032
-    horiz_accel_noise_y_m_s2_rt_hz: float = 0.107
+    # the accelerometer's body x/y as a measurement of the drag: error density per axis at the drag's
+    # time scales, ~3x the white noise's (PX4 SIH: 0.5 / 1.7 m/s^2 per raw sample at 250 Hz, i.e.
+    # 0.032 / 0.107), for PX4's HIGHRES_IMU minus EKF2's wandering accelerometer bias estimate
+    # (horizontal.py), averaged over this many IMU samples
+    horiz_accel_noise_m_s2_rt_hz: float = 0.1
+    horiz_accel_noise_y_m_s2_rt_hz: float = 0.3
     horiz_accel_fuse_samples: int = 5
     horiz_accel_reopen_chi2: float = 25.0  # a drag step (out of this gate) reopens the external acceleration
     horiz_ext_step_tau_s: float = 0.2  # ... judged on the accelerometer's innovation low-passed over this
@@ -291,6 +295,7 @@ def vertical_params(p: EkfParams) -> VerticalParams:
         alt_meas_m=p.alt_meas_m, alt_offset_rw_m_rt_hz=p.alt_offset_rw_m_rt_hz, gps_alt_meas_m=p.gps_alt_meas_m,
         init_vz_sigma_m_s=p.init_vz_sigma_m_s, init_accel_bias_sigma_m_s2=p.init_accel_bias_sigma_m_s2,
         gap_accel_sigma_m_s2=p.gap_accel_sigma_m_s2, max_latency_s=p.alt_max_latency_s,
+        alt_latency_s=p.alt_latency_s if p.alt_latency_comp else 0.0,
         alt_jump_s=p.gate_timeout_alt_s,
     )
 

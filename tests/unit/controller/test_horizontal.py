@@ -67,6 +67,18 @@ def test_position_hold_does_not_wind_up_against_the_combined_tilt_limit():
     assert not h.tilt_clamped
 
 
+def test_on_the_way_the_integrators_wait_for_the_arrival():
+    # 5 m off: the speed is limited (a move), and the velocity lag of the transit is not gathered
+    h = HorizontalHold()
+    h.reset(0.0, 0.0)
+    for _ in range(100):
+        h.update(-5.0, 0.0, 0.5, 0.0, 0.0, 0.02)
+    assert h.integrals == (0.0, 0.0)
+    for _ in range(100):  # arrived (inside the linear zone): integrating again
+        h.update(-0.3, 0.0, 0.0, 0.0, 0.0, 0.02)
+    assert h.integrals[0] > 0.0
+
+
 def test_position_hold_integrates_freely_below_the_tilt_limit():
     # a small steady push: the integrators take it over (the clamp anti-windup does not hold them)
     h = HorizontalHold()
@@ -74,4 +86,5 @@ def test_position_hold_integrates_freely_below_the_tilt_limit():
     for _ in range(500):
         h.update(-0.2, 0.0, 0.0, 0.0, 0.0, 0.02)
     assert not h.tilt_clamped
-    assert h.integrals[0] == pytest.approx(0.3 * 0.9 * 0.2 * 10.0, rel=1e-6)  # ki * vx_sp * 10 s
+    g = h.gains
+    assert h.integrals[0] == pytest.approx(g.vel_ki_1_s2 * g.pos_kp_1_s * 0.2 * 10.0, rel=1e-6)  # ki * vx_sp * 10 s

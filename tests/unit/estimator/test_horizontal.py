@@ -261,6 +261,32 @@ def test_a_long_gps_loss_is_no_longer_valid():
 # --- wind ----------------------------------------------------------------------------------------------
 
 
+def test_a_wandering_accelerometer_bias_barely_moves_the_external_acceleration():
+    """PX4's HIGHRES_IMU is the IMU minus EKF2's accelerometer bias estimate, which wanders (real PX4
+    SIH: 2-3x the white noise's level over 5 s on body y): the drag measurement's density is set
+    for that, so a slow wander of the body-y reading leaks into e (fed forward by the controller as
+    a force) by a quarter, not a half (the white noise's density, 0.107: measured 51 %), and the
+    position and velocity are not moved."""
+    calm_flight = flight()
+
+    def wander(m):
+        ax, ay, az = m.accel_m_s2
+        b = 0.1 * math.sin(2.0 * math.pi * m.t_us * 1e-6 / 10.0)  # 0.1 m/s^2, a 10 s period
+        return msgspec.structs.replace(m, accel_m_s2=(ax, ay + b, az))
+
+    biased = tuple(wander(m) if isinstance(m, ImuSample) else m for m in calm_flight)
+    _, clean_rows = calm_replay()
+    _, rows = replay(biased)
+    clean, hold = airborne(clean_rows, until_s=22.0), airborne(rows, until_s=22.0)
+    assert len(hold) == len(clean) > 600
+    # the filter's response to the wander alone (same flight, same noise): measured 0.016 m/s^2 of
+    # the 0.071 m/s^2 RMS injected
+    leak = rms(math.hypot(b[7] - a[7], b[8] - a[8]) for a, b in zip(clean, hold, strict=True))
+    assert leak < 0.35 * 0.1 / math.sqrt(2.0)
+    assert rms(math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in zip(clean, hold, strict=True)) < 0.005
+    assert rms(math.hypot(b[3] - a[3], b[4] - a[4]) for a, b in zip(clean, hold, strict=True)) < 0.005
+
+
 def test_steady_wind_and_its_force_are_estimated():
     wind = (5.0, 0.0, 0.0)
     ekf, rows = replay(flight(seed=5, wind=wind, move=False, seconds=30.0))
