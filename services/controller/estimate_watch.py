@@ -11,7 +11,9 @@ local receive time; PX4's is used only while fresh (``max_age_s``).
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections import deque
 
 
 class AttitudeCrossCheck:
@@ -49,3 +51,56 @@ class AttitudeCrossCheck:
         return (f"our attitude estimate (roll {math.degrees(roll_rad):.0f}, pitch {math.degrees(pitch_rad):.0f} deg) "
                 f"differs from PX4's (roll {math.degrees(p[1]):.0f}, pitch {math.degrees(p[2]):.0f} deg) by more "
                 f"than {math.degrees(self.limit_rad):.0f} deg for {now - self._since:.1f} s")
+
+
+class Px4TiltOffset:
+    """PX4 flies *its* attitude estimate to our setpoint: the vehicle's true tilt is our setpoint
+    plus EKF2's error, a slow wander of 0.5-1.3 deg on SIH (a push of 0.1-0.2 m/s^2 the position
+    loop can only chase). Our estimate errs less (0.3-0.5 deg), so PX4's attitude minus ours, at
+    the same instant (PX4's time stamps: ``t_us`` of both) and low-passed over ``tau_s``, is
+    EKF2's error as far as we can tell; added to the setpoint, PX4 flies the tilt we meant. Bounded
+    by ``max_rad``: a larger gap is no small wander (the cross-check above judges those)."""
+
+    def __init__(self, tau_s: float = 0.5, max_rad: float = 0.05, history_s: float = 0.5) -> None:
+        self.tau_s = tau_s
+        self.max_rad = max_rad
+        self.history_us = int(history_s * 1e6)
+        self._ours: deque[tuple[int, float, float]] = deque()  # (t_us, roll, pitch), oldest first
+        self._last_us: int | None = None
+        self.roll_rad = 0.0
+        self.pitch_rad = 0.0
+
+    def reset(self) -> None:
+        self._ours.clear()
+        self._last_us = None
+        self.roll_rad = self.pitch_rad = 0.0
+
+    def ours(self, t_us: int, roll_rad: float, pitch_rad: float) -> None:
+        """Our estimate's attitude at PX4 time ``t_us``."""
+        h = self._ours
+        if h and t_us <= h[-1][0]:
+            if t_us < h[-1][0] - self.history_us:  # PX4's clock went back (a reboot): start again
+                self.reset()
+            else:
+                return
+        if math.isfinite(roll_rad) and math.isfinite(pitch_rad):
+            h.append((t_us, roll_rad, pitch_rad))
+            while h and h[0][0] < t_us - self.history_us:
+                h.popleft()
+
+    def px4(self, t_us: int, roll_rad: float, pitch_rad: float) -> None:
+        """PX4's attitude at its time ``t_us``: compared with ours at that instant (nearest sample
+        within 20 ms), the offset low-passed."""
+        h = self._ours
+        if not h or not (math.isfinite(roll_rad) and math.isfinite(pitch_rad)):
+            return
+        i = bisect.bisect_left(h, (t_us,))
+        near = min((h[j] for j in (i - 1, i) if 0 <= j < len(h)), key=lambda s: abs(s[0] - t_us))
+        if abs(near[0] - t_us) > 20_000:
+            return
+        dt = 0.0 if self._last_us is None else max(0.0, (t_us - self._last_us) / 1e6)
+        self._last_us = t_us
+        a = 1.0 if dt == 0.0 and self.roll_rad == 0.0 and self.pitch_rad == 0.0 else min(1.0, dt / self.tau_s)
+        lim = self.max_rad
+        self.roll_rad = max(-lim, min(lim, self.roll_rad + a * ((roll_rad - near[1]) - self.roll_rad)))
+        self.pitch_rad = max(-lim, min(lim, self.pitch_rad + a * ((pitch_rad - near[2]) - self.pitch_rad)))

@@ -24,6 +24,7 @@ from schemas.enums import LandedState
 from schemas.messages import EstimatorState
 from services.controller.actions import Action
 from services.controller.altitude import AltitudeController
+from services.controller.estimate_watch import Px4TiltOffset
 from services.controller.horizontal import HorizontalHold
 from services.controller.inputs import Inputs
 from services.controller.mission import Mission
@@ -76,6 +77,7 @@ class Pilot(ABC):
     needs_local_z = False  # a local position without a valid z / vz is no local position
     rides_through_holes = False  # a hole in our estimates in flight is ridden through (level, hover thrust)
     flies_our_estimate = False  # the vehicle flies on our estimate (checked against PX4's attitude)
+    tilt_offset: Px4TiltOffset | None = None  # EKF2's tilt error, added to our held setpoints
     land_command: str | None = None  # the command the LAND phase sends and waits for
     landing_reason = ""  # the LAND phase's reason as it begins
     cannot_start = ""  # why the mission cannot start when there is no height (z_vz() is None)
@@ -172,6 +174,7 @@ class AttitudePilot(Pilot):
         super().__init__(cfg, mission, alt, hold, runner, inputs, out)
         self.touchdown = touchdown
         self.grid = grid
+        self.tilt_offset = Px4TiltOffset(cfg.px4_tilt_offset_tau_s, math.radians(cfg.px4_tilt_offset_max_deg))
         self.landing_reason = f"landing: descending at {cfg.land_speed_m_s:g} m/s"
 
     def z_vz(self) -> tuple[float, float] | None:
@@ -205,8 +208,12 @@ class AttitudePilot(Pilot):
         out, hold = self.out, self.hold
         hold.x_sp, hold.y_sp = self.horizontal_setpoint(fix.source, fix.x_ned_m, fix.y_ned_m)
         self.horizontal_source = fix.source
-        out.roll_sp, out.pitch_sp = hold.update(fix.x_ned_m, fix.y_ned_m, fix.vx_ned_m_s, fix.vy_ned_m_s,
-                                                fix.yaw_rad, dt_s, ext_accel_ned_m_s2=fix.ext_accel_ned_m_s2)
+        roll, pitch = hold.update(fix.x_ned_m, fix.y_ned_m, fix.vx_ned_m_s, fix.vy_ned_m_s, fix.yaw_rad, dt_s,
+                                  ext_accel_ned_m_s2=fix.ext_accel_ned_m_s2)
+        off = self.tilt_offset  # our pilot: PX4 flies the tilt we meant
+        if off is not None:
+            roll, pitch = roll + off.roll_rad, pitch + off.pitch_rad
+        out.roll_sp, out.pitch_sp = roll, pitch
 
     def _holding(self, phase: Phase) -> bool:
         return self.mission.position_hold and phase in FLIGHT and not self.landed()
@@ -228,6 +235,8 @@ class AttitudePilot(Pilot):
         assert self.z_ground is not None
         cfg, out = self.cfg, self.out
         landed = self.landed()
+        if self.tilt_offset is not None:
+            self.tilt_offset.ours(est.t_us, est.roll_rad, est.pitch_rad)
         hint = est.vehicle.hover_thrust if est.vehicle.converged else None  # the identified vehicle
         if phase is Phase.LAND:
             speed = cfg.land_speed_m_s if self.height_m() > cfg.slow_height_m else cfg.touchdown_speed_m_s

@@ -198,6 +198,8 @@ class Sequencer:
         """PX4's attitude: its heading (to hold), its roll and pitch (to check ours against)."""
         self.inputs.on_px4_yaw(att.yaw_rad)
         self.attitude_check.px4(now, att.roll_rad, att.pitch_rad)
+        if self.pilot.tilt_offset is not None:
+            self.pilot.tilt_offset.px4(att.t_us, att.roll_rad, att.pitch_rad)
         return []
 
     def on_local_position(self, lp: LocalPosition, now: float) -> list[Action]:

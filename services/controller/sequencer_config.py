@@ -116,6 +116,11 @@ class SequencerConfig:
     # FAILSAFE (estimate_watch.AttitudeCrossCheck; EKF2 on SIH errs by 1-3 deg, 8 in 5 m/s wind)
     attitude_disagree_deg: float = 15.0
     attitude_disagree_s: float = 0.5
+    # PX4 flies its own attitude estimate to our setpoint: EKF2's roll/pitch error (PX4's attitude
+    # minus ours at the same instant, low-passed over this, at most this many degrees) is added to
+    # the held setpoint so PX4 flies the tilt we meant (estimate_watch.Px4TiltOffset; 0: off)
+    px4_tilt_offset_tau_s: float = 0.5
+    px4_tilt_offset_max_deg: float = 3.0
     status_period_s: float = 0.1  # status published this often (and on change)
 
     def validate(self) -> None:
@@ -125,7 +130,7 @@ class SequencerConfig:
                "touchdown_speed_m_s", "slow_height_m", "touchdown_vz_m_s", "still_vz_m_s", "still_s",
                "land_timeout_s", "land_detect_wait_s", "position_timeout_s", "status_period_s",
                "arm_answer_wait_s", "thrust_cut_s", "fall_vz_m_s", "max_setpoint_hz", "envelope_saturation_s",
-               "attitude_disagree_deg", "attitude_disagree_s")
+               "attitude_disagree_deg", "attitude_disagree_s", "px4_tilt_offset_tau_s")
         for name in pos:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -148,6 +153,8 @@ class SequencerConfig:
         if not 0.0 <= self.landed_thrust <= 0.09:
             raise ValueError(f"landed_thrust {self.landed_thrust} must be within [0, 0.09] (PX4's land detector "
                              "needs thrust <= MPC_MANTHR_MIN + 0.01)")
+        if not (math.isfinite(self.px4_tilt_offset_max_deg) and 0.0 <= self.px4_tilt_offset_max_deg <= 10.0):
+            raise ValueError(f"px4_tilt_offset_max_deg must be within [0, 10], got {self.px4_tilt_offset_max_deg!r}")
         if not (math.isfinite(self.envelope_min_thrust_to_weight) and 0.0 <= self.envelope_min_thrust_to_weight <= 3.0):
             raise ValueError(f"envelope_min_thrust_to_weight must be within [0, 3], got "
                              f"{self.envelope_min_thrust_to_weight!r}")
