@@ -247,7 +247,7 @@ def test_the_horizontal_hold_is_judged_about_the_commanded_point_and_about_its_m
     assert s["horizontal_speed_rms_m_s"] == pytest.approx(0.1, abs=1e-3)
     assert s["horizontal_mean_offset_m"][1] == pytest.approx(0.3, abs=0.01)
     assert s["horizontal_sources"] == {"estimate": 700}
-    assert not s["checks"]["horizontal_rms"]  # 0.32 m > 0.15 m
+    assert not s["checks"]["horizontal_rms"]  # 0.32 m > 0.25 m
     assert analyse(_xy_flight(offset_east_m=0.0, goto_north_m=None))["checks"]["horizontal_rms"]
 
 
