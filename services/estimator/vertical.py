@@ -127,9 +127,19 @@ class VerticalParams:
     drag_known_sigma_1_s: float = 0.2
     drag_consider_share: float = 0.1
     thrust_id_reopen_s: float = 0.5  # the fit out of its gate this long: it starts again
-    thrust_id_speed_corr_s: float = 0.0
-    thrust_id_gain_floor_share: float = 0.0
-    thrust_id_first_takes: bool = False
+    # the fit's regressor, the strapdown channel's speed, is wrong by its own sigma (PX4 SIH: 0.07-0.08
+    # m/s) for about this long (its errors' autocorrelation: ~0.4 at 0.5 s on four real-PX4 recordings):
+    # not white. Each sample's drag term c w_sd is then as unsure as 2 tau c^2 P_vv / dt of white noise;
+    # fitted as exact, the fit held k_T to +-0.1 where it was 2.4 % off (50.5 where the vehicle has
+    # 49.3, light and powerful: c w_sd of a 0.1 m/s speed error is 0.17 m/s^2, a hover's 0.2 thrust
+    # turns that into 0.9 of k_T) and handed it to the model, which had it right
+    thrust_id_speed_corr_s: float = 0.5
+    # what the fit cannot know of k_T however long it fits (the thrust model's own error: the motors'
+    # lag and delay in transients, PX4's mixer), a share of it: added to the fit's variance where the
+    # model's k_T is judged against it and when the model takes it. Small: on a vehicle with little
+    # drag a k_T error of 1 % is a speed error of 0.2 m/s (heavy and weak, batch sim: 1 % here held
+    # a wrong k_T, the hold 0.43 m RMS)
+    thrust_id_gain_floor_share: float = 0.003
     # ... the model's k_T this many sigma (both) from the fit's, that long: it takes the fit's
     thrust_id_gain_gate_sigma: float = 4.0
     thrust_id_gain_better: float = 2.0  # ... or the fit's sigma this many times smaller: at once
@@ -162,6 +172,10 @@ class VerticalParams:
     # ... in thrust mode: PX4 keeps flying the last command, which the model knows
     gap_model_sigma_m_s2: float = 0.2
     max_latency_s: float = 0.1  # altimeter latency compensation bound
+    # added to every altimeter sample's own latency (its t_us to the IMU step that fuses it): a
+    # latency its time stamp does not show (PX4 over MAVLink: HIGHRES_IMU's pressure altitude
+    # carries the IMU's time, the barometer's value is ~23 ms older on PX4 SIH)
+    alt_latency_s: float = 0.0
 
 
 def _slope(samples: list[tuple[int, float]]) -> float:
@@ -630,7 +644,7 @@ class VerticalFilter:
         fit = self.fit
         y = -(az - self._fit_b)
         r = p.accel_z_meas_m_s2 ** 2
-        if p.thrust_id_speed_corr_s > 0.0 and dt > 0.0:
+        if dt > 0.0:  # the regressor's (colored) error, as white noise on the sample
             cf = fit.x[1]
             r += 2.0 * p.thrust_id_speed_corr_s * cf * cf * self.strapdown.P[1][1] / dt
         inn, s = fit.innovation(lag, w_sd, y, r)
@@ -650,10 +664,18 @@ class VerticalFilter:
         c = min(max(fit.x[1], 0.0), p.drag_max_1_s)
         fit.x[1] = c
         if fit.P[1][1] <= p.drag_known_sigma_1_s ** 2:
-            x[C] = c
-            self._set_drag_variance(max(fit.P[1][1], (p.drag_consider_share * c) ** 2))
             self._check_gain_against_fit(t_us, lag, first=not self._drag_handed)
             self._drag_handed = True
+            # the model flies its own k_T: the drag it takes is the fit's given that gain (the fit's
+            # k_T and c are correlated, a climb's thrust error went into both: light and powerful,
+            # the fit's 50.5 and 1.84 where the vehicle has 49.3 and 1.67, the model's k_T 49.3)
+            pcc = fit.P[1][1]
+            if fit.P[0][0] > 0.0:
+                a = fit.P[1][0] / fit.P[0][0]
+                c = min(max(c + a * (x[KT] - fit.x[0]), 0.0), p.drag_max_1_s)
+                pcc = fit.P[1][1] - a * fit.P[1][0]
+            x[C] = c
+            self._set_drag_variance(max(pcc, (p.drag_consider_share * c) ** 2))
 
     def _check_gain_against_fit(self, t_us: int, lag: float, first: bool = False) -> None:
         """The model's k_T was learnt with the drag the model had then (before the fit knew it: the
@@ -674,8 +696,11 @@ class VerticalFilter:
             return
         pf = fit.P[0][0] + (p.thrust_id_gain_floor_share * fit.x[0]) ** 2
         if pf * p.thrust_id_gain_better ** 2 > P[KT][KT]:
-            # the model's k_T is the better known: taken unless the two disagree
-            if not (first and p.thrust_id_first_takes) and d * d <= p.thrust_id_gain_gate_sigma ** 2 * (P[KT][KT] + pf):
+            # the model's k_T is the better known: taken unless the two disagree (the first time,
+            # the model's k_T was learnt with the configured drag, its variance as if that were
+            # right: taken however close, heavy and weak 14.5 +- 0.06 where the vehicle has 13.8,
+            # the fit 14.1 +- 0.2)
+            if not first and d * d <= p.thrust_id_gain_gate_sigma ** 2 * (P[KT][KT] + pf):
                 self._gain_off_since = None
                 return
             if self._gain_off_since is None and not first:
@@ -809,7 +834,7 @@ class VerticalFilter:
         """One altimeter sample (down, m, in the altimeter's own origin). Returns (fused, gated)."""
         p = self.p
         x, P = self.x, self.P
-        lat = min(max(latency_s, 0.0), p.max_latency_s)
+        lat = min(max(latency_s + p.alt_latency_s, 0.0), p.max_latency_s)
         if not self.alt_initialised:
             if self._alt_seen:  # a reset (re-reference), not the first sample
                 self._reref_until_us = t_us + int(p.alt_reset_window_s * 1e6)

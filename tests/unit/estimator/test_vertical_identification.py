@@ -155,3 +155,54 @@ def test_a_touchdown_no_imu_sample_shows_is_found_by_the_altimeter_with_identifi
     assert max(r[4] for r in late) < hover - 0.05
     assert max(r[1] for r in rows) < 1.2
     assert e.vert.P[C][C] == 0.0 and all(e.vert.P[C][j] == 0.0 for j in range(VZ + 1))
+
+
+def _filter_with_fit(kt_model: float, sigma_model: float, kt_fit: float, sigma_fit: float):
+    from services.estimator.vertical import KT, VerticalFilter, VerticalParams
+
+    v = VerticalFilter(VerticalParams())
+    v.x[KT], v.P[KT][KT] = kt_model, sigma_model ** 2
+    v.fit.x = [kt_fit, 1.7]
+    v.fit.P = [[sigma_fit ** 2, 0.0], [0.0, 0.05 ** 2]]
+    v.thrust_lag = 0.2
+    v.mode = "thrust"
+    return v, KT
+
+
+def test_a_fit_a_few_percent_off_does_not_override_a_well_learnt_gain():
+    # light and powerful on real PX4 SIH: the model's 49.3 (right), the fit's 50.5 +- 0.3, its regressor's
+    # error unmodelled: handed over, the hold after the climb sat 8 cm off for 5 s
+    v, KT = _filter_with_fit(49.3, 0.05, 50.5, 0.3)
+    for k in range(300):
+        v._check_gain_against_fit(k * 4000, 0.2)
+    assert v.x[KT] == 49.3 and v.thrust_gain_identified == 0
+    # ... but a gain learnt with a wrong drag (10 % off) still takes the fit's, with its honest variance
+    v, KT = _filter_with_fit(18.2, 0.03, 20.0, 0.1)
+    for k in range(300):
+        v._check_gain_against_fit(k * 4000, 0.2)
+    assert v.x[KT] == 20.0 and v.P[KT][KT] > v.fit.P[0][0]
+
+
+def test_the_first_drag_handover_takes_the_fits_gain_however_close():
+    # heavy and weak: the model's k_T, learnt with the configured drag, 14.5 +- 0.06; the fit's 14.1 +- 0.2
+    v, KT = _filter_with_fit(14.5, 0.06, 14.1, 0.2)
+    v._check_gain_against_fit(0, 0.7, first=True)
+    assert v.x[KT] == 14.1
+
+
+def test_the_fit_is_as_unsure_as_its_regressor():
+    # the same samples, the strapdown speed 10x less sure: the fit's k_T variance grows
+    from services.estimator.vertical import VerticalFilter, VerticalParams
+
+    out = []
+    for sd_var in (1e-4, 1e-2):
+        v = VerticalFilter(VerticalParams())
+        v.id_open_us = 0
+        v._lock_seen = False
+        v.strapdown.P[1][1] = sd_var
+        for k in range(500):
+            v.strapdown.P[1][1] = sd_var
+            lag, w = 0.2 + 0.01 * math.sin(k * 0.05), 0.1 * math.cos(k * 0.03)
+            v._fit_drag(k * 4000, 0.004, -(49.0 * lag + 1.7 * w), lag, w, True)
+        out.append(v.fit.P[0][0])
+    assert out[1] > 3.0 * out[0]
