@@ -105,6 +105,24 @@ def feed_status(ekf: EkfBase, m: VehicleStatus) -> None:
     ekf.vehicle_state(m.armed, on_ground)
 
 
+def feed_message(ekf: EkfBase, m: object) -> bool:
+    """Any input the default model takes without a clock (IMU, barometer, GPS, PX4's attitude and
+    status) to its feeder; False for another message."""
+    if isinstance(m, ImuSample):
+        feed_imu(ekf, m)
+    elif isinstance(m, BaroAltitude):
+        feed_baro(ekf, m)
+    elif isinstance(m, GpsSample):
+        feed_gps(ekf, m)
+    elif isinstance(m, Px4Attitude):
+        feed_attitude(ekf, m)
+    elif isinstance(m, VehicleStatus):
+        feed_status(ekf, m)
+    else:
+        return False
+    return True
+
+
 def estimator_state(ekf: EkfBase, t_us: int, alt_source: str = "", imu_rx_us: int = 0,
                     imu_pub_us: int = 0) -> EstimatorState:
     """The estimate now, without the covariance (estimator_covariance); ``t_us`` is the IMU sample

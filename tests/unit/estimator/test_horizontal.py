@@ -32,6 +32,7 @@ from services.estimator.convert import (
     feed_baro,
     feed_gps,
     feed_imu,
+    feed_message,
     feed_status,
 )
 from services.estimator.ekf import make_ekf
@@ -178,16 +179,7 @@ def test_the_ekfs_roll_pitch_and_vertical_are_unchanged_by_the_horizontal_channe
     assert without.horizontal is None
     for m in msgs:
         for e in (with_h, without):
-            if isinstance(m, ImuSample):
-                feed_imu(e, m)
-            elif isinstance(m, BaroAltitude):
-                feed_baro(e, m)
-            elif isinstance(m, GpsSample):
-                feed_gps(e, m)
-            elif isinstance(m, Px4Attitude):
-                feed_attitude(e, m)
-            elif isinstance(m, VehicleStatus):
-                feed_status(e, m)
+            feed_message(e, m)
         if isinstance(m, ImuSample) and with_h.initialised:
             assert with_h.state() == without.state()
             assert with_h.heading_rad == without.heading_rad
@@ -323,18 +315,9 @@ def test_no_wind_on_the_ground():
     ekf, _rows = calm_replay()
     first = make_ekf("default")
     for m in flight():
-        if isinstance(m, ImuSample):
-            feed_imu(first, m)
-        elif isinstance(m, GpsSample):
-            feed_gps(first, m)
-        elif isinstance(m, BaroAltitude):
-            feed_baro(first, m)
-        elif isinstance(m, Px4Attitude):
-            feed_attitude(first, m)
-        elif isinstance(m, VehicleStatus):
-            feed_status(first, m)
-            if m.armed:
-                break
+        feed_message(first, m)
+        if isinstance(m, VehicleStatus) and m.armed:
+            break
     out = first.horizontal.output()
     assert first.horizontal.initialised and math.isnan(out[6]) and math.isnan(out[7])  # before the take-off
     assert math.isfinite(ekf.horizontal.output()[6])
