@@ -1,25 +1,32 @@
-# One image for every service of the stack. The dependency layer is built from pyproject.toml
-# alone, so it stays cached while the code changes.
-FROM python:3.11.11-slim-bookworm
+# One image for every service of the stack (compose.yaml gives each its command).
+#   make image      (the wheelhouse, a base made with debootstrap when none can be pulled, then this build)
+# BASE_IMAGE: any Debian bookworm with Python 3.11 and venv: python:3.11-slim-bookworm where a registry
+# answers, else the one docker/make-base-image makes from Debian's packages. Python packages come only
+# from docker/wheels/, a wheelhouse built on the host from its own pip configuration (make wheels):
+# the build fetches nothing.
+ARG BASE_IMAGE=python:3.11-slim-bookworm
+FROM ${BASE_IMAGE}
 
-ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PATH=/opt/flightstack/bin:$PATH MPLCONFIGDIR=/tmp/matplotlib
 WORKDIR /app
 
-# Dependencies only (cached layer): install the project's requirements with a stub package.
-COPY pyproject.toml README.md ./
-RUN mkdir -p schemas services \
- && touch schemas/__init__.py services/__init__.py \
- && pip install . \
- && pip uninstall -y flightstack \
- && rm -rf schemas services
+# Dependencies only (a cached layer while the code changes): every wheel of the wheelhouse.
+COPY docker/wheels/ /tmp/wheels/
+RUN if ! ls /tmp/wheels/*.whl >/dev/null 2>&1; then \
+      echo "docker/wheels/ holds no wheels: run 'make wheels' (or 'make image') first" >&2; exit 1; fi \
+ && python3 -m venv /opt/flightstack \
+ && pip install --quiet --no-index --find-links /tmp/wheels /tmp/wheels/*.whl \
+ && rm -rf /tmp/wheels \
+ && useradd --create-home --uid 10001 --user-group flight \
+ && mkdir -p /app/flights && chown flight:flight /app/flights
 
+COPY pyproject.toml README.md ./
 COPY schemas ./schemas
 COPY services ./services
-RUN pip install --no-deps . \
- && useradd --create-home --uid 10001 flight \
- && mkdir -p /app/flights && chown flight /app/flights
+COPY harness ./harness
+RUN pip install --quiet --no-index --no-deps --no-build-isolation . && rm -rf build
 
 USER flight
-# compose.yaml gives each service its command, e.g. ["flightstack", "sim", "--instance", "0"].
 ENTRYPOINT []
 CMD ["flightstack", "--help"]

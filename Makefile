@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: sitl sitl-px4 test test-unit test-integration test-flight lint bench setup clean
+.PHONY: sitl sitl-px4 test test-unit test-integration test-flight lint bench setup clean wheels image
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,6 +40,22 @@ test-integration: $(STAMP)
 
 test-flight: $(STAMP)
 	$(PY) -m pytest tests/flight $(PYTEST_ARGS)
+
+# The container image (compose.yaml): its Python packages only from a wheelhouse built here, through
+# this machine's own pip configuration; its base pulled, or made with debootstrap where no registry
+# answers (docker/build-image).
+WHEELS := docker/wheels
+$(WHEELS)/.built: pyproject.toml $(STAMP)
+	find $(WHEELS) -name '*.whl' -delete
+	$(PY) -m pip wheel --quiet --wheel-dir $(WHEELS) . hatchling 2>&1 | grep -v "^WARNING: Location" || true
+	rm -f $(WHEELS)/flightstack-*.whl
+	ls $(WHEELS)/*.whl >/dev/null
+	touch $@
+
+wheels: $(WHEELS)/.built
+
+image: $(WHEELS)/.built
+	docker/build-image
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

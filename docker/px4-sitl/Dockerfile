@@ -1,18 +1,17 @@
-# Real PX4 SITL with the built-in SIH quadrotor (no Gazebo), for `docker compose --profile px4`.
-# It shares the bridge's network namespace (compose.yaml), so its API link is the usual
-# 127.0.0.1: PX4 binds 14580 and sends to 14540.
+# A PX4 SITL build folder (SIH quadrotor, no Gazebo) from PX4's source, for compose.px4.yaml when
+# you have no PX4 build of your own. It needs PX4's build image and GitHub (neither reachable from
+# this repository's CI, which mounts an existing build instead):
+#     docker build -t px4-sitl-build docker/px4-sitl
+#     docker create --name px4-sitl-build px4-sitl-build true && docker cp px4-sitl-build:/px4 ./px4-sitl
+#     docker rm px4-sitl-build && export FLIGHTSTACK_PX4_SITL=$PWD/px4-sitl
+# The folder holds bin/px4 (with its px4-<module> links) and etc/ (PX4's ROMFS), what
+# `flightstack px4` and `flightstack sitl --px4-sitl` start.
 FROM px4io/px4-dev-base-jammy:2024-05-18 AS build
 ARG PX4_REF=v1.15.4
 RUN git clone --depth 1 --branch ${PX4_REF} --recurse-submodules --shallow-submodules \
-        https://github.com/PX4/PX4-Autopilot.git /px4 \
- && cd /px4 && make px4_sitl_default
+        https://github.com/PX4/PX4-Autopilot.git /src \
+ && cd /src && make px4_sitl_default \
+ && mkdir /px4 && cp -a build/px4_sitl_default/bin build/px4_sitl_default/etc /px4/
 
-FROM px4io/px4-dev-base-jammy:2024-05-18
-COPY --from=build /px4/build/px4_sitl_default /px4/build/px4_sitl_default
-COPY --from=build /px4/ROMFS /px4/ROMFS
-RUN useradd --create-home --uid 10002 px4 && chown -R px4 /px4
-USER px4
-WORKDIR /px4/build/px4_sitl_default
-ENV PX4_SIM_MODEL=sihsim_quadx HEADLESS=1
-# -d: no interactive shell. Instance 0: API link 14580 -> 14540.
-CMD ["./bin/px4", "-d", "-s", "etc/init.d-posix/rcS", "etc"]
+FROM scratch
+COPY --from=build /px4 /px4

@@ -29,6 +29,8 @@ TOOLS: dict[str, tuple[str, str]] = {
     "cmd": ("services.cli.tools", "send one vehicle command through the bridge (arm, set_mode, ...)"),
     "keys": ("services.cli.tools", "print the Zenoh key table (owners, readers, rates; --markdown)"),
     "schemas": ("services.cli.tools", "write the JSON Schema of every message to a folder"),
+    "px4": ("services.cli.px4", "run real PX4 SITL (SIH) in the foreground from your PX4 build (compose.px4.yaml)"),
+    "report": ("services.cli.tools", "write summary.json and flight.png of a recorded flight and print its summary"),
     "router": ("services.cli.tools", "run a Zenoh router (Python; no zenohd needed) for client-mode services"),
     "credentials": ("services.cli.tools", "make a deployment's Zenoh credentials (one identity per service)"),
     "plot": ("services.cli.tools", "redraw flight.png from a recording.mcap"),

@@ -225,14 +225,28 @@ def _credentials_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="flightstack credentials",
         description="Make a deployment's Zenoh credentials: a certificate authority and one certificate per "
-        f"identity ({', '.join(security.IDENTITIES)}), for mutual TLS on every mesh link. Give the folder to every "
-        "service (--credentials DIR or FLIGHTSTACK_CREDENTIALS); a host needs ca.pem and its own .pem/.key only, "
-        "and ca.key stays off the vehicle.")
-    p.add_argument("folder", type=Path, help="folder to create (its files are readable by you only)")
+        f"identity ({', '.join(security.IDENTITIES)}), for mutual TLS on every mesh link. Each identity gets a "
+        "folder DIR/<identity>/ with ca.pem and its own .pem/.key, all a host or container of it needs "
+        "(compose.yaml mounts DIR/<service>); ca.key stays in DIR, on this machine. Give a whole folder to local "
+        "services with --credentials DIR or FLIGHTSTACK_CREDENTIALS.")
+    p.add_argument("folder", type=Path, help="folder to create (readable by you only)")
+    p.add_argument("--uid", metavar="UID[:GID]",
+                   help="give each container identity's folder and key (the services', the router's) to this "
+                        "user, readable by it alone: the containers' user (compose.yaml runs them as FLIGHTSTACK_UID, "
+                        "default 10001); needs root unless it is you")
     p.add_argument("--overwrite", action="store_true", help="replace existing credentials (every node must restart)")
     p.add_argument("--print-acl", action="store_true",
                    help="print the access-control policy (json) to give a Zenoh router of the deployment")
     return p
+
+
+def _owner(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    uid, _, gid = text.partition(":")
+    if not uid.isdigit() or (gid and not gid.isdigit()):
+        raise security.CredentialsError(f"--uid {text!r} is not UID or UID:GID (numbers, e.g. 10001 or 10001:10001)")
+    return int(uid), int(gid or uid)
 
 
 def _credentials(argv: list[str]) -> int:
@@ -241,11 +255,13 @@ def _credentials(argv: list[str]) -> int:
         print(json.dumps(security.access_control(), indent=2))
         return 0
     try:
-        security.create(args.folder, overwrite=args.overwrite)
+        owner = _owner(args.uid)
+        security.create(args.folder, overwrite=args.overwrite, owner=owner)
     except (security.CredentialsError, OSError) as exc:
         print(f"flightstack credentials: {exc}", file=sys.stderr)
         return 2
-    print(f"credentials for {', '.join(security.IDENTITIES)} in {args.folder}")
+    print(f"credentials for {', '.join(security.IDENTITIES)} in {args.folder}"
+          + (f" (the containers' for uid {owner[0]}, gid {owner[1]})" if owner else ""))
     print(f"use: export FLIGHTSTACK_CREDENTIALS={args.folder.resolve()}")
     return 0
 
@@ -279,6 +295,40 @@ def _plot(argv: list[str]) -> int:
         return 1
     print(out)
     return 0
+
+
+def _report_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="flightstack report",
+        description="Judge a recorded flight as flightstack sitl does (on the simulator's ground truth, else PX4 "
+        "SIH's): write summary.json and flight.png beside its recording.mcap and print the summary. Exit code 0 "
+        "only if the flight met its checks. For flights the launcher did not run (docker compose).")
+    p.add_argument("flight", type=Path, help="a flight folder holding recording.mcap (e.g. flights/latest)")
+    p.add_argument("--vehicle", default="1", help="vehicle id (default 1)")
+    p.add_argument("--controller-exit-code", type=int, metavar="CODE",
+                   help="the controller's exit code, when known (docker compose up --exit-code-from controller)")
+    return p
+
+
+def _report(argv: list[str]) -> int:
+    args = _report_parser().parse_args(argv)
+    from mcap.exceptions import McapError
+
+    from services.cli.sitl import report
+    from services.cli.sitl.analysis import Goals
+
+    folder = args.flight.parent if args.flight.name == "recording.mcap" else args.flight
+    if not (folder / "recording.mcap").is_file():
+        print(f"flightstack report: {folder / 'recording.mcap'} does not exist", file=sys.stderr)
+        return 2
+    try:
+        summary = report.write_report(folder, args.vehicle, args.controller_exit_code, Goals(), stack_code=None)
+    except (ValueError, McapError, OSError) as exc:
+        print(f"flightstack report: {folder / 'recording.mcap'}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    report.print_summary(summary, sys.stdout)
+    print(f"report: {folder / 'summary.json'}  plot: {summary['plot']}")
+    return 0 if summary["passed"] else 1
 
 
 def _layout_parser() -> argparse.ArgumentParser:
@@ -319,6 +369,7 @@ TOOLS = {
     "router": (_router_parser, _router),
     "credentials": (_credentials_parser, _credentials),
     "plot": (_plot_parser, _plot),
+    "report": (_report_parser, _report),
     "layout": (_layout_parser, _layout),
 }
 

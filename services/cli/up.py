@@ -7,6 +7,7 @@ run them as plain processes on one machine (no Docker, no router). Per service, 
 
     x-local:
       skip: true                 # not run locally (e.g. the Zenoh router container)
+      profiles: [sim]            # the profiles that run it locally (Compose's own: ``profiles``)
       observer: true             # starts first and stops last (the recorder sees everything)
       environment: {KEY: value}  # overrides; a null value removes the variable
       command: [...]             # replaces the command (avoid: it leaves Docker's untested)
@@ -104,7 +105,7 @@ def local_services(doc: dict[str, Any], profiles: set[str]) -> list[LocalService
         local = spec.get("x-local") or {}
         if local.get("skip"):
             continue
-        svc_profiles = list(spec.get("profiles") or [])
+        svc_profiles = list(local.get("profiles", spec.get("profiles")) or [])
         if svc_profiles and not profiles.intersection(svc_profiles):
             continue
         raw_cmd = local.get("command", spec.get("command"))
@@ -397,8 +398,15 @@ def parse_env_pairs(pairs: list[str], known: set[str] | None = None) -> dict[str
 
 
 def profiles_of(doc: dict[str, Any]) -> set[str]:
-    """Every profile compose.yaml defines (a service's ``profiles``)."""
-    return {p for spec in doc["services"].values() for p in ((spec or {}).get("profiles") or [])}
+    """Every profile a local run may select: a service's ``profiles`` (or its ``x-local`` ones),
+    and the top-level ``x-local-profiles`` (a profile that only leaves services out)."""
+    found = set(doc.get("x-local-profiles") or [])
+    for spec in doc["services"].values():
+        spec = spec or {}
+        local = spec.get("x-local") or {}
+        if not local.get("skip"):
+            found.update(local.get("profiles", spec.get("profiles")) or [])
+    return found
 
 
 def select(doc: dict[str, Any], profiles: list[str] | None, only: list[str] | None) -> list[LocalService]:
@@ -424,11 +432,31 @@ def with_extra_args(services: list[LocalService], name: str, extra: list[str]) -
     return [dataclasses.replace(s, command=[*s.command, *extra]) if s.name == name else s for s in services]
 
 
+def check_credentials(services: list[LocalService], env: dict[str, str]) -> None:
+    """With FLIGHTSTACK_CREDENTIALS set, every service's files exist and are readable: one line
+    naming the file before anything starts, not a stack of failing services."""
+    from services.runtime import security
+
+    folder = env.get("FLIGHTSTACK_CREDENTIALS")
+    if not folder:
+        return
+    for svc in services:
+        try:
+            security.identity_files(Path(folder), security.identity_for(svc.name))
+        except security.CredentialsError as exc:
+            raise ComposeError(f"service {svc.name}: {exc}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         services = apply_service_args(select(load_compose(args.compose), args.profile, args.only), args.service_args)
         env = parse_env_pairs(args.env, known_env(load_compose(args.compose)))
+    except ComposeError as exc:
+        print(f"flightstack up: {exc}", file=sys.stderr)
+        return 2
+    try:
+        check_credentials(services, {**os.environ, **env})
     except ComposeError as exc:
         print(f"flightstack up: {exc}", file=sys.stderr)
         return 2

@@ -38,6 +38,15 @@ ENV_VAR = "FLIGHTSTACK_PX4_SITL"
 AIRFRAME_SIH_QUADX = 10040
 READY_LINE = "Startup script returned successfully"
 
+# PX4 parameters of the SITL boots of a flight (flightstack sitl, flightstack px4; build folders: a
+# launcher boots PX4 stock).
+# SENS_BAR_AUTOCAL 0: PX4 moves its barometer onto the GNSS altitude once, some seconds after boot
+# (SIH: 0.5-0.7 m). A vehicle in the field flies minutes after boot; a SITL flight arms ~4 s after
+# it, so that step landed in the take-off in 2 of 4 uORB flights here (PX4 uptime 5.2 s, 0.6 s
+# after take-off) and held the height 6 cm off for the flight. The estimator's handling of a
+# recalibration in flight is exercised by its tests and by bench/replay_estimator.py --baro-reset.
+FLIGHT_PARAMS = {"SENS_BAR_AUTOCAL": 0}
+
 
 class Px4SitlError(RuntimeError):
     """PX4 SITL cannot be found, started or stopped; the message says what and why."""
@@ -263,9 +272,13 @@ def _lock_instance(base: Path, instance: int) -> int | None:
     return fd
 
 
-def instance_problem(instance: int) -> str:
-    """Why instance ``instance`` cannot be started now ('' when it can)."""
-    taken = [p for p in bound_ports(instance) if udp_port_taken(p)]
+def instance_problem(instance: int, bridge_listening: bool = False) -> str:
+    """Why instance ``instance`` cannot be started now ('' when it can). ``bridge_listening``: the
+    API link's remote port is the bridge's, already waiting for PX4 (a container deployment)."""
+    ports = bound_ports(instance)
+    if bridge_listening:
+        ports.remove(api_port_remote(instance))
+    taken = [p for p in ports if udp_port_taken(p)]
     if taken:
         return f"UDP port{'s' if len(taken) > 1 else ''} {', '.join(map(str, taken))} already bound"
     return ""
@@ -308,20 +321,22 @@ def _make_bin(install: Path, bin_dir: Path) -> Path:
 
 def start(install: Px4Install, instance: int | None = None, *, base: Path | None = None, wait_s: float = 30.0,
           speed_factor: float = 1.0, params: dict[str, float] | None = None,
-          zenoh: str | None = None, zenoh_publishers: tuple[str, ...] = ()) -> Px4Process:
+          zenoh: str | None = None, zenoh_publishers: tuple[str, ...] = (),
+          bridge_listening: bool = False) -> Px4Process:
     """Boot a fresh PX4 SITL SIH quadrotor on ``instance`` (default: the first free one from 1) and
     wait until its startup script has finished. Raises Px4SitlError with PX4's last log lines when
     it cannot start. ``params``: PX4 parameters set at boot, through the environment
     (``PX4_PARAM_<NAME>``, which PX4's init.d-posix/rcS applies after the airframe's defaults);
     build folders only. ``zenoh``: also start PX4's Zenoh module (uORB topics over Zenoh), a
     zenoh-pico client of the router at that locator (``tcp/HOST:PORT``), once PX4 is up;
-    ``zenoh_publishers``: uORB topics it publishes besides its defaults (build folders only)."""
+    ``zenoh_publishers``: uORB topics it publishes besides its defaults (build folders only).
+    ``bridge_listening``: the API link's remote port may be bound already (by the bridge)."""
     base = (base or default_base_dir()).resolve()
     if instance is None:
         instance = pick_instance(base=base)
     if instance < 0:
         raise Px4SitlError(f"PX4 SITL instance must be >= 0, got {instance}")
-    problem = instance_problem(instance)
+    problem = instance_problem(instance, bridge_listening)
     if problem:
         raise Px4SitlError(f"cannot start PX4 SITL instance {instance}: {problem} "
                            f"(another PX4 on instance {instance}, or another program)")

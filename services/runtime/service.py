@@ -34,7 +34,7 @@ from schemas import keys
 from schemas.codec import DecodeError, decode, encode
 from schemas.keys import Topic
 from schemas.messages import Message, ServiceStatus
-from services.runtime import memory
+from services.runtime import memory, security
 from services.runtime.config import RuntimeConfig
 from services.runtime.log import RateLimitedLog, setup_logging
 
@@ -166,11 +166,27 @@ class Service:
             except zenoh.ZError as exc:
                 if mode != "client":
                     raise
+                refusal = self._credentials_refused()
+                if refusal:
+                    self.log.error("%s: make this node's credentials with the deployment's others "
+                                   "(flightstack credentials DIR, the same DIR for every node)", refusal)
+                    raise SystemExit(2) from None
                 self.log.warning("no router reachable yet, retrying in %.1f s: %s", delay_s, exc)
             if self.stop_event.wait(delay_s):
                 self.log.info("stopped before a router was reachable (%s)", self.exit_reason)
                 raise SystemExit(0)
             delay_s = min(2.0, delay_s * 2)
+
+    def _credentials_refused(self) -> str:
+        """Why the router refuses this node's certificate ("" if it does not, or is not up yet)."""
+        tls = self.config.zenoh.get("transport", {}).get("link", {}).get("tls")
+        if not tls:
+            return ""
+        for endpoint in self.config.zenoh.get("connect", {}).get("endpoints", []):
+            why = security.tls_refusal(endpoint, tls)
+            if why:
+                return why
+        return ""
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         if exc_type is not None and exc_type not in (KeyboardInterrupt, SystemExit):

@@ -35,14 +35,6 @@ from services.runtime import ConfigError, Service, build_config, security
 from services.runtime.config import DEFAULT_PORT_BASE, UORB_PORT_OFFSET
 from services.sim.params import SimParams
 
-# PX4 parameters of the SITL boots this flight starts (build folders; a launcher boots PX4 stock).
-# SENS_BAR_AUTOCAL 0: PX4 moves its barometer onto the GNSS altitude once, some seconds after boot
-# (SIH: 0.5-0.7 m). A vehicle in the field flies minutes after boot; a SITL flight arms ~4 s after
-# it, so that step landed in the take-off in 2 of 4 uORB flights here (PX4 uptime 5.2 s, 0.6 s
-# after take-off) and held the height 6 cm off for the flight. The estimator's handling of a
-# recalibration in flight is exercised by its tests and by bench/replay_estimator.py --baro-reset.
-SITL_PX4_PARAMS = {"SENS_BAR_AUTOCAL": 0}
-
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -265,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         out.write(f"starting PX4 SITL instance {instance} from {install}\n")
         out.flush()
         sih = {px4_sitl.SIH_AIRFRAME_PARAMS[k]: v for k, v in airframe.items()}
-        proc = px4_sitl.start(install, instance, params={**SITL_PX4_PARAMS, **sih})
+        proc = px4_sitl.start(install, instance, params={**px4_sitl.FLIGHT_PARAMS, **sih})
         if install.kind == "launcher":  # a launcher boots PX4 stock: the vehicle is set live
             for name, value in sih.items():
                 px4_sitl.set_param(proc, name, value)
@@ -389,7 +381,7 @@ def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None =
         return 1, None
     try:
         summary = report.write_report(flight_dir, args.vehicle, controller_rc, goals or Goals(),
-                                      stack_code=result.get("code"), px4_link=px4_link,
+                                      stack_code=result.get("code", 1), px4_link=px4_link,
                                       vehicle_truth=vehicle_truth)
     except Exception as exc:  # an unfinished or corrupt MCAP file, most likely
         out.write(f"the recording {flight_dir / 'recording.mcap'} cannot be read: {type(exc).__name__}: {exc}\n")

@@ -97,7 +97,8 @@ def load_flight(path: Path, vehicle: str) -> tuple[Flight, dict[str, int], str]:
 def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, goals: Goals,
                  stack_code: int | None = 0, px4_link: str = "mavlink", vehicle_truth: dict | None = None) -> dict:
     """summary.json and flight.png from the flight folder's recording. ``stack_code`` is the
-    launcher's verdict (0: every service stopped cleanly and the controller succeeded);
+    launcher's verdict (0: every service stopped cleanly and the controller succeeded; None, as
+    ``controller_code``: not known);
     ``px4_link`` how the bridge talked to the autopilot ("mavlink" or "uorb")."""
     mcap_path = flight_dir / "recording.mcap"
     flight, counts, truth_source = load_flight(mcap_path, vehicle)
@@ -109,7 +110,8 @@ def write_report(flight_dir: Path, vehicle: str, controller_code: int | None, go
     summary["stack_exit_code"] = stack_code
     summary["recording"] = {"path": str(mcap_path), "messages_per_key": counts}
     summary["versions"] = _versions()
-    summary["passed"] = bool(summary["passed"] and controller_code == 0 and stack_code == 0)
+    # a code not known (None: a recording judged alone, flightstack report) does not count
+    summary["passed"] = bool(summary["passed"] and controller_code in (0, None) and stack_code in (0, None))
     try:
         plot_flight(flight, flight_dir / "flight.png", title=f"SITL flight {flight_dir.name}")
         summary["plot"] = str(flight_dir / "flight.png")

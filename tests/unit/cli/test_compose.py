@@ -1,5 +1,5 @@
-"""compose.yaml is valid for Docker Compose and is what the launcher runs (no Docker engine here,
-so the file is checked for what can be checked without one)."""
+"""compose.yaml is what the launcher runs and what Docker Compose runs, checked without an engine
+(tests/flight/test_compose.py flies it on a real one)."""
 
 from __future__ import annotations
 
@@ -23,14 +23,14 @@ STACK = ["px4_bridge", "sim", "estimator", "controller", "recorder"]
 
 
 def test_stack_services_exist_with_our_own_authenticated_router():
-    assert set(STACK) | {"zenoh", "px4-sitl"} <= set(DOC["services"])
+    assert set(STACK) | {"zenoh", "report"} <= set(DOC["services"])
     # The router is `flightstack router` in the stack's image: the services' own eclipse-zenoh,
     # with mutual TLS and the access-control policy from the mounted credentials.
     router = DOC["services"]["zenoh"]
     assert router["image"] == DOC["services"]["px4_bridge"]["image"]
     cmd = router["command"]
     assert cmd[:2] == ["flightstack", "router"] and cmd[cmd.index("--credentials") + 1] == "/credentials"
-    assert any(v.endswith(":/credentials:ro") for v in router["volumes"])
+    assert router["volumes"] == ["${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/router:/credentials:ro"]
     proc = subprocess.run([sys.executable, "-m", "services.cli", "router", "--help"], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and all(f in proc.stdout for f in cmd[2:] if f.startswith("--"))
@@ -61,7 +61,9 @@ def test_networks_and_network_modes_are_consistent():
     declared = set(DOC["networks"])
     for name, spec in DOC["services"].items():
         mode = spec.get("network_mode")
-        if mode:
+        if mode == "none":  # the report reads files only
+            assert "networks" not in spec, name
+        elif mode:
             assert "networks" not in spec, f"{name}: network_mode and networks exclude each other"
             target = mode.removeprefix("service:")
             assert target in DOC["services"], f"{name}: network_mode names unknown service {target}"
@@ -83,7 +85,9 @@ def test_containers_use_the_router_with_credentials_and_local_runs_the_mesh(monk
         assert env["FLIGHTSTACK_ZENOH_MODE"] == "client"
         assert env["FLIGHTSTACK_ZENOH_CONNECT"] == "tcp/zenoh:7447"  # made tls/ by the credentials
         assert env["FLIGHTSTACK_CREDENTIALS"] == "/credentials"
-        assert any(v.endswith(":/credentials:ro") for v in spec["volumes"]), name
+        # its own identity's folder alone: never another's key, never ca.key
+        mounts = [v for v in spec["volumes"] if v.endswith(":/credentials:ro")]
+        assert mounts == [f"${{FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}}/{name}:/credentials:ro"], name
         local = spec["x-local"]["environment"]
         assert local["FLIGHTSTACK_ZENOH_MODE"] is None  # removed locally: default peer mesh
     # locally the credentials are the caller's (or none): never the container's path
@@ -95,18 +99,64 @@ def test_containers_use_the_router_with_credentials_and_local_runs_the_mesh(monk
         "/etc/fs/creds"}
 
 
-def test_profiles_swap_sim_for_real_px4():
+def test_compose_runs_the_sim_by_default_and_the_px4_file_puts_real_px4_in_its_place():
+    assert "profiles" not in DOC["services"]["sim"]  # docker compose up flies the sim
+    assert DOC["services"]["sim"]["x-local"]["profiles"] == ["sim"]  # locally: --profile px4 leaves it out
     sim = [s.name for s in launcher.local_services(DOC, {"sim"})]
     px4 = [s.name for s in launcher.local_services(DOC, {"px4"})]
-    assert "sim" in sim and "sim" not in px4
-    assert DOC["services"]["px4-sitl"]["profiles"] == ["px4"]
-    assert (ROOT / "docker/px4-sitl/Dockerfile").is_file()
+    assert "sim" in sim and "sim" not in px4 and set(sim) - {"sim"} == set(px4)
+    over = yaml.safe_load((ROOT / "compose.px4.yaml").read_text())
+    assert set(over["services"]) == {"sim"}
+    cmd = over["services"]["sim"]["command"]
+    assert cmd[:2] == ["flightstack", "px4"] and cmd[cmd.index("--px4-sitl") + 1] == "/px4"
+    # the user's own build, read-only; unset, Compose stops with this message before anything runs
+    (mount,) = over["services"]["sim"]["volumes"]
+    assert mount.startswith("${FLIGHTSTACK_PX4_SITL:?set FLIGHTSTACK_PX4_SITL") and mount.endswith(":/px4:ro")
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "px4", "--help"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and all(f in proc.stdout for f in cmd[2:] if f.startswith("--"))
+    assert (ROOT / "docker/px4-sitl/Dockerfile").is_file()  # a PX4 SITL build from source
 
 
-def test_dockerfile_is_slim_pinned_non_root_and_caches_dependencies():
+def test_the_file_is_in_the_subset_both_composes_run():
+    # Debian's docker-compose 1.29 refuses a top-level name; profiles, x- extensions and
+    # interpolation defaults are in both
+    assert set(DOC) - {"services", "networks", "volumes"} == {k for k in DOC if k.startswith("x-")}
+    for name, spec in DOC["services"].items():
+        assert "secrets" not in spec and "develop" not in spec, name
+        build = spec.get("build") or {}
+        assert set(build) <= {"context", "args", "dockerfile"}, name
+
+
+def test_containers_run_as_the_images_user_unless_told_and_the_report_reads_the_flights():
+    uid = re.search(r"useradd .*--uid (\d+)", (ROOT / "Dockerfile").read_text()).group(1)
+    for name, spec in DOC["services"].items():
+        assert spec["user"] == f"${{FLIGHTSTACK_UID:-{uid}}}:${{FLIGHTSTACK_GID:-{uid}}}", name
+    report = DOC["services"]["report"]
+    assert report["profiles"] == ["tools"] and report["x-local"]["skip"]  # only `docker compose run report`
+    assert report["command"][:2] == ["flightstack", "report"]
+    flights = "${FLIGHTSTACK_FLIGHTS_DIR:-./flights}:/app/flights"
+    assert flights in report["volumes"] and flights in DOC["services"]["recorder"]["volumes"]
+
+
+def test_dockerfile_builds_non_root_from_a_given_base_and_the_local_wheelhouse_only():
     text = (ROOT / "Dockerfile").read_text()
-    base = re.search(r"^FROM (\S+)", text, re.M).group(1)
-    assert re.fullmatch(r"python:3\.11\.\d+-slim-\w+", base), base
+    assert re.search(r"^ARG BASE_IMAGE=python:3\.11-slim-bookworm$", text, re.M)
+    assert re.search(r"^FROM \$\{BASE_IMAGE\}$", text, re.M)
     assert re.search(r"^USER (?!root)\S+", text, re.M)
-    # The dependency layer is built from pyproject.toml before the code is copied.
-    assert text.index("COPY pyproject.toml") < text.index("COPY services")
+    # every pip install is from the wheelhouse, never an index
+    installs = re.findall(r"pip install[^\n&]*", text)
+    assert installs and all("--no-index" in i for i in installs), installs
+    # the dependency layer comes before the code, so it stays cached while the code changes
+    assert text.index("COPY docker/wheels/") < text.index("COPY services")
+    assert DOC["services"]["px4_bridge"]["build"]["args"]["BASE_IMAGE"] == (
+        "${FLIGHTSTACK_BASE_IMAGE:-python:3.11-slim-bookworm}")
+
+
+def test_dockerignore_sends_only_what_the_image_needs():
+    lines = [ln.strip() for ln in (ROOT / ".dockerignore").read_text().splitlines()
+             if ln.strip() and not ln.startswith("#")]
+    assert lines[0] == "*"  # everything out, then only these back in
+    allowed = {ln[1:].rstrip("/") for ln in lines if ln.startswith("!")}
+    assert allowed == {"pyproject.toml", "README.md", "schemas", "services", "harness", "docker/wheels"}
+    assert "**/__pycache__" in lines

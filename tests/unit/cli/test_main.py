@@ -97,3 +97,21 @@ def test_keys_refuses_a_vehicle_id_that_is_not_a_key_segment(capsys):
         tools.main("keys", ["--vehicle", "a/b"])
     assert exc.value.code == 2
     assert "must match" in capsys.readouterr().err
+
+
+def test_px4_without_a_build_or_with_a_bad_param_is_one_line_and_exit_2(monkeypatch, capsys):
+    from services.cli import px4
+    from services.px4 import sitl as px4_sitl
+
+    monkeypatch.delenv(px4_sitl.ENV_VAR, raising=False)
+    assert px4.main([]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"no PX4 SITL given: pass --px4-sitl PATH or set {px4_sitl.ENV_VAR}" in err
+    assert px4.main(["--param", "SIH_MASS=heavy"]) == 2
+    assert "--param 'SIH_MASS=heavy' is not NAME=VALUE" in capsys.readouterr().err
+    assert px4._params(["SIH_MASS=1.4", "SIH_T_MAX=8"]) == {"SIH_MASS": 1.4, "SIH_T_MAX": 8.0}
+
+
+def test_report_of_a_folder_without_a_recording_is_exit_2(tmp_path, capsys):
+    assert tools.main("report", [str(tmp_path)]) == 2
+    assert f"{tmp_path / 'recording.mcap'} does not exist" in capsys.readouterr().err

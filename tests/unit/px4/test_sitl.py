@@ -156,6 +156,17 @@ def test_the_shared_remote_port_makes_every_instance_above_9_unusable(tmp_path):
     assert str(e.value) == f"no free PX4 SITL instance in {FAR}..{FAR + 1} (their UDP ports are all bound)"
 
 
+def test_a_bridge_already_listening_on_the_remote_port_is_no_obstacle_when_expected():
+    # a container deployment starts the bridge before PX4 (flightstack px4): 14540+N is its
+    _need_free(FAR)
+    with ExitStack() as stack:
+        _bind(stack, px4_sitl.api_port_remote(FAR))
+        assert instance_problem(FAR) == f"UDP port {px4_sitl.api_port_remote(FAR)} already bound"
+        assert instance_problem(FAR, bridge_listening=True) == ""
+        _bind(stack, px4_sitl.api_port_px4(FAR))  # but PX4's own ports must be free
+        assert instance_problem(FAR, bridge_listening=True) == f"UDP port {px4_sitl.api_port_px4(FAR)} already bound"
+
+
 def test_an_instance_another_process_is_starting_is_skipped(tmp_path):
     _need_free(FAR, FAR + 1)
     fd = px4_sitl._lock_instance(tmp_path, FAR)  # as start() holds it while PX4 runs

@@ -16,20 +16,114 @@ from services.px4_bridge import commands
 from services.runtime import ConfigError, build_config, security
 
 
-def test_credentials_give_each_identity_its_own_certificate_and_private_key(tmp_path):
+def test_credentials_give_each_identity_a_folder_with_the_ca_and_its_own_certificate_and_key(tmp_path):
     from cryptography import x509
 
     folder = security.create(tmp_path / "c")
     ca = x509.load_pem_x509_certificate((folder / "ca.pem").read_bytes())
     for name in security.IDENTITIES:
-        cert = x509.load_pem_x509_certificate((folder / f"{name}.pem").read_bytes())
+        own = folder / name
+        # all a host or container of that identity needs, and nothing else (never ca.key)
+        assert sorted(p.name for p in own.iterdir()) == sorted(["ca.pem", f"{name}.pem", f"{name}.key"])
+        assert (own / "ca.pem").read_bytes() == (folder / "ca.pem").read_bytes()
+        cert = x509.load_pem_x509_certificate((own / f"{name}.pem").read_bytes())
         assert cert.subject.rfc4514_string() == f"CN={name}"
         assert cert.issuer == ca.subject
         cert.verify_directly_issued_by(ca)  # raises if not signed by the CA
-        assert stat.S_IMODE(os.stat(folder / f"{name}.key").st_mode) == 0o600
+        assert stat.S_IMODE(os.stat(own / f"{name}.key").st_mode) == 0o600
+        assert stat.S_IMODE(os.stat(own).st_mode) == 0o700
+        # found from the deployment's folder and from the identity's own (a container's mount)
+        assert security.identity_files(folder, name) == security.identity_files(own, name)
     assert stat.S_IMODE(os.stat(folder / "ca.key").st_mode) == 0o600
+    assert stat.S_IMODE(os.stat(folder).st_mode) == 0o700
     with pytest.raises(security.CredentialsError, match="in use"):
         security.create(folder)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="giving files to another user needs root")
+def test_uid_gives_the_containers_folders_to_their_user_and_keeps_the_people_s(tmp_path):
+    folder = security.create(tmp_path / "c", owner=(10001, 10002))
+    for name in security.CONTAINER_IDENTITIES:
+        for path in (folder / name, *(folder / name).iterdir()):
+            assert (path.stat().st_uid, path.stat().st_gid) == (10001, 10002), path
+    for name in ("operator", "observer"):  # a person's and a tool's keys stay the creator's
+        assert (folder / name / f"{name}.key").stat().st_uid == os.geteuid()
+    assert (folder / "ca.key").stat().st_uid == os.geteuid()
+
+
+def test_uid_of_someone_else_without_root_is_refused_with_the_ways_out(tmp_path, monkeypatch):
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    with pytest.raises(security.CredentialsError,
+                       match=r"cannot give the keys to uid 10001: only root.*FLIGHTSTACK_UID=1000"):
+        security.create(tmp_path / "c", owner=(10001, 10001))
+    assert not (tmp_path / "c").exists()  # nothing half made
+
+
+def test_unreadable_or_broken_credentials_name_the_file(tmp_path):
+    folder = security.create(tmp_path / "c", identities=("estimator",))
+    own = folder / "estimator"
+    (own / "estimator.key").write_text("not a key")
+    with pytest.raises(security.CredentialsError,
+                       match=r"estimator\.key is not a PEM file \(estimator's private key\)"):
+        security.identity_files(folder, "estimator")
+    (own / "estimator.key").unlink()
+    (own / "estimator.key").mkdir()  # what a bind mount of a missing file leaves
+    with pytest.raises(security.CredentialsError, match=r"estimator\.key is a folder, not estimator's private key"):
+        security.identity_files(own, "estimator")
+    with pytest.raises(security.CredentialsError, match=r"credentials folder .*nothing does not exist: make them"):
+        security.identity_files(tmp_path / "nothing", "estimator")
+
+
+def test_a_router_of_another_deployment_is_told_apart_from_one_not_up_yet(tmp_path):
+    """Zenoh says "unable to connect" for both; the handshake with our CA tells them apart."""
+    import socket
+    import ssl
+    import threading
+
+    ours = security.create(tmp_path / "ours", identities=("estimator", "router"))
+    theirs = security.create(tmp_path / "theirs", identities=("estimator", "router"))
+    tls = security.zenoh_tls(ours, "estimator")
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+    endpoint = f"tls/127.0.0.1:{port}"
+    listener.close()
+    assert security.tls_refusal(endpoint, tls) == ""  # nothing listens: not up yet, keep waiting
+
+    def serve(folder, accepted: list) -> socket.socket:
+        ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+        ca, cert, key = security.identity_files(folder, "router")
+        ctx.load_cert_chain(cert, key)
+        ctx.load_verify_locations(ca)
+        ctx.verify_mode = ssl.CERT_REQUIRED
+        srv = socket.create_server(("127.0.0.1", 0))
+
+        def loop():
+            while True:
+                try:
+                    conn, _ = srv.accept()
+                except OSError:
+                    return
+                try:
+                    with ctx.wrap_socket(conn, server_side=True) as link:
+                        accepted.append(link.getpeercert()["subject"])
+                        link.recv(1)
+                except (OSError, ssl.SSLError):
+                    pass
+
+        threading.Thread(target=loop, daemon=True).start()
+        return srv
+
+    for folder, verdict in ((ours, ""), (theirs, "another deployment")):
+        accepted: list = []
+        srv = serve(folder, accepted)
+        try:
+            why = security.tls_refusal(f"tls/127.0.0.1:{srv.getsockname()[1]}", tls, timeout_s=2.0)
+        finally:
+            srv.close()
+        assert (verdict in why) if verdict else why == "", why
+    # a plain tcp/ endpoint is not ours to judge
+    assert security.tls_refusal("tcp/127.0.0.1:1", tls) == ""
 
 
 def test_every_key_of_the_table_has_an_owner_in_the_policy():
@@ -56,7 +150,8 @@ def test_a_session_opens_with_the_policy_and_the_certificates(tmp_path):
 
 def test_credentials_errors_name_what_is_missing(tmp_path):
     folder = security.create(tmp_path / "c", identities=("controller", "operator"))
-    with pytest.raises(ConfigError, match="no certificate for identity 'estimator'"):
+    with pytest.raises(ConfigError,
+                       match=r"no certificate for identity 'estimator' in .* \(it has: controller, operator\)"):
         build_config("estimator", env={"FLIGHTSTACK_CREDENTIALS": str(folder)})
     with pytest.raises(ConfigError, match=r"holds no ca\.pem"):
         build_config("controller", env={"FLIGHTSTACK_CREDENTIALS": str(tmp_path)})
