@@ -50,6 +50,7 @@ from schemas.messages import ServiceStatus  # noqa: E402
 from services.runtime import (  # noqa: E402
     Service,
     build_config,
+    lifeline,
     security,
 )
 
@@ -264,7 +265,8 @@ def fly(rate_hz: float, hold_s: float, rt_priority: int, out: Path, creds: Path)
     with Service("bench", observer, install_signal_handlers=False) as c:
         sub = c.session.declare_subscriber(keys.health_key("1", "*"), health)  # kept: undeclared when dropped
         log = (out / "sitl.log").open("w")
-        proc = subprocess.run(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT, timeout=300)
+        proc = subprocess.run(cmd, cwd=ROOT, env=lifeline.child_env(env), stdout=log, stderr=subprocess.STDOUT,
+                              timeout=300)
         log.close()
         sub.undeclare()
     summary = json.loads((out / "flight" / "summary.json").read_text())

@@ -34,6 +34,7 @@ import msgspec
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from schemas import names
 from services.px4.sitl import pick_instance
+from services.runtime import lifeline
 
 SERVICES = names.SERVICES
 GOAL_RSS_GROWTH_MB = 5.0
@@ -136,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
            "--service-args", f"controller=--mission {mission}"]
     log = (out / "sitl.out").open("w")
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
+                            env=lifeline.child_env(dict(os.environ)))  # a killed bench leaves no flight behind
     samples: dict[str, list[tuple[float, float]]] = {}
     hover_t: list[float] = []
 

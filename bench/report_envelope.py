@@ -38,6 +38,7 @@ from harness.simflight import BatchFlight, wait_boot  # noqa: E402
 from services.cli.sitl import analysis  # noqa: E402
 from services.cli.sitl.analysis import Goals  # noqa: E402
 from services.controller.mission import mission_from_dict  # noqa: E402
+from services.runtime import lifeline  # noqa: E402
 from services.sim.params import G, SimParams  # noqa: E402
 
 DEFAULT = SimParams()
@@ -155,7 +156,8 @@ def fly_px4(v: dict, px4: str, out: Path, timeout_s: float) -> dict:
            str(timeout_s), "--mission", "quality"]
     for k, val in airframe.items():
         cmd += ["--airframe", f"{k}={val:.6g}"]
-    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=3 * timeout_s + 120)
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=3 * timeout_s + 120,
+                       env=lifeline.child_env(dict(os.environ)))  # a killed bench leaves no flight behind
     try:
         s = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError):

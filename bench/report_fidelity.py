@@ -43,6 +43,7 @@ ROOT = Path(__file__).resolve().parent.parent
 from schemas import keys  # noqa: E402
 from services.px4 import sitl as px4_sitl  # noqa: E402
 from services.recorder.mcap_sink import read_mcap  # noqa: E402
+from services.runtime import lifeline  # noqa: E402
 from services.sim.ekf2_model import EKF2_SIH_REFERENCE, local_position_error_stats  # noqa: E402
 
 NOISE_TOL = 0.25
@@ -63,7 +64,8 @@ def fly(out: Path, seed: int, px4: str | None, port_base: int) -> Path:
         cmd += ["--px4-sitl", px4, "--no-px4-hold"]
     print(f"flying {'real PX4 SITL' if px4 else 'the sim'} -> {out}", file=sys.stderr, flush=True)
     with open(out.parent / f"{out.name}.log", "w") as log:
-        subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, timeout=420, check=False)
+        subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, timeout=420, check=False,
+                       env=lifeline.child_env(dict(os.environ)))  # a killed bench leaves no flight behind
     if not (out / "summary.json").exists():
         raise SystemExit(f"report_fidelity: the flight into {out} wrote no summary.json; "
                          f"see {out.parent / out.name}.log")

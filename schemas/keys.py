@@ -61,11 +61,15 @@ ATTITUDE_SETPOINT = Topic("attitude_setpoint", "cmd/attitude_setpoint", m.Attitu
                           (BRIDGE, ESTIMATOR), "50-250 Hz")
 POSITION_SETPOINT = Topic("position_setpoint", "cmd/position_setpoint", m.PositionSetpoint, (CONTROLLER,),
                           (BRIDGE,), "50 Hz")
+# one command key per asking identity, which the access control gives to that identity alone: the
+# key a request came on is who asked, as the mesh authenticated it (services/px4_bridge/commands.py)
 VEHICLE_COMMAND = Topic("vehicle_command", "cmd/vehicle_command", m.VehicleCommandRequest, (BRIDGE,),
-                        (CONTROLLER, OPERATOR), "on demand", kind="query", reply=m.VehicleCommandResult)
+                        (CONTROLLER,), "on demand", kind="query", reply=m.VehicleCommandResult,
+                        note="the controller's commands")
 OPERATOR_COMMAND = Topic("operator_command", "cmd/operator_command", m.VehicleCommandRequest, (BRIDGE,),
                          (OPERATOR,), "on demand", kind="query", reply=m.VehicleCommandResult,
-                         note="the only way to a dangerous command (a forced disarm in the air)")
+                         note="the operator's: the only way to a dangerous command (forced arm or disarm in the "
+                              "air, a safety parameter)")
 ESTIMATOR_STATE = Topic("estimator_state", "estimator/state", m.EstimatorState, (ESTIMATOR,), (CONTROLLER,),
                         "IMU rate (250 Hz)")
 ESTIMATOR_COVARIANCE = Topic("estimator_covariance", "estimator/covariance", m.EstimatorCovariance, (ESTIMATOR,),

@@ -11,6 +11,7 @@ import importlib
 import sys
 
 from schemas import names
+from services.runtime import lifeline
 
 # sub-command -> module with ``main(argv) -> int``, and a one-line summary; a service's module is
 # services.<name>.app for each of schemas.names.SERVICES
@@ -62,6 +63,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    lifeline.hold_to_parent()  # started by a launcher: stop when it dies
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         _parser().print_help()

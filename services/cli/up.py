@@ -36,6 +36,8 @@ from typing import IO, Any
 
 import yaml
 
+from services.runtime import lifeline
+
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_COMPOSE = ROOT / "compose.yaml"
 COLORS = ["36", "33", "35", "32", "34", "31", "96", "93"]
@@ -194,6 +196,7 @@ class Launcher:
             else:
                 env[k] = _interpolate(v, env)
         env.update(self.env_overrides)
+        env = lifeline.child_env(env)  # it stops when this launcher dies, even by SIGKILL
         env["PYTHONUNBUFFERED"] = "1"
         env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
         return env
@@ -460,13 +463,22 @@ def main(argv: list[str] | None = None) -> int:
     except ComposeError as exc:
         print(f"flightstack up: {exc}", file=sys.stderr)
         return 2
+    if not args.list and not {**os.environ, **env}.get("FLIGHTSTACK_ZENOH_LISTEN"):
+        from services.runtime import ports
+
+        base_raw = {**os.environ, **env}.get("FLIGHTSTACK_ZENOH_PORT_BASE")
+        conflict = ports.mesh_conflict(int(base_raw) if base_raw and base_raw.isdigit() else None,
+                                       [s.name for s in services])
+        if conflict:
+            print(f"flightstack up: {conflict}", file=sys.stderr)
+            return 2
     if args.list:
         for s in sorted(services, key=lambda s: not s.observer):  # start order
             print(f"{s.name:<12} {' '.join(s.command)}")
         return 0
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # a closed terminal stops it too
+        signal.signal(sig, lambda *_: stop.set())
     launcher = Launcher(services, env, exit_code_from=args.exit_code_from)
     try:
         launcher.start()

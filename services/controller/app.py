@@ -242,7 +242,16 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"controller: configuration error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    result = _run(conf, None, None)
+    try:
+        result = _run(conf, None, None)
+    except SystemExit as exc:
+        # stopped before the mesh was reachable (the runtime's clean stop, exit 0): for the
+        # controller that is a mission not flown, which its exit code must say (compose's
+        # --exit-code-from controller reports it as the deployment's)
+        if exc.code in (0, None):
+            print("controller: stopped before the mission could start", file=sys.stderr)
+            return EXIT_MISSION_FAILED
+        raise
     return 0 if result.success else EXIT_MISSION_FAILED
 
 

@@ -8,8 +8,11 @@ it sent:
   stream is forwarded and the vehicle is held by us);
 - in flight, :meth:`SetpointWatch.problem` says why our setpoints are not reaching the vehicle
   over the last ``window_s``: most of them refused (stale or from the future: the hosts' clocks;
-  another source holding the vehicle), or most never heard (the mesh does not let this identity
-  publish setpoints). "" when they are fine, or with a bridge that does not report sources.
+  another source holding the vehicle), most never heard (the mesh does not let this identity
+  publish setpoints), or more counted under our name than we sent: someone else speaks as us (on
+  an open mesh a source's name is the sender's word; on a secured one only the controller's
+  identity may publish setpoints at all). "" when they are fine, or with a bridge that does not
+  report sources. The sequencer answers a problem in flight with FAILSAFE: PX4 lands.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from schemas.messages import SetpointSourceStats, VehicleStatus
 
 CONFIRM_GRACE_S = 1.0  # a status or two on its way after the stream starts
 FRESH_S = 0.5  # our source counts as live in the status while its last setpoint is this young
+IMPERSONATION_MARGIN = 10  # setpoints under our name beyond what we sent, before we call it another sender
 
 
 def _clock_hint(why: str, stats: SetpointSourceStats | None) -> str:
@@ -64,6 +68,13 @@ class SetpointWatch:
         if len(books) < 2 or status is None or status.setpoint_sources is None:
             return ""
         t1, sent1, fwd1, rej1 = books[-1]
+        # each setpoint we send is forwarded or refused once at most, and the bridge's counts for our
+        # source started with us: more under our name, ever, than we sent is another sender speaking
+        # as us (an open mesh lets anyone name any source). Totals, not the window: a status delayed
+        # by the link cannot make them look more than we sent.
+        if fwd1 + rej1 > sent1 + IMPERSONATION_MARGIN:
+            return (f"someone else sends setpoints as {self.source!r}: the bridge counted {fwd1 + rej1} under our "
+                    f"name ({fwd1} forwarded), we sent {sent1}")
         # the newest book at least window_s older than the last (books are in time order)
         old = next((b for b in reversed(books) if t1 - b[0] >= self.window_s), None)
         if old is None:

@@ -34,6 +34,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from services.runtime import lifeline
+
 ENV_VAR = "FLIGHTSTACK_PX4_SITL"
 AIRFRAME_SIH_QUADX = 10040
 READY_LINE = "Startup script returned successfully"
@@ -380,8 +382,9 @@ def _start_build(install: Px4Install, instance: int, base: Path, wait_s: float, 
                PX4_SIM_SPEED_FACTOR=f"{speed_factor:g}", HEADLESS="1")
     for name, value in params.items():
         env[f"PX4_PARAM_{name}"] = f"{value:g}"
-    cmd = [str(px4), "-d", "-i", str(instance), "-w", str(rootfs), "-s", "etc/init.d-posix/rcS",
-           str(install.path / "etc")]
+    # tied to this process: PX4 stops when whoever started it dies (services/runtime/lifeline.py)
+    cmd = lifeline.tied_argv([str(px4), "-d", "-i", str(instance), "-w", str(rootfs), "-s", "etc/init.d-posix/rcS",
+                              str(install.path / "etc")])
     with open(log_path, "wb") as log:
         try:
             popen = subprocess.Popen(cmd, cwd=install.path, env=env, stdin=subprocess.DEVNULL, stdout=log,
@@ -389,7 +392,11 @@ def _start_build(install: Px4Install, instance: int, base: Path, wait_s: float, 
         except OSError as exc:
             raise Px4SitlError(f"cannot run {install.path / 'bin' / 'px4'}: {exc}") from None
     proc = Px4Process(install, instance, popen.pid, log_path, workdir, time.monotonic(), _popen=popen)
-    _wait_ready(proc, wait_s)
+    try:
+        _wait_ready(proc, wait_s)
+    except BaseException:  # interrupted while booting: no PX4 left behind
+        proc.stop()
+        raise
     return proc
 
 

@@ -433,21 +433,48 @@ def request_expired(pub_us: int, timeout_s: float, now_us: int) -> str:
     return ""
 
 
-# the two command keys a request can come on (the mesh's access control says who may ask each)
+# the two command keys a request can come on; the mesh's access control gives each to one identity,
+# so the key is who asked (authenticated on a secured mesh; the sender's claim on an open one)
 CONTROLLER_KEY = keys.VEHICLE_COMMAND.name
 OPERATOR_KEY = keys.OPERATOR_COMMAND.name
+ASKER: dict[str, str] = {t.name: t.readers[0] for t in (keys.VEHICLE_COMMAND, keys.OPERATOR_COMMAND)}
+assert all(len(t.readers) == 1 for t in (keys.VEHICLE_COMMAND, keys.OPERATOR_COMMAND)), "one asker per command key"
+
+# Parameters that switch a failsafe or a safety check off or change what it does: only an operator
+# sets them. PX4: src/modules/commander/commander_params.c (COM_*), src/modules/navigator/
+# navigator_params.c and geofence_params.c (NAV_*, GF_*), src/modules/commander/
+# commander_params.c's circuit breakers (CBRK_*: every one disables a check).
+SAFETY_PARAMS = frozenset({
+    "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DL_LOSS_T", "COM_RC_LOSS_T", "COM_RCL_EXCEPT", "COM_DISARM_LAND",
+    "COM_DISARM_PRFLT", "COM_LOW_BAT_ACT", "COM_ARM_WO_GPS", "COM_FAIL_ACT_T", "COM_POSCTL_NAVL",
+    "NAV_DLL_ACT", "NAV_RCL_ACT", "GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "BAT_CRIT_THR", "BAT_EMERGEN_THR",
+})
 
 
-def authorise(command: str, *, force: bool, in_air: bool, asked_on: str, armed: bool, landed_state: int) -> str:
+def is_safety_param(name: object) -> bool:
+    return isinstance(name, str) and (name.upper() in SAFETY_PARAMS or name.upper().startswith("CBRK_"))
+
+
+def authorise(command: str, *, force: bool, in_air: bool, asked_on: str, armed: bool, landed_state: int,
+              param_name: object = None) -> str:
     """Who may ask what: a refusal reason, or "" when the request may go to PX4.
 
-    A forced disarm skips PX4's own "not landed" check (commander: ARM_FORCE_MAGIC), so while
-    PX4 does not say ON_GROUND (an unknown landed state counts as airborne) the vehicle would fall:
-    only an operator asks that, on the operator key (the mesh's access control lets only the
-    operator identity query it), with ``in_air`` set as the explicit "I know it falls"."""
+    Only an operator, on the operator key (the mesh's access control lets only the operator
+    identity query it), asks what skips or weakens a safety check: a forced arm (PX4's pre-flight
+    checks skipped: commander ARM_FORCE_MAGIC), a safety parameter set (SAFETY_PARAMS: COM_OF_LOSS_T
+    0 turns the offboard-loss failsafe off), and a forced disarm while PX4 does not say ON_GROUND
+    (an unknown landed state counts as airborne), which drops the vehicle: that one also needs
+    ``in_air``, the explicit "I know it falls". (Flight termination is no command of ours.)"""
     if in_air and asked_on != OPERATOR_KEY:
         return "in_air is an operator's flag: ask on the operator command key (flightstack cmd)"
-    disarm = isinstance(command, str) and command.strip().lower() == "disarm"
+    name = command.strip().lower() if isinstance(command, str) else ""
+    if asked_on != OPERATOR_KEY:
+        if name == "arm" and force:
+            return "a forced arm skips PX4's pre-flight checks: only an operator may ask (refused)"
+        if name == "set_param" and is_safety_param(param_name):
+            return (f"{str(param_name).upper()} is a safety parameter (a failsafe or a check): only an operator may "
+                    "set it (refused)")
+    disarm = name == "disarm"
     airborne = landed_state != mav.MAV_LANDED_STATE_ON_GROUND
     if disarm and force and armed and airborne:
         if asked_on != OPERATOR_KEY:

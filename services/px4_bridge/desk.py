@@ -1,7 +1,8 @@
 """The command desk: one vehicle command request in, PX4's final verdict out.
 
-In order: who may ask for what (``commands.authorise``: a forced disarm or flight termination in
-the air only from an operator), the request planned into a MAVLink transaction
+In order: who asked (the command key's one identity), who may ask for what
+(``commands.authorise``: a forced arm, a safety parameter, a forced disarm in the air only from an
+operator), the request planned into a MAVLink transaction
 (``commands.plan_request``), refused if it waited too long on the mesh or the link is down, then
 run through the scheduler (``run``: one transaction per command, BUSY rules) and answered with
 PX4's acks and reason texts. Every answer is logged with who asked. No sockets, no Zenoh and no
@@ -39,13 +40,19 @@ class CommandDesk:
         t0 = self._mono_s()
         stats = self._stats
         stats["commands"] += 1
-        # who asked: the key is what the mesh authenticates (only the controller and an operator may
-        # query the controller key, only an operator the operator key); the requester is its own word
-        asker = {"asked_on": asked_on, "requester": req.requester or "?", "mesh": self._mesh}
+        # who asked: the key's one asker, which the mesh authenticates (each command key is one
+        # identity's alone); on an open mesh that is only the sender's claim, and the log says so.
+        # The request's own ``requester`` is the sender's word: logged beside it, never trusted.
+        identity = commands.ASKER.get(asked_on, "?")
+        asker = {"requester": identity if self._mesh == "authenticated" else f"{identity} (unauthenticated)",
+                 "asked_on": asked_on, "declared": req.requester or "", "mesh": self._mesh}
+        stats[f"commands_from_{identity}"] = stats.get(f"commands_from_{identity}", 0) + 1
         refusal = commands.authorise(req.command, force=req.force, in_air=req.in_air, asked_on=asked_on,
-                                     armed=self._vehicle.armed, landed_state=self._vehicle.landed_state)
+                                     armed=self._vehicle.armed, landed_state=self._vehicle.landed_state,
+                                     param_name=req.param_name)
         if refusal:
             stats["commands_unauthorised"] += 1
+            stats[f"commands_refused_{identity}"] = stats.get(f"commands_refused_{identity}", 0) + 1
             self._log.warning("command %s refused: %s", req.command, refusal, extra={"fields": asker})
             return VehicleCommandResult(t_us=self._wall_us(), command=str(req.command), ok=False,
                                         result_name="UNAUTHORISED", message=refusal)
@@ -54,17 +61,18 @@ class CommandDesk:
             timeout_s=req.timeout_s, attempts=self._attempts, confirm=self._confirm, param_types=self._param_types,
         )
         if plan.spec is None:
-            self._log.warning("command refused: %s", plan.error)
+            self._log.warning("command refused: %s", plan.error, extra={"fields": asker})
             return VehicleCommandResult(t_us=self._wall_us(), command=str(req.command), ok=False, message=plan.error)
         spec = plan.spec
         expired = commands.request_expired(req.pub_us, spec.timeout_s, self._wall_us())
         if expired:
             stats["commands_expired"] += 1
-            self._log.warning("command refused: %s: %s", spec.what, expired)
+            self._log.warning("command refused: %s: %s", spec.what, expired, extra={"fields": asker})
             return VehicleCommandResult(t_us=self._wall_us(), command=req.command, ok=False, result_name="EXPIRED",
                                         message=f"{spec.what} not sent: {expired}")
         down = self._link_down()
         if down:
+            self._log.warning("command refused: %s: link to PX4 is down (%s)", spec.what, down, extra={"fields": asker})
             return VehicleCommandResult(t_us=self._wall_us(), command=req.command, ok=False,
                                         message=f"link to PX4 is down ({down}); {spec.what} not sent")
         out = self._run(spec, t0)

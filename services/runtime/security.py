@@ -52,8 +52,9 @@ VALID_DAYS = 365
 _NAME_RE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 
 # Which identity owns each key (may publish on it; for a query key: may answer it), and who may
-# ask each command queryable, from the key table (schemas/keys.py). Only the operator key can
-# carry a dangerous command (a forced disarm in the air), so the bridge knows an operator asked.
+# ask each command queryable, from the key table (schemas/keys.py): one identity per command key,
+# so the key a command came on is who asked (the bridge logs and counts it so), and only the
+# operator's key carries a dangerous command (services/px4_bridge/commands.py authorise).
 OWNERS: dict[str, tuple[str, ...]] = {t.name: t.owners for t in keys.TOPICS if t is not keys.SERVICE_STATUS}
 COMMAND_ASKERS: dict[str, tuple[str, ...]] = {t.name: t.readers for t in keys.TOPICS if t.kind == "query"}
 

@@ -34,7 +34,7 @@ from schemas import keys
 from schemas.codec import DecodeError, decode, encode
 from schemas.keys import Topic
 from schemas.messages import Message, ServiceStatus
-from services.runtime import memory, security
+from services.runtime import lifeline, memory, security
 from services.runtime.config import RuntimeConfig
 from services.runtime.log import RateLimitedLog, setup_logging
 
@@ -115,8 +115,9 @@ class Service:
     def __enter__(self) -> Service:
         self.mmap_fixed = memory.fix_mmap_threshold()  # before the session's buffers: see memory.py
         if self._install_signals and threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGTERM, self._on_signal)
-            signal.signal(signal.SIGINT, self._on_signal)
+            for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+                signal.signal(sig, self._on_signal)
+            lifeline.hold_to_parent()  # started by a launcher: a controlled stop when it dies
         if self.config.identity:
             # Zenoh's own word on every link it refuses (no certificate, one of another CA, not TLS)
             zenoh.init_log_from_env_or("zenoh_link_tls::unicast=warn")

@@ -131,15 +131,22 @@ def test_an_attacker_on_the_mesh_gets_nothing_through_to_the_vehicle(tmp_path):
     # the operator is heard, and told why not
     (refusal,) = seen["operator_replies"]
     assert not refusal.ok and refusal.result_name == "UNAUTHORISED" and "--in-air" in refusal.message
-    (refusal,) = seen["operator_on_controller_key"]
-    assert not refusal.ok and "only an operator" in refusal.message
+    # the controller's command key is the controller's alone: the operator's query is not even delivered
+    assert seen["operator_on_controller_key"] == [], seen["operator_on_controller_key"]
     # the denials are visible: each service's log has Zenoh's refusal of the stranger's links ...
     stack_log = (out / "stack.log").read_text()
     assert "peer sent no certificates" in stack_log and "InvalidContentType" in stack_log, "no TLS refusal logged"
     # ... and the bridge counts the refused commands
     rec = read_mcap(out / "recording.mcap")
     bridge = rec[keys.health_key(vehicle, "px4_bridge")][-1]
-    assert bridge.counters["commands_unauthorised"] == 2
+    assert bridge.counters["commands_unauthorised"] == 1 and bridge.counters["commands_refused_operator"] == 1
+    # ... each command logged with the identity the mesh authenticated, never the sender's own word
+    bridge_lines = [ln for ln in stack_log.splitlines() if ln.startswith("px4_bridge") and " command " in ln]
+    refused = [ln for ln in bridge_lines if "command disarm refused" in ln]
+    assert len(refused) == 1 and "requester=operator " in refused[0] and "declared=intruder" in refused[0], refused
+    arms = [ln for ln in bridge_lines if "command arm:" in ln]
+    assert arms and all("requester=controller " in ln and "mesh=authenticated" in ln for ln in arms), arms
+    assert "requester=?" not in stack_log
     # through each flood the bridge forwarded no more setpoints than the controller published (the
     # flood alone would have added 100 and 250); the recorder holds the controller's stream
     statuses = rec[keys.VEHICLE_STATUS.key(vehicle)]

@@ -191,9 +191,14 @@ def test_docker_compose_flies_real_px4_from_a_mounted_build(deployment):
     print(f"\ncompose (PX4): hover {summary['hover_rms_m']:.3f} m, landed and disarmed {summary['landed_disarmed']}")
 
 
-def _failed_clearly(r: subprocess.CompletedProcess, *needles: str) -> str:
+def _failed_clearly(r: subprocess.CompletedProcess, *needles: str, d: Deployment | None = None) -> str:
+    """``up`` failed, saying ``needles``: in its own output, or (a container that exits before
+    Compose attaches to it shows its lines only there) in ``docker compose logs``, as the README says."""
     out = r.stdout + r.stderr
     assert r.returncode != 0, f"exit code 0 for a deployment that cannot fly:\n{out[-3000:]}"
+    if d is not None:
+        logs = d.compose("logs", "--no-color", timeout_s=120)
+        out += logs.stdout + logs.stderr
     for needle in needles:
         assert needle in out, f"{needle!r} not said:\n{out[-4000:]}"
     assert "Traceback" not in out, out[-4000:]
@@ -206,7 +211,7 @@ def test_no_credentials_folder_is_one_line_per_service_and_exit_2(deployment):
     d.flights()
     r = d.up(timeout_s=300)
     assert r.returncode == 2, r.returncode  # the controller's: it could not join the mesh
-    out = _failed_clearly(r, ": /credentials holds no ca.pem: make them with `flightstack credentials DIR`")
+    out = _failed_clearly(r, ": /credentials holds no ca.pem: make them with `flightstack credentials DIR`", d=d)
     assert any(ln.endswith("exited with code 2") for ln in out.splitlines() if "_1 exited" in ln), out[-2000:]
 
 
@@ -217,7 +222,7 @@ def test_credentials_only_their_maker_can_read_name_the_folder_and_the_fix(deplo
     d.flights()
     r = d.up(timeout_s=300)
     _failed_clearly(r, "credentials folder /credentials is not readable by this user",
-                    "flightstack credentials DIR --uid")
+                    "flightstack credentials DIR --uid", d=d)
 
 
 @pytest.mark.timeout(600)
@@ -235,7 +240,7 @@ def test_credentials_of_another_deployment_are_told_apart_from_a_router_not_up(d
     d.flights()
     r = d.up(timeout_s=300)
     _failed_clearly(r, "the router at tls/zenoh:7447 presents a certificate our CA did not sign",
-                    "another deployment")
+                    "another deployment", d=d)
 
 
 @pytest.mark.timeout(600)
@@ -274,5 +279,5 @@ def test_a_service_dying_at_start_is_named_with_its_last_lines_and_a_non_zero_ex
     d.credentials("--uid", str(UID))
     d.flights()
     r = d.up(timeout_s=300)
-    out = _failed_clearly(r, "no-such-model")
+    out = _failed_clearly(r, "no-such-model", d=d)
     assert any("estimator" in ln and "exited with code" in ln for ln in out.splitlines()), out[-3000:]

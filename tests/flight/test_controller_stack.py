@@ -185,3 +185,34 @@ def test_sigterm_in_flight_px4_lands_and_the_controller_exits_within_10_s():
         wait_until(lambda: s.last().on_ground and not s.last().armed, 60, "PX4 to land and disarm", period_s=0.2)
         armed_modes = {t.nav_state_name for t in s.truth.snapshot() if t.armed}
         assert armed_modes == {"OFFBOARD", "AUTO_LAND"}, armed_modes
+
+
+@pytest.mark.timeout(240)
+def test_someone_speaking_as_the_controller_on_an_open_mesh_ends_in_px4_landing():
+    """The issue's attacker on an open mesh: setpoints under the controller's own source name,
+    stamped 15 ms ahead at twice its rate, so the gate forwards them and refuses the controller's as
+    duplicates. The forwarded count alone looks healthy; more under its name than it sent does
+    not: the controller says so and PX4 lands (FAILSAFE). The impostor holds the hover thrust, so
+    what is judged is the detection, not a fall."""
+    from schemas.codec import encode
+    from schemas.messages import AttitudeSetpoint
+    from services.runtime.service import now_us
+
+    with Stack("--takeoff-alt", "2", "--hold", "120") as s:
+        s.in_flight()
+        ours = s.setpoints.snapshot()[-1][1]
+        key = s.client.key(keys.ATTITUDE_SETPOINT)
+        t_end = time.monotonic() + 4.0
+        n = 0
+        while time.monotonic() < t_end and s.phase() != "FAILSAFE":
+            n += 1
+            s.client.session.put(key, encode(AttitudeSetpoint(
+                t_us=now_us() + 15_000, seq=n, pub_us=now_us(), q_wxyz=ours.q_wxyz, thrust=ours.thrust,
+                source=ours.source)))
+            time.sleep(0.002)
+        wait_until(lambda: s.phase() == "FAILSAFE", 10, "the controller to notice and hand over to PX4", period_s=0.1)
+        reason = s.status.snapshot()[-1].reason
+        assert f"someone else sends setpoints as {ours.source!r}" in reason, reason
+        wait_until(lambda: any(t.armed and t.nav_state_name == "AUTO_LAND" for t in s.truth.snapshot()), 10,
+                   "PX4 in AUTO_LAND (ground truth)")
+        wait_until(lambda: s.last().on_ground and not s.last().armed, 60, "PX4 to land and disarm", period_s=0.2)

@@ -23,6 +23,7 @@ import pytest
 
 from harness.processes import Collector, ServiceProcess, client, free_port_base, stack_env, wait_until
 from schemas import keys
+from schemas.messages import VehicleCommandRequest
 from services.px4 import sitl as px4_sitl
 from services.recorder.mcap_sink import read_mcap
 from services.runtime import security
@@ -166,14 +167,20 @@ def test_a_half_second_hole_in_px4s_stream_does_not_end_the_flight(tmp_path):
     px4 = install()
     (instance,) = free_instances(1)
     run, s = _hole_during_hold(tmp_path / "flight", instance, 0.5, px4)
-    # The hole lands inside the judged hold, so it may cost the step-response goals (settling,
-    # hover RMS), and then the exit code says so; what must hold is the flight itself.
+    # ridden through: the flight meets every goal (the hole lands inside the judged hold), and the
+    # height moved no more than 10 cm from where it held before the hole (SIH's truth)
     assert s["mission_success"] and s["landed_disarmed"], s["controller_final_reason"]
-    safety = ("reached_offboard", "time_to_offboard", "touchdown_speed", "landed_disarmed")
-    assert all(s["checks"][c] for c in safety), s["checks"]
-    failed = {c for c, ok in s["checks"].items() if not ok}
-    assert failed <= {"hover_rms", "settling", "step_overshoot"}, failed
-    assert run.proc.returncode == (1 if failed else 0), run.output()[-4000:]
+    assert run.proc.returncode == 0, ({c for c, ok in s["checks"].items() if not ok}, run.output()[-4000:])
+    rec = read_mcap(tmp_path / "flight" / "recording.mcap")
+    truth = rec[keys.PX4_GROUND_TRUTH.key("1")]
+    imu = rec[keys.IMU.key("1")]
+    gap = max(itertools.pairwise(imu), key=lambda p: p[1].t_us - p[0].t_us)
+    t0_us, t1_us = gap[0].pub_us, gap[1].pub_us  # the hole, on the host's clock
+    before = [-m.position_ned_m[2] for m in truth if t0_us - 2_000_000 <= m.pub_us < t0_us]
+    after = [-m.position_ned_m[2] for m in truth if t0_us <= m.pub_us < t1_us + 3_000_000]
+    held = sum(before) / len(before)
+    excursion = max(abs(h - held) for h in after)
+    assert excursion <= 0.10, f"the height moved {excursion:.3f} m through the hole"
     # the hole happened, in PX4's sample time: SIH's lockstep clock slips while the host stalls
     # (sih.cpp never catches up), so 0.5 s of wall time measured 0.38-0.5 s there
     assert 0.3 <= _imu_hole_s(tmp_path / "flight") <= 1.0
@@ -209,7 +216,8 @@ def test_a_service_killed_mid_hover_ends_landed_and_disarmed(tmp_path, victim):
                                      "--hold", "60", "--position-hold"], ctl_env, "controller")
         procs.append(controller)
         with client(base) as c:
-            ctl, status, truth = Collector(), Collector(), Collector()
+            ctl, status, truth, texts = Collector(), Collector(), Collector(), Collector()
+            c.subscribe(keys.STATUSTEXT, texts)
             c.subscribe(keys.CONTROLLER_STATUS, ctl)
             c.subscribe(keys.VEHICLE_STATUS, status)
             c.subscribe(keys.PX4_GROUND_TRUTH, truth)
@@ -217,6 +225,12 @@ def test_a_service_killed_mid_hover_ends_landed_and_disarmed(tmp_path, victim):
                        "the hover at 3 m")
             time.sleep(3.0)
             assert -truth.snapshot()[-1].position_ned_m[2] > 2.5
+            # PX4's offboard-loss timeout, as this PX4 has it (src/modules/commander/commander_params.c)
+            loss = c.query(keys.VEHICLE_COMMAND, VehicleCommandRequest(command="get_param", param_name="COM_OF_LOSS_T"),
+                           timeout_s=8.0)
+            assert loss.ok, loss.message
+            failsafe_within_s = loss.param_value + 0.3
+            t_kill_us = time.time_ns() // 1000
             if victim == "controller":
                 controller.kill()
             else:
@@ -230,13 +244,34 @@ def test_a_service_killed_mid_hover_ends_landed_and_disarmed(tmp_path, victim):
                     watch.poll(0.5)
                 assert watch.armed is False, f"PX4 still armed {time.monotonic() - t_kill:.0f} s after the kill"
                 assert abs(watch.alt_m) < 0.5 and watch.vz_m_s == 0.0, (watch.alt_m, watch.vz_m_s)
-                assert watch.max_descent_m_s <= 1.5, watch.max_descent_m_s
+                assert watch.max_descent_m_s <= 1.0, watch.max_descent_m_s
+                # PX4's own failsafe, said no later than COM_OF_LOSS_T + 0.3 s after the kill (its mode
+                # shows only at HEARTBEAT's 1 Hz, which PX4 will not change; its text comes at once)
+                said = next((t for t, text in watch.timed_texts if "Failsafe activated" in text), None)
+                assert said is not None, watch.texts
+                assert said - t_kill <= failsafe_within_s, f"'Failsafe activated' {said - t_kill:.2f} s after the kill"
+                print(f"\n{victim} killed: 'Failsafe activated' {said - t_kill:.2f} s after, descent at most "
+                      f"{watch.max_descent_m_s:.2f} m/s")
+                assert any(name != "OFFBOARD" for _, name in watch.modes), watch.modes
                 return
             wait_until(lambda: (s := status.snapshot()) and not s[-1].armed, 150, "PX4 disarmed after the kill")
             tr = [m for m in truth.snapshot() if m.pub_us >= time.time_ns() // 1000 - 200e6]
             assert tr[-1].on_ground, tr[-1]
             descent = max(m.velocity_ned_m_s[2] for m in truth.snapshot() if not m.on_ground)
-            assert descent <= 1.5, f"fell at {descent:.2f} m/s"  # a controlled landing, not a fall
+            assert descent <= 1.0, f"fell at {descent:.2f} m/s"  # a controlled landing, not a fall
+            # the failsafe no later than COM_OF_LOSS_T + 0.3 s after the kill: PX4's own ("Failsafe
+            # activated": its mode shows only at HEARTBEAT's 1 Hz), or the controller's FAILSAFE (LAND)
+            if victim == "controller":
+                said = next((m for m in texts.snapshot() if m.pub_us > t_kill_us and "Failsafe activated" in m.text),
+                            None)
+                assert said is not None, [m.text for m in texts.snapshot()]
+                after_s = (said.pub_us - t_kill_us) / 1e6
+            else:
+                landing = next((m for m in ctl.snapshot() if m.pub_us > t_kill_us and m.phase == "FAILSAFE"), None)
+                assert landing is not None, "the controller never handed over"
+                after_s = (landing.pub_us - t_kill_us) / 1e6
+            assert after_s <= failsafe_within_s, f"the failsafe {after_s:.2f} s after the kill"
+            print(f"\n{victim} killed: failsafe {after_s:.2f} s after, descent at most {descent:.2f} m/s")
             modes = {m.nav_state_name for m in status.snapshot()}
             if victim == "controller":
                 assert modes & {"AUTO_RTL", "AUTO_LAND", "DESCEND"}, modes  # PX4's own offboard-loss failsafe

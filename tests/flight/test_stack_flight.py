@@ -168,3 +168,59 @@ def test_flight_split_over_vehicle_companion_and_ground_hosts(tmp_path):
         assert f"listen=tls/{hosts.addresses['companion']}:7454" in logs["companion"]
     summary = write_report(out, "1", codes["companion"], Goals())
     _check_flight(summary, out / "recording.mcap", "1")
+
+
+def _service_pids(out: Path) -> dict[str, int]:
+    import re
+
+    text = (out / "stack.log").read_text() if (out / "stack.log").exists() else ""
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\w+)\s+\| started \(pid (\d+)\)", text, re.M)}
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def _in_the_hover(run: ServiceProcess, timeout_s: float = 120) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and run.alive() and "phase MISSION" not in run.output():
+        time.sleep(0.1)
+    assert run.alive() and "phase MISSION" in run.output(), run.output()[-3000:]
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("sig", ["SIGHUP", "SIGKILL"])
+def test_a_signal_to_flightstack_sitl_in_flight_leaves_no_service_running(tmp_path, sig):
+    """SIGHUP (a closed terminal): the controller commands LAND, the report is written, every service
+    stops. SIGKILL: no report, but every service still stops (each holds to its launcher:
+    services/runtime/lifeline.py)."""
+    import signal
+    import time
+
+    out = tmp_path / "flight"
+    run = _sitl(out, free_port_base())
+    _in_the_hover(run)
+    pids = _service_pids(out)
+    assert set(pids) == set(names.SERVICES), pids
+    t0 = time.monotonic()
+    run.signal(getattr(signal, sig))
+    if sig == "SIGKILL":
+        # each service gets SIGTERM from the kernel and stops as it would on its own SIGTERM: the
+        # controller asks PX4 to LAND first (up to its 8 s stop timeout when the bridge is gone too)
+        run.proc.wait(5)
+        while time.monotonic() - t0 < 10 and any(_alive(p) for p in pids.values()):
+            time.sleep(0.05)
+        assert not [n for n, p in pids.items() if _alive(p)], "services outlived their SIGKILLed launcher"
+        return
+    run.proc.wait(60)
+    assert run.proc.returncode != 0, run.output()[-2000:]  # not a flight that met its checks
+    assert not [n for n, p in pids.items() if _alive(p)]
+    # the report of the flight so far is written (the vehicle was left to PX4's LAND: the sim stopped)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["passed"] is False and summary["reached_offboard"], summary

@@ -89,9 +89,9 @@ class Rig:
         return wait_until(lambda: (s := self.status()) is not None and s.link_up == up and s, timeout_s,
                           f"VehicleStatus.link_up == {up}")
 
-    def cmd(self, command: str, **kw):
+    def cmd(self, command: str, key=keys.VEHICLE_COMMAND, **kw):
         req = VehicleCommandRequest(command=command, **kw)
-        return self.c.query(keys.VEHICLE_COMMAND, req, timeout_s=req.timeout_s + 5.0)
+        return self.c.query(key, req, timeout_s=req.timeout_s + 5.0)
 
     def sat(self) -> list:
         return self.peer.records("SET_ATTITUDE_TARGET")
@@ -125,6 +125,8 @@ def test_every_stream_arrives_typed_on_its_key():
         assert intervals[mav.MSG_ATTITUDE_QUATERNION] == 20000.0
         assert intervals[mav.MSG_EXTENDED_SYS_STATE] == 200000.0 and intervals[mav.MSG_SYS_STATUS] == 200000.0
         assert intervals[mav.MSG_GPS_RAW_INT] == 100000.0 and intervals[mav.MSG_HIL_STATE_QUATERNION] == 20000.0
+        # never HEARTBEAT's: PX4 refuses to change it (MavlinkReceiver::set_message_interval)
+        assert mav.MSG_HEARTBEAT not in intervals
         hbs = p.records("HEARTBEAT")
         assert hbs and all(r.msg.type == 6 and r.msg.autopilot == 8 for r in hbs)
         assert all(r.msg._header.srcSystem == 245 and r.msg._header.srcComponent == 190 for r in hbs)
@@ -234,7 +236,11 @@ def test_arm_mode_land_round_trips_through_the_queryable():
         # parameters (PX4's byte-wise int32 encoding)
         r = rig.cmd("get_param", param_name="TEST_NEG_INT")
         assert r.ok and r.param_value == -1.0
+        # a safety parameter (the offboard-loss action) is the operator's alone, on the operator key
         r = rig.cmd("set_param", param_name="COM_OBL_RC_ACT", param_value=4)
+        assert not r.ok and r.result_name == "UNAUTHORISED" and "only an operator" in r.message, r.message
+        assert p.params["COM_OBL_RC_ACT"][0] != 4.0
+        r = rig.cmd("set_param", key=keys.OPERATOR_COMMAND, param_name="COM_OBL_RC_ACT", param_value=4)
         assert r.ok and r.param_value == 4.0 and p.params["COM_OBL_RC_ACT"] == (4.0, 6)
         r = rig.cmd("set_param", param_name="MPC_XY_VEL_MAX", param_value=7.5)
         assert r.ok and p.params["MPC_XY_VEL_MAX"][0] == 7.5

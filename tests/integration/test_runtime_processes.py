@@ -195,3 +195,40 @@ def test_client_mode_through_a_python_router_by_config_alone():
     finally:
         codes = (echo.stop(), router.stop())  # stop both before asserting: nothing left running
     assert codes == (0, 0)
+
+
+def test_a_child_whose_launcher_is_already_gone_stops_at_once_and_a_tied_one_with_it():
+    import subprocess
+    import textwrap
+
+    from services.runtime import lifeline
+
+    # started "by" a pid that is not its parent: the launcher died before the child asked
+    code = "from services.runtime import lifeline; lifeline.hold_to_parent(); import time; time.sleep(30)"
+    env = {**stack_env(free_port_base()), lifeline.PARENT_ENV: "1"}
+    child = subprocess.run([sys.executable, "-c", code], env=env, timeout=20)
+    assert child.returncode == -signal.SIGTERM
+    # a program not ours (PX4), tied through setpriv: SIGTERM when the process that started it dies
+    script = textwrap.dedent("""
+        import subprocess, sys, time
+        from services.runtime import lifeline
+        p = subprocess.Popen(lifeline.tied_argv(["sleep", "30"]))
+        print(p.pid, flush=True)
+        time.sleep(30)
+    """)
+    middle = subprocess.Popen([sys.executable, "-c", script], env=stack_env(free_port_base()),
+                              stdout=subprocess.PIPE, text=True)
+    grandchild = int(middle.stdout.readline())
+    middle.kill()
+    middle.wait(5)
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and os.path.exists(f"/proc/{grandchild}"):
+        try:
+            with open(f"/proc/{grandchild}/stat") as f:
+                if f.read().split()[2] == "Z":
+                    break
+        except OSError:
+            break
+        time.sleep(0.05)
+    else:
+        assert not os.path.exists(f"/proc/{grandchild}"), "the tied program outlived its starter"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import sys
@@ -175,3 +176,89 @@ def test_unrunnable_command_is_reported_and_nothing_is_left_running(tmp_path):
     with client(base) as c:
         time.sleep(1.0)
         assert "aux" not in c.alive_services()
+
+
+def _started_pids(out: str) -> dict[str, int]:
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\w+)\s+\| started \(pid (\d+)\)", out, re.M)}
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] == "Z"
+    except OSError:
+        return True
+
+
+def test_a_killed_launcher_leaves_no_service_running():
+    """SIGKILL gives the launcher no chance to stop anyone: each child asked the kernel for SIGTERM
+    when its launcher dies (services/runtime/lifeline.py), so each stops by itself, cleanly."""
+    base = free_port_base()
+    up = _up(DATA / "compose-echo.yaml", base)
+    with client(base) as c:
+        wait_until(lambda: {"aux", "sim"} <= c.alive_services(), 20, "both echo services alive")
+        pids = _started_pids(up.output())
+        assert set(pids) == {"first", "second"}, up.output()
+        up.kill()
+        t0 = time.monotonic()
+        wait_until(lambda: all(_gone(p) for p in pids.values()), 5, "every service gone within 5 s of the SIGKILL")
+        assert time.monotonic() - t0 < 5
+        wait_until(lambda: not ({"aux", "sim"} & c.alive_services()), 5, "both tokens gone")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGTERM])
+def test_sighup_and_sigterm_stop_the_stack_like_ctrl_c(sig):
+    base = free_port_base()
+    up = _up(DATA / "compose-echo.yaml", base)
+    with client(base) as c:
+        wait_until(lambda: {"aux", "sim"} <= c.alive_services(), 20, "both echo services alive")
+        pids = _started_pids(up.output())
+        up.signal(sig)
+        up.proc.wait(10)
+        assert up.proc.returncode == 0, up.output()
+        assert all(_gone(p) for p in pids.values())
+
+
+def test_a_stack_already_on_the_mesh_ports_is_named_before_anything_starts(tmp_path):
+    import socket
+
+    base = free_port_base()
+    with socket.socket() as squatter:  # a stale stack's bridge, say
+        squatter.bind(("127.0.0.1", base + 2))
+        squatter.listen()
+        for cmd in (["up"], ["sitl", "--output", str(tmp_path / "flight")]):
+            t0 = time.monotonic()
+            run = ServiceProcess([sys.executable, "-m", "services.cli", *cmd], stack_env(base), cmd[0])
+            run.proc.wait(60)
+            out = run.output()
+            assert run.proc.returncode == 2, out
+            assert f"TCP {base + 2} (px4_bridge's mesh port) is held by pid {os.getpid()}" in out, out
+            assert "another stack runs on this machine" in out and "started (pid" not in out, out
+            assert time.monotonic() - t0 < 30
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_a_signal_while_px4_boots_stops_it_and_flightstack_sitl_within_5_s(tmp_path, sig):
+    """Between flights there is no flight to land: the signal unwinds the boot and PX4 is stopped."""
+    from tests.support.px4 import free_instances
+
+    build = tmp_path / "px4"
+    (build / "bin").mkdir(parents=True)
+    (build / "etc" / "init.d-posix").mkdir(parents=True)
+    (build / "etc" / "init.d-posix" / "rcS").write_text("# not PX4\n")
+    px4 = build / "bin" / "px4"
+    px4.write_text(f"#!/bin/sh\necho $$ > {tmp_path}/px4.pid\nexec sleep 60\n")  # boots for ever
+    px4.chmod(0o755)
+    (instance,) = free_instances(1)
+    base = free_port_base()
+    run = ServiceProcess([sys.executable, "-m", "services.cli", "sitl", "--px4-sitl", str(build), "--instance",
+                          str(instance), "--output", str(tmp_path / "flight"), "--port-base", str(base)],
+                         stack_env(base), "sitl")
+    wait_until(lambda: (tmp_path / "px4.pid").exists(), 30, "PX4 booting")
+    pid = int((tmp_path / "px4.pid").read_text())
+    run.signal(sig)
+    t0 = time.monotonic()
+    run.proc.wait(5)
+    assert run.proc.returncode == 130, run.output()
+    assert "interrupted" in run.output() and "Traceback" not in run.output(), run.output()
+    wait_until(lambda: _gone(pid), 5 - (time.monotonic() - t0) + 0.5, "PX4 stopped with it")

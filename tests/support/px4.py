@@ -22,6 +22,7 @@ import pytest
 
 from harness.processes import ROOT, ServiceProcess, stack_env
 from services.px4 import mavlink as mav
+from services.px4 import modes
 from services.px4 import sitl as px4_sitl
 
 NEEDS_PX4 = f"real PX4 SITL: set {px4_sitl.ENV_VAR} to a PX4 SITL build folder (bin/px4, etc/) or a px4-sitl launcher"
@@ -130,6 +131,8 @@ class MavlinkWatch:
         self.vz_m_s = math.nan  # down positive
         self.max_descent_m_s = 0.0
         self.texts: list[str] = []
+        self.modes: list[tuple[float, str]] = []  # (time.monotonic(), nav state name) at each change
+        self.timed_texts: list[tuple[float, str]] = []  # (time.monotonic(), STATUSTEXT) as they came
         self._peer = None
         self._hb_t = 0.0
 
@@ -149,6 +152,9 @@ class MavlinkWatch:
                 if t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.autopilot == mav.MAV_AUTOPILOT_PX4:
                     self.armed = bool(m.base_mode & 0x80)
                     self.custom_mode = m.custom_mode
+                    name = modes.nav_state_from_heartbeat(m.base_mode, m.custom_mode)[1]
+                    if not self.modes or self.modes[-1][1] != name:
+                        self.modes.append((time.monotonic(), name))
                 elif t == "HIL_STATE_QUATERNION":
                     self.alt_m = m.alt / 1000.0 - self.ground_alt_m
                     self.vz_m_s = m.vz / 100.0
@@ -156,6 +162,7 @@ class MavlinkWatch:
                         self.max_descent_m_s = max(self.max_descent_m_s, self.vz_m_s)
                 elif t == "STATUSTEXT":
                     self.texts.append(m.text)
+                    self.timed_texts.append((time.monotonic(), m.text))
 
     def close(self) -> None:
         self.sock.close()

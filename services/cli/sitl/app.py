@@ -31,7 +31,7 @@ from services.cli.sitl.progress import Progress, Tee
 from services.controller.mission import MissionError, load_mission, parse_wind_flag, resolve_mission
 from services.px4 import sitl as px4_sitl
 from services.px4_bridge.uorb.inbound import EXTRA_PUBLISHERS as UORB_EXTRA_PUBLISHERS
-from services.runtime import ConfigError, Service, build_config, security
+from services.runtime import ConfigError, Service, build_config, ports, security
 from services.runtime.config import DEFAULT_PORT_BASE, UORB_PORT_OFFSET
 from services.sim.params import SimParams
 
@@ -245,6 +245,14 @@ def main(argv: list[str] | None = None) -> int:
     if "controller" not in names:
         print("flightstack sitl: the selected profile has no controller to fly the mission", file=sys.stderr)
         return 2
+    # a stack still alive on these ports (a killed run's, another user's) is named now, not found
+    # out by a flight that waits a minute for an estimate and aborts
+    if not os.environ.get("FLIGHTSTACK_ZENOH_LISTEN"):
+        base = args.port_base or int(os.environ.get("FLIGHTSTACK_ZENOH_PORT_BASE") or DEFAULT_PORT_BASE)
+        conflict = ports.mesh_conflict(base, names, {"the bridge's MAVLink port": px4_sitl.api_port_remote(instance)})
+        if conflict:
+            print(f"flightstack sitl: {conflict}", file=sys.stderr)
+            return 2
     # real PX4: PX4's own offboard position hold flies the same mission after ours, for comparison
     peer = "px4" in (profiles or []) and not args.no_px4_hold
 
@@ -285,6 +293,8 @@ def main(argv: list[str] | None = None) -> int:
             except OSError:
                 pass
 
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _on_signal)
     try:
         px4 = boot()
         code, summary = _fly(args, services, env, conf, flight_dir, out, linked=link_px4,
@@ -313,13 +323,30 @@ def main(argv: list[str] | None = None) -> int:
     except px4_sitl.Px4SitlError as exc:
         print(f"flightstack sitl: {exc}", file=sys.stderr)
         return 1
+    except Interrupted as exc:
+        print(f"flightstack sitl: interrupted ({exc}) before a flight: stopping PX4", file=sys.stderr)
+        return 130
     finally:
         # the PX4 still running flew the last flight: its log goes with that flight's folder
         shutdown(px4, flight_dir / "px4_hold" if (flight_dir / "px4_hold").exists() else flight_dir)
 
 
-# set by SIGINT / SIGTERM during a flight: that flight ends (its report written), no other starts
+# set by SIGINT / SIGTERM / SIGHUP: a flight in progress ends (lands, its report written), no other starts
 INTERRUPTED = threading.Event()
+_FLYING: list[threading.Event] = []  # the stop event of the flight in progress (to its report's end)
+
+
+class Interrupted(Exception):
+    """A signal while no flight was in progress (booting PX4, between flights): unwind, stop all."""
+
+
+def _on_signal(signum: int, _frame: object) -> None:
+    first = not INTERRUPTED.is_set()
+    INTERRUPTED.set()
+    if _FLYING:
+        _FLYING[-1].set()
+    elif first:  # a second signal while unwinding (stopping PX4) lets the unwinding finish
+        raise Interrupted(signal.Signals(signum).name)
 
 
 def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None = None,
@@ -329,13 +356,18 @@ def _fly(args, services, env, conf, flight_dir: Path, out, goals: Goals | None =
     names = [s.name for s in services]
     out.write(f"starting {', '.join(names)} from {args.compose.name}\n")
     stop = threading.Event()
+    if INTERRUPTED.is_set():
+        return 1, None
+    _FLYING.append(stop)  # a signal from here to the report's end stops this flight (a landing)
+    try:
+        return _fly_until_reported(args, services, env, conf, flight_dir, out, stop, goals, px4_flies, linked,
+                                   px4_link, vehicle_truth)
+    finally:
+        _FLYING.remove(stop)
 
-    def on_signal(*_: object) -> None:
-        stop.set()
-        INTERRUPTED.set()  # and no further flight (PX4's own hold) after this one
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+def _fly_until_reported(args, services, env, conf, flight_dir: Path, out, stop: threading.Event, goals, px4_flies,
+                        linked, px4_link, vehicle_truth) -> tuple[int, dict | None]:
     with open(flight_dir / "stack.log", "w") as log:
         tee = Tee(log, out) if args.verbose else log
         stack = launcher.Launcher(services, env, out=tee, exit_code_from="controller", color=False)

@@ -85,3 +85,20 @@ def test_the_answer_kept_between_statuses_follows_each_new_status_and_forget():
     assert w.problem(st).startswith("the bridge refused 500 of our setpoints"), w.problem(st)
     w.forget()
     assert w.problem(st) == ""  # nothing to judge until new statuses arrive
+
+
+def test_more_under_our_name_than_we_sent_is_someone_speaking_as_us():
+    """The issue's attack on an open mesh: a stream named as ours, stamped ahead at twice our rate, is
+    forwarded while ours are refused as duplicates; the forwarded count alone looks healthy."""
+    w = SetpointWatch(ME, window_s=1.0)
+    for i in range(12):
+        st = _status(fwd=100 * i, rej=45 * i, last="duplicate")
+        w.on_status(i * 0.1, st, sent=50 * i)
+    p = w.problem(st)
+    assert p.startswith(f"someone else sends setpoints as {ME!r}: the bridge counted 1595 under our name "
+                        "(1100 forwarded), we sent 550"), p
+    # our own stream, each setpoint forwarded or refused once, a status a little behind: no alarm
+    w = SetpointWatch(ME, window_s=1.0)
+    for i in range(12):
+        w.on_status(i * 0.1, st := _status(fwd=50 * i - 3, rej=2), sent=50 * i)
+    assert w.problem(st) == ""

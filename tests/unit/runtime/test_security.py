@@ -163,6 +163,29 @@ def test_credentials_errors_name_what_is_missing(tmp_path):
     assert "access_control" not in client.zenoh
 
 
+@pytest.mark.parametrize(("command", "force", "param", "key", "refused"), [
+    ("arm", True, None, commands.CONTROLLER_KEY, "only an operator"),  # PX4's pre-flight checks skipped
+    ("arm", True, None, commands.OPERATOR_KEY, ""),
+    ("arm", False, None, commands.CONTROLLER_KEY, ""),
+    ("set_param", False, "COM_OF_LOSS_T", commands.CONTROLLER_KEY, "COM_OF_LOSS_T is a safety parameter"),
+    ("set_param", False, "nav_dll_act", commands.CONTROLLER_KEY, "NAV_DLL_ACT is a safety parameter"),
+    ("set_param", False, "CBRK_SUPPLY_CHK", commands.CONTROLLER_KEY, "safety parameter"),
+    ("set_param", False, "COM_OF_LOSS_T", commands.OPERATOR_KEY, ""),
+    ("set_param", False, "MPC_XY_VEL_MAX", commands.CONTROLLER_KEY, ""),
+    ("get_param", False, "COM_OF_LOSS_T", commands.CONTROLLER_KEY, ""),  # reading is no danger
+])
+def test_what_weakens_a_safety_check_needs_the_operator_key(command, force, param, key, refused):
+    why = commands.authorise(command, force=force, in_air=False, asked_on=key, armed=False,
+                             landed_state=mav.MAV_LANDED_STATE_ON_GROUND, param_name=param)
+    assert (refused in why) if refused else why == "", why
+
+
+def test_each_command_key_has_one_asker_who_is_the_identity_logged():
+    assert commands.ASKER == {commands.CONTROLLER_KEY: "controller", commands.OPERATOR_KEY: "operator"}
+    askers = security.COMMAND_ASKERS
+    assert askers == {keys.VEHICLE_COMMAND.name: ("controller",), keys.OPERATOR_COMMAND.name: ("operator",)}
+
+
 @pytest.mark.parametrize(("command", "force", "in_air", "key", "landed", "refused"), [
     ("disarm", True, False, commands.CONTROLLER_KEY, mav.MAV_LANDED_STATE_IN_AIR, "only an operator"),
     ("disarm", True, True, commands.CONTROLLER_KEY, mav.MAV_LANDED_STATE_IN_AIR, "operator's flag"),
