@@ -378,7 +378,9 @@ def known_env(doc: dict[str, Any]) -> set[str]:
                 walk(v)
 
     walk(doc)
-    return {ENV_PREFIX + v for v in RUNTIME_ENV} | {PX4_SITL_VAR} | {v for v in found if v.startswith(ENV_PREFIX)}
+    # PARENT_ENV: set by every launcher for its children (its own pid wins over any --env)
+    return ({ENV_PREFIX + v for v in RUNTIME_ENV} | {PX4_SITL_VAR, lifeline.PARENT_ENV}
+            | {v for v in found if v.startswith(ENV_PREFIX)})
 
 
 def parse_env_pairs(pairs: list[str], known: set[str] | None = None) -> dict[str, str]:
