@@ -247,12 +247,17 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     # a stack still alive on these ports (a killed run's, another user's) is named now, not found
     # out by a flight that waits a minute for an estimate and aborts
-    if not os.environ.get("FLIGHTSTACK_ZENOH_LISTEN"):
-        base = args.port_base or int(os.environ.get("FLIGHTSTACK_ZENOH_PORT_BASE") or DEFAULT_PORT_BASE)
-        conflict = ports.mesh_conflict(base, names, {"the bridge's MAVLink port": px4_sitl.api_port_remote(instance)})
-        if conflict:
-            print(f"flightstack sitl: {conflict}", file=sys.stderr)
-            return 2
+    # (the default loopback mesh only: listen endpoints of one's own are not ours to check; the
+    # bridge's MAVLink port as this flight has it, --env FLIGHTSTACK_MAVLINK_API_PORT moving it)
+    flight_env = {**os.environ, **env}
+    base_raw, bridge_raw = flight_env.get("FLIGHTSTACK_ZENOH_PORT_BASE", ""), env["FLIGHTSTACK_MAVLINK_API_PORT"]
+    conflict = ports.mesh_conflict(
+        args.port_base or (int(base_raw) if base_raw.isdigit() else DEFAULT_PORT_BASE),
+        [] if flight_env.get("FLIGHTSTACK_ZENOH_LISTEN") else names,
+        {"the bridge's MAVLink port": int(bridge_raw)} if bridge_raw.isdigit() else {})
+    if conflict:
+        print(f"flightstack sitl: {conflict}", file=sys.stderr)
+        return 2
     # real PX4: PX4's own offboard position hold flies the same mission after ours, for comparison
     peer = "px4" in (profiles or []) and not args.no_px4_hold
 
