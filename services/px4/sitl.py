@@ -28,13 +28,12 @@ import fcntl
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from services.runtime import lifeline
+from services.runtime import lifeline, ports
 
 ENV_VAR = "FLIGHTSTACK_PX4_SITL"
 AIRFRAME_SIH_QUADX = 10040
@@ -121,14 +120,7 @@ def bound_ports(instance: int) -> list[int]:
 
 
 def udp_port_taken(port: int, host: str = "127.0.0.1") -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind((host, port))
-    except OSError:
-        return True
-    finally:
-        s.close()
-    return False
+    return ports.taken(port, udp=True, host=host)
 
 
 def px4_running(instance: int) -> bool:
