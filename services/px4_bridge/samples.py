@@ -55,7 +55,12 @@ class ImuTiming:
 
 class BaroConverter:
     """Barometric altitude (AMSL, m) -> BaroAltitude with z_ned_m down-positive relative to the
-    first accepted sample. Non-finite altitudes are dropped (counted).
+    first accepted sample. Non-finite altitudes are dropped (counted), and so is a height equal to
+    the previous one: a barometer's noise (PX4 SIH: 1 Pa, ~8 cm) never repeats a float exactly, so
+    a repeat is a stuck sensor or a stale copy (MAVLink ALTITUDE keeps sending PX4's last air data
+    once its barometer stopped), never a new height. Seen on PX4 SIH: its barometer simulation
+    died after arming and a frozen height pinned the estimate to the ground while the vehicle
+    climbed; dropped, the estimator sees its altimeter lost and the controller lands.
 
     :meth:`recalibrated` marks a step of the barometer's own origin (PX4 changed its offset
     calibration): the following samples carry a new ``reset_counter``, so that a consumer
@@ -64,7 +69,12 @@ class BaroConverter:
     def __init__(self) -> None:
         self.ref_alt_m: float | None = None
         self.rejected = 0
+        self.stale_repeats = 0
         self.reset_counter = 0
+        self._last_alt_m = math.nan
+
+    def counters(self) -> dict[str, int]:
+        return {"baro_non_finite": self.rejected, "baro_stale_repeats": self.stale_repeats}
 
     def recalibrated(self) -> None:
         self.reset_counter = (self.reset_counter + 1) & 0xFF
@@ -73,6 +83,10 @@ class BaroConverter:
         if not math.isfinite(alt_amsl_m):
             self.rejected += 1
             return None
+        if alt_amsl_m == self._last_alt_m:
+            self.stale_repeats += 1
+            return None
+        self._last_alt_m = alt_amsl_m
         if self.ref_alt_m is None:
             self.ref_alt_m = alt_amsl_m
         return BaroAltitude(t_us=t_us, rx_us=rx_us, pressure_alt_amsl_m=alt_amsl_m,

@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
             "examples:\n"
             "  python -m services.sim                       instance 0: binds 14580, sends to 14540\n"
             "  python -m services.sim --instance 1          binds 14581, sends to 14541, sysid 2\n"
-            "  python -m services.sim --boot-arming-delay-s 0.5 --seed 3 --noise 0"
+            "  python -m services.sim --boot-arming-delay-s 0.5 --seed 3 --noise 0.5"
         ),
     )
     sim, plant = _SIM_DEFAULTS, SimParams()  # every default shown below is theirs
@@ -105,7 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=sim["seed"],
                    help=f"random seed (noise, biases, gusts); default {sim['seed']}")
     s.add_argument("--noise", type=float, default=sim["noise"],
-                   help=f"scale of every sensor noise/drift (0 = ideal); default {sim['noise']:g}")
+                   help=f"scale of every sensor noise/drift (0 = ideal: a barometer that never changes, which "
+                        f"the bridge drops as stuck, so the estimator waits for an altimeter); "
+                        f"default {sim['noise']:g}")
     s.add_argument("--params", metavar="FILE", help="TOML, YAML or JSON file overriding any parameter (see below)")
     s.add_argument("--physics-hz", type=float, help=f"fixed physics step rate, Hz (default {plant.physics_hz:g})")
     s.add_argument("--imu-hz", type=float,

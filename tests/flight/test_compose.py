@@ -186,9 +186,22 @@ def test_docker_compose_flies_real_px4_from_a_mounted_build(deployment):
     d.credentials("--uid", str(UID))
     d.flights()
     up = d.up()
+    if up.returncode != 0 and _px4_lost_its_own_sensors(up.stdout + up.stderr):
+        # seen once in ~10 container flights: PX4 SIH's barometer, magnetometer, GPS and battery
+        # simulations (one work queue) all stopped right after arming while its IMU went on, so
+        # neither PX4 nor we had a height: PX4's failure, not the deployment's. Flown once more.
+        print("\nPX4 SIH's own sensor simulation stopped in flight (\"No valid data from Baro 0\"): flying again")
+        d.compose("down", "--volumes", "--remove-orphans", "--timeout", "20", timeout_s=180)
+        up = d.up()
     assert "px4: PX4 SITL instance 0 up" in up.stdout, up.stdout[-3000:]
     summary = _judge(d, up, "PX4 SIH ground truth", every_check=False)
     print(f"\ncompose (PX4): hover {summary['hover_rms_m']:.3f} m, landed and disarmed {summary['landed_disarmed']}")
+
+
+def _px4_lost_its_own_sensors(out: str) -> bool:
+    """PX4 said, after arming, that its (simulated) barometer gives no valid data."""
+    armed = out.find("Armed by external command")
+    return armed >= 0 and "Preflight Fail: No valid data from Baro 0" in out[armed:]
 
 
 def _failed_clearly(r: subprocess.CompletedProcess, *needles: str, d: Deployment | None = None) -> str:

@@ -221,6 +221,9 @@ class Inbound:
                 self._publish(keys.BARO, b, "HIGHRES_IMU")
 
     def _on_altitude(self, m, rx_us: int, now: float, wall_ns: int, events: list[Event]) -> None:
+        # ALTITUDE.altitude_monotonic is a copy of PX4's last vehicle_air_data however old, stamped
+        # with the send time (src/modules/mavlink/streams/ALTITUDE.hpp): once PX4's barometer
+        # stops it repeats the last height for ever, which BaroConverter drops as stale
         if self.baro_source.take_fallback(now):
             b = self.baro.convert(m.time_usec, m.altitude_monotonic, rx_us)
             if b is not None:

@@ -36,7 +36,8 @@ def health_counters(shell_stats: dict[str, int], rx: Inbound, gate: GateSnapshot
         c[k] = v
     imu = rx.imu
     c.update(link_up=1.0 if rx.link.up else 0.0, reconnects=rx.link.reconnects, seq_gaps=rx.seq.gaps,
-             imu_published=imu_published, **imu.timing.counters(), setpoints_forwarded=gate.forwarded,
+             imu_published=imu_published, **imu.timing.counters(), **rx.baro.counters(),
+             setpoints_forwarded=gate.forwarded,
              setpoints_rejected=sum(gate.rejections.values()),
              setpoint_clock_resets=gate.clock_resets, setpoint_handovers=gate.handovers,
              setpoint_send_errors=setpoint_send_errors, foreign_datagrams=transport.foreign,

@@ -274,6 +274,7 @@ class UorbBridge:
         c.update(self.stats)
         c.update({f"uorb_{k}": v for k, v in self.rx.stats.items()})
         c.update(self.rx.imu_timing.counters())  # the same names as over MAVLink
+        c.update(self.rx.baro.counters())
         c.update(link_up=1.0 if self._link_up else 0.0, imu_published=self.pubs["imu"].sent,
                  setpoints_forwarded=gate.forwarded, setpoints_rejected=sum(gate.rejections.values()),
                  setpoint_send_errors=self.setpoints.send_errors, px4_reboots=self.rx.clock.reboots)

@@ -38,6 +38,15 @@ def test_a_recalibrated_barometer_steps_its_reset_counter_and_wraps():
     assert b.convert(1, 489.0, 1).reset_counter == 0
     for _ in range(256):
         b.recalibrated()
-    assert b.convert(2, 489.0, 2).reset_counter == 0 and b.reset_counter == 0
+    assert b.convert(2, 489.1, 2).reset_counter == 0 and b.reset_counter == 0
     b.recalibrated()
     assert b.convert(3, 489.5, 3).reset_counter == 1
+
+
+def test_a_repeated_height_is_stale_and_dropped_counted():
+    b = BaroConverter()
+    assert b.convert(1, 489.0, 1) is not None
+    assert b.convert(2, 489.0, 2) is None and b.convert(3, 489.0, 3) is None  # stuck, or a stale copy
+    assert b.convert(4, float("nan"), 4) is None
+    assert b.convert(5, 489.2, 5).z_ned_m == pytest.approx(-0.2)
+    assert b.counters() == {"baro_non_finite": 1, "baro_stale_repeats": 2}

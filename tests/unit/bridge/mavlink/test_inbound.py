@@ -69,6 +69,19 @@ def test_the_baro_falls_back_to_altitude_only_while_highres_imu_carries_none():
     assert [n for n, _ in r.published].count("baro") == 2
 
 
+def test_a_repeated_altitude_is_a_stale_copy_never_forwarded():
+    # PX4's ALTITUDE repeats its last barometer height for ever, stamped with the send time, once
+    # the barometer stops (seen on PX4 SIH: its baro simulation died after arming, and a frozen
+    # height pinned the estimate to the ground while the vehicle climbed)
+    r = _Rig(target_system=1, baro_source="altitude")
+    r.send(r.heartbeat())
+    for t_us, alt in ((50_000, 489.80), (100_000, 489.87), (150_000, 489.87), (200_000, 489.87), (250_000, 489.91)):
+        r.send(r.px4.altitude_encode(t_us, alt, alt, 0.0, 0.0, 0.0, 0.0))
+    baro = [m for n, m in r.published if n == "baro"]
+    assert [round(b.pressure_alt_amsl_m, 2) for b in baro] == [489.80, 489.87, 489.91]
+    assert r.rx.baro.counters() == {"baro_non_finite": 0, "baro_stale_repeats": 2}
+
+
 def test_acks_status_texts_and_timesync_go_where_they_belong():
     r = _Rig(target_system=1)
     r.send(r.heartbeat())
