@@ -9,6 +9,10 @@ sampled every 10 s. Afterwards the recording is read back: every key's sequence 
 gap-free (a gap is a message published and not recorded, or not delivered). Printed as JSON:
 
 - ``lost_records``: per key, messages missing between the first and the last recorded, and in total;
+- ``unrecorded_at_ends``: per key, messages its publisher says it sent (each service logs its
+  counts as it stops: ``published {...}`` in stack.log) before the first or after the last recorded;
+- ``loop_p99_us``: the loop's latency (IMU in -> setpoint out, ``px4/loop_latency``'s 1 s windows),
+  median of the window p99s over the first and the last ``--window-s`` of the hover;
 - ``rss_growth_mb``: per service, the lowest VmRSS of the last ``--window-s`` minus the lowest of
   the first ``--window-s`` once warmed up (after ``--warmup-s``), beside the goal (5 MB; the series
   is written to ``rss.json`` in the output folder). The
@@ -22,6 +26,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -32,7 +38,7 @@ from pathlib import Path
 import msgspec
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from schemas import names
+from schemas import keys, names
 from services.px4.sitl import pick_instance
 from services.runtime import lifeline
 
@@ -83,6 +89,66 @@ def rss_mb(pid: int) -> float | None:
     except OSError:
         return None
     return None
+
+
+def published_counts(stack_log: Path) -> dict[str, int]:
+    """Per key, the messages its publishers sent: the ``published {...}`` line each service logs
+    as it stops (summed where two services publish one key)."""
+    out: dict[str, int] = {}
+    marker = ": published {"
+    for line in stack_log.read_text(errors="replace").splitlines():
+        i = line.find(marker)
+        if i < 0:
+            continue
+        try:
+            counts = json.loads(line[i + len(marker) - 1:])
+        except ValueError:
+            continue
+        for key, n in counts.items():
+            out[key] = out.get(key, 0) + int(n)
+    return out
+
+
+def seq_span(path: Path) -> dict[str, tuple[int, int]]:
+    """Per key, the lowest and the highest sequence number recorded."""
+    from mcap.reader import make_reader
+
+    dec = msgspec.json.Decoder(_Seq)
+    span: dict[str, tuple[int, int]] = {}
+    with path.open("rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            q = dec.decode(message.data).seq
+            lo, hi = span.get(channel.topic, (q, q))
+            span[channel.topic] = (min(lo, q), max(hi, q))
+    return span
+
+
+def unrecorded_at_ends(published: dict[str, int], span: dict[str, tuple[int, int]]) -> dict[str, int]:
+    """Per key published: messages sent before the first recorded one or after the last (a key
+    published and never recorded counts whole)."""
+    out = {}
+    for key, n in published.items():
+        lo, hi = span.get(key, (n + 1, n))
+        out[key] = (lo - 1) + max(0, n - hi)
+    return out
+
+
+def loop_p99_us(path: Path, vehicle: str, hold_step: str, window_s: float) -> dict[str, float | None]:
+    """Median of the loop's 1 s window p99 (total) over the first and the last ``window_s`` of the
+    hover (the controller's ``hold_step``, by log time)."""
+    from services.recorder.mcap_sink import read_mcap
+
+    rec = read_mcap(path, topics={keys.LOOP_LATENCY.key(vehicle), keys.CONTROLLER_STATUS.key(vehicle)})
+    hold = [m.pub_us for m in rec.get(keys.CONTROLLER_STATUS.key(vehicle), []) if m.mission_step_name == hold_step]
+    if not hold:
+        return {"start": None, "end": None}
+    t0, t1 = hold[0], hold[-1]
+    lat = [(m.pub_us, m.window["total"].p99_us) for m in rec.get(keys.LOOP_LATENCY.key(vehicle), [])
+           if "total" in m.window and m.window["total"].n > 0 and t0 <= m.pub_us <= t1]
+    w = window_s * 1e6
+    first = [p for t, p in lat if t <= t0 + w]
+    last = [p for t, p in lat if t >= t1 - w]
+    return {"start": statistics.median(first) if first else None, "end": statistics.median(last) if last else None}
 
 
 def lost_records(path: Path) -> tuple[dict[str, int], dict[str, int], float]:
@@ -152,6 +218,13 @@ def main(argv: list[str] | None = None) -> int:
                 hover_t.append(time.monotonic() - t0)
             time.sleep(2.0)
 
+    def stop_flight(signum: int, _frame) -> None:
+        # stopped early: the flight lands and stops, and what it recorded is still judged
+        print(f"soak: {signal.Signals(signum).name}: stopping the flight", file=sys.stderr)
+        proc.send_signal(signal.SIGTERM)
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, stop_flight)
     watcher = threading.Thread(target=sample, daemon=True)
     watcher.start()
     print(f"soak: {args.duration_s:g} s at {args.imu_hz:g} Hz IMU, flight in {out / 'flight'}", file=sys.stderr)
@@ -159,7 +232,10 @@ def main(argv: list[str] | None = None) -> int:
     watcher.join(15)
     log.close()
     summary = json.loads((out / "flight" / "summary.json").read_text())
-    lost, count, flight_s = lost_records(out / "flight" / "recording.mcap")
+    recording = out / "flight" / "recording.mcap"
+    lost, count, flight_s = lost_records(recording)
+    at_ends = unrecorded_at_ends(published_counts(out / "flight" / "stack.log"), seq_span(recording))
+    p99 = loop_p99_us(recording, "1", f"hold {args.duration_s:g} s", args.window_s)
     start = (hover_t[0] if hover_t else 0.0) + args.warmup_s
     growth = {}
     for name, s in samples.items():
@@ -180,10 +256,14 @@ def main(argv: list[str] | None = None) -> int:
         "records": sum(count.values()),
         "records_per_key_per_s": {k: round(n / flight_s, 1) for k, n in sorted(count.items()) if n > 1000},
         "lost_records": {"total": sum(lost.values()), **{k: v for k, v in sorted(lost.items()) if v}},
+        "unrecorded_at_ends": {"total": sum(at_ends.values()), "keys_counted": len(at_ends),
+                               **{k: v for k, v in sorted(at_ends.items()) if v}},
+        "loop_p99_us": p99,
         "rss_mb_end": {n: round(s[-1][1], 1) for n, s in samples.items() if s},
         "rss_growth_mb": growth,
-        "goal": {"lost_records": 0, "rss_growth_mb_max": GOAL_RSS_GROWTH_MB},
-        "met": sum(lost.values()) == 0 and bool(growth) and max(growth.values()) <= GOAL_RSS_GROWTH_MB,
+        "goal": {"lost_records": 0, "unrecorded_at_ends": 0, "rss_growth_mb_max": GOAL_RSS_GROWTH_MB},
+        "met": (sum(lost.values()) == 0 and bool(at_ends) and sum(at_ends.values()) == 0 and bool(growth)
+                and max(growth.values()) <= GOAL_RSS_GROWTH_MB),
         "flight_dir": str(out / "flight"),
     }
     # the series behind rss_growth_mb, to see its shape (steps at bursts, or a slope)

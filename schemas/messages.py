@@ -47,7 +47,11 @@ class SeqGaps:
     Counted per stream (a key, a sender, a source; at most ``max_streams`` are remembered, a
     stream beyond them is never counted). The first message of a stream loses nothing known; a
     repeat, an older number or a restarted publisher is not loss. ``modulo``: a numbering that
-    wraps (MAVLink's uint8 sequence: 256), where a step back of more than half of it is not loss."""
+    wraps (MAVLink's uint8 sequence: 256), where a step back of more than half of it is not loss.
+    A step forward of more than ``MAX_STEP`` is a renumbered stream, not that many lost (a corrupt
+    or forged number, 2^64 - 1, once made the count overflow its message: tests/flight/test_fuzz.py)."""
+
+    MAX_STEP = 1_000_000  # about 17 min of a 1 kHz stream lost at once: no link drops that and lives
 
     def __init__(self, modulo: int = 0, max_streams: int = 4096) -> None:
         self.modulo = modulo
@@ -70,6 +74,8 @@ class SeqGaps:
                 return 0
         else:
             missing = seq - last - 1 if seq > last + 1 else 0
+            if missing > self.MAX_STEP:
+                return 0
         self.gaps += missing
         return missing
 

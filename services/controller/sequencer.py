@@ -289,6 +289,10 @@ class Sequencer:
         if self.done:
             return actions
         p = self.phase
+        if p in FLIGHT or p is Phase.FAILSAFE:
+            # once PX4 is seen landing it lands by itself: a stopping controller has nothing left to
+            # do, and no reason to hold its launcher for the watch (stopping within a second, not 8)
+            self.failsafe.watch_s = 0.0
         if self.closing.active:
             pass  # already making sure the vehicle is left disarmed
         elif p in FLIGHT:

@@ -73,12 +73,14 @@ def feed_setpoint(ekf: EkfBase, m: AttitudeSetpoint, clock: Px4Clock) -> None:
 
 
 def gps_velocity_ne(m: GpsSample) -> tuple[float, float]:
-    """North/east velocity (m/s) from ground speed and course; NaN when either is unknown (0 at rest,
-    where the course is meaningless)."""
+    """North/east velocity (m/s) from ground speed and course; NaN when either is unknown or not
+    finite (an infinite course once raised here: tests/flight/test_fuzz.py), 0 at rest (where the
+    course is meaningless)."""
     v, c = m.ground_speed_m_s, m.course_rad
-    vn = v * math.cos(c) if v == v and c == c else math.nan
-    ve = v * math.sin(c) if v == v and c == c else math.nan
-    if v == v and v < 0.005:  # at rest the course is meaningless
+    known = math.isfinite(v) and math.isfinite(c)
+    vn = v * math.cos(c) if known else math.nan
+    ve = v * math.sin(c) if known else math.nan
+    if math.isfinite(v) and v < 0.005:  # at rest the course is meaningless
         vn = ve = 0.0
     return vn, ve
 

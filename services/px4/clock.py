@@ -20,6 +20,13 @@ import threading
 from collections import deque
 
 REBOOT_JUMP_US = 1_000_000
+# PX4's boot clock (µs) is far below this (2^53 µs: 285 years, and exact in a float); a time at or
+# above it, or not positive, is a corrupt sample's, never a time to map or forward
+MAX_PX4_US = 2 ** 53
+
+
+def plausible_px4_us(t_us: int) -> bool:
+    return 0 < t_us < MAX_PX4_US
 # a message PX4 sends in the same loop as the newest sample, without a time of its own
 # (HIL_STATE_QUATERNION, GPS_RAW_INT on SITL), is at most this much younger than that sample
 SAME_LOOP_US = 10_000
@@ -92,6 +99,7 @@ class Px4Clock:
     def __init__(self, offset_window_us: int = 0, timesync: bool = False) -> None:
         self.offset_window_us = offset_window_us
         self.reboots = 0
+        self.implausible = 0
         self._window: deque[tuple[int, int]] = deque()  # (rx_us, offset_us), offsets increasing
         self._newest: tuple[int, int, int] | None = None  # (px4_us, rx_us, offset_us) as one attribute
         self._lock = threading.Lock()  # TIMESYNC is fed and asked from two threads
@@ -101,7 +109,11 @@ class Px4Clock:
 
     def observe(self, px4_us: int, rx_us: int) -> bool:
         """A PX4 sample time seen at host wall time ``rx_us``; True when PX4's clock went back (it
-        rebooted: the mapping starts afresh from this sample)."""
+        rebooted: the mapping starts afresh from this sample). An implausible time is ignored
+        (:func:`plausible_px4_us`: counted in ``implausible``)."""
+        if not plausible_px4_us(px4_us):
+            self.implausible += 1
+            return False
         newest = self._newest
         rebooted = newest is not None and clock_went_back(newest[0], px4_us)
         if rebooted:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 from schemas.messages import BaroAltitude
+from services.px4.clock import plausible_px4_us
 
 NOMINAL_IMU_DT_S = 0.004  # PX4's 250 Hz IMU stream
 IMU_GAP_S = 0.05  # longer than the estimator's max_dt_s: counted as a gap
@@ -30,9 +31,14 @@ class ImuTiming:
         self.duplicates = 0
         self.clock_jumps = 0
         self.gaps = 0
+        self.bad_times = 0
 
     def dt_s(self, t_us: int) -> float | None:
-        """The interval sample ``t_us`` stands for (s), or None when it is not a new sample (dropped)."""
+        """The interval sample ``t_us`` stands for (s), or None when it is not a new sample, or its
+        time is not one PX4's clock can show (dropped, counted)."""
+        if not plausible_px4_us(t_us):
+            self.bad_times += 1
+            return None
         last = self.last_t_us
         if last is None:
             dt = self.nominal_dt_s
@@ -50,7 +56,8 @@ class ImuTiming:
         return dt
 
     def counters(self) -> dict[str, int]:
-        return {"imu_duplicates": self.duplicates, "imu_clock_jumps": self.clock_jumps, "imu_gaps": self.gaps}
+        return {"imu_duplicates": self.duplicates, "imu_clock_jumps": self.clock_jumps, "imu_gaps": self.gaps,
+                "imu_bad_times": self.bad_times}
 
 
 class BaroConverter:

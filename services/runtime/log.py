@@ -11,6 +11,15 @@ import logging
 import sys
 import time
 
+# a record is one line: control characters in a message (a PX4 status text is whatever bytes PX4
+# or a corrupt frame sent) come out escaped, so that no text can forge a line of another record
+_CONTROL = {c: f"\\x{c:02x}" for c in (*range(0x20), 0x7F)} | {0x0A: "\\n", 0x0D: "\\r", 0x09: "\\t"}
+
+
+def one_line(text: str) -> str:
+    """``text`` with its control characters escaped (``\\n``, ``\\x1b``, ...)."""
+    return text.translate(_CONTROL)
+
 
 class _Formatter(logging.Formatter):
     def __init__(self, service: str, as_json: bool) -> None:
@@ -22,14 +31,14 @@ class _Formatter(logging.Formatter):
         ts = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created))
         ts += f".{int(record.msecs):03d}Z"
         fields = getattr(record, "fields", None) or {}
-        msg = record.getMessage()
+        msg = one_line(record.getMessage())
         if record.exc_info:
             msg += "\n" + self.formatException(record.exc_info)
         if self.as_json:
             doc = {"ts": ts, "level": record.levelname, "service": self.service, "msg": msg}
             doc.update({k: v for k, v in fields.items() if k not in doc})
             return json.dumps(doc, default=str)
-        kv = " ".join(f"{k}={v}" for k, v in fields.items())
+        kv = " ".join(f"{k}={one_line(str(v))}" for k, v in fields.items())
         return f"{ts} {record.levelname:<7} {self.service}: {msg}" + (f" {kv}" if kv else "")
 
 

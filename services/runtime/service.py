@@ -19,6 +19,7 @@ flushes the logs.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import queue
@@ -206,7 +207,17 @@ class Service:
                 self.log.exception("shutdown hook failed")
         for t in self._threads:
             t.join(timeout=2.0)
-        for entity in reversed(self._declared):
+        # subscriptions and queryables first (their callbacks publish), then the last words: how
+        # many messages each key carried, for a reader of the log to compare with what arrived
+        # (bench/bench_soak.py counts the recording against them), then the publishers
+        publishers = [e for e in self._declared if isinstance(e, TypedPublisher)]
+        others = [e for e in self._declared if not isinstance(e, TypedPublisher)]
+        for i, entity in enumerate([*reversed(others), *reversed(publishers)]):
+            if i == len(others) and publishers:
+                if hasattr(self, "_health_pub"):
+                    self.publish_health()  # the final counters, every input counted
+                sent = {p.key: p.sent for p in publishers}
+                self.log.info("published %s", json.dumps(sent, sort_keys=True, separators=(",", ":")))
             try:
                 entity.undeclare()
             except Exception:
@@ -281,12 +292,16 @@ class Service:
     def publish_health(self) -> None:
         with self._lock:
             rejected = dict(self.rejected)
-        counters = dict(self.counters)
+        # as floats, the schema's type: a counter an input drove past 64 bits still goes out
+        counters = {k: float(v) for k, v in list(self.counters.items())}
         counters["cpu_s"] = time.process_time()  # the process's CPU (user + system) since it started
-        self._health_pub.put(
-            ServiceStatus(t_us=now_us(), service=self.name, state=self.state, detail=self.detail,
-                          identity=self.config.identity, rejected=rejected, counters=counters)
-        )
+        try:
+            self._health_pub.put(
+                ServiceStatus(t_us=now_us(), service=self.name, state=self.state, detail=self.detail,
+                              identity=self.config.identity, rejected=rejected, counters=counters)
+            )
+        except Exception as exc:  # the health of a service is never what stops it
+            self._reject_log.warning("health", "health not published: %s: %s", type(exc).__name__, exc)
 
     def count_rejection(self, key: str, reason: str) -> None:
         with self._lock:
@@ -339,8 +354,10 @@ class Service:
                     callback(msg, k)
                 else:
                     callback(msg)
-            except Exception:
+            except Exception as exc:  # a bug must not stop the data: counted, logged (rate-limited)
                 self.counters["callback_errors"] = self.counters.get("callback_errors", 0) + 1
+                self._reject_log.error(("callback", k), "handling a sample on %s failed: %s: %s", k,
+                                       type(exc).__name__, exc)
                 self.log.exception("callback for %s failed", k)
 
         sub = self.session.declare_subscriber(keyexpr, _handler(on_sample, direct))

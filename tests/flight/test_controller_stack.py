@@ -167,13 +167,13 @@ def test_vehicle_put_in_hold_controller_stops_and_does_not_reenter():
 
 
 @pytest.mark.timeout(240)
-def test_sigterm_in_flight_px4_lands_and_the_controller_exits_within_10_s():
+def test_sigterm_in_flight_px4_lands_and_the_controller_exits_within_5_s():
     with Stack("--takeoff-alt", "2", "--hold", "120") as s:
         s.in_flight()
         s.controller.signal(signal.SIGTERM)
         t_sig = time.monotonic()
         wait_until(lambda: not s.controller.alive(), 20, "the controller to exit", period_s=0.1)
-        assert time.monotonic() - t_sig < 10.0, s.logs()
+        assert time.monotonic() - t_sig < 5.0, s.logs()  # done once PX4 is seen landing
         assert s.controller.proc.returncode == 3, s.logs()
         last = s.status.snapshot()[-1]
         assert last.phase == "FAILSAFE" and last.done, s.logs()

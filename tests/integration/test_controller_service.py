@@ -290,7 +290,7 @@ def test_sigterm_in_flight_commands_land():
         ctl.signal(signal.SIGTERM)
         t_sig = time.monotonic()
         wait_until(lambda: not ctl.alive(), 20, "the controller to exit")
-        assert time.monotonic() - t_sig < 10.0
+        assert time.monotonic() - t_sig < 5.0  # done once PX4 is seen landing (it lands by itself)
         assert ctl.proc.returncode == 3
         assert [c for _, c, _ in fv.commands][-1] == "land"
         assert fv.last_status().reason.startswith("controller stopping (SIGTERM) while armed; PX4 accepted LAND and "

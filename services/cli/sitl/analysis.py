@@ -403,11 +403,12 @@ def analyse(f: Flight, goals: Goals | None = None) -> dict:
         "reached_offboard": out["reached_offboard"],
         "time_to_offboard": ok(out["time_to_offboard_s"], g.time_to_offboard_s),
         "hover_rms": ok(out["hover_rms_m"], g.hover_rms_m),
-        "step_overshoot": ok(out["step_overshoot_pct"], g.step_overshoot_pct),
-        "settling": ok(out["settling_s"], g.settling_s),
         "touchdown_speed": ok(out["touchdown_speed_m_s"], g.touchdown_speed_m_s),
         "landed_disarmed": out["landed_disarmed"],
     }
+    if out["steps"]:  # a mission without an altitude step (one long hover: the soak) has none to judge
+        out["checks"]["step_overshoot"] = ok(out["step_overshoot_pct"], g.step_overshoot_pct)
+        out["checks"]["settling"] = ok(out["settling_s"], g.settling_s)
     if out.get("horizontal_commanded"):
         out["checks"]["horizontal_rms"] = ok(out.get("horizontal_rms_m"), g.horizontal_rms_m)
     if out["xy_steps"]:

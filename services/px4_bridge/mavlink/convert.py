@@ -142,8 +142,11 @@ def local_position(m, rx_us: int, reset_counter: int = 0) -> LocalPosition:
     )
 
 
-def attitude_from_quaternion(m, rx_us: int) -> Px4Attitude:
-    """ATTITUDE_QUATERNION -> Px4Attitude (Euler angles derived from the quaternion)."""
+def attitude_from_quaternion(m, rx_us: int) -> Px4Attitude | None:
+    """ATTITUDE_QUATERNION -> Px4Attitude (Euler angles derived from the quaternion); None when a
+    value is not finite (nothing to derive an attitude from: dropped, counted by the caller)."""
+    if not all(map(math.isfinite, (m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed))):
+        return None
     q, roll, pitch, yaw = attitude(m.q1, m.q2, m.q3, m.q4)
     return Px4Attitude(
         t_us=m.time_boot_ms * 1000, rx_us=rx_us, q_wxyz=q, roll_rad=roll, pitch_rad=pitch,
@@ -151,8 +154,11 @@ def attitude_from_quaternion(m, rx_us: int) -> Px4Attitude:
     )
 
 
-def attitude_from_euler(m, rx_us: int) -> Px4Attitude:
-    """ATTITUDE -> Px4Attitude (quaternion derived from the Euler angles)."""
+def attitude_from_euler(m, rx_us: int) -> Px4Attitude | None:
+    """ATTITUDE -> Px4Attitude (quaternion derived from the Euler angles); None when a value is
+    not finite (the quaternion's sine of an infinite angle raises: found by tests/integration/test_fuzz.py)."""
+    if not all(map(math.isfinite, (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed))):
+        return None
     return Px4Attitude(
         t_us=m.time_boot_ms * 1000, rx_us=rx_us, q_wxyz=euler_to_quat(m.roll, m.pitch, m.yaw),
         roll_rad=m.roll, pitch_rad=m.pitch, yaw_rad=m.yaw, rollspeed_rad_s=m.rollspeed,

@@ -40,7 +40,7 @@ Send = Callable[[Any], None]
 # counters of the receive path (the shell copies them into the health message)
 STATS = ("rx_datagrams", "rx_messages", "parse_errors", "signature_rejected", "unknown_messages", "other_systems",
          "other_components", "undecoded_messages", "handler_errors", "truth_published", "gps_published",
-         "baro_recalibrations")
+         "baro_recalibrations", "non_finite_dropped")
 
 
 @dataclass(frozen=True)
@@ -250,12 +250,19 @@ class Inbound:
         self._odom_reset_counter = getattr(m, "reset_counter", 0)
 
     def _on_attitude_quaternion(self, m, rx_us: int, now: float, wall_ns: int, events: list[Event]) -> None:
-        if self.attitude_source.take_preferred(now):
-            self._publish(keys.ATTITUDE, convert.attitude_from_quaternion(m, rx_us), "ATTITUDE_QUATERNION")
+        a = convert.attitude_from_quaternion(m, rx_us)
+        if a is None:
+            self.stats["non_finite_dropped"] += 1
+        elif self.attitude_source.take_preferred(now):
+            self._publish(keys.ATTITUDE, a, "ATTITUDE_QUATERNION")
 
     def _on_attitude(self, m, rx_us: int, now: float, wall_ns: int, events: list[Event]) -> None:
         if self.attitude_source.take_fallback(now):
-            self._publish(keys.ATTITUDE, convert.attitude_from_euler(m, rx_us), "ATTITUDE")
+            a = convert.attitude_from_euler(m, rx_us)
+            if a is None:
+                self.stats["non_finite_dropped"] += 1
+            else:
+                self._publish(keys.ATTITUDE, a, "ATTITUDE")
 
     def _on_extended_sys_state(self, m, rx_us: int, now: float, wall_ns: int, events: list[Event]) -> None:
         if self.vehicle.on_extended_sys_state(m.landed_state):

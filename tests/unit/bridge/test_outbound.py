@@ -20,7 +20,10 @@ class Rig:
         self.refused: list[tuple[str, str, str, str]] = []
         self.send_ok = send_ok
         mavlink = MavlinkSetpoints(self.send_packed, lambda: (1, 1), lambda: 123_456)
-        self.fwd = SetpointForwarder(SetpointGate(), mavlink, lambda: link_up, now_us,
+        # the gate's clock stands still 1 ms after the setpoints' time: a slow moment of a loaded
+        # machine (a first pack, a collection) once made one 118 ms "stale"
+        self.t0 = now_us()
+        self.fwd = SetpointForwarder(SetpointGate(), mavlink, lambda: link_up, lambda: self.t0 + 1_000,
                                      lambda k, why: self.malformed.append((k, why)), lambda *a: self.refused.append(a))
 
     def send_packed(self, packer) -> bool:
@@ -34,7 +37,7 @@ class Rig:
 
 def test_an_attitude_setpoint_goes_out_once_as_set_attitude_target():
     r = Rig()
-    payload = encode(AttitudeSetpoint(t_us=now_us(), q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.42, source="controller"))
+    payload = encode(AttitudeSetpoint(t_us=r.t0, q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.42, source="controller"))
     r.fwd.attitude("uav/1/cmd/attitude_setpoint", payload)
     r.fwd.attitude("uav/1/cmd/attitude_setpoint", payload)  # the same one again: a duplicate
     (m,) = r.parsed()
@@ -47,7 +50,7 @@ def test_an_attitude_setpoint_goes_out_once_as_set_attitude_target():
 
 def test_a_position_setpoint_goes_out_as_set_position_target_local_ned():
     r = Rig()
-    r.fwd.position("k", encode(PositionSetpoint(t_us=now_us(), x_ned_m=1.0, y_ned_m=2.0, z_ned_m=-5.0,
+    r.fwd.position("k", encode(PositionSetpoint(t_us=r.t0, x_ned_m=1.0, y_ned_m=2.0, z_ned_m=-5.0,
                                                 yaw_rad=0.5, source="c")))
     (m,) = r.parsed()
     assert m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
@@ -57,8 +60,8 @@ def test_a_position_setpoint_goes_out_as_set_position_target_local_ned():
 def test_malformed_bad_and_linkless_setpoints_never_leave_and_are_counted():
     r = Rig(link_up=False)
     r.fwd.attitude("k", b"\x00junk")
-    r.fwd.attitude("k", encode(AttitudeSetpoint(t_us=now_us(), q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=float("nan"))))
-    r.fwd.attitude("k", encode(AttitudeSetpoint(t_us=now_us(), q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.5)))
+    r.fwd.attitude("k", encode(AttitudeSetpoint(t_us=r.t0, q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=float("nan"))))
+    r.fwd.attitude("k", encode(AttitudeSetpoint(t_us=r.t0, q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.5)))
     assert r.sent == []
     assert r.malformed and r.malformed[0][0] == "k"
     assert r.fwd.snapshot().rejections == {"malformed": 1, "non_finite": 1, "link_down": 1}
@@ -66,5 +69,5 @@ def test_malformed_bad_and_linkless_setpoints_never_leave_and_are_counted():
 
 def test_a_failed_send_is_counted():
     r = Rig(send_ok=False)
-    r.fwd.attitude("k", encode(AttitudeSetpoint(t_us=now_us(), q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.5)))
+    r.fwd.attitude("k", encode(AttitudeSetpoint(t_us=r.t0, q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.5)))
     assert len(r.sent) == 1 and r.fwd.send_errors == 1

@@ -13,7 +13,16 @@ def test_the_imu_interval_is_the_true_one_across_lost_samples_and_gaps_are_count
     assert t.dt_s(1_000_000) == 0.004  # the first sample: nothing before it
     assert t.dt_s(1_004_270) == pytest.approx(0.00427)
     assert t.dt_s(1_104_270) == pytest.approx(0.1) and t.gaps == 1  # never shortened to nominal
-    assert t.counters() == {"imu_duplicates": 0, "imu_clock_jumps": 0, "imu_gaps": 1}
+    assert t.counters() == {"imu_duplicates": 0, "imu_clock_jumps": 0, "imu_gaps": 1, "imu_bad_times": 0}
+
+
+def test_a_time_no_px4_clock_shows_is_dropped_and_counted_and_leaves_the_interval_alone():
+    # a corrupt (or fuzzed) HIGHRES_IMU with time_usec 2^64 - 1 once made every later time look old
+    t = ImuTiming(nominal_dt_s=0.004)
+    t.dt_s(5_000_000)
+    assert t.dt_s(2 ** 64 - 1) is None and t.dt_s(0) is None and t.dt_s(-5) is None
+    assert t.dt_s(5_004_000) == pytest.approx(0.004) and t.clock_jumps == 0
+    assert t.counters()["imu_bad_times"] == 3
 
 
 def test_a_repeated_time_is_dropped_and_a_clock_going_back_restarts_the_interval():

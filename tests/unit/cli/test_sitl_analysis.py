@@ -258,3 +258,16 @@ def test_a_goto_is_judged_per_axis_like_an_altitude_step():
     assert s["xy_step_overshoot_pct"] == pytest.approx(step["overshoot_pct"])
     assert 5.0 < step["overshoot_pct"] < 20.0  # 10 % of the move plus the 0.1 m circle
     assert "xy_step_overshoot" in s["checks"] and "xy_settling" in s["checks"]
+
+
+def test_a_mission_without_an_altitude_step_has_no_step_checks():
+    """One long hover (the soak's mission): nothing to judge a step on, so no step check fails it."""
+    f = Flight()
+    for i in range(0, 300):
+        f.controller.append(_ctrl(i / 10, "MISSION", 3.0, "hold"))
+    for i in range(0, 3000):
+        f.truth.append(_truth(i / 100, 3.0))
+    s = analyse(f)
+    assert s["steps"] == [] and s["step_overshoot_pct"] is None
+    assert "step_overshoot" not in s["checks"] and "settling" not in s["checks"]
+    assert s["checks"]["hover_rms"]

@@ -290,6 +290,26 @@ def test_stop_while_flying_lands():
     assert "controller stopping (SIGTERM) while armed" in px4.seq.reason
 
 
+def test_a_stopping_controller_is_done_once_px4_is_seen_landing():
+    # PX4 seen landing is the end of a stopping controller's work: it lands by itself, and the
+    # controller does not hold its launcher for the failsafe's watch (stopping within a second)
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    in_flight(px4)
+    t_stop = px4.t
+    stop_when(px4, lambda p: True)
+    px4.run(5.0, until=lambda p: p.seq.done)
+    assert px4.seq.done and px4.nav == "AUTO_LAND" and px4.t - t_stop < 1.0, (px4.t - t_stop, px4.seq.reason)
+    assert px4.seq.reason.endswith("PX4 accepted LAND and lands by itself (mode AUTO_LAND)"), px4.seq.reason
+
+
+def test_a_failsafe_without_a_stop_watches_px4_land_to_the_end():
+    px4 = make(mission=quick_mission(hold_s=30.0))
+    in_flight(px4)
+    px4.estimator_alive = False
+    px4.run(90.0)
+    assert px4.seq.done and px4.seq.reason.endswith("landed and disarmed"), px4.seq.reason
+
+
 def test_stop_before_arming_just_aborts():
     px4 = make()
     px4.run(20.0, until=lambda p: p.seq.phase is Phase.STREAM)

@@ -184,3 +184,19 @@ def test_fed_status_sets_the_default_models_ground_state():
     assert e.vert.ground_lock and e.vert.at_rest
     feed_status(e, VehicleStatus(t_us=3, link_up=True, armed=True, landed_state=mav.MAV_LANDED_STATE_IN_AIR))
     assert not e.vert.ground_lock and not e.vert.at_rest
+
+
+@pytest.mark.parametrize("course", [math.inf, -math.inf, math.nan])
+def test_a_course_that_is_not_finite_is_an_unknown_velocity_never_a_raise(course):
+    # an infinite course once raised "math domain error" in the estimator (tests/flight/test_fuzz.py)
+    from services.estimator.convert import gps_velocity_ne
+
+    m = GpsSample(t_us=1, fix_type=3, lat_deg=47.0, lon_deg=8.0, alt_msl_m=480.0, ground_speed_m_s=2.0,
+                  course_rad=course)
+    vn, ve = gps_velocity_ne(m)
+    assert math.isnan(vn) and math.isnan(ve)
+    e = make_ekf("default")
+    feed_gps(e, m)  # counted by the filters, never raised
+    at_rest = GpsSample(t_us=2, fix_type=3, lat_deg=47.0, lon_deg=8.0, alt_msl_m=480.0, ground_speed_m_s=0.0,
+                        course_rad=course)
+    assert gps_velocity_ne(at_rest) == (0.0, 0.0)  # at rest the course does not matter

@@ -19,6 +19,14 @@ def test_the_clock_going_back_more_than_a_second_is_a_reboot():
     assert clock_went_back(5_000_000, 5_000_000 - REBOOT_JUMP_US - 1)
 
 
+def test_a_time_no_px4_clock_shows_is_ignored_never_mapped():
+    c = Px4Clock()
+    c.observe(1_000_000, WALL0)
+    assert not c.observe(2 ** 64 - 1, WALL0 + 4_000) and not c.observe(0, WALL0 + 8_000)
+    assert c.implausible == 2 and c.reboots == 0
+    assert c.now_us(WALL0 + 10_000) == 1_010_000  # still the mapping of the good sample
+
+
 def test_nothing_heard_is_time_zero():
     assert Px4Clock().now_us(WALL0) == 0
     assert Px4Clock(timesync=True).now_us(WALL0) == 0

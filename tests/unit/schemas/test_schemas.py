@@ -249,6 +249,16 @@ def test_seq_gaps_counts_the_gap_in_each_publishers_numbering():
     assert few.update(3, "a") == 1
 
 
+def test_seq_gaps_takes_an_absurd_step_for_a_renumbering_not_billions_lost():
+    from schemas.messages import SeqGaps
+
+    g = SeqGaps()
+    g.update(10)
+    assert g.update(2 ** 64 - 1) == 0 and g.update(2 ** 64) == 0  # forged or corrupt: not loss
+    assert g.update(10 + SeqGaps.MAX_STEP) == 0 and g.update(12 + SeqGaps.MAX_STEP) == 1
+    assert g.gaps == 1
+
+
 def test_seq_gaps_on_a_wrapping_numbering_counts_per_sender():
     from schemas.messages import SeqGaps
 

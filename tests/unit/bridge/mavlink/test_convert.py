@@ -106,6 +106,15 @@ def test_attitude_from_quaternion_and_from_euler_agree():
     assert e.q_wxyz == pytest.approx(a.q_wxyz, abs=1e-6)
 
 
+@pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])
+def test_an_attitude_with_a_non_finite_value_is_none_never_a_raise_or_a_nan_quaternion(bad):
+    # ATTITUDE with yaw = inf once raised "math domain error" (tests/integration/test_fuzz.py)
+    assert convert.attitude_from_euler(roundtrip(enc.attitude_encode(500, 0.1, 0.2, bad, 0.1, 0.2, 0.3)), 9) is None
+    assert convert.attitude_from_euler(roundtrip(enc.attitude_encode(500, 0.1, 0.2, 0.3, bad, 0.2, 0.3)), 9) is None
+    q = enc.attitude_quaternion_encode(500, 1.0, 0.0, bad, 0.0, 0.1, 0.2, 0.3)
+    assert convert.attitude_from_quaternion(roundtrip(q), 9) is None
+
+
 def test_vehicle_state_reports_changes_and_failsafe():
     v = convert.VehicleState()
     assert v.on_heartbeat(0x1D, 0x03040000, 3)
