@@ -125,10 +125,13 @@ def seq_span(path: Path) -> dict[str, tuple[int, int]]:
 
 def unrecorded_at_ends(published: dict[str, int], span: dict[str, tuple[int, int]]) -> dict[str, int]:
     """Per key published: messages sent before the first recorded one or after the last (a key
-    published and never recorded counts whole)."""
+    published and never recorded counts whole). The recorder's own last health, published as it
+    stops (after its last write), is the one message no recorder can hold: not counted."""
     out = {}
     for key, n in published.items():
         lo, hi = span.get(key, (n + 1, n))
+        if key.endswith("/health/recorder"):
+            n -= 1
         out[key] = (lo - 1) + max(0, n - hi)
     return out
 

@@ -19,7 +19,7 @@ from harness.processes import ROOT, free_port_base
 @pytest.mark.timeout(420)
 def test_three_minutes_at_1khz_lose_nothing_at_either_end_and_do_not_grow(tmp_path):
     r = subprocess.run([sys.executable, "bench/bench_soak.py", "--duration-s", "180", "--warmup-s", "30",
-                        "--window-s", "30", "--output", str(tmp_path / "soak"), "--port-base", str(free_port_base())],
+                        "--window-s", "45", "--output", str(tmp_path / "soak"), "--port-base", str(free_port_base())],
                        cwd=ROOT, capture_output=True, text=True, timeout=400)
     assert r.stdout.strip(), f"no result from the soak:\n{r.stderr[-3000:]}"
     result = json.loads(r.stdout)
