@@ -354,11 +354,9 @@ class Service:
                     callback(msg, k)
                 else:
                     callback(msg)
-            except Exception as exc:  # a bug must not stop the data: counted, logged (rate-limited)
+            except Exception as exc:  # a bug must not stop the data: counted, logged with its traceback
                 self.counters["callback_errors"] = self.counters.get("callback_errors", 0) + 1
-                self._reject_log.error(("callback", k), "handling a sample on %s failed: %s: %s", k,
-                                       type(exc).__name__, exc)
-                self.log.exception("callback for %s failed", k)
+                self._reject_log.error(("callback", k), "callback for %s failed: %s: %s", k, type(exc).__name__, exc)
 
         sub = self.session.declare_subscriber(keyexpr, _handler(on_sample, direct))
         self._declared.append(sub)

@@ -22,7 +22,7 @@ import pytest
 from harness.processes import Collector, wait_until
 from schemas import keys
 from schemas.codec import DecodeError, decode
-from schemas.messages import ServiceStatus, VehicleCommandResult
+from schemas.messages import GroundTruth, ServiceStatus, VehicleCommandResult
 from tests.flight.test_controller_stack import Stack
 from tests.integration.test_fuzz import Published
 from tests.support import fuzz
@@ -51,6 +51,13 @@ def test_a_thousand_random_payloads_on_every_key_of_a_flying_stack_are_counted_a
 
         for name in SERVICES:
             c.subscribe_raw(keys.health_key("1", name), service_health)
+        truth = Collector()  # the sim's truth, without the fuzz's forgeries of it
+
+        def sim_truth(_key: str, payload: bytes, _rx: int) -> None:
+            if payload not in ours:
+                truth(decode(GroundTruth, payload))
+
+        c.subscribe_raw(keys.GROUND_TRUTH.key("1"), sim_truth)
         real: dict[str, list[bytes]] = {}
         lock = threading.Lock()
 
@@ -114,10 +121,16 @@ def test_a_thousand_random_payloads_on_every_key_of_a_flying_stack_are_counted_a
         readers = {t.key("1"): [r for r in t.readers if r in SERVICES and r != "px4_bridge"] for t in topics}
         readers.update({t.key("1"): ["px4_bridge"] for t in (keys.VEHICLE_COMMAND, keys.OPERATOR_COMMAND)})
 
+        # a reader counted a key whole if it still ran after the next key's fuzz (one that stops
+        # during a key, its mission ended by a forged status, stops counting before it exits)
+        order = list(alive_after)
+        alive_through = {k: alive_after[order[i + 1]] if i + 1 < len(order) else alive_after[k]
+                         for i, k in enumerate(order)}
+
         def counted() -> list[str]:
             short = []
             for key, n in refused.items():
-                asked = [r for r in readers.get(key, []) if r in alive_after[key]]
+                asked = [r for r in readers.get(key, []) if r in alive_through[key]]
                 if not asked:
                     continue
                 got = {}
@@ -132,24 +145,25 @@ def test_a_thousand_random_payloads_on_every_key_of_a_flying_stack_are_counted_a
         while counted() and time.monotonic() < deadline:
             time.sleep(0.2)
         assert not counted(), counted()
-        checked = sum(1 for key in refused if any(r in alive_after[key] for r in readers.get(key, [])))
-        assert checked >= 6, (checked, alive_after)  # the sensors' and the queries' at least
+        checked = sum(1 for key in refused if any(r in alive_through[key] for r in readers.get(key, [])))
+        assert checked >= 6, (checked, alive_through)  # the sensors' and the queries' at least
         for name, col in health.items():
             h = _last(col)
-            said = [ln for ln in procs[name].output().splitlines() if "handling a sample" in ln]
+            said = [ln for ln in procs[name].output().splitlines() if "callback for" in ln]
             assert h is not None and h.counters.get("callback_errors", 0) == 0, (name, said[:5])
         # the flight ends on the ground whatever it was told: the mission, or a failsafe landing
         wait_until(lambda: not s.controller.alive(), 150, "the controller to finish", period_s=0.2)
-        wait_until(lambda: (t := s.last()) is not None and t.on_ground and not t.armed, 60,
+        wait_until(lambda: (t := truth.snapshot()) and t[-1].on_ground and not t[-1].armed, 60,
                    "the vehicle on the ground and disarmed (truth)", period_s=0.2)
-        truth = s.truth.snapshot()
-        descent = max((t.velocity_ned_m_s[2] for t in truth if not t.on_ground), default=0.0)
-        highest = max(truth[0].position_ned_m[2] - t.position_ned_m[2] for t in truth)
+        flown = s.truth.snapshot()[:1] + truth.snapshot()  # from before the fuzz (the ground) on
+        descent = max((t.velocity_ned_m_s[2] for t in flown if not t.on_ground), default=0.0)
+        highest = max(flown[0].position_ned_m[2] - t.position_ned_m[2] for t in flown)
         assert descent <= 1.5 and highest <= 5.0, (descent, highest)
         for p in s.procs:
             if p is not s.controller:
                 assert p.alive(), f"{p.name} died:\n{p.output()[-3000:]}"
-            assert "Traceback" not in p.output(), f"{p.name}:\n{p.output()[-3000:]}"
+            out = p.output()
+            assert "Traceback" not in out, f"{p.name}:\n{out[max(0, out.find('Traceback') - 300):][:3000]}"
         assert s.controller.proc.returncode in (0, 3), s.logs()  # succeeded, or landed in a failsafe
         # what the services published still decodes (the fuzz's own payloads aside)
         with published.lock:
