@@ -211,17 +211,13 @@ class Service:
         # many messages each key carried, for a reader of the log to compare with what arrived
         # (bench/bench_soak.py counts the recording against them), then the publishers
         publishers = [e for e in self._declared if isinstance(e, TypedPublisher)]
-        others = [e for e in self._declared if not isinstance(e, TypedPublisher)]
-        for i, entity in enumerate([*reversed(others), *reversed(publishers)]):
-            if i == len(others) and publishers:
-                if hasattr(self, "_health_pub"):
-                    self.publish_health()  # the final counters, every input counted
-                sent = {p.key: p.sent for p in publishers}
-                self.log.info("published %s", json.dumps(sent, sort_keys=True, separators=(",", ":")))
-            try:
-                entity.undeclare()
-            except Exception:
-                pass
+        self._undeclare(e for e in reversed(self._declared) if not isinstance(e, TypedPublisher))
+        if publishers:
+            if hasattr(self, "_health_pub"):
+                self.publish_health()  # the final counters, every input counted
+            sent = {p.key: p.sent for p in publishers}
+            self.log.info("published %s", json.dumps(sent, sort_keys=True, separators=(",", ":")))
+        self._undeclare(reversed(publishers))
         try:
             self._token.undeclare()
         except Exception:
@@ -231,6 +227,14 @@ class Service:
         self.log.info("stopped%s", f" ({self.exit_reason})" if self.exit_reason else "")
         for h in logging.getLogger().handlers:
             h.flush()
+
+    @staticmethod
+    def _undeclare(entities) -> None:
+        for entity in entities:
+            try:
+                entity.undeclare()
+            except Exception:
+                pass
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self.exit_reason = signal.Signals(signum).name

@@ -24,8 +24,8 @@ from schemas import keys
 from schemas.codec import DecodeError, decode
 from schemas.messages import GroundTruth, ServiceStatus, VehicleCommandResult
 from tests.flight.test_controller_stack import Stack
-from tests.integration.test_fuzz import Published
 from tests.support import fuzz
+from tests.support.fuzz import Published
 
 SEED = 1225
 CASES_PER_KEY = 1000

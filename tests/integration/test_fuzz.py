@@ -18,45 +18,15 @@ from harness.processes import Collector, ServiceProcess, client, free_port_base,
 from harness.px4_peer import Px4Peer
 from harness.uorb_peer import UorbPeer
 from schemas import keys
-from schemas.codec import DecodeError, decode
 from services.px4 import mavlink as mav
 from services.px4_bridge.uorb.inbound import TOPICS as UORB_TOPICS
 from services.runtime.config import UORB_PORT_OFFSET
 from tests.support import fuzz
+from tests.support.fuzz import Published
 
 SEED = 20261225
 MAVLINK_CASES = 5000
 CDR_CASES_PER_TOPIC = 1000
-
-
-class Published:
-    """Every sample on the vehicle's keys, kept raw with its key: judged against the schemas after."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.samples: list[tuple[str, bytes]] = []
-
-    def __call__(self, key: str, payload: bytes, _rx_us: int) -> None:
-        with self.lock:
-            self.samples.append((key, payload))
-
-    def undecodable(self, vehicle: str = "1") -> list[str]:
-        """Samples that their key's schema refuses: ``key: error``."""
-        by_key = {t.key(vehicle): t.schema for t in keys.TOPICS if t.kind == "pub/sub" and "*" not in t.suffix}
-        health = keys.SERVICE_STATUS.schema
-        bad = []
-        with self.lock:
-            samples = list(self.samples)
-        for key, payload in samples:
-            schema = by_key.get(key) or (health if "/health/" in key else None)
-            if schema is None:
-                bad.append(f"{key}: a key of no topic")
-                continue
-            try:
-                decode(schema, payload)
-            except DecodeError as exc:
-                bad.append(f"{key}: {exc}")
-        return bad
 
 
 def _health(c: Collector) -> dict[str, float]:

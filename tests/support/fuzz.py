@@ -10,9 +10,13 @@ from __future__ import annotations
 import math
 import random
 import struct
+import threading
 from typing import Any
 
 import msgspec
+
+from schemas import keys
+from schemas.codec import DecodeError, decode
 
 # values that break a careless reader: non-finite and huge floats, the 64-bit integer limits (msgpack
 # carries no more), wrong types
@@ -184,3 +188,35 @@ def cdr_samples(rng: random.Random, real: bytes, n: int) -> list[tuple[str, byte
                 b[i:i + 4] = struct.pack("<f", rng.choice(_FLOATS))[:len(b) - i]
             out.append(("nasty_floats", bytes(b)))
     return out
+
+
+# --- judging what the services published ---------------------------------------------------
+
+class Published:
+    """Every sample on the vehicle's keys, kept raw with its key: judged against the schemas after."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.samples: list[tuple[str, bytes]] = []
+
+    def __call__(self, key: str, payload: bytes, _rx_us: int) -> None:
+        with self.lock:
+            self.samples.append((key, payload))
+
+    def undecodable(self, vehicle: str = "1") -> list[str]:
+        """Samples that their key's schema refuses: ``key: error``."""
+        by_key = {t.key(vehicle): t.schema for t in keys.TOPICS if t.kind == "pub/sub" and "*" not in t.suffix}
+        health = keys.SERVICE_STATUS.schema
+        bad = []
+        with self.lock:
+            samples = list(self.samples)
+        for key, payload in samples:
+            schema = by_key.get(key) or (health if "/health/" in key else None)
+            if schema is None:
+                bad.append(f"{key}: a key of no topic")
+                continue
+            try:
+                decode(schema, payload)
+            except DecodeError as exc:
+                bad.append(f"{key}: {exc}")
+        return bad
