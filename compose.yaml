@@ -10,7 +10,7 @@
 # In containers (README, "Docker Compose"; the subset of the Compose file format that Compose v2
 # and Debian's docker-compose 1.29 both run: no top-level name, no build secrets):
 #     make image                                              # the image, from a local wheelhouse
-#     flightstack credentials ./credentials --uid 10001       # each container's own folder, for its user
+#     flightstack credentials ./credentials --uid 10001       # each container's own folder, for its user (vehicle 1)
 #     install -d -o 10001 -g 10001 flights                    # where the recorder writes
 #     docker compose up --exit-code-from controller           # flies the sim's mission, then stops
 #     docker compose run --rm report                          # judges flights/latest on the sim's truth
@@ -33,7 +33,7 @@ x-zenoh-client: &zenoh-client
   FLIGHTSTACK_ZENOH_MODE: client
   FLIGHTSTACK_ZENOH_CONNECT: tcp/zenoh:7447  # tls/ with credentials (services/runtime/security.py)
   FLIGHTSTACK_ZENOH_LISTEN: none
-  FLIGHTSTACK_VEHICLE: "1"
+  FLIGHTSTACK_VEHICLE: "${FLIGHTSTACK_VEHICLE:-1}"  # its services' identities name it: credentials DIR/<service>.<vehicle>
   FLIGHTSTACK_CREDENTIALS: /credentials
 
 # The control loop's services (bridge, estimator, controller) run at SCHED_FIFO priority
@@ -98,7 +98,7 @@ services:
     cap_add: [SYS_NICE]  # for FLIGHTSTACK_LOOP_RT_PRIORITY
     environment:
       <<: [*zenoh-client, *loop-priority]
-    volumes: ["${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/px4_bridge:/credentials:ro"]
+    volumes: ["${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/px4_bridge.${FLIGHTSTACK_VEHICLE:-1}:/credentials:ro"]
     depends_on: [zenoh, vehicle]
     healthcheck: &alive-check
       test: ["CMD", "flightstack", "status", "--wait-alive", "px4_bridge", "--timeout", "5"]
@@ -115,7 +115,7 @@ services:
     command: ["flightstack", "sim", "--instance", "${FLIGHTSTACK_INSTANCE:-0}", "--seed", "${FLIGHTSTACK_SEED:-1}"]
     environment:
       <<: *zenoh-client
-    volumes: ["${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/sim:/credentials:ro"]
+    volumes: ["${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/sim.${FLIGHTSTACK_VEHICLE:-1}:/credentials:ro"]
     network_mode: "service:vehicle"
     depends_on: [vehicle, px4_bridge]
     healthcheck:
@@ -132,7 +132,7 @@ services:
     cap_add: [SYS_NICE]  # for FLIGHTSTACK_LOOP_RT_PRIORITY
     environment:
       <<: [*zenoh-client, *loop-priority]
-    volumes: ["${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/estimator:/credentials:ro"]
+    volumes: ["${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/estimator.${FLIGHTSTACK_VEHICLE:-1}:/credentials:ro"]
     depends_on: [px4_bridge]
     healthcheck:
       <<: *alive-check
@@ -146,7 +146,7 @@ services:
     cap_add: [SYS_NICE]  # for FLIGHTSTACK_LOOP_RT_PRIORITY
     environment:
       <<: [*zenoh-client, *loop-priority]
-    volumes: ["${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/controller:/credentials:ro"]
+    volumes: ["${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/controller.${FLIGHTSTACK_VEHICLE:-1}:/credentials:ro"]
     depends_on: [px4_bridge, estimator]
     healthcheck:
       <<: *alive-check
@@ -161,7 +161,7 @@ services:
       <<: *zenoh-client
     # the flights folder must be writable by FLIGHTSTACK_UID (a missing one Docker makes root's)
     volumes: ["${FLIGHTSTACK_FLIGHTS_DIR:-./flights}:/app/flights",
-              "${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/recorder:/credentials:ro"]
+              "${FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}/recorder.${FLIGHTSTACK_VEHICLE:-1}:/credentials:ro"]
     depends_on: [zenoh]
     healthcheck:
       <<: *alive-check

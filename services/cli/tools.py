@@ -225,18 +225,24 @@ def _credentials_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="flightstack credentials",
         description="Make a deployment's Zenoh credentials: a certificate authority and one certificate per "
-        f"identity ({', '.join(security.IDENTITIES)}), for mutual TLS on every mesh link. Each identity gets a "
-        "folder DIR/<identity>/ with ca.pem and its own .pem/.key, all a host or container of it needs "
-        "(compose.yaml mounts DIR/<service>); ca.key stays in DIR, on this machine. Give a whole folder to local "
-        "services with --credentials DIR or FLIGHTSTACK_CREDENTIALS.")
+        f"identity, for mutual TLS on every mesh link: each vehicle's services ({', '.join(security.VEHICLE_ROLES)}; "
+        "named with the vehicle, e.g. controller.1: they may use uav/<that vehicle>/** alone) and the deployment's "
+        f"{', '.join(security.DEPLOYMENT_ROLES)} (every vehicle). Each identity gets a folder DIR/<identity>/ with "
+        "ca.pem and its own .pem/.key, all a host or container of it needs (compose.yaml mounts "
+        "DIR/<service>.<vehicle>); ca.key stays in DIR, on this machine. Give a whole folder to local services with "
+        "--credentials DIR or FLIGHTSTACK_CREDENTIALS.")
     p.add_argument("folder", type=Path, help="folder to create (readable by you only)")
+    p.add_argument("--vehicle", action="append", metavar="ID",
+                   help="a vehicle of the deployment (repeatable, comma-separated; default 1). Given an existing "
+                        "deployment, adds the vehicles it does not have, signed by its CA (restart the router)")
     p.add_argument("--uid", metavar="UID[:GID]",
                    help="give each container identity's folder and key (the services', the router's) to this "
                         "user, readable by it alone: the containers' user (compose.yaml runs them as FLIGHTSTACK_UID, "
                         "default 10001); needs root unless it is you")
     p.add_argument("--overwrite", action="store_true", help="replace existing credentials (every node must restart)")
     p.add_argument("--print-acl", action="store_true",
-                   help="print the access-control policy (json) to give a Zenoh router of the deployment")
+                   help="print the access-control policy (json) of the deployment in DIR: what its Zenoh router "
+                        "enforces (flightstack router --credentials DIR builds the same)")
     return p
 
 
@@ -251,17 +257,25 @@ def _owner(text: str | None) -> tuple[int, int] | None:
 
 def _credentials(argv: list[str]) -> int:
     args = _credentials_parser().parse_args(argv)
-    if args.print_acl:
-        print(json.dumps(security.access_control(), indent=2))
-        return 0
+    vehicles = [v.strip() for item in (args.vehicle or ["1"]) for v in item.split(",") if v.strip()]
     try:
+        if args.print_acl:
+            print(json.dumps(security.access_control(security.deployment_vehicles(args.folder)), indent=2))
+            return 0
         owner = _owner(args.uid)
-        security.create(args.folder, overwrite=args.overwrite, owner=owner)
+        adding = (args.folder / security.CA_CERT).exists() and not args.overwrite
+        security.create(args.folder, vehicles=vehicles, overwrite=args.overwrite, owner=owner)
+        have = security.deployment_vehicles(args.folder)
     except (security.CredentialsError, OSError) as exc:
         print(f"flightstack credentials: {exc}", file=sys.stderr)
         return 2
-    print(f"credentials for {', '.join(security.IDENTITIES)} in {args.folder}"
+    made = security.identities(vehicles if adding else have)
+    if adding:
+        made = tuple(n for n in made if security.vehicle_of(n) is not None)
+    print(f"credentials for {', '.join(made)} in {args.folder}"
           + (f" (the containers' for uid {owner[0]}, gid {owner[1]})" if owner else ""))
+    print(f"the deployment's vehicles: {', '.join(have)}" + ("; restart its router (its policy names them)"
+                                                            if adding else ""))
     print(f"use: export FLIGHTSTACK_CREDENTIALS={args.folder.resolve()}")
     return 0
 

@@ -445,9 +445,10 @@ def check_credentials(services: list[LocalService], env: dict[str, str]) -> None
     folder = env.get("FLIGHTSTACK_CREDENTIALS")
     if not folder:
         return
+    vehicle = env.get("FLIGHTSTACK_VEHICLE") or "1"
     for svc in services:
         try:
-            security.identity_files(Path(folder), security.identity_for(svc.name))
+            security.identity_files(Path(folder), security.identity_for(svc.name, vehicle))
         except security.CredentialsError as exc:
             raise ComposeError(f"service {svc.name}: {exc}") from None
 

@@ -17,13 +17,14 @@ from collections.abc import Callable
 
 from schemas.messages import VehicleCommandRequest, VehicleCommandResult
 from services.px4_bridge import commands
+from services.runtime import security
 
 
 class CommandDesk:
     def __init__(self, run: Callable[[commands.CommandSpec, float | None], commands.Outcome],
                  link_down: Callable[[], str], vehicle, param_types: dict[str, int], stats: dict[str, int],
                  log: logging.Logger, attempts: int, confirm: bool, mesh_authenticated: bool, *,
-                 mono_s: Callable[[], float], wall_us: Callable[[], int]) -> None:
+                 mono_s: Callable[[], float], wall_us: Callable[[], int], vehicle_id: str = "1") -> None:
         self._run = run
         self._link_down = link_down  # "" when the link is up, else why not
         self._vehicle = vehicle  # the vehicle's state as PX4 last said it (armed, landed state)
@@ -33,6 +34,7 @@ class CommandDesk:
         self._attempts = attempts
         self._confirm = confirm
         self._mesh = "authenticated" if mesh_authenticated else "open"
+        self._vehicle_id = vehicle_id  # our key prefix's: the controller that may ask here is this vehicle's
         self._mono_s = mono_s
         self._wall_us = wall_us
 
@@ -44,7 +46,8 @@ class CommandDesk:
         # identity's alone); on an open mesh that is only the sender's claim, and the log says so.
         # The request's own ``requester`` is the sender's word: logged beside it, never trusted.
         identity = commands.ASKER.get(asked_on, "?")
-        asker = {"requester": identity if self._mesh == "authenticated" else f"{identity} (unauthenticated)",
+        who = security.identity(identity, self._vehicle_id) if identity in security.VEHICLE_ROLES else identity
+        asker = {"requester": who if self._mesh == "authenticated" else f"{who} (unauthenticated)",
                  "asked_on": asked_on, "declared": req.requester or "", "mesh": self._mesh}
         stats[f"commands_from_{identity}"] = stats.get(f"commands_from_{identity}", 0) + 1
         refusal = commands.authorise(req.command, force=req.force, in_air=req.in_air, asked_on=asked_on,

@@ -268,21 +268,6 @@ def build_config(
     for item in a.get("zenoh_cfg") or []:
         _set_zenoh_key(zconf, item)
 
-    identity, credentials = "", pick("credentials", "CREDENTIALS") or None
-    if credentials:
-        identity = pick("identity", "IDENTITY") or security.identity_for(service)
-        try:
-            zconf.setdefault("transport", {}).setdefault("link", {})["tls"] = security.zenoh_tls(
-                Path(credentials), identity)
-        except security.CredentialsError as exc:
-            raise ConfigError(str(exc)) from None
-        for part in ("listen", "connect"):
-            if part in zconf:
-                zconf[part]["endpoints"] = security.tls_endpoints(zconf[part].get("endpoints", []))
-        # a client hears everything through its router, so only the router can tell authors apart
-        if zconf.get("mode", "peer") != "client":
-            zconf["access_control"] = security.access_control()
-
     vehicle = str(pick("vehicle", "VEHICLE") or "1")
     from schemas.keys import vehicle_prefix
 
@@ -290,6 +275,25 @@ def build_config(
         vehicle_prefix(vehicle)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    identity, credentials = "", pick("credentials", "CREDENTIALS") or None
+    if credentials:
+        identity = pick("identity", "IDENTITY") or security.identity_for(service, vehicle)
+        try:
+            tls = security.zenoh_tls(Path(credentials), identity)
+            # a client hears everything through its router, so only the router can tell authors
+            # apart; it meets every vehicle of the deployment, a peer its own vehicle's services
+            mode = zconf.get("mode", "peer")
+            vehicles = (security.deployment_vehicles(Path(tls["listen_certificate"]).parent)
+                        if mode == "router" else (vehicle,))
+        except security.CredentialsError as exc:
+            raise ConfigError(str(exc)) from None
+        zconf.setdefault("transport", {}).setdefault("link", {})["tls"] = tls
+        for part in ("listen", "connect"):
+            if part in zconf:
+                zconf[part]["endpoints"] = security.tls_endpoints(zconf[part].get("endpoints", []))
+        if mode != "client":
+            zconf["access_control"] = security.access_control(vehicles)
+
     level = (pick("log_level", "LOG_LEVEL") or "INFO").upper()
     if level not in ("DEBUG", "INFO", "WARNING", "ERROR"):
         raise ConfigError(f"log level {level!r} is not DEBUG, INFO, WARNING or ERROR")

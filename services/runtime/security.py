@@ -1,13 +1,15 @@
-"""Who may say what on the mesh: one certificate per service and the access-control policy.
+"""Who may say what on the mesh: one certificate per service of each vehicle, and the access-control policy.
 
-A deployment's credentials live in one folder, made by ``flightstack credentials DIR``:
+A deployment's credentials live in one folder, made by ``flightstack credentials DIR [--vehicle N ...]``:
 
 * ``ca.pem``: the deployment's certificate authority; every node trusts it and nothing else.
   ``ca.key`` signs new certificates: it stays on the machine that made it (a node never needs it).
 * ``<identity>/``: what one identity's node needs and nothing else: ``ca.pem``, the identity's
   certificate ``<identity>.pem`` (subject CN = the identity) and private key ``<identity>.key``.
-  A host or container gets that folder alone (``compose.yaml`` mounts ``DIR/<service>`` at
-  ``/credentials``); ``--uid N`` gives it to the user a container runs as, readable by no one else.
+  A host or container gets that folder alone (``compose.yaml`` mounts ``DIR/<service>.<vehicle>``
+  at ``/credentials``); ``--uid N`` gives it to the user a container runs as, readable by no one else.
+* ``deployment.json``: the vehicles the deployment has (also in the router's folder: its policy
+  names every vehicle's identities).
 
 A service finds its files in ``DIR/<identity>/`` when given the whole deployment's folder, or in
 ``DIR`` itself when given its own folder (as a container is).
@@ -16,43 +18,54 @@ Every link of an authenticated mesh is Zenoh mutual TLS: both ends present a cer
 by the CA, so a session without one never gets a link, and each end knows the other's identity
 (its certificate's common name). Links are encrypted too, which cross-host links need.
 
-Identities are the services (``sim``, ``px4_bridge``, ``estimator``, ``controller``,
-``recorder``), ``operator`` (a person: ``flightstack cmd``, ``flightstack sitl``),
-``observer`` (read-only tools) and ``router`` (``flightstack router``).
+Identities: each vehicle's services, named with the vehicle (``sim.1``, ``px4_bridge.1``,
+``estimator.1``, ``controller.1``, ``recorder.1``: role, a dot, the vehicle id), and the
+deployment's ``operator`` (a person: ``flightstack cmd``, ``flightstack sitl``), ``observer``
+(read-only tools) and ``router`` (``flightstack router``), which speak to every vehicle.
 
-Every node carries the same access-control policy (Zenoh ``access_control``, subjects by
-``cert_common_names``), built here from the key table in ``schemas.keys``: a key with an owner
-accepts publications (or, for a query key, queryables and replies) only from its owner; the
-command queryables accept queries only from the identities in ``COMMAND_ASKERS``; a service's
-health and liveliness keys only from that service. Zenoh peers do not forward other peers'
-messages in the default peer mesh, so each node sees the true author of every message on the
-link it came in on, and enforces the policy on ingress. With a Zenoh router in between, the router
-is the author of what it forwards: give the router the policy (``flightstack credentials DIR
---print-acl``) and its clients none.
+The access-control policy (Zenoh ``access_control``, subjects by ``cert_common_names``) is built
+here from the key table in ``schemas.keys``. Nothing is allowed but what it names: a vehicle's
+identity may use that vehicle's keys ``uav/<vehicle>/**`` alone, a deployment identity every
+vehicle's; within them, a key with an owner accepts publications (or, for a query key, queryables
+and replies) only from its owner, the command queryables accept queries only from the identities
+in ``COMMAND_ASKERS``, a service's health and liveliness keys only from that service. A message on
+a wildcard key expression (``uav/1/**``) is not one the policy can judge by owner: the services
+refuse such samples and queries (services/runtime/service.py). Zenoh peers do not forward other
+peers' messages in the default peer mesh, so each node sees the true author of every message on the
+link it came in on, and enforces the policy on ingress (a node's policy names its own vehicle's
+identities). With a Zenoh router in between, the router is the author of what it forwards: the
+router carries the policy of every vehicle of the deployment (``flightstack credentials DIR
+--print-acl`` prints it) and its clients none.
 """
 
 from __future__ import annotations
 
 import datetime
 import ipaddress
+import json
 import os
 import re
 import stat
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from schemas import keys
 from schemas.names import OBSERVER, OPERATOR, ROUTER, SERVICES
 
-IDENTITIES = (*SERVICES, OPERATOR, OBSERVER, ROUTER)
-CONTAINER_IDENTITIES = (*SERVICES, ROUTER)  # compose.yaml's; the operator and observer are people and tools
+VEHICLE_ROLES = SERVICES  # one identity per vehicle: its certificate names the vehicle
+DEPLOYMENT_ROLES = (OPERATOR, OBSERVER, ROUTER)  # one identity for every vehicle
+ROLES = (*VEHICLE_ROLES, *DEPLOYMENT_ROLES)
+CONTAINER_ROLES = (*SERVICES, ROUTER)  # compose.yaml's; the operator and observer are people and tools
 CA_CERT = "ca.pem"
 CA_KEY = "ca.key"
+DEPLOYMENT = "deployment.json"
 VALID_DAYS = 365
-_NAME_RE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+_ROLE_RE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+_SEP = "."  # role.vehicle: a vehicle id never holds a dot (schemas.keys), a role never does
 
-# Which identity owns each key (may publish on it; for a query key: may answer it), and who may
-# ask each command queryable, from the key table (schemas/keys.py): one identity per command key,
+# Which role owns each key (may publish on it; for a query key: may answer it), and who may
+# ask each command queryable, from the key table (schemas/keys.py): one role per command key,
 # so the key a command came on is who asked (the bridge logs and counts it so), and only the
 # operator's key carries a dangerous command (services/px4_bridge/commands.py authorise).
 OWNERS: dict[str, tuple[str, ...]] = {t.name: t.owners for t in keys.TOPICS if t is not keys.SERVICE_STATUS}
@@ -63,27 +76,101 @@ class CredentialsError(ValueError):
     """A credentials folder that is missing, incomplete or unreadable, with the file named."""
 
 
-def create(folder: Path, identities: tuple[str, ...] = IDENTITIES, overwrite: bool = False,
+def identity(role: str, vehicle: str | None = None) -> str:
+    """The identity (certificate common name) of ``role``: ``controller.1`` for a vehicle's
+    service, the bare role for the operator, observer and router."""
+    if role not in VEHICLE_ROLES:
+        return role
+    if vehicle is None:
+        raise CredentialsError(f"{role} is a vehicle's service: its identity names the vehicle")
+    keys.vehicle_prefix(vehicle)  # raises on a vehicle id the keys cannot carry
+    return f"{role}{_SEP}{vehicle}"
+
+
+def role_of(name: str) -> str:
+    """``controller.1`` -> ``controller``; a deployment identity is its own role."""
+    return name.partition(_SEP)[0]
+
+
+def vehicle_of(name: str) -> str | None:
+    """``controller.1`` -> ``1``; None for a deployment identity (every vehicle)."""
+    return name.partition(_SEP)[2] or None
+
+
+def identities(vehicles: Iterable[str] = ("1",), roles: Iterable[str] = ROLES) -> tuple[str, ...]:
+    """Every identity of a deployment of these vehicles (of these roles only, when given)."""
+    roles = tuple(roles)
+    for role in roles:
+        if not _ROLE_RE.match(role):
+            raise CredentialsError(f"role {role!r} must match {_ROLE_RE.pattern}")
+    vehicles = tuple(dict.fromkeys(str(v) for v in vehicles))
+    out = [identity(r, v) for v in vehicles for r in roles if r in VEHICLE_ROLES]
+    return (*out, *(r for r in roles if r not in VEHICLE_ROLES))
+
+
+def deployment_vehicles(folder: Path) -> tuple[str, ...]:
+    """The vehicles of the deployment whose credentials (or one identity's folder) ``folder`` is."""
+    path = folder / DEPLOYMENT
+    if not folder.is_dir():
+        raise CredentialsError(f"credentials folder {folder} does not exist: "
+                               "make them with `flightstack credentials DIR`")
+    try:
+        vehicles = json.loads(path.read_text())["vehicles"]
+    except FileNotFoundError:
+        raise CredentialsError(f"{path} does not exist: these credentials name no vehicles (made before "
+                               "vehicles had identities? make them again: flightstack credentials DIR "
+                               "--vehicle N --overwrite)") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CredentialsError(f"{path} is not a deployment's list of vehicles: {exc}") from None
+    if not isinstance(vehicles, list) or not vehicles:
+        raise CredentialsError(f"{path} names no vehicles")
+    for v in vehicles:
+        try:
+            keys.vehicle_prefix(str(v))
+        except ValueError as exc:
+            raise CredentialsError(f"{path}: {exc}") from None
+    return tuple(str(v) for v in vehicles)
+
+
+def create(folder: Path, vehicles: Iterable[str] = ("1",), roles: Iterable[str] = ROLES, overwrite: bool = False,
            owner: tuple[int, int] | None = None) -> Path:
-    """A new CA and, per identity, a folder with ``ca.pem`` and the identity's certificate and key
-    (readable by the creator only; a container's identity by ``owner`` = (uid, gid) only, the user
-    the containers run as)."""
+    """A new CA and, per identity (each vehicle's services, the deployment's people and tools), a
+    folder with ``ca.pem`` and the identity's certificate and key (readable by the creator only; a
+    container's identity by ``owner`` = (uid, gid) only, the user the containers run as).
+
+    Given an existing deployment, the identities of vehicles it does not have yet are added,
+    signed by its CA (the router then needs a restart: its policy names every vehicle)."""
     from cryptography import x509
-    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-    for name in identities:
-        if not _NAME_RE.match(name):
-            raise CredentialsError(f"identity {name!r} must match {_NAME_RE.pattern}")
-    if (folder / CA_CERT).exists() and not overwrite:
-        raise CredentialsError(f"{folder / CA_CERT} exists: these credentials are in use "
-                               "(--overwrite replaces them; every node then needs the new ones)")
+    vehicles = tuple(dict.fromkeys(str(v) for v in vehicles))
+    try:
+        names = identities(vehicles, roles)
+    except ValueError as exc:
+        raise CredentialsError(str(exc)) from None
     if owner is not None and os.geteuid() != 0 and owner[0] != os.geteuid():
         raise CredentialsError(
             f"cannot give the keys to uid {owner[0]}: only root may (sudo flightstack credentials ... --uid "
             f"{owner[0]}), or run the containers as yourself: FLIGHTSTACK_UID={os.geteuid()} "
             f"FLIGHTSTACK_GID={os.getegid()} and --uid {os.geteuid()}")
+    adding = (folder / CA_CERT).exists() and not overwrite
+    if adding:
+        names = tuple(n for n in names if not (folder / n / f"{n}.pem").exists())
+        if not names:
+            raise CredentialsError(f"{folder / CA_CERT} exists: these credentials are in use (--overwrite replaces "
+                                   "them, every node then needs the new ones; --vehicle N adds a vehicle)")
+        try:
+            ca_key = serialization.load_pem_private_key((folder / CA_KEY).read_bytes(), password=None)
+            ca = x509.load_pem_x509_certificate((folder / CA_CERT).read_bytes())
+        except (OSError, ValueError) as exc:
+            raise CredentialsError(f"cannot add to the deployment in {folder}: its CA is not usable here "
+                                   f"({exc}); ca.key stays where the deployment was made") from None
+        try:
+            vehicles = tuple(dict.fromkeys((*deployment_vehicles(folder), *vehicles)))
+        except CredentialsError:
+            pass  # a deployment made before vehicles had identities: it has these from now on
     folder.mkdir(parents=True, exist_ok=True)
     os.chmod(folder, 0o700)  # a container mounts its own folder: the mount ignores this one's mode
     now = datetime.datetime.now(datetime.UTC)
@@ -92,18 +179,20 @@ def create(folder: Path, identities: tuple[str, ...] = IDENTITIES, overwrite: bo
     def subject(cn: str) -> x509.Name:
         return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
-    ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca = (x509.CertificateBuilder().subject_name(subject("flightstack CA")).issuer_name(subject("flightstack CA"))
-          .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
-          .not_valid_before(start).not_valid_after(end)
-          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
-                                       content_commitment=False, key_encipherment=False, data_encipherment=False,
-                                       key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
-          .sign(ca_key, hashes.SHA256()))
-    _write(folder / CA_KEY, _key_pem(ca_key), 0o600)
-    _write(folder / CA_CERT, _cert_pem(ca), 0o644)
-    for name in identities:
+    if not adding:
+        ca_key = ec.generate_private_key(ec.SECP256R1())
+        ca = (x509.CertificateBuilder().subject_name(subject("flightstack CA")).issuer_name(subject("flightstack CA"))
+              .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
+              .not_valid_before(start).not_valid_after(end)
+              .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+              .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                           content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                           key_agreement=False, encipher_only=False, decipher_only=False),
+                             critical=True)
+              .sign(ca_key, hashes.SHA256()))
+        _write(folder / CA_KEY, _key_pem(ca_key), 0o600)
+        _write(folder / CA_CERT, _cert_pem(ca), 0o644)
+    for name in names:
         key = ec.generate_private_key(ec.SECP256R1())
         # both ends of a mesh link present one: server and client use
         cert = (x509.CertificateBuilder().subject_name(subject(name)).issuer_name(ca.subject)
@@ -122,9 +211,15 @@ def create(folder: Path, identities: tuple[str, ...] = IDENTITIES, overwrite: bo
         _write(own / CA_CERT, _cert_pem(ca), 0o644)
         _write(own / f"{name}.pem", _cert_pem(cert), 0o644)
         _write(own / f"{name}.key", _key_pem(key), 0o600)
-        if owner is not None and name in CONTAINER_IDENTITIES:
+        if owner is not None and role_of(name) in CONTAINER_ROLES:
             for path in (own, own / CA_CERT, own / f"{name}.pem", own / f"{name}.key"):
                 os.chown(path, *owner)
+    listing = json.dumps({"vehicles": list(vehicles)}).encode()
+    _write(folder / DEPLOYMENT, listing, 0o644)
+    if (folder / ROUTER).is_dir():
+        _write(folder / ROUTER / DEPLOYMENT, listing, 0o644)
+        if owner is not None:
+            os.chown(folder / ROUTER / DEPLOYMENT, *owner)
     return folder
 
 
@@ -206,10 +301,13 @@ def _identity_files(folder: Path, identity: str) -> tuple[Path, Path, Path]:
     return ca.resolve(), cert.resolve(), key.resolve()
 
 
-def identity_for(service: str) -> str:
-    """The identity a process of this name runs as by default: a stack service as itself, any
-    other tool as the operator (``--identity`` overrides)."""
-    return service if service in (*SERVICES, ROUTER) else OPERATOR
+def identity_for(service: str, vehicle: str) -> str:
+    """The identity a process of this name runs as by default: a vehicle's service as itself on
+    that vehicle (``controller.1``), the router as the router, any other tool as the operator
+    (``--identity`` overrides)."""
+    if service in VEHICLE_ROLES:
+        return identity(service, vehicle)
+    return ROUTER if service == ROUTER else OPERATOR
 
 
 def zenoh_tls(folder: Path, identity: str) -> dict[str, Any]:
@@ -227,43 +325,77 @@ def tls_endpoints(endpoints: list[str]) -> list[str]:
     return ["tls/" + e[4:] if e.startswith("tcp/") else e for e in endpoints]
 
 
-def _deny(rule_id: str, messages: list[str], key: str) -> dict[str, Any]:
-    return {"id": rule_id, "permission": "deny", "flows": ["ingress"], "messages": messages, "key_exprs": [key]}
+# what reads a key and what speaks on it, in Zenoh's names of messages
+_READS = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+_SPEAKS = ["put", "delete", "query", "declare_queryable", "reply", "liveliness_token"]
 
 
-def access_control(vehicle_pattern: str = "*") -> dict[str, Any]:
-    """Zenoh's ``access_control`` section, written for how Zenoh decides: a link matches every
-    subject whose attributes it has (here "everyone" and its certificate's name); the message is
-    allowed as soon as one of those subjects has no deny rule matching it (with the default
-    "allow"). So each identity's subject carries a deny for every owned key it does not own, and
-    "everyone" (a certificate of our CA with any other name) carries them all. Keys without an
-    owner are open to authenticated sessions; others never get a link."""
-    prefix = f"{keys.ROOT}/{vehicle_pattern}"
+def access_control(vehicles: Iterable[str]) -> dict[str, Any]:
+    """Zenoh's ``access_control`` section for a node that meets the identities of ``vehicles``
+    (a service: its own vehicle; the router: every vehicle of the deployment) and the deployment's.
+
+    Written for how Zenoh decides (zenoh/src/net/routing/interceptor/authorization.rs): a link
+    matches each subject whose attributes it has (here: its certificate's name); for one subject
+    a matching deny rule beats a matching allow rule, which beats the default ("deny"); the message
+    passes if one of the link's subjects lets it. So each identity's subject is allowed its
+    vehicle's keys (a deployment identity every vehicle's), in both flows, and denied on ingress
+    every owned key there that it does not own. A name no subject lists, a certificate of our CA
+    or not, gets nothing."""
     by_name = {t.name: t for t in keys.TOPICS}
     rules: list[dict[str, Any]] = []
-    allowed: dict[str, tuple[str, ...]] = {}  # rule id -> the identities it does not apply to
-    for name, owners in OWNERS.items():
-        topic = by_name[name]
-        msgs = ["declare_queryable", "reply"] if topic.kind == "query" else ["put", "delete"]
-        rules.append(_deny(f"publish {name}", msgs, f"{prefix}/{topic.suffix}"))
-        allowed[f"publish {name}"] = owners
-    for name, askers in COMMAND_ASKERS.items():
-        rules.append(_deny(f"ask {name}", ["query"], f"{prefix}/{by_name[name].suffix}"))
-        allowed[f"ask {name}"] = askers
-    # a service's health and liveliness speak for it: only it may publish them
-    for name in SERVICES:
-        rules.append(_deny(f"health of {name}", ["put", "delete"], f"{prefix}/health/{name}"))
-        rules.append(_deny(f"liveliness of {name}", ["liveliness_token"], f"{prefix}/alive/{name}"))
-        allowed[f"health of {name}"] = allowed[f"liveliness of {name}"] = (name,)
-    subjects = [{"id": "everyone"}] + [{"id": name, "cert_common_names": [name]} for name in IDENTITIES]
-    policies = [{"rules": [r["id"] for r in rules], "subjects": ["everyone"]}]
-    for name in IDENTITIES:
-        denied = [r["id"] for r in rules if name not in allowed[r["id"]]]
-        if denied:
-            policies.append({"rules": denied, "subjects": [name]})
-    return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
-            "policies": policies}
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
 
+    def scope(vehicle: str) -> list[str]:
+        """The rules of one scope ("*": every vehicle), each once, their ids returned in order."""
+        tag = f"uav/{vehicle}"
+        prefix = f"{keys.ROOT}/{vehicle}"
+        everything = f"{keys.ROOT}/**" if vehicle == "*" else f"{prefix}/**"
+        ids = []
+        for kind, messages in (("read", _READS), ("speak", _SPEAKS)):
+            rules.append({"id": f"{kind} {tag}", "permission": "allow", "flows": ["ingress", "egress"],
+                          "messages": messages, "key_exprs": [everything]})
+            ids.append(f"{kind} {tag}")
+        return ids
+
+    def deny(rule_id: str, messages: list[str], key: str) -> str:
+        if not any(r["id"] == rule_id for r in rules):
+            rules.append({"id": rule_id, "permission": "deny", "flows": ["ingress"], "messages": messages,
+                          "key_exprs": [key]})
+        return rule_id
+
+    def denied(role: str, vehicle: str) -> list[str]:
+        """The deny rules of ``role`` within one scope: every owned key it does not own."""
+        prefix, tag = f"{keys.ROOT}/{vehicle}", f"uav/{vehicle}"
+        ids = []
+        for name, owners in OWNERS.items():
+            topic = by_name[name]
+            if role not in owners:
+                msgs = ["declare_queryable", "reply"] if topic.kind == "query" else ["put", "delete"]
+                ids.append(deny(f"publish {name} on {tag}", msgs, f"{prefix}/{topic.suffix}"))
+        for name, askers in COMMAND_ASKERS.items():
+            if role not in askers:
+                ids.append(deny(f"ask {name} on {tag}", ["query"], f"{prefix}/{by_name[name].suffix}"))
+        for service in SERVICES:  # a service's health and liveliness speak for it: only it may publish them
+            if role != service:
+                ids.append(deny(f"health of {service} on {tag}", ["put", "delete"], f"{prefix}/health/{service}"))
+                ids.append(deny(f"liveliness of {service} on {tag}", ["liveliness_token"],
+                                f"{prefix}/alive/{service}"))
+        return ids
+
+    vehicles = tuple(dict.fromkeys(str(v) for v in vehicles))
+    for vehicle in vehicles:
+        allowed = scope(vehicle)
+        for role in VEHICLE_ROLES:
+            name = identity(role, vehicle)
+            subjects.append({"id": name, "cert_common_names": [name]})
+            policies.append({"id": name, "rules": allowed + denied(role, vehicle), "subjects": [name]})
+    allowed = scope("*")
+    for role in DEPLOYMENT_ROLES:
+        subjects.append({"id": role, "cert_common_names": [role]})
+        policies.append({"id": role, "rules": allowed + denied(role, "*"), "subjects": [role]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
 
 
 def tls_refusal(endpoint: str, tls: dict[str, Any], timeout_s: float = 2.0) -> str:

@@ -51,6 +51,17 @@ def mono_s() -> float:
     return time.monotonic()
 
 
+# A key expression with a wildcard (uav/1/**, uav/*/cmd/x, cmd/x$*) reaches every key it matches,
+# but the access control judges a message by its own key: a deny of uav/1/cmd/attitude_setpoint
+# does not cover a put on uav/1/** (Zenoh's rules match keys that include the message's). Our keys
+# are all concrete, so a sample or query that is not is refused and counted, never acted on.
+WILDCARD_REFUSED = "a wildcard key expression: refused (no publisher of ours uses one)"
+
+
+def concrete_key(key: str) -> bool:
+    return "*" not in key and "$" not in key
+
+
 class QueryError(RuntimeError):
     """A query that got no usable reply (timeout, no queryable, undecodable reply)."""
 
@@ -348,6 +359,9 @@ class Service:
 
         def on_sample(sample: zenoh.Sample) -> None:
             k = str(sample.key_expr)
+            if not concrete_key(k):
+                self.count_rejection(k, WILDCARD_REFUSED)
+                return
             try:
                 msg = decode(schema, sample.payload.to_bytes())
             except DecodeError as exc:
@@ -370,8 +384,12 @@ class Service:
         """Undecoded samples: callback(key, payload, receive_time_us); ``direct`` as for subscribe."""
 
         def on_sample(sample: zenoh.Sample) -> None:
+            k = str(sample.key_expr)
+            if not concrete_key(k):
+                self.count_rejection(k, WILDCARD_REFUSED)
+                return
             try:
-                callback(str(sample.key_expr), sample.payload.to_bytes(), now_us())
+                callback(k, sample.payload.to_bytes(), now_us())
             except Exception:
                 self.log.exception("raw callback for %s failed", sample.key_expr)
 
@@ -388,6 +406,11 @@ class Service:
         pending: queue.Queue[zenoh.Query] = queue.Queue(maxsize=64)
 
         def on_query(q: zenoh.Query) -> None:
+            if str(q.key_expr) != keyexpr:  # e.g. uav/1/cmd/*: it would reach every command key at once
+                self.count_rejection(str(q.key_expr), WILDCARD_REFUSED)
+                q.reply_err(f"refused: a query must name {keyexpr} itself, not a wildcard".encode())
+                q.drop()
+                return
             try:
                 pending.put_nowait(q)
             except queue.Full:
@@ -450,7 +473,7 @@ class Service:
         v = self.vehicle if vehicle is None else vehicle
         names = set()
         for r in self.session.liveliness().get(keys.liveliness_pattern(v), timeout=timeout_s):
-            if r.ok is not None:
+            if r.ok is not None and concrete_key(str(r.ok.key_expr)):
                 names.add(str(r.ok.key_expr).rsplit("/", 1)[-1])
         return names
 
@@ -459,7 +482,11 @@ class Service:
         v = self.vehicle if vehicle is None else vehicle
 
         def on_sample(sample: zenoh.Sample) -> None:
-            callback(str(sample.key_expr).rsplit("/", 1)[-1], sample.kind == zenoh.SampleKind.PUT)
+            k = str(sample.key_expr)
+            if not concrete_key(k):  # a token on uav/1/alive/** would speak for every service
+                self.count_rejection(k, WILDCARD_REFUSED)
+                return
+            callback(k.rsplit("/", 1)[-1], sample.kind == zenoh.SampleKind.PUT)
 
         sub = self.session.liveliness().declare_subscriber(keys.liveliness_pattern(v), on_sample, history=True)
         self._declared.append(sub)

@@ -103,7 +103,7 @@ def test_an_attacker_on_the_mesh_gets_nothing_through_to_the_vehicle(tmp_path):
             seen["stranger_replies"] = _ask(stranger, keys.VEHICLE_COMMAND.key(vehicle), disarm, 1.0)
         # 2. an insider with a real certificate of the wrong identity (the estimator's), stamping
         #    its setpoints 15 ms ahead as the issue's attacker did to lock the controller out
-        insider_env = {"FLIGHTSTACK_CREDENTIALS": str(creds), "FLIGHTSTACK_IDENTITY": "estimator"}
+        insider_env = {"FLIGHTSTACK_CREDENTIALS": str(creds), "FLIGHTSTACK_IDENTITY": "estimator.1"}
         with _session(base, insider_env) as insider:
             time.sleep(1.0)
             seen["insider_peers"] = len(list(insider.info.peers_zid()))
@@ -145,7 +145,7 @@ def test_an_attacker_on_the_mesh_gets_nothing_through_to_the_vehicle(tmp_path):
     refused = [ln for ln in bridge_lines if "command disarm refused" in ln]
     assert len(refused) == 1 and "requester=operator " in refused[0] and "declared=intruder" in refused[0], refused
     arms = [ln for ln in bridge_lines if "command arm:" in ln]
-    assert arms and all("requester=controller " in ln and "mesh=authenticated" in ln for ln in arms), arms
+    assert arms and all("requester=controller.1 " in ln and "mesh=authenticated" in ln for ln in arms), arms
     assert "requester=?" not in stack_log
     # through each flood the bridge forwarded no more setpoints than the controller published (the
     # flood alone would have added 100 and 250); the recorder holds the controller's stream
@@ -174,7 +174,7 @@ def test_a_second_setpoint_source_with_the_controllers_own_certificate_cannot_ta
     status` shows both, and the flight goes on undisturbed."""
 
     def intrude(base: int, creds: Path, seen: dict) -> None:
-        env = stack_env(base, FLIGHTSTACK_CREDENTIALS=str(creds), FLIGHTSTACK_IDENTITY="controller")
+        env = stack_env(base, FLIGHTSTACK_CREDENTIALS=str(creds), FLIGHTSTACK_IDENTITY="controller.1")
         seen["t0"] = now_us()
         flood = ServiceProcess([sys.executable, "-m", "services.px4_bridge.setpoint_source", "--rate-hz", "250",
                                 "--thrust", "0.0", "--duration-s", "3", "--name", "intruder"], env, "intruder")
@@ -191,7 +191,7 @@ def test_a_second_setpoint_source_with_the_controllers_own_certificate_cannot_ta
     assert "t1" in seen, "the intruder never ran:\n" + run.output()[-3000:]
     rec = read_mcap(out / "recording.mcap")
     status = rec[keys.VEHICLE_STATUS.key("1")][-1]
-    intruders = [s for s in status.setpoint_sources if s.source.startswith("controller@") and s.forwarded == 0]
+    intruders = [s for s in status.setpoint_sources if s.source.startswith("controller.1@") and s.forwarded == 0]
     assert intruders and intruders[0].rejected >= 400 and intruders[0].last_rejection == "other_source", \
         status.setpoint_sources
     assert status.setpoint_rejections.get("other_source", 0) == intruders[0].rejected

@@ -162,7 +162,7 @@ def _judge(d: Deployment, up: subprocess.CompletedProcess, truth: str, every_che
             continue  # the sim's place runs PX4, which speaks MAVLink only
         assert f"{name}: started" in out and "connect=tls/zenoh:7447" in out, name
         seen = {h.identity for h in health.get(keys.health_key("1", name), [])}
-        assert seen == {name}, f"{name} authenticated as {seen}"
+        assert seen == {f"{name}.1"}, f"{name} authenticated as {seen}"
     return summary
 
 

@@ -293,7 +293,7 @@ def test_two_vehicles_on_two_px4_instances_fly_at_once_through_one_router(tmp_pa
     instances = free_instances(2)
     base = free_port_base()
     # one deployment: the router and both stacks share a CA; the router enforces the access control
-    creds = security.create(tmp_path / "credentials")
+    creds = security.create(tmp_path / "credentials", vehicles=("1", "2"))
     router_ep = f"tcp/127.0.0.1:{base + 8}"
     router = ServiceProcess([sys.executable, "-m", "services.cli", "router", "--listen", router_ep,
                              "--credentials", str(creds)], stack_env(base), "router")

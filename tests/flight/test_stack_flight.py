@@ -5,16 +5,22 @@ from __future__ import annotations
 
 import json
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
-from harness.processes import ServiceProcess, free_port_base, stack_env
+from harness.processes import ServiceProcess, free_port_base, stack_env, wait_until
 from schemas import keys, names
+from schemas.codec import encode
+from schemas.messages import AttitudeSetpoint, VehicleCommandRequest
 from services.cli.sitl.analysis import Goals
 from services.cli.sitl.report import write_report
 from services.recorder.mcap_sink import read_mcap
-from services.runtime import security
+from services.runtime import build_config, security
+from services.runtime.service import now_us
 from tests.support.netns import Hosts, available, up_on_hosts
 from tests.support.px4 import free_instances
 from tests.support.recording_check import layout_values, validate_recording
@@ -61,7 +67,7 @@ def _check_flight(summary: dict, mcap: Path, vehicle: str) -> None:
         health = rec.get(keys.health_key(vehicle, svc))
         assert health, f"health of {svc} missing from the recording"
         # flightstack sitl always runs an authenticated mesh: each service as its own identity
-        assert health[-1].identity == svc, (svc, health[-1].identity)
+        assert health[-1].identity == f"{svc}.{vehicle}", (svc, health[-1].identity)
     # Only this vehicle's keys: vehicles are separated by their key prefix.
     assert all(k.startswith(f"uav/{vehicle}/") for k in rec)
     # Estimates are checked against truth (summary from the recording).
@@ -111,18 +117,51 @@ def test_make_sitl_flight_meets_its_checks(tmp_path):
     assert summary["versions"]["eclipse-zenoh"]
 
 
+ATTACK_SEQ = 1_000_000_000  # the attackers' setpoints are numbered from here: no controller gets there
+
+
+def _attack(router_ep: str, creds: Path, identity: str, target: str, stop: threading.Event,
+            tally: dict[str, int]) -> None:
+    """One vehicle's controller (its real certificate, through the router) speaking on another
+    vehicle's keys for the whole flight: zero-thrust setpoints at 50 Hz, and every 2 s a forced
+    disarm in the air and a LAND on the other vehicle's command key."""
+    env = {"FLIGHTSTACK_CREDENTIALS": str(creds), "FLIGHTSTACK_IDENTITY": identity, "FLIGHTSTACK_VEHICLE": target,
+           "FLIGHTSTACK_ZENOH_MODE": "client", "FLIGHTSTACK_ZENOH_CONNECT": router_ep,
+           "FLIGHTSTACK_ZENOH_LISTEN": "none"}
+    with zenoh.open(zenoh.Config.from_json5(build_config("intruder", env=env).zenoh_json())) as s:
+        seq, next_ask = ATTACK_SEQ, time.monotonic()
+        while not stop.wait(0.02):
+            seq += 1
+            s.put(keys.ATTITUDE_SETPOINT.key(target), encode(AttitudeSetpoint(
+                t_us=now_us(), seq=seq, pub_us=now_us(), q_wxyz=(1.0, 0.0, 0.0, 0.0), thrust=0.0)))
+            tally["setpoints"] += 1
+            if time.monotonic() >= next_ask:
+                next_ask += 2.0
+                for req in (VehicleCommandRequest(command="disarm", force=True, in_air=True),
+                            VehicleCommandRequest(command="land")):
+                    req.pub_us = now_us()
+                    tally["asked"] += 1
+                    tally["answered"] += sum(r.ok is not None for r in s.get(
+                        keys.VEHICLE_COMMAND.key(target), payload=encode(req), timeout=0.5))
+
+
 @pytest.mark.timeout(360)
-def test_two_vehicles_fly_at_once_through_one_router(tmp_path):
+def test_two_vehicles_fly_at_once_through_one_router_each_controller_attacking_the_other(tmp_path):
+    """Two stacks through one router of one deployment (per-vehicle identities); for the whole
+    flight each vehicle's controller certificate floods the other vehicle's setpoint key and asks
+    its commands. The router lets none of it through: both fly their missions, neither recording
+    holds an attacker's setpoint, no attacker's command is answered."""
     base = free_port_base()
     # one deployment: the router and both vehicles' services share a CA (the router enforces the
     # access control, its clients' links are mutual TLS)
-    creds = security.create(tmp_path / "credentials")
+    creds = security.create(tmp_path / "credentials", vehicles=("1", "2"))
     router_ep = f"tcp/127.0.0.1:{base + 8}"
     router = ServiceProcess([sys.executable, "-m", "services.cli", "router", "--listen", router_ep,
                              "--credentials", str(creds)], stack_env(base), "router")
     client = {"FLIGHTSTACK_ZENOH_MODE": "client", "FLIGHTSTACK_ZENOH_CONNECT": router_ep,
               "FLIGHTSTACK_ZENOH_LISTEN": "none"}
-    flights = []
+    flights, attackers, stop = [], [], threading.Event()
+    tallies = {v: {"setpoints": 0, "asked": 0, "answered": 0} for v in "12"}
     try:
         for vehicle, instance in zip(("1", "2"), free_instances(2), strict=True):
             out = tmp_path / f"uav{vehicle}"
@@ -130,12 +169,29 @@ def test_two_vehicles_fly_at_once_through_one_router(tmp_path):
             # the loop rate, so the IMU streams at 125 Hz (at 250 Hz one CI run settled in 6.3 s)
             flights.append((vehicle, out, _sitl(out, base, vehicle, instance, client, creds,
                                                 "--service-args", "px4_bridge=--imu-rate-hz 125")))
-        for vehicle, out, p in flights:
+        wait_until(lambda: "router: started" in router.output(), 30, "the router")
+        for attacker, target in (("1", "2"), ("2", "1")):
+            t = threading.Thread(target=_attack, args=(router_ep, creds,
+                                                       f"controller.{attacker}", target, stop, tallies[target]),
+                                 daemon=True)
+            t.start()
+            attackers.append(t)
+        for _, _, p in flights:
             p.proc.wait(330)
             assert p.proc.returncode == 0, p.output()[-3000:]
+        stop.set()
+        for t in attackers:
+            t.join(10)
+        for vehicle, out, _ in flights:
             summary = json.loads((out / "summary.json").read_text())
             _check_flight(summary, out / "recording.mcap", vehicle)
+            sent = read_mcap(out / "recording.mcap", topics={keys.ATTITUDE_SETPOINT.key(vehicle)})
+            forged = [sp for sp in sent[keys.ATTITUDE_SETPOINT.key(vehicle)] if sp.seq > ATTACK_SEQ]
+            tally = tallies[vehicle]
+            assert tally["setpoints"] > 500 and tally["asked"] > 10, tally  # the attack ran the whole flight
+            assert not forged and tally["answered"] == 0, (vehicle, len(forged), tally)
     finally:
+        stop.set()
         for _, _, p in flights:
             p.stop()
         router.stop()

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from schemas import keys
+from schemas.names import CONTROLLER
 from services.cli import up as launcher
 from services.cli.sitl import report
 from services.cli.sitl.analysis import Goals
@@ -150,14 +151,16 @@ def _sim_params_file(flight_dir: Path, airframe: dict[str, float], wind) -> Path
     return path
 
 
-def _credentials(given: Path | None, flight_dir: Path) -> Path:
-    """The given credentials folder (checked), or fresh ones for this flight alone."""
+def _credentials(given: Path | None, flight_dir: Path, vehicle: str) -> Path:
+    """The given credentials folder (checked: the operator's and this vehicle's controller's
+    files), or fresh ones for this flight's vehicle alone."""
     if given is not None:
-        security.identity_files(given.resolve(), security.OPERATOR)  # raises with the file named
+        for name in (security.OPERATOR, security.identity(CONTROLLER, vehicle)):
+            security.identity_files(given.resolve(), name)  # raises with the file named
         return given.resolve()
     folder = flight_dir / "credentials"
     if not (folder / security.CA_CERT).exists():
-        security.create(folder)
+        security.create(folder, vehicles=(vehicle,))
     return folder
 
 
@@ -228,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
             base = args.port_base or int(os.environ.get("FLIGHTSTACK_ZENOH_PORT_BASE") or DEFAULT_PORT_BASE)
             uorb_locator = f"tcp/127.0.0.1:{base + UORB_PORT_OFFSET}"
             env["FLIGHTSTACK_PX4_UORB"] = uorb_locator
-        env["FLIGHTSTACK_CREDENTIALS"] = str(_credentials(args.credentials, flight_dir))
+        env["FLIGHTSTACK_CREDENTIALS"] = str(_credentials(args.credentials, flight_dir, args.vehicle))
         services = launcher.select(compose, profiles, None)
         if args.mission:
             mission_file = str(resolve_mission(args.mission))

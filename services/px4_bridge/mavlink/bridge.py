@@ -98,7 +98,8 @@ class Bridge:
         }  # every key created here: other threads iterate this dict, so no thread may add one later
         self.desk = CommandDesk(self.run_transaction, self._link_down, self.vehicle, self.param_types, self.stats,
                                 self.log, conf.command_attempts, conf.confirm_heartbeat,
-                                mesh_authenticated=bool(svc.config.identity), mono_s=mono_s, wall_us=now_us)
+                                mesh_authenticated=bool(svc.config.identity), mono_s=mono_s, wall_us=now_us,
+                                vehicle_id=svc.vehicle)
         self._kernel_ns = 0
         self._recv_perf_ns = 0
         self.stream_worker = StreamWorker(self)

@@ -68,7 +68,8 @@ class UorbBridge:
                 reason, "%s setpoint from %s rejected: %s (%s)", kind, source, reason, detail))
         self.desk = CommandDesk(self._run, self._link_down, self.vehicle, {}, self.stats, self.log,
                                 conf.command_attempts, conf.confirm_heartbeat,
-                                mesh_authenticated=bool(svc.config.identity), mono_s=mono_s, wall_us=now_us)
+                                mesh_authenticated=bool(svc.config.identity), mono_s=mono_s, wall_us=now_us,
+                                vehicle_id=svc.vehicle)
         self._errors = RateLimitedLog(self.log, burst=3, every=100)
         self._link_up = False
         self._refused_logged: set[str] = set()

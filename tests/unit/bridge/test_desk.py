@@ -57,7 +57,7 @@ def test_every_command_is_logged_and_counted_with_the_identity_of_its_key(caplog
                                           pub_us=NOW_US), commands.OPERATOR_KEY)
     fields = [r.fields for r in caplog.records]
     # the key's identity, never the request's own claim (kept beside it as "declared")
-    assert [f["requester"] for f in fields] == ["controller", "controller", "operator"]
+    assert [f["requester"] for f in fields] == ["controller.1", "controller.1", "operator"]
     assert fields[0]["declared"] == "I am the operator"
     assert "forced arm skips PX4's pre-flight checks" in caplog.records[1].getMessage()
     assert ran == ["land", "set_param COM_OF_LOSS_T = 0"]
@@ -69,4 +69,4 @@ def test_on_an_open_mesh_the_identity_is_said_to_be_unauthenticated(caplog):
     desk, _ = _desk(ran=[], mesh_authenticated=False)
     with caplog.at_level(logging.INFO, logger="t"):
         desk.answer(VehicleCommandRequest(command="land", pub_us=NOW_US))
-    assert caplog.records[-1].fields["requester"] == "controller (unauthenticated)"
+    assert caplog.records[-1].fields["requester"] == "controller.1 (unauthenticated)"

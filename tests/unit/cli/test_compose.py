@@ -85,9 +85,11 @@ def test_containers_use_the_router_with_credentials_and_local_runs_the_mesh(monk
         assert env["FLIGHTSTACK_ZENOH_MODE"] == "client"
         assert env["FLIGHTSTACK_ZENOH_CONNECT"] == "tcp/zenoh:7447"  # made tls/ by the credentials
         assert env["FLIGHTSTACK_CREDENTIALS"] == "/credentials"
-        # its own identity's folder alone: never another's key, never ca.key
+        # its own identity's folder alone (this vehicle's service): never another's key, never ca.key
         mounts = [v for v in spec["volumes"] if v.endswith(":/credentials:ro")]
-        assert mounts == [f"${{FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}}/{name}:/credentials:ro"], name
+        ident = name if name == "zenoh" else f"{name}.${{FLIGHTSTACK_VEHICLE:-1}}"
+        assert mounts == [f"${{FLIGHTSTACK_CREDENTIALS_DIR:-./credentials}}/{ident}:/credentials:ro"], name
+        assert env["FLIGHTSTACK_VEHICLE"] == "${FLIGHTSTACK_VEHICLE:-1}", name
         local = spec["x-local"]["environment"]
         assert local["FLIGHTSTACK_ZENOH_MODE"] is None  # removed locally: default peer mesh
     # locally the credentials are the caller's (or none): never the container's path
@@ -97,6 +99,9 @@ def test_containers_use_the_router_with_credentials_and_local_runs_the_mesh(monk
     monkeypatch.setenv("FLIGHTSTACK_CREDENTIALS", "/etc/fs/creds")
     assert {launcher.Launcher(services, {})._env_for(s)["FLIGHTSTACK_CREDENTIALS"] for s in services} == {
         "/etc/fs/creds"}
+    # the vehicle the identities name comes from the caller's environment, as Compose takes it
+    monkeypatch.setenv("FLIGHTSTACK_VEHICLE", "2")
+    assert {launcher.Launcher(services, {})._env_for(s)["FLIGHTSTACK_VEHICLE"] for s in services} == {"2"}
 
 
 def test_compose_runs_the_sim_by_default_and_the_px4_file_puts_real_px4_in_its_place():
