@@ -109,6 +109,13 @@ TOPICS: tuple[Topic, ...] = (
     SERVICE_STATUS,
 )
 BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+# Streams whose newest sample replaces the last: published best-effort, so on a lossy link (the
+# mesh's QUIC, `--mesh-link quic`) a lost sample is not resent and delays none after it; on TCP,
+# TLS and loopback nothing changes (they deliver best-effort samples as reliably as any). Events,
+# status on change, health and commands stay reliable.
+BEST_EFFORT: frozenset[str] = frozenset(t.name for t in (
+    IMU, LOCAL_POSITION, BARO, GPS, ATTITUDE, ATTITUDE_SETPOINT, POSITION_SETPOINT, ESTIMATOR_STATE,
+    ESTIMATOR_COVARIANCE, GROUND_TRUTH, PX4_GROUND_TRUTH))
 
 
 def health_key(vehicle: str, service: str) -> str:

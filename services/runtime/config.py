@@ -22,11 +22,15 @@ Environment variables (all optional):
                                mesh spans hosts with these two alone. Dial toward the vehicle:
                                the vehicle lists none (a session that redials a vanished host
                                stalls all its traffic for up to 10 s, zenoh 1.10)
+``FLIGHTSTACK_ZENOH_MESH_LINK``  the default mesh's links: ``tcp`` (default; TLS with credentials)
+                               or ``quic`` (needs credentials: QUIC is TLS): best-effort streams
+                               (the loop's, ``schemas.keys``) go as QUIC datagrams, so a lost
+                               packet delays nothing after it (a lossy radio link between hosts)
 ``FLIGHTSTACK_CREDENTIALS``    folder made by ``flightstack credentials``: authenticate as an
                                identity and enforce the mesh's access control (default: none,
                                an open mesh, warned about at start)
-``FLIGHTSTACK_IDENTITY``       identity to run as (default: the service's own name; tools run
-                               as ``operator``)
+``FLIGHTSTACK_IDENTITY``       identity to run as (default: the service's own on its vehicle,
+                               ``controller.1``; tools run as ``operator``)
 ``FLIGHTSTACK_LOG_LEVEL``      DEBUG, INFO, WARNING, ERROR
 ``FLIGHTSTACK_LOG_FORMAT``     ``text`` (default) or ``json``
 =============================  ==========================================================
@@ -51,8 +55,8 @@ from services.runtime.settings import ConfigError
 ENV_PREFIX = "FLIGHTSTACK_"
 # the FLIGHTSTACK_<NAME> variables build_config reads (the table above, and FLIGHTSTACK_RT_PRIORITY)
 RUNTIME_ENV = ("VEHICLE", "ZENOH_CONFIG", "ZENOH_MODE", "ZENOH_CONNECT", "ZENOH_LISTEN", "ZENOH_PORT_BASE",
-               "ZENOH_MESH_HOST", "ZENOH_MESH_PEERS", "CREDENTIALS", "IDENTITY", "LOG_LEVEL", "LOG_FORMAT",
-               "RT_PRIORITY")
+               "ZENOH_MESH_HOST", "ZENOH_MESH_PEERS", "ZENOH_MESH_LINK", "CREDENTIALS", "IDENTITY", "LOG_LEVEL",
+               "LOG_FORMAT", "RT_PRIORITY")
 DEFAULT_PORT_BASE = 7450
 # Offsets of each service's listen port in the default loopback mesh (port_base + offset).
 MESH_OFFSETS: dict[str, int] = {
@@ -69,6 +73,9 @@ MESH_OFFSETS: dict[str, int] = {
 # on port_base + this: beside the mesh's ports, and not one of them (no service dials it)
 UORB_PORT_OFFSET = 6
 MODES = ("peer", "client", "router")
+# the default mesh's link protocols; QUIC with both reliabilities on one connection: the reliable
+# over its streams, the best-effort as datagrams (zenoh's `mixed_rel` endpoint option)
+MESH_LINKS = {"tcp": "", "quic": "?mixed_rel=1"}
 
 
 @dataclass
@@ -110,13 +117,15 @@ def default_zenoh(
     port_base: int = DEFAULT_PORT_BASE,
     mesh_host: str = "127.0.0.1",
     mesh_peers: tuple[str, ...] = (),
+    link: str = "tcp",
 ) -> dict[str, Any]:
     """Peer mesh: listen on our mesh port, connect to every other service's mesh port on this
-    host and on each peer host."""
+    host and on each peer host (``link``: one of MESH_LINKS)."""
     own = MESH_OFFSETS.get(service)
-    listen = [f"tcp/{mesh_host}:{port_base + own}"] if own is not None else []
+    opts = MESH_LINKS[link]
+    listen = [f"{link}/{mesh_host}:{port_base + own}{opts}"] if own is not None else []
     connect = [
-        f"tcp/{host}:{port_base + off}"
+        f"{link}/{host}:{port_base + off}{opts}"
         for host in (mesh_host, *mesh_peers)
         for name, off in MESH_OFFSETS.items()
         if not (host == mesh_host and name == service)
@@ -194,6 +203,9 @@ def add_runtime_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--mesh-host", help="address our services listen on in the default mesh (127.0.0.1)")
     g.add_argument("--mesh-peer", action="append", metavar="HOST",
                    help="another host to dial (toward the vehicle, which dials none; repeatable, comma-separated)")
+    g.add_argument("--mesh-link", choices=tuple(MESH_LINKS),
+                   help="the default mesh's links: tcp (TLS with credentials; the default) or quic (needs "
+                        "credentials): the loop's best-effort streams as QUIC datagrams, for a lossy link")
     g.add_argument("--credentials", metavar="DIR",
                    help="credentials folder (flightstack credentials DIR): authenticate and enforce access control")
     g.add_argument("--identity", help="identity to run as (default: the service's name; tools: operator)")
@@ -237,7 +249,12 @@ def build_config(
         bracketed_ipv6 = host.startswith("[") and host.endswith("]")
         if "/" in host or (":" in host and not bracketed_ipv6):
             raise ConfigError(f"mesh host {host!r} must be an address or name (IPv6 in brackets), no port")
-    zconf = default_zenoh(service, port_base, mesh_host, tuple(peers))
+    link = pick("mesh_link", "ZENOH_MESH_LINK") or "tcp"
+    if link not in MESH_LINKS:
+        raise ConfigError(f"mesh link {link!r} is not one of {', '.join(MESH_LINKS)}")
+    zconf = default_zenoh(service, port_base, mesh_host, tuple(peers), link)
+    if link == "quic":  # a slow, lossy link: fewer bytes to lose (msgpack's field names compress well)
+        zconf.setdefault("transport", {}).setdefault("unicast", {})["compression"] = {"enabled": True}
 
     path = pick("zenoh_config", "ZENOH_CONFIG")
     if path:
@@ -276,6 +293,8 @@ def build_config(
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     identity, credentials = "", pick("credentials", "CREDENTIALS") or None
+    if link == "quic" and not credentials:
+        raise ConfigError("mesh link quic needs credentials (QUIC is TLS): --credentials DIR, or --mesh-link tcp")
     if credentials:
         identity = pick("identity", "IDENTITY") or security.identity_for(service, vehicle)
         try:

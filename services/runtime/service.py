@@ -336,6 +336,8 @@ class Service:
         return f"{self.config.identity or self.name}@{str(self.session.info.zid())[:8]}"
 
     def publisher(self, topic: Topic, key: str | None = None, **opts: Any) -> TypedPublisher:
+        opts.setdefault("reliability", zenoh.Reliability.BEST_EFFORT if topic.name in keys.BEST_EFFORT
+                        else zenoh.Reliability.RELIABLE)
         pub = TypedPublisher(self, key or self.key(topic), topic.schema, **opts)
         self._declared.append(pub)
         return pub

@@ -291,6 +291,80 @@ def test_a_cut_between_companion_and_vehicle_ends_in_px4s_failsafe_landing(tmp_p
     assert statuses[-1].setpoints_forwarded - at_cut <= 30, (at_cut, statuses[-1].setpoints_forwarded)
 
 
+# The loss the companion link is flown at: none, only its delay. Measured on this test with loss
+# (50 ms each way, QUIC datagrams, IMU 125 Hz unless said): 2 %: our attitude estimate and PX4's
+# parted by 15 deg (a lost datagram carries several batched IMU samples: a gap), LAND; 5 % at 50 Hz
+# IMU: once hover 7.6 cm RMS, once 5 of 52 setpoints heard in 1.1 s, LAND; 10 %: 13 of 57 heard,
+# LAND; 20 %: the estimator got 41 % of the IMU samples, the link ~23 kB/s in all. Every
+# authenticated link Zenoh has (TLS over TCP, QUIC, and QUIC's datagrams: RFC 9221 congestion-
+# controls them) backs off on loss: at 20 % i.i.d. loss and 100 ms RTT its window collapses.
+COMPANION_LINK_LOSS = 0.0
+
+
+@pytest.mark.timeout(360)
+@pytest.mark.skipif(available() is not None, reason=f"network namespaces: {available()}")
+def test_a_slow_companion_link_50_ms_each_way_over_quic_still_holds_the_hover(tmp_path):
+    """vehicle: sim, bridge; companion: estimator, controller; ground: recorder; the mesh's QUIC
+    (`--mesh-link quic`: mutual TLS, the loop's streams best-effort as datagrams, compression).
+    Every datagram between companion and vehicle goes through a userspace proxy on the vehicle:
+    50 ms one way and COMPANION_LINK_LOSS lost, each direction (the ground's links are clean). The
+    hover holds within 15 cm RMS on the sim's truth, and the vehicle lands by itself."""
+    from services.cli.sitl.analysis import Goals
+    from services.cli.sitl.report import write_report
+    from services.runtime import security
+    from services.runtime.config import MESH_OFFSETS
+
+    placement = {"vehicle": ["sim", "px4_bridge"], "companion": ["estimator", "controller"], "ground": ["recorder"]}
+    out = tmp_path / "flight"
+    out.mkdir()
+    creds = security.create(tmp_path / "credentials")
+    mission = tmp_path / "hover.yaml"
+    mission.write_text("name: hover\nposition_hold: true\nsteps:\n  - takeoff: 3.0\n  - hold: 25.0\n  - land: true\n")
+    with Hosts(list(placement)) as hosts:
+        vehicle_addr = hosts.addresses["vehicle"]
+        # the companion dials the vehicle at a second address of its, where a proxy per port
+        # passes each datagram on to the vehicle's services, late and lossy, both ways
+        lossy_addr = hosts.add_address("vehicle", 101)
+        proxy = str(ROOT / "tests" / "support" / "udp_proxy.py")
+        proxies = [ServiceProcess([*hosts.prefix("vehicle"), sys.executable, proxy,
+                                   "--listen", f"{lossy_addr}:{7450 + MESH_OFFSETS[name]}",
+                                   "--to", f"{vehicle_addr}:{7450 + MESH_OFFSETS[name]}", "--delay-ms", "50",
+                                   "--loss", str(COMPANION_LINK_LOSS), "--seed", str(i + 1)],
+                                  dict(os.environ), f"proxy-{name}")
+                   for i, name in enumerate(placement["vehicle"])]
+        procs = {}
+        try:
+            for px in proxies:
+                wait_until(lambda px=px: "proxy" in px.output(), 10, "a proxy")
+            quic = {"FLIGHTSTACK_ZENOH_MESH_LINK": "quic"}
+            procs = up_on_hosts(hosts, placement, out, creds,
+                                extra={"companion": ["--exit-code-from", "controller", "--service-args",
+                                                     f"controller=--mission {mission}"],
+                                       "vehicle": ["--service-args", "px4_bridge=--imu-rate-hz 125"]},
+                                env={"vehicle": quic, "ground": quic,
+                                     "companion": {**quic, "FLIGHTSTACK_ZENOH_MESH_PEERS": lossy_addr}})
+            procs["companion"].proc.wait(300)
+        finally:
+            codes = {h: p.stop(20) for h, p in procs.items()}
+            for px in proxies:
+                px.stop()
+    assert codes["companion"] == 0, procs["companion"].output()[-3000:]
+    counts = {px.name: json.loads(px.output().strip().splitlines()[-1]) for px in proxies}
+    bridge = counts["proxy-px4_bridge"]
+    # the loop crossed the proxy (and lost its share): the IMU up, the setpoints down
+    assert bridge["up_in"] > 1000 and bridge["down_in"] > 1000, bridge
+    for c in counts.values():
+        for d in ("up", "down"):
+            if c[f"{d}_in"] > 500:
+                assert abs(c[f"{d}_dropped"] / c[f"{d}_in"] - COMPANION_LINK_LOSS) <= 0.03, counts
+    summary = write_report(out, "1", codes["companion"], Goals())
+    _report("slow-companion-link", hover_rms_m=summary["hover_rms_m"], hover_window_s=summary["hover_window_s"],
+            touchdown_m_s=summary["touchdown_speed_m_s"], proxies=counts, checks=summary["checks"])
+    assert summary["mission_success"] and summary["landed_disarmed"], summary.get("controller_final_reason")
+    assert summary["hover_rms_m"] is not None and summary["hover_rms_m"] <= 0.15, summary["hover_rms_m"]
+    assert summary["touchdown_speed_m_s"] <= 1.0, summary["touchdown_speed_m_s"]
+
+
 @pytest.mark.timeout(300)
 def test_a_slow_lossy_link_50_ms_and_20_percent_still_holds_the_hover(tmp_path):
     """The autopilot's MAVLink link through a userspace proxy: 50 ms one way and 20 % of the

@@ -74,17 +74,25 @@ class Hosts:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
         self.namespaces.clear()
 
+    def add_address(self, host: str, last_octet: int) -> str:
+        """A second address on ``host``'s link (10.77.<subnet>... .<last_octet>), e.g. for a proxy."""
+        addr = f"10.{self.subnet}.0.{last_octet}"
+        dev = f"{self.tag}h{self.names.index(host)}"
+        _ip("addr", "add", f"{addr}/24", "dev", dev, ns=self.namespaces[host])
+        return addr
+
     def prefix(self, host: str) -> list[str]:
         """Command prefix that runs a program on ``host``."""
         return ["ip", "netns", "exec", self.namespaces[host]]
 
 
 def up_on_hosts(hosts: Hosts, placement: dict[str, list[str]], flight_dir, credentials,
-                extra: dict[str, list[str]] | None = None) -> dict:
+                extra: dict[str, list[str]] | None = None, env: dict[str, dict[str, str]] | None = None) -> dict:
     """``flightstack up --only ...`` on each host of ``placement`` (host -> its services), all in
-    one mesh over mutual TLS; ``extra``: more ``up`` arguments per host. Links are dialled toward
-    the first host (the vehicle): each host dials only the hosts placed before it, so the vehicle
-    dials no one (a Zenoh session that redials a vanished host stalls; see the README)."""
+    one mesh over mutual TLS; ``extra``: more ``up`` arguments per host, ``env``: more (or other)
+    environment per host. Links are dialled toward the first host (the vehicle): each host dials
+    only the hosts placed before it, so the vehicle dials no one (a Zenoh session that redials a
+    vanished host stalls; see the README)."""
     import sys
 
     from harness.processes import ServiceProcess, stack_env
@@ -93,11 +101,12 @@ def up_on_hosts(hosts: Hosts, placement: dict[str, list[str]], flight_dir, crede
     order = list(placement)
     for i, (host, services) in enumerate(placement.items()):
         peers = ",".join(hosts.addresses[h] for h in order[:i])
-        env = stack_env(7450, "1", FLIGHTSTACK_ZENOH_MESH_HOST=hosts.addresses[host],
-                        FLIGHTSTACK_ZENOH_MESH_PEERS=peers, FLIGHTSTACK_FLIGHT_DIR=str(flight_dir),
-                        FLIGHTSTACK_CREDENTIALS=str(credentials))
+        host_env = stack_env(7450, "1", **{"FLIGHTSTACK_ZENOH_MESH_HOST": hosts.addresses[host],
+                                           "FLIGHTSTACK_ZENOH_MESH_PEERS": peers,
+                                           "FLIGHTSTACK_FLIGHT_DIR": str(flight_dir),
+                                           "FLIGHTSTACK_CREDENTIALS": str(credentials), **(env or {}).get(host, {})})
         argv = [*hosts.prefix(host), sys.executable, "-m", "services.cli", "up"]
         for s in services:
             argv += ["--only", s]
-        procs[host] = ServiceProcess([*argv, *(extra or {}).get(host, [])], env, f"up-{host}")
+        procs[host] = ServiceProcess([*argv, *(extra or {}).get(host, [])], host_env, f"up-{host}")
     return procs

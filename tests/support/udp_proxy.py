@@ -2,8 +2,9 @@
 
     python tests/support/udp_proxy.py --listen 127.0.0.1:14541 --to 127.0.0.1:14641 --delay-ms 50 --loss 0.2
 
-Datagrams arriving on ``--listen`` (from the autopilot) go to ``--to`` (the bridge) from a socket
-of the proxy's own; what the bridge answers there goes back to whoever last sent on ``--listen``.
+Datagrams arriving on ``--listen`` (from the autopilot, or a QUIC client) go to ``--to`` (the
+bridge, or the QUIC listener) from a socket of the proxy's own, one per sender (as a NAT would:
+two QUIC connections to one port stay apart); what comes back on that socket goes to its sender.
 Each direction delays every datagram by ``--delay-ms`` (order kept) and drops each one with
 probability ``--loss``, independently. Counts are printed as JSON on SIGTERM.
 """
@@ -37,15 +38,13 @@ def main(argv: list[str] | None = None) -> int:
     rng = random.Random(args.seed)
     outer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     outer.bind(args.listen)
-    inner = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    inner.bind((args.to[0], 0))
     sel = selectors.DefaultSelector()
-    sel.register(outer, selectors.EVENT_READ, "up")
-    sel.register(inner, selectors.EVENT_READ, "down")
+    sel.register(outer, selectors.EVENT_READ, None)
+    inner: dict[tuple[str, int], socket.socket] = {}  # sender -> the proxy's socket toward --to for it
     delay = args.delay_ms / 1000.0
     queue: list[tuple[float, int, socket.socket, bytes, tuple[str, int]]] = []
-    counts = {"up_in": 0, "up_dropped": 0, "down_in": 0, "down_dropped": 0, "no_peer": 0}
-    autopilot: tuple[str, int] | None = None
+    counts = {"up_in": 0, "up_dropped": 0, "down_in": 0, "down_dropped": 0, "up_bytes": 0, "down_bytes": 0,
+              "senders": 0}
     n = 0
     running = [True]
     signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
@@ -66,16 +65,20 @@ def main(argv: list[str] | None = None) -> int:
                 data, src = sock.recvfrom(65535)
             except OSError:
                 continue
-            direction = key.data
-            counts[f"{direction}_in"] += 1
-            if direction == "up":
-                autopilot = src
-                dest, out = args.to, inner
+            sender = key.data  # None: a datagram from a sender on --listen; else whom it answers
+            if sender is None:
+                direction = "up"
+                if src not in inner:
+                    inner[src] = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    inner[src].bind((args.to[0], 0))
+                    sel.register(inner[src], selectors.EVENT_READ, src)
+                    counts["senders"] += 1
+                dest, out = args.to, inner[src]
             else:
-                if autopilot is None:
-                    counts["no_peer"] += 1
-                    continue
-                dest, out = autopilot, outer
+                direction = "down"
+                dest, out = sender, outer
+            counts[f"{direction}_in"] += 1
+            counts[f"{direction}_bytes"] += len(data)
             if rng.random() < args.loss:
                 counts[f"{direction}_dropped"] += 1
                 continue

@@ -117,3 +117,28 @@ def test_zenoh_cfg_sets_one_key_over_everything_else():
                          ("mode/x:1", "'mode' is not an object")):
         with pytest.raises(ConfigError, match=message):
             build_config("controller", p.parse_args(["--zenoh-cfg", bad]), env={})
+
+
+def test_the_mesh_over_quic_keeps_its_ports_takes_both_reliabilities_and_needs_credentials(tmp_path):
+    from services.runtime import security
+
+    with pytest.raises(ConfigError, match="mesh link quic needs credentials"):
+        build_config("estimator", env={"FLIGHTSTACK_ZENOH_MESH_LINK": "quic"})
+    with pytest.raises(ConfigError, match="mesh link 'udp' is not one of tcp, quic"):
+        build_config("estimator", env={"FLIGHTSTACK_ZENOH_MESH_LINK": "udp"})
+    folder = security.create(tmp_path / "c", roles=("estimator",))
+    conf = build_config("estimator", env={"FLIGHTSTACK_ZENOH_MESH_LINK": "quic", "FLIGHTSTACK_CREDENTIALS": str(folder),
+                                          "FLIGHTSTACK_ZENOH_PORT_BASE": "7450"})
+    assert conf.zenoh["listen"]["endpoints"] == ["quic/127.0.0.1:7453?mixed_rel=1"]
+    assert "quic/127.0.0.1:7452?mixed_rel=1" in conf.zenoh["connect"]["endpoints"]
+    assert conf.zenoh["transport"]["unicast"]["compression"] == {"enabled": True}
+    assert "tls" in conf.zenoh["transport"]["link"]  # QUIC's TLS is the deployment's mutual TLS
+
+
+def test_the_loop_s_streams_are_best_effort_and_events_reliable():
+    from schemas import keys
+
+    assert {keys.IMU.name, keys.ATTITUDE_SETPOINT.name, keys.ESTIMATOR_STATE.name} <= keys.BEST_EFFORT
+    for t in (keys.VEHICLE_STATUS, keys.STATUSTEXT, keys.COMMAND_ACK, keys.CONTROLLER_STATUS, keys.SERVICE_STATUS,
+              keys.VEHICLE_COMMAND, keys.OPERATOR_COMMAND, keys.LOOP_LATENCY):
+        assert t.name not in keys.BEST_EFFORT, t.name  # a change of state is never lost on a lossy link
