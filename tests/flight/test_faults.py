@@ -108,6 +108,19 @@ def _separate_stack(base: int, instance: int, flight_dir: Path) -> list[ServiceP
             for s in ("sim", "px4_bridge", "estimator")]
 
 
+def _hosted_hover(tmp_path: Path, hold_s: float) -> tuple[Path, Path, Path]:
+    """A flight split over hosts: its folder, the deployment's credentials (cross-host links are
+    mutual TLS) and a hover mission holding ``hold_s`` at 3 m."""
+    from services.runtime import security
+
+    out = tmp_path / "flight"
+    out.mkdir()
+    mission = tmp_path / "hover.yaml"
+    mission.write_text(f"name: hover\nposition_hold: true\nsteps:\n  - takeoff: 3.0\n  - hold: {hold_s}\n"
+                       "  - land: true\n")
+    return out, security.create(tmp_path / "credentials"), mission
+
+
 @contextlib.contextmanager
 def _cut(ns: str, peer: str):
     """Every packet between namespace ``ns`` and address ``peer`` dropped (both directions) while
@@ -244,14 +257,9 @@ def test_a_fault_longer_than_the_ride_through_ends_in_a_controlled_landing(tmp_p
 def test_a_cut_between_companion_and_vehicle_ends_in_px4s_failsafe_landing(tmp_path):
     """vehicle: sim, bridge, recorder; companion: estimator, controller (mutual TLS between them).
     The link between the two is cut in the hover; the vehicle must land by itself on time."""
-    from services.runtime import security
 
     placement = {"vehicle": ["sim", "px4_bridge", "recorder"], "companion": ["estimator", "controller"]}
-    out = tmp_path / "flight"
-    out.mkdir()
-    creds = security.create(tmp_path / "credentials")
-    mission = tmp_path / "hover.yaml"
-    mission.write_text("name: hover\nposition_hold: true\nsteps:\n  - takeoff: 3.0\n  - hold: 60.0\n  - land: true\n")
+    out, creds, mission = _hosted_hover(tmp_path, hold_s=60.0)
     with Hosts(list(placement)) as hosts:
         procs = up_on_hosts(hosts, placement, out, creds,
                             extra={"companion": ["--service-args", f"controller=--mission {mission}"]})
@@ -311,15 +319,10 @@ def test_a_slow_companion_link_50_ms_each_way_over_quic_still_holds_the_hover(tm
     hover holds within 15 cm RMS on the sim's truth, and the vehicle lands by itself."""
     from services.cli.sitl.analysis import Goals
     from services.cli.sitl.report import write_report
-    from services.runtime import security
     from services.runtime.config import MESH_OFFSETS
 
     placement = {"vehicle": ["sim", "px4_bridge"], "companion": ["estimator", "controller"], "ground": ["recorder"]}
-    out = tmp_path / "flight"
-    out.mkdir()
-    creds = security.create(tmp_path / "credentials")
-    mission = tmp_path / "hover.yaml"
-    mission.write_text("name: hover\nposition_hold: true\nsteps:\n  - takeoff: 3.0\n  - hold: 25.0\n  - land: true\n")
+    out, creds, mission = _hosted_hover(tmp_path, hold_s=25.0)
     with Hosts(list(placement)) as hosts:
         vehicle_addr = hosts.addresses["vehicle"]
         # the companion dials the vehicle at a second address of its, where a proxy per port
