@@ -48,6 +48,7 @@ GOAL_RSS_GROWTH_MB = 5.0
 
 class _Seq(msgspec.Struct):
     seq: int = 0
+    t_us: int = 0  # the vehicle's clock (the sim's): a stalled host slips it, it does not burst
 
 
 def _ppid(pid: int) -> int:
@@ -154,17 +155,23 @@ def loop_p99_us(path: Path, vehicle: str, hold_step: str, window_s: float) -> di
     return {"start": statistics.median(first) if first else None, "end": statistics.median(last) if last else None}
 
 
-def lost_records(path: Path) -> tuple[dict[str, int], dict[str, int], float]:
-    """Per key: messages missing from the sequence numbers, and messages recorded; and the
-    recording's span (s)."""
+def lost_records(path: Path) -> tuple[dict[str, int], dict[str, int], float, dict[str, float]]:
+    """Per key: messages missing from the sequence numbers, and messages recorded; the
+    recording's span (s, host clock); and per key the rate on the vehicle's clock (Hz: what the
+    stream was asked for, whatever the host's load, since the sim slips its clock when stalled)."""
     from mcap.reader import make_reader
 
     seqs: dict[str, list[int]] = {}
+    stamps: dict[str, list[int]] = {}  # first and last t_us per key
     dec = msgspec.json.Decoder(_Seq)
     first, last = None, 0
     with path.open("rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
-            seqs.setdefault(channel.topic, []).append(dec.decode(message.data).seq)
+            head = dec.decode(message.data)
+            seqs.setdefault(channel.topic, []).append(head.seq)
+            if head.t_us > 0:
+                span = stamps.setdefault(channel.topic, [head.t_us, head.t_us])
+                span[0], span[1] = min(span[0], head.t_us), max(span[1], head.t_us)
             first = message.log_time if first is None else min(first, message.log_time)
             last = max(last, message.log_time)
     lost, count = {}, {}
@@ -179,7 +186,8 @@ def lost_records(path: Path) -> tuple[dict[str, int], dict[str, int], float]:
                 start = i
         runs.append(s[start:])
         lost[key] = sum(r[-1] - r[0] + 1 - len(set(r)) for r in runs if r)
-    return lost, count, (last - (first or 0)) / 1e9
+    vehicle_hz = {k: (count[k] - 1) / ((b - a) / 1e6) for k, (a, b) in stamps.items() if b > a}
+    return lost, count, (last - (first or 0)) / 1e9, vehicle_hz
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -236,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     log.close()
     summary = json.loads((out / "flight" / "summary.json").read_text())
     recording = out / "flight" / "recording.mcap"
-    lost, count, flight_s = lost_records(recording)
+    lost, count, flight_s, vehicle_hz = lost_records(recording)
     at_ends = unrecorded_at_ends(published_counts(out / "flight" / "stack.log"), seq_span(recording))
     p99 = loop_p99_us(recording, "1", f"hold {args.duration_s:g} s", args.window_s)
     start = (hover_t[0] if hover_t else 0.0) + args.warmup_s
@@ -257,7 +265,10 @@ def main(argv: list[str] | None = None) -> int:
         "landed_disarmed": summary.get("landed_disarmed"),
         "hover_rms_m": summary.get("hover_rms_m"),
         "records": sum(count.values()),
+        # per second of the host's clock: below the asked rate when the host stalls the sim
         "records_per_key_per_s": {k: round(n / flight_s, 1) for k, n in sorted(count.items()) if n > 1000},
+        # per second of the vehicle's own clock: the rate the stream ran at
+        "imu_hz_vehicle_clock": round(vehicle_hz.get(keys.IMU.key("1"), 0.0), 1),
         "lost_records": {"total": sum(lost.values()), **{k: v for k, v in sorted(lost.items()) if v}},
         "unrecorded_at_ends": {"total": sum(at_ends.values()), "keys_counted": len(at_ends),
                                **{k: v for k, v in sorted(at_ends.items()) if v}},

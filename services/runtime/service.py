@@ -55,6 +55,10 @@ def mono_s() -> float:
 # but the access control judges a message by its own key: a deny of uav/1/cmd/attitude_setpoint
 # does not cover a put on uav/1/** (Zenoh's rules match keys that include the message's). Our keys
 # are all concrete, so a sample or query that is not is refused and counted, never acted on.
+# Zenoh's own close waits up to 10 s on a link that stalls (eclipse-zenoh/zenoh#2675: a lossy or
+# slow link at close): longer than a launcher waits after SIGTERM. Past this, the service leaves the
+# close to the process's exit; everything it recorded or logged is written before.
+SESSION_CLOSE_TIMEOUT_S = 2.0
 WILDCARD_REFUSED = "a wildcard key expression: refused (no publisher of ours uses one)"
 
 
@@ -228,13 +232,26 @@ class Service:
                 self.publish_health()  # the final counters, every input counted
             sent = {p.key: p.sent for p in publishers}
             self.log.info("published %s", json.dumps(sent, sort_keys=True, separators=(",", ":")))
-        self._undeclare(reversed(publishers))
-        try:
-            self._token.undeclare()
-        except Exception:
-            pass
-        self.session.close()
-        self.session = None
+        step = ["undeclaring the publishers"]
+
+        def teardown() -> None:
+            self._undeclare(reversed(publishers))
+            step[0] = "undeclaring the liveliness token"
+            self._undeclare([self._token])
+            step[0] = "closing the session"
+            try:
+                session.close()
+            except Exception as exc:  # zenoh's own timeout: said, the process still ends
+                self.log.warning("Zenoh session close: %s", exc)
+            step[0] = ""
+
+        session, self.session = self.session, None
+        closer = threading.Thread(target=teardown, name="zenoh-close", daemon=True)
+        closer.start()
+        closer.join(SESSION_CLOSE_TIMEOUT_S)
+        if closer.is_alive():
+            self.log.warning("Zenoh did not finish %s within %.0f s (a stalled link?); not waiting for it",
+                             step[0], SESSION_CLOSE_TIMEOUT_S)
         self.log.info("stopped%s", f" ({self.exit_reason})" if self.exit_reason else "")
         for h in logging.getLogger().handlers:
             h.flush()

@@ -25,7 +25,8 @@ def test_three_minutes_at_1khz_lose_nothing_at_either_end_and_do_not_grow(tmp_pa
     result = json.loads(r.stdout)
     said = json.dumps(result, indent=1)
     assert result["exit_code"] == 0 and result["mission_success"] and result["landed_disarmed"], said
-    assert result["records_per_key_per_s"]["uav/1/sensors/imu"] > 900, said  # 1 kHz asked, ~980 recorded
+    # 1 kHz asked, on the vehicle's clock (per host second it is lower when the host stalls the sim)
+    assert 950 <= result["imu_hz_vehicle_clock"] <= 1010, said
     assert result["lost_records"]["total"] == 0, said
     # every service's keys counted (the publishers' last words reached stack.log), none short
     assert result["unrecorded_at_ends"]["keys_counted"] >= 15 and result["unrecorded_at_ends"]["total"] == 0, said

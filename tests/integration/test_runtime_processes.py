@@ -232,3 +232,47 @@ def test_a_child_whose_launcher_is_already_gone_stops_at_once_and_a_tied_one_wit
         time.sleep(0.05)
     else:
         assert not os.path.exists(f"/proc/{grandchild}"), "the tied program outlived its starter"
+
+
+FROZEN_PEER = """
+import json, sys, time, zenoh
+conf = {"mode": "peer", "scouting": {"multicast": {"enabled": False}},
+        "listen": {"endpoints": [sys.argv[1]]}}
+with zenoh.open(zenoh.Config.from_json5(json.dumps(conf))) as session:
+    session.declare_subscriber("uav/**", lambda sample: None)  # so the service sends it everything
+    print("listening", flush=True)
+    time.sleep(600)
+"""
+
+
+def test_a_peer_that_froze_does_not_hold_a_service_past_sigterm():
+    """A peer that stops answering (SIGSTOP: a stalled host, a link gone dead) makes Zenoh's own
+    session close wait for it (6-10 s measured); the service still stops within 5 s of SIGTERM,
+    exit 0, and says what it did not wait for."""
+    base = free_port_base()
+    endpoint = f"tcp/127.0.0.1:{free_port_base()}"  # outside this mesh's ports
+    frozen = ServiceProcess([sys.executable, "-c", FROZEN_PEER, endpoint], stack_env(base), "frozen-peer")
+    echo = None
+    try:
+        wait_until(lambda: "listening" in frozen.output(), 10, "the peer to listen")
+        echo = _echo(base, "--connect", endpoint)
+        wait_until(lambda: "started" in echo.output(), 15, "the echo service up")
+        frozen.signal(signal.SIGSTOP)
+        with client(base) as c:  # echoed to the frozen peer until its link's buffers are full
+            wait_until(lambda: "aux" in c.alive_services(), 15, "the echo service's liveliness token")
+            pub = c.publisher(keys.IMU)
+            for i in range(30000):
+                pub.put(_imu(i))
+        time.sleep(1.0)
+        t0 = time.monotonic()
+        rc = echo.stop(timeout_s=20)
+        took_s = time.monotonic() - t0
+    finally:
+        frozen.signal(signal.SIGCONT)
+        frozen.stop()
+        if echo is not None:
+            echo.stop()
+    out = echo.output()
+    assert rc == 0 and "stopped (SIGTERM)" in out, out[-2000:]
+    assert took_s < 5.0, f"{took_s:.1f} s to stop:\n{out[-2000:]}"
+    assert "Zenoh did not finish" in out, out[-2000:]  # the stall was met, and said
