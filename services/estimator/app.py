@@ -205,6 +205,7 @@ class EstimatorNode:
             c.update({"initialised": float(h["initialised"]), "imu_steps": float(h["imu_steps"]),
                       "accel_skipped": float(h["accel_skipped"]), "alt_updates": float(h["alt_updates"]),
                       "alt_resets": float(h["alt_resets"]), "imu_gaps": float(h["imu_gaps"]),
+                      "imu_short_gaps": float(h["imu_short_gaps"]),
                       "gap_reinits": float(h["gap_reinits"]), "clock_resets": float(h["clock_resets"]),
                       "diverged": float(h["diverged"])})
             for k, v in h["gated"].items():

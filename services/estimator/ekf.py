@@ -102,6 +102,7 @@ class EkfBase:
         self.rejected_alt = {"non_finite": 0, "out_of_range": 0, "out_of_order": 0, "overwritten": 0,
                              "ahead_of_imu": 0}
         self.imu_gaps = 0
+        self.imu_short_gaps = 0  # samples lost within max_dt_s: bridged at the next sample's rates
         self.gap_reinits = 0
         self.clock_resets = 0
         self.accel_skipped = 0
@@ -158,6 +159,13 @@ class EkfBase:
                 self.rejected_imu["dt_invalid"] += 1
                 self.last_flags = DT_INVALID
                 return DT_INVALID
+            span = (t_us - tl) * 1e-6
+            if span > 1.5 * gyro_dt and tl != _NEVER:
+                # samples lost since the filter's previous one, after the bridge (whose dt is the
+                # time since ITS previous sample): the missing time is propagated at this sample's
+                # rates, not dropped (the rotation over it would be lost for good)
+                self.imu_short_gaps += 1
+                accel_dt = gyro_dt = span
             flags = OK
         if a2 > self._aclip2:
             accel_clip |= 8  # at the IMU's range: treated as clipped
@@ -378,6 +386,7 @@ class EkfBase:
             "alt_resets": self.alt_resets,
             "time_since_alt_s": tsa,
             "imu_gaps": self.imu_gaps,
+            "imu_short_gaps": self.imu_short_gaps,
             "gap_reinits": self.gap_reinits,
             "clock_resets": self.clock_resets,
             "rejected_alt": dict(self.rejected_alt),

@@ -40,7 +40,9 @@ Models
 
 Both models: IMU gaps (lost samples) grow the covariance over the missing time before the dt
 check (the bridge's dt after a loss is the gap itself); longer than ``max_gap_s``, or PX4's clock
-restarting (a reboot), re-initialise the filter.
+restarting (a reboot), re-initialise the filter. Samples lost after the bridge (a lossy link to the
+estimator: the sample's dt is still one period) within ``max_dt_s`` are bridged: the time since the
+filter's previous sample is propagated at the rates of the one after them (``imu_short_gaps``).
 
 Noise is given as continuous-time densities; the discrete process noise of a step is
 ``Q = density**2 * dt`` with the gyro dt for the attitude/yaw-rate rows and the accelerometer dt

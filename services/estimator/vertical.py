@@ -33,9 +33,11 @@ the vehicle not held on the ground. A touchdown, a PX4 failsafe flying the vehic
 motors or a wrong ``k_T`` all show as a residual and fall back to ``accel`` at once. All but one
 touchdown: at the command of a steady descent the ground holds the vehicle with zero acceleration,
 which is what the model expects of the descent; if the accelerometer missed the stop (a lost
-sample; PX4 SIH stops the vehicle without an impulse) only the altimeter can tell. Its innovation
-then drifts at the model's speed error, where an origin step is a constant: the gated altimeter is
-judged by that drift (``alt_jump_max_drift_m_s``).
+sample; PX4 SIH stops the vehicle without an impulse) only the altimeter can tell. Fused, it holds
+the height a steady distance behind the model's drift: the innovation's one-sided mean
+(``alt_bias_*``) is the speed error, taken out and the model left (``speed_errors``); once gated,
+its innovation drifts at the model's speed error, where an origin step is a constant: the gated
+altimeter is judged by that drift (``alt_jump_max_drift_m_s``).
 
 On the ground before the first take-off (``ground_lock``) the height is pinned to 0 and the
 vertical speed to 0, so the altimeter and GPS offsets are learnt; disarmed on the ground
@@ -98,6 +100,15 @@ class VerticalParams:
     # descent). 1.5 s of a 10 Hz barometer of 6.5 cm give the drift to ~0.04 m/s (1 sigma)
     alt_jump_thrust_s: float = 1.5
     alt_jump_max_drift_m_s: float = 0.1
+    # ... and a speed error the gate never sees: fusing the altimeter holds the height a steady
+    # distance behind the model's drift, below the gate (0.3 m/s on the ground: 0.2 m, 3 sigma, for
+    # ten seconds in a flight over a lossy link). In thrust mode the altimeter innovation's mean
+    # (low-passed over alt_bias_tau_s) beyond alt_bias_max_m and beyond alt_bias_sigmas of its own
+    # spread (the innovations' variance about it, low-passed alike: a noisier altimeter than
+    # configured is not a speed error) is such an error
+    alt_bias_tau_s: float = 1.0
+    alt_bias_max_m: float = 0.1
+    alt_bias_sigmas: float = 5.0
     thrust_holdoff_s: float = 2.0  # after such a speed error, the thrust model waits this long
     # k_T learnt wrong (a transient when the model first engaged) puts every residual out of the gate,
     # and k_T is only learnt in the model: airborne on our commands with the residual out of the gate
@@ -339,6 +350,9 @@ class VerticalFilter:
         self._model_ok_since: int | None = None
         self._alt_gated_since: int | None = None
         self._gated_inn: list[tuple[int, float]] = []  # (t_us, innovation) while gated: step or ramp?
+        self._inn_mean = 0.0  # thrust mode: the altimeter innovation low-passed (alt_bias_tau_s),
+        self._inn_var = 0.0  # its variance about that mean, low-passed alike
+        self._inn_t_us: int | None = None
         self._reref_until_us = self._reref_from_us = -(1 << 62)
         self._reref_n = 0  # samples averaged into the re-learnt offset so far
         self._model_blocked_until_us = -(1 << 62)
@@ -397,6 +411,7 @@ class VerticalFilter:
         self._resid_lp = 0.0
         self._alt_gated_since = None
         self._gated_inn.clear()
+        self._inn_mean, self._inn_t_us = 0.0, None
         # times on the sample clock: a reset may come with a new clock (PX4 rebooted)
         self._reref_until_us = self._reref_from_us = self._model_blocked_until_us = -(1 << 62)
         self._relearn_since = None
@@ -864,6 +879,7 @@ class VerticalFilter:
             return False, False
         if self.nis_alt > p.gate_sigma ** 2:
             self.alt_gated += 1
+            self._inn_mean, self._inn_t_us = 0.0, None  # the gate judges this one: restart the mean after it
             if self._alt_gated_since is None:
                 self._alt_gated_since = t_us
                 self._gated_inn.clear()
@@ -887,12 +903,8 @@ class VerticalFilter:
                 if self.mode == "thrust":
                     # the innovation falls as fast as the model's speed is wrong: take that out now
                     # (the altimeter alone would ring it out over seconds), and leave the model
-                    self.speed_errors += 1
                     x[VZ] += drift
-                    P[VZ][VZ] = max(P[VZ][VZ], p.init_vz_sigma_m_s ** 2)
-                    self._model_blocked_until_us = t_us + int(p.thrust_holdoff_s * 1e6)
-                    self._model_ok_since = None
-                    self.mode = "accel"
+                    self._speed_error(t_us)
                 else:
                     P[VZ][VZ] = max(P[VZ][VZ], p.init_vz_sigma_m_s ** 2, y * y / (T * T))
                 for j in range(N):
@@ -904,9 +916,48 @@ class VerticalFilter:
                 return True, True
             return False, True
         self._alt_gated_since = None
+        reopen = False
+        if self.mode == "thrust" and not self.ground_lock:
+            if self._inn_t_us is None:
+                a, self._inn_var = 0.0, s
+            else:
+                # at most half of a sample's weight: a mean of one sample has no spread to judge by
+                a = min(0.5, max(t_us - self._inn_t_us, 0) * 1e-6 / p.alt_bias_tau_s)
+            dt_s = max(t_us - self._inn_t_us, 0) * 1e-6 if self._inn_t_us is not None else 0.0
+            self._inn_mean += a * (y - self._inn_mean)
+            self._inn_var += a * ((y - self._inn_mean) ** 2 - self._inn_var)
+            self._inn_t_us = t_us
+            spread = p.alt_bias_sigmas * math.sqrt(self._inn_var * a / (2.0 - a)) if a > 0.0 else math.inf
+            mean = self._inn_mean
+            if abs(mean) > max(p.alt_bias_max_m, spread):  # the model's speed is wrong: leave it
+                # each fused sample moved the height k_z * mean back while the model's speed
+                # moved it the other way over the interval: that speed error, and the height's
+                # lag, out at once (the reopened altimeter would ring them out over a second)
+                k_z = (P[Z][Z] - lat * P[Z][VZ] + P[Z][BB]) / s
+                x[VZ] += k_z * mean / max(dt_s, 0.02)
+                x[Z] += mean
+                y = z_meas - (x[Z] - lat * x[VZ] + x[BB])
+                self._speed_error(t_us)
+                for j in range(N):
+                    if j != VZ:
+                        P[VZ][j] = P[j][VZ] = 0.0
+                reopen = True
+        else:
+            self._inn_mean, self._inn_t_us = 0.0, None
         _sym_update(P, x, h, y, p.alt_meas_m ** 2)
-        self._strapdown_altimeter(z_meas, lat, reopen=False)
+        self._strapdown_altimeter(z_meas, lat, reopen=reopen)
         return True, False
+
+    def _speed_error(self, t_us: int) -> None:
+        """The thrust model's speed is wrong (a touchdown the accelerometer did not show): the
+        speed reopened, the model left for thrust_holdoff_s."""
+        p = self.p
+        self.speed_errors += 1
+        self.P[VZ][VZ] = max(self.P[VZ][VZ], p.init_vz_sigma_m_s ** 2)
+        self._model_blocked_until_us = t_us + int(p.thrust_holdoff_s * 1e6)
+        self._model_ok_since = None
+        self.mode = "accel"
+        self._inn_mean, self._inn_t_us = 0.0, None
 
     def _strapdown_altimeter(self, z_meas: float, lat: float, reopen: bool) -> None:
         """The altimeter sample the filter fused, into the strapdown channel (through the filter's

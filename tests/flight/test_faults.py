@@ -301,11 +301,16 @@ def test_a_cut_between_companion_and_vehicle_ends_in_px4s_failsafe_landing(tmp_p
 
 # The loss the companion link is flown at: none, only its delay. Measured on this test with loss
 # (50 ms each way, QUIC datagrams, IMU 125 Hz unless said): 2 %: our attitude estimate and PX4's
-# parted by 15 deg (a lost datagram carries several batched IMU samples: a gap), LAND; 5 % at 50 Hz
-# IMU: once hover 7.6 cm RMS, once 5 of 52 setpoints heard in 1.1 s, LAND; 10 %: 13 of 57 heard,
-# LAND; 20 %: the estimator got 41 % of the IMU samples, the link ~23 kB/s in all. Every
-# authenticated link Zenoh has (TLS over TCP, QUIC, and QUIC's datagrams: RFC 9221 congestion-
-# controls them) backs off on loss: at 20 % i.i.d. loss and 100 ms RTT its window collapses.
+# parted by 15 deg, LAND. Two of ours, both mended (services/estimator/README.md): the filter did
+# not propagate the time of samples lost after the bridge; then, with that mended, the hover held
+# (estimate within 1-2 deg of the truth) but the touchdown went unseen (no impulse at the lossy
+# moment: the estimate sank through the ground at 0.3 m/s for 10 s, hover thrust held on the
+# ground, the vehicle tipped 14 deg). With both: the estimate stale for 600 ms (the link itself
+# stalled), LAND; 5 %: the same stall; before, 5 % at 50 Hz IMU: once hover 7.6 cm RMS,
+# once 5 of 52 setpoints heard in 1.1 s, LAND; 10 %: 13 of 57 heard, LAND; 20 %: the estimator got
+# 41 % of the IMU samples, the link ~23 kB/s in all. Every authenticated link Zenoh has (TLS over
+# TCP, QUIC, and QUIC's datagrams: RFC 9221 congestion-controls them) backs off on loss: at 20 %
+# i.i.d. loss and 100 ms RTT its window collapses.
 COMPANION_LINK_LOSS = 0.0
 
 

@@ -111,11 +111,14 @@ def feed_static(e, seconds, roll=0.0, pitch=0.0, t0_us=0, seed=1, z=-1.0, noise=
     return t0_us + n * 4000, last
 
 
-def fly_tilt_step(model, tilt_deg=10.0, seconds=8.0, seed=3):
+def fly_tilt_step(model, tilt_deg=10.0, seconds=8.0, seed=3, lost=0.0):
     """Hovering multirotor (1 kg, linear drag c, thrust along body -z holding altitude) rolls to
     tilt_deg at t=2 s and holds it: accelerates sideways until drag balances. Integrated at 1 kHz
-    independently of the filter. Returns the worst |roll error| after the step (deg)."""
+    independently of the filter. ``lost``: the fraction of IMU samples lost on the way to the
+    filter (each sample's dt is still 4 ms: the bridge got them all). Returns the worst |roll
+    error| after the step (deg)."""
     e = make_ekf(model)
+    lose = random.Random(seed + 1)
     c = e.params.drag_coeff_1_s
     r = random.Random(seed)
     vy = 0.0  # NED east velocity (roll right accelerates east)
@@ -139,6 +142,8 @@ def fly_tilt_step(model, tilt_deg=10.0, seconds=8.0, seed=3):
             fz = -thrust - math.sin(roll) * dy
             if k % 20 == 19:
                 e.altimeter(t_us, -2.0 + r.gauss(0, 0.01))
+            if t > 1.0 and lose.random() < lost:
+                continue
             e.imu(t_us, r.gauss(0, 0.05), fy + r.gauss(0, 0.05), fz + r.gauss(0, 0.05),
                   rate + r.gauss(0, 0.004), r.gauss(0, 0.004), r.gauss(0, 0.004), DT, DT)
             if t > 2.0:
@@ -494,6 +499,17 @@ def test_static_tilt_step_is_tracked(model):
 def test_default_tracks_a_tilt_step_in_flight():
     worst, est, true = fly_tilt_step("default")
     assert true == pytest.approx(10.0, abs=0.01)
+    assert est == pytest.approx(true, abs=0.3)
+    assert worst < 0.5
+
+
+@pytest.mark.parametrize("lost", [0.2, 0.5])
+def test_default_tracks_a_tilt_step_through_lost_imu_samples(lost):
+    """A lossy link between bridge and estimator: a sample's dt (4 ms, the bridge's) no longer
+    spans the time since the filter's previous sample; the rotation over the lost samples is
+    integrated at the rates of the sample after them, not dropped (what parted our attitude from
+    PX4's by 15 deg at 2 % loss on a 125 Hz companion link)."""
+    worst, est, true = fly_tilt_step("default", lost=lost)  # before: worst 1.6 / 3.8 deg
     assert est == pytest.approx(true, abs=0.3)
     assert worst < 0.5
 
