@@ -918,12 +918,12 @@ class VerticalFilter:
         self._alt_gated_since = None
         reopen = False
         if self.mode == "thrust" and not self.ground_lock:
+            dt_s = max(t_us - self._inn_t_us, 0) * 1e-6 if self._inn_t_us is not None else 0.0
             if self._inn_t_us is None:
                 a, self._inn_var = 0.0, s
             else:
                 # at most half of a sample's weight: a mean of one sample has no spread to judge by
-                a = min(0.5, max(t_us - self._inn_t_us, 0) * 1e-6 / p.alt_bias_tau_s)
-            dt_s = max(t_us - self._inn_t_us, 0) * 1e-6 if self._inn_t_us is not None else 0.0
+                a = min(0.5, dt_s / p.alt_bias_tau_s)
             self._inn_mean += a * (y - self._inn_mean)
             self._inn_var += a * ((y - self._inn_mean) ** 2 - self._inn_var)
             self._inn_t_us = t_us

@@ -289,6 +289,51 @@ def test_touchdown_falls_back_to_accel_mode_at_once():
     assert max(abs(r[1]) for r in on_ground if r[0] > t_contact + 300_000) < 0.1
 
 
+def descend_onto_the_ground(e, pl: Plant, hover: float, sense, after_contact_s: float, vz_sp: float = 0.3):
+    """The controller's cascade (its gains: 0.3 thrust per m/s, 0.2 per m) holding a steady vz_sp
+    descent on the estimated speed, until after_contact_s past the plant's contact; PX4's status
+    says armed, not landed (its land detector has not noticed: the thrust is not low).
+    ``sense(e, pl)`` advances the plant one IMU interval and gives the filter what reaches it.
+    Returns (rows of (t_us, z, vz, true z, command, mode), the contact's t_us)."""
+    integral = 0.0
+    rows: list = []
+    t_contact = None
+    for _ in range(round(30.0 / DT)):
+        if pl.k % STATUS_EVERY == 0:
+            e.vehicle_state(True, False)
+        vz_err = e.state()[SVZ] - vz_sp
+        integral += vz_err * DT
+        cmd = min(max(hover + 0.3 * vz_err + 0.2 * integral, 0.0), 1.0)
+        pl.command(cmd)
+        e.thrust(pl.t_us, cmd)
+        sense(e, pl)
+        if t_contact is None and pl.on_ground:
+            t_contact = pl.t_us
+        x = e.state()
+        rows.append((pl.t_us, x[SZ], x[SVZ], pl.z, cmd, e.vert.mode))
+        if t_contact is not None and pl.t_us > t_contact + after_contact_s * 1e6:
+            break
+    assert t_contact is not None, "the plant never reached the ground"
+    return rows, t_contact
+
+
+def lossy_link(seed: int, hides_the_stop):
+    """``sense`` for descend_onto_the_ground: 20 % of the barometer (10 Hz) and IMU samples lost,
+    and the IMU sample ``hides_the_stop((on_ground, vz) before it, pl)`` says carries the stop."""
+    lossy = random.Random(seed)
+
+    def sense(e, pl: Plant) -> None:
+        before = (pl.on_ground, pl.vz)
+        f = pl.advance()
+        pl.k += 1
+        if pl.k % 25 == 0 and lossy.random() > 0.2:
+            e.altimeter(pl.t_us, pl.z + pl.r.gauss(0, 0.065))
+        if not hides_the_stop(before, pl) and lossy.random() > 0.2:
+            g = pl.r.gauss
+            e.imu(pl.t_us, g(0, 0.05), g(0, 0.05), f + g(0, 0.3), g(0, 0.003), g(0, 0.003), g(0, 0.003), DT, DT)
+    return sense
+
+
 # seed 1: a noise spike gates the altimeter first; the gate's own drift judge (1.5 s of gated
 # samples: a constant is an origin step, a drift a speed error) then finds it
 @pytest.mark.parametrize(("seed", "found_within_s", "sank_m"),
@@ -309,25 +354,8 @@ def test_a_touchdown_without_an_impulse_is_found_by_the_altimeter_within_two_sec
     take_off(e, pl, hover, z_sp=-2.0, seconds=8.0)
     assert e.vert.mode == "thrust"
     b0 = e.state()[SBALT]
-    vz_sp, integral = 0.3, 0.0
-    rows: list = []
-    t_contact = None
-    for _ in range(round(20.0 / DT)):
-        if pl.k % STATUS_EVERY == 0:
-            e.vehicle_state(True, False)  # PX4's land detector has not noticed
-        vz_err = e.state()[SVZ] - vz_sp
-        integral += vz_err * DT
-        cmd = min(max(hover + 0.3 * vz_err + 0.2 * integral, 0.0), 1.0)
-        pl.command(cmd)
-        e.thrust(pl.t_us, cmd)
-        pl.feed(e, alt_every=25)  # the barometer at 10 Hz
-        if t_contact is None and pl.on_ground:
-            t_contact = pl.t_us
-        x = e.state()
-        rows.append((pl.t_us, x[SZ], x[SVZ], pl.z, cmd, e.vert.mode))
-        if t_contact is not None and pl.t_us > t_contact + 6_000_000:
-            break
-    assert t_contact is not None, "the plant never reached the ground"
+    vz_sp = 0.3
+    rows, t_contact = descend_onto_the_ground(e, pl, hover, lambda e, pl: pl.feed(e, alt_every=25), 6.0, vz_sp)
     before = [r for r in rows if t_contact - 2_000_000 < r[0] < t_contact]
     assert all(r[5] == "thrust" for r in before)
     assert sum(r[2] for r in before) / len(before) == pytest.approx(vz_sp, abs=0.03)
@@ -362,34 +390,10 @@ def test_a_touchdown_the_accelerometer_never_shows_is_found_by_the_altimeter(see
     take_off(e, pl, hover, z_sp=-3.0, seconds=8.0)
     assert e.vert.mode == "thrust"
     b0 = e.state()[SBALT]
-    lossy = random.Random(seed)
-    vz_sp, integral = 0.3, 0.0
-    rows: list = []
-    t_contact = None
-    for _ in range(round(30.0 / DT)):
-        if pl.k % STATUS_EVERY == 0:
-            e.vehicle_state(True, False)  # PX4's land detector has not noticed (the thrust is not low)
-        vz_err = e.state()[SVZ] - vz_sp
-        integral += vz_err * DT
-        cmd = min(max(hover + 0.3 * vz_err + 0.2 * integral, 0.0), 1.0)
-        pl.command(cmd)
-        e.thrust(pl.t_us, cmd)
-        was_on_ground = pl.on_ground
-        f = pl.advance()
-        pl.k += 1
-        if pl.k % 25 == 0 and lossy.random() > 0.2:
-            e.altimeter(pl.t_us, pl.z + pl.r.gauss(0, 0.065))
-        stop_sample = pl.on_ground and not was_on_ground
-        if not stop_sample and lossy.random() > 0.2:
-            g = pl.r.gauss
-            e.imu(pl.t_us, g(0, 0.05), g(0, 0.05), f + g(0, 0.3), g(0, 0.003), g(0, 0.003), g(0, 0.003), DT, DT)
-        if t_contact is None and pl.on_ground:
-            t_contact = pl.t_us
-        x = e.state()
-        rows.append((pl.t_us, x[SZ], x[SVZ], pl.z, cmd, e.vert.mode))
-        if t_contact is not None and pl.t_us > t_contact + 12_000_000:
-            break
-    assert t_contact is not None, "the plant never reached the ground"
+    vz_sp = 0.3
+    # the IMU sample that carries the stop is lost
+    sense = lossy_link(seed, lambda before, pl: pl.on_ground and not before[0])
+    rows, t_contact = descend_onto_the_ground(e, pl, hover, sense, 12.0, vz_sp)
     before = [r for r in rows if t_contact - 2_000_000 < r[0] < t_contact]
     assert all(r[5] == "thrust" for r in before)  # descending in thrust mode ...
     assert sum(r[2] for r in before) / len(before) == pytest.approx(vz_sp, abs=0.03)  # ... steadily

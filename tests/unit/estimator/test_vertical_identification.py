@@ -6,7 +6,6 @@ shows with the drag a consider parameter. Pure: the filter and test_vertical's p
 from __future__ import annotations
 
 import math
-import random
 
 import numpy as np
 import pytest
@@ -14,14 +13,12 @@ import pytest
 from services.estimator.ekf import make_ekf
 from services.estimator.vertical import VZ, C
 from tests.unit.estimator.test_vertical import (
-    DT,
     SBALT,
-    STATUS_EVERY,
-    SVZ,
-    SZ,
     G,
     Plant,
+    descend_onto_the_ground,
     hold,
+    lossy_link,
     take_off,
     thrust_params,
 )
@@ -118,34 +115,8 @@ def test_a_touchdown_no_imu_sample_shows_is_found_by_the_altimeter_with_identifi
     take_off(e, pl, hover, z_sp=-3.0, seconds=8.0)
     assert e.vert.mode == "thrust" and e.vert.id_open_us is not None
     b0 = e.state()[SBALT]
-    lossy = random.Random(seed)
-    vz_sp, integral = 0.3, 0.0
-    rows: list = []
-    t_contact = None
-    for _ in range(round(30.0 / DT)):
-        if pl.k % STATUS_EVERY == 0:
-            e.vehicle_state(True, False)
-        vz_err = e.state()[SVZ] - vz_sp
-        integral += vz_err * DT
-        cmd = min(max(hover + 0.3 * vz_err + 0.2 * integral, 0.0), 1.0)
-        pl.command(cmd)
-        e.thrust(pl.t_us, cmd)
-        vz_before = pl.vz
-        f = pl.advance()
-        pl.k += 1
-        if pl.k % 25 == 0 and lossy.random() > 0.2:
-            e.altimeter(pl.t_us, pl.z + pl.r.gauss(0, 0.065))
-        stop_sample = pl.on_ground and vz_before > 1e-6
-        if not stop_sample and lossy.random() > 0.2:
-            g = pl.r.gauss
-            e.imu(pl.t_us, g(0, 0.05), g(0, 0.05), f + g(0, 0.3), g(0, 0.003), g(0, 0.003), g(0, 0.003), DT, DT)
-        if t_contact is None and pl.on_ground:
-            t_contact = pl.t_us
-        x = e.state()
-        rows.append((pl.t_us, x[SZ], x[SVZ], pl.z, cmd, e.vert.mode))
-        if t_contact is not None and pl.t_us > t_contact + 12_000_000:
-            break
-    assert t_contact is not None
+    sense = lossy_link(seed, lambda before, pl: pl.on_ground and before[1] > 1e-6)  # the stop's sample lost
+    rows, t_contact = descend_onto_the_ground(e, pl, hover, sense, 12.0)
     before = [r for r in rows if t_contact - 2_000_000 < r[0] < t_contact]
     assert all(r[5] == "thrust" for r in before)
     assert e.vert.speed_errors == 1
